@@ -1,0 +1,7 @@
+//! Subcommands of the `cusp` command: one file each, owning its arguments and its body.
+
+pub mod bench;
+pub mod fmu;
+pub mod lpn;
+pub mod replay;
+pub mod run;

@@ -1,0 +1,1 @@
+//! Incompressible Navier–Stokes on the staggered grid (owned by the solver-core work).

@@ -1,0 +1,1 @@
+//! Immersed-boundary coupling: kernels, interpolation, spreading, the IB time integrator.

@@ -1,0 +1,1 @@
+//! Output writers: CSV tables, VTK files for ParaView, PNG plots.

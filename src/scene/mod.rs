@@ -1,0 +1,1 @@
+//! Scene files: strict, read top-down, build only what they name.

@@ -1,0 +1,81 @@
+//! # Lagrangian structures
+//!
+//! Points X (cm) joined by force-generating elements:
+//!
+//! - [`Link`]: a fibre with the exponential law t = κ(e^{λE} − 1), E = L/R − 1, and t = 0 for
+//!   E ≤ 0 (no compression). κ (dyn), λ (dimensionless), R (cm) per link.
+//! - [`Spring`]: a linear spring, t = k(L − R), k in dyn/cm.
+//! - [`Target`]: a point tethered to a fixed position, F = −k(X − X_target), k in dyn/cm.
+//!
+//! The force on each point is the sum over its elements; structures are neutrally buoyant.
+//! Forces are computed in the `forces` code beside this module (owned by the IB work).
+
+use serde::{Deserialize, Serialize};
+
+/// Which fibre family a link belongs to (for the valve: the two material directions).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Family {
+    Circumferential,
+    Radial,
+    Other,
+}
+
+/// A fibre with the exponential law. `a`, `b` index the structure's points.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Link {
+    pub a: u32,
+    pub b: u32,
+    /// Rest length R (cm).
+    pub rest_length: f64,
+    /// κ (dyn).
+    pub kappa: f64,
+    /// Exponential rate λ (dimensionless).
+    pub rate: f64,
+    pub family: Family,
+}
+
+/// A linear spring, tension k(L − R).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Spring {
+    pub a: u32,
+    pub b: u32,
+    /// Rest length R (cm).
+    pub rest_length: f64,
+    /// k (dyn/cm).
+    pub stiffness: f64,
+}
+
+/// A target point: F = −k(X − X_target).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Target {
+    pub point: u32,
+    /// X_target (cm).
+    pub position: [f64; 3],
+    /// k (dyn/cm).
+    pub stiffness: f64,
+}
+
+/// One Lagrangian structure: points and the elements between them.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Structure {
+    pub name: String,
+    /// Point positions X (cm).
+    pub points: Vec<[f64; 3]>,
+    pub links: Vec<Link>,
+    pub springs: Vec<Spring>,
+    pub targets: Vec<Target>,
+}
+
+impl std::fmt::Display for Structure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "structure `{}`: {} points, {} links, {} springs, {} targets",
+            self.name,
+            self.points.len(),
+            self.links.len(),
+            self.springs.len(),
+            self.targets.len()
+        )
+    }
+}

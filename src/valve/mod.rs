@@ -1,0 +1,2 @@
+//! The design-based aortic valve: loaded equilibrium, reference configuration, open state,
+//! bicuspid fusion, layers.

@@ -1,0 +1,1 @@
+//! The aorta: synthetic anatomically sized root and ascending aorta; surface-mesh import.
