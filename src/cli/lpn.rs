@@ -1,6 +1,6 @@
-//! `cusp lpn run` and `cusp lpn serve`.
+//! `cusp lpn run` (src/cli/lpn_run.rs) and `cusp lpn serve` (src/cli/lpn_serve.rs).
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -11,26 +11,14 @@ pub struct Args {
 #[derive(clap::Subcommand, Debug)]
 pub enum LpnCommand {
     /// Run a model file (cusp TOML or svZeroD JSON) and write its results.
-    Run(RunArgs),
+    Run(super::lpn_run::Args),
     /// Serve a model to a 3D side over Zenoh (see docs/protocol.md).
-    Serve(ServeArgs),
-}
-
-#[derive(clap::Args, Debug)]
-pub struct RunArgs {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
-}
-
-#[derive(clap::Args, Debug)]
-pub struct ServeArgs {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    Serve(super::lpn_serve::Args),
 }
 
 pub fn main(args: Args) -> Result<()> {
     match args.command {
-        LpnCommand::Run(_) => Err(Error::Usage("`cusp lpn run` is not available in this build yet".into())),
-        LpnCommand::Serve(_) => Err(Error::Usage("`cusp lpn serve` is not available in this build yet".into())),
+        LpnCommand::Run(a) => super::lpn_run::main(a),
+        LpnCommand::Serve(a) => super::lpn_serve::main(a),
     }
 }

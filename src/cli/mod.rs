@@ -3,5 +3,7 @@
 pub mod bench;
 pub mod fmu;
 pub mod lpn;
+pub mod lpn_run;
+pub mod lpn_serve;
 pub mod replay;
 pub mod run;
