@@ -28,6 +28,7 @@ pub enum LpnError {
     /// Errors of the svZeroD importer and engine.
     #[error("svZeroD: {0}")]
     SvZeroD(String),
+    #[error("co-simulation: {0}")] Protocol(#[from] crate::protocol::ProtocolError),
     #[error("I/O error on {path}: {source}")]
     Io { path: String, #[source] source: std::io::Error },
 }
