@@ -1,0 +1,150 @@
+//! # Streamed CSV tables
+//!
+//! One header line of named columns, units in the names (`t_s,P_LV_mmHg,Q_ml_per_s`), then one
+//! line per [`CsvWriter::row`]. Rows go straight to a buffered file: a run never holds its whole
+//! table in memory. Numbers are written with Rust's shortest round-trip form (`{:?}`), which
+//! switches to exponent notation for very large or small magnitudes (`1e-7`), so every value
+//! reads back bit-exactly with any CSV reader.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+
+/// A CSV table being written row by row.
+pub struct CsvWriter {
+    out: BufWriter<File>,
+    path: PathBuf,
+    columns: Vec<String>,
+    rows: u64,
+    line: String,
+}
+
+impl CsvWriter {
+    /// Create (truncate) `path` and write the header. Column names must be non-empty and must
+    /// not contain commas, quotes or line breaks (units belong in the name: `P_LV_mmHg`).
+    pub fn create(path: impl AsRef<Path>, columns: &[&str]) -> Result<CsvWriter> {
+        let path = path.as_ref().to_path_buf();
+        if columns.is_empty() {
+            return Err(Error::Output(format!("CSV {}: no columns given", path.display())));
+        }
+        for (i, c) in columns.iter().enumerate() {
+            if c.is_empty() || c.contains([',', '"', '\n', '\r']) {
+                return Err(Error::Output(format!(
+                    "CSV {}: column {i} name {c:?} is invalid (must be non-empty, without commas, quotes or line breaks)",
+                    path.display()
+                )));
+            }
+            if columns[..i].contains(c) {
+                return Err(Error::Output(format!("CSV {}: column name {c:?} appears twice", path.display())));
+            }
+        }
+        let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+        let mut out = BufWriter::new(file);
+        writeln!(out, "{}", columns.join(",")).map_err(|e| Error::io(&path, e))?;
+        Ok(CsvWriter { out, path, columns: columns.iter().map(|s| s.to_string()).collect(), rows: 0, line: String::new() })
+    }
+
+    /// Append one row; `values.len()` must equal the number of columns and every value must be
+    /// finite (a NaN in a table is a bug upstream, reported here with its row and column).
+    pub fn row(&mut self, values: &[f64]) -> Result<()> {
+        if values.len() != self.columns.len() {
+            return Err(Error::Output(format!(
+                "CSV {}: row {} has {} values, the header has {} columns ({})",
+                self.path.display(),
+                self.rows,
+                values.len(),
+                self.columns.len(),
+                self.columns.join(",")
+            )));
+        }
+        if let Some((i, v)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            return Err(Error::Output(format!(
+                "CSV {}: row {} column `{}` is {v}",
+                self.path.display(),
+                self.rows,
+                self.columns[i]
+            )));
+        }
+        use std::fmt::Write as _;
+        self.line.clear();
+        for (i, v) in values.iter().enumerate() {
+            if i > 0 {
+                self.line.push(',');
+            }
+            // `{:?}` is the shortest representation that round-trips; `-0.0` prints as `-0.0`.
+            let _ = write!(self.line, "{v:?}");
+        }
+        self.line.push('\n');
+        self.out.write_all(self.line.as_bytes()).map_err(|e| Error::io(&self.path, e))?;
+        self.rows += 1;
+        Ok(())
+    }
+
+    /// Push buffered rows to the file (call at output times so a crashed run keeps its table).
+    pub fn flush(&mut self) -> Result<()> {
+        self.out.flush().map_err(|e| Error::io(&self.path, e))
+    }
+
+    /// Rows written so far (header not counted).
+    pub fn rows(&self) -> u64 {
+        self.rows
+    }
+
+    pub fn columns(&self) -> &[String] {
+        &self.columns
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+}
+
+impl Drop for CsvWriter {
+    fn drop(&mut self) {
+        // Best effort; callers that care about the error call `flush` themselves.
+        let _ = self.out.flush();
+    }
+}
+
+impl std::fmt::Display for CsvWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "CSV {}: {} columns, {} rows", self.path.display(), self.columns.len(), self.rows)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trip_is_bit_exact_and_rejects_bad_rows() {
+        let dir = std::env::temp_dir().join(format!("cusp-csv-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let vals = [[0.0, 1e-7, -3.25], [0.1 + 0.2, 1e300, f64::MIN_POSITIVE]];
+        {
+            let mut w = CsvWriter::create(&path, &["t_s", "P_LV_mmHg", "Q_ml_per_s"]).unwrap();
+            for r in &vals {
+                w.row(r).unwrap();
+            }
+            assert!(w.row(&[1.0, 2.0]).is_err(), "short row must be rejected");
+            assert!(w.row(&[1.0, f64::NAN, 2.0]).is_err(), "NaN must be rejected");
+            assert_eq!(w.rows(), 2);
+            w.flush().unwrap();
+        }
+        let text = std::fs::read_to_string(&path).unwrap();
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some("t_s,P_LV_mmHg,Q_ml_per_s"));
+        for r in &vals {
+            let got: Vec<f64> = lines.next().unwrap().split(',').map(|s| s.parse().unwrap()).collect();
+            // Exact equality: `{:?}` is documented to round-trip.
+            assert_eq!(got.as_slice(), r.as_slice());
+        }
+        assert_eq!(lines.next(), None);
+        assert!(CsvWriter::create(dir.join("u.csv"), &["a,b"]).is_err());
+        assert!(CsvWriter::create(dir.join("u.csv"), &["a", "a"]).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}
