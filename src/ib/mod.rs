@@ -1,1 +1,55 @@
-//! Immersed-boundary coupling: kernels, interpolation, spreading, the IB time integrator.
+//! # Immersed-boundary coupling
+//!
+//! Kernels ([`kernel`]), interpolation and spreading on the MAC grid ([`interp`]), the explicit
+//! stability estimate ([`stability`]), the IB time integrator ([`integrator`]) and structure
+//! output for ParaView ([`vtk`]).
+
+pub mod interp;
+pub mod kernel;
+pub mod stability;
+pub mod vtk;
+
+pub use interp::{interpolate, spread, GridReal, Stencils};
+pub use kernel::Kernel;
+pub use stability::{stable_dt, StableDt};
+
+use crate::structure::StructureError;
+
+/// Why an IB step stopped. Every variant names the step, the simulated time and the marker,
+/// with the numbers a user needs to choose a smaller time step.
+#[derive(Debug, thiserror::Error)]
+pub enum IbError {
+    #[error(transparent)]
+    Structure(#[from] StructureError),
+    #[error("unstable at step {step} (t = {time:.6e} s): point {point} ({structure}) {what} at {position:?} cm; Δt = {dt:.3e} s, {stable}; reduce Δt below the estimate")]
+    NonFinite { step: u64, time: f64, point: usize, structure: String, what: &'static str, position: [f64; 3], dt: f64, stable: StableDtText },
+    #[error("unstable at step {step} (t = {time:.6e} s): point {point} ({structure}) at {position:?} cm moved {moved:.3e} cm = {moved_h:.3} h in one step (limit {limit_h} h); Δt = {dt:.3e} s, {stable}; reduce Δt below the estimate")]
+    MovedTooFar { step: u64, time: f64, point: usize, structure: String, position: [f64; 3], moved: f64, moved_h: f64, limit_h: f64, dt: f64, stable: StableDtText },
+    #[error("step {step} (t = {time:.6e} s): point {point} ({structure}) at {position:?} cm left the grid box {lo:?}..{hi:?} cm")]
+    OutsideGrid { step: u64, time: f64, point: usize, structure: String, position: [f64; 3], lo: [f64; 3], hi: [f64; 3] },
+    #[error("fluid step {step} (t = {time:.6e} s) failed: {message}")]
+    Fluid { step: u64, time: f64, message: String },
+    #[error("{what}: {message}")]
+    Config { what: &'static str, message: String },
+    #[error("structure output {path}: {message}")]
+    Output { path: String, message: String },
+}
+
+/// The stable-Δt estimate as carried by an error (it may not be computable at a blow-up).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StableDtText(pub Option<StableDt>);
+
+impl std::fmt::Display for StableDtText {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.0 {
+            Some(s) => write!(f, "{s} (estimated at the last good configuration)"),
+            None => write!(f, "no stable-Δt estimate available"),
+        }
+    }
+}
+
+impl From<IbError> for crate::Error {
+    fn from(e: IbError) -> Self {
+        crate::Error::Ib(e.to_string())
+    }
+}

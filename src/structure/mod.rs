@@ -12,6 +12,10 @@
 
 use serde::{Deserialize, Serialize};
 
+pub mod forces;
+
+pub use forces::{FibreLaw, ForceModel, ForceScratch, StructureError};
+
 /// Which fibre family a link belongs to (for the valve: the two material directions).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 pub enum Family {

@@ -1,0 +1,508 @@
+//! # Interpolation and spreading on the MAC grid
+//!
+//! The discrete IB coupling operators (Peskin 2002, Acta Numerica §6), component by component on
+//! the staggered grid: component a of velocity and force density lives at the faces normal to
+//! a (see `crate::grid` for the cell drawing), so each component has its own sample lattice and
+//! its own kernel weights. For a marker l at X_l and a face sample x on axis a,
+//!
+//! ```text
+//! w_a(x, X_l) = δ((x−X)/h) δ((y−Y)/h) δ((z−Z)/h)                  (dimensionless, Σ_x w = 1)
+//! interpolation  (J u)_a(X_l) = Σ_x u_a(x) w_a(x, X_l)             (cm/s at the marker)
+//! spreading      (S F)_a(x)   = Σ_l F_{l,a} w_a(x, X_l) / h³       (dyn/cm³ on the grid)
+//! ```
+//!
+//! with F_l the force on marker l in dyn. They are adjoint in the inner products the physics
+//! uses, ⟨J u, F⟩ = Σ_l U_l·F_l = Σ_x u(x)·(S F)(x) h³ = ⟨u, S F⟩_h, to round-off, because
+//! both use the same weights.
+//!
+//! Samples outside the stored array (a marker within 2.5 h of the box) are dropped by both
+//! operators alike, so adjointness holds everywhere; force and torque are conserved exactly only
+//! for markers whose five-sample support lies inside the array.
+//!
+//! ## Parallel spreading without races
+//! [`Stencils`] computes each marker's weights once per configuration (used by spreading and by
+//! the interpolation that follows at the same positions) and buckets the markers by the first
+//! z-plane of their support (a counting sort). [`spread`] then runs one task per z-plane of the
+//! output array: plane k gathers the markers whose support contains k, from five buckets. Every
+//! output value is written by exactly one task, in an order fixed by the marker numbering, so
+//! the result is bitwise identical on any number of threads. The alternative, one accumulation
+//! buffer per thread reduced afterwards, is [`spread_thread_buffers`]; `ib::bench` compares
+//! them.
+
+use super::kernel::ib5_weights;
+use crate::grid::{Grid, Loc};
+use rayon::prelude::*;
+
+/// A grid scalar the IB operators read and write: the fluid stores f32 or f64; markers,
+/// weights and sums stay in f64 and are converted at the grid.
+pub trait GridReal: Copy + Send + Sync + Default + 'static {
+    fn to_f64(self) -> f64;
+    fn from_f64(v: f64) -> Self;
+}
+
+impl GridReal for f64 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
+
+impl GridReal for f32 {
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+
+/// One marker's kernel weights for one velocity component: the first sample index of its
+/// support per axis and the five weights per axis.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Stencil {
+    pub base: [i64; 3],
+    pub w: [[f64; 5]; 3],
+}
+
+impl Stencil {
+    /// Index ranges (into the five weights) that fall inside an array of dims `d`.
+    #[inline(always)]
+    fn clip(&self, d: [usize; 3]) -> [(usize, usize); 3] {
+        let mut r = [(0usize, 5usize); 3];
+        for ax in 0..3 {
+            let b = self.base[ax];
+            let lo = (-b).clamp(0, 5) as usize;
+            let hi = (d[ax] as i64 - b).clamp(0, 5) as usize;
+            r[ax] = (lo, hi.max(lo));
+        }
+        r
+    }
+}
+
+/// Where a marker lies relative to the grid, when it cannot be given a stencil.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum BadMarker {
+    NonFinite { point: usize, position: [f64; 3] },
+    OutsideGrid { point: usize, position: [f64; 3], lo: [f64; 3], hi: [f64; 3] },
+}
+
+/// Kernel weights of every marker for the three face lattices, bucketed by z-plane for
+/// spreading. Caller-owned scratch: [`Stencils::update`] reuses its buffers and allocates only
+/// when the number of markers or the grid grows.
+#[derive(Debug, Clone, Default)]
+pub struct Stencils {
+    grid: Option<Grid>,
+    n: usize,
+    st: [Vec<Stencil>; 3],
+    /// Markers ordered by bucket (first z-plane of the support + 4), per component.
+    order: [Vec<u32>; 3],
+    /// Bucket starts into `order`, length planes + 5 + 1.
+    start: [Vec<u32>; 3],
+    /// Counting-sort cursor (scratch).
+    next: Vec<u32>,
+}
+
+impl Stencils {
+    pub fn new() -> Stencils {
+        Stencils::default()
+    }
+
+    /// Number of markers.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The grid the stencils were computed on.
+    pub fn grid(&self) -> Option<&Grid> {
+        self.grid.as_ref()
+    }
+
+    /// Stencils of component `a` (one per marker).
+    pub fn component(&self, a: usize) -> &[Stencil] {
+        &self.st[a]
+    }
+
+    /// Computes the weights of markers at `x` (cm) on `grid`. A marker must be finite and inside
+    /// the box [origin, origin + n·h].
+    pub fn update(&mut self, grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {
+        let lo = grid.origin;
+        let e = grid.extent();
+        let hi = [lo[0] + e[0], lo[1] + e[1], lo[2] + e[2]];
+        if let Some((point, p)) = x.iter().enumerate().find(|(_, p)| !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite())) {
+            return Err(BadMarker::NonFinite { point, position: *p });
+        }
+        if let Some((point, p)) = x.iter().enumerate().find(|(_, p)| (0..3).any(|d| p[d] < lo[d] || p[d] > hi[d])) {
+            return Err(BadMarker::OutsideGrid { point, position: *p, lo, hi });
+        }
+        self.grid = Some(*grid);
+        self.n = x.len();
+        let inv_h = 1.0 / grid.h;
+        for a in 0..3 {
+            let st = &mut self.st[a];
+            st.resize(x.len(), Stencil::default());
+            st.par_iter_mut().zip(x.par_iter()).with_min_len(1024).for_each(|(s, p)| {
+                for d in 0..3 {
+                    let shift = if d == a { 0.0 } else { 0.5 };
+                    let (b, w) = ib5_weights((p[d] - lo[d]) * inv_h - shift);
+                    s.base[d] = b;
+                    s.w[d] = w;
+                }
+            });
+            // Counting sort by first z-plane of the support, bucket = base_z + 4 clamped into
+            // [0, planes + 4]: a marker inside the box has base_z ∈ [−3, planes − 2].
+            let planes = grid.dims(Loc::Face(a))[2];
+            let nb = planes + 5;
+            let start = &mut self.start[a];
+            start.clear();
+            start.resize(nb + 1, 0);
+            let bucket = |s: &Stencil| (s.base[2] + 4).clamp(0, nb as i64 - 1) as usize;
+            for s in st.iter() {
+                start[bucket(s) + 1] += 1;
+            }
+            for b in 0..nb {
+                start[b + 1] += start[b];
+            }
+            let next = &mut self.next;
+            next.clear();
+            next.extend_from_slice(start);
+            let order = &mut self.order[a];
+            order.resize(x.len(), 0);
+            for (l, s) in st.iter().enumerate() {
+                let b = bucket(s);
+                order[next[b] as usize] = l as u32;
+                next[b] += 1;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Interpolates the face-centred field `u` (component a at Face(a), dims `grid.dims`) to the
+/// markers: `out[l] = (J u)(X_l)` in the units of `u`. Parallel over markers.
+pub fn interpolate<T: GridReal>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
+    let Some(grid) = st.grid else { return };
+    let n = st.n.min(out.len());
+    let dims = [grid.dims(Loc::Face(0)), grid.dims(Loc::Face(1)), grid.dims(Loc::Face(2))];
+    out[..n].par_iter_mut().enumerate().with_min_len(256).for_each(|(l, o)| {
+        for a in 0..3 {
+            o[a] = interp_one(&st.st[a][l], u[a], dims[a]);
+        }
+    });
+}
+
+#[inline(always)]
+fn interp_one<T: GridReal>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
+    let r = s.clip(d);
+    let mut sum = 0.0;
+    for mk in r[2].0..r[2].1 {
+        let k = (s.base[2] + mk as i64) as usize;
+        let mut sum_j = 0.0;
+        for mj in r[1].0..r[1].1 {
+            let j = (s.base[1] + mj as i64) as usize;
+            let row = (s.base[0] + d[0] as i64 * (j + d[1] * k) as i64) as isize;
+            let mut sum_i = 0.0;
+            for mi in r[0].0..r[0].1 {
+                sum_i += s.w[0][mi] * u[(row + mi as isize) as usize].to_f64();
+            }
+            sum_j += s.w[1][mj] * sum_i;
+        }
+        sum += s.w[2][mk] * sum_j;
+    }
+    sum
+}
+
+/// Spreads marker forces `force` (dyn) onto the face-centred force density `f` (dyn/cm³),
+/// ADDING to what `f` holds. One task per z-plane of each component (see the module header):
+/// race-free, and bitwise independent of the number of threads.
+pub fn spread<T: GridReal>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+    let Some(grid) = st.grid else { return };
+    let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
+    for (a, fa) in f.into_iter().enumerate() {
+        let d = grid.dims(Loc::Face(a));
+        let plane = d[0] * d[1];
+        let (stc, order, start) = (&st.st[a], &st.order[a], &st.start[a]);
+        fa.par_chunks_mut(plane).enumerate().for_each(|(k, out)| {
+            // Markers whose support [base_z, base_z + 4] contains k: buckets base_z + 4 = k..k+4.
+            let b_lo = start[k] as usize;
+            let b_hi = start[(k + 5).min(start.len() - 1)] as usize;
+            for &l in &order[b_lo..b_hi] {
+                let l = l as usize;
+                let s = &stc[l];
+                let mk = k as i64 - s.base[2];
+                if !(0..5).contains(&mk) {
+                    continue;
+                }
+                let fz = force[l][a] * inv_h3 * s.w[2][mk as usize];
+                let r = s.clip(d);
+                for mj in r[1].0..r[1].1 {
+                    let j = (s.base[1] + mj as i64) as usize;
+                    let fzy = fz * s.w[1][mj];
+                    let row = (s.base[0] + (d[0] * j) as i64) as isize;
+                    for mi in r[0].0..r[0].1 {
+                        let v = &mut out[(row + mi as isize) as usize];
+                        *v = T::from_f64(v.to_f64() + fzy * s.w[0][mi]);
+                    }
+                }
+            }
+        });
+    }
+}
+
+/// The alternative parallel spreading: each rayon task spreads a contiguous range of markers
+/// into its own full-size buffer (caller-owned `buffers`, resized on first use), and the
+/// buffers are then summed into `f` in parallel over grid samples. ADDS to `f`. The result
+/// depends (at round-off) on the number of tasks.
+pub fn spread_thread_buffers<T: GridReal>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], buffers: &mut Vec<Vec<f64>>) {
+    let Some(grid) = st.grid else { return };
+    let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
+    let tasks = rayon::current_num_threads().max(1);
+    if buffers.len() != tasks {
+        buffers.resize_with(tasks, Vec::new);
+    }
+    let n = st.n;
+    for (a, fa) in f.into_iter().enumerate() {
+        let d = grid.dims(Loc::Face(a));
+        let len = d[0] * d[1] * d[2];
+        let stc = &st.st[a];
+        buffers.par_iter_mut().enumerate().for_each(|(t, buf)| {
+            buf.clear();
+            buf.resize(len, 0.0);
+            let (l0, l1) = (n * t / tasks, n * (t + 1) / tasks);
+            for l in l0..l1 {
+                let s = &stc[l];
+                let r = s.clip(d);
+                let fa_l = force[l][a] * inv_h3;
+                for mk in r[2].0..r[2].1 {
+                    let k = (s.base[2] + mk as i64) as usize;
+                    let fz = fa_l * s.w[2][mk];
+                    for mj in r[1].0..r[1].1 {
+                        let j = (s.base[1] + mj as i64) as usize;
+                        let fzy = fz * s.w[1][mj];
+                        let row = (s.base[0] + (d[0] * (j + d[1] * k)) as i64) as isize;
+                        for mi in r[0].0..r[0].1 {
+                            buf[(row + mi as isize) as usize] += fzy * s.w[0][mi];
+                        }
+                    }
+                }
+            }
+        });
+        let bufs = &*buffers;
+        fa.par_chunks_mut(4096).enumerate().for_each(|(c, out)| {
+            let off = c * 4096;
+            for (i, v) in out.iter_mut().enumerate() {
+                let mut sum = v.to_f64();
+                for b in bufs {
+                    sum += b[off + i];
+                }
+                *v = T::from_f64(sum);
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ib::kernel::tests::offsets;
+
+    fn random_markers(grid: &Grid, n: usize, seed: u64, margin: f64) -> Vec<[f64; 3]> {
+        let r = offsets(3 * n, seed);
+        let e = grid.extent();
+        (0..n)
+            .map(|l| {
+                let mut p = [0.0; 3];
+                for d in 0..3 {
+                    p[d] = grid.origin[d] + margin + r[3 * l + d] * (e[d] - 2.0 * margin);
+                }
+                p
+            })
+            .collect()
+    }
+
+    fn random_field(grid: &Grid, seed: u64) -> [Vec<f64>; 3] {
+        let f = |a: usize| offsets(grid.len(Loc::Face(a)), seed + a as u64).into_iter().map(|v| 2.0 * v - 1.0).collect();
+        [f(0), f(1), f(2)]
+    }
+
+    fn test_grid() -> Grid {
+        Grid::new([12, 10, 14], 0.1, [-0.3, 0.2, -1.0])
+    }
+
+    /// Issue 6: ⟨J u, F⟩ = ⟨u, S F⟩_h with the h³ weight, to round-off, including markers whose
+    /// support leaves the array (both operators drop the same samples). Relative tolerance 1e-13:
+    /// both sides are sums of ~10⁵ products of O(1) terms in f64 (relative error ~1e-14).
+    #[test]
+    fn interpolation_and_spreading_are_adjoint() {
+        let grid = test_grid();
+        for (seed, margin) in [(1, 0.0), (2, 0.25), (3, 0.0)] {
+            let x = random_markers(&grid, 300, seed, margin);
+            let mut st = Stencils::new();
+            st.update(&grid, &x).expect("markers inside");
+            let u = random_field(&grid, 10 * seed);
+            let force: Vec<[f64; 3]> = offsets(900, 99 + seed).chunks(3).map(|c| [c[0] - 0.5, c[1] - 0.5, c[2] - 0.5]).collect();
+            let mut ju = vec![[0.0; 3]; x.len()];
+            interpolate(&st, [&u[0], &u[1], &u[2]], &mut ju);
+            let lhs: f64 = ju.iter().zip(&force).map(|(a, b)| a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).sum();
+            let mut sf = [vec![0.0; u[0].len()], vec![0.0; u[1].len()], vec![0.0; u[2].len()]];
+            let [s0, s1, s2] = &mut sf;
+            spread(&st, &force, [s0.as_mut_slice(), s1, s2]);
+            let h3 = grid.h.powi(3);
+            let rhs: f64 = (0..3).map(|a| u[a].iter().zip(&sf[a]).map(|(p, q)| p * q).sum::<f64>()).sum::<f64>() * h3;
+            assert!((lhs - rhs).abs() <= 1e-13 * lhs.abs().max(1.0), "⟨Ju,F⟩ = {lhs}, ⟨u,SF⟩ = {rhs}");
+        }
+    }
+
+    /// Spreading conserves total force, Σ_x (S F)(x) h³ = Σ_l F_l (partition of unity), and
+    /// torque about any point c, Σ_x (x − c) × (S F)(x) h³ = Σ_l (X_l − c) × F_l. The torque
+    /// identity holds because component b of S F sits on its own b-face lattice and, on every
+    /// lattice, Σ_x w(x, X) x_a = X_a exactly (the zero first moment Σ_j (r−j) δ(r−j) = 0, with
+    /// partition of unity). Markers ≥ 2.5 h inside the box so no sample is dropped. Tolerance
+    /// 1e-12 relative to Σ|F|·|X−c| (round-off of ~10⁵-term sums).
+    #[test]
+    fn spreading_conserves_force_and_torque() {
+        let grid = test_grid();
+        let x = random_markers(&grid, 200, 5, 2.6 * grid.h);
+        let force: Vec<[f64; 3]> = offsets(600, 77).chunks(3).map(|c| [c[0] - 0.5, 2.0 * c[1] - 1.0, c[2]]).collect();
+        let mut st = Stencils::new();
+        st.update(&grid, &x).unwrap();
+        let mut sf = [vec![0.0f64; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
+        let [s0, s1, s2] = &mut sf;
+        spread(&st, &force, [s0.as_mut_slice(), s1, s2]);
+        let h3 = grid.h.powi(3);
+        let c = [0.31, 0.47, -0.2];
+        let mut total = [0.0; 3];
+        let mut torque = [0.0; 3];
+        for a in 0..3 {
+            let d = grid.dims(Loc::Face(a));
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let v = sf[a][Grid::index(d, i, j, k)] * h3;
+                        let p = grid.position(Loc::Face(a), i, j, k);
+                        let r = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+                        total[a] += v;
+                        // (r × e_a v): torque contribution of a force v along axis a.
+                        let (b, cc) = ((a + 1) % 3, (a + 2) % 3);
+                        torque[b] += r[cc] * v;
+                        torque[cc] -= r[b] * v;
+                    }
+                }
+            }
+        }
+        let mut want_f = [0.0; 3];
+        let mut want_t = [0.0; 3];
+        let mut scale = 0.0;
+        for (p, f) in x.iter().zip(&force) {
+            let r = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+            for a in 0..3 {
+                want_f[a] += f[a];
+            }
+            want_t[0] += r[1] * f[2] - r[2] * f[1];
+            want_t[1] += r[2] * f[0] - r[0] * f[2];
+            want_t[2] += r[0] * f[1] - r[1] * f[0];
+            scale += (f[0].abs() + f[1].abs() + f[2].abs()) * (1.0 + r[0].abs() + r[1].abs() + r[2].abs());
+        }
+        for a in 0..3 {
+            assert!((total[a] - want_f[a]).abs() < 1e-12 * scale, "force {a}: {} vs {}", total[a], want_f[a]);
+            assert!((torque[a] - want_t[a]).abs() < 1e-12 * scale, "torque {a}: {} vs {}", torque[a], want_t[a]);
+        }
+    }
+
+    /// Interpolation reproduces linear fields exactly on each face lattice (partition of unity
+    /// plus zero first moment), at f64 round-off (1e-12 for values of O(10)).
+    #[test]
+    fn interpolation_is_exact_for_linear_fields() {
+        let grid = test_grid();
+        let x = random_markers(&grid, 100, 9, 2.6 * grid.h);
+        let mut st = Stencils::new();
+        st.update(&grid, &x).unwrap();
+        let lin = |a: usize, p: [f64; 3]| 1.0 + (a as f64 + 1.0) * p[0] - 2.0 * p[1] + 0.5 * p[2];
+        let u: Vec<Vec<f64>> = (0..3)
+            .map(|a| {
+                let d = grid.dims(Loc::Face(a));
+                let mut v = vec![0.0; grid.len(Loc::Face(a))];
+                for k in 0..d[2] {
+                    for j in 0..d[1] {
+                        for i in 0..d[0] {
+                            v[Grid::index(d, i, j, k)] = lin(a, grid.position(Loc::Face(a), i, j, k));
+                        }
+                    }
+                }
+                v
+            })
+            .collect();
+        let mut out = vec![[0.0; 3]; x.len()];
+        interpolate(&st, [&u[0], &u[1], &u[2]], &mut out);
+        for (p, o) in x.iter().zip(&out) {
+            for a in 0..3 {
+                assert!((o[a] - lin(a, *p)).abs() < 1e-12, "component {a} at {p:?}: {} vs {}", o[a], lin(a, *p));
+            }
+        }
+    }
+
+    /// The plane-gather spreading and the per-thread-buffer spreading agree to round-off, on 1
+    /// and on 3 threads, and plane-gather is bitwise identical across thread counts (its
+    /// summation order is fixed by the marker numbering). f32 fields agree with f64 to f32
+    /// precision.
+    #[test]
+    fn spreading_variants_agree_and_are_thread_count_independent() {
+        let grid = test_grid();
+        let x = random_markers(&grid, 500, 12, 0.0);
+        let force: Vec<[f64; 3]> = offsets(1500, 3).chunks(3).map(|c| [c[0], c[1] - 0.5, -c[2]]).collect();
+        let mut st = Stencils::new();
+        st.update(&grid, &x).unwrap();
+        let run = |threads: usize, buffers: bool| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let mut sf = [vec![0.0f64; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
+                let [s0, s1, s2] = &mut sf;
+                if buffers {
+                    spread_thread_buffers(&st, &force, [s0.as_mut_slice(), s1, s2], &mut Vec::new());
+                } else {
+                    spread(&st, &force, [s0.as_mut_slice(), s1, s2]);
+                }
+                sf
+            })
+        };
+        let g1 = run(1, false);
+        let g3 = run(3, false);
+        assert_eq!(g1, g3, "plane-gather spreading must not depend on the thread count");
+        let b3 = run(3, true);
+        let max = g1.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        for a in 0..3 {
+            for (p, q) in g1[a].iter().zip(&b3[a]) {
+                assert!((p - q).abs() <= 1e-13 * max, "{p} vs {q}");
+            }
+        }
+        let mut f32s = [vec![0.0f32; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
+        let [s0, s1, s2] = &mut f32s;
+        spread(&st, &force, [s0.as_mut_slice(), s1, s2]);
+        for a in 0..3 {
+            for (p, q) in g1[a].iter().zip(&f32s[a]) {
+                // f32 keeps ~7 digits; each value is a sum of a few dozen terms.
+                assert!((p - *q as f64).abs() <= 1e-5 * max, "{p} vs {q}");
+            }
+        }
+    }
+
+    /// Markers that are not finite or lie outside the box are refused with their index.
+    #[test]
+    fn bad_markers_are_named() {
+        let grid = test_grid();
+        let mut st = Stencils::new();
+        let e = st.update(&grid, &[[0.0, 0.5, 0.0], [f64::NAN, 0.5, 0.0]]).unwrap_err();
+        assert!(matches!(e, BadMarker::NonFinite { point: 1, .. }), "{e:?}");
+        let e = st.update(&grid, &[[0.0, 0.5, 0.0], [0.0, 0.5, 0.5]]).unwrap_err();
+        assert!(matches!(e, BadMarker::OutsideGrid { point: 1, .. }), "{e:?}");
+    }
+}
