@@ -22,6 +22,13 @@ pub enum LpnError {
     /// Newton did not converge in a step.
     #[error("Newton failed at t = {t_s} s after {iterations} iterations (residual {residual:e})")]
     NewtonFailed { t_s: f64, iterations: usize, residual: f64 },
+    /// A key of a model file (or of a table it names) has a bad value.
+    #[error("{file}: `{key}` = {value}: {reason}")]
+    ModelKey { file: String, key: String, value: String, reason: String },
+    /// The network's equations are singular (e.g. a node with no path for its flow, two
+    /// pressure sources on one node, an open ideal valve between two prescribed pressures).
+    #[error("singular network at t = {t_s} s: the equation for `{equation}` is dependent on the others; check that every node has a path for its flow and that no node has two prescribed pressures")]
+    SingularNetwork { t_s: f64, equation: String },
     /// A state snapshot does not fit this model.
     #[error("snapshot does not fit this model: {0}")]
     BadSnapshot(String),

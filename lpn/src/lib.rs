@@ -13,10 +13,17 @@
 //! Every way of running a model — in process, behind the Zenoh server, inside an FMU —
 //! goes through the [`Circulation`] trait, so all three give the same numbers.
 
+pub mod blocks;
 pub mod circulation;
+pub mod dense;
 pub mod error;
+pub mod model;
+pub mod network;
 pub mod protocol;
+pub mod table;
 pub mod units;
+pub mod waveform;
 
 pub use circulation::{Circulation, PortInfo, PortKind, Snapshot};
 pub use error::LpnError;
+pub use model::{Model, Parameter};
