@@ -1,1 +1,725 @@
-//! Incompressible Navier–Stokes on the staggered grid (owned by the solver-core work).
+//! # Incompressible Navier–Stokes on the staggered (MAC) grid
+//!
+//! ```text
+//! ρ(∂u/∂t + ∇·(u u)) = −∇p + μΔu + f,      ∇·u = 0        (CGS: g, cm, s, dyn)
+//! ```
+//!
+//! on the box of [`crate::grid::Grid`], velocity on the faces, pressure at the cell centres
+//! (the MAC cell is drawn in `grid`). Each side face sample is a no-slip wall or part of a
+//! pressure patch (normal traction −P, tangential velocity 0; see [`boundary`]).
+//!
+//! ## One step, u^n → u^{n+1} ([`FluidSolver::step`])
+//!
+//! ```text
+//! u* = u^n + Δt [ (1 + r/2) N(u^n) − (r/2) N(u^{n−1}) ] + Δt f/ρ + penalties(u^n)   r = Δt/Δt_prev
+//! S p = −(ρh²/Δt) h·(D u*) + Σ_patch faces 2P                                (one Poisson solve)
+//! u^{n+1} = u* − (Δt/ρ) G p
+//! ```
+//!
+//! - N: centred conservative convection + viscosity ([`momentum`]), Adams–Bashforth 2
+//!   (forward Euler on the first step). Viscosity is explicit: the explicit IB integrator
+//!   already forces Δt (2·10⁻⁵ s at Δx = 0.1 cm) three orders of magnitude below the viscous
+//!   limit ρh²/(12μ) ≈ 2·10⁻² s, so a Crank–Nicolson Stokes solve (IBAMR's choice, 65–70 % of
+//!   its time) buys nothing here; one Poisson solve per step does.
+//! - Projection with the full pressure (not an increment): every term of the predictor is
+//!   explicit, so the projected scheme is AB2 on the divergence-free subspace, without the
+//!   splitting error of Chorin's scheme, second order in time.
+//! - G, D: the MAC gradient and divergence (−D is the adjoint of G); on a patch face
+//!   G p = ±(p_c − P)/(h/2), the ghost-cell Dirichlet closure. D u^{n+1} = −(Δt/(ρh²))·r
+//!   exactly, r the Poisson residual, so the divergence left is the solver's tolerance.
+//! - Pressure solver: MG-preconditioned CG ([`poisson`]), warm-started from the last pressure.
+//! - Penalties of the paper: [`penalty`].
+//! - Stability: before the step Δt is checked against the viscous limit; after it every
+//!   velocity value is checked for being finite and the CFL number Δt Σ_a max|u_a| / h against
+//!   `cfl_max`; on failure [`FluidError::Unstable`] names the step, time, place and the
+//!   largest stable Δt estimate.
+//!
+//! Space: second order (measured by a manufactured solution in the tests; the ghost-cell
+//! closures are first order locally at the sides, second order globally).
+
+pub mod boundary;
+pub mod field;
+pub mod momentum;
+pub mod penalty;
+pub mod poisson;
+pub mod real;
+pub mod vtk;
+
+#[cfg(test)]
+mod tests;
+#[cfg(test)]
+mod bench;
+
+pub use boundary::{Boundary, BoundaryBuilder, Patch, PatchRole};
+pub use field::{divergence, CellField, FaceField};
+pub use momentum::Convection;
+pub use penalty::Penalties;
+pub use poisson::{Poisson, PoissonStats};
+pub use real::Real;
+
+use crate::grid::{Grid, Loc, Side};
+use lpn::PortKind;
+use momentum::MomentumCoeffs;
+use penalty::{LayerFace, LayerRule};
+use rayon::prelude::*;
+use std::time::Instant;
+
+/// Physical and numerical parameters (CGS).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FluidParams {
+    /// Density ρ (g/cm³).
+    pub rho: f64,
+    /// Dynamic viscosity μ (P = g/(cm·s)).
+    pub mu: f64,
+    pub convection: Convection,
+    /// Largest allowed CFL number Δt Σ_a max|u_a| / h before the step is declared unstable.
+    pub cfl_max: f64,
+    /// Relative residual ‖b − Sp‖₂/‖b‖₂ of the pressure solve (floored at 100 ε of the
+    /// storage type: 1.2·10⁻⁵ for f32).
+    pub poisson_rtol: f64,
+    pub poisson_max_iter: usize,
+}
+
+impl Default for FluidParams {
+    fn default() -> Self {
+        FluidParams { rho: 1.0, mu: 0.04, convection: Convection::Centred, cfl_max: 0.5, poisson_rtol: 1e-9, poisson_max_iter: 200 }
+    }
+}
+
+/// Errors of the fluid solver, with the numbers needed to act on them.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FluidError {
+    #[error(
+        "unstable at step {step}, t = {t:.6e} s, near ({:.4}, {:.4}, {:.4}) cm: {what}; CFL = {cfl:.3}, dt = {dt:.3e} s, largest stable dt ≈ {dt_stable:.3e} s",
+        location[0], location[1], location[2]
+    )]
+    Unstable { step: u64, t: f64, location: [f64; 3], cfl: f64, dt: f64, dt_stable: f64, what: String },
+    #[error("bad parameter {name} = {value}: {valid}")]
+    BadParameter { name: &'static str, value: f64, valid: &'static str },
+    #[error("field on {got} does not match the solver's {expected}")]
+    GridMismatch { expected: String, got: String },
+    #[error("bad boundary: {0}")]
+    BadBoundary(String),
+    #[error("port {port} does not exist ({count} ports)")]
+    NoSuchPort { port: usize, count: usize },
+    #[error("interior mask has {got} cells, the grid {expected}")]
+    BadMask { expected: usize, got: usize },
+    #[error("pressure solver: {0}")]
+    Poisson(String),
+    #[error("{0}")]
+    Io(String),
+}
+
+impl From<FluidError> for crate::Error {
+    fn from(e: FluidError) -> Self {
+        crate::Error::Fluid(e.to_string())
+    }
+}
+
+/// Wall-clock seconds spent in each phase of a step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PhaseTimes {
+    pub momentum: f64,
+    pub penalties: f64,
+    pub rhs: f64,
+    pub poisson: f64,
+    pub projection: f64,
+}
+
+/// What one step did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StepReport {
+    /// Step number after the step (1 for the first).
+    pub step: u64,
+    /// Time after the step (s).
+    pub t: f64,
+    pub dt: f64,
+    /// Δt Σ_a max|u_a| / h of u^{n+1}.
+    pub cfl: f64,
+    /// max over faces of |u_a| (cm/s).
+    pub max_velocity: f64,
+    pub poisson: PoissonStats,
+    /// max |D u^{n+1}| (1/s), from the Poisson residual.
+    pub max_divergence: f64,
+    pub times: PhaseTimes,
+}
+
+impl std::fmt::Display for StepReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "step {} t = {:.6} s: CFL {:.3}, max|u| {:.3} cm/s, {} CG its (res {:.1e}), max|div u| {:.2e} 1/s",
+            self.step, self.t, self.cfl, self.max_velocity, self.poisson.iterations, self.poisson.relative_residual, self.max_divergence
+        )
+    }
+}
+
+/// The incompressible flow solver: owns the fields, the boundary, all scratch memory.
+pub struct FluidSolver<T: Real = f64> {
+    grid: Grid,
+    params: FluidParams,
+    boundary: Boundary,
+    penalties: Penalties,
+    layers: [Vec<LayerFace<T>>; 3],
+    /// 1 = outside the vessel (damped), per cell; None = no mask.
+    outside: Option<Vec<u8>>,
+    u: FaceField<T>,
+    ustar: FaceField<T>,
+    nhist: FaceField<T>,
+    p: CellField<T>,
+    rhs: Vec<T>,
+    poisson: Poisson<T>,
+    patch_flux: Vec<f64>,
+    t_ns: i64,
+    steps: u64,
+    dt_prev: f64,
+}
+
+impl<T: Real> FluidSolver<T> {
+    pub fn new(grid: Grid, params: FluidParams, boundary: Boundary) -> Result<Self, FluidError> {
+        let chk = |name: &'static str, v: f64, ok: bool, valid: &'static str| {
+            if ok && v.is_finite() {
+                Ok(())
+            } else {
+                Err(FluidError::BadParameter { name, value: v, valid })
+            }
+        };
+        chk("rho", params.rho, params.rho > 0.0, "density must be > 0 g/cm³ (blood: 1.0)")?;
+        chk("mu", params.mu, params.mu >= 0.0, "viscosity must be ≥ 0 P (blood: 0.04)")?;
+        chk("cfl_max", params.cfl_max, params.cfl_max > 0.0, "must be > 0 (typically 0.3–1)")?;
+        chk("poisson_rtol", params.poisson_rtol, params.poisson_rtol > 0.0 && params.poisson_rtol < 1.0, "must lie in (0, 1), e.g. 1e-9")?;
+        chk("grid.h", grid.h, grid.h > 0.0, "cell size must be > 0 cm")?;
+        if boundary.grid() != &grid {
+            return Err(FluidError::GridMismatch { expected: grid.to_string(), got: boundary.grid().to_string() });
+        }
+        let dirichlet: [Vec<bool>; 6] = std::array::from_fn(|s| boundary.faces[s].iter().map(|&v| v != boundary::WALL).collect());
+        let poisson = Poisson::new(grid.n, &dirichlet)?;
+        let np = boundary.patches().len();
+        let penalties = Penalties::none();
+        Ok(FluidSolver {
+            grid,
+            layers: penalty::layer_faces(&grid, &boundary, &penalties),
+            penalties,
+            params,
+            boundary,
+            outside: None,
+            u: FaceField::zeros(grid),
+            ustar: FaceField::zeros(grid),
+            nhist: FaceField::zeros(grid),
+            p: CellField::zeros(grid),
+            rhs: vec![T::ZERO; grid.cells()],
+            poisson,
+            patch_flux: vec![0.0; np],
+            t_ns: 0,
+            steps: 0,
+            dt_prev: 0.0,
+        })
+    }
+
+    pub fn grid(&self) -> &Grid {
+        &self.grid
+    }
+    pub fn params(&self) -> &FluidParams {
+        &self.params
+    }
+    pub fn boundary(&self) -> &Boundary {
+        &self.boundary
+    }
+    pub fn velocity(&self) -> &FaceField<T> {
+        &self.u
+    }
+    /// Mutable velocity (initial conditions). Wall faces are reset to 0 by the next step; a
+    /// field that is not divergence-free is projected by it.
+    pub fn velocity_mut(&mut self) -> &mut FaceField<T> {
+        &mut self.u
+    }
+    /// Pressure (dyn/cm²) at the cell centres, from the last step.
+    pub fn pressure(&self) -> &CellField<T> {
+        &self.p
+    }
+    pub fn time(&self) -> f64 {
+        self.t_ns as f64 * 1e-9
+    }
+    /// Time as integer nanoseconds (the interface unit).
+    pub fn time_ns(&self) -> i64 {
+        self.t_ns
+    }
+    pub fn step_count(&self) -> u64 {
+        self.steps
+    }
+    /// Multigrid levels and the coarsest grid of the pressure solver.
+    pub fn poisson_levels(&self) -> (usize, [usize; 3]) {
+        self.poisson.levels()
+    }
+
+    pub fn penalties(&self) -> &Penalties {
+        &self.penalties
+    }
+
+    /// Switch the feedback forces (see [`penalty`]).
+    pub fn set_penalties(&mut self, p: Penalties) -> Result<(), FluidError> {
+        if !(p.eta_factor.is_finite() && p.eta_factor >= 0.0 && p.eta_factor < 2.0) {
+            return Err(FluidError::BadParameter {
+                name: "eta_factor",
+                value: p.eta_factor,
+                valid: "must lie in [0, 2) for the explicit penalty to be stable (paper: 0.25)",
+            });
+        }
+        if !(p.layer_width.is_finite() && p.layer_width >= 0.0) {
+            return Err(FluidError::BadParameter { name: "layer_width", value: p.layer_width, valid: "must be ≥ 0 cm (paper: 0.1)" });
+        }
+        self.layers = penalty::layer_faces(&self.grid, &self.boundary, &p);
+        self.penalties = p;
+        Ok(())
+    }
+
+    /// The interior (vessel lumen) as a cell bitmap, `true` = inside, in the grid's cell
+    /// order. Used by the exterior damping.
+    pub fn set_interior_mask(&mut self, inside: &[bool]) -> Result<(), FluidError> {
+        if inside.len() != self.grid.cells() {
+            return Err(FluidError::BadMask { expected: self.grid.cells(), got: inside.len() });
+        }
+        self.outside = Some(inside.iter().map(|&b| (!b) as u8).collect());
+        Ok(())
+    }
+
+    /// The interior mask as set (`true` = inside), if any.
+    pub fn interior_mask(&self) -> Option<Vec<bool>> {
+        self.outside.as_ref().map(|m| m.iter().map(|&o| o == 0).collect())
+    }
+
+    /// Set port `port`'s pressure (dyn/cm²), used from the next step on. Non-finite values
+    /// are refused.
+    pub fn set_port_pressure(&mut self, port: usize, p_dyn_cm2: f64) {
+        let _ = self.try_set_port_pressure(port, p_dyn_cm2);
+    }
+
+    /// [`set_port_pressure`](Self::set_port_pressure) with the error for a bad port or value.
+    pub fn try_set_port_pressure(&mut self, port: usize, p_dyn_cm2: f64) -> Result<(), FluidError> {
+        let count = self.boundary.port_count();
+        let pid = self.boundary.port_patch(port).ok_or(FluidError::NoSuchPort { port, count })?;
+        if !p_dyn_cm2.is_finite() {
+            return Err(FluidError::BadParameter { name: "port pressure", value: p_dyn_cm2, valid: "must be finite (dyn/cm²)" });
+        }
+        self.boundary.patches[pid].pressure = p_dyn_cm2;
+        Ok(())
+    }
+
+    /// Pressure (dyn/cm²) of each port, in port order.
+    pub fn port_pressures(&self) -> Vec<f64> {
+        (0..self.boundary.port_count()).filter_map(|q| self.boundary.port_patch(q)).map(|p| self.boundary.patches[p].pressure).collect()
+    }
+
+    /// Name and kind of each port, in port order.
+    pub fn ports(&self) -> Vec<(String, PortKind)> {
+        self.boundary
+            .patches()
+            .iter()
+            .filter_map(|p| match p.role {
+                PatchRole::Port { kind, .. } => Some((p.name.clone(), kind)),
+                PatchRole::Fixed => None,
+            })
+            .collect()
+    }
+
+    /// Flow (ml/s) through each patch, positive **out of** the domain.
+    pub fn patch_outflows(&self) -> Vec<f64> {
+        let mut q = vec![0.0; self.boundary.patches().len()];
+        patch_outflow(&self.grid, &self.boundary, &self.u, &mut q);
+        q
+    }
+
+    /// Flow (ml/s) through each port, forward positive: into the domain at an inlet, out of
+    /// it at an outlet (the `lpn::circulation` convention), from the current velocity.
+    pub fn port_flows(&self) -> Vec<f64> {
+        let out = self.patch_outflows();
+        self.boundary
+            .patches()
+            .iter()
+            .zip(out)
+            .filter_map(|(p, q)| match p.role {
+                PatchRole::Port { kind: PortKind::Inlet, .. } => Some(-q),
+                PatchRole::Port { kind: PortKind::Outlet, .. } => Some(q),
+                PatchRole::Fixed => None,
+            })
+            .collect()
+    }
+
+    /// Viscous stability limit of the explicit AB2 step, ρh²/(12μ) (s).
+    pub fn dt_viscous(&self) -> f64 {
+        if self.params.mu > 0.0 {
+            self.params.rho * self.grid.h * self.grid.h / (12.0 * self.params.mu)
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    fn dt_stable(&self, umax_sum: f64) -> f64 {
+        let adv = if umax_sum > 0.0 { self.params.cfl_max * self.grid.h / umax_sum } else { f64::INFINITY };
+        adv.min(self.dt_viscous())
+    }
+
+    /// u^n → u^{n+1}, with the body force density `body_force` (dyn/cm³ on the faces) held over
+    /// the step. Patch pressures are those set before the call.
+    pub fn step(&mut self, dt: f64, body_force: &FaceField<T>) -> Result<StepReport, FluidError> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(FluidError::BadParameter { name: "dt", value: dt, valid: "time step must be finite and > 0 s" });
+        }
+        if body_force.grid != self.grid {
+            return Err(FluidError::GridMismatch { expected: self.grid.to_string(), got: body_force.grid.to_string() });
+        }
+        let g = self.grid;
+        let (rho, h) = (self.params.rho, g.h);
+        let dtv = self.dt_viscous();
+        if dt > dtv {
+            let c = g.extent();
+            return Err(FluidError::Unstable {
+                step: self.steps + 1,
+                t: self.time(),
+                location: [g.origin[0] + 0.5 * c[0], g.origin[1] + 0.5 * c[1], g.origin[2] + 0.5 * c[2]],
+                cfl: self.u.max_abs() * 3.0 * dt / h,
+                dt,
+                dt_stable: dtv,
+                what: format!("dt exceeds the viscous limit ρh²/(12μ) = {dtv:.3e} s of the explicit step (everywhere)"),
+            });
+        }
+        let mut times = PhaseTimes::default();
+
+        // 1. Predictor.
+        let t0 = Instant::now();
+        patch_outflow(&g, &self.boundary, &self.u, &mut self.patch_flux);
+        let first = self.steps == 0 || self.dt_prev <= 0.0;
+        let r = if first { 0.0 } else { dt / self.dt_prev };
+        let pen = &self.penalties;
+        let damp_all = pen.startup_until > 0.0 && self.time() < pen.startup_until;
+        let exterior = pen.exterior_damping && self.outside.is_some();
+        let co = MomentumCoeffs {
+            nu: T::from_f64(self.params.mu / rho),
+            inv_h: T::from_f64(1.0 / h),
+            inv_h2: T::from_f64(1.0 / (h * h)),
+            dt: T::from_f64(dt),
+            c_new: T::from_f64(1.0 + 0.5 * r),
+            c_old: T::from_f64(0.5 * r),
+            dt_over_rho: T::from_f64(dt / rho),
+            convection: self.params.convection,
+            eta: T::from_f64(pen.eta_factor),
+            damp_all,
+        };
+        let outside = if exterior { self.outside.as_deref() } else { None };
+        for a in 0..3 {
+            momentum::predict(
+                a,
+                &g,
+                &self.u.c,
+                &body_force.c[a],
+                &self.boundary.faces,
+                outside,
+                &co,
+                &mut self.nhist.c[a],
+                &mut self.ustar.c[a],
+            );
+        }
+        let t1 = Instant::now();
+        times.momentum = (t1 - t0).as_secs_f64();
+
+        // 2. Boundary-layer penalties (replace the main-loop damping on the faces they claim).
+        self.apply_layers(&co, damp_all, exterior);
+        let t2 = Instant::now();
+        times.penalties = (t2 - t1).as_secs_f64();
+
+        // 3. Right-hand side b = −(ρh/Δt) Σ_a (u*_a(c+e_a) − u*_a(c)) + Σ_patch faces 2P.
+        assemble_rhs(&g, &self.ustar, T::from_f64(-rho * h / dt), &mut self.rhs);
+        for side in Side::ALL {
+            let m = g.side_dims(side);
+            let faces = &self.boundary.faces[side.id()];
+            for t1 in 0..m[1] {
+                for t0 in 0..m[0] {
+                    let v = faces[t0 + m[0] * t1];
+                    if v != boundary::WALL {
+                        let two_p = T::from_f64(2.0 * self.boundary.patches[v as usize].pressure);
+                        let [a0, a1] = side.tangential();
+                        let mut q = [0usize; 3];
+                        q[side.axis] = if side.high { g.n[side.axis] - 1 } else { 0 };
+                        q[a0] = t0;
+                        q[a1] = t1;
+                        self.rhs[Grid::index(g.n, q[0], q[1], q[2])] += two_p;
+                    }
+                }
+            }
+        }
+        let t3 = Instant::now();
+        times.rhs = (t3 - t2).as_secs_f64();
+
+        // 4. Pressure.
+        let rtol = self.params.poisson_rtol.max(100.0 * T::EPSILON);
+        let stats = self.poisson.solve(&mut self.p.v, &mut self.rhs, rtol, self.params.poisson_max_iter)?;
+        let t4 = Instant::now();
+        times.poisson = (t4 - t3).as_secs_f64();
+
+        // 5. Projection, with the stability scan fused in.
+        let scan = project(&g, &self.boundary, &self.ustar, &self.p, T::from_f64(dt / rho), &mut self.u);
+        times.projection = t4.elapsed().as_secs_f64();
+
+        let umax_sum: f64 = scan.iter().map(|s| s.max).sum();
+        let cfl = dt * umax_sum / h;
+        let t_new_ns = self.t_ns + (dt * 1e9).round() as i64;
+        let bad = scan.iter().find_map(|s| s.nonfinite.map(|loc| (s.axis, loc)));
+        if let Some((a, idx)) = bad {
+            let d = g.dims(Loc::Face(a));
+            let loc = g.position(Loc::Face(a), idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1]));
+            return Err(FluidError::Unstable {
+                step: self.steps + 1,
+                t: t_new_ns as f64 * 1e-9,
+                location: loc,
+                cfl,
+                dt,
+                dt_stable: self.dt_stable(0.0).min(dt * 0.5),
+                what: format!("non-finite velocity component {a}"),
+            });
+        }
+        if !(cfl <= self.params.cfl_max) {
+            let worst = scan.iter().max_by(|x, y| x.max.total_cmp(&y.max)).copied().unwrap_or_default();
+            let d = g.dims(Loc::Face(worst.axis));
+            let idx = worst.argmax;
+            let loc = g.position(Loc::Face(worst.axis), idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1]));
+            return Err(FluidError::Unstable {
+                step: self.steps + 1,
+                t: t_new_ns as f64 * 1e-9,
+                location: loc,
+                cfl,
+                dt,
+                dt_stable: self.dt_stable(umax_sum),
+                what: format!(
+                    "CFL {cfl:.3} above cfl_max {} (|u_{}| = {:.4e} cm/s is the largest)",
+                    self.params.cfl_max, worst.axis, worst.max
+                ),
+            });
+        }
+        self.t_ns = t_new_ns;
+        self.steps += 1;
+        self.dt_prev = dt;
+        Ok(StepReport {
+            step: self.steps,
+            t: self.time(),
+            dt,
+            cfl,
+            max_velocity: scan.iter().map(|s| s.max).fold(0.0, f64::max),
+            poisson: stats,
+            max_divergence: stats.max_residual * dt / (rho * h * h),
+            times,
+        })
+    }
+
+    fn apply_layers(&mut self, co: &MomentumCoeffs<T>, damp_all: bool, exterior: bool) {
+        let g = self.grid;
+        let outside = if exterior { self.outside.as_deref() } else { None };
+        let h2 = g.h * g.h;
+        let eta = co.eta;
+        for a in 0..3 {
+            if self.layers[a].is_empty() {
+                continue;
+            }
+            let d = g.dims(Loc::Face(a));
+            let u = &self.u.c[a];
+            let us = &mut self.ustar.c[a];
+            for lf in &self.layers[a] {
+                let idx = lf.idx as usize;
+                let uc = u[idx];
+                // Undo the main-loop damping on this face (it claimed by a layer).
+                let main = damp_all || outside.is_some_and(|m| face_outside(&g, a, d, idx, m));
+                if main {
+                    us[idx] += eta * uc;
+                }
+                let pull = match lf.rule {
+                    LayerRule::Zero => Some(T::ZERO),
+                    LayerRule::Free => None,
+                    LayerRule::InletNormal { patch, inward } => {
+                        let p = &self.boundary.patches[patch as usize];
+                        let area = p.count as f64 * h2;
+                        // Mean inflow speed, along the inward normal.
+                        let u_in = -self.patch_flux[patch as usize] / area;
+                        Some(T::from_f64(u_in * inward as f64))
+                    }
+                    LayerRule::OutletNormal { patch, outward } => {
+                        let q = self.patch_flux[patch as usize];
+                        let un = uc.to_f64() * outward as f64;
+                        (q * un < 0.0).then_some(T::ZERO)
+                    }
+                };
+                if let Some(goal) = pull {
+                    us[idx] -= eta * lf.w * (uc - goal);
+                }
+            }
+        }
+    }
+
+    /// Velocity at cell centres (interleaved), pressure and mask, for output.
+    pub fn write_vtk(&self, path: impl AsRef<std::path::Path>) -> Result<(), FluidError> {
+        vtk::write_fluid(path.as_ref(), self)
+    }
+}
+
+impl<T: Real> std::fmt::Display for FluidSolver<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (nl, c) = self.poisson.levels();
+        write!(
+            f,
+            "fluid ({}) on {}: ρ = {} g/cm³, μ = {} P, {} ports, MG {} levels to {}×{}×{}, step {}, t = {:.6} s",
+            T::NAME,
+            self.grid,
+            self.params.rho,
+            self.params.mu,
+            self.boundary.port_count(),
+            nl,
+            c[0],
+            c[1],
+            c[2],
+            self.steps,
+            self.time()
+        )
+    }
+}
+
+/// Whether face `idx` of component `a` lies outside the mask (both neighbouring cells outside).
+fn face_outside(g: &Grid, a: usize, d: [usize; 3], idx: usize, outside: &[u8]) -> bool {
+    let mut q = [idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])];
+    let hi = q[a] < g.n[a] && outside[Grid::index(g.n, q[0], q[1], q[2])] != 0 || q[a] == g.n[a];
+    if !hi {
+        return false;
+    }
+    if q[a] == 0 {
+        return true;
+    }
+    q[a] -= 1;
+    outside[Grid::index(g.n, q[0], q[1], q[2])] != 0
+}
+
+/// Flow (ml/s) out of the domain through each patch.
+fn patch_outflow<T: Real>(g: &Grid, b: &Boundary, u: &FaceField<T>, out: &mut [f64]) {
+    out.iter_mut().for_each(|v| *v = 0.0);
+    let h2 = g.h * g.h;
+    for side in Side::ALL {
+        let a = side.axis;
+        let d = g.dims(Loc::Face(a));
+        let m = g.side_dims(side);
+        let [a0, a1] = side.tangential();
+        let faces = &b.faces[side.id()];
+        let sgn = side.outward_sign();
+        for t1 in 0..m[1] {
+            for t0 in 0..m[0] {
+                let v = faces[t0 + m[0] * t1];
+                if v == boundary::WALL {
+                    continue;
+                }
+                let mut q = [0usize; 3];
+                q[a] = if side.high { g.n[a] } else { 0 };
+                q[a0] = t0;
+                q[a1] = t1;
+                out[v as usize] += sgn * u.c[a][Grid::index(d, q[0], q[1], q[2])].to_f64() * h2;
+            }
+        }
+    }
+}
+
+/// rhs_c = scale · Σ_a (u_a(c + e_a) − u_a(c)).
+fn assemble_rhs<T: Real>(g: &Grid, u: &FaceField<T>, scale: T, rhs: &mut [T]) {
+    let n = g.n;
+    let d = [0, 1, 2].map(|a| g.dims(Loc::Face(a)));
+    rhs.par_chunks_mut(n[0] * n[1]).enumerate().for_each(|(k, plane)| {
+        for j in 0..n[1] {
+            let ux = &u.c[0][Grid::index(d[0], 0, j, k)..];
+            let vy0 = &u.c[1][Grid::index(d[1], 0, j, k)..];
+            let vy1 = &u.c[1][Grid::index(d[1], 0, j + 1, k)..];
+            let wz0 = &u.c[2][Grid::index(d[2], 0, j, k)..];
+            let wz1 = &u.c[2][Grid::index(d[2], 0, j, k + 1)..];
+            let row = &mut plane[n[0] * j..n[0] * (j + 1)];
+            for i in 0..n[0] {
+                row[i] = scale * (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]);
+            }
+        }
+    });
+}
+
+/// Result of the fused stability scan for one component.
+#[derive(Debug, Clone, Copy, Default)]
+struct Scan {
+    axis: usize,
+    max: f64,
+    argmax: usize,
+    nonfinite: Option<usize>,
+}
+
+/// u = u* − (Δt/ρ) G p on every face (walls stay 0); returns max|u_a|, its index and the first
+/// non-finite value per component.
+fn project<T: Real>(g: &Grid, b: &Boundary, us: &FaceField<T>, p: &CellField<T>, dt_rho: T, u: &mut FaceField<T>) -> [Scan; 3] {
+    let n = g.n;
+    let coef = dt_rho * T::from_f64(1.0 / g.h);
+    let two = T::from_f64(2.0);
+    let patches = b.patches();
+    std::array::from_fn(|a| {
+        let d = g.dims(Loc::Face(a));
+        let pl = d[0] * d[1];
+        let st = [1, n[0], n[0] * n[1]][a];
+        let faces_lo = &b.faces[2 * a];
+        let faces_hi = &b.faces[2 * a + 1];
+        let usa = &us.c[a];
+        let pv = &p.v;
+        let res = u.c[a]
+            .par_chunks_mut(pl)
+            .enumerate()
+            .map(|(k, plane)| {
+                let mut best = (0.0f64, 0usize, None::<usize>);
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let q = [i, j, k];
+                        let li = i + d[0] * j;
+                        let idx = li + pl * k;
+                        let qa = q[a];
+                        let v = if qa == 0 || qa == n[a] {
+                            let t = match a {
+                                0 => j + n[1] * k,
+                                1 => i + n[0] * k,
+                                _ => i + n[0] * j,
+                            };
+                            let f = if qa == 0 { faces_lo[t] } else { faces_hi[t] };
+                            if f == boundary::WALL {
+                                T::ZERO
+                            } else {
+                                let pb = T::from_f64(patches[f as usize].pressure);
+                                if qa == 0 {
+                                    let pc = pv[Grid::index(n, i, j, k)];
+                                    usa[idx] - coef * two * (pc - pb)
+                                } else {
+                                    let mut c = q;
+                                    c[a] -= 1;
+                                    let pc = pv[Grid::index(n, c[0], c[1], c[2])];
+                                    usa[idx] - coef * two * (pb - pc)
+                                }
+                            }
+                        } else {
+                            let c = Grid::index(n, i, j, k);
+                            usa[idx] - coef * (pv[c] - pv[c - st])
+                        };
+                        plane[li] = v;
+                        let av = v.to_f64().abs();
+                        if av > best.0 {
+                            best.0 = av;
+                            best.1 = idx;
+                        }
+                        if !v.is_finite() && best.2.is_none() {
+                            best.2 = Some(idx);
+                        }
+                    }
+                }
+                best
+            })
+            .reduce(
+                || (0.0, 0, None),
+                |x, y| {
+                    let m = if y.0 > x.0 { (y.0, y.1) } else { (x.0, x.1) };
+                    (m.0, m.1, x.2.or(y.2))
+                },
+            );
+        Scan { axis: a, max: res.0, argmax: res.1, nonfinite: res.2 }
+    })
+}

@@ -108,3 +108,75 @@ impl std::fmt::Display for Grid {
         )
     }
 }
+
+/// One of the six faces of the box: `axis` (0, 1, 2) and which end (`high` = the face at
+/// origin + n·h along that axis). Boundary-face samples on a side are indexed by the two
+/// tangential cell indices (t0, t1) in increasing axis order, linear index `t0 + m0·t1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Side {
+    pub axis: usize,
+    pub high: bool,
+}
+
+impl Side {
+    pub const X_LO: Side = Side { axis: 0, high: false };
+    pub const X_HI: Side = Side { axis: 0, high: true };
+    pub const Y_LO: Side = Side { axis: 1, high: false };
+    pub const Y_HI: Side = Side { axis: 1, high: true };
+    pub const Z_LO: Side = Side { axis: 2, high: false };
+    pub const Z_HI: Side = Side { axis: 2, high: true };
+    /// All six, in the order used for per-side arrays: x−, x+, y−, y+, z−, z+.
+    pub const ALL: [Side; 6] = [Side::X_LO, Side::X_HI, Side::Y_LO, Side::Y_HI, Side::Z_LO, Side::Z_HI];
+
+    /// Position of this side in [`Side::ALL`].
+    pub fn id(self) -> usize {
+        2 * self.axis + self.high as usize
+    }
+
+    /// The two tangential axes, in increasing order.
+    pub fn tangential(self) -> [usize; 2] {
+        match self.axis {
+            0 => [1, 2],
+            1 => [0, 2],
+            _ => [0, 1],
+        }
+    }
+
+    /// Sign of the outward normal along `axis`: −1 on a low side, +1 on a high side.
+    pub fn outward_sign(self) -> f64 {
+        if self.high {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+
+    /// Short name, e.g. "x-" or "z+".
+    pub fn name(self) -> &'static str {
+        ["x-", "x+", "y-", "y+", "z-", "z+"][self.id()]
+    }
+}
+
+impl std::fmt::Display for Side {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl Grid {
+    /// Number of boundary-face samples on `side` along its two tangential axes.
+    pub fn side_dims(&self, side: Side) -> [usize; 2] {
+        let [a, b] = side.tangential();
+        [self.n[a], self.n[b]]
+    }
+
+    /// Centre (cm) of the boundary face on `side` with tangential cell indices (t0, t1).
+    pub fn side_face_position(&self, side: Side, t0: usize, t1: usize) -> [f64; 3] {
+        let [a, b] = side.tangential();
+        let mut x = [0.0; 3];
+        x[side.axis] = self.origin[side.axis] + if side.high { self.extent()[side.axis] } else { 0.0 };
+        x[a] = self.origin[a] + self.h * (t0 as f64 + 0.5);
+        x[b] = self.origin[b] + self.h * (t1 as f64 + 0.5);
+        x
+    }
+}

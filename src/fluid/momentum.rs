@@ -1,0 +1,171 @@
+//! # Momentum predictor: convection and viscosity on the MAC grid
+//!
+//! For component a at its faces, the explicit right-hand side
+//!
+//! ```text
+//! N_a(u) = −Σ_b δ_b(u_b u_a) + ν Σ_b δ_b² u_a            (ν = μ/ρ, cm²/s)
+//! ```
+//!
+//! - convection in conservative (divergence) form, second-order centred (Harlow & Welch 1965;
+//!   Morinishi et al. 1998, J Comput Phys 143:90, scheme "Div.-S2"): the flux of u_a through
+//!   the cell centres, ((u_a(f) + u_a(f+e_a))/2)², and through the edges,
+//!   ((u_b + u_b)/2)((u_a + u_a)/2), differenced over h. For a discretely divergence-free u it
+//!   conserves momentum and kinetic energy (no numerical dissipation), which is the right
+//!   baseline at the tiny CFL numbers the explicit IB step imposes (CFL ≈ 0.03 at Δx = 0.1);
+//! - viscosity: the 7-point Laplacian of each component.
+//!
+//! Boundary closure (all six sides: tangential velocity 0, see `boundary`):
+//! - a tangential neighbour beyond a side is the ghost −u (u_t = 0 on the side, second order
+//!   in the global error); convective edge fluxes on a side are exactly 0 (u_a = 0 there);
+//! - a wall face has u_n = 0 and is not advanced;
+//! - a pressure-patch face advances u_n with ∂u_n/∂n = 0 (ghost = mirror), which also makes
+//!   its convective term vanish identically (u_n ∂u_n/∂n = 0 and u_t = 0 along the side).
+//!
+//! Time discretisation (in `FluidSolver::step`): Adams–Bashforth 2 for N (variable-step
+//! coefficients; forward Euler on the first step), the body force at the step's midpoint, then
+//! one projection. Because every term is explicit, the projected scheme is exactly AB2 applied
+//! to the semi-discrete system on divergence-free fields: no splitting error, second order in
+//! time (measured in the tests).
+
+use super::boundary::WALL;
+use super::real::Real;
+use crate::grid::{Grid, Loc};
+use rayon::prelude::*;
+
+/// Convective term.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Convection {
+    /// Second-order centred conservative form (default).
+    #[default]
+    Centred,
+    /// No convection (Stokes flow), for verification.
+    Off,
+}
+
+/// What the predictor needs besides the fields.
+pub(crate) struct MomentumCoeffs<T> {
+    pub nu: T,
+    pub inv_h: T,
+    pub inv_h2: T,
+    pub dt: T,
+    /// AB2 weights: u* = u + dt (c_new N^n − c_old N^{n−1}) + dt f/ρ.
+    pub c_new: T,
+    pub c_old: T,
+    pub dt_over_rho: T,
+    pub convection: Convection,
+    /// Penalty applied in the main loop: u* −= eta·u where `damp_all` or the face is outside.
+    pub eta: T,
+    pub damp_all: bool,
+}
+
+/// Predictor for component `a`: writes u*_a, and N_a^n into `nhist` (replacing N^{n−1}).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn predict<T: Real>(
+    a: usize,
+    grid: &Grid,
+    u: &[Vec<T>; 3],
+    force: &[T],
+    faces: &[Vec<u16>; 6],
+    outside: Option<&[u8]>,
+    co: &MomentumCoeffs<T>,
+    nhist: &mut [T],
+    ustar: &mut [T],
+) {
+    let n = grid.n;
+    let d = grid.dims(Loc::Face(a));
+    let st = [1, d[0], d[0] * d[1]];
+    let others = [(a + 1) % 3, (a + 2) % 3];
+    let db = others.map(|b| grid.dims(Loc::Face(b)));
+    let stb = db.map(|e| [1, e[0], e[0] * e[1]]);
+    let ua = &u[a][..];
+    let half = T::from_f64(0.5);
+    let two = T::from_f64(2.0);
+    let pl = d[0] * d[1];
+    let cn = [n[0] * n[1], n[0]];
+    nhist.par_chunks_mut(pl).zip(ustar.par_chunks_mut(pl)).enumerate().for_each(|(k, (nh, us))| {
+        for j in 0..d[1] {
+            for i in 0..d[0] {
+                let q = [i, j, k];
+                let idx = i + d[0] * j + pl * k;
+                let li = i + d[0] * j;
+                let uc = ua[idx];
+                let qa = q[a];
+                let boundary = qa == 0 || qa == n[a];
+                let nval;
+                if boundary {
+                    let side = 2 * a + (qa == n[a]) as usize;
+                    let t = match a {
+                        0 => j + n[1] * k,
+                        1 => i + n[0] * k,
+                        _ => i + n[0] * j,
+                    };
+                    if faces[side][t] == WALL {
+                        nh[li] = T::ZERO;
+                        us[li] = T::ZERO;
+                        continue;
+                    }
+                    // Pressure patch: mirror ghost along a, −u ghosts tangentially; no convection.
+                    let inner = if qa == 0 { ua[idx + st[a]] } else { ua[idx - st[a]] };
+                    let mut lap = two * (inner - uc);
+                    for &b in &others {
+                        let m = if q[b] > 0 { ua[idx - st[b]] } else { -uc };
+                        let p = if q[b] + 1 < n[b] { ua[idx + st[b]] } else { -uc };
+                        lap += m + p - two * uc;
+                    }
+                    nval = co.nu * lap * co.inv_h2;
+                } else {
+                    // Interior face.
+                    let um = ua[idx - st[a]];
+                    let up = ua[idx + st[a]];
+                    let mut lap = um + up - two * uc;
+                    let mut conv = T::ZERO;
+                    if co.convection == Convection::Centred {
+                        let fp = half * (uc + up);
+                        let fm = half * (um + uc);
+                        conv = fp * fp - fm * fm;
+                    }
+                    for (oi, &b) in others.iter().enumerate() {
+                        let has_m = q[b] > 0;
+                        let has_p = q[b] + 1 < n[b];
+                        let m = if has_m { ua[idx - st[b]] } else { -uc };
+                        let p = if has_p { ua[idx + st[b]] } else { -uc };
+                        lap += m + p - two * uc;
+                        if co.convection == Convection::Centred {
+                            let ubv = &u[b][..];
+                            let ib = Grid::index(db[oi], i, j, k);
+                            let sa = stb[oi][a];
+                            let sb = stb[oi][b];
+                            let fup = if has_p { half * (ubv[ib + sb] + ubv[ib + sb - sa]) * half * (uc + p) } else { T::ZERO };
+                            let flo = if has_m { half * (ubv[ib] + ubv[ib - sa]) * half * (uc + m) } else { T::ZERO };
+                            conv += fup - flo;
+                        }
+                    }
+                    nval = co.nu * lap * co.inv_h2 - conv * co.inv_h;
+                }
+                let mut v = uc + co.dt * (co.c_new * nval - co.c_old * nh[li]) + co.dt_over_rho * force[idx];
+                let damp = co.damp_all
+                    || match outside {
+                        None => false,
+                        Some(mask) => {
+                            // Outside when both neighbouring cells (or the one, on a side) are outside.
+                            let cell = |qq: [usize; 3]| mask[qq[0] + cn[1] * qq[1] + cn[0] * qq[2]] != 0;
+                            let lo_out = if qa > 0 {
+                                let mut c = q;
+                                c[a] -= 1;
+                                cell(c)
+                            } else {
+                                true
+                            };
+                            let hi_out = if qa < n[a] { cell(q) } else { true };
+                            lo_out && hi_out
+                        }
+                    };
+                if damp {
+                    v -= co.eta * uc;
+                }
+                nh[li] = nval;
+                us[li] = v;
+            }
+        }
+    });
+}

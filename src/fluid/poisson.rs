@@ -1,0 +1,544 @@
+//! # Pressure Poisson solver: multigrid-preconditioned conjugate gradients
+//!
+//! Solves the cell-centred 7-point problem of the projection,
+//!
+//! ```text
+//! S p = Σ_{interior nbrs} (p_c − p_nb) + Σ_{Dirichlet boundary faces} 2 d_f p_c = b
+//! ```
+//!
+//! i.e. S = −h²Δ_h with, per boundary face sample, either a homogeneous Neumann condition
+//! (walls, d = 0) or a Dirichlet condition imposed through the ghost value p_g = 2P − p_c
+//! (pressure patches, d = 1; the inhomogeneous part 2P is in b). S is symmetric positive
+//! definite when at least one face is Dirichlet, and positive semi-definite with the constants
+//! as its null space otherwise (then b and every iterate are kept mean-free).
+//!
+//! Scheme: preconditioned CG (Hestenes–Stiefel) with one symmetric geometric-multigrid V-cycle
+//! as the preconditioner (Tatebe 1993, "The multigrid preconditioned conjugate gradient
+//! method"). Cell-centred coarsening by 2×2×2 agglomeration while every dimension stays even
+//! and ≥ 2 (72×48×112 → 36×24×56 → 18×12×28 → 9×6×14); coarse operators are rediscretised with
+//! H = 2h and, on the boundary, the Dirichlet fraction d of a coarse face = mean of its four
+//! fine faces. Restriction: b_H = ½ Σ_children r_h (the average, rescaled to the coarse h²);
+//! prolongation: piecewise constant. Smoother: red–black Gauss–Seidel, red-then-black before
+//! and black-then-red after the coarse correction, so the V-cycle is a symmetric operator and a
+//! valid CG preconditioner. Coarsest level: banded Cholesky (f64), factored once.
+//!
+//! Parallelism: every pass runs over z-planes with rayon; reductions are summed over
+//! fixed-size chunks in a fixed order, so results are bitwise identical for any thread count.
+//! All work arrays are allocated once in [`Poisson::new`]; [`Poisson::solve`] allocates nothing.
+
+use super::real::Real;
+use super::FluidError;
+use rayon::prelude::*;
+
+/// Chunk length for deterministic parallel reductions.
+const CHUNK: usize = 4096;
+
+/// The operator of one level: dims and boundary corrections. Side order: x−, x+, y−, y+, z−, z+
+/// (as `grid::Side::ALL`).
+struct Op<T: Real> {
+    n: [usize; 3],
+    /// Per side: diagonal correction (2d − 1) of the boundary cell behind each face sample;
+    /// −1 for a wall (the missing neighbour), +1 for a Dirichlet face.
+    adj: [Vec<T>; 6],
+    zero_row: Vec<T>,
+}
+
+/// One multigrid level: its operator and its iterate, right-hand side and residual.
+struct Level<T: Real> {
+    op: Op<T>,
+    x: Vec<T>,
+    b: Vec<T>,
+    r: Vec<T>,
+}
+
+/// Raw pointer for the in-place red–black sweep. Each task writes only cells of one colour in
+/// its own z-plane and reads only cells of the other colour, so no value is read and written
+/// concurrently.
+#[derive(Clone, Copy)]
+struct SharedMut<T>(*mut T);
+unsafe impl<T> Send for SharedMut<T> {}
+unsafe impl<T> Sync for SharedMut<T> {}
+
+impl<T: Real> Op<T> {
+    fn len(&self) -> usize {
+        self.n[0] * self.n[1] * self.n[2]
+    }
+
+    fn side_dims(&self, s: usize) -> [usize; 2] {
+        let n = self.n;
+        match s / 2 {
+            0 => [n[1], n[2]],
+            1 => [n[0], n[2]],
+            _ => [n[0], n[1]],
+        }
+    }
+
+    /// Diagonal-correction rows for row (j, k): y−, y+, z−, z+ (zero row when not on that
+    /// side) and the x− / x+ corrections for the row's end cells.
+    #[inline(always)]
+    fn adj_rows(&self, j: usize, k: usize) -> ([&[T]; 4], T, T) {
+        let [n0, n1, n2] = self.n;
+        let z = &self.zero_row[..];
+        let ylo = if j == 0 { &self.adj[2][n0 * k..n0 * (k + 1)] } else { z };
+        let yhi = if j + 1 == n1 { &self.adj[3][n0 * k..n0 * (k + 1)] } else { z };
+        let zlo = if k == 0 { &self.adj[4][n0 * j..n0 * (j + 1)] } else { z };
+        let zhi = if k + 1 == n2 { &self.adj[5][n0 * j..n0 * (j + 1)] } else { z };
+        (self_rows4(ylo, yhi, zlo, zhi), self.adj[0][j + n1 * k], self.adj[1][j + n1 * k])
+    }
+
+    /// out = b − S x (when `b` is given) or out = S x, for all cells, in parallel over planes.
+    fn apply(&self, x: &[T], b: Option<&[T]>, out: &mut [T]) {
+        let [n0, n1, n2] = self.n;
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        out.par_chunks_mut(pl).enumerate().for_each(|(k, oplane)| {
+            for j in 0..n1 {
+                let o = pl * k + n0 * j;
+                let c = &x[o..o + n0];
+                let jm = if j > 0 { &x[o - n0..o] } else { &self.zero_row[..] };
+                let jp = if j + 1 < n1 { &x[o + n0..o + 2 * n0] } else { &self.zero_row[..] };
+                let km = if k > 0 { &x[o - pl..o - pl + n0] } else { &self.zero_row[..] };
+                let kp = if k + 1 < n2 { &x[o + pl..o + pl + n0] } else { &self.zero_row[..] };
+                let (ad, xl, xh) = self.adj_rows(j, k);
+                let orow = &mut oplane[n0 * j..n0 * (j + 1)];
+                for i in 0..n0 {
+                    let mut off = jm[i] + jp[i] + km[i] + kp[i];
+                    let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                    if i > 0 {
+                        off += c[i - 1];
+                    } else {
+                        diag += xl;
+                    }
+                    if i + 1 < n0 {
+                        off += c[i + 1];
+                    } else {
+                        diag += xh;
+                    }
+                    let ax = diag * c[i] - off;
+                    orow[i] = match b {
+                        Some(b) => b[o + i] - ax,
+                        None => ax,
+                    };
+                }
+            }
+        });
+    }
+
+    /// One red–black Gauss–Seidel half sweep over colour `colour` (0 = red: i+j+k even),
+    /// in place on x.
+    fn sweep(&self, x: &mut [T], b: &[T], colour: usize) {
+        let [n0, n1, n2] = self.n;
+        assert_eq!(x.len(), self.len());
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        let xp = SharedMut(x.as_mut_ptr());
+        (0..n2).into_par_iter().for_each(|k| {
+            let xp = xp;
+            for j in 0..n1 {
+                let o = pl * k + n0 * j;
+                let (ad, xl, xh) = self.adj_rows(j, k);
+                let mut i = (colour + j + k) & 1;
+                // SAFETY: every index is inside x (x.len() = n0·n1·n2, checked above, and the
+                // neighbour reads are guarded by the range tests); this task writes only
+                // colour-`colour` cells of plane k and reads only other-colour cells, which no
+                // task writes during this half sweep.
+                unsafe {
+                    let rd = |idx: usize| *xp.0.add(idx);
+                    while i < n0 {
+                        let mut off = T::ZERO;
+                        if j > 0 {
+                            off += rd(o + i - n0);
+                        }
+                        if j + 1 < n1 {
+                            off += rd(o + i + n0);
+                        }
+                        if k > 0 {
+                            off += rd(o + i - pl);
+                        }
+                        if k + 1 < n2 {
+                            off += rd(o + i + pl);
+                        }
+                        let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                        if i > 0 {
+                            off += rd(o + i - 1);
+                        } else {
+                            diag += xl;
+                        }
+                        if i + 1 < n0 {
+                            off += rd(o + i + 1);
+                        } else {
+                            diag += xh;
+                        }
+                        *xp.0.add(o + i) = (b[o + i] + off) / diag;
+                        i += 2;
+                    }
+                }
+            }
+        });
+    }
+
+    /// The coarse operator: same box, cells twice as large.
+    fn coarsen(&self) -> Op<T> {
+        let n = [self.n[0] / 2, self.n[1] / 2, self.n[2] / 2];
+        let adj: [Vec<T>; 6] = std::array::from_fn(|s| {
+            let mf = self.side_dims(s);
+            let mc = [mf[0] / 2, mf[1] / 2];
+            let mut a = vec![T::ZERO; mc[0] * mc[1]];
+            for t1 in 0..mc[1] {
+                for t0 in 0..mc[0] {
+                    let mut dsum = 0.0;
+                    for (q0, q1) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                        let fine = self.adj[s][(2 * t0 + q0) + mf[0] * (2 * t1 + q1)].to_f64();
+                        dsum += 0.5 * (fine + 1.0);
+                    }
+                    a[t0 + mc[0] * t1] = T::from_f64(2.0 * (dsum / 4.0) - 1.0);
+                }
+            }
+            a
+        });
+        Op { n, adj, zero_row: vec![T::ZERO; n[0]] }
+    }
+}
+
+impl<T: Real> Level<T> {
+    fn new(op: Op<T>) -> Self {
+        let len = op.len();
+        Level { op, x: vec![T::ZERO; len], b: vec![T::ZERO; len], r: vec![T::ZERO; len] }
+    }
+}
+
+#[inline(always)]
+fn self_rows4<'a, T>(a: &'a [T], b: &'a [T], c: &'a [T], d: &'a [T]) -> [&'a [T]; 4] {
+    [a, b, c, d]
+}
+
+/// Banded Cholesky factor of the coarsest operator (f64), bandwidth `bw` = n0·n1.
+struct BandCholesky {
+    n: usize,
+    bw: usize,
+    /// Row i holds L[i][i−bw ..= i] at l[i*(bw+1) ..].
+    l: Vec<f64>,
+    y: Vec<f64>,
+}
+
+impl BandCholesky {
+    fn new<T: Real>(lev: &Op<T>, singular: bool) -> Result<Self, FluidError> {
+        let [n0, n1, _] = lev.n;
+        let n = lev.len();
+        let bw = n0 * n1;
+        let w = bw + 1;
+        // Assemble S into band storage: a[i*w + (j + bw − i)] holds S[i][j] for i−bw ≤ j ≤ i.
+        let mut a = vec![0.0; n * w];
+        let [_, _, n2] = lev.n;
+        let six = 6.0;
+        for k in 0..n2 {
+            for j in 0..n1 {
+                let (ad, xl, xh) = lev.adj_rows(j, k);
+                for i in 0..n0 {
+                    let c = i + n0 * (j + n1 * k);
+                    let mut diag = six + ad[0][i].to_f64() + ad[1][i].to_f64() + ad[2][i].to_f64() + ad[3][i].to_f64();
+                    if i == 0 {
+                        diag += xl.to_f64();
+                    }
+                    if i + 1 == n0 {
+                        diag += xh.to_f64();
+                    }
+                    a[c * w + bw] = diag;
+                    if i > 0 {
+                        a[c * w + bw - 1] = -1.0;
+                    }
+                    if j > 0 {
+                        a[c * w + bw - n0] = -1.0;
+                    }
+                    if k > 0 {
+                        a[c * w] = -1.0;
+                    }
+                }
+            }
+        }
+        if singular {
+            for i in 0..n {
+                a[i * w + bw] *= 1.0 + 1e-6;
+            }
+        }
+        // In-place banded Cholesky.
+        for i in 0..n {
+            let j0 = i.saturating_sub(bw);
+            for j in j0..=i {
+                let mut s = a[i * w + (j + bw - i)];
+                let k0 = j0.max(j.saturating_sub(bw));
+                for k in k0..j {
+                    s -= a[i * w + (k + bw - i)] * a[j * w + (k + bw - j)];
+                }
+                if j == i {
+                    if !(s > 0.0) {
+                        return Err(FluidError::Poisson(format!(
+                            "coarsest multigrid operator ({}×{}×{}) is not positive definite at row {i} (pivot {s:e})",
+                            lev.n[0], lev.n[1], lev.n[2]
+                        )));
+                    }
+                    a[i * w + bw] = s.sqrt();
+                } else {
+                    a[i * w + (j + bw - i)] = s / a[j * w + bw];
+                }
+            }
+        }
+        Ok(BandCholesky { n, bw, l: a, y: vec![0.0; n] })
+    }
+
+    fn solve<T: Real>(&mut self, b: &[T], x: &mut [T]) {
+        let (n, bw, w) = (self.n, self.bw, self.bw + 1);
+        for i in 0..n {
+            let mut s = b[i].to_f64();
+            for k in i.saturating_sub(bw)..i {
+                s -= self.l[i * w + (k + bw - i)] * self.y[k];
+            }
+            self.y[i] = s / self.l[i * w + bw];
+        }
+        for i in (0..n).rev() {
+            let mut s = self.y[i];
+            for k in i + 1..n.min(i + bw + 1) {
+                s -= self.l[k * w + (i + bw - k)] * self.y[k];
+            }
+            self.y[i] = s / self.l[i * w + bw];
+        }
+        for i in 0..n {
+            x[i] = T::from_f64(self.y[i]);
+        }
+    }
+}
+
+/// Outcome of one solve.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PoissonStats {
+    pub iterations: usize,
+    /// ‖b − S p‖₂ / ‖b‖₂ at exit.
+    pub relative_residual: f64,
+    /// max |b − S p| at exit (stencil units, i.e. h²·ρ/Δt × divergence).
+    pub max_residual: f64,
+}
+
+/// MG-preconditioned CG for the pressure, with all work arrays owned.
+pub struct Poisson<T: Real> {
+    levels: Vec<Level<T>>,
+    coarse: BandCholesky,
+    singular: bool,
+    r: Vec<T>,
+    z: Vec<T>,
+    d: Vec<T>,
+    q: Vec<T>,
+    partial: Vec<f64>,
+}
+
+impl<T: Real> Poisson<T> {
+    /// `dirichlet[s]`: per side s (x−, x+, y−, y+, z−, z+), one flag per boundary face sample
+    /// (true = pressure prescribed), ordered as `Grid::side_dims`. `n`: cells per axis.
+    pub fn new(n: [usize; 3], dirichlet: &[Vec<bool>; 6]) -> Result<Self, FluidError> {
+        if n.iter().any(|&m| m < 2) {
+            return Err(FluidError::Poisson(format!("grid {}×{}×{}: need at least 2 cells per axis", n[0], n[1], n[2])));
+        }
+        let adj: [Vec<T>; 6] =
+            std::array::from_fn(|s| dirichlet[s].iter().map(|&d| if d { T::ONE } else { -T::ONE }).collect());
+        let singular = !dirichlet.iter().any(|s| s.iter().any(|&d| d));
+        let len = n[0] * n[1] * n[2];
+        let mut levels = vec![Level::new(Op { n, adj, zero_row: vec![T::ZERO; n[0]] })];
+        loop {
+            let l = levels[levels.len() - 1].op.n;
+            let even = l.iter().all(|&m| m % 2 == 0 && m >= 4);
+            if !even || l[0] * l[1] * l[2] <= 64 {
+                break;
+            }
+            let c = levels[levels.len() - 1].op.coarsen();
+            levels.push(Level::new(c));
+        }
+        let last = &levels[levels.len() - 1].op;
+        let bw = last.n[0] * last.n[1];
+        if last.len() * (bw + 1) > 20_000_000 {
+            return Err(FluidError::Poisson(format!(
+                "grid {}×{}×{} coarsens only to {}×{}×{}, too large for the direct coarse solve; use cell counts with more factors of two (e.g. multiples of 8)",
+                n[0], n[1], n[2], last.n[0], last.n[1], last.n[2]
+            )));
+        }
+        let coarse = BandCholesky::new(last, singular)?;
+        Ok(Poisson {
+            levels,
+            coarse,
+            singular,
+            r: vec![T::ZERO; len],
+            z: vec![T::ZERO; len],
+            d: vec![T::ZERO; len],
+            q: vec![T::ZERO; len],
+            partial: vec![0.0; len.div_ceil(CHUNK)],
+        })
+    }
+
+    /// Number of multigrid levels and the coarsest dims.
+    pub fn levels(&self) -> (usize, [usize; 3]) {
+        (self.levels.len(), self.levels[self.levels.len() - 1].op.n)
+    }
+
+    pub fn is_singular(&self) -> bool {
+        self.singular
+    }
+
+    /// y = S x on the fine grid.
+    pub fn apply(&self, x: &[T], y: &mut [T]) {
+        self.levels[0].op.apply(x, None, y);
+    }
+
+    /// The fine-level residual of the last solve (b − S p).
+    pub fn residual(&self) -> &[T] {
+        &self.r
+    }
+
+    /// Deterministic f64 dot product (fixed chunks, summed in order).
+    fn dot(partial: &mut [f64], a: &[T], b: &[T]) -> f64 {
+        partial.par_iter_mut().zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK))).for_each(|(p, (a, b))| {
+            *p = a.iter().zip(b).map(|(x, y)| x.to_f64() * y.to_f64()).sum();
+        });
+        partial.iter().sum()
+    }
+
+    fn mean_free(partial: &mut [f64], v: &mut [T]) {
+        partial.par_iter_mut().zip(v.par_chunks(CHUNK)).for_each(|(p, c)| *p = c.iter().map(|x| x.to_f64()).sum());
+        let m = T::from_f64(partial.iter().sum::<f64>() / v.len() as f64);
+        v.par_iter_mut().for_each(|x| *x -= m);
+    }
+
+    /// levels[0].x = M⁻¹ levels[0].b: one symmetric V-cycle from a zero initial guess.
+    fn vcycle(&mut self) {
+        let nl = self.levels.len();
+        for l in 0..nl - 1 {
+            let lev = &mut self.levels[l];
+            lev.x.par_iter_mut().for_each(|v| *v = T::ZERO);
+            lev.op.sweep(&mut lev.x, &lev.b, 0);
+            lev.op.sweep(&mut lev.x, &lev.b, 1);
+            lev.op.apply(&lev.x, Some(&lev.b), &mut lev.r);
+            let (fine, coarse) = self.levels.split_at_mut(l + 1);
+            restrict(&fine[l], &mut coarse[0]);
+        }
+        {
+            let lev = &mut self.levels[nl - 1];
+            self.coarse.solve(&lev.b, &mut lev.x);
+        }
+        for l in (0..nl - 1).rev() {
+            let (fine, coarse) = self.levels.split_at_mut(l + 1);
+            prolong_add(&coarse[0], &mut fine[l]);
+            let lev = &mut fine[l];
+            lev.op.sweep(&mut lev.x, &lev.b, 1);
+            lev.op.sweep(&mut lev.x, &lev.b, 0);
+        }
+    }
+
+    /// z = M⁻¹ r (swaps the buffers in and out of level 0: no copy).
+    fn precondition(&mut self) {
+        std::mem::swap(&mut self.r, &mut self.levels[0].b);
+        std::mem::swap(&mut self.z, &mut self.levels[0].x);
+        self.vcycle();
+        std::mem::swap(&mut self.r, &mut self.levels[0].b);
+        std::mem::swap(&mut self.z, &mut self.levels[0].x);
+        if self.singular {
+            Self::mean_free(&mut self.partial, &mut self.z);
+        }
+    }
+
+    /// Solve S p = b to ‖b − S p‖₂ ≤ rtol·‖b‖₂ from the given `p` (warm start), at most
+    /// `max_iter` CG iterations. When the problem is singular (no Dirichlet face), `b` is made
+    /// mean-free first (it is, up to round-off, whenever the walls carry no net flux).
+    pub fn solve(&mut self, p: &mut [T], b: &mut [T], rtol: f64, max_iter: usize) -> Result<PoissonStats, FluidError> {
+        if self.singular {
+            Self::mean_free(&mut self.partial, b);
+        }
+        let bnorm = Self::dot(&mut self.partial, b, b).sqrt();
+        if !bnorm.is_finite() {
+            return Err(FluidError::Poisson(format!("right-hand side is not finite (‖b‖₂ = {bnorm})")));
+        }
+        if bnorm == 0.0 {
+            p.par_iter_mut().for_each(|v| *v = T::ZERO);
+            self.r.par_iter_mut().for_each(|v| *v = T::ZERO);
+            return Ok(PoissonStats::default());
+        }
+        let tol = rtol * bnorm;
+        self.levels[0].op.apply(p, Some(b), &mut self.r);
+        let mut res = Self::dot(&mut self.partial, &self.r, &self.r).sqrt();
+        let mut it = 0;
+        if res > tol {
+            self.precondition();
+            self.d.copy_from_slice(&self.z);
+            let mut rz = Self::dot(&mut self.partial, &self.r, &self.z);
+            loop {
+                it += 1;
+                self.levels[0].op.apply(&self.d, None, &mut self.q);
+                let dq = Self::dot(&mut self.partial, &self.d, &self.q);
+                if !(dq > 0.0) || !rz.is_finite() {
+                    return Err(FluidError::Poisson(format!(
+                        "CG breakdown at iteration {it}: dᵀSd = {dq:e}, rᵀz = {rz:e} (non-finite input or an indefinite preconditioner)"
+                    )));
+                }
+                let alpha = T::from_f64(rz / dq);
+                let (d, q) = (&self.d, &self.q);
+                p.par_iter_mut().zip(d.par_iter()).for_each(|(x, &dv)| *x += alpha * dv);
+                self.r.par_iter_mut().zip(q.par_iter()).for_each(|(r, &qv)| *r -= alpha * qv);
+                res = Self::dot(&mut self.partial, &self.r, &self.r).sqrt();
+                if res <= tol {
+                    break;
+                }
+                if it >= max_iter {
+                    return Err(FluidError::Poisson(format!(
+                        "pressure solve did not converge: relative residual {:.3e} after {it} iterations (tolerance {rtol:e})",
+                        res / bnorm
+                    )));
+                }
+                self.precondition();
+                let rz_new = Self::dot(&mut self.partial, &self.r, &self.z);
+                let beta = T::from_f64(rz_new / rz);
+                rz = rz_new;
+                let z = &self.z;
+                self.d.par_iter_mut().zip(z.par_iter()).for_each(|(d, &zv)| *d = zv + beta * *d);
+            }
+        }
+        if self.singular {
+            Self::mean_free(&mut self.partial, p);
+        }
+        let max_residual = super::field::max_abs(&self.r);
+        Ok(PoissonStats { iterations: it, relative_residual: res / bnorm, max_residual })
+    }
+}
+
+/// b_H = ½ Σ_children r_h.
+fn restrict<T: Real>(fine: &Level<T>, coarse: &mut Level<T>) {
+    let [f0, f1, _] = fine.op.n;
+    let [c0, c1, _] = coarse.op.n;
+    let half = T::from_f64(0.5);
+    let r = &fine.r;
+    coarse.b.par_chunks_mut(c0 * c1).enumerate().for_each(|(k, plane)| {
+        for j in 0..c1 {
+            for i in 0..c0 {
+                let mut s = T::ZERO;
+                for dk in 0..2 {
+                    for dj in 0..2 {
+                        let o = 2 * i + f0 * ((2 * j + dj) + f1 * (2 * k + dk));
+                        s += r[o] + r[o + 1];
+                    }
+                }
+                plane[i + c0 * j] = half * s;
+            }
+        }
+    });
+}
+
+/// x_h += x_H (piecewise constant).
+fn prolong_add<T: Real>(coarse: &Level<T>, fine: &mut Level<T>) {
+    let [f0, f1, _] = fine.op.n;
+    let [c0, c1, _] = coarse.op.n;
+    let xc = &coarse.x;
+    fine.x.par_chunks_mut(f0 * f1).enumerate().for_each(|(k, plane)| {
+        let kc = k / 2;
+        for j in 0..f1 {
+            let row = &xc[c0 * (j / 2 + c1 * kc)..];
+            for i in 0..f0 {
+                plane[i + f0 * j] += row[i / 2];
+            }
+        }
+    });
+}
