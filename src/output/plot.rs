@@ -354,6 +354,8 @@ pub fn heatmap_with(path: &Path, hm: &Heatmap<'_>) -> Result<()> {
     let chh = font::GLYPH_H * ts;
     let (left, top) = (16 + chh + 12 + 70, 16 + 3 * font::GLYPH_H + 16);
     let (w, h) = (left + pw + 40 + 30 + 100 + 16, top + ph + 16 + chh + 12 + chh + 16);
+    // Wide enough for the title; the plot stays at the left.
+    let w = w.max(font::text_width(title, 3) + 32);
     let mut c = Canvas::new(w, h);
     for py in 0..ph {
         let j = ((ph - 1 - py) * ny) / ph;

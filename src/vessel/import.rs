@@ -1,0 +1,1 @@
+//! # Import of a user's vessel surface (STL, VTP) — placeholder, filled below.
