@@ -20,6 +20,7 @@ pub mod error;
 pub mod model;
 pub mod network;
 pub mod protocol;
+pub mod svzerod;
 pub mod table;
 pub mod units;
 pub mod waveform;
