@@ -1,0 +1,187 @@
+//! # Export to the FSI model: layers, target points, scaffold (reference-model §1.8)
+//!
+//! - **Thickening.** The one-layer membrane becomes `layers` copies (3 over h = 0.044 cm, so a
+//!   spacing of h/(layers − 1) = 0.022 cm). Layer c is X − c·δ·n̂, n̂ = X_u × X_v/|X_u × X_v|
+//!   by central differences (one-sided at the annulus and free edge), pointing to the aortic
+//!   side, so the layers grow toward the ventricle. At a fused commissure tip, where X_u = 0,
+//!   n̂ = −e_r(θ_c). Every link keeps its rest length and rate, with κ divided by `layers`.
+//! - **Cross-layer springs**: linear, joining (j, k) of layers c and c+1, rest length δ,
+//!   k = (10⁴/256²)·tension_base/layers (8.53·10⁵ dyn/cm for 3 layers), tension_base = p/0.00477.
+//! - **Target points**: every boundary node (annulus row, commissure columns) in every layer, and
+//!   in layers ≥ 2 also the columns next to each commissure (k ≥ 1), where the normals jump.
+//!   κ_t = (8/N)(192/N)·tension_base/layers (5.823·10⁴ dyn/cm at N = 384), no damping; the
+//!   target is the point's initial position.
+//! - **Scaffold**: a separate structure of target points sealing the valve to the vessel: rings
+//!   at radius r + l·ds, l = 0…L−1 (L = 7), at the lattice angles θ_j, from z = 0 in steps of ds
+//!   up to z_top(θ) = 0.2 + 1.55|cos(3θ/2)|²⁰ cm (a 0.2 cm band with posts reaching the
+//!   commissure tips at 1.75 cm); every point a target with κ_t, linear springs along θ, r and
+//!   z with k = tension_base·du/(layers·length), rest length = initial length.
+//!
+//! Spring splitting (§1.8: links longer than 2·ds split into pieces) is not done: every link of
+//! the open and fused configurations is shorter than 2·ds (asserted in the tests).
+
+use crate::structure::{Link, Spring, Structure, Target};
+
+use super::skeleton::{Lattice, RADIUS};
+use super::{Valve, ValveError, ValveSpec};
+
+/// Export parameters derived from a spec.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LayerParams {
+    pub layers: usize,
+    /// Layer spacing δ (cm).
+    pub spacing: f64,
+    /// Cross-layer spring stiffness (dyn/cm), per spring.
+    pub cross_stiffness: f64,
+    /// Target stiffness (dyn/cm), per point per layer.
+    pub target_stiffness: f64,
+}
+
+impl LayerParams {
+    pub fn from_spec(spec: &ValveSpec, lat: &Lattice) -> LayerParams {
+        let base = spec.load_pressure / 0.00477;
+        let l = spec.layers as f64;
+        let n = lat.n as f64;
+        LayerParams {
+            layers: spec.layers,
+            spacing: if spec.layers > 1 { spec.thickness / (l - 1.0) } else { 0.0 },
+            cross_stiffness: 1e4 / (256.0 * 256.0) * base / l,
+            target_stiffness: (8.0 / n) * (192.0 / n) * base / l,
+        }
+    }
+}
+
+/// Unit normals n̂ = X_u × X_v/|·| of one layer (see the module doc).
+pub fn normals(lat: &Lattice, x: &[[f64; 3]], fused_commissure: Option<usize>) -> Result<Vec<[f64; 3]>, ValveError> {
+    let mut nrm = vec![[0.0; 3]; lat.nodes()];
+    for k in 0..lat.kmax {
+        for j in 0..lat.n {
+            let i = lat.idx(j, k);
+            if let Some(c) = fused_commissure {
+                if j == c * lat.n_each && k == lat.kmax - 1 {
+                    let th = lat.theta(j);
+                    nrm[i] = [-th.cos(), -th.sin(), 0.0];
+                    continue;
+                }
+            }
+            let a = x[lat.idx(lat.jp(j), k)];
+            let b = x[lat.idx(lat.jm(j), k)];
+            let (kp, km) = if k == 0 { (1, 0) } else if k == lat.kmax - 1 { (k, k - 1) } else { (k + 1, k - 1) };
+            let p = x[lat.idx(j, kp)];
+            let q = x[lat.idx(j, km)];
+            let u = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+            let v = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
+            let c = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+            let len = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
+            if !(len > 1e-14) {
+                return Err(ValveError::Geometry(format!("degenerate normal at node (j, k) = ({j}, {k}): |X_u × X_v| = {len:.3e}")));
+            }
+            nrm[i] = [c[0] / len, c[1] / len, c[2] / len];
+        }
+    }
+    Ok(nrm)
+}
+
+/// The layered leaflet structure at positions `x` (one layer) of valve `v`.
+pub fn leaflet_structure(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> Result<Structure, ValveError> {
+    let lat = &v.lattice;
+    let nrm = normals(lat, x, v.spec.variant.fused_commissure())?;
+    let np = lat.nodes();
+    let mut s = Structure { name: format!("valve_{}_n{}", v.spec.variant, lat.n), ..Default::default() };
+    for c in 0..p.layers {
+        let off = c as f64 * p.spacing;
+        s.points.extend(x.iter().zip(nrm.iter()).map(|(a, n)| [a[0] - off * n[0], a[1] - off * n[1], a[2] - off * n[2]]));
+    }
+    let l = p.layers as f64;
+    for c in 0..p.layers {
+        let o = (c * np) as u32;
+        s.links.extend(v.material.links.iter().map(|r| Link {
+            a: r.a as u32 + o,
+            b: r.b as u32 + o,
+            rest_length: r.rest,
+            kappa: r.kappa / l,
+            rate: r.rate,
+            family: r.family,
+        }));
+        if c + 1 < p.layers {
+            s.springs.extend((0..np).map(|i| Spring {
+                a: (i + c * np) as u32,
+                b: (i + (c + 1) * np) as u32,
+                rest_length: p.spacing,
+                stiffness: p.cross_stiffness,
+            }));
+        }
+        for k in 0..lat.kmax {
+            for j in 0..lat.n {
+                let next_to = !lat.is_commissure(j) && (lat.is_commissure(lat.jp(j)) || lat.is_commissure(lat.jm(j)));
+                if lat.is_boundary(j, k) || (c >= 1 && k >= 1 && next_to) {
+                    let i = lat.idx(j, k) + c * np;
+                    s.targets.push(Target { point: i as u32, position: s.points[i], stiffness: p.target_stiffness });
+                }
+            }
+        }
+    }
+    Ok(s)
+}
+
+/// The scaffold structure and its ring layout.
+#[derive(Debug, Clone)]
+pub struct Scaffold {
+    pub structure: Structure,
+    /// Points per (ring layer, column): the column heights.
+    pub heights: Vec<usize>,
+}
+
+/// z_top(θ) = 0.2 + 1.55|cos(3θ/2)|²⁰ (cm).
+pub fn scaffold_top(theta: f64) -> f64 {
+    0.2 + 1.55 * (1.5 * theta).cos().abs().powi(20)
+}
+
+/// Build the scaffold (module doc).
+pub fn scaffold(lat: &Lattice, spec: &ValveSpec) -> Scaffold {
+    let p = LayerParams::from_spec(spec, lat);
+    let base = spec.load_pressure / 0.00477;
+    let ds = lat.ds();
+    let heights: Vec<usize> = (0..lat.n).map(|j| (scaffold_top(lat.theta(j)) / ds + 1e-9).floor() as usize + 1).collect();
+    let mut s = Structure { name: format!("scaffold_n{}", lat.n), ..Default::default() };
+    let mut id = vec![Vec::new(); spec.scaffold_layers];
+    for (l, ring) in id.iter_mut().enumerate() {
+        let r = RADIUS + l as f64 * ds;
+        for (j, h) in heights.iter().enumerate() {
+            let th = lat.theta(j);
+            let col: Vec<u32> = (0..*h)
+                .map(|q| {
+                    s.points.push([r * th.cos(), r * th.sin(), q as f64 * ds]);
+                    (s.points.len() - 1) as u32
+                })
+                .collect();
+            ring.push(col);
+        }
+    }
+    let du = lat.du();
+    let spring = |s: &mut Structure, a: u32, b: u32| {
+        let (pa, pb) = (s.points[a as usize], s.points[b as usize]);
+        let len = ((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) + (pa[2] - pb[2]).powi(2)).sqrt();
+        s.springs.push(Spring { a, b, rest_length: len, stiffness: base * du / (spec.layers as f64 * len) });
+    };
+    for l in 0..spec.scaffold_layers {
+        for j in 0..lat.n {
+            let h = heights[j];
+            for q in 0..h {
+                let a = id[l][j][q];
+                if q + 1 < h {
+                    spring(&mut s, a, id[l][j][q + 1]);
+                }
+                let jn = lat.jp(j);
+                if q < heights[jn] {
+                    spring(&mut s, a, id[l][jn][q]);
+                }
+                if l + 1 < spec.scaffold_layers {
+                    spring(&mut s, a, id[l + 1][j][q]);
+                }
+            }
+        }
+    }
+    s.targets = (0..s.points.len()).map(|i| Target { point: i as u32, position: s.points[i], stiffness: p.target_stiffness }).collect();
+    Scaffold { structure: s, heights }
+}
