@@ -478,22 +478,21 @@ impl Block {
                 a.dy(e, v[2], -rr * rr / r02);
                 a.dy(e, v[4], (-2.0 * pout * rr + stress * d0) / r02);
                 a.dy(e, v[6], d0 * rr / r02);
+                // Spherical stress: −S + τ + 4(1 − 𝐂⁻³)(W1 + 𝐂·W2) + η·𝐂̇·(1 + 2𝐂⁻⁶) = 0,
+                // 𝐂 = (rr/r0)², 𝐂̇ = 2·rr·ṙ/r0².
                 let r0_6 = r0.powi(6);
-                let r0_12 = r0.powi(12);
-                let rr12 = rr.powi(12);
-                a.c(
-                    e + 1,
-                    4.0 * (drdt * eta * (-2.0 * r0_12 + rr12) + rr.powi(5) * (-r0_6 + rr.powi(6)) * (w1 * r02 + w2 * rr * rr))
-                        / (r02 * rr.powi(11)),
-                );
+                let rr11 = rr.powi(11);
+                let rr12 = rr * rr11;
+                a.c(e + 1, 4.0 * rr.powi(5) * (rr.powi(6) - r0_6) * (w1 * r02 + w2 * rr * rr) / (r02 * rr11));
                 a.dy(
                     e + 1,
                     v[4],
-                    24.0 * w1 * r0_6 / rr.powi(7) + 8.0 * w2 * rad / r02 + 16.0 * w2 * r0.powi(4) / rr.powi(5) + 8.0 * w2 / r0
-                        + 88.0 * drdt * eta * r0.powi(10) / rr12
-                        + 4.0 * drdt * eta / r02,
+                    24.0 * w1 * r0_6 / rr.powi(7) + 8.0 * w2 * rad / r02 + 16.0 * w2 * r0.powi(4) / rr.powi(5) + 8.0 * w2 / r0,
                 );
-                a.dyd(e + 1, v[4], -4.0 * eta * (2.0 * r0_12 - rr12) / (r02 * rr.powi(11)));
+                let r0_10 = r0.powi(10);
+                a.c(e + 1, eta * (2.0 * rr * drdt / r02) * (1.0 + 2.0 * r0_10 * r02 / rr12));
+                a.dy(e + 1, v[4], eta * drdt * (2.0 / r02 - 44.0 * r0_10 / rr12));
+                a.dyd(e + 1, v[4], eta * (2.0 * rr / r02 + 4.0 * r0_10 / rr11));
                 let pi = std::f64::consts::PI;
                 a.c(e + 2, 4.0 * pi * velo * rr * rr);
                 a.dy(e + 2, v[4], 8.0 * pi * velo * rr);
