@@ -21,6 +21,8 @@ pub enum Error {
     Coupling(String),
     #[error("output: {0}")]
     Output(String),
+    #[error("metrics: {0}")]
+    Metrics(String),
     #[error("{0}")]
     Usage(String),
     #[error("I/O error on {path}: {source}")]

@@ -1,0 +1,344 @@
+//! # Planar slices: flow, I1, I2, IR (physics.md, "What is measured")
+//!
+//! A slice is a polygon P (the lumen's cross-section) in a plane with unit normal n. With
+//! A = |P| and u the velocity interpolated from the MAC faces ([`super::interp`]):
+//!
+//!     Q    = ∬ u·n dA                                   flow (ml/s)
+//!     I1   = ( (1/(U_T² A)) ∬ (u·n)² dA )^{1/2}          streamwise momentum
+//!     I2   = ( (1/(U_T² A)) ∬ |u − (u·n)n|² dA )^{1/2}   secondary flow
+//!     IR   = (1/A) ∬ 1{u·n < 0} dA                       reverse-flow fraction
+//!     U_T  = max over output times of Q/A                per slice, per run
+//!
+//! Because U_T is known only at the end, each output time keeps the raw integrals
+//! ([`SliceIntegrals`]) and [`SliceSeries::metrics`] forms I1, I2 afterwards.
+//!
+//! Quadrature: the plane is covered by squares of side δ (≈ h/2). A square whose centre is
+//! farther than δ/√2 from the polygon's boundary is wholly in or out; an inside one gets the
+//! 2 × 2 Gauss–Legendre rule (exact for bicubics). A square near the boundary is clipped to the
+//! polygon (Sutherland–Hodgman against the square's four half-planes), the piece fanned into
+//! triangles, and each triangle gets the 3-point rule at barycentres (⅔, ⅙, ⅙) (exact for
+//! quadratics; Strang & Fix 1973). So Σ weights = |P| to round-off, constant and affine
+//! integrands are exact, quadratic ones too; smooth ones converge at third order in δ, well
+//! below the O(h²) interpolation error.
+
+use super::interp::{check_faces, trilinear, Faces};
+use super::{MetricsError, Result};
+use crate::grid::{Grid, Loc};
+
+/// A planar polygonal slice with its quadrature rule.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Slice {
+    pub name: String,
+    pub centre: [f64; 3],
+    /// Unit normal (the direction counted as forward flow).
+    pub normal: [f64; 3],
+    pub polygon: Vec<[f64; 3]>,
+    /// Quadrature points (cm) and weights (cm²).
+    pub points: Vec<[f64; 3]>,
+    pub weights: Vec<f64>,
+}
+
+/// The raw integrals at one output time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SliceIntegrals {
+    pub t_ns: i64,
+    /// A = Σ w (cm²).
+    pub area: f64,
+    /// ∬ u·n dA (ml/s).
+    pub flow: f64,
+    /// ∬ (u·n)² dA (cm⁴/s²).
+    pub normal_sq: f64,
+    /// ∬ |u − (u·n)n|² dA (cm⁴/s²).
+    pub tangential_sq: f64,
+    /// ∬ 1{u·n < 0} dA (cm²).
+    pub reverse_area: f64,
+}
+
+impl Slice {
+    /// A slice over `polygon` (points in the plane through `centre` normal to `normal`),
+    /// quadrature squares of side `spacing`.
+    pub fn new(name: &str, centre: [f64; 3], normal: [f64; 3], polygon: Vec<[f64; 3]>, spacing: f64) -> Result<Slice> {
+        let err = |m: String| MetricsError::Slice { name: name.to_string(), message: m };
+        let nn = norm(normal);
+        if !(nn.is_finite() && nn > 0.0) {
+            return Err(err(format!("normal {normal:?} has no direction")));
+        }
+        let n = normal.map(|c| c / nn);
+        if polygon.len() < 3 {
+            return Err(err(format!("polygon has {} vertices (need ≥ 3)", polygon.len())));
+        }
+        if !(spacing.is_finite() && spacing > 0.0) {
+            return Err(err(format!("quadrature spacing {spacing} must be positive")));
+        }
+        let scale = polygon.iter().map(|p| norm(sub(*p, centre))).fold(0.0, f64::max).max(1e-300);
+        for (i, p) in polygon.iter().enumerate() {
+            let off = dot(sub(*p, centre), n);
+            if !(off.abs() <= 1e-9 * scale) {
+                return Err(err(format!("vertex {i} is {off:e} cm off the plane (must lie in it)")));
+            }
+        }
+        // In-plane basis.
+        let a = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+        let e1 = normalize(sub(a, n.map(|c| c * dot(a, n))));
+        let e2 = cross(n, e1);
+        let mut p2: Vec<(f64, f64)> = polygon.iter().map(|p| (dot(sub(*p, centre), e1), dot(sub(*p, centre), e2))).collect();
+        // Counter-clockwise in (e1, e2), so clipped pieces and whole squares have positive area.
+        let shoelace: f64 = (0..p2.len()).map(|i| {
+            let (a, b) = (p2[i], p2[(i + 1) % p2.len()]);
+            a.0 * b.1 - a.1 * b.0
+        }).sum();
+        if shoelace < 0.0 {
+            p2.reverse();
+        }
+        let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+        for q in &p2 {
+            lo = (lo.0.min(q.0), lo.1.min(q.1));
+            hi = (hi.0.max(q.0), hi.1.max(q.1));
+        }
+        let d = spacing;
+        let (nu, nv) = (((hi.0 - lo.0) / d).ceil() as usize + 1, ((hi.1 - lo.1) / d).ceil() as usize + 1);
+        let mut pts2: Vec<(f64, f64)> = Vec::new();
+        let mut wts: Vec<f64> = Vec::new();
+        let g = 0.5 / 3f64.sqrt();
+        let near = d * std::f64::consts::FRAC_1_SQRT_2 * (1.0 + 1e-9);
+        for jv in 0..nv {
+            for iu in 0..nu {
+                let (u0, v0) = (lo.0 + iu as f64 * d, lo.1 + jv as f64 * d);
+                let c = (u0 + 0.5 * d, v0 + 0.5 * d);
+                if dist_to_boundary(c, &p2) > near {
+                    if point_in_polygon(c, &p2) {
+                        for (su, sv) in [(-g, -g), (g, -g), (-g, g), (g, g)] {
+                            pts2.push((c.0 + su * d, c.1 + sv * d));
+                            wts.push(0.25 * d * d);
+                        }
+                    }
+                    continue;
+                }
+                let piece = clip_to_square(&p2, u0, v0, u0 + d, v0 + d);
+                if piece.len() < 3 {
+                    continue;
+                }
+                for t in 1..piece.len() - 1 {
+                    let (a, b, c) = (piece[0], piece[t], piece[t + 1]);
+                    let area = 0.5 * ((b.0 - a.0) * (c.1 - a.1) - (b.1 - a.1) * (c.0 - a.0));
+                    if area == 0.0 {
+                        continue;
+                    }
+                    for (wa, wb, wc) in [(4.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0), (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0), (1.0 / 6.0, 1.0 / 6.0, 4.0 / 6.0)] {
+                        pts2.push((wa * a.0 + wb * b.0 + wc * c.0, wa * a.1 + wb * b.1 + wc * c.1));
+                        wts.push(area / 3.0);
+                    }
+                }
+            }
+        }
+        let total: f64 = wts.iter().sum();
+        if wts.is_empty() || !(total > 0.0) {
+            return Err(err("polygon has zero area".into()));
+        }
+        let points = pts2.iter().map(|&(u, v)| [0, 1, 2].map(|k| centre[k] + u * e1[k] + v * e2[k])).collect();
+        Ok(Slice { name: name.to_string(), centre, normal: n, polygon, points, weights: wts })
+    }
+
+    /// A disk of `radius` as a regular `n_vertices`-gon (inscribed).
+    pub fn disk(name: &str, centre: [f64; 3], normal: [f64; 3], radius: f64, n_vertices: usize, spacing: f64) -> Result<Slice> {
+        let nn = norm(normal);
+        if !(nn > 0.0) || !(radius > 0.0) || n_vertices < 3 {
+            return Err(MetricsError::Slice {
+                name: name.to_string(),
+                message: format!("disk needs a normal, radius > 0 and ≥ 3 vertices (got {normal:?}, {radius}, {n_vertices})"),
+            });
+        }
+        let n = normal.map(|c| c / nn);
+        let a = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+        let e1 = normalize(sub(a, n.map(|c| c * dot(a, n))));
+        let e2 = cross(n, e1);
+        let poly = (0..n_vertices)
+            .map(|i| {
+                let t = i as f64 * std::f64::consts::TAU / n_vertices as f64;
+                [0, 1, 2].map(|k| centre[k] + radius * (t.cos() * e1[k] + t.sin() * e2[k]))
+            })
+            .collect();
+        Slice::new(name, centre, n, poly, spacing)
+    }
+
+    /// From a vessel's slice description.
+    pub fn from_spec(spec: &crate::vessel::SliceSpec, spacing: f64) -> Result<Slice> {
+        Slice::new(&spec.name, spec.centre, spec.normal, spec.polygon.clone(), spacing)
+    }
+
+    /// Area A = Σ w (cm²): the polygon's area to round-off.
+    pub fn area(&self) -> f64 {
+        self.weights.iter().sum()
+    }
+
+    /// Area of the polygon by the shoelace formula in its plane (cm²), for checks.
+    pub fn polygon_area(&self) -> f64 {
+        let mut s = [0.0; 3];
+        for i in 0..self.polygon.len() {
+            let c = cross(sub(self.polygon[i], self.centre), sub(self.polygon[(i + 1) % self.polygon.len()], self.centre));
+            for k in 0..3 {
+                s[k] += c[k];
+            }
+        }
+        0.5 * dot(s, self.normal).abs()
+    }
+
+    /// Integrate a velocity field over the slice at time `t_ns`.
+    pub fn integrate(&self, grid: &Grid, u: Faces<'_>, t_ns: i64) -> Result<SliceIntegrals> {
+        check_faces(grid, u)?;
+        let e = grid.extent();
+        let n = self.normal;
+        let mut r = SliceIntegrals { t_ns, area: 0.0, flow: 0.0, normal_sq: 0.0, tangential_sq: 0.0, reverse_area: 0.0 };
+        for (x, &w) in self.points.iter().zip(&self.weights) {
+            for a in 0..3 {
+                if !(x[a] >= grid.origin[a] && x[a] <= grid.origin[a] + e[a]) {
+                    return Err(MetricsError::Outside { x: x[0], y: x[1], z: x[2], grid: grid.to_string() });
+                }
+            }
+            let v = [0, 1, 2].map(|a| trilinear(grid, Loc::Face(a), u[a], *x));
+            let un = dot(v, n);
+            let vt = [v[0] - un * n[0], v[1] - un * n[1], v[2] - un * n[2]];
+            r.area += w;
+            r.flow += w * un;
+            r.normal_sq += w * un * un;
+            r.tangential_sq += w * dot(vt, vt);
+            if un < 0.0 {
+                r.reverse_area += w;
+            }
+        }
+        for (what, v) in [("flow", r.flow), ("∬(u·n)²", r.normal_sq), ("∬|u_t|²", r.tangential_sq)] {
+            if !v.is_finite() {
+                return Err(MetricsError::NotFinite { what: format!("slice `{}` {what}", self.name), value: v, t_ns });
+            }
+        }
+        Ok(r)
+    }
+}
+
+/// The history of one slice's raw integrals over a run.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SliceSeries {
+    pub name: String,
+    pub records: Vec<SliceIntegrals>,
+}
+
+/// I1, I2, IR per output time, formed with the run's U_T.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SliceMetrics {
+    pub name: String,
+    /// U_T = max_t Q/A (cm/s) and when it occurred.
+    pub u_t: f64,
+    pub t_ns_of_u_t: i64,
+    /// (t_ns, I1, I2, IR, Q/A) per output time.
+    pub rows: Vec<(i64, f64, f64, f64, f64)>,
+}
+
+impl SliceSeries {
+    pub fn new(name: &str) -> SliceSeries {
+        SliceSeries { name: name.to_string(), records: Vec::new() }
+    }
+
+    pub fn push(&mut self, r: SliceIntegrals) {
+        self.records.push(r);
+    }
+
+    /// Form I1, I2, IR with U_T = max over the records of Q/A.
+    pub fn metrics(&self) -> Result<SliceMetrics> {
+        let mut best = (f64::NEG_INFINITY, 0i64);
+        for r in &self.records {
+            let m = r.flow / r.area;
+            if m > best.0 {
+                best = (m, r.t_ns);
+            }
+        }
+        let u_t = best.0;
+        if !(u_t > 0.0) {
+            return Err(MetricsError::NoForwardFlow { name: self.name.clone(), u_t: if self.records.is_empty() { 0.0 } else { u_t } });
+        }
+        let rows = self
+            .records
+            .iter()
+            .map(|r| {
+                let d = u_t * u_t * r.area;
+                (r.t_ns, (r.normal_sq / d).sqrt(), (r.tangential_sq / d).sqrt(), r.reverse_area / r.area, r.flow / r.area)
+            })
+            .collect();
+        Ok(SliceMetrics { name: self.name.clone(), u_t, t_ns_of_u_t: best.1, rows })
+    }
+}
+
+fn point_in_polygon(q: (f64, f64), poly: &[(f64, f64)]) -> bool {
+    let mut inside = false;
+    for i in 0..poly.len() {
+        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+        if (a.1 <= q.1) != (b.1 <= q.1) {
+            let x = a.0 + (q.1 - a.1) / (b.1 - a.1) * (b.0 - a.0);
+            if q.0 < x {
+                inside = !inside;
+            }
+        }
+    }
+    inside
+}
+
+fn dist_to_boundary(q: (f64, f64), poly: &[(f64, f64)]) -> f64 {
+    let mut best = f64::INFINITY;
+    for i in 0..poly.len() {
+        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
+        let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+        let l2 = dx * dx + dy * dy;
+        let t = if l2 > 0.0 { (((q.0 - a.0) * dx + (q.1 - a.1) * dy) / l2).clamp(0.0, 1.0) } else { 0.0 };
+        let (ex, ey) = (a.0 + t * dx - q.0, a.1 + t * dy - q.1);
+        best = best.min(ex * ex + ey * ey);
+    }
+    best.sqrt()
+}
+
+/// Sutherland–Hodgman: the part of `poly` inside the axis-aligned square.
+fn clip_to_square(poly: &[(f64, f64)], u0: f64, v0: f64, u1: f64, v1: f64) -> Vec<(f64, f64)> {
+    let mut out: Vec<(f64, f64)> = poly.to_vec();
+    // Each half-plane as (axis, bound, keep_greater).
+    for (axis, bound, greater) in [(0, u0, true), (0, u1, false), (1, v0, true), (1, v1, false)] {
+        let inp = std::mem::take(&mut out);
+        if inp.is_empty() {
+            break;
+        }
+        let coord = |p: (f64, f64)| if axis == 0 { p.0 } else { p.1 };
+        let keep = |p: (f64, f64)| if greater { coord(p) >= bound } else { coord(p) <= bound };
+        for i in 0..inp.len() {
+            let (a, b) = (inp[i], inp[(i + 1) % inp.len()]);
+            let (ka, kb) = (keep(a), keep(b));
+            if ka {
+                out.push(a);
+            }
+            if ka != kb {
+                let t = (bound - coord(a)) / (coord(b) - coord(a));
+                let mut p = (a.0 + t * (b.0 - a.0), a.1 + t * (b.1 - a.1));
+                if axis == 0 {
+                    p.0 = bound;
+                } else {
+                    p.1 = bound;
+                }
+                out.push(p);
+            }
+        }
+    }
+    out
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+fn norm(a: [f64; 3]) -> f64 {
+    dot(a, a).sqrt()
+}
+fn normalize(a: [f64; 3]) -> [f64; 3] {
+    let n = norm(a);
+    a.map(|c| c / n)
+}
