@@ -118,12 +118,12 @@ pub enum VarKind {
 }
 
 impl VarKind {
-    /// Absolute Newton tolerance: 1e-6 dyn/cm² ≈ 1e-9 mmHg, 1e-9 ml/s, 1e-9 ml.
+    /// Absolute Newton tolerance: 1e-5 dyn/cm² ≈ 1e-8 mmHg, 1e-8 ml/s, 1e-8 ml.
     pub fn atol(self) -> f64 {
         match self {
-            VarKind::Pressure => 1e-6,
-            VarKind::Flow => 1e-9,
-            VarKind::Volume => 1e-9,
+            VarKind::Pressure => 1e-5,
+            VarKind::Flow => 1e-8,
+            VarKind::Volume => 1e-8,
         }
     }
     pub fn unit(self) -> &'static str {

@@ -43,7 +43,8 @@
 //! Each step solves the (n × n) system above by Newton with the analytic Jacobian and a small
 //! dense LU (dense.rs). A network without smooth nonlinear blocks is linear in `y` for fixed
 //! valve states, so one Newton step from any guess is exact; otherwise Newton iterates until
-//! every update is below `1e-12|y| + atol` (atol: 1e-6 dyn/cm², 1e-9 ml/s, 1e-9 ml). Ideal
+//! every update is below `1e-10|y| + atol` (atol: 1e-5 dyn/cm², 1e-8 ml/s, 1e-8 ml), with
+//! backtracking far from the root. Ideal
 //! valves are complementarity conditions resolved by state switching: solve with the current
 //! open/closed states, close any open valve whose flow came out negative, open any closed valve
 //! whose pressure difference came out positive, and re-solve until no state changes (at most
@@ -105,12 +106,15 @@ pub struct Work {
     pub mat: Vec<f64>,
     pub tmp: Vec<f64>,
     pub start: Vec<f64>,
+    pub delta: Vec<f64>,
+    pub trial: Vec<f64>,
+    pub scale: Vec<f64>,
     pub lu: Lu,
 }
 
 impl Work {
     pub fn new(n: usize) -> Work {
-        Work { f: vec![0.0; n], jac: vec![0.0; n * n], res: vec![0.0; n], mat: vec![0.0; n * n], tmp: vec![0.0; n], start: vec![0.0; n], lu: Lu::new(n) }
+        Work { f: vec![0.0; n], jac: vec![0.0; n * n], res: vec![0.0; n], mat: vec![0.0; n * n], tmp: vec![0.0; n], start: vec![0.0; n], delta: vec![0.0; n], trial: vec![0.0; n], scale: vec![1.0; n], lu: Lu::new(n) }
     }
 }
 
@@ -386,6 +390,27 @@ impl Network {
         Err(LpnError::NewtonFailed { t_s: t, iterations: rounds, residual: f64::NAN })
     }
 
+    /// Residual `w.res` and Jacobian `w.mat` of the discretised system at `y`.
+    #[allow(clippy::too_many_arguments)]
+    fn discretised(&self, t: f64, y: &[f64], rhs: &[f64], gamma: f64, flows: &[f64], valve_open: &[bool], w: &mut Work) {
+        let (n, nx) = (self.n, self.nx);
+        self.eval(t, y, flows, valve_open, &mut w.f, &mut w.jac);
+        for i in 0..nx {
+            w.res[i] = y[i] - rhs[i] - gamma * w.f[i];
+            for j in 0..n {
+                w.mat[i * n + j] = -gamma * w.jac[i * n + j];
+            }
+            w.mat[i * n + i] += 1.0;
+        }
+        for i in nx..n {
+            w.res[i] = w.f[i];
+            w.mat[i * n..(i + 1) * n].copy_from_slice(&w.jac[i * n..(i + 1) * n]);
+        }
+    }
+
+    /// Newton with backtracking on the row-equilibrated residual `max_i |r_i| / max_j |J_ij|`
+    /// (Armijo factor 1e-4, halving down to 1/256; Dennis & Schnabel §6.3). Linear networks
+    /// take exactly one full step.
     #[allow(clippy::too_many_arguments)]
     fn newton(
         &self,
@@ -397,22 +422,16 @@ impl Network {
         valve_open: &[bool],
         w: &mut Work,
     ) -> Result<(), LpnError> {
-        let (n, nx) = (self.n, self.nx);
-        let max_iter = if self.linear { 1 } else { 50 };
+        let n = self.n;
+        let max_iter = if self.linear { 1 } else { 60 };
         let mut last_res = f64::INFINITY;
         for it in 0..max_iter {
-            self.eval(t, y, flows, valve_open, &mut w.f, &mut w.jac);
-            // Residual and Jacobian of the discretised system.
-            for i in 0..nx {
-                w.res[i] = y[i] - rhs[i] - gamma * w.f[i];
-                for j in 0..n {
-                    w.mat[i * n + j] = -gamma * w.jac[i * n + j];
-                }
-                w.mat[i * n + i] += 1.0;
-            }
-            for i in nx..n {
-                w.res[i] = w.f[i];
-                w.mat[i * n..(i + 1) * n].copy_from_slice(&w.jac[i * n..(i + 1) * n]);
+            self.discretised(t, y, rhs, gamma, flows, valve_open, w);
+            let mut merit0 = 0.0f64;
+            for i in 0..n {
+                let m = w.mat[i * n..(i + 1) * n].iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                w.scale[i] = if m > 0.0 { 1.0 / m } else { 1.0 };
+                merit0 = merit0.max(w.res[i].abs() * w.scale[i]);
             }
             last_res = w.res.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             if !last_res.is_finite() {
@@ -423,16 +442,42 @@ impl Network {
                 equation: self.var_name[s.row].clone(),
             })?;
             w.lu.solve(&mut w.res, &mut w.tmp);
-            let mut converged = true;
-            for i in 0..n {
-                y[i] -= w.res[i];
-                if w.res[i].abs() > 1e-12 * y[i].abs() + self.var_kind[i].atol() {
-                    converged = false;
+            if self.linear {
+                for i in 0..n {
+                    y[i] -= w.res[i];
                 }
-            }
-            if self.linear || converged {
                 return Ok(());
             }
+            w.delta.copy_from_slice(&w.res);
+            let tol = |i: usize, y: &[f64]| 1e-10 * y[i].abs() + self.var_kind[i].atol();
+            let converged = (0..n).all(|i| w.delta[i].abs() <= tol(i, y));
+            // Near the root (updates within 1e3 tolerances) the full step is taken: the merit
+            // there is at round-off and backtracking would only stall.
+            let near = (0..n).all(|i| w.delta[i].abs() <= 1e3 * tol(i, y));
+            if converged || near {
+                for i in 0..n {
+                    y[i] -= w.delta[i];
+                }
+                if converged {
+                    return Ok(());
+                }
+                continue;
+            }
+            let mut lambda = 1.0;
+            loop {
+                for i in 0..n {
+                    w.trial[i] = y[i] - lambda * w.delta[i];
+                }
+                let trial = std::mem::take(&mut w.trial);
+                self.discretised(t, &trial, rhs, gamma, flows, valve_open, w);
+                w.trial = trial;
+                let merit = (0..n).fold(0.0f64, |m, i| m.max(w.res[i].abs() * w.scale[i]));
+                if merit <= (1.0 - 1e-4 * lambda) * merit0 || lambda < 1.0 / 256.0 {
+                    break;
+                }
+                lambda *= 0.5;
+            }
+            y.copy_from_slice(&w.trial);
         }
         Err(LpnError::NewtonFailed { t_s: t, iterations: max_iter, residual: last_res })
     }
