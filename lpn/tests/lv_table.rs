@@ -41,8 +41,9 @@ fn matches_the_shared_reference_table() {
 }
 
 // The shipped model's table evaluated through the model (smooth interpolation of the 1 ms
-// rows) reproduces the exact curve between rows: spline error O(h⁴·P'''') ≈ 1e-3 mmHg at
-// h = 1 ms on the steep upstroke; tolerance 5e-3 mmHg.
+// rows) reproduces the exact curve between rows. Observed 7e-7 mmHg; tolerance 1e-5 mmHg,
+// which linear interpolation (error about h^2 max|P''|/8, 1e-2 mmHg on the upstroke) or a
+// misaligned period would fail.
 #[test]
 fn model_interpolates_the_exact_curve() {
     use lpn::Circulation;
@@ -56,5 +57,5 @@ fn model_interpolates_the_exact_curve() {
         worst = worst.max((p - w.eval(t)).abs());
     }
     println!("shipped table (smooth) vs exact curve between rows: {worst:.2e} mmHg");
-    assert!(worst < 5e-3, "{worst}");
+    assert!(worst < 1e-5, "{worst}");
 }
