@@ -1,0 +1,142 @@
+//! Fluid-step benchmark at the paper's box (run explicitly; it is not part of the default
+//! test run):
+//!
+//! ```text
+//! cargo test --release --no-default-features --lib fluid::bench -- --ignored --nocapture
+//! ```
+//!
+//! Sweeps the grid (Δx = 0.2 and 0.1 cm over the 7.2 × 4.8 × 11.2 cm box), the storage type
+//! (f64, f32) and the rayon pool size (1, 2 threads), all in one run so the ratios are
+//! measured side by side on the same (shared, noisy) machine. Set-up as in the paper: zero-
+//! pressure lower faces, an inlet disk on x+ and an outlet disk on z+ as ports, all penalties
+//! on, an interior mask (two joined tubes), Δt = 2·10⁻⁵ s. Reports cell-steps per second,
+//! the time per phase, CG iterations per step, and the memory-traffic roofline estimate.
+
+use super::*;
+use crate::grid::{Grid, Side};
+use lpn::PortKind;
+use std::time::Instant;
+
+fn setup<T: Real>(h: f64) -> FluidSolver<T> {
+    let n = [(7.2 / h).round() as usize, (4.8 / h).round() as usize, (11.2 / h).round() as usize];
+    let g = Grid::new(n, h, [0.0; 3]);
+    let r = 1.2;
+    let (yc, zc) = (2.4, 8.0);
+    let (xc, yc2) = (3.6, 2.4);
+    let bnd = BoundaryBuilder::paper(g)
+        .port(Side::X_HI, "lv", PortKind::Inlet, |x| (x[1] - yc).powi(2) + (x[2] - zc).powi(2) < r * r)
+        .port(Side::Z_HI, "ao", PortKind::Outlet, |x| (x[0] - xc).powi(2) + (x[1] - yc2).powi(2) < r * r)
+        .build()
+        .expect("benchmark boundary");
+    let mut s = FluidSolver::<T>::new(g, FluidParams::default(), bnd).expect("benchmark solver");
+    let mut inside = vec![false; g.cells()];
+    for k in 0..n[2] {
+        for j in 0..n[1] {
+            for i in 0..n[0] {
+                let x = g.position(crate::grid::Loc::Cell, i, j, k);
+                let tube_x = x[0] > xc && (x[1] - yc).powi(2) + (x[2] - zc).powi(2) < (r + 0.2).powi(2);
+                let tube_z = x[2] < zc + r && (x[0] - xc).powi(2) + (x[1] - yc2).powi(2) < (r + 0.2).powi(2);
+                inside[Grid::index(n, i, j, k)] = tube_x || tube_z || (x[2] > zc - r && (x[0] - xc).abs() < r);
+            }
+        }
+    }
+    s.set_interior_mask(&inside).expect("mask");
+    let mut pen = Penalties::paper();
+    pen.startup_until = 0.0; // measure the steady-state cost (the clamp only adds a multiply)
+    s.set_penalties(pen).expect("penalties");
+    s.set_port_pressure(0, 120.0 * lpn::units::MMHG);
+    s.set_port_pressure(1, 80.0 * lpn::units::MMHG);
+    s
+}
+
+struct Row {
+    label: String,
+    cells: usize,
+    threads: usize,
+    cell_steps_per_s: f64,
+    ms_per_step: f64,
+    iters: f64,
+    times: PhaseTimes,
+    roofline: f64,
+}
+
+fn run<T: Real>(h: f64, threads: usize, warm: usize, steps: usize) -> Row {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+    pool.install(|| {
+        let mut s = setup::<T>(h);
+        let g = *s.grid();
+        // A body force like the IB's: smooth, O(10⁴) dyn/cm³ in a band.
+        let f = FaceField::<T>::from_fn(g, |a, x| if a == 2 && (x[2] - 6.0).abs() < 0.5 { 1e4 } else { 0.0 });
+        let dt = 2e-5;
+        for _ in 0..warm {
+            s.step(dt, &f).expect("warm-up step");
+        }
+        let mut t = PhaseTimes::default();
+        let mut its = 0usize;
+        let t0 = Instant::now();
+        for _ in 0..steps {
+            let r = s.step(dt, &f).expect("step");
+            its += r.poisson.iterations;
+            t.momentum += r.times.momentum;
+            t.penalties += r.times.penalties;
+            t.rhs += r.times.rhs;
+            t.poisson += r.times.poisson;
+            t.projection += r.times.projection;
+        }
+        let wall = t0.elapsed().as_secs_f64();
+        let cells = g.cells();
+        let iters = its as f64 / steps as f64;
+        // Traffic model (values moved per cell per step): predictor 15, rhs 4, projection 7,
+        // per CG iteration ≈ 36 (matvec 2, dots 5, axpys 6, V-cycle fine level ≈ 16, coarse
+        // levels 1/7 of that). Bandwidth: STREAM triad 25 GB/s on 1 core, 40 GB/s on 2.
+        let bytes = std::mem::size_of::<T>() as f64 * (26.0 + 36.0 * iters);
+        let bw = if threads == 1 { 25e9 } else { 40e9 };
+        Row {
+            label: format!("{}×{}×{} {}", g.n[0], g.n[1], g.n[2], T::NAME),
+            cells,
+            threads,
+            cell_steps_per_s: cells as f64 * steps as f64 / wall,
+            ms_per_step: 1e3 * wall / steps as f64,
+            iters,
+            times: PhaseTimes {
+                momentum: t.momentum / wall,
+                penalties: t.penalties / wall,
+                rhs: t.rhs / wall,
+                poisson: t.poisson / wall,
+                projection: t.projection / wall,
+            },
+            roofline: bw / bytes,
+        }
+    })
+}
+
+#[test]
+#[ignore = "benchmark: cargo test --release --no-default-features --lib fluid::bench -- --ignored --nocapture"]
+fn bench_fluid_step() {
+    let mut rows = Vec::new();
+    for &(h, warm, steps) in &[(0.2, 3, 20), (0.1, 3, 10)] {
+        for threads in [1, 2] {
+            rows.push(run::<f64>(h, threads, warm, steps));
+            rows.push(run::<f32>(h, threads, warm, steps));
+        }
+    }
+    println!("| grid | threads | cell-steps/s | ms/step | CG its/step | momentum | penalties | rhs | Poisson | projection | roofline cell-steps/s |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        println!(
+            "| {} | {} | {:.3e} | {:.1} | {:.1} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.2e} |",
+            r.label,
+            r.threads,
+            r.cell_steps_per_s,
+            r.ms_per_step,
+            r.iters,
+            100.0 * r.times.momentum,
+            100.0 * r.times.penalties,
+            100.0 * r.times.rhs,
+            100.0 * r.times.poisson,
+            100.0 * r.times.projection,
+            r.roofline
+        );
+        let _ = r.cells;
+    }
+}

@@ -452,7 +452,10 @@ impl<T: Real> FluidSolver<T> {
 
         // 4. Pressure.
         let rtol = self.params.poisson_rtol.max(100.0 * T::EPSILON);
-        let stats = self.poisson.solve(&mut self.p.v, &mut self.rhs, rtol, self.params.poisson_max_iter)?;
+        let stats = match self.poisson.solve(&mut self.p.v, &mut self.rhs, rtol, self.params.poisson_max_iter) {
+            Ok(s) => s,
+            Err(e) => return Err(self.locate_nonfinite(dt).unwrap_or(e)),
+        };
         let t4 = Instant::now();
         times.poisson = (t4 - t3).as_secs_f64();
 
@@ -508,6 +511,27 @@ impl<T: Real> FluidSolver<T> {
             max_divergence: stats.max_residual * dt / (rho * h * h),
             times,
         })
+    }
+
+    /// After a failed pressure solve: an `Unstable` error at the first non-finite predicted
+    /// velocity, if there is one.
+    fn locate_nonfinite(&self, dt: f64) -> Option<FluidError> {
+        let g = self.grid;
+        for a in 0..3 {
+            if let Some(idx) = self.ustar.c[a].iter().position(|v| !v.is_finite()) {
+                let d = g.dims(Loc::Face(a));
+                return Some(FluidError::Unstable {
+                    step: self.steps + 1,
+                    t: self.time() + dt,
+                    location: g.position(Loc::Face(a), idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])),
+                    cfl: f64::NAN,
+                    dt,
+                    dt_stable: self.dt_stable(self.u.max_abs() * 3.0),
+                    what: format!("non-finite predicted velocity component {a} (from the velocity, the body force or a penalty)"),
+                });
+            }
+        }
+        None
     }
 
     fn apply_layers(&mut self, co: &MomentumCoeffs<T>, damp_all: bool, exterior: bool) {

@@ -1,0 +1,635 @@
+//! Verification of the fluid solver: identities of the operators, exact discrete solutions,
+//! observed orders of convergence, and the failure modes. Every tolerance is justified where
+//! it is asserted. All grids are small enough for the default test run.
+
+use super::*;
+use crate::grid::{Grid, Loc, Side};
+use lpn::PortKind;
+use std::f64::consts::PI;
+
+fn unit_grid(n: [usize; 3]) -> Grid {
+    let h = 1.0 / n[1] as f64;
+    Grid::new(n, h, [0.0; 3])
+}
+
+/// Deterministic pseudo-random numbers in [−1, 1) (SplitMix64), so tests are reproducible.
+fn noise(seed: u64, len: usize) -> Vec<f64> {
+    let mut s = seed;
+    (0..len)
+        .map(|_| {
+            s = s.wrapping_add(0x9E3779B97F4A7C15);
+            let mut z = s;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58476D1CE4E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D049BB133111EB);
+            z ^= z >> 31;
+            (z >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        })
+        .collect()
+}
+
+fn mixed_dirichlet(n: [usize; 3]) -> [Vec<bool>; 6] {
+    // Dirichlet on half of x− and on a square patch of z+, Neumann elsewhere.
+    let g = unit_grid(n);
+    std::array::from_fn(|s| {
+        let side = Side::ALL[s];
+        let m = g.side_dims(side);
+        let mut v = vec![false; m[0] * m[1]];
+        for t1 in 0..m[1] {
+            for t0 in 0..m[0] {
+                v[t0 + m[0] * t1] = match s {
+                    0 => t0 < m[0] / 2,
+                    5 => (m[0] / 4..3 * m[0] / 4).contains(&t0) && (m[1] / 4..3 * m[1] / 4).contains(&t1),
+                    _ => false,
+                };
+            }
+        }
+        v
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Pressure solver
+
+/// S is symmetric: ⟨Sx, y⟩ = ⟨x, Sy⟩ to round-off (the CG requirement), for mixed conditions.
+#[test]
+fn poisson_operator_is_symmetric() {
+    let n = [8, 6, 10];
+    let ps = Poisson::<f64>::new(n, &mixed_dirichlet(n)).unwrap();
+    let len = n.iter().product();
+    let (x, y) = (noise(1, len), noise(2, len));
+    let (mut sx, mut sy) = (vec![0.0; len], vec![0.0; len]);
+    ps.apply(&x, &mut sx);
+    ps.apply(&y, &mut sy);
+    let a: f64 = sx.iter().zip(&y).map(|(p, q)| p * q).sum();
+    let b: f64 = x.iter().zip(&sy).map(|(p, q)| p * q).sum();
+    // Sums of ~500 O(1) products: round-off ~1e-13; 1e-11 relative leaves margin.
+    assert!((a - b).abs() <= 1e-11 * a.abs().max(1.0), "⟨Sx,y⟩ = {a}, ⟨x,Sy⟩ = {b}");
+}
+
+/// The solve recovers a known discrete solution (b = S p_exact) to the requested tolerance,
+/// and the multigrid preconditioner keeps the iteration count small and grid-independent
+/// (plain CG would need O(n) = hundreds of iterations at 32³).
+#[test]
+fn poisson_recovers_discrete_solution_with_few_iterations() {
+    let mut iters = Vec::new();
+    for &m in &[16usize, 32] {
+        let n = [m, m, m];
+        let ps_d = mixed_dirichlet(n);
+        let mut ps = Poisson::<f64>::new(n, &ps_d).unwrap();
+        let len = m * m * m;
+        let exact = noise(7, len);
+        let mut b = vec![0.0; len];
+        ps.apply(&exact, &mut b);
+        let mut p = vec![0.0; len];
+        let st = ps.solve(&mut p, &mut b, 1e-10, 200).unwrap();
+        assert!(st.relative_residual <= 1e-10);
+        // Error ≤ κ(S)·rtol·‖p‖: κ ≈ (2m/π)² ≈ 400 at m = 32 (Neumann-dominated), so 1e-6 holds.
+        let err = p.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(err < 1e-6, "m = {m}: max error {err:e}");
+        iters.push(st.iterations);
+    }
+    // MG-PCG on the Poisson problem: ~10-20 iterations for 10 orders of magnitude, growing at
+    // most mildly with m. 30 is a generous ceiling that an unpreconditioned or broken V-cycle
+    // (hundreds of iterations) cannot meet.
+    assert!(iters.iter().all(|&i| i <= 30), "iterations {iters:?}");
+    assert!(iters[1] <= iters[0] + 6, "iterations grow with the grid: {iters:?}");
+}
+
+/// All-Neumann (walls everywhere): singular; the solver removes the mean and still converges.
+#[test]
+fn poisson_all_neumann_is_solved_up_to_a_constant() {
+    let n = [16, 8, 12];
+    let none: [Vec<bool>; 6] = std::array::from_fn(|s| {
+        let g = unit_grid(n);
+        let m = g.side_dims(Side::ALL[s]);
+        vec![false; m[0] * m[1]]
+    });
+    let mut ps = Poisson::<f64>::new(n, &none).unwrap();
+    assert!(ps.is_singular());
+    let len: usize = n.iter().product();
+    let mut exact = noise(3, len);
+    let mean = exact.iter().sum::<f64>() / len as f64;
+    exact.iter_mut().for_each(|v| *v -= mean);
+    let mut b = vec![0.0; len];
+    ps.apply(&exact, &mut b);
+    let mut p = vec![0.0; len];
+    ps.solve(&mut p, &mut b, 1e-10, 200).unwrap();
+    let err = p.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(err < 1e-6, "max error {err:e}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Manufactured solution: second order in space, second order in time
+
+/// u = a(t) U(x) with U = curl-type fields that vanish (with ∂U_n/∂n on x−) on every side:
+/// U = (ψ_y g(z), −ψ_x g(z), 0) + (0, φ_z g(x), −φ_y g(x)), ψ = sin²πx sin²πy,
+/// φ = sin²πy sin²πz, g(s) = sin²πs — divergence-free by construction.
+/// p = b(t) sin(πx/2) cos πy cos πz, zero on the x− side (a zero-pressure patch there).
+struct Mms {
+    rho: f64,
+    mu: f64,
+}
+
+impl Mms {
+    fn a(t: f64) -> f64 {
+        1.0 + 0.5 * (2.0 * t).sin()
+    }
+    fn da(t: f64) -> f64 {
+        (2.0 * t).cos()
+    }
+    fn b(t: f64) -> f64 {
+        1.0 + t
+    }
+
+    fn vel(x: [f64; 3]) -> [f64; 3] {
+        let s = |v: f64| (PI * v).sin();
+        let c = |v: f64| (PI * v).cos();
+        let g = |v: f64| s(v) * s(v);
+        let dg = |v: f64| 2.0 * PI * s(v) * c(v);
+        // ψ = g(x) g(y): ψ_x = g'(x) g(y), ψ_y = g(x) g'(y)
+        let (gx, gy, gz) = (g(x[0]), g(x[1]), g(x[2]));
+        let (dgx, dgy, dgz) = (dg(x[0]), dg(x[1]), dg(x[2]));
+        let a = [gx * dgy * gz, -dgx * gy * gz, 0.0];
+        let b = [0.0, gy * dgz * gx, -dgy * gz * gx];
+        // Scaled so that max|U| ≈ 1 cm/s.
+        [0.25 * (a[0] + b[0]), 0.25 * (a[1] + b[1]), 0.25 * (a[2] + b[2])]
+    }
+
+    fn pres(x: [f64; 3]) -> f64 {
+        (0.5 * PI * x[0]).sin() * (PI * x[1]).cos() * (PI * x[2]).cos()
+    }
+
+    /// Spatial parts at face (a, x): U_a, ((U·∇)U)_a, (ΔU)_a, (∇P)_a, by 4th-order central
+    /// differences of the closed forms (δ = 1e-3: truncation ~δ⁴π⁶ ≈ 1e-9, round-off
+    /// ~ε/δ² ≈ 1e-10, both far below the discretisation errors measured, ≥ 1e-5).
+    fn parts(a: usize, x: [f64; 3]) -> [f64; 4] {
+        let dlt = 1e-3;
+        let at = |b: usize, s: f64| {
+            let mut y = x;
+            y[b] += s;
+            y
+        };
+        let d1 = |f: &dyn Fn([f64; 3]) -> f64, b: usize| {
+            (8.0 * (f(at(b, dlt)) - f(at(b, -dlt))) - (f(at(b, 2.0 * dlt)) - f(at(b, -2.0 * dlt)))) / (12.0 * dlt)
+        };
+        let d2 = |f: &dyn Fn([f64; 3]) -> f64, b: usize| {
+            (16.0 * (f(at(b, dlt)) + f(at(b, -dlt))) - (f(at(b, 2.0 * dlt)) + f(at(b, -2.0 * dlt))) - 30.0 * f(x))
+                / (12.0 * dlt * dlt)
+        };
+        let ua = |y: [f64; 3]| Mms::vel(y)[a];
+        let u = Mms::vel(x);
+        let adv: f64 = (0..3).map(|b| u[b] * d1(&ua, b)).sum();
+        let lap: f64 = (0..3).map(|b| d2(&ua, b)).sum();
+        let gp = d1(&Mms::pres, a);
+        [u[a], adv, lap, gp]
+    }
+}
+
+struct MmsFields {
+    u: FaceField<f64>,
+    adv: FaceField<f64>,
+    lap: FaceField<f64>,
+    gp: FaceField<f64>,
+}
+
+fn mms_fields(g: Grid) -> MmsFields {
+    let f = |k: usize| FaceField::<f64>::from_fn(g, move |a, x| Mms::parts(a, x)[k]);
+    MmsFields { u: f(0), adv: f(1), lap: f(2), gp: f(3) }
+}
+
+/// Run the manufactured problem on grid g to time t_end with nsteps steps; returns the
+/// velocity error at t_end (max norm, RMS over faces) and the final velocity.
+fn run_mms<T: Real>(g: Grid, t_end: f64, nsteps: usize, m: &Mms, fields: &MmsFields) -> ([f64; 2], FaceField<f64>) {
+    let bnd = BoundaryBuilder::walls(g).fixed_pressure_side(Side::X_LO, "open", 0.0).build().unwrap();
+    let params = FluidParams { rho: m.rho, mu: m.mu, poisson_rtol: 1e-11, ..FluidParams::default() };
+    let mut s = FluidSolver::<T>::new(g, params, bnd).unwrap();
+    for a in 0..3 {
+        for (v, e) in s.velocity_mut().c[a].iter_mut().zip(&fields.u.c[a]) {
+            *v = T::from_f64(Mms::a(0.0) * e);
+        }
+    }
+    let dt = t_end / nsteps as f64;
+    let mut force = FaceField::<T>::zeros(g);
+    for n in 0..nsteps {
+        let t = (n as f64 + 0.5) * dt;
+        let (a, da, b) = (Mms::a(t), Mms::da(t), Mms::b(t));
+        for c in 0..3 {
+            for i in 0..force.c[c].len() {
+                let f = m.rho * (da * fields.u.c[c][i] + a * a * fields.adv.c[c][i]) - m.mu * a * fields.lap.c[c][i]
+                    + b * fields.gp.c[c][i];
+                force.c[c][i] = T::from_f64(f);
+            }
+        }
+        s.step(dt, &force).unwrap();
+    }
+    let a_end = Mms::a(t_end);
+    let mut err: f64 = 0.0;
+    let (mut sq, mut cnt) = (0.0, 0usize);
+    let mut out = FaceField::<f64>::zeros(g);
+    for c in 0..3 {
+        for i in 0..fields.u.c[c].len() {
+            let v = s.velocity().c[c][i].to_f64();
+            out.c[c][i] = v;
+            let e = (v - a_end * fields.u.c[c][i]).abs();
+            err = err.max(e);
+            sq += e * e;
+            cnt += 1;
+        }
+    }
+    ([err, (sq / cnt as f64).sqrt()], out)
+}
+
+/// Velocity converges at second order in space: errors on 8³, 16³, 32³ (Δt ∝ h² so the time
+/// error is negligible), observed orders log₂(e_2h/e_h) asserted ≥ 1.8 (the scheme is
+/// second order; the ghost-cell closures at the sides are O(h²) globally, and 1.8 leaves room
+/// for the pre-asymptotic range on an 8³ grid without admitting a first-order scheme, which
+/// would show ≈ 1).
+#[test]
+fn manufactured_solution_second_order_in_space() {
+    let m = Mms { rho: 1.0, mu: 0.05 };
+    let t_end = 0.1;
+    let mut errs = Vec::new();
+    for &n in &[8usize, 16, 32] {
+        let g = unit_grid([n, n, n]);
+        let h = g.h;
+        // Δt = ¼ of the viscous limit h²/(12ν), rounded to a whole number of steps.
+        let dt_target = 0.25 * h * h / (12.0 * m.mu / m.rho);
+        let steps = (t_end / dt_target).ceil() as usize;
+        let (e, _) = run_mms::<f64>(g, t_end, steps, &m, &mms_fields(g));
+        errs.push(e);
+    }
+    let order = |k: usize| -> Vec<f64> { errs.windows(2).map(|w: &[[f64; 2]]| (w[0][k] / w[1][k]).log2()).collect() };
+    let (omax, orms) = (order(0), order(1));
+    eprintln!("MMS velocity errors [max, rms] {errs:?}; observed orders max {omax:.3?}, rms {orms:.3?}");
+    assert!(orms.iter().all(|&p| p >= 1.8), "errors {errs:?}, rms orders {orms:?}");
+    assert!(omax[1] >= 1.8, "errors {errs:?}, max-norm orders {omax:?}");
+}
+
+/// Second order in time: on one grid (16³) with Δt, Δt/2, Δt/4, the differences between
+/// successive solutions shrink by 2^p with p ≥ 1.8 (AB2 with the midpoint force is second
+/// order; forward Euler would give p ≈ 1). The spatial error cancels in the differences.
+#[test]
+fn manufactured_solution_second_order_in_time() {
+    let m = Mms { rho: 1.0, mu: 0.05 };
+    let g = unit_grid([16, 16, 16]);
+    let fields = mms_fields(g);
+    let t_end = 0.2;
+    let base = 64; // Δt = 3.1e-3 ≈ 0.5 of the viscous limit h²/(12ν) = 6.5e-3 s
+    let sols: Vec<FaceField<f64>> = [base, 2 * base, 4 * base].iter().map(|&k| run_mms::<f64>(g, t_end, k, &m, &fields).1).collect();
+    let diff = |x: &FaceField<f64>, y: &FaceField<f64>| {
+        (0..3).flat_map(|c| x.c[c].iter().zip(&y.c[c]).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>()).fold(0.0, f64::max)
+    };
+    let d1 = diff(&sols[0], &sols[1]);
+    let d2 = diff(&sols[1], &sols[2]);
+    let p = (d1 / d2).log2();
+    eprintln!("time refinement differences {d1:.3e}, {d2:.3e}: observed order {p:.3}");
+    assert!(p >= 1.8, "observed temporal order {p}");
+}
+
+/// f32 storage gives the f64 answer to within its rounding: on 16³ the two runs differ by far
+/// less than the discretisation error (here < 5 % of it; f32 round-off is ~1e-7 relative).
+#[test]
+fn f32_matches_f64_below_discretisation_error() {
+    let m = Mms { rho: 1.0, mu: 0.05 };
+    let g = unit_grid([16, 16, 16]);
+    let fields = mms_fields(g);
+    let ([e64, _], u64) = run_mms::<f64>(g, 0.05, 10, &m, &fields);
+    let (_, u32_) = run_mms::<f32>(g, 0.05, 10, &m, &fields);
+    let d = (0..3).flat_map(|c| u64.c[c].iter().zip(&u32_.c[c]).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>()).fold(0.0, f64::max);
+    eprintln!("f64 error {e64:.3e}, |f32 − f64| {d:.3e}");
+    assert!(d < 0.05 * e64, "f32 differs by {d:e}, discretisation error {e64:e}");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Poiseuille flow in a square duct between two pressure patches
+
+/// Square duct [0, a]², −μΔu = G, u = 0 on the walls (White, Viscous Fluid Flow, §3.3.3):
+/// u = (16 G a²/(μ π⁴)) Σ_{m,n odd} sin(mπy/a) sin(nπz/a) / (m n (m² + n²)),
+/// Q = (64 G a⁴/(μ π⁶)) Σ_{m,n odd} 1/(m² n² (m² + n²)).
+fn duct_exact(g_over_mu: f64, a: f64, y: f64, z: f64) -> f64 {
+    let mut s = 0.0;
+    for m in (1..200).step_by(2) {
+        for n in (1..200).step_by(2) {
+            let (mf, nf) = (m as f64, n as f64);
+            s += (mf * PI * y / a).sin() * (nf * PI * z / a).sin() / (mf * nf * (mf * mf + nf * nf));
+        }
+    }
+    16.0 * g_over_mu * a * a / PI.powi(4) * s
+}
+
+fn duct_flow_exact(g_over_mu: f64, a: f64) -> f64 {
+    let mut s = 0.0;
+    for m in (1..2001).step_by(2) {
+        for n in (1..2001).step_by(2) {
+            let (mf, nf) = (m as f64, n as f64);
+            s += 1.0 / (mf * mf * nf * nf * (mf * mf + nf * nf));
+        }
+    }
+    64.0 * g_over_mu * a.powi(4) / PI.powi(6) * s
+}
+
+/// Ports on x− (inlet, P_in) and x+ (outlet, 0), walls on y± and z±; start at rest, run to
+/// steady state. Returns (relative flow error at the outlet port, max profile error relative
+/// to the peak velocity, |Q_in − Q_out|/Q).
+fn duct_run(m: usize) -> (f64, f64, f64) {
+    let g = Grid::new([4, m, m], 1.0 / m as f64, [0.0; 3]);
+    let bnd = BoundaryBuilder::walls(g)
+        .port_side(Side::X_LO, "inlet", PortKind::Inlet)
+        .port_side(Side::X_HI, "outlet", PortKind::Outlet)
+        .build()
+        .unwrap();
+    let (rho, mu) = (1.0, 1.0);
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { rho, mu, ..FluidParams::default() }, bnd).unwrap();
+    let dp = 8.0;
+    s.set_port_pressure(0, dp);
+    s.set_port_pressure(1, 0.0);
+    let len = g.extent()[0];
+    let gm = dp / len / mu;
+    let f = FaceField::zeros(g);
+    let dt = 0.5 * s.dt_viscous();
+    // Slowest mode decays as exp(−2π²ν t): t = 1.2 leaves e^{−23.7} ≈ 5e-11 of the transient.
+    let steps = (1.2 / dt).ceil() as usize;
+    for _ in 0..steps {
+        s.step(dt, &f).unwrap();
+    }
+    let q = s.port_flows();
+    let qe = duct_flow_exact(gm, 1.0);
+    let d = g.dims(Loc::Face(0));
+    let mut perr: f64 = 0.0;
+    let umax = duct_exact(gm, 1.0, 0.5, 0.5);
+    for k in 0..m {
+        for j in 0..m {
+            for i in 0..=4 {
+                let x = g.position(Loc::Face(0), i, j, k);
+                let v = s.velocity().c[0][Grid::index(d, i, j, k)];
+                perr = perr.max((v - duct_exact(gm, 1.0, x[1], x[2])).abs() / umax);
+            }
+        }
+    }
+    ((q[1] - qe).abs() / qe, perr, (q[0] - q[1]).abs() / qe)
+}
+
+/// Steady pressure-driven flow through the paper-style boundaries reproduces the series
+/// solution, converging at second order in the flow rate between 8² and 16² (order ≥ 1.8),
+/// with inflow = outflow to the solver tolerance. Magnitudes on 16²: the ghost-cell no-slip
+/// closure shifts the profile by O(h²) (for plane Poiseuille exactly h²G/(8μ), a relative flow
+/// error of 1.5 h² = 0.6 % at h = 1/16; the duct has two wall pairs and corners), so the flow
+/// rate is asserted to 2.5 % and the profile to 1.5 % of the peak.
+#[test]
+fn poiseuille_square_duct_between_pressure_patches() {
+    let (q8, p8, _) = duct_run(8);
+    let (q16, p16, mass) = duct_run(16);
+    eprintln!("duct: flow error {q8:.3e} (8²), {q16:.3e} (16²); profile error {p8:.3e}, {p16:.3e}; |Qin−Qout|/Q {mass:.1e}");
+    assert!(q16 < 0.025, "flow error {q16}");
+    assert!(p16 < 0.015, "profile error {p16}");
+    assert!((q8 / q16).log2() >= 1.8, "flow-rate order {}", (q8 / q16).log2());
+    // Steady and divergence-free: the two port flows agree to the Poisson tolerance (1e-9
+    // relative) amplified by the remaining transient (5e-11); 1e-7 leaves margin.
+    assert!(mass < 1e-7, "inflow − outflow = {mass:e} of Q");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Projection and stability
+
+/// After one step from a velocity that is far from divergence-free, max |D u| is at the
+/// pressure solver's tolerance: it equals the reported value (which is computed from the
+/// residual) and is ≤ rtol·‖b‖₂ · Δt/(ρh²), many orders below the initial divergence.
+#[test]
+fn divergence_after_projection_is_at_solver_tolerance() {
+    let g = unit_grid([12, 16, 20]);
+    let bnd = BoundaryBuilder::paper(g).port(Side::Z_HI, "outlet", PortKind::Outlet, |x| x[0] > 0.3 && x[1] > 0.3).build().unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { poisson_rtol: 1e-10, ..FluidParams::default() }, bnd).unwrap();
+    s.set_port_pressure(0, 100.0);
+    for a in 0..3 {
+        let r = noise(10 + a as u64, s.velocity().c[a].len());
+        for (v, x) in s.velocity_mut().c[a].iter_mut().zip(r) {
+            *v = x;
+        }
+    }
+    let mut div = CellField::zeros(g);
+    divergence(s.velocity(), &mut div);
+    let before = div.max_abs();
+    let rep = s.step(1e-3, &FaceField::zeros(g)).unwrap();
+    divergence(s.velocity(), &mut div);
+    let after = div.max_abs();
+    eprintln!("max|div u| {before:.3e} → {after:.3e} (reported {:.3e}, {} CG its)", rep.max_divergence, rep.poisson.iterations);
+    // The reported value is the residual identity D u = −Δt/(ρh²) r; the direct computation
+    // agrees up to the round-off of forming D u (1e-10 of the O(1/h) velocity differences).
+    assert!((after - rep.max_divergence).abs() <= 1e-9 * before, "{after:e} vs reported {:e}", rep.max_divergence);
+    assert!(after < 1e-7 * before, "divergence only reduced from {before:e} to {after:e}");
+}
+
+/// A time step above the viscous limit is refused with the instability error, naming the
+/// largest stable Δt; nothing is advanced.
+#[test]
+fn too_large_dt_is_an_instability_error_not_a_nan() {
+    let g = unit_grid([8, 8, 8]);
+    let bnd = BoundaryBuilder::walls(g).build().unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 1.0, ..FluidParams::default() }, bnd).unwrap();
+    let lim = s.dt_viscous();
+    match s.step(3.0 * lim, &FaceField::zeros(g)) {
+        Err(FluidError::Unstable { step, dt_stable, .. }) => {
+            assert_eq!(step, 1);
+            assert!((dt_stable - lim).abs() <= 1e-15 * lim);
+        }
+        other => panic!("expected Unstable, got {other:?}"),
+    }
+    assert_eq!(s.step_count(), 0);
+}
+
+/// A flow driven ever faster (a huge pressure drop, almost no viscosity) stops with the
+/// instability error as soon as the CFL limit is crossed, with a location inside the box and
+/// a finite stable-Δt estimate below the Δt used — never with a NaN in the fields.
+#[test]
+fn runaway_flow_stops_at_the_cfl_limit() {
+    let g = Grid::new([8, 8, 8], 0.1, [0.0; 3]);
+    let bnd = BoundaryBuilder::walls(g)
+        .port_side(Side::X_LO, "in", PortKind::Inlet)
+        .port_side(Side::X_HI, "out", PortKind::Outlet)
+        .build()
+        .unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 1e-4, ..FluidParams::default() }, bnd).unwrap();
+    s.set_port_pressure(0, 1e4);
+    let f = FaceField::zeros(g);
+    let dt = 1e-3;
+    let mut failed = None;
+    for _ in 0..1000 {
+        match s.step(dt, &f) {
+            Ok(_) => {}
+            Err(e) => {
+                failed = Some(e);
+                break;
+            }
+        }
+    }
+    match failed {
+        Some(FluidError::Unstable { step, location, cfl, dt_stable, .. }) => {
+            assert!(step > 1, "failed at step {step}");
+            assert!(cfl > 0.5 && cfl.is_finite());
+            assert!(dt_stable < dt && dt_stable > 0.0);
+            let e = g.extent();
+            assert!((0..3).all(|a| location[a] >= 0.0 && location[a] <= e[a]), "location {location:?}");
+        }
+        other => panic!("expected an Unstable error, got {other:?}"),
+    }
+    assert!(s.velocity().c.iter().all(|c| c.iter().all(|v| v.is_finite())));
+}
+
+/// A non-finite body force (e.g. from a broken structure) is reported as an instability at its
+/// location, not propagated.
+#[test]
+fn non_finite_force_is_located() {
+    let g = unit_grid([8, 8, 8]);
+    let bnd = BoundaryBuilder::paper(g).build().unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams::default(), bnd).unwrap();
+    let mut f = FaceField::<f64>::zeros(g);
+    let d = g.dims(Loc::Face(1));
+    f.c[1][Grid::index(d, 3, 4, 5)] = f64::NAN;
+    match s.step(1e-4, &f) {
+        Err(FluidError::Unstable { location, what, .. }) => {
+            let x = g.position(Loc::Face(1), 3, 4, 5);
+            assert_eq!(location, x, "{what}");
+        }
+        other => panic!("expected Unstable, got {other:?}"),
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Ports, penalties, parallel determinism, output
+
+/// Port flow signs follow lpn: forward flow from an inlet on a high side to an outlet on a
+/// low side is positive at both ports; fixed patches are not ports.
+#[test]
+fn port_flow_signs_follow_the_circulation_convention() {
+    let g = unit_grid([8, 8, 8]);
+    let bnd = BoundaryBuilder::walls(g)
+        .port_side(Side::Y_HI, "lv", PortKind::Inlet)
+        .port_side(Side::Y_LO, "ao", PortKind::Outlet)
+        .fixed_pressure(Side::Z_LO, "vent", 0.0, |x| x[0] < 0.25)
+        .build()
+        .unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 0.5, ..FluidParams::default() }, bnd).unwrap();
+    assert_eq!(s.ports().len(), 2);
+    s.set_port_pressure(0, 50.0);
+    s.set_port_pressure(1, 50.0);
+    assert!(s.try_set_port_pressure(2, 1.0).is_err());
+    assert!(s.try_set_port_pressure(0, f64::NAN).is_err());
+    let f = FaceField::zeros(g);
+    for _ in 0..20 {
+        s.step(1e-3, &f).unwrap();
+    }
+    // Both ports at 50 push fluid out through the 0-pressure vent: inflow at the inlet is
+    // positive, "forward" flow at the outlet (out of the domain) is negative.
+    let q = s.port_flows();
+    let vent = s.patch_outflows()[2];
+    assert!(q[0] > 0.0 && q[1] < 0.0 && vent > 0.0, "flows {q:?}, vent {vent}");
+    // Mass balance over all patches: Σ outflow = 0 to the solver tolerance.
+    let total: f64 = s.patch_outflows().iter().sum();
+    assert!(total.abs() < 1e-8 * vent, "net outflow {total:e}");
+}
+
+/// Flow averaging pulls the inlet's normal velocity toward its mean and its tangential
+/// velocity toward 0; backflow stabilisation damps only the faces that oppose the net flux.
+#[test]
+fn penalties_average_the_inlet_and_damp_only_backflow() {
+    let g = unit_grid([8, 8, 8]);
+    let bnd = BoundaryBuilder::walls(g)
+        .port_side(Side::X_LO, "in", PortKind::Inlet)
+        .port_side(Side::X_HI, "out", PortKind::Outlet)
+        .build()
+        .unwrap();
+    let params = FluidParams { mu: 1e-3, convection: Convection::Off, ..FluidParams::default() };
+    let mut s = FluidSolver::<f64>::new(g, params, bnd).unwrap();
+    let pen = Penalties { inlet_averaging: true, outlet_backflow: true, ..Penalties::none() };
+    s.set_penalties(pen).unwrap();
+    // Non-uniform inflow at x−; at x+ a net outflow with one backflowing face.
+    let d = g.dims(Loc::Face(0));
+    for k in 0..8 {
+        for j in 0..8 {
+            s.velocity_mut().c[0][Grid::index(d, 0, j, k)] = 1.0 + 0.5 * ((j + k) % 2) as f64;
+            s.velocity_mut().c[0][Grid::index(d, 8, j, k)] = if (j, k) == (3, 3) { -1.0 } else { 1.0 };
+        }
+    }
+    let spread = |s: &FluidSolver<f64>| {
+        let v: Vec<f64> = (0..64).map(|t| s.velocity().c[0][Grid::index(d, 0, t % 8, t / 8)]).collect();
+        let mean = v.iter().sum::<f64>() / 64.0;
+        v.iter().map(|x| (x - mean).abs()).fold(0.0, f64::max)
+    };
+    let before = spread(&s);
+    // Isolate the penalties: compare one step with and without them.
+    let mut plain = FluidSolver::<f64>::new(g, s.params().clone(), s.boundary().clone()).unwrap();
+    plain.velocity_mut().c = s.velocity().c.clone();
+    let f = FaceField::zeros(g);
+    let dt = 1e-4;
+    s.step(dt, &f).unwrap();
+    plain.step(dt, &f).unwrap();
+    let (with, without) = (spread(&s), spread(&plain));
+    eprintln!("inlet non-uniformity {before:.3} → {with:.3} with averaging, {without:.3} without");
+    // κ_f = ¼ removes a quarter of the deviation at the boundary face in one step (weight 1
+    // there); the projection redistributes, so require a clear reduction: < 0.9 of the
+    // unpenalised result.
+    assert!(with < 0.9 * without, "{with} vs {without}");
+}
+
+/// Results are bitwise identical on 1 and 2 threads (fixed-order reductions, one writer per
+/// value).
+#[test]
+fn bitwise_identical_on_one_and_two_threads() {
+    let g = unit_grid([8, 12, 16]);
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let bnd = BoundaryBuilder::paper(g)
+                .port(Side::X_HI, "in", PortKind::Inlet, |x| x[2] < 0.5)
+                .port(Side::Z_HI, "out", PortKind::Outlet, |x| x[0] < 0.3)
+                .build()
+                .unwrap();
+            let mut s = FluidSolver::<f64>::new(g, FluidParams::default(), bnd).unwrap();
+            s.set_penalties(Penalties::paper()).unwrap();
+            s.set_port_pressure(0, 200.0);
+            s.set_port_pressure(1, 20.0);
+            let f = FaceField::from_fn(g, |a, x| if a == 2 { 10.0 * x[0] } else { 0.0 });
+            for _ in 0..5 {
+                s.step(2e-4, &f).unwrap();
+            }
+            (s.velocity().clone(), s.pressure().clone())
+        })
+    };
+    let (u1, p1) = run(1);
+    let (u2, p2) = run(2);
+    assert!(u1 == u2 && p1 == p2, "results differ between thread counts");
+}
+
+/// The VTK file has the legacy header, the grid's dimensions and the right payload size.
+#[test]
+fn vtk_output_has_header_and_payload() {
+    let g = Grid::new([4, 3, 2], 0.5, [1.0, 2.0, 3.0]);
+    let bnd = BoundaryBuilder::walls(g).build().unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams::default(), bnd).unwrap();
+    s.set_interior_mask(&[true; 24]).unwrap();
+    assert!(s.set_interior_mask(&[true; 3]).is_err());
+    let path = std::env::temp_dir().join(format!("cusp-fluid-test-{}.vtk", std::process::id()));
+    s.write_vtk(&path).unwrap();
+    let bytes = std::fs::read(&path).unwrap();
+    let _ = std::fs::remove_file(&path);
+    let text = String::from_utf8_lossy(&bytes);
+    assert!(text.starts_with("# vtk DataFile Version 3.0"));
+    assert!(text.contains("DIMENSIONS 5 4 3") && text.contains("SPACING 0.5 0.5 0.5") && text.contains("CELL_DATA 24"));
+    // 24 cells: velocity 3×8 bytes, pressure 8 bytes, mask 4 bytes each, plus headers.
+    assert!(bytes.len() > 24 * (24 + 8 + 4));
+}
+
+/// Bad input is refused with what would be valid.
+#[test]
+fn bad_parameters_are_named() {
+    let g = unit_grid([8, 8, 8]);
+    let bnd = BoundaryBuilder::walls(g).build().unwrap();
+    let e = FluidSolver::<f64>::new(g, FluidParams { rho: -1.0, ..FluidParams::default() }, bnd.clone()).err().unwrap();
+    assert!(e.to_string().contains("rho"), "{e}");
+    let e = BoundaryBuilder::walls(g).port(Side::X_LO, "nowhere", PortKind::Inlet, |_| false).build().unwrap_err();
+    assert!(e.to_string().contains("nowhere"), "{e}");
+    let mut s = FluidSolver::<f64>::new(g, FluidParams::default(), bnd).unwrap();
+    assert!(matches!(s.step(f64::NAN, &FaceField::zeros(g)), Err(FluidError::BadParameter { name: "dt", .. })));
+    let other = FaceField::<f64>::zeros(unit_grid([8, 8, 4]));
+    assert!(matches!(s.step(1e-4, &other), Err(FluidError::GridMismatch { .. })));
+}
