@@ -1,0 +1,211 @@
+//! Write a model as a `.fmu` and its FMI cross-check companions.
+//!
+//! ```text
+//!   <name>.fmu                 zip: modelDescription.xml
+//!                                   binaries/<platform>/<name>.so   (this crate's cdylib)
+//!                                   resources/model.toml + the model's tables
+//!   <name>_in.csv              the input signal: time, Q_<port> ... at every step
+//!   <name>_ref.csv             the native model's result for that input: time, P_<port> ...
+//!   <name>_ref.opt             StartTime, StopTime, StepSize, RelTol
+//! ```
+//!
+//! The reference is the native co-simulation run: `initialize(t0)`, then one
+//! `Circulation::advance(t_k, Δt, Q(t_k))` per step, the flow held over the step at its value at
+//! the step's start (as fmpy applies inputs in co-simulation). Times in the CSVs are
+//! `start + k·step` in f64, the same arithmetic fmpy uses, so that an importer reading the
+//! input table at its communication points applies exactly the tabulated flows.
+//!
+//! The input flow, the same at every port (a rigid 3D domain passes what it receives):
+//! `Q(t) = Q̄ (1 − cos 2πt/T)`, Q̄ = 90 ml/s (5.4 l/min), T = 0.8 s — smooth, so that model
+//! exchange (which interpolates the input linearly) and co-simulation see the same signal.
+
+use crate::error::{FmuError, Result};
+use crate::vars::VariableTable;
+use crate::xml::{self, Experiment, FmiVersion, Header, Kinds};
+use lpn::{Circulation, Model};
+use std::io::Write;
+use std::path::{Component, Path, PathBuf};
+
+/// Mean of the reference input flow, ml/s.
+pub const REF_FLOW_MEAN: f64 = 90.0;
+/// Period of the reference input flow, s.
+pub const REF_FLOW_PERIOD: f64 = 0.8;
+
+/// The reference input flow at `t_s` (ml/s).
+pub fn reference_flow(t_s: f64) -> f64 {
+    REF_FLOW_MEAN * (1.0 - (2.0 * std::f64::consts::PI * t_s / REF_FLOW_PERIOD).cos())
+}
+
+/// The default experiment of every exported model: two cardiac cycles at 1 ms.
+pub const DEFAULT_EXPERIMENT: Experiment = Experiment { start_s: 0.0, stop_s: 1.6, step_s: 1e-3, tolerance: 1e-6 };
+
+#[derive(Debug, Clone)]
+pub struct Options {
+    pub version: FmiVersion,
+    pub kinds: Kinds,
+    /// The cdylib (`libcusp_fmu.so`) to put under binaries/.
+    pub binary: PathBuf,
+    pub experiment: Experiment,
+}
+
+/// What [`write`] produced.
+#[derive(Debug, Clone)]
+pub struct Written {
+    pub fmu: PathBuf,
+    pub input_csv: PathBuf,
+    pub ref_csv: PathBuf,
+    pub ref_opt: PathBuf,
+    pub identifier: String,
+    /// Number of steps of the reference run.
+    pub steps: usize,
+}
+
+/// A C identifier from a model name (the binary's file name and `modelIdentifier`).
+pub fn identifier(name: &str) -> String {
+    let mut s: String = name.chars().map(|c| if c.is_ascii_alphanumeric() || c == '_' { c } else { '_' }).collect();
+    if s.is_empty() || s.starts_with(|c: char| c.is_ascii_digit()) {
+        s.insert(0, 'm');
+    }
+    s
+}
+
+/// The model file's tables as (path inside resources/, contents).
+fn resource_files(model: &Model, model_file: &Path) -> Result<Vec<(String, Vec<u8>)>> {
+    let base = model_file.parent().unwrap_or(Path::new("."));
+    let mut out = Vec::new();
+    for (k, (path, text)) in model.sources().into_iter().enumerate() {
+        if k == 0 {
+            out.push((crate::instance::MODEL_FILE.to_string(), text.into_bytes()));
+            continue;
+        }
+        let rel = path.strip_prefix(base).map(Path::to_path_buf).unwrap_or_else(|_| path.clone());
+        let ok = rel.components().all(|c| matches!(c, Component::Normal(_)));
+        if !ok {
+            return Err(FmuError::Package(format!(
+                "table {} is not inside the model's folder {}; an FMU carries tables by their path relative to the model file, so move it next to the model",
+                path.display(),
+                base.display()
+            )));
+        }
+        let name = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect::<Vec<_>>().join("/");
+        out.push((name, text.into_bytes()));
+    }
+    Ok(out)
+}
+
+/// Export `model_file` to `out_dir`.
+pub fn write(model_file: &Path, out_dir: &Path, opts: &Options) -> Result<Written> {
+    let e = opts.experiment;
+    if !(e.step_s > 0.0 && e.step_s.is_finite() && e.stop_s > e.start_s && e.start_s.is_finite() && e.stop_s.is_finite()) {
+        return Err(FmuError::Package(format!(
+            "experiment start {} s, stop {} s, step {} s: need a positive step and stop > start",
+            e.start_s, e.stop_s, e.step_s
+        )));
+    }
+    if !(opts.kinds.cs || opts.kinds.me) {
+        return Err(FmuError::Package("no interface type selected; choose co-simulation, model exchange or both".into()));
+    }
+    let model = Model::from_file(model_file)?;
+    let files = resource_files(&model, model_file)?;
+    let binary = std::fs::read(&opts.binary).map_err(|err| {
+        FmuError::Package(format!(
+            "cannot read the FMU binary {}: {err}; build it with `cargo build -p fmu` (it is target/<profile>/libcusp_fmu.so)",
+            opts.binary.display()
+        ))
+    })?;
+    let table = VariableTable::from_model(&model);
+    let id = identifier(Circulation::name(&model));
+    let token = table.token(opts.version.as_str(), &files[0].1);
+    let description = model.description().to_string();
+    let header = Header {
+        model_name: Circulation::name(&model),
+        identifier: &id,
+        description: &description,
+        token: &token,
+        kinds: opts.kinds,
+        experiment: e,
+    };
+    let md = xml::model_description(opts.version, &header, &table);
+
+    std::fs::create_dir_all(out_dir).map_err(|err| FmuError::io(out_dir, err))?;
+    let fmu_path = out_dir.join(format!("{id}.fmu"));
+    write_zip(&fmu_path, &md, opts.version, &id, &binary, &files)?;
+
+    // Reference run and companions.
+    let (input_csv, ref_csv, steps) = reference(model, &table, e)?;
+    let input_path = out_dir.join(format!("{id}_in.csv"));
+    let ref_path = out_dir.join(format!("{id}_ref.csv"));
+    let opt_path = out_dir.join(format!("{id}_ref.opt"));
+    let opt = format!(
+        "StartTime, {}\nStopTime, {}\nStepSize, {}\nRelTol, {}\n",
+        xml::num(e.start_s),
+        xml::num(e.stop_s),
+        xml::num(e.step_s),
+        xml::num(e.tolerance)
+    );
+    for (p, text) in [(&input_path, &input_csv), (&ref_path, &ref_csv), (&opt_path, &opt)] {
+        std::fs::write(p, text).map_err(|err| FmuError::io(p, err))?;
+    }
+    Ok(Written { fmu: fmu_path, input_csv: input_path, ref_csv: ref_path, ref_opt: opt_path, identifier: id, steps })
+}
+
+fn write_zip(path: &Path, md: &str, version: FmiVersion, id: &str, binary: &[u8], files: &[(String, Vec<u8>)]) -> Result<()> {
+    use zip::write::SimpleFileOptions;
+    let zerr = |e: zip::result::ZipError| FmuError::Package(format!("writing {}: {e}", path.display()));
+    let f = std::fs::File::create(path).map_err(|e| FmuError::io(path, e))?;
+    let mut z = zip::ZipWriter::new(f);
+    let opts = SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Deflated)
+        .last_modified_time(zip::DateTime::default());
+    let mut put = |name: &str, bytes: &[u8], mode: u32| -> Result<()> {
+        z.start_file(name, opts.unix_permissions(mode)).map_err(zerr)?;
+        z.write_all(bytes).map_err(|e| FmuError::io(path, e))
+    };
+    put("modelDescription.xml", md.as_bytes(), 0o644)?;
+    put(&format!("binaries/{}/{id}.so", version.platform_dir()), binary, 0o755)?;
+    for (name, bytes) in files {
+        put(&format!("resources/{name}"), bytes, 0o644)?;
+    }
+    z.finish().map_err(zerr)?;
+    Ok(())
+}
+
+/// Run the native model on the reference input; returns (input CSV, reference CSV, steps).
+pub fn reference(mut model: Model, table: &VariableTable, e: Experiment) -> Result<(String, String, usize)> {
+    let ports: Vec<String> = model.ports().iter().map(|p| p.name.clone()).collect();
+    let n_steps = ((e.stop_s - e.start_s) / e.step_s).round() as usize;
+    let dt_ns = lpn::units::s_to_ns(e.step_s);
+    let _ = table;
+    let mut input = String::from("time");
+    let mut out = String::from("time");
+    for p in &ports {
+        input.push_str(&format!(",Q_{p}"));
+        out.push_str(&format!(",P_{p}"));
+    }
+    input.push('\n');
+    out.push('\n');
+    let t_at = |k: usize| e.start_s + k as f64 * e.step_s;
+    let mut t_ns = lpn::units::s_to_ns(e.start_s);
+    let p0 = model.initialize(t_ns)?;
+    row(&mut out, t_at(0), &p0);
+    for k in 0..=n_steps {
+        let q = reference_flow(t_at(k));
+        row(&mut input, t_at(k), &vec![q; ports.len()]);
+        if k == n_steps {
+            break;
+        }
+        let p = model.advance(t_ns, dt_ns, &vec![q; ports.len()])?;
+        t_ns += dt_ns;
+        row(&mut out, t_at(k + 1), &p);
+    }
+    Ok((input, out, n_steps))
+}
+
+fn row(s: &mut String, t: f64, v: &[f64]) {
+    s.push_str(&xml::num(t));
+    for x in v {
+        s.push(',');
+        s.push_str(&xml::num(*x));
+    }
+    s.push('\n');
+}
