@@ -11,7 +11,8 @@
 //! spreading      (S F)_a(x)   = Σ_l F_{l,a} w_a(x, X_l) / h³       (dyn/cm³ on the grid)
 //! ```
 //!
-//! with F_l the force on marker l in dyn. They are adjoint in the inner products the physics
+//! with F_l the force on marker l in dyn. Grid fields are `T: Real` (f32 or f64); positions,
+//! weights and every sum stay in f64 and are converted once at the grid. They are adjoint in the inner products the physics
 //! uses, ⟨J u, F⟩ = Σ_l U_l·F_l = Σ_x u(x)·(S F)(x) h³ = ⟨u, S F⟩_h, to round-off, because
 //! both use the same weights.
 //!
@@ -30,37 +31,9 @@
 //! them.
 
 use super::kernel::ib5_weights;
+use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
 use rayon::prelude::*;
-
-/// A grid scalar the IB operators read and write: the fluid stores f32 or f64; markers,
-/// weights and sums stay in f64 and are converted at the grid.
-pub trait GridReal: Copy + Send + Sync + Default + 'static {
-    fn to_f64(self) -> f64;
-    fn from_f64(v: f64) -> Self;
-}
-
-impl GridReal for f64 {
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self
-    }
-    #[inline(always)]
-    fn from_f64(v: f64) -> Self {
-        v
-    }
-}
-
-impl GridReal for f32 {
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self as f64
-    }
-    #[inline(always)]
-    fn from_f64(v: f64) -> Self {
-        v as f32
-    }
-}
 
 /// One marker's kernel weights for one velocity component: the first sample index of its
 /// support per axis and the five weights per axis.
@@ -189,7 +162,7 @@ impl Stencils {
 
 /// Interpolates the face-centred field `u` (component a at Face(a), dims `grid.dims`) to the
 /// markers: `out[l] = (J u)(X_l)` in the units of `u`. Parallel over markers.
-pub fn interpolate<T: GridReal>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
+pub fn interpolate<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
     let Some(grid) = st.grid else { return };
     let n = st.n.min(out.len());
     let dims = [grid.dims(Loc::Face(0)), grid.dims(Loc::Face(1)), grid.dims(Loc::Face(2))];
@@ -201,7 +174,7 @@ pub fn interpolate<T: GridReal>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]
 }
 
 #[inline(always)]
-fn interp_one<T: GridReal>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
+fn interp_one<T: Real>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
     let r = s.clip(d);
     let mut sum = 0.0;
     for mk in r[2].0..r[2].1 {
@@ -224,7 +197,7 @@ fn interp_one<T: GridReal>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
 /// Spreads marker forces `force` (dyn) onto the face-centred force density `f` (dyn/cm³),
 /// ADDING to what `f` holds. One task per z-plane of each component (see the module header):
 /// race-free, and bitwise independent of the number of threads.
-pub fn spread<T: GridReal>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+pub fn spread<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
     let Some(grid) = st.grid else { return };
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
     for (a, fa) in f.into_iter().enumerate() {
@@ -262,7 +235,7 @@ pub fn spread<T: GridReal>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) 
 /// into its own full-size buffer (caller-owned `buffers`, resized on first use), and the
 /// buffers are then summed into `f` in parallel over grid samples. ADDS to `f`. The result
 /// depends (at round-off) on the number of tasks.
-pub fn spread_thread_buffers<T: GridReal>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], buffers: &mut Vec<Vec<f64>>) {
+pub fn spread_thread_buffers<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], buffers: &mut Vec<Vec<f64>>) {
     let Some(grid) = st.grid else { return };
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
     let tasks = rayon::current_num_threads().max(1);

@@ -4,12 +4,19 @@
 //! stability estimate ([`stability`]), the IB time integrator ([`integrator`]) and structure
 //! output for ParaView ([`vtk`]).
 
+pub mod integrator;
 pub mod interp;
 pub mod kernel;
 pub mod stability;
 pub mod vtk;
 
-pub use interp::{interpolate, spread, GridReal, Stencils};
+#[cfg(test)]
+mod bench;
+#[cfg(test)]
+mod tests;
+
+pub use integrator::{IbParams, IbStepReport, IbSystem, IbTimes};
+pub use interp::{interpolate, spread, Stencils};
 pub use kernel::Kernel;
 pub use stability::{stable_dt, StableDt};
 

@@ -1,0 +1,379 @@
+//! # The explicit immersed-boundary time step
+//!
+//! Peskin's formally second-order explicit scheme as the paper (and IBAMR's
+//! `IBExplicitHierarchyIntegrator` with the midpoint rule) uses it. With J and S the
+//! interpolation and spreading of `ib::interp` at the positions written as their argument:
+//!
+//! ```text
+//! 1. X^{n+½} = X^n + (Δt/2) J(X^n) u^n                        structure half step
+//! 2. F^{n+½} = F(X^{n+½})                                      Lagrangian forces (dyn)
+//! 3. f^{n+½} = S(X^{n+½}) F^{n+½} + f_extra                   body force density (dyn/cm³)
+//! 4. u^{n+1} = fluid step (u^n, f^{n+½}, Δt)                   see below
+//! 5. X^{n+1} = X^n + Δt J(X^{n+½}) [(u^n + u^{n+1})/2]         structure full step
+//! ```
+//!
+//! The fluid step (`crate::fluid`, its module header): u* = u^n + Δt[AB2 of convection and
+//! viscosity] + Δt f^{n+½}/ρ, one pressure projection, second order in time. The force is held
+//! fixed over the step at the midpoint configuration, so the coupled step is second order in
+//! time for smooth problems (Peskin 2002 §8; Griffith & Luo 2017).
+//!
+//! J(X^{n+½}) is applied to u^n before the fluid step and to u^{n+1} after it (the fluid owns
+//! one velocity field); the two are averaged at the markers, which equals J of the average.
+//!
+//! ## Instability detection
+//! After every step the new positions must be finite, inside the box, and no marker may move
+//! more than `max_step_displacement` · h in one step (default ¼: at the paper's Δt = 2·10⁻⁵ s,
+//! Δx = 0.1 cm a 300 cm/s jet moves a marker 0.06 h). Forces must be finite. On failure the
+//! step returns [`IbError`] naming step, time, marker, position, and the a-priori stable Δt
+//! of `ib::stability` at the last good configuration — never a silent NaN. Positions are left
+//! at X^n then; the fluid has taken the failed step, so the system is for inspection only.
+//!
+//! ## Ownership and memory
+//! [`IbSystem`] owns the fluid solver, the force model (every structure's elements indexed
+//! into one position array), the positions and all scratch; `step` allocates nothing once the
+//! buffers have their sizes. Coupling: after each step the caller reads `fluid().port_flows()`
+//! and sets `fluid_mut().set_port_pressure(..)` for the next.
+
+use super::interp::{interpolate, spread, BadMarker, Stencils};
+use super::stability::{stable_dt, StabilityScratch, StableDt};
+use super::{IbError, StableDtText};
+use crate::fluid::{FaceField, FluidSolver, Real, StepReport};
+use crate::structure::{ForceModel, ForceScratch, Structure};
+use std::time::Instant;
+
+/// Parameters of the IB coupling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IbParams {
+    /// Largest marker displacement per step, as a fraction of h, before the step is declared
+    /// unstable.
+    pub max_step_displacement: f64,
+}
+
+impl Default for IbParams {
+    fn default() -> Self {
+        IbParams { max_step_displacement: 0.25 }
+    }
+}
+
+/// Wall-clock seconds of each phase of one IB step.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct IbTimes {
+    /// Kernel weights (twice per step).
+    pub stencils: f64,
+    /// Three interpolations.
+    pub interpolate: f64,
+    pub forces: f64,
+    /// Zeroing the body force and spreading (and the extra-force hook).
+    pub spread: f64,
+    pub fluid: f64,
+    /// Position updates and checks.
+    pub update: f64,
+}
+
+impl IbTimes {
+    pub fn total(&self) -> f64 {
+        self.stencils + self.interpolate + self.forces + self.spread + self.fluid + self.update
+    }
+
+    pub fn add(&mut self, o: &IbTimes) {
+        self.stencils += o.stencils;
+        self.interpolate += o.interpolate;
+        self.forces += o.forces;
+        self.spread += o.spread;
+        self.fluid += o.fluid;
+        self.update += o.update;
+    }
+}
+
+/// What one IB step did.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct IbStepReport {
+    pub fluid: StepReport,
+    /// Largest marker displacement of the step, in units of h.
+    pub max_displacement_h: f64,
+    /// Largest |F^{n+½}| of a marker (dyn).
+    pub max_force: f64,
+    pub times: IbTimes,
+}
+
+impl std::fmt::Display for IbStepReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}; markers moved ≤ {:.2e} h, max|F| {:.3e} dyn", self.fluid, self.max_displacement_h, self.max_force)
+    }
+}
+
+/// A fluid with immersed structures, advanced by the explicit IB step.
+pub struct IbSystem<T: Real = f64> {
+    fluid: FluidSolver<T>,
+    model: ForceModel,
+    params: IbParams,
+    /// X^n (cm).
+    x: Vec<[f64; 3]>,
+    x_half: Vec<[f64; 3]>,
+    /// Marker velocities: J(X^n) u^n, then J(X^{n+½}) u^n.
+    u_a: Vec<[f64; 3]>,
+    /// J(X^{n+½}) u^{n+1}; after the step, the average (the velocity that moved X).
+    u_b: Vec<[f64; 3]>,
+    force: Vec<[f64; 3]>,
+    stencils: Stencils,
+    force_scratch: ForceScratch,
+    stab_scratch: StabilityScratch,
+    body: FaceField<T>,
+}
+
+impl<T: Real> IbSystem<T> {
+    /// Immerses `structures` (their `points` are the initial positions) in `fluid`.
+    pub fn new(fluid: FluidSolver<T>, structures: &[Structure], params: IbParams) -> Result<IbSystem<T>, IbError> {
+        if !(params.max_step_displacement.is_finite() && params.max_step_displacement > 0.0) {
+            return Err(IbError::Config {
+                what: "max_step_displacement",
+                message: format!("{} is not valid; give a fraction of h in (0, 2.5], e.g. 0.25", params.max_step_displacement),
+            });
+        }
+        let model = ForceModel::new(structures)?;
+        let x: Vec<[f64; 3]> = structures.iter().flat_map(|s| s.points.iter().copied()).collect();
+        let n = x.len();
+        let grid = *fluid.grid();
+        let mut sys = IbSystem {
+            body: FaceField::zeros(grid),
+            fluid,
+            model,
+            params,
+            x_half: vec![[0.0; 3]; n],
+            u_a: vec![[0.0; 3]; n],
+            u_b: vec![[0.0; 3]; n],
+            force: vec![[0.0; 3]; n],
+            x,
+            stencils: Stencils::new(),
+            force_scratch: ForceScratch::default(),
+            stab_scratch: StabilityScratch::default(),
+        };
+        if let Err(b) = sys.stencils.update(&grid, &sys.x) {
+            return Err(sys.marker_error(b, "initial position"));
+        }
+        Ok(sys)
+    }
+
+    pub fn fluid(&self) -> &FluidSolver<T> {
+        &self.fluid
+    }
+
+    /// The fluid, for boundary pressures, penalties and initial velocity.
+    pub fn fluid_mut(&mut self) -> &mut FluidSolver<T> {
+        &mut self.fluid
+    }
+
+    pub fn model(&self) -> &ForceModel {
+        &self.model
+    }
+
+    /// Mutable force model (e.g. to move target positions between steps).
+    pub fn model_mut(&mut self) -> &mut ForceModel {
+        &mut self.model
+    }
+
+    pub fn params(&self) -> &IbParams {
+        &self.params
+    }
+
+    /// Marker positions X^n (cm), all structures in order.
+    pub fn positions(&self) -> &[[f64; 3]] {
+        &self.x
+    }
+
+    /// Positions of structure `s`.
+    pub fn structure_positions(&self, s: usize) -> &[[f64; 3]] {
+        &self.x[self.model.range(s)]
+    }
+
+    /// F^{n+½} of the last step (dyn), or zero before the first.
+    pub fn forces(&self) -> &[[f64; 3]] {
+        &self.force
+    }
+
+    /// The marker velocity that moved X in the last step, J(X^{n+½})(u^n + u^{n+1})/2 (cm/s).
+    pub fn marker_velocities(&self) -> &[[f64; 3]] {
+        &self.u_b
+    }
+
+    /// Forces F(X^n) at the current positions (dyn), into `out`.
+    pub fn current_forces(&mut self, out: &mut [[f64; 3]]) -> Result<(), IbError> {
+        Ok(self.model.forces(&self.x, &mut self.force_scratch, out)?)
+    }
+
+    /// The a-priori stable Δt at the current configuration (see `ib::stability`).
+    pub fn stable_dt(&mut self) -> Result<StableDt, IbError> {
+        let grid = *self.fluid.grid();
+        if let Err(b) = self.stencils.update(&grid, &self.x) {
+            return Err(self.marker_error(b, "position"));
+        }
+        Ok(stable_dt(&self.model, &self.x, &self.stencils, self.fluid.params().rho, &mut self.stab_scratch)?)
+    }
+
+    fn structure_of(&self, point: usize) -> String {
+        (0..self.model.names().len())
+            .find(|&s| self.model.range(s).contains(&point))
+            .map(|s| self.model.names()[s].clone())
+            .unwrap_or_default()
+    }
+
+    fn marker_error(&self, b: BadMarker, what: &'static str) -> IbError {
+        let (step, time) = (self.fluid.step_count(), self.fluid.time());
+        match b {
+            BadMarker::NonFinite { point, position } => IbError::NonFinite {
+                step,
+                time,
+                point,
+                structure: self.structure_of(point),
+                what,
+                position,
+                dt: 0.0,
+                stable: StableDtText(None),
+            },
+            BadMarker::OutsideGrid { point, position, lo, hi } => IbError::OutsideGrid { step, time, point, structure: self.structure_of(point), position, lo, hi },
+        }
+    }
+
+    /// The stable-Δt estimate at X^n, for error messages (None if it cannot be computed).
+    fn estimate_at_start(&mut self) -> Option<StableDt> {
+        let grid = *self.fluid.grid();
+        self.stencils.update(&grid, &self.x).ok()?;
+        stable_dt(&self.model, &self.x, &self.stencils, self.fluid.params().rho, &mut self.stab_scratch).ok()
+    }
+
+    /// One IB step of length `dt` (s), without extra body forces.
+    pub fn step(&mut self, dt: f64) -> Result<IbStepReport, IbError> {
+        self.step_with(dt, |_, _, _| {})
+    }
+
+    /// One IB step; `extra(fluid, x_half, f)` may add body-force density (dyn/cm³) to `f` after
+    /// spreading and before the fluid step (e.g. penalty forces computed from u^n).
+    pub fn step_with(&mut self, dt: f64, mut extra: impl FnMut(&FluidSolver<T>, &[[f64; 3]], &mut FaceField<T>)) -> Result<IbStepReport, IbError> {
+        let grid = *self.fluid.grid();
+        let step = self.fluid.step_count() + 1;
+        let time = self.fluid.time();
+        let mut times = IbTimes::default();
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(IbError::Config { what: "dt", message: format!("time step {dt} s is not valid; give a finite Δt > 0 s") });
+        }
+        // 1. X^{n+½} = X^n + (Δt/2) J(X^n) u^n.
+        let t0 = Instant::now();
+        if let Err(b) = self.stencils.update(&grid, &self.x) {
+            return Err(self.marker_error(b, "position"));
+        }
+        let t1 = Instant::now();
+        {
+            let u = &self.fluid.velocity().c;
+            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_a);
+        }
+        let t2 = Instant::now();
+        let half = 0.5 * dt;
+        for ((xh, x), u) in self.x_half.iter_mut().zip(&self.x).zip(&self.u_a) {
+            *xh = [x[0] + half * u[0], x[1] + half * u[1], x[2] + half * u[2]];
+        }
+        let t3 = Instant::now();
+        if let Err(b) = self.stencils.update(&grid, &self.x_half) {
+            let e = self.marker_error(b, "half-step position");
+            return Err(self.with_estimate(e, dt));
+        }
+        let t4 = Instant::now();
+        // 2. F^{n+½}.
+        self.model.forces(&self.x_half, &mut self.force_scratch, &mut self.force)?;
+        let mut max_force = 0.0f64;
+        for (p, f) in self.force.iter().enumerate() {
+            let m = f[0].abs().max(f[1].abs()).max(f[2].abs());
+            if !m.is_finite() {
+                let e = IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "force", position: self.x_half[p], dt, stable: StableDtText(None) };
+                return Err(self.with_estimate(e, dt));
+            }
+            max_force = max_force.max(m);
+        }
+        let t5 = Instant::now();
+        // 3. f^{n+½} = S F^{n+½} (+ extra).
+        self.body.fill_zero();
+        {
+            let [b0, b1, b2] = &mut self.body.c;
+            spread(&self.stencils, &self.force, [b0.as_mut_slice(), b1.as_mut_slice(), b2.as_mut_slice()]);
+        }
+        extra(&self.fluid, &self.x_half, &mut self.body);
+        let t6 = Instant::now();
+        // J(X^{n+½}) u^n, before the fluid overwrites u^n.
+        {
+            let u = &self.fluid.velocity().c;
+            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_a);
+        }
+        let t7 = Instant::now();
+        // 4. Fluid step.
+        let report = self.fluid.step(dt, &self.body).map_err(|e| IbError::Fluid { step, time, message: e.to_string() })?;
+        let t8 = Instant::now();
+        // 5. X^{n+1} = X^n + Δt J(X^{n+½}) (u^n + u^{n+1})/2.
+        {
+            let u = &self.fluid.velocity().c;
+            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_b);
+        }
+        let t9 = Instant::now();
+        let limit = self.params.max_step_displacement * grid.h;
+        let mut worst = (0usize, 0.0f64);
+        for (p, (ub, ua)) in self.u_b.iter_mut().zip(&self.u_a).enumerate() {
+            *ub = [0.5 * (ub[0] + ua[0]), 0.5 * (ub[1] + ua[1]), 0.5 * (ub[2] + ua[2])];
+            let d = dt * (ub[0] * ub[0] + ub[1] * ub[1] + ub[2] * ub[2]).sqrt();
+            // `!(d <= worst)` also catches NaN.
+            if !(d <= worst.1) {
+                worst = (p, d);
+                if !d.is_finite() {
+                    break;
+                }
+            }
+        }
+        if !(worst.1 <= limit) {
+            let p = worst.0;
+            let e = if worst.1.is_finite() {
+                IbError::MovedTooFar {
+                    step,
+                    time,
+                    point: p,
+                    structure: self.structure_of(p),
+                    position: self.x[p],
+                    moved: worst.1,
+                    moved_h: worst.1 / grid.h,
+                    limit_h: self.params.max_step_displacement,
+                    dt,
+                    stable: StableDtText(None),
+                }
+            } else {
+                IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "velocity", position: self.x[p], dt, stable: StableDtText(None) }
+            };
+            return Err(self.with_estimate(e, dt));
+        }
+        for (x, u) in self.x.iter_mut().zip(&self.u_b) {
+            *x = [x[0] + dt * u[0], x[1] + dt * u[1], x[2] + dt * u[2]];
+        }
+        let t10 = Instant::now();
+        let s = |a: Instant, b: Instant| (b - a).as_secs_f64();
+        times.stencils = s(t0, t1) + s(t3, t4);
+        times.interpolate = s(t1, t2) + s(t6, t7) + s(t8, t9);
+        times.forces = s(t4, t5);
+        times.spread = s(t5, t6);
+        times.fluid = s(t7, t8);
+        times.update = s(t2, t3) + s(t9, t10);
+        Ok(IbStepReport { fluid: report, max_displacement_h: worst.1 / grid.h, max_force, times })
+    }
+
+    fn with_estimate(&mut self, mut e: IbError, dt_used: f64) -> IbError {
+        let est = self.estimate_at_start();
+        match &mut e {
+            IbError::NonFinite { stable, dt, .. } | IbError::MovedTooFar { stable, dt, .. } => {
+                *stable = StableDtText(est);
+                *dt = dt_used;
+            }
+            _ => {}
+        }
+        e
+    }
+}
+
+impl<T: Real> std::fmt::Display for IbSystem<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "IB system ({} fields, IB_5 kernel): {}; {}; step {} t = {:.6} s", T::NAME, self.fluid.grid(), self.model, self.fluid.step_count(), self.fluid.time())
+    }
+}

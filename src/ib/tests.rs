@@ -1,0 +1,190 @@
+//! Verification of the coupled IB step (fluid + structure), on small grids.
+
+use super::integrator::{IbParams, IbSystem};
+use super::stability::isolated_marker_dt;
+use super::IbError;
+use crate::fluid::{BoundaryBuilder, FluidParams, FluidSolver};
+use crate::grid::{Grid, Loc};
+use crate::structure::{Family, Link, Structure, Target};
+
+/// A cylinder along z through the whole box: `rings` rings of `n` points of radius `r` about
+/// (cx, cy), spaced `dz`, joined around each ring by exponential links pre-stretched to
+/// L/R = `stretch`. Returns the structure and the tension t of each link.
+fn pressurised_cylinder(grid: &Grid, n: usize, r: f64, dz: f64, stretch: f64, kappa: f64, rate: f64) -> (Structure, f64) {
+    let e = grid.extent();
+    let (cx, cy) = (grid.origin[0] + 0.5 * e[0], grid.origin[1] + 0.5 * e[1]);
+    let rings = (e[2] / dz).round() as usize;
+    let mut points = Vec::new();
+    let mut links = Vec::new();
+    let chord = 2.0 * r * (std::f64::consts::PI / n as f64).sin();
+    for k in 0..rings {
+        let z = grid.origin[2] + (k as f64 + 0.5) * dz;
+        for j in 0..n {
+            let t = std::f64::consts::TAU * (j as f64 + 0.5 * (k % 2) as f64) / n as f64;
+            points.push([cx + r * t.cos(), cy + r * t.sin(), z]);
+            let a = (k * n + j) as u32;
+            let b = (k * n + (j + 1) % n) as u32;
+            links.push(Link { a, b, rest_length: chord / stretch, kappa, rate, family: Family::Circumferential });
+        }
+    }
+    let tension = kappa * ((rate * (stretch - 1.0)).exp() - 1.0);
+    (Structure { name: "cylinder".into(), points, links, springs: vec![], targets: vec![] }, tension)
+}
+
+fn walled_fluid(grid: Grid, params: FluidParams) -> FluidSolver<f64> {
+    let bnd = BoundaryBuilder::walls(grid).build().expect("walls everywhere");
+    FluidSolver::new(grid, params, bnd).expect("valid fluid")
+}
+
+/// Area enclosed by the points of ring `k` (shoelace formula in the x–y plane).
+fn ring_area(x: &[[f64; 3]], n: usize, k: usize) -> f64 {
+    let ring = &x[k * n..(k + 1) * n];
+    0.5 * (0..n).map(|j| {
+        let (p, q) = (ring[j], ring[(j + 1) % n]);
+        p[0] * q[1] - q[0] * p[1]
+    })
+    .sum::<f64>()
+    .abs()
+}
+
+/// Mean pressure over the cells of the mid z-plane whose centre is within radius band [lo, hi).
+fn mean_pressure(sys: &IbSystem<f64>, c: [f64; 2], lo: f64, hi: f64) -> f64 {
+    let g = *sys.fluid().grid();
+    let p = &sys.fluid().pressure().v;
+    let k = g.n[2] / 2;
+    let (mut s, mut m) = (0.0, 0usize);
+    for j in 0..g.n[1] {
+        for i in 0..g.n[0] {
+            let x = g.position(Loc::Cell, i, j, k);
+            let r = ((x[0] - c[0]).powi(2) + (x[1] - c[1]).powi(2)).sqrt();
+            if r >= lo && r < hi {
+                s += p[Grid::index(g.n, i, j, k)];
+                m += 1;
+            }
+        }
+    }
+    s / m as f64
+}
+
+/// Issue 6: a pressurised elastic cylinder settles with Laplace's pressure jump Δp = T/r
+/// (T = t/Δz, tension per unit length; the discrete ring gives exactly
+/// Δp = N·2t·sin(π/N)/(2π r Δz), the radial force per unit area), and keeps its volume within
+/// the method's leakage.
+///
+/// Set-up: box 3.2 × 3.2 × 1.6 cm, h = 0.1 cm, walls all round, ρ = 1, μ = 0.04; cylinder
+/// r = 0.8 cm through the box, 100 points per ring (Δs = h/2), rings Δz = h/2, exponential links
+/// (λ = 5) stretched by 11 %: t ≈ 10 dyn, Δp ≈ 125 dyn/cm². Δt = 1e-4 s (≈ ⅕ of the a-priori
+/// limit), 60 steps.
+///
+/// Tolerances: the jump is measured between cells more than 3h inside (r < 0.5 cm) and more
+/// than 3h outside (r > 1.1 cm) the membrane at mid-height, 8 cells from the no-slip end walls
+/// (where the kernel is clipped). The diffuse force sits on radii r ± 2.5h, which shifts the
+/// jump by O(K h²/r²) ≈ 0.8 %, and the ends disturb the mid-plane by about 1 %: 3 % allows
+/// both and would fail for a wrong h³ scaling, a wrong sign or a lost factor. Leakage: IB
+/// membranes leak because the interpolated velocity is not exactly divergence-free
+/// (Peskin & Printz 1993); the measured area loss is reported and bounded by 0.5 % over the
+/// run.
+#[test]
+fn pressurised_cylinder_obeys_laplace_law() {
+    let h = 0.1;
+    let grid = Grid::new([32, 32, 16], h, [0.0, 0.0, 0.0]);
+    let (n, r, dz) = (100usize, 0.8, 0.5 * h);
+    let (cyl, t) = pressurised_cylinder(&grid, n, r, dz, 1.0 / 0.9, 13.5, 5.0);
+    let fluid = walled_fluid(grid, FluidParams::default());
+    let mut sys = IbSystem::new(fluid, &[cyl], IbParams::default()).expect("valid system");
+    let est = sys.stable_dt().expect("estimate");
+    let dt = 1e-4;
+    assert!(dt < est.dt, "test Δt {dt} must be below the estimate {est}");
+    let rings = sys.positions().len() / n;
+    let mid = rings / 2;
+    let a0 = ring_area(sys.positions(), n, mid);
+    for _ in 0..60 {
+        sys.step(dt).expect("stable step");
+    }
+    let c = [1.6, 1.6];
+    let dp = mean_pressure(&sys, c, 0.0, r - 3.0 * h) - mean_pressure(&sys, c, r + 3.0 * h, 10.0);
+    let want = n as f64 * 2.0 * t * (std::f64::consts::PI / n as f64).sin() / (std::f64::consts::TAU * r * dz);
+    let a1 = ring_area(sys.positions(), n, mid);
+    let leak = (a0 - a1) / a0;
+    println!("Laplace: Δp = {dp:.4} dyn/cm², T/r = {want:.4} (error {:.3} %); area change {:.3e} (relative) over {} s; estimate {est}", 100.0 * (dp / want - 1.0), -leak, 60.0 * dt);
+    assert!((dp / want - 1.0).abs() < 0.03, "Δp = {dp}, Laplace {want}");
+    assert!(leak.abs() < 5e-3, "relative area change {leak}");
+}
+
+/// Issue 6: a time step far above the stable limit stops with the typed instability error
+/// (naming step, time, marker, and the stable-Δt estimate), never with a NaN in the state.
+#[test]
+fn too_large_dt_stops_with_an_instability_error() {
+    let h = 0.1;
+    let grid = Grid::new([24, 24, 8], h, [0.0; 3]);
+    let (cyl, _) = pressurised_cylinder(&grid, 76, 0.6, 0.5 * h, 1.0 / 0.9, 13.5, 5.0);
+    // cfl_max large: the structure check, not the fluid's CFL check, must catch it.
+    let fluid = walled_fluid(grid, FluidParams { cfl_max: 1e6, ..FluidParams::default() });
+    let mut sys = IbSystem::new(fluid, &[cyl], IbParams::default()).unwrap();
+    let est = sys.stable_dt().unwrap();
+    let dt = 20.0 * est.dt;
+    let mut err = None;
+    for _ in 0..400 {
+        match sys.step(dt) {
+            Ok(_) => assert!(sys.positions().iter().flatten().all(|v| v.is_finite()), "NaN must never enter the state"),
+            Err(e) => {
+                err = Some(e);
+                break;
+            }
+        }
+    }
+    let e = err.expect("Δt = 20× the stable estimate must be detected as unstable");
+    let msg = e.to_string();
+    println!("{msg}");
+    assert!(matches!(e, IbError::MovedTooFar { .. } | IbError::NonFinite { .. }), "{e:?}");
+    assert!(msg.contains("stable Δt ≤"), "the error must carry the estimate: {msg}");
+    assert!(sys.positions().iter().flatten().all(|v| v.is_finite()));
+}
+
+/// Runs `steps` steps of a single target point displaced by `amp` and reports whether it stayed
+/// bounded (no error and final displacement ≤ 2× initial).
+fn isolated_target_stable(dt: f64, k: f64, mu: f64, steps: usize) -> bool {
+    let h = 0.1;
+    let grid = Grid::new([16, 16, 16], h, [0.0; 3]);
+    let anchor = [0.8137, 0.7771, 0.8023];
+    let amp = 0.01 * h;
+    let p0 = [anchor[0] + amp, anchor[1] + 0.5 * amp, anchor[2] - 0.3 * amp];
+    let s = Structure { name: "marker".into(), points: vec![p0], targets: vec![Target { point: 0, position: anchor, stiffness: k }], ..Default::default() };
+    let fluid = walled_fluid(grid, FluidParams { mu, cfl_max: 1e6, ..FluidParams::default() });
+    let Ok(mut sys) = IbSystem::new(fluid, &[s], IbParams { max_step_displacement: 2.0 }) else { return false };
+    for _ in 0..steps {
+        if sys.step(dt).is_err() {
+            return false;
+        }
+    }
+    let x = sys.positions()[0];
+    let d = ((x[0] - anchor[0]).powi(2) + (x[1] - anchor[1]).powi(2) + (x[2] - anchor[2]).powi(2)).sqrt();
+    let d0 = ((p0[0] - anchor[0]).powi(2) + (p0[1] - anchor[1]).powi(2) + (p0[2] - anchor[2]).powi(2)).sqrt();
+    d <= 2.0 * d0
+}
+
+/// How close the a-priori estimate is to the real limit: bisect the stable Δt of an isolated
+/// target point (k = 5.8·10⁴ dyn/cm, the paper's target stiffness, h = 0.1 cm) in the coupled
+/// solver, with blood viscosity. The estimate ignores the projection (for a point force it
+/// keeps ⅔ of the velocity response in 3-D, raising the effective mass by 3/2) and viscosity,
+/// so the true limit must lie above it: we assert 1 ≤ limit/estimate ≤ 2 and print the ratio.
+#[test]
+fn stable_dt_estimate_is_conservative_and_close() {
+    let k = 5.8e4;
+    let est = isolated_marker_dt(1.0, 0.1, k);
+    let steps = 150;
+    assert!(isolated_target_stable(0.9 * est, k, 0.04, steps), "unstable below the estimate {est}");
+    let (mut lo, mut hi) = (0.9 * est, 4.0 * est);
+    assert!(!isolated_target_stable(hi, k, 0.04, steps), "stable at 4× the estimate: the estimate is far too conservative");
+    for _ in 0..7 {
+        let mid = 0.5 * (lo + hi);
+        if isolated_target_stable(mid, k, 0.04, steps) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let ratio = lo / est;
+    println!("isolated target k = {k}: estimate {est:.4e} s, measured limit ≈ {lo:.4e} s (ratio {ratio:.3})");
+    assert!((1.0..2.0).contains(&ratio), "measured limit / estimate = {ratio}");
+}
