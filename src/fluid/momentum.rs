@@ -82,9 +82,77 @@ pub(crate) fn predict<T: Real>(
     let two = T::from_f64(2.0);
     let pl = d[0] * d[1];
     let cn = [n[0] * n[1], n[0]];
+    let conv_on = co.convection == Convection::Centred;
+    // Fast-path range along each axis: samples whose whole stencil is interior (no ghost, no
+    // side face): 1..=n−1 along the normal axis a, 1..=n−2 along the tangential axes.
+    let fast = |b: usize| if b == a { (1, n[b]) } else { (1, n[b].saturating_sub(1)) };
+    let (fx, fy, fz) = (fast(0), fast(1), fast(2));
     nhist.par_chunks_mut(pl).zip(ustar.par_chunks_mut(pl)).enumerate().for_each(|(k, (nh, us))| {
         for j in 0..d[1] {
+            let row_fast = j >= fy.0 && j < fy.1 && k >= fz.0 && k < fz.1 && fx.1 > fx.0;
+            if row_fast {
+                let (lo, hi) = fx;
+                let len = hi - lo;
+                let base = lo + d[0] * j + pl * k;
+                let li0 = lo + d[0] * j;
+                let c = &ua[base..base + len];
+                let am = &ua[base - st[a]..base - st[a] + len];
+                let ap = &ua[base + st[a]..base + st[a] + len];
+                let [b1, b2] = others;
+                let b1m = &ua[base - st[b1]..base - st[b1] + len];
+                let b1p = &ua[base + st[b1]..base + st[b1] + len];
+                let b2m = &ua[base - st[b2]..base - st[b2] + len];
+                let b2p = &ua[base + st[b2]..base + st[b2] + len];
+                let ubs = |oi: usize| {
+                    let ub = &u[others[oi]][..];
+                    let ib = Grid::index(db[oi], lo, j, k);
+                    let sa = stb[oi][a];
+                    let sb = stb[oi][others[oi]];
+                    (&ub[ib..ib + len], &ub[ib - sa..ib - sa + len], &ub[ib + sb..ib + sb + len], &ub[ib + sb - sa..ib + sb - sa + len])
+                };
+                let (u10, u10m, u11, u11m) = ubs(0);
+                let (u20, u20m, u21, u21m) = ubs(1);
+                let fr = &force[base..base + len];
+                let nhr = &mut nh[li0..li0 + len];
+                let usr = &mut us[li0..li0 + len];
+                let six = T::from_f64(6.0);
+                let cs = if conv_on { T::ONE } else { T::ZERO };
+                let quarter = T::from_f64(0.25);
+                for i in 0..len {
+                    let uc = c[i];
+                    let lap = am[i] + ap[i] + b1m[i] + b1p[i] + b2m[i] + b2p[i] - six * uc;
+                    let fp = uc + ap[i];
+                    let fm = am[i] + uc;
+                    let conv = fp * fp - fm * fm
+                        + (u11[i] + u11m[i]) * (uc + b1p[i])
+                        - (u10[i] + u10m[i]) * (uc + b1m[i])
+                        + (u21[i] + u21m[i]) * (uc + b2p[i])
+                        - (u20[i] + u20m[i]) * (uc + b2m[i]);
+                    let nval = co.nu * lap * co.inv_h2 - cs * quarter * conv * co.inv_h;
+                    let mut v = uc + co.dt * (co.c_new * nval - co.c_old * nhr[i]) + co.dt_over_rho * fr[i];
+                    if co.damp_all {
+                        v -= co.eta * uc;
+                    }
+                    nhr[i] = nval;
+                    usr[i] = v;
+                }
+                if let (Some(mask), false) = (outside, co.damp_all) {
+                    // Exterior damping on this row: cells q − e_a and q.
+                    for i in 0..len {
+                        let q = [lo + i, j, k];
+                        let mut ql = q;
+                        ql[a] -= 1;
+                        let cell = |qq: [usize; 3]| mask[qq[0] + cn[1] * qq[1] + cn[0] * qq[2]] != 0;
+                        if cell(ql) && cell(q) {
+                            usr[i] -= co.eta * c[i];
+                        }
+                    }
+                }
+            }
             for i in 0..d[0] {
+                if row_fast && i >= fx.0 && i < fx.1 {
+                    continue;
+                }
                 let q = [i, j, k];
                 let idx = i + d[0] * j + pl * k;
                 let li = i + d[0] * j;

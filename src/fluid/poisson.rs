@@ -87,11 +87,18 @@ impl<T: Real> Op<T> {
     }
 
     /// out = b − S x (when `b` is given) or out = S x, for all cells, in parallel over planes.
+    /// With `dots` (one slot per plane), also returns Σ x·out (summed plane by plane, in order).
     fn apply(&self, x: &[T], b: Option<&[T]>, out: &mut [T]) {
+        self.apply_dot(x, b, out, None);
+    }
+
+    fn apply_dot(&self, x: &[T], b: Option<&[T]>, out: &mut [T], dots: Option<&mut [f64]>) -> f64 {
         let [n0, n1, n2] = self.n;
         let pl = n0 * n1;
         let six = T::from_f64(6.0);
-        out.par_chunks_mut(pl).enumerate().for_each(|(k, oplane)| {
+        let want_dot = dots.is_some();
+        let plane = |k: usize, oplane: &mut [T]| -> f64 {
+            let mut acc = 0.0f64;
             for j in 0..n1 {
                 let o = pl * k + n0 * j;
                 let c = &x[o..o + n0];
@@ -101,7 +108,9 @@ impl<T: Real> Op<T> {
                 let kp = if k + 1 < n2 { &x[o + pl..o + pl + n0] } else { &self.zero_row[..] };
                 let (ad, xl, xh) = self.adj_rows(j, k);
                 let orow = &mut oplane[n0 * j..n0 * (j + 1)];
-                for i in 0..n0 {
+                let brow = b.map(|b| &b[o..o + n0]);
+                let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2 && n0 >= 3;
+                let general = |i: usize| -> T {
                     let mut off = jm[i] + jp[i] + km[i] + kp[i];
                     let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
                     if i > 0 {
@@ -114,37 +123,74 @@ impl<T: Real> Op<T> {
                     } else {
                         diag += xh;
                     }
-                    let ax = diag * c[i] - off;
-                    orow[i] = match b {
-                        Some(b) => b[o + i] - ax,
-                        None => ax,
-                    };
+                    diag * c[i] - off
+                };
+                if interior {
+                    orow[0] = general(0);
+                    orow[n0 - 1] = general(n0 - 1);
+                    let (o1, c1) = (&mut orow[1..n0 - 1], &c[1..n0 - 1]);
+                    let (cm, cp) = (&c[0..n0 - 2], &c[2..n0]);
+                    let (jm, jp, km, kp) = (&jm[1..n0 - 1], &jp[1..n0 - 1], &km[1..n0 - 1], &kp[1..n0 - 1]);
+                    for i in 0..n0 - 2 {
+                        o1[i] = six * c1[i] - (cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i]);
+                    }
+                } else {
+                    for (i, o) in orow.iter_mut().enumerate() {
+                        *o = general(i);
+                    }
+                }
+                if let Some(br) = brow {
+                    for (o, &bv) in orow.iter_mut().zip(br) {
+                        *o = bv - *o;
+                    }
+                }
+                if want_dot {
+                    acc += c.iter().zip(orow.iter()).map(|(a, b)| a.to_f64() * b.to_f64()).sum::<f64>();
                 }
             }
-        });
+            acc
+        };
+        match dots {
+            Some(dv) => {
+                out.par_chunks_mut(pl).zip(dv.par_iter_mut()).enumerate().for_each(|(k, (op, d))| *d = plane(k, op));
+                dv.iter().sum()
+            }
+            None => {
+                out.par_chunks_mut(pl).enumerate().for_each(|(k, op)| {
+                    plane(k, op);
+                });
+                0.0
+            }
+        }
     }
 
     /// One red–black Gauss–Seidel half sweep over colour `colour` (0 = red: i+j+k even),
-    /// in place on x.
-    fn sweep(&self, x: &mut [T], b: &[T], colour: usize) {
+    /// in place on x. With `first`, x is taken as zero on entry: red cells get b/diag and the
+    /// black cells are zeroed in the same pass (saves clearing x).
+    fn sweep(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
         let [n0, n1, n2] = self.n;
         assert_eq!(x.len(), self.len());
+        assert_eq!(b.len(), self.len());
         let pl = n0 * n1;
         let six = T::from_f64(6.0);
+        let sixth = T::from_f64(1.0 / 6.0);
         let xp = SharedMut(x.as_mut_ptr());
         (0..n2).into_par_iter().for_each(|k| {
             let xp = xp;
             for j in 0..n1 {
                 let o = pl * k + n0 * j;
                 let (ad, xl, xh) = self.adj_rows(j, k);
-                let mut i = (colour + j + k) & 1;
-                // SAFETY: every index is inside x (x.len() = n0·n1·n2, checked above, and the
+                let i0 = (colour + j + k) & 1;
+                let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
+                // SAFETY: every index is inside x (x.len() = n0·n1·n2, asserted above; the
                 // neighbour reads are guarded by the range tests); this task writes only
-                // colour-`colour` cells of plane k and reads only other-colour cells, which no
-                // task writes during this half sweep.
+                // colour-`colour` cells of plane k (and, with `first`, the other colour of
+                // plane k, which no task reads in that pass), and reads only other-colour
+                // cells, which no task writes during this half sweep.
                 unsafe {
                     let rd = |idx: usize| *xp.0.add(idx);
-                    while i < n0 {
+                    let wr = |idx: usize, v: T| *xp.0.add(idx) = v;
+                    let general = |i: usize| -> T {
                         let mut off = T::ZERO;
                         if j > 0 {
                             off += rd(o + i - n0);
@@ -169,8 +215,46 @@ impl<T: Real> Op<T> {
                         } else {
                             diag += xh;
                         }
-                        *xp.0.add(o + i) = (b[o + i] + off) / diag;
-                        i += 2;
+                        (b[o + i] + off) / diag
+                    };
+                    if first {
+                        for i in 0..n0 {
+                            if (i & 1) == i0 {
+                                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                                if i == 0 {
+                                    diag += xl;
+                                }
+                                if i + 1 == n0 {
+                                    diag += xh;
+                                }
+                                wr(o + i, b[o + i] / diag);
+                            } else {
+                                wr(o + i, T::ZERO);
+                            }
+                        }
+                        continue;
+                    }
+                    if interior {
+                        let mut i = i0;
+                        if i == 0 {
+                            wr(o, general(0));
+                            i += 2;
+                        }
+                        while i + 1 < n0 {
+                            let c = o + i;
+                            let off = rd(c - 1) + rd(c + 1) + rd(c - n0) + rd(c + n0) + rd(c - pl) + rd(c + pl);
+                            wr(c, (b[c] + off) * sixth);
+                            i += 2;
+                        }
+                        if i + 1 == n0 {
+                            wr(o + i, general(i));
+                        }
+                    } else {
+                        let mut i = i0;
+                        while i < n0 {
+                            wr(o + i, general(i));
+                            i += 2;
+                        }
                     }
                 }
             }
@@ -328,6 +412,7 @@ pub struct Poisson<T: Real> {
     d: Vec<T>,
     q: Vec<T>,
     partial: Vec<f64>,
+    plane_partial: Vec<f64>,
 }
 
 impl<T: Real> Poisson<T> {
@@ -369,6 +454,7 @@ impl<T: Real> Poisson<T> {
             d: vec![T::ZERO; len],
             q: vec![T::ZERO; len],
             partial: vec![0.0; len.div_ceil(CHUNK)],
+            plane_partial: vec![0.0; n[2]],
         })
     }
 
@@ -410,9 +496,8 @@ impl<T: Real> Poisson<T> {
         let nl = self.levels.len();
         for l in 0..nl - 1 {
             let lev = &mut self.levels[l];
-            lev.x.par_iter_mut().for_each(|v| *v = T::ZERO);
-            lev.op.sweep(&mut lev.x, &lev.b, 0);
-            lev.op.sweep(&mut lev.x, &lev.b, 1);
+            lev.op.sweep(&mut lev.x, &lev.b, 0, true);
+            lev.op.sweep(&mut lev.x, &lev.b, 1, false);
             lev.op.apply(&lev.x, Some(&lev.b), &mut lev.r);
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             restrict(&fine[l], &mut coarse[0]);
@@ -425,8 +510,8 @@ impl<T: Real> Poisson<T> {
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             prolong_add(&coarse[0], &mut fine[l]);
             let lev = &mut fine[l];
-            lev.op.sweep(&mut lev.x, &lev.b, 1);
-            lev.op.sweep(&mut lev.x, &lev.b, 0);
+            lev.op.sweep(&mut lev.x, &lev.b, 1, false);
+            lev.op.sweep(&mut lev.x, &lev.b, 0, false);
         }
     }
 
@@ -468,18 +553,30 @@ impl<T: Real> Poisson<T> {
             let mut rz = Self::dot(&mut self.partial, &self.r, &self.z);
             loop {
                 it += 1;
-                self.levels[0].op.apply(&self.d, None, &mut self.q);
-                let dq = Self::dot(&mut self.partial, &self.d, &self.q);
+                let dq = self.levels[0].op.apply_dot(&self.d, None, &mut self.q, Some(&mut self.plane_partial));
                 if !(dq > 0.0) || !rz.is_finite() {
                     return Err(FluidError::Poisson(format!(
                         "CG breakdown at iteration {it}: dᵀSd = {dq:e}, rᵀz = {rz:e} (non-finite input or an indefinite preconditioner)"
                     )));
                 }
                 let alpha = T::from_f64(rz / dq);
+                // Fused: p += α d, r −= α q, and ‖r‖² per chunk.
                 let (d, q) = (&self.d, &self.q);
-                p.par_iter_mut().zip(d.par_iter()).for_each(|(x, &dv)| *x += alpha * dv);
-                self.r.par_iter_mut().zip(q.par_iter()).for_each(|(r, &qv)| *r -= alpha * qv);
-                res = Self::dot(&mut self.partial, &self.r, &self.r).sqrt();
+                self.partial
+                    .par_iter_mut()
+                    .zip(p.par_chunks_mut(CHUNK).zip(self.r.par_chunks_mut(CHUNK)))
+                    .zip(d.par_chunks(CHUNK).zip(q.par_chunks(CHUNK)))
+                    .for_each(|((acc, (pc, rc)), (dc, qc))| {
+                        let mut s2 = 0.0f64;
+                        for i in 0..pc.len() {
+                            pc[i] += alpha * dc[i];
+                            let r = rc[i] - alpha * qc[i];
+                            rc[i] = r;
+                            s2 += r.to_f64() * r.to_f64();
+                        }
+                        *acc = s2;
+                    });
+                res = self.partial.iter().sum::<f64>().sqrt();
                 if res <= tol {
                     break;
                 }
