@@ -17,8 +17,12 @@
 //!   commissure tips at 1.75 cm); every point a target with κ_t, linear springs along θ, r and
 //!   z with k = tension_base·du/(layers·length), rest length = initial length.
 //!
-//! Spring splitting (§1.8: links longer than 2·ds split into pieces) is not done: every link of
-//! the open and fused configurations is shorter than 2·ds (asserted in the tests).
+//! - **Link splitting**, so that IB markers stay about ds apart: a link whose initial length L is
+//!   at least 2·ds (ds = 2πr/N) becomes p = ⌊L/ds⌋ links in series through p − 1 new points
+//!   evenly spaced on it, each with the same κ and λ and rest length R/p. Every piece then has
+//!   the original strain E = L/R − 1, so the chain carries exactly the original force
+//!   κ(e^{λE} − 1). (The radial links, about 1.5·ds long on average, are the ones split.) The new
+//!   points follow all lattice points in `Structure::points`; they carry no target.
 
 use crate::structure::{Link, Spring, Structure, Target};
 
@@ -93,16 +97,39 @@ pub fn leaflet_structure(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> Result<S
         s.points.extend(x.iter().zip(nrm.iter()).map(|(a, n)| [a[0] - off * n[0], a[1] - off * n[1], a[2] - off * n[2]]));
     }
     let l = p.layers as f64;
+    let ds = lat.ds();
+    let mut extra: Vec<[f64; 3]> = Vec::new();
+    let mut split_links = Vec::new();
     for c in 0..p.layers {
-        let o = (c * np) as u32;
-        s.links.extend(v.material.links.iter().map(|r| Link {
-            a: r.a as u32 + o,
-            b: r.b as u32 + o,
-            rest_length: r.rest,
-            kappa: r.kappa / l,
-            rate: r.rate,
-            family: r.family,
-        }));
+        let o = c * np;
+        for r in &v.material.links {
+            let (a, b) = (r.a + o, r.b + o);
+            let (pa, pb) = (s.points[a], s.points[b]);
+            let len = ((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) + (pa[2] - pb[2]).powi(2)).sqrt();
+            let pieces = if len >= 2.0 * ds { (len / ds).floor() as usize } else { 1 };
+            let link = |a: usize, b: usize| Link {
+                a: a as u32,
+                b: b as u32,
+                rest_length: r.rest / pieces as f64,
+                kappa: r.kappa / l,
+                rate: r.rate,
+                family: r.family,
+            };
+            if pieces == 1 {
+                s.links.push(link(a, b));
+                continue;
+            }
+            // chain a → new points → b; new points are numbered after all lattice points
+            let mut prev = a;
+            for q in 1..pieces {
+                let t = q as f64 / pieces as f64;
+                extra.push([pa[0] + t * (pb[0] - pa[0]), pa[1] + t * (pb[1] - pa[1]), pa[2] + t * (pb[2] - pa[2])]);
+                let id = p.layers * np + extra.len() - 1;
+                split_links.push(link(prev, id));
+                prev = id;
+            }
+            split_links.push(link(prev, b));
+        }
         if c + 1 < p.layers {
             s.springs.extend((0..np).map(|i| Spring {
                 a: (i + c * np) as u32,
@@ -121,6 +148,8 @@ pub fn leaflet_structure(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> Result<S
             }
         }
     }
+    s.points.extend(extra);
+    s.links.extend(split_links);
     Ok(s)
 }
 

@@ -30,8 +30,11 @@
 //! ‖F‖₂ keeps falling. Pressure continuation: try the target; on failure divide the increment
 //! by 4 and retry from the last converged pressure.
 
-use faer::prelude::*;
-use faer::sparse::linalg::solvers::{Lu, SymbolicLu};
+use std::sync::Arc;
+
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::sparse::linalg::lu::{factorize_symbolic_lu, LuSymbolicParams, NumericLu, SymbolicLu};
+use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
 
 use super::skeleton::Lattice;
@@ -44,6 +47,7 @@ pub enum Law {
     Decreasing { alpha_du: f64, c: f64 },
     /// t(L) = κ(e^{λ(L/R−1)} − 1) for L > R, else 0 (dyn).
     Exponential { kappa: f64, rate: f64, rest: f64 },
+
 }
 
 impl Law {
@@ -125,7 +129,10 @@ pub struct Membrane<'a> {
     pub fixed: &'a [bool],
     /// Unknown index per node (usize::MAX where fixed).
     unk: Vec<usize>,
-    nfree: usize,
+    /// The free nodes, in unknown order.
+    free: Vec<usize>,
+    /// Indices of the links with at least one free end.
+    active: Vec<usize>,
 }
 
 #[inline(always)]
@@ -160,29 +167,26 @@ fn weight(lat: &Lattice, i: usize) -> f64 {
 impl<'a> Membrane<'a> {
     pub fn new(lat: Lattice, links: &'a [MLink], fixed: &'a [bool]) -> Membrane<'a> {
         let mut unk = vec![usize::MAX; lat.nodes()];
-        let mut nfree = 0;
+        let mut free = Vec::new();
         for (i, f) in fixed.iter().enumerate() {
             if !f {
-                unk[i] = nfree;
-                nfree += 1;
+                unk[i] = free.len();
+                free.push(i);
             }
         }
-        Membrane { lat, links, fixed, unk, nfree }
+        let active = (0..links.len()).filter(|&l| !fixed[links[l].a] || !fixed[links[l].b]).collect();
+        Membrane { lat, links, fixed, unk, free, active }
     }
 
     pub fn unknowns(&self) -> usize {
-        3 * self.nfree
+        3 * self.free.len()
     }
 
     /// Residual F (length 3·free nodes) at positions x under pressure coefficient p₀.
     pub fn residual(&self, x: &[[f64; 3]], p0: f64, f: &mut [f64]) {
         f.iter_mut().for_each(|v| *v = 0.0);
         let lat = &self.lat;
-        for i in 0..lat.nodes() {
-            let u = self.unk[i];
-            if u == usize::MAX {
-                continue;
-            }
+        for (u, &i) in self.free.iter().enumerate() {
             let [ja, jb, ka, kb] = stencil(lat, i);
             let c = cross(sub(x[ja], x[jb]), sub(x[ka], x[kb]));
             let s = p0 * weight(lat, i);
@@ -190,7 +194,7 @@ impl<'a> Membrane<'a> {
                 f[3 * u + d] += s * c[d];
             }
         }
-        for l in self.links {
+        for l in self.active.iter().map(|&l| &self.links[l]) {
             let d = sub(x[l.b], x[l.a]);
             let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
             let (t, _) = l.law.tension(len);
@@ -218,11 +222,7 @@ impl<'a> Membrane<'a> {
                 }
             }
         };
-        for i in 0..lat.nodes() {
-            let u = self.unk[i];
-            if u == usize::MAX {
-                continue;
-            }
+        for (u, &i) in self.free.iter().enumerate() {
             for n in stencil(lat, i) {
                 let v = self.unk[n];
                 if v != usize::MAX {
@@ -230,7 +230,7 @@ impl<'a> Membrane<'a> {
                 }
             }
         }
-        for l in self.links {
+        for l in self.active.iter().map(|&l| &self.links[l]) {
             let (ua, ub) = (self.unk[l.a], self.unk[l.b]);
             for (r, c) in [(ua, ua), (ua, ub), (ub, ua), (ub, ub)] {
                 if r != usize::MAX && c != usize::MAX {
@@ -249,10 +249,7 @@ impl<'a> Membrane<'a> {
         let skew = |v: [f64; 3], s: f64| -> [f64; 9] {
             [0.0, -v[2] * s, v[1] * s, v[2] * s, 0.0, -v[0] * s, -v[1] * s, v[0] * s, 0.0]
         };
-        for i in 0..lat.nodes() {
-            if self.unk[i] == usize::MAX {
-                continue;
-            }
+        for &i in &self.free {
             let st = stencil(lat, i);
             let [ja, jb, ka, kb] = st;
             let a = sub(x[ja], x[jb]);
@@ -266,7 +263,7 @@ impl<'a> Membrane<'a> {
                 }
             }
         }
-        for l in self.links {
+        for l in self.active.iter().map(|&l| &self.links[l]) {
             let (ua, ub) = (self.unk[l.a], self.unk[l.b]);
             let d = sub(x[l.b], x[l.a]);
             let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
@@ -289,12 +286,22 @@ impl<'a> Membrane<'a> {
         }
     }
 
+    /// The assembled Newton matrix at x (for benchmarks and tests).
+    #[doc(hidden)]
+    pub fn jacobian_matrix(&self, x: &[[f64; 3]], p0: f64, slack: f64) -> Result<SparseColMat<usize, f64>, ValveError> {
+        let n = self.unknowns();
+        let pat = self.pattern();
+        let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &pat)
+            .map_err(|e| ValveError::Solver(format!("sparse pattern: {e:?}")))?;
+        let mut vals = Vec::new();
+        self.jacobian_values(x, p0, slack, &mut vals);
+        SparseColMat::new_from_argsort(symbolic, &argsort, &vals).map_err(|e| ValveError::Solver(format!("{e:?}")))
+    }
+
     fn scatter(&self, x: &mut [[f64; 3]], base: &[[f64; 3]], dx: &[f64], step: f64) {
-        for (i, u) in self.unk.iter().enumerate() {
-            if *u != usize::MAX {
-                for d in 0..3 {
-                    x[i][d] = base[i][d] + step * dx[3 * u + d];
-                }
+        for (u, &i) in self.free.iter().enumerate() {
+            for d in 0..3 {
+                x[i][d] = base[i][d] + step * dx[3 * u + d];
             }
         }
     }
@@ -309,7 +316,7 @@ pub struct NewtonSolver<'m, 'a> {
     m: &'m Membrane<'a>,
     symbolic: SymbolicSparseColMat<usize>,
     argsort: faer::sparse::Argsort<usize>,
-    symlu: SymbolicLu<usize>,
+    symlu: Arc<SymbolicLu<usize>>,
     opts: NewtonOptions,
 }
 
@@ -323,27 +330,50 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
         let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(n, n, &pat)
             .map_err(|e| ValveError::Solver(format!("sparse pattern: {e:?}")))?;
         let t = std::time::Instant::now();
-        let symlu = SymbolicLu::try_new(symbolic.as_ref())
-            .map_err(|e| ValveError::Solver(format!("symbolic LU: {e:?}")))?;
+        // supernodal LU: 1.3–1.5× faster than faer's automatic choice at N = 384 (measured)
+        let params = LuSymbolicParams { supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL, ..Default::default() };
+        let symlu = Arc::new(
+            factorize_symbolic_lu(symbolic.as_ref(), params).map_err(|e| ValveError::Solver(format!("symbolic LU: {e:?}")))?,
+        );
         if std::env::var_os("CUSP_VALVE_TRACE").is_some() {
             eprintln!("valve newton: {n} unknowns, {} pattern entries, symbolic LU {:.3} s", pat.len(), t.elapsed().as_secs_f64());
         }
         Ok(NewtonSolver { m, symbolic, argsort, symlu, opts })
     }
 
+    /// The same sparse machinery for another membrane with the same links and fixed nodes.
+    pub fn with_membrane<'n, 'b>(&self, m: &'n Membrane<'b>, opts: NewtonOptions) -> NewtonSolver<'n, 'b> {
+        NewtonSolver { m, symbolic: self.symbolic.clone(), argsort: self.argsort.clone(), symlu: self.symlu.clone(), opts }
+    }
+
     /// Newton at a fixed p₀ from x (updated in place on success, restored on failure).
     pub fn solve(&self, x: &mut [[f64; 3]], p0: f64) -> Result<SolveStats, ValveError> {
+        self.solve_extra(x, p0, self.opts.extra)
+    }
+
+    /// [`Self::solve`] with `extra` iterations after convergence (0 for intermediate stages).
+    pub fn solve_extra(&self, x: &mut [[f64; 3]], p0: f64, extra_max: usize) -> Result<SolveStats, ValveError> {
         let m = self.m;
         let n = m.unknowns();
         let mut f = vec![0.0; n];
         let mut ft = vec![0.0; n];
         let mut vals = Vec::new();
+        let par = faer::get_global_parallelism();
+        let req = StackReq::any_of(&[
+            self.symlu.factorize_numeric_lu_scratch::<f64>(par, Default::default()),
+            self.symlu.solve_in_place_scratch::<f64>(1, par),
+        ]);
+        let mut mem = MemBuffer::try_new(req).map_err(|_| ValveError::Solver(format!("out of memory for the LU of {n} unknowns")))?;
+        let mut numeric = NumericLu::<usize, f64>::new();
         let x0 = x.to_vec();
         let mut base = x.to_vec();
         m.residual(x, p0, &mut f);
         let mut r = norm(&f);
         let mut extra = 0;
-        let mut converged = r < self.opts.tol;
+        if r < self.opts.tol {
+            return Ok(SolveStats { iterations: 0, residual: r, continuation_steps: 1, unknowns: n });
+        }
+        let mut converged = false;
         let mut it = 0;
         let trace = std::env::var_os("CUSP_VALVE_TRACE").is_some();
         let fail = |x: &mut [[f64; 3]], why: String| {
@@ -354,7 +384,7 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
             if !r.is_finite() {
                 return fail(x, format!("‖F‖ = {r} (non-finite) at iteration {it}"));
             }
-            if converged && extra >= self.opts.extra {
+            if converged && extra >= extra_max {
                 break;
             }
             let t_fac = std::time::Instant::now();
@@ -363,20 +393,26 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
                 Ok(m) => m,
                 Err(e) => return fail(x, format!("Jacobian assembly: {e:?}")),
             };
-            let lu = match Lu::try_new_with_symbolic(self.symlu.clone(), mat.as_ref()) {
+            let lu = match self.symlu.factorize_numeric_lu(&mut numeric, mat.as_ref(), par, MemStack::new(&mut mem), Default::default()) {
                 Ok(lu) => lu,
                 Err(e) => return fail(x, format!("singular Jacobian at iteration {it}, ‖F‖ = {r:.3e}: {e:?}")),
             };
             let t_lu = std::time::Instant::now();
             let fac_s = t_fac.elapsed().as_secs_f64();
             let mut dx: Vec<f64> = f.iter().map(|v| -v).collect();
-            lu.solve_in_place(faer::MatMut::from_column_major_slice_mut(&mut dx, n, 1));
+            lu.solve_in_place_with_conj(
+                faer::Conj::No,
+                faer::MatMut::from_column_major_slice_mut(&mut dx, n, 1),
+                par,
+                MemStack::new(&mut mem),
+            );
             if dx.iter().any(|v| !v.is_finite()) {
                 return fail(x, format!("non-finite Newton step at iteration {it}, ‖F‖ = {r:.3e}"));
             }
             base.copy_from_slice(x);
             let mut step = 1.0;
             let mut accepted = false;
+            let r_before = r;
             for _ in 0..=self.opts.max_halvings {
                 m.scatter(x, &base, &dx, step);
                 m.residual(x, p0, &mut ft);
@@ -406,6 +442,9 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
             }
             if converged {
                 extra += 1;
+                if r > 0.5 * r_before {
+                    break; // round-off floor: further steps cannot reduce ‖F‖ materially
+                }
             } else if r < self.opts.tol {
                 converged = true;
             }
@@ -429,7 +468,7 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
         let mut total = SolveStats { unknowns: self.m.unknowns(), ..Default::default() };
         let mut p = p_start;
         if solve_start {
-            let s = self.solve(x, p)?;
+            let s = self.solve_extra(x, p, if p == p_target { self.opts.extra } else { 0 })?;
             total.iterations += s.iterations;
             total.residual = s.residual;
             total.continuation_steps += 1;
@@ -448,7 +487,7 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
             }
             attempts += 1;
             let next = if (p_target - p).abs() <= inc.abs() * (1.0 + 1e-12) { p_target } else { p + inc };
-            match self.solve(x, next) {
+            match self.solve_extra(x, next, if next == p_target { self.opts.extra } else { 0 }) {
                 Ok(s) => {
                     p = next;
                     total.iterations += s.iterations;
@@ -468,6 +507,56 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
     }
 }
 
+
+/// Solve the three leaflets as three independent problems, in parallel.
+///
+/// The leaflets touch only through the commissure columns, which are Dirichlet in every solve
+/// here, so the equations decouple exactly: leaflet m's residual depends on its own nodes and
+/// fixed ones only. Each solve gets tolerance tol/√3, so the combined ‖F‖₂ < tol. `run` is the
+/// solve to do on each leaflet (a Newton solve or a continuation).
+pub fn by_leaflet<F>(
+    lat: &Lattice,
+    links: &[MLink],
+    fixed: &[bool],
+    x: &mut [[f64; 3]],
+    opts: NewtonOptions,
+    run: F,
+) -> Result<SolveStats, ValveError>
+where
+    F: Fn(&NewtonSolver<'_, '_>, &mut [[f64; 3]]) -> Result<SolveStats, ValveError> + Sync,
+{
+    use rayon::prelude::*;
+    let opts = NewtonOptions { tol: opts.tol / 3f64.sqrt(), ..opts };
+    let x0: &[[f64; 3]] = x;
+    let results: Vec<Result<(Vec<[f64; 3]>, SolveStats), ValveError>> = (0..3)
+        .into_par_iter()
+        .map(|m| {
+            let fixed_m: Vec<bool> =
+                (0..lat.nodes()).map(|i| fixed[i] || lat.leaflet(lat.jk(i).0) != Some(m)).collect();
+            let mem = Membrane::new(*lat, links, &fixed_m);
+            let solver = NewtonSolver::new(&mem, opts)?;
+            let mut xm = x0.to_vec();
+            let s = run(&solver, &mut xm)?;
+            Ok((xm, s))
+        })
+        .collect();
+    let mut total = SolveStats::default();
+    let mut r2 = 0.0;
+    for (m, r) in results.into_iter().enumerate() {
+        let (xm, s) = r?;
+        for (i, p) in x.iter_mut().enumerate() {
+            if lat.leaflet(lat.jk(i).0) == Some(m) {
+                *p = xm[i];
+            }
+        }
+        total.iterations = total.iterations.max(s.iterations);
+        total.continuation_steps = total.continuation_steps.max(s.continuation_steps);
+        total.unknowns += s.unknowns;
+        r2 += s.residual * s.residual;
+    }
+    total.residual = r2.sqrt();
+    Ok(total)
+}
 
 /// The loaded (closed) equilibrium.
 #[derive(Debug, Clone)]
@@ -524,15 +613,13 @@ pub fn solve_loaded(lat: &Lattice, spec: &super::ValveSpec) -> Result<Loaded, Va
             lat.is_boundary(j, k)
         })
         .collect();
-    let m = Membrane::new(*lat, &links, &fixed);
     let opts = NewtonOptions { tol: spec.tol, ..Default::default() };
-    let solver = NewtonSolver::new(&m, opts)?;
     let mut x = super::skeleton::initial_guess(lat);
     let p0 = -spec.load_pressure;
-    let stats = match solver.solve(&mut x, p0) {
-        Ok(s) => s,
-        Err(_) => solver.continuation(&mut x, 0.0, p0, false, 40)?,
-    };
+    let stats = by_leaflet(lat, &links, &fixed, &mut x, opts, |solver, x| match solver.solve(x, p0) {
+        Ok(s) => Ok(s),
+        Err(_) => solver.continuation(x, 0.0, p0, false, 40),
+    })?;
     let tension = link_tensions(&links, &x);
     Ok(Loaded { x, tension, stats })
 }

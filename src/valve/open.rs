@@ -14,7 +14,7 @@
 
 use crate::structure::Family;
 
-use super::loaded::{Law, MLink, Membrane, NewtonOptions, NewtonSolver, SolveStats};
+use super::loaded::{by_leaflet, Law, MLink, NewtonOptions, SolveStats};
 use super::reference::Material;
 use super::skeleton::{commissure_tip, lerp, Lattice};
 use super::{ValveError, ValveSpec};
@@ -77,13 +77,14 @@ pub fn tricuspid_column(lat: &Lattice, rr: &[f64], x: &mut [[f64; 3]], j: usize,
     place_column(lat, rr, x, j, aim, stretch, None);
 }
 
-/// Equilibrium with the free edge held, continuation from p₀/10 to 0 (steps 2–3).
+/// Equilibrium with the free edge held, continuation from p₀/10 to 0 (steps 2–3), the three
+/// leaflets solved independently ([`by_leaflet`]).
 pub fn relax_to_zero(lat: &Lattice, spec: &ValveSpec, mat: &Material, x: &mut [[f64; 3]]) -> Result<SolveStats, ValveError> {
-    let links = exponential_links(mat);
     let fixed = fixed_with_free_edge(lat);
-    let m = Membrane::new(*lat, &links, &fixed);
-    let solver = NewtonSolver::new(&m, NewtonOptions { tol: spec.tol, ..Default::default() })?;
-    solver.continuation(x, -spec.load_pressure / 10.0, 0.0, true, 6)
+    let links = exponential_links(mat);
+    let opts = NewtonOptions { tol: spec.tol, ..Default::default() };
+    let p_start = -spec.load_pressure / 10.0;
+    by_leaflet(lat, &links, &fixed, x, opts, |solver, x| solver.continuation(x, p_start, 0.0, true, 6))
 }
 
 /// The tricuspid open configuration from the loaded positions' boundary and the material.

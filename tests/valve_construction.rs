@@ -1,0 +1,324 @@
+//! Issue 7: the design-based valve models — loaded solve, material, open state, bicuspid fusion,
+//! layers. Each test names the invariant it protects and why its tolerance is what it is.
+//!
+//! Run: `cargo test --no-default-features --test valve_construction -- --nocapture`
+//! (prints the numbers docs/valve.md quotes).
+
+use cusp::structure::{Family, Structure};
+use cusp::valve::loaded::solve_loaded;
+use cusp::valve::reference::Material;
+use cusp::valve::skeleton::Lattice;
+use cusp::valve::*;
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}
+
+fn rot(p: [f64; 3], th: f64) -> [f64; 3] {
+    let (s, c) = th.sin_cos();
+    [c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]
+}
+
+/// The loaded solve converges below the documented tolerance (1e-3 dyn) at three resolutions, and
+/// the geometry converges: nodes at the same (u, v) of the N and 2N lattices approach each other.
+#[test]
+fn loaded_solve_converges_and_geometry_converges_with_resolution() {
+    let mut sols = Vec::new();
+    for n in [48, 96, 192] {
+        let spec = ValveSpec::new(Variant::Tricuspid, n);
+        let lat = spec.validate().unwrap();
+        let l = solve_loaded(&lat, &spec).unwrap();
+        println!("N = {n}: loaded ‖F‖₂ = {:.3e} dyn after {} Newton steps ({} unknowns)", l.stats.residual, l.stats.iterations, l.stats.unknowns);
+        assert!(l.stats.residual < spec.tol, "N = {n}: ‖F‖ = {}", l.stats.residual);
+        assert!(l.x.iter().flatten().all(|v| v.is_finite()));
+        sols.push((lat, l.x));
+    }
+    // max distance between coincident parameter points: coarse (j, k) = fine (2j, 2k)
+    let diff = |c: &(Lattice, Vec<[f64; 3]>), f: &(Lattice, Vec<[f64; 3]>)| -> f64 {
+        let mut e: f64 = 0.0;
+        for k in 0..c.0.kmax {
+            for j in 0..c.0.n {
+                e = e.max(dist(c.1[c.0.idx(j, k)], f.1[f.0.idx(2 * j, 2 * k)]));
+            }
+        }
+        e
+    };
+    let e1 = diff(&sols[0], &sols[1]);
+    let e2 = diff(&sols[1], &sols[2]);
+    let order = (e1 / e2).log2();
+    println!("max |X_N − X_2N|: N = 48→96 {e1:.4e} cm, 96→192 {e2:.4e} cm, observed order {order:.2}");
+    // The scheme is first order at the one-sided free edge, so we require at least order 0.8
+    // (a non-converging discretisation gives ≈ 0; a second-order one ≈ 2).
+    assert!(order > 0.8, "observed order {order:.2}");
+    // and the geometry is already sub-structure-spacing at N = 96 → 192 (ds(96) = 0.082 cm)
+    assert!(e2 < 0.5 * Lattice::new(96).unwrap().ds(), "e = {e2}");
+}
+
+/// Every link's loaded tension equals κ(e^{λε*} − 1) at its prescribed strain; the rest length
+/// gives exactly that strain. Both are algebraic identities, so round-off is the only error:
+/// 1e-12 relative (a few ulps through exp and a division).
+#[test]
+fn every_link_reproduces_its_loaded_tension() {
+    let spec = ValveSpec::new(Variant::Tricuspid, 48);
+    let lat = spec.validate().unwrap();
+    let l = solve_loaded(&lat, &spec).unwrap();
+    let mat = Material::from_loaded(&lat, &spec, &l.x, &l.tension);
+    assert_eq!(mat.links.len(), l.tension.len());
+    for (r, &t) in mat.links.iter().zip(l.tension.iter()) {
+        let len = dist(l.x[r.a], l.x[r.b]);
+        let e = len / r.rest - 1.0;
+        let eps = if r.family == Family::Circumferential { 0.15 } else { 0.54 };
+        assert!((e - eps).abs() < 1e-12, "strain {e} ≠ {eps}");
+        assert!(t > 0.0);
+        assert!((r.force(len) - t).abs() <= 1e-12 * t, "F = {} vs t = {t}", r.force(len));
+        assert!((r.kappa * ((r.rate * eps).exp() - 1.0) - t).abs() <= 1e-12 * t);
+    }
+}
+
+/// Tangent moduli dσ/dE = κλe^{λε*}/(w·h) at the loaded strains (definition in
+/// src/valve/reference.rs), against the design paper's reported values (order of magnitude:
+/// |log₁₀(ours/paper)| < 0.5, i.e. within a factor √10 ≈ 3.2).
+#[test]
+fn tangent_moduli_agree_with_the_paper_in_order_of_magnitude() {
+    let spec = ValveSpec::new(Variant::Tricuspid, 96);
+    let lat = spec.validate().unwrap();
+    let l = solve_loaded(&lat, &spec).unwrap();
+    let mat = Material::from_loaded(&lat, &spec, &l.x, &l.tension);
+    let c = mat.modulus_stats(&lat, &l.x, 0.044, Family::Circumferential);
+    let r = mat.modulus_stats(&lat, &l.x, 0.044, Family::Radial);
+    println!("N = 96 tangent moduli (dyn/cm²)      min        mean       max        belly");
+    println!("  circumferential ours       {:.3e}  {:.3e}  {:.3e}  {:.3e}", c.min, c.mean, c.max, c.belly);
+    println!("  circumferential paper      6.6e7      1.4e8      1.7e9      9.4e7");
+    println!("  radial ours                {:.3e}  {:.3e}  {:.3e}  {:.3e}", r.min, r.mean, r.max, r.belly);
+    println!("  radial paper               2.4e5      5.7e6      3.2e7      8.5e6");
+    let close = |ours: f64, paper: f64| (ours / paper).log10().abs() < 0.5;
+    for (name, ours, paper) in [
+        ("circ min", c.min, 6.6e7),
+        ("circ mean", c.mean, 1.4e8),
+        ("circ max", c.max, 1.7e9),
+        ("circ belly", c.belly, 9.4e7),
+        ("rad min", r.min, 2.4e5),
+        ("rad mean", r.mean, 5.7e6),
+        ("rad max", r.max, 3.2e7),
+        ("rad belly", r.belly, 8.5e6),
+    ] {
+        assert!(close(ours, paper), "{name}: ours {ours:.3e}, paper {paper:.3e}");
+    }
+    // circumferential is the stiff direction, by about an order of magnitude at the belly
+    assert!(c.belly > 5.0 * r.belly);
+}
+
+/// Signed distance by which leaflet m's free edge stops short of the valve axis (measured
+/// toward its own cusp centre): ≤ 0 means the free edge reaches or crosses the axis.
+fn centre_gap(lat: &Lattice, x: &[[f64; 3]], m: usize) -> f64 {
+    let p = x[lat.idx(m * lat.n_each + lat.n_each / 2, lat.kmax - 1)];
+    let th = (2.0 * m as f64 + 1.0) * std::f64::consts::PI / 3.0;
+    p[0] * th.cos() + p[1] * th.sin()
+}
+
+/// The closed tricuspid valve coapts: every leaflet's free-edge midpoint reaches the axis, and
+/// every free-edge node of the half next to a commissure reaches that commissure's plane.
+/// Tolerance 0: the leaflets have no contact in the loaded equations, so coaptation shows as
+/// the free edges crossing (overlap), reported as the negative "gap".
+#[test]
+fn closed_tricuspid_coapts() {
+    let spec = ValveSpec::new(Variant::Tricuspid, 96);
+    let lat = spec.validate().unwrap();
+    let l = solve_loaded(&lat, &spec).unwrap();
+    let kf = lat.kmax - 1;
+    for m in 0..3 {
+        let g = centre_gap(&lat, &l.x, m);
+        println!("leaflet {m}: free-edge midpoint {g:.4} cm from the axis toward its cusp (negative: crosses)");
+        assert!(g <= 0.0, "leaflet {m} stops {g} cm short of the axis");
+        // half next to commissure m (θ = 2πm/3): signed distance to its plane, + toward leaflet m
+        let th = std::f64::consts::TAU * m as f64 / 3.0;
+        let e_th = [-th.sin(), th.cos(), 0.0];
+        let mut worst = f64::NEG_INFINITY;
+        for jl in 1..=lat.n_each / 2 {
+            let p = l.x[lat.idx(m * lat.n_each + jl, kf)];
+            worst = worst.max(p[0] * e_th[0] + p[1] * e_th[1]);
+        }
+        println!("  free-edge half at commissure {m}: largest distance from its plane on its own side {worst:.4} cm");
+        assert!(worst <= 0.0, "gap at commissure {m}: {worst}");
+    }
+    // the open configuration is open: each free-edge midpoint lies well away from the axis
+    let v = build(&spec).unwrap();
+    for m in 0..3 {
+        let g = centre_gap(&lat, &v.initial, m);
+        println!("open: leaflet {m} free-edge midpoint {g:.4} cm from the axis");
+        assert!(g > 0.4 * skeleton::RADIUS, "open leaflet {m}: {g}");
+    }
+}
+
+/// Bicuspid: fused free-edge pairs coincide bit for bit; the material and reference state are
+/// the tricuspid valve's exactly; the three variants are one construction rotated by 2πc/3 with
+/// the columns shifted by c·N/3. Positions agree to 1e-10 cm: each leaflet is solved on its
+/// own with the same arithmetic, so the construction is rotation-equivariant up to the round-off
+/// of cos/sin in the boundary positions (~1e-16 cm), amplified by Newton (measured 2e-15 cm).
+#[test]
+fn bicuspid_variants_fuse_exactly_and_share_the_material() {
+    let n = 48;
+    let tri = build(&ValveSpec::new(Variant::Tricuspid, n)).unwrap();
+    let lat = tri.lattice;
+    let mut built = Vec::new();
+    for v in [Variant::FusedLcRc, Variant::FusedNcLc, Variant::FusedRcNc] {
+        let b = build(&ValveSpec::new(v, n)).unwrap();
+        assert_eq!(b.material, tri.material, "{v}: material differs from the tricuspid valve");
+        assert_eq!(b.loaded, tri.loaded);
+        assert_eq!(b.fused_pairs.len(), lat.n_each / 2, "{v}");
+        for &(a, c) in &b.fused_pairs {
+            assert_eq!(b.initial[a], b.initial[c], "{v}: fused pair ({a}, {c}) not identical");
+            assert_ne!(a, c);
+        }
+        // the fused pairs straddle the right commissure
+        let cm = v.fused_commissure().unwrap();
+        let jc = cm * lat.n_each;
+        for &(a, c) in &b.fused_pairs {
+            let (ja, _) = lat.jk(a);
+            let (jb, _) = lat.jk(c);
+            let off = |j: usize| ((j + lat.n - jc) % lat.n).min((jc + lat.n - j) % lat.n);
+            assert_eq!(off(ja), off(jb));
+            assert!(off(ja) <= lat.n_each / 2);
+        }
+        built.push(b);
+    }
+    let mut worst: f64 = 0.0;
+    for (c, b) in built.iter().enumerate().skip(1) {
+        let th = std::f64::consts::TAU * c as f64 / 3.0;
+        for k in 0..lat.kmax {
+            for j in 0..lat.n {
+                let p0 = built[0].initial[lat.idx(j, k)];
+                let pc = b.initial[lat.idx((j + c * lat.n_each) % lat.n, k)];
+                worst = worst.max(dist(rot(p0, th), pc));
+            }
+        }
+    }
+    println!("variants as rotations of LC/RC fusion: max deviation {worst:.3e} cm");
+    assert!(worst < 1e-10, "variants differ by more than a rotation: {worst}");
+    // and a fused valve is not the tricuspid one
+    let moved = (0..lat.nodes()).map(|i| dist(built[0].initial[i], tri.initial[i])).fold(0.0, f64::max);
+    assert!(moved > 0.1, "fusion changed nothing ({moved})");
+}
+
+/// Three layers 0.022 cm apart, κ split over the layers, targets and cross springs as §1.8;
+/// links of 2·ds or longer split into pieces that each keep the original strain (so the chain
+/// carries the original force); the scaffold is all targets.
+#[test]
+fn layers_targets_and_scaffold() {
+    for v in [Variant::Tricuspid, Variant::FusedLcRc] {
+        let valve = build(&ValveSpec::new(v, 48)).unwrap();
+        let lat = valve.lattice;
+        let s: Structure = (&valve).try_into().unwrap();
+        println!("{s}");
+        let np = lat.nodes();
+        assert!(s.points.len() > 3 * np, "no link was split");
+        assert!(s.links.len() > 3 * valve.material.links.len());
+        assert_eq!(s.springs.len(), 2 * np);
+        for sp in &s.springs {
+            // layers are offsets along a unit normal: exact spacing up to round-off (1e-12 cm)
+            let d = dist(s.points[sp.a as usize], s.points[sp.b as usize]);
+            assert!((d - 0.022).abs() < 1e-12, "layer spacing {d}");
+            assert!((sp.stiffness - 1e4 / 65536.0 * valve.spec.load_pressure / 0.00477 / 3.0).abs() < 1e-6);
+        }
+        // unsplit links come first, layer by layer, in material order
+        let unsplit: Vec<_> = valve.material.links.iter().filter(|r| dist(valve.initial[r.a], valve.initial[r.b]) < 2.0 * lat.ds()).collect();
+        for (l, r) in s.links.iter().zip(unsplit.iter().cycle()).take(unsplit.len()) {
+            assert_eq!((l.a as usize, l.b as usize), (r.a, r.b));
+            assert_eq!(l.kappa, r.kappa / 3.0);
+            assert_eq!(l.rest_length, r.rest);
+        }
+        // every piece of a split link keeps the strain of its parent: E = L/R − 1 is the same
+        // for all pieces of a chain; check it against the parent via the layer-0 chains
+        let split: Vec<_> = valve.material.links.iter().filter(|r| dist(valve.initial[r.a], valve.initial[r.b]) >= 2.0 * lat.ds()).collect();
+        let pieces: Vec<_> = s.links.iter().filter(|l| l.a as usize >= 3 * np || l.b as usize >= 3 * np).collect();
+        assert!(!split.is_empty() && !pieces.is_empty());
+        let mut chain_start = 0;
+        for r in split.iter() {
+            let e = dist(valve.initial[r.a], valve.initial[r.b]) / r.rest - 1.0;
+            let pcount = (dist(valve.initial[r.a], valve.initial[r.b]) / lat.ds()).floor() as usize;
+            for pc in &pieces[chain_start..chain_start + pcount] {
+                let ep = dist(s.points[pc.a as usize], s.points[pc.b as usize]) / pc.rest_length - 1.0;
+                // same strain to round-off (1e-12: a few ulps in lengths and a division)
+                assert!((ep - e).abs() < 1e-12, "piece strain {ep} vs parent {e}");
+                assert_eq!(pc.kappa, r.kappa / 3.0);
+            }
+            chain_start += pcount;
+        }
+        let boundary = (0..lat.nodes()).filter(|&i| {
+            let (j, k) = lat.jk(i);
+            lat.is_boundary(j, k)
+        });
+        let nb = boundary.count();
+        let next = 6 * (lat.kmax - 1);
+        assert_eq!(s.targets.len(), 3 * nb + 2 * next);
+        let kt = (8.0 / 48.0) * (192.0 / 48.0) * valve.spec.load_pressure / 0.00477 / 3.0;
+        assert!(s.targets.iter().all(|t| (t.stiffness - kt).abs() < 1e-9 * kt && t.position == s.points[t.point as usize]));
+        // after splitting no link is 2·ds or longer (pieces are L/⌊L/ds⌋ < 1.5·ds)
+        let ds = lat.ds();
+        let longest = s.links.iter().map(|l| dist(s.points[l.a as usize], s.points[l.b as usize])).fold(0.0, f64::max);
+        println!("  {} links split; longest link {longest:.4} cm, 2·ds = {:.4} cm", split.len(), 2.0 * ds);
+        assert!(longest < 2.0 * ds);
+        // the first layer is the membrane itself; the others lie on the ventricular side (−n̂)
+        assert_eq!(&s.points[..np], &valve.initial[..]);
+        // the other layers lie on the ventricular side: X_u × X_v points to the aorta, so the
+        // layer-1 offset has a negative component along it (checked at the belly)
+        let nrm = layers::normals(&lat, &valve.initial, v.fused_commissure()).unwrap();
+        let ib = lat.idx(lat.n_each + lat.n_each / 2, lat.kmax / 2);
+        let off: Vec<f64> = (0..3).map(|d| s.points[np + ib][d] - s.points[ib][d]).collect();
+        assert!((off[0] * nrm[ib][0] + off[1] * nrm[ib][1] + off[2] * nrm[ib][2] + 0.022).abs() < 1e-12);
+    }
+    let valve = build(&ValveSpec::new(Variant::Tricuspid, 48)).unwrap();
+    let sc = valve.scaffold();
+    println!("{sc}");
+    assert_eq!(sc.targets.len(), sc.points.len());
+    assert!(sc.points.iter().all(|p| p[2] >= 0.0 && p[2] <= 1.75 + 1e-12));
+    let r_min = sc.points.iter().map(|p| p[0].hypot(p[1])).fold(f64::INFINITY, f64::min);
+    assert!((r_min - skeleton::RADIUS).abs() < 1e-12);
+}
+
+/// Bad parameters give an error that names the parameter and what would be valid.
+#[test]
+fn bad_parameters_are_clear_errors() {
+    let e = build(&ValveSpec::new(Variant::Tricuspid, 100)).unwrap_err().to_string();
+    assert!(e.contains("N = 100") && e.contains("96") && e.contains("192"), "{e}");
+    let mut s = ValveSpec::new(Variant::FusedLcRc, 48);
+    s.load_pressure = -5.0;
+    let e = build(&s).unwrap_err().to_string();
+    assert!(e.contains("load_pressure") && e.contains("-5"), "{e}");
+    s.load_pressure = f64::NAN;
+    assert!(build(&s).unwrap_err().to_string().contains("load_pressure"));
+    let mut s = ValveSpec::new(Variant::Tricuspid, 48);
+    s.strain_rad = 0.0;
+    assert!(build(&s).unwrap_err().to_string().contains("strain_rad"));
+    let mut s = ValveSpec::new(Variant::Tricuspid, 48);
+    s.layers = 0;
+    assert!(build(&s).unwrap_err().to_string().contains("layers"));
+    let e = ValveBuilder::new(Variant::Tricuspid).dx(-0.1).build().unwrap_err().to_string();
+    assert!(e.contains("dx"), "{e}");
+    // strict spec files: an unknown key is rejected, and the error lists the valid keys
+    let e = toml::from_str::<ValveSpec>("variant = \"fused_lc_rc\"\nnn = 48\n").unwrap_err().to_string();
+    assert!(e.contains("nn") && e.contains("load_pressure"), "{e}");
+    let ok: ValveSpec = toml::from_str("variant = \"fused_rc_nc\"\nn = 96\n").unwrap();
+    assert_eq!((ok.variant, ok.n), (Variant::FusedRcNc, 96));
+    // into the crate error
+    let ce: cusp::Error = build(&ValveSpec::new(Variant::Tricuspid, 7)).unwrap_err().into();
+    assert!(ce.to_string().starts_with("valve:"));
+}
+
+/// VTK polydata of a valve: header, point and polygon counts consistent.
+#[test]
+fn vtk_polydata_is_consistent() {
+    let v = build(&ValveSpec::new(Variant::FusedNcLc, 24)).unwrap();
+    let dir = std::env::temp_dir().join(format!("cusp_valve_vtk_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("v.vtk");
+    pictures::write_vtk(&path, &v.lattice, &v.initial, "fused NC/LC").unwrap();
+    let text = std::fs::read_to_string(&path).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines[0], "# vtk DataFile Version 3.0");
+    let np = v.lattice.nodes();
+    assert_eq!(lines[4], format!("POINTS {np} double"));
+    let nq = v.lattice.n * (v.lattice.kmax - 1);
+    assert_eq!(lines[5 + np], format!("POLYGONS {nq} {}", 5 * nq));
+    std::fs::remove_dir_all(&dir).ok();
+}
