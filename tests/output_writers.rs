@@ -9,7 +9,8 @@ use std::path::PathBuf;
 use cusp::grid::Grid;
 use cusp::output::vtk::{write_image_data_with, write_polydata_with, write_stl_ascii};
 use cusp::output::{
-    chart_grid, heatmap, line_chart, render_png, write_stl, Canvas, Chart, CsvWriter, Encoding, Rgb, Scene3d, Series, View,
+    chart_grid, heatmap, line_chart, render_png, write_stl, Canvas, Chart, CsvWriter, Encoding, Rgb, Scene3d, Series,
+    View,
 };
 
 fn out_dir() -> PathBuf {
@@ -30,7 +31,11 @@ struct Node {
 
 impl Node {
     fn attr(&self, k: &str) -> &str {
-        self.attrs.iter().find(|(a, _)| a == k).map(|(_, v)| v.as_str()).unwrap_or_else(|| panic!("<{}> lacks attribute {k}", self.name))
+        self.attrs
+            .iter()
+            .find(|(a, _)| a == k)
+            .map(|(_, v)| v.as_str())
+            .unwrap_or_else(|| panic!("<{}> lacks attribute {k}", self.name))
     }
     fn child(&self, n: &str) -> &Node {
         self.children.iter().find(|c| c.name == n).unwrap_or_else(|| panic!("<{}> has no <{n}>", self.name))
@@ -65,7 +70,10 @@ fn parse_xml(s: &str) -> Node {
             let tag = tag.trim_end_matches('/');
             let mut parts = tag.splitn(2, char::is_whitespace);
             let name = parts.next().unwrap().to_string();
-            assert!(!name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'), "bad tag name {name:?}");
+            assert!(
+                !name.is_empty() && name.chars().all(|c| c.is_ascii_alphanumeric() || c == '_'),
+                "bad tag name {name:?}"
+            );
             let mut rest = parts.next().unwrap_or("").trim();
             let mut attrs = Vec::new();
             while !rest.is_empty() {
@@ -216,7 +224,9 @@ fn stl_binary_and_ascii_layouts() {
     let b = std::fs::read(&path).unwrap();
     assert_eq!(b.len(), 84 + 50 * 4, "80-byte header, count, 50 bytes per facet");
     assert_eq!(u32::from_le_bytes(b[80..84].try_into().unwrap()), 4);
-    let f32s = |o: usize| -> Vec<f32> { (0..12).map(|k| f32::from_le_bytes(b[o + 4 * k..o + 4 * k + 4].try_into().unwrap())).collect() };
+    let f32s = |o: usize| -> Vec<f32> {
+        (0..12).map(|k| f32::from_le_bytes(b[o + 4 * k..o + 4 * k + 4].try_into().unwrap())).collect()
+    };
     // Facet 0 is (0, 2, 1): normal (v2 − v0) × (v1 − v0) = ŷ × x̂ = −ẑ.
     assert_eq!(f32s(84), vec![0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0]);
     let path = out_dir().join("tet_ascii.stl");
@@ -252,7 +262,8 @@ fn read_png(path: &std::path::Path) -> (u32, u32, Vec<u8>) {
 
 fn pressure_chart() -> Chart {
     let t: Vec<f64> = (0..=400).map(|i| i as f64 * 0.002).collect();
-    let plv: Vec<f64> = t.iter().map(|&t| if t < 0.3 { 8.0 + 115.0 * (std::f64::consts::PI * t / 0.3).sin() } else { 8.0 }).collect();
+    let plv: Vec<f64> =
+        t.iter().map(|&t| if t < 0.3 { 8.0 + 115.0 * (std::f64::consts::PI * t / 0.3).sin() } else { 8.0 }).collect();
     let pao: Vec<f64> = t.iter().map(|&t| 80.0 + 40.0 * (-((t - 0.2) / 0.12).powi(2)).exp()).collect();
     Chart {
         title: "Pressures, tricuspid".into(),
@@ -283,7 +294,11 @@ fn charts_and_heatmap_write_pngs_of_the_right_size() {
     let vals: Vec<f64> = (0..nx * ny)
         .map(|k| {
             let (x, y) = ((k % nx) as f64 / nx as f64 - 0.5, (k / nx) as f64 / ny as f64 - 0.5);
-            if x * x + y * y > 0.2 { f64::NAN } else { 100.0 * (1.0 - 5.0 * (x * x + y * y)) - 20.0 }
+            if x * x + y * y > 0.2 {
+                f64::NAN
+            } else {
+                100.0 * (1.0 - 5.0 * (x * x + y * y)) - 20.0
+            }
         })
         .collect();
     heatmap(&dir.join("heatmap.png"), "u_z on slice 2 (cm/s)", nx, ny, &vals, [-1.5, 1.5, -1.0, 1.0], None).unwrap();
@@ -308,7 +323,8 @@ fn render_draws_a_shaded_mesh_with_lines() {
     let path = out_dir().join("octahedron.png");
     render_png(&path, &s, 400, 400).unwrap();
     let (_, _, px) = read_png(&path);
-    let reds: std::collections::BTreeSet<u8> = px.chunks(3).filter(|c| c[1] < c[0] / 2 && c[0] > 40).map(|c| c[0]).collect();
+    let reds: std::collections::BTreeSet<u8> =
+        px.chunks(3).filter(|c| c[1] < c[0] / 2 && c[0] > 40).map(|c| c[0]).collect();
     assert!(reds.len() >= 3, "at least three visible faces with different shading, got {reds:?}");
     // A canvas drawn directly also saves.
     let mut c = Canvas::new(8, 8);

@@ -40,7 +40,11 @@ fn surface_is_a_watertight_tube_with_two_loops_on_the_right_faces() {
     // Patch areas: the discrete area (face count · h²) approximates the disk; at h = 0.2 cm
     // with r = 1.1 cm the lattice-point count error is O(perimeter·h) ≈ 2πr·h/2 ≈ 0.7 cm².
     let disk = std::f64::consts::PI * 1.1f64.powi(2);
-    assert!((l.inlet.polygon_area - disk).abs() < 0.01 * disk, "inlet polygon area {} vs πr² {disk}", l.inlet.polygon_area);
+    assert!(
+        (l.inlet.polygon_area - disk).abs() < 0.01 * disk,
+        "inlet polygon area {} vs πr² {disk}",
+        l.inlet.polygon_area
+    );
     assert!((l.inlet.area(H) - disk).abs() < 0.7, "inlet discrete area {} vs {disk}", l.inlet.area(H));
 }
 
@@ -74,7 +78,8 @@ fn interior_matches_the_analytic_lumen_and_never_touches_other_faces() {
                     if r > rho + 0.87 * H + along.abs() {
                         outside += 1;
                     }
-                } else if r < rho - 3.0 * H && along.abs() < 0.5 * len / ns as f64 + 1e-9 && *s > 0.1 && *s < len - 0.1 {
+                } else if r < rho - 3.0 * H && along.abs() < 0.5 * len / ns as f64 + 1e-9 && *s > 0.1 && *s < len - 0.1
+                {
                     // More than 3h inside the surface (2-cell wall + half diagonal) must be interior.
                     deep_missing += 1;
                 }

@@ -26,7 +26,10 @@ fn same(a: &Lumen, b: &Lumen) {
     assert_eq!(differ, 0, "{differ} cells classified differently");
     assert!(a.inlet.faces == b.inlet.faces, "inlet patch faces differ");
     assert!(a.outlet.faces == b.outlet.faces, "outlet patch faces differ");
-    assert_eq!((a.inlet.axis, a.inlet.high, a.outlet.axis, a.outlet.high), (b.inlet.axis, b.inlet.high, b.outlet.axis, b.outlet.high));
+    assert_eq!(
+        (a.inlet.axis, a.inlet.high, a.outlet.axis, a.outlet.high),
+        (b.inlet.axis, b.inlet.high, b.outlet.axis, b.outlet.high)
+    );
 }
 
 #[test]
@@ -46,7 +49,11 @@ fn stl_binary_round_trip_gives_the_same_mask() {
     // Welding renumbers vertices in order of first use; the triangles' corners (in order) are
     // the same points.
     assert_eq!(back.triangles.len(), s.triangles.len());
-    let same_corners = back.triangles.iter().zip(&s.triangles).all(|(b, o)| (0..3).all(|k| back.points[b[k] as usize] == s.points[o[k] as usize]));
+    let same_corners = back
+        .triangles
+        .iter()
+        .zip(&s.triangles)
+        .all(|(b, o)| (0..3).all(|k| back.points[b[k] as usize] == s.points[o[k] as usize]));
     assert!(same_corners, "triangle corners differ after the round trip");
     assert_eq!(back.loops.len(), 2);
     let v = import_vessel(&path, &a.grid, &ImportOptions::default()).unwrap();
@@ -65,7 +72,9 @@ fn stl_binary_round_trip_gives_the_same_mask() {
         for j in 0..nt {
             let th = (j as f64 + 0.5) * std::f64::consts::TAU / nt as f64;
             let r = a.radius(sv, th);
-            exact += (0.5 * r * r + k * th.cos() * r * r * r / 3.0) * (len / ns as f64) * (std::f64::consts::TAU / nt as f64);
+            exact += (0.5 * r * r + k * th.cos() * r * r * r / 3.0)
+                * (len / ns as f64)
+                * (std::f64::consts::TAU / nt as f64);
         }
     }
     assert!(vol > 0.0 && (vol - exact).abs() < 3e-3 * exact, "enclosed volume {vol} cm³ vs {exact} cm³");
@@ -92,7 +101,11 @@ fn ascii_stl_and_vtp_round_trips_are_exact() {
     // Loops chosen by point and by index give the same result as the automatic choice.
     let p = dir().join("aorta_Base64.vtp");
     let inlet_centre = a.centre(0.0);
-    let opts = ImportOptions { inlet: LoopChoice::Nearest(inlet_centre), outlet: LoopChoice::Nearest(a.centre(a.centreline.length())), ..Default::default() };
+    let opts = ImportOptions {
+        inlet: LoopChoice::Nearest(inlet_centre),
+        outlet: LoopChoice::Nearest(a.centre(a.centreline.length())),
+        ..Default::default()
+    };
     same(&reference, &import_vessel(&p, &a.grid, &opts).unwrap().lumen);
 }
 
@@ -138,7 +151,11 @@ fn vtp_appended_raw_with_uint32_headers_and_float32_points() {
     let offs: [i32; 2] = [3, 6];
     let mut data = Vec::new();
     let mut offsets = Vec::new();
-    for block in [pts.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>(), conn.iter().flat_map(|v| v.to_le_bytes()).collect(), offs.iter().flat_map(|v| v.to_le_bytes()).collect()] {
+    for block in [
+        pts.iter().flat_map(|v| v.to_le_bytes()).collect::<Vec<u8>>(),
+        conn.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        offs.iter().flat_map(|v| v.to_le_bytes()).collect(),
+    ] {
         offsets.push(data.len());
         data.extend_from_slice(&(block.len() as u32).to_le_bytes());
         data.extend_from_slice(&block);
@@ -159,7 +176,8 @@ fn vtp_appended_raw_with_uint32_headers_and_float32_points() {
     assert_eq!(s.loops.len(), 1);
     assert_eq!(s.loops[0].len(), 4);
     // A compressed file is refused with advice.
-    let c = String::from_utf8_lossy(&bytes).replace("byte_order=\"LittleEndian\"", "byte_order=\"LittleEndian\" compressor=\"vtkZLibDataCompressor\"");
+    let c = String::from_utf8_lossy(&bytes)
+        .replace("byte_order=\"LittleEndian\"", "byte_order=\"LittleEndian\" compressor=\"vtkZLibDataCompressor\"");
     let q = dir().join("compressed.vtp");
     std::fs::write(&q, c.as_bytes()).unwrap();
     assert!(read_surface(&q).unwrap_err().to_string().contains("Compressor Type: None"));

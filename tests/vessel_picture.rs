@@ -58,7 +58,13 @@ fn draw_view(dir: &Path, h: f64, cutaway: bool) {
         sc.triangles.push(cusp::output::render::Triangle3 { p: t.map(|i| s.points[i as usize]), colour: c });
     }
     // Box wireframe.
-    let corner = |b: usize| [if b & 1 == 0 { o[0] } else { hi[0] }, if b & 2 == 0 { o[1] } else { hi[1] }, if b & 4 == 0 { o[2] } else { hi[2] }];
+    let corner = |b: usize| {
+        [
+            if b & 1 == 0 { o[0] } else { hi[0] },
+            if b & 2 == 0 { o[1] } else { hi[1] },
+            if b & 4 == 0 { o[2] } else { hi[2] },
+        ]
+    };
     for b in 0..8usize {
         for bit in [1, 2, 4] {
             if b & bit == 0 {
@@ -75,12 +81,22 @@ fn draw_view(dir: &Path, h: f64, cutaway: bool) {
     let pl = a.placement();
     for i in 0..96 {
         let (t0, t1) = (i as f64 * std::f64::consts::TAU / 96.0, (i + 1) as f64 * std::f64::consts::TAU / 96.0);
-        sc.lines.push(Line3 { a: pl.apply([1.25 * t0.cos(), 1.25 * t0.sin(), 0.0]), b: pl.apply([1.25 * t1.cos(), 1.25 * t1.sin(), 0.0]), colour: Rgb(20, 60, 200), width: 2.5 });
+        sc.lines.push(Line3 {
+            a: pl.apply([1.25 * t0.cos(), 1.25 * t0.sin(), 0.0]),
+            b: pl.apply([1.25 * t1.cos(), 1.25 * t1.sin(), 0.0]),
+            colour: Rgb(20, 60, 200),
+            width: 2.5,
+        });
     }
     for m in 0..3 {
         let th = m as f64 * std::f64::consts::TAU / 3.0;
         let (c, sn) = (th.cos(), th.sin());
-        sc.lines.push(Line3 { a: pl.apply([1.25 * c, 1.25 * sn, 0.0]), b: pl.apply([1.25 * c, 1.25 * sn, 1.75]), colour: Rgb(20, 60, 200), width: 2.5 });
+        sc.lines.push(Line3 {
+            a: pl.apply([1.25 * c, 1.25 * sn, 0.0]),
+            b: pl.apply([1.25 * c, 1.25 * sn, 1.75]),
+            colour: Rgb(20, 60, 200),
+            width: 2.5,
+        });
     }
     for sl in a.slices() {
         let n = sl.polygon.len();
@@ -92,7 +108,14 @@ fn draw_view(dir: &Path, h: f64, cutaway: bool) {
     if cutaway {
         return;
     }
-    write_polydata(dir.join("aorta_surface.vtp"), &s.points, &[], &s.triangles.iter().map(|t| t.to_vec()).collect::<Vec<_>>(), &[]).unwrap();
+    write_polydata(
+        dir.join("aorta_surface.vtp"),
+        &s.points,
+        &[],
+        &s.triangles.iter().map(|t| t.to_vec()).collect::<Vec<_>>(),
+        &[],
+    )
+    .unwrap();
 
     // The mask on the mid-plane through the centreline (y = box centre).
     let lumen = a.lumen().unwrap();
@@ -109,7 +132,17 @@ fn draw_view(dir: &Path, h: f64, cutaway: bool) {
     let title = format!("cell mask, mid-plane y = {:.2} cm, h = {h} cm", o[1] + (j as f64 + 0.5) * h);
     heatmap_with(
         &dir.join("aorta_mask.png"),
-        &Heatmap { title: &title, x_label: "x (cm)", y_label: "z (cm)", value_label: "0 ext 1 wall 2 int", nx: n[0], ny: n[2], values: &vals, extent: [o[0], hi[0], o[2], hi[2]], range: Some([0.0, 2.0]) },
+        &Heatmap {
+            title: &title,
+            x_label: "x (cm)",
+            y_label: "z (cm)",
+            value_label: "0 ext 1 wall 2 int",
+            nx: n[0],
+            ny: n[2],
+            values: &vals,
+            extent: [o[0], hi[0], o[2], hi[2]],
+            range: Some([0.0, 2.0]),
+        },
     )
     .unwrap();
 }

@@ -18,13 +18,21 @@ use crate::grid::{Grid, Loc};
 pub fn patch_flow(grid: &Grid, u_axis: &[f64], axis: usize, high: bool, faces: &[[usize; 3]]) -> Result<f64> {
     let d = grid.dims(Loc::Face(axis));
     if u_axis.len() != grid.len(Loc::Face(axis)) {
-        return Err(MetricsError::BadLength { name: format!("u[{axis}]"), len: u_axis.len(), expected: grid.len(Loc::Face(axis)), grid: grid.to_string() });
+        return Err(MetricsError::BadLength {
+            name: format!("u[{axis}]"),
+            len: u_axis.len(),
+            expected: grid.len(Loc::Face(axis)),
+            grid: grid.to_string(),
+        });
     }
     let sign = if high { 1.0 } else { -1.0 };
     let mut q = 0.0;
     for f in faces {
         if f[0] >= d[0] || f[1] >= d[1] || f[2] >= d[2] {
-            return Err(MetricsError::Slice { name: "patch".into(), message: format!("face {f:?} outside the face array {d:?}") });
+            return Err(MetricsError::Slice {
+                name: "patch".into(),
+                message: format!("face {f:?} outside the face array {d:?}"),
+            });
         }
         q += u_axis[Grid::index(d, f[0], f[1], f[2])];
     }
@@ -76,7 +84,14 @@ impl BeatAccumulator {
     fn beat_mut(&mut self, b: u64) -> &mut Beat {
         while self.beats.len() as u64 <= b {
             let index = self.beats.len() as u64;
-            self.beats.push(Beat { index, net_volume: 0.0, forward_volume: 0.0, backward_volume: 0.0, peak_flow: f64::NEG_INFINITY, complete: false });
+            self.beats.push(Beat {
+                index,
+                net_volume: 0.0,
+                forward_volume: 0.0,
+                backward_volume: 0.0,
+                peak_flow: f64::NEG_INFINITY,
+                complete: false,
+            });
         }
         &mut self.beats[b as usize]
     }

@@ -22,7 +22,12 @@ pub fn check_faces(grid: &Grid, u: Faces<'_>) -> Result<()> {
     for a in 0..3 {
         let expected = grid.len(Loc::Face(a));
         if u[a].len() != expected {
-            return Err(MetricsError::BadLength { name: format!("u[{a}]"), len: u[a].len(), expected, grid: grid.to_string() });
+            return Err(MetricsError::BadLength {
+                name: format!("u[{a}]"),
+                len: u[a].len(),
+                expected,
+                grid: grid.to_string(),
+            });
         }
     }
     Ok(())
@@ -94,7 +99,12 @@ pub fn velocity_at(grid: &Grid, u: Faces<'_>, x: [f64; 3]) -> Result<[f64; 3]> {
 /// Cell-centred pressure (dyn/cm²) at x: a pressure probe.
 pub fn pressure_at(grid: &Grid, p: &[f64], x: [f64; 3]) -> Result<f64> {
     if p.len() != grid.cells() {
-        return Err(MetricsError::BadLength { name: "p".into(), len: p.len(), expected: grid.cells(), grid: grid.to_string() });
+        return Err(MetricsError::BadLength {
+            name: "p".into(),
+            len: p.len(),
+            expected: grid.cells(),
+            grid: grid.to_string(),
+        });
     }
     inside(grid, x)?;
     Ok(trilinear(grid, Loc::Cell, p, x))
@@ -137,7 +147,9 @@ mod tests {
         let quad = |x: [f64; 3]| (x[0] * x[0] + 0.5 * x[1] * x[2]).sin();
         // Max over scattered points: a single point's error constant depends on where it falls
         // in its cell, which changes with n.
-        let pts: Vec<[f64; 3]> = (0..64).map(|i| [0, 1, 2].map(|a| 0.1 + 0.8 * ((i * (3 + 2 * a) + 1) as f64 * 0.6180339887).fract())).collect();
+        let pts: Vec<[f64; 3]> = (0..64)
+            .map(|i| [0, 1, 2].map(|a| 0.1 + 0.8 * ((i * (3 + 2 * a) + 1) as f64 * 0.6180339887).fract()))
+            .collect();
         let err = |n: usize| {
             let g = Grid::new([n, n, n], 1.0 / n as f64, [0.0; 3]);
             let p = fill(&g, Loc::Cell, quad);
@@ -145,6 +157,9 @@ mod tests {
         };
         let (e1, e2, e3) = (err(16), err(32), err(64));
         let (o1, o2) = ((e1 / e2).log2(), (e2 / e3).log2());
-        assert!((1.6..2.4).contains(&o1) && (1.6..2.4).contains(&o2), "orders {o1}, {o2} (errors {e1:e}, {e2:e}, {e3:e})");
+        assert!(
+            (1.6..2.4).contains(&o1) && (1.6..2.4).contains(&o2),
+            "orders {o1}, {o2} (errors {e1:e}, {e2:e}, {e3:e})"
+        );
     }
 }

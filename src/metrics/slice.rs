@@ -81,12 +81,15 @@ impl Slice {
         let a = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
         let e1 = normalize(sub(a, n.map(|c| c * dot(a, n))));
         let e2 = cross(n, e1);
-        let mut p2: Vec<(f64, f64)> = polygon.iter().map(|p| (dot(sub(*p, centre), e1), dot(sub(*p, centre), e2))).collect();
+        let mut p2: Vec<(f64, f64)> =
+            polygon.iter().map(|p| (dot(sub(*p, centre), e1), dot(sub(*p, centre), e2))).collect();
         // Counter-clockwise in (e1, e2), so clipped pieces and whole squares have positive area.
-        let shoelace: f64 = (0..p2.len()).map(|i| {
-            let (a, b) = (p2[i], p2[(i + 1) % p2.len()]);
-            a.0 * b.1 - a.1 * b.0
-        }).sum();
+        let shoelace: f64 = (0..p2.len())
+            .map(|i| {
+                let (a, b) = (p2[i], p2[(i + 1) % p2.len()]);
+                a.0 * b.1 - a.1 * b.0
+            })
+            .sum();
         if shoelace < 0.0 {
             p2.reverse();
         }
@@ -124,7 +127,11 @@ impl Slice {
                     if area == 0.0 {
                         continue;
                     }
-                    for (wa, wb, wc) in [(4.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0), (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0), (1.0 / 6.0, 1.0 / 6.0, 4.0 / 6.0)] {
+                    for (wa, wb, wc) in [
+                        (4.0 / 6.0, 1.0 / 6.0, 1.0 / 6.0),
+                        (1.0 / 6.0, 4.0 / 6.0, 1.0 / 6.0),
+                        (1.0 / 6.0, 1.0 / 6.0, 4.0 / 6.0),
+                    ] {
                         pts2.push((wa * a.0 + wb * b.0 + wc * c.0, wa * a.1 + wb * b.1 + wc * c.1));
                         wts.push(area / 3.0);
                     }
@@ -140,12 +147,21 @@ impl Slice {
     }
 
     /// A disk of `radius` as a regular `n_vertices`-gon (inscribed).
-    pub fn disk(name: &str, centre: [f64; 3], normal: [f64; 3], radius: f64, n_vertices: usize, spacing: f64) -> Result<Slice> {
+    pub fn disk(
+        name: &str,
+        centre: [f64; 3],
+        normal: [f64; 3],
+        radius: f64,
+        n_vertices: usize,
+        spacing: f64,
+    ) -> Result<Slice> {
         let nn = norm(normal);
         if !(nn > 0.0) || !(radius > 0.0) || n_vertices < 3 {
             return Err(MetricsError::Slice {
                 name: name.to_string(),
-                message: format!("disk needs a normal, radius > 0 and ≥ 3 vertices (got {normal:?}, {radius}, {n_vertices})"),
+                message: format!(
+                    "disk needs a normal, radius > 0 and ≥ 3 vertices (got {normal:?}, {radius}, {n_vertices})"
+                ),
             });
         }
         let n = normal.map(|c| c / nn);
@@ -175,7 +191,8 @@ impl Slice {
     pub fn polygon_area(&self) -> f64 {
         let mut s = [0.0; 3];
         for i in 0..self.polygon.len() {
-            let c = cross(sub(self.polygon[i], self.centre), sub(self.polygon[(i + 1) % self.polygon.len()], self.centre));
+            let c =
+                cross(sub(self.polygon[i], self.centre), sub(self.polygon[(i + 1) % self.polygon.len()], self.centre));
             for k in 0..3 {
                 s[k] += c[k];
             }
@@ -188,7 +205,8 @@ impl Slice {
         check_faces(grid, u)?;
         let e = grid.extent();
         let n = self.normal;
-        let mut r = SliceIntegrals { t_ns, area: 0.0, flow: 0.0, normal_sq: 0.0, tangential_sq: 0.0, reverse_area: 0.0 };
+        let mut r =
+            SliceIntegrals { t_ns, area: 0.0, flow: 0.0, normal_sq: 0.0, tangential_sq: 0.0, reverse_area: 0.0 };
         for (x, &w) in self.points.iter().zip(&self.weights) {
             for a in 0..3 {
                 if !(x[a] >= grid.origin[a] && x[a] <= grid.origin[a] + e[a]) {
@@ -253,14 +271,23 @@ impl SliceSeries {
         }
         let u_t = best.0;
         if !(u_t > 0.0) {
-            return Err(MetricsError::NoForwardFlow { name: self.name.clone(), u_t: if self.records.is_empty() { 0.0 } else { u_t } });
+            return Err(MetricsError::NoForwardFlow {
+                name: self.name.clone(),
+                u_t: if self.records.is_empty() { 0.0 } else { u_t },
+            });
         }
         let rows = self
             .records
             .iter()
             .map(|r| {
                 let d = u_t * u_t * r.area;
-                (r.t_ns, (r.normal_sq / d).sqrt(), (r.tangential_sq / d).sqrt(), r.reverse_area / r.area, r.flow / r.area)
+                (
+                    r.t_ns,
+                    (r.normal_sq / d).sqrt(),
+                    (r.tangential_sq / d).sqrt(),
+                    r.reverse_area / r.area,
+                    r.flow / r.area,
+                )
             })
             .collect();
         Ok(SliceMetrics { name: self.name.clone(), u_t, t_ns_of_u_t: best.1, rows })

@@ -75,7 +75,9 @@ fn plug_and_reversed_flow_give_exact_indices() {
     let (_, i1, i2, ir, mean) = m.rows[0];
     assert!((i1 - 1.0).abs() < 1e-13 && i2 < 1e-7 && ir == 0.0 && (mean - u_plug).abs() < 1e-11 * u_plug);
     let (_, i1, i2, ir, mean) = m.rows[1];
-    assert!((i1 - 1.0).abs() < 1e-13 && i2 < 1e-7 && (ir - 1.0).abs() < 1e-14 && (mean + u_plug).abs() < 1e-11 * u_plug);
+    assert!(
+        (i1 - 1.0).abs() < 1e-13 && i2 < 1e-7 && (ir - 1.0).abs() < 1e-14 && (mean + u_plug).abs() < 1e-11 * u_plug
+    );
     // With reverse flow only, I1 and I2 are undefined: a typed error, not NaN.
     let mut only_back = SliceSeries::new("disk");
     only_back.push(s.integrate(&g, view(&back), 0).unwrap());

@@ -43,7 +43,13 @@ impl CsvWriter {
         let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
         let mut out = BufWriter::new(file);
         writeln!(out, "{}", columns.join(",")).map_err(|e| Error::io(&path, e))?;
-        Ok(CsvWriter { out, path, columns: columns.iter().map(|s| s.to_string()).collect(), rows: 0, line: String::new() })
+        Ok(CsvWriter {
+            out,
+            path,
+            columns: columns.iter().map(|s| s.to_string()).collect(),
+            rows: 0,
+            line: String::new(),
+        })
     }
 
     /// Append one row; `values.len()` must equal the number of columns and every value must be

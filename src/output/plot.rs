@@ -93,7 +93,16 @@ pub fn nice_range(lo: f64, hi: f64, target_ticks: usize) -> (f64, f64, f64) {
     let raw = (hi - lo) / target_ticks.max(1) as f64;
     let mag = 10f64.powf(raw.log10().floor());
     let f = raw / mag;
-    let step = mag * if f < 1.5 { 1.0 } else if f < 3.0 { 2.0 } else if f < 7.0 { 5.0 } else { 10.0 };
+    let step = mag
+        * if f < 1.5 {
+            1.0
+        } else if f < 3.0 {
+            2.0
+        } else if f < 7.0 {
+            5.0
+        } else {
+            10.0
+        };
     // The small slack keeps a maximum that is a tick up to round-off from adding one more.
     let a = (lo / step + 1e-9).floor() * step;
     let b = (hi / step - 1e-9).ceil() * step;
@@ -110,7 +119,11 @@ pub fn tick_label(v: f64, step: f64) -> String {
     }
     let dec = (-step.log10().floor()).max(0.0) as usize;
     // A step like 2.5 needs one more digit than its magnitude says.
-    let dec = if ((step * 10f64.powi(dec as i32)).round() - step * 10f64.powi(dec as i32)).abs() > 1e-6 { dec + 1 } else { dec };
+    let dec = if ((step * 10f64.powi(dec as i32)).round() - step * 10f64.powi(dec as i32)).abs() > 1e-6 {
+        dec + 1
+    } else {
+        dec
+    };
     format!("{v:.dec$}")
 }
 
@@ -140,7 +153,8 @@ fn check_series(chart: &Chart) -> Result<()> {
 /// Draw `chart` into the rectangle (x0, y0, w, h) of `c`.
 pub fn draw_chart(c: &mut Canvas, x0: usize, y0: usize, w: usize, h: usize, chart: &Chart) -> Result<()> {
     check_series(chart)?;
-    let (xs, ys): (Vec<f64>, Vec<f64>) = chart.series.iter().flat_map(|s| s.x.iter().copied().zip(s.y.iter().copied())).unzip();
+    let (xs, ys): (Vec<f64>, Vec<f64>) =
+        chart.series.iter().flat_map(|s| s.x.iter().copied().zip(s.y.iter().copied())).unzip();
     let mm = |v: &[f64]| v.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
     let (xl, xh) = if xs.is_empty() { (0.0, 1.0) } else { mm(&xs) };
     let (yl, yh) = if ys.is_empty() { (0.0, 1.0) } else { mm(&ys) };
@@ -323,16 +337,23 @@ pub fn heatmap_with(path: &Path, hm: &Heatmap<'_>) -> Result<()> {
     }
     let [ex0, ex1, ey0, ey1] = extent;
     if !(extent.iter().all(|v| v.is_finite()) && ex1 > ex0 && ey1 > ey0) {
-        return Err(Error::Output(format!("heat map `{title}`: extent {extent:?} must be [x_min < x_max, y_min < y_max]")));
+        return Err(Error::Output(format!(
+            "heat map `{title}`: extent {extent:?} must be [x_min < x_max, y_min < y_max]"
+        )));
     }
     if values.iter().any(|v| v.is_infinite()) {
         return Err(Error::Output(format!("heat map `{title}`: infinite value (NaN is allowed and means masked)")));
     }
     let (lo, hi) = match hm.range {
         Some([a, b]) if a.is_finite() && b.is_finite() && b > a => (a, b),
-        Some(r) => return Err(Error::Output(format!("heat map `{title}`: colour range {r:?} must be finite with lo < hi"))),
+        Some(r) => {
+            return Err(Error::Output(format!("heat map `{title}`: colour range {r:?} must be finite with lo < hi")))
+        }
         None => {
-            let (a, b) = values.iter().filter(|v| v.is_finite()).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
+            let (a, b) = values
+                .iter()
+                .filter(|v| v.is_finite())
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| (a.min(v), b.max(v)));
             if !a.is_finite() {
                 (0.0, 1.0)
             } else if a < 0.0 && b > 0.0 {
@@ -348,7 +369,8 @@ pub fn heatmap_with(path: &Path, hm: &Heatmap<'_>) -> Result<()> {
     let diverging = lo < 0.0 && hi > 0.0;
     // Plot area: keep the physical aspect ratio inside at most 720 × 640 px.
     let aspect = (ey1 - ey0) / (ex1 - ex0);
-    let (pw, ph) = if aspect > 640.0 / 720.0 { ((640.0 / aspect) as usize, 640) } else { (720, (720.0 * aspect) as usize) };
+    let (pw, ph) =
+        if aspect > 640.0 / 720.0 { ((640.0 / aspect) as usize, 640) } else { (720, (720.0 * aspect) as usize) };
     let (pw, ph) = (pw.max(16), ph.max(16));
     let ts = 2;
     let chh = font::GLYPH_H * ts;

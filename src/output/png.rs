@@ -248,8 +248,10 @@ impl Canvas {
             return Err(Error::Output(format!("PNG {}: empty canvas {}×{}", path.display(), self.width, self.height)));
         }
         let (w, h) = (
-            u32::try_from(self.width).map_err(|_| Error::Output(format!("PNG {}: width {} too large", path.display(), self.width)))?,
-            u32::try_from(self.height).map_err(|_| Error::Output(format!("PNG {}: height {} too large", path.display(), self.height)))?,
+            u32::try_from(self.width)
+                .map_err(|_| Error::Output(format!("PNG {}: width {} too large", path.display(), self.width)))?,
+            u32::try_from(self.height)
+                .map_err(|_| Error::Output(format!("PNG {}: height {} too large", path.display(), self.height)))?,
         );
         let file = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
         let mut enc = ::png::Encoder::new(BufWriter::new(file), w, h);
@@ -265,7 +267,12 @@ impl Canvas {
 
 /// Rasterise a triangle: calls `f(x, y, bary)` for each pixel whose centre is inside (top-left
 /// rule), with the barycentric weights of that centre. Shared by the canvas and the 3D renderer.
-pub(crate) fn raster_triangle(width: usize, height: usize, p: [(f64, f64); 3], mut f: impl FnMut(usize, usize, [f64; 3])) {
+pub(crate) fn raster_triangle(
+    width: usize,
+    height: usize,
+    p: [(f64, f64); 3],
+    mut f: impl FnMut(usize, usize, [f64; 3]),
+) {
     if !p.iter().all(|q| q.0.is_finite() && q.1.is_finite()) {
         return;
     }

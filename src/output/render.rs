@@ -97,7 +97,10 @@ impl Scene3d {
     pub fn add_mesh(&mut self, points: &[[f64; 3]], triangles: &[[u32; 3]], colour: Rgb) -> Result<()> {
         for (k, t) in triangles.iter().enumerate() {
             if let Some(&v) = t.iter().find(|&&v| v as usize >= points.len()) {
-                return Err(Error::Output(format!("render: triangle {k} uses point {v}, only {} points", points.len())));
+                return Err(Error::Output(format!(
+                    "render: triangle {k} uses point {v}, only {} points",
+                    points.len()
+                )));
             }
             self.triangles.push(Triangle3 { p: t.map(|i| points[i as usize]), colour });
         }
@@ -106,7 +109,12 @@ impl Scene3d {
 
     /// The bounding box of everything in the scene (None if empty).
     pub fn bounds(&self) -> Option<([f64; 3], [f64; 3])> {
-        let pts = self.triangles.iter().flat_map(|t| t.p).chain(self.lines.iter().flat_map(|l| [l.a, l.b])).chain(self.points.iter().map(|p| p.0));
+        let pts = self
+            .triangles
+            .iter()
+            .flat_map(|t| t.p)
+            .chain(self.lines.iter().flat_map(|l| [l.a, l.b]))
+            .chain(self.points.iter().map(|p| p.0));
         let mut any = false;
         let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
         for p in pts {
@@ -129,7 +137,10 @@ pub fn render(scene: &Scene3d, w: usize, h: usize) -> Result<Canvas> {
     }
     let v = &scene.view;
     let (r, u, f) = v.frame().ok_or_else(|| {
-        Error::Output(format!("render: degenerate view (eye {:?}, target {:?}, up {:?}: eye ≠ target and up not along the view)", v.eye, v.target, v.up))
+        Error::Output(format!(
+            "render: degenerate view (eye {:?}, target {:?}, up {:?}: eye ≠ target and up not along the view)",
+            v.eye, v.target, v.up
+        ))
     })?;
     match v.projection {
         Projection::Orthographic { half_height } if !(half_height > 0.0 && half_height.is_finite()) => {
@@ -162,8 +173,12 @@ pub fn render(scene: &Scene3d, w: usize, h: usize) -> Result<Canvas> {
     };
     let mut colour = vec![scene.background; sw * sh];
     let mut depth = vec![f64::NEG_INFINITY; sw * sh];
-    let light = normalize([-0.4 * r[0] + 0.6 * u[0] - 0.7 * f[0], -0.4 * r[1] + 0.6 * u[1] - 0.7 * f[1], -0.4 * r[2] + 0.6 * u[2] - 0.7 * f[2]])
-        .unwrap_or(u);
+    let light = normalize([
+        -0.4 * r[0] + 0.6 * u[0] - 0.7 * f[0],
+        -0.4 * r[1] + 0.6 * u[1] - 0.7 * f[1],
+        -0.4 * r[2] + 0.6 * u[2] - 0.7 * f[2],
+    ])
+    .unwrap_or(u);
     for t in &scene.triangles {
         let Some(n) = normalize(cross(sub(t.p[1], t.p[0]), sub(t.p[2], t.p[0]))) else { continue };
         let shade = 0.25 + 0.75 * dot(n, light).abs();
@@ -174,7 +189,8 @@ pub fn render(scene: &Scene3d, w: usize, h: usize) -> Result<Canvas> {
             // raster_triangle may reorder vertices 1 and 2 for orientation; the weights it
             // returns belong to its own order, so recompute depth from screen position instead.
             let _ = bc;
-            let z = depth_at(&[(a.0, a.1, zs[0]), (b.0, b.1, zs[1]), (d.0, d.1, zs[2])], x as f64 + 0.5, y as f64 + 0.5);
+            let z =
+                depth_at(&[(a.0, a.1, zs[0]), (b.0, b.1, zs[1]), (d.0, d.1, zs[2])], x as f64 + 0.5, y as f64 + 0.5);
             let i = x + sw * y;
             if z > depth[i] {
                 depth[i] = z;
@@ -236,7 +252,11 @@ pub fn render(scene: &Scene3d, w: usize, h: usize) -> Result<Canvas> {
                 }
             }
             let n = (SS * SS) as u32;
-            out.set(x as i64, y as i64, Rgb(((acc[0] + n / 2) / n) as u8, ((acc[1] + n / 2) / n) as u8, ((acc[2] + n / 2) / n) as u8));
+            out.set(
+                x as i64,
+                y as i64,
+                Rgb(((acc[0] + n / 2) / n) as u8, ((acc[1] + n / 2) / n) as u8, ((acc[2] + n / 2) / n) as u8),
+            );
         }
     }
     if !scene.title.is_empty() {

@@ -106,7 +106,11 @@ pub fn write_polydata_with(
     }
     for (c, poly) in polys.iter().enumerate() {
         if poly.len() < 3 {
-            return Err(Error::Output(format!("VTP {}: polygon {c} has {} vertices (need ≥ 3)", path.display(), poly.len())));
+            return Err(Error::Output(format!(
+                "VTP {}: polygon {c} has {} vertices (need ≥ 3)",
+                path.display(),
+                poly.len()
+            )));
         }
         if let Some(&v) = poly.iter().find(|&&v| v as usize >= np) {
             return Err(Error::Output(format!("VTP {}: polygon {c} uses point {v}, only {np} points", path.display())));
@@ -159,8 +163,9 @@ pub fn write_polydata_with(
 pub fn write_stl(path: impl AsRef<Path>, points: &[[f64; 3]], triangles: &[[u32; 3]]) -> Result<()> {
     let path = path.as_ref();
     check_triangles(path, points, triangles)?;
-    let n = u32::try_from(triangles.len())
-        .map_err(|_| Error::Output(format!("STL {}: {} triangles exceed the format's u32 count", path.display(), triangles.len())))?;
+    let n = u32::try_from(triangles.len()).map_err(|_| {
+        Error::Output(format!("STL {}: {} triangles exceed the format's u32 count", path.display(), triangles.len()))
+    })?;
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
     let mut out = BufWriter::new(file);
     let mut header = [b' '; 80];
@@ -411,7 +416,15 @@ mod tests {
     #[test]
     fn base64_matches_rfc4648_vectors() {
         // RFC 4648 §10 test vectors.
-        for (input, expect) in [("", ""), ("f", "Zg=="), ("fo", "Zm8="), ("foo", "Zm9v"), ("foob", "Zm9vYg=="), ("fooba", "Zm9vYmE="), ("foobar", "Zm9vYmFy")] {
+        for (input, expect) in [
+            ("", ""),
+            ("f", "Zg=="),
+            ("fo", "Zm8="),
+            ("foo", "Zm9v"),
+            ("foob", "Zm9vYg=="),
+            ("fooba", "Zm9vYmE="),
+            ("foobar", "Zm9vYmFy"),
+        ] {
             let mut e = Base64::default();
             let mut out = Vec::new();
             for b in input.bytes() {

@@ -84,7 +84,9 @@ pub fn read_surface(path: impl AsRef<Path>) -> Result<Surface> {
     let mut s = match ext.as_str() {
         "stl" => read_stl(path)?,
         "vtp" => read_vtp(path)?,
-        other => return Err(merr(path, format!("unknown mesh extension `.{other}`; valid: .stl (ASCII or binary), .vtp"))),
+        other => {
+            return Err(merr(path, format!("unknown mesh extension `.{other}`; valid: .stl (ASCII or binary), .vtp")))
+        }
     };
     if s.triangles.is_empty() {
         return Err(merr(path, "no triangles"));
@@ -95,7 +97,8 @@ pub fn read_surface(path: impl AsRef<Path>) -> Result<Surface> {
 
 /// Read an STL file (binary or ASCII), corners welded.
 pub fn read_stl(path: &Path) -> Result<Surface> {
-    let bytes = std::fs::read(path).map_err(|e| VesselError::Io { path: path.display().to_string(), message: e.to_string() })?;
+    let bytes = std::fs::read(path)
+        .map_err(|e| VesselError::Io { path: path.display().to_string(), message: e.to_string() })?;
     let mut corners: Vec<[f64; 3]> = Vec::new();
     let is_binary = bytes.len() >= 84 && {
         let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as usize;
@@ -114,7 +117,8 @@ pub fn read_stl(path: &Path) -> Result<Surface> {
             }
         }
     } else {
-        let text = std::str::from_utf8(&bytes).map_err(|_| merr(path, "neither a binary STL (size ≠ 84 + 50·count) nor ASCII text"))?;
+        let text = std::str::from_utf8(&bytes)
+            .map_err(|_| merr(path, "neither a binary STL (size ≠ 84 + 50·count) nor ASCII text"))?;
         let mut toks = text.split_whitespace();
         if toks.next() != Some("solid") {
             return Err(merr(path, "ASCII STL must start with `solid`"));
@@ -150,13 +154,18 @@ pub fn read_stl(path: &Path) -> Result<Surface> {
         });
         ids.push(id);
     }
-    let triangles = ids.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2]).collect();
+    let triangles = ids
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
+        .collect();
     Ok(Surface { points, triangles, loops: vec![] })
 }
 
 /// Read a VTK XML PolyData file (uncompressed).
 pub fn read_vtp(path: &Path) -> Result<Surface> {
-    let bytes = std::fs::read(path).map_err(|e| VesselError::Io { path: path.display().to_string(), message: e.to_string() })?;
+    let bytes = std::fs::read(path)
+        .map_err(|e| VesselError::Io { path: path.display().to_string(), message: e.to_string() })?;
     // The XML part ends where appended raw data begins.
     let app = find(&bytes, b"<AppendedData");
     let head_end = app.unwrap_or(bytes.len());
@@ -166,7 +175,9 @@ pub fn read_vtp(path: &Path) -> Result<Surface> {
             let tag_end = a + find(&bytes[a..], b">").ok_or_else(|| merr(path, "unterminated <AppendedData>"))?;
             let tag = String::from_utf8_lossy(&bytes[a..tag_end]).into_owned();
             let raw = attr(&tag, "encoding").as_deref() != Some("base64");
-            let us = tag_end + 1 + find(&bytes[tag_end + 1..], b"_").ok_or_else(|| merr(path, "appended data lacks the `_` marker"))?;
+            let us = tag_end
+                + 1
+                + find(&bytes[tag_end + 1..], b"_").ok_or_else(|| merr(path, "appended data lacks the `_` marker"))?;
             Some((&bytes[us + 1..], raw))
         }
         None => None,
@@ -231,7 +242,10 @@ pub fn read_vtp(path: &Path) -> Result<Surface> {
     for (c, &o) in offs.iter().enumerate() {
         let end = o as usize;
         if end < start + 3 || end > conn.len() {
-            return Err(merr(path, format!("polygon {c}: offsets {start}..{end} invalid for {} connectivity entries", conn.len())));
+            return Err(merr(
+                path,
+                format!("polygon {c}: offsets {start}..{end} invalid for {} connectivity entries", conn.len()),
+            ));
         }
         let ids: Vec<u32> = conn[start..end].iter().map(|&v| v as u32).collect();
         if let Some(&v) = ids.iter().find(|&&v| v as usize >= np) {
@@ -297,11 +311,24 @@ fn b64(path: &Path, s: &[u8]) -> Result<Vec<u8>> {
     Ok(out)
 }
 
-fn decode_array(path: &Path, ty: &str, fmt: &str, body: &str, tag: &str, appended: Option<(&[u8], bool)>, header64: bool) -> Result<Vec<f64>> {
+fn decode_array(
+    path: &Path,
+    ty: &str,
+    fmt: &str,
+    body: &str,
+    tag: &str,
+    appended: Option<(&[u8], bool)>,
+    header64: bool,
+) -> Result<Vec<f64>> {
     let width = match ty {
         "Float32" | "Int32" | "UInt32" => 4,
         "Float64" | "Int64" | "UInt64" => 8,
-        t => return Err(merr(path, format!("DataArray type `{t}` not supported; valid: Float32, Float64, Int32, Int64, UInt32, UInt64"))),
+        t => {
+            return Err(merr(
+                path,
+                format!("DataArray type `{t}` not supported; valid: Float32, Float64, Int32, Int64, UInt32, UInt64"),
+            ))
+        }
     };
     let from = |b: &[u8]| -> f64 {
         match ty {
@@ -318,18 +345,28 @@ fn decode_array(path: &Path, ty: &str, fmt: &str, body: &str, tag: &str, appende
         if raw.len() < hw {
             return Err(merr(path, "binary DataArray shorter than its header"));
         }
-        let n = if header64 { u64::from_le_bytes(raw[..8].try_into().unwrap_or([0; 8])) as usize } else { u32::from_le_bytes(raw[..4].try_into().unwrap_or([0; 4])) as usize };
+        let n = if header64 {
+            u64::from_le_bytes(raw[..8].try_into().unwrap_or([0; 8])) as usize
+        } else {
+            u32::from_le_bytes(raw[..4].try_into().unwrap_or([0; 4])) as usize
+        };
         if raw.len() < hw + n || n % width != 0 {
             return Err(merr(path, format!("binary DataArray declares {n} bytes, has {}", raw.len() - hw)));
         }
         Ok(raw[hw..hw + n].chunks_exact(width).map(from).collect())
     };
     match fmt {
-        "ascii" => body.split_whitespace().map(|t| t.parse::<f64>().map_err(|_| merr(path, format!("`{t}` is not a number")))).collect(),
+        "ascii" => body
+            .split_whitespace()
+            .map(|t| t.parse::<f64>().map_err(|_| merr(path, format!("`{t}` is not a number"))))
+            .collect(),
         "binary" => with_header(&b64(path, body.as_bytes())?),
         "appended" => {
-            let (data, raw) = appended.ok_or_else(|| merr(path, "DataArray is appended but the file has no <AppendedData>"))?;
-            let off: usize = attr(tag, "offset").and_then(|o| o.parse().ok()).ok_or_else(|| merr(path, "appended DataArray without offset"))?;
+            let (data, raw) =
+                appended.ok_or_else(|| merr(path, "DataArray is appended but the file has no <AppendedData>"))?;
+            let off: usize = attr(tag, "offset")
+                .and_then(|o| o.parse().ok())
+                .ok_or_else(|| merr(path, "appended DataArray without offset"))?;
             if raw {
                 if off > data.len() {
                     return Err(merr(path, format!("appended offset {off} beyond the data ({} bytes)", data.len())));
@@ -343,7 +380,11 @@ fn decode_array(path: &Path, ty: &str, fmt: &str, body: &str, tag: &str, appende
                 }
                 let rest = &data[off..end];
                 let hdr = b64(path, &rest[..rest.len().min(if header64 { 12 } else { 8 })])?;
-                let n = if header64 { u64::from_le_bytes(hdr[..8].try_into().unwrap_or([0; 8])) as usize } else { u32::from_le_bytes(hdr[..4].try_into().unwrap_or([0; 4])) as usize };
+                let n = if header64 {
+                    u64::from_le_bytes(hdr[..8].try_into().unwrap_or([0; 8])) as usize
+                } else {
+                    u32::from_le_bytes(hdr[..4].try_into().unwrap_or([0; 4])) as usize
+                };
                 let chars = (hw + n).div_ceil(3) * 4;
                 with_header(&b64(path, &rest[..chars.min(rest.len())])?)
             }
@@ -377,7 +418,12 @@ fn choose(grid: &Grid, s: &Surface, inlet: LoopChoice, outlet: LoopChoice, path:
         planes
             .iter()
             .enumerate()
-            .map(|(i, (c, n, a))| format!("loop {i}: centroid ({:.3}, {:.3}, {:.3}) cm, normal ({:.2}, {:.2}, {:.2}), area {a:.3} cm²", c[0], c[1], c[2], n[0], n[1], n[2]))
+            .map(|(i, (c, n, a))| {
+                format!(
+                    "loop {i}: centroid ({:.3}, {:.3}, {:.3}) cm, normal ({:.2}, {:.2}, {:.2}), area {a:.3} cm²",
+                    c[0], c[1], c[2], n[0], n[1], n[2]
+                )
+            })
             .collect::<Vec<_>>()
             .join("; ")
     };
@@ -385,8 +431,15 @@ fn choose(grid: &Grid, s: &Surface, inlet: LoopChoice, outlet: LoopChoice, path:
         match ch {
             LoopChoice::Auto => Ok(None),
             LoopChoice::Index(i) if i < s.loops.len() => Ok(Some(i)),
-            LoopChoice::Index(i) => Err(VesselError::Mesh { path: path.into(), message: format!("{what} loop {i} does not exist; {}", describe()) }),
-            LoopChoice::Nearest(p) => Ok(planes.iter().enumerate().min_by(|a, b| norm(sub(a.1 .0, p)).total_cmp(&norm(sub(b.1 .0, p)))).map(|x| x.0)),
+            LoopChoice::Index(i) => Err(VesselError::Mesh {
+                path: path.into(),
+                message: format!("{what} loop {i} does not exist; {}", describe()),
+            }),
+            LoopChoice::Nearest(p) => Ok(planes
+                .iter()
+                .enumerate()
+                .min_by(|a, b| norm(sub(a.1 .0, p)).total_cmp(&norm(sub(b.1 .0, p))))
+                .map(|x| x.0)),
         }
     };
     let top = grid.origin[2] + grid.extent()[2];
@@ -417,7 +470,10 @@ fn choose(grid: &Grid, s: &Surface, inlet: LoopChoice, outlet: LoopChoice, path:
         }
     };
     if inl == out {
-        return Err(VesselError::Mesh { path: path.into(), message: format!("inlet and outlet are the same loop {inl}; {}", describe()) });
+        return Err(VesselError::Mesh {
+            path: path.into(),
+            message: format!("inlet and outlet are the same loop {inl}; {}", describe()),
+        });
     }
     Ok((inl, out))
 }

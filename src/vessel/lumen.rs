@@ -210,7 +210,9 @@ pub fn make_patch(grid: &Grid, name: &str, poly: Vec<[f64; 3]>) -> Result<Patch>
 pub fn build_lumen(grid: &Grid, surface: &Surface, inlet: usize, outlet: usize) -> Result<Lumen> {
     let nl = surface.loops.len();
     if inlet >= nl || outlet >= nl || inlet == outlet {
-        return Err(VesselError::Fill(format!("inlet loop {inlet} / outlet loop {outlet} invalid: the surface has {nl} loops (need two distinct)")));
+        return Err(VesselError::Fill(format!(
+            "inlet loop {inlet} / outlet loop {outlet} invalid: the surface has {nl} loops (need two distinct)"
+        )));
     }
     let h = grid.h;
     let n = grid.n;
@@ -251,11 +253,15 @@ pub fn build_lumen(grid: &Grid, surface: &Surface, inlet: usize, outlet: usize) 
         }
     });
     if let Some(p) = outside {
-        return Err(VesselError::DoesNotFit { what: format!("surface point ({:.4}, {:.4}, {:.4}) cm is outside the box", p[0], p[1], p[2]), grid: grid.to_string() });
+        return Err(VesselError::DoesNotFit {
+            what: format!("surface point ({:.4}, {:.4}, {:.4}) cm is outside the box", p[0], p[1], p[2]),
+            grid: grid.to_string(),
+        });
     }
 
     // 3: flood fill from the outlet centroid's cell.
-    let seed = cell_of(outlet_p.centroid).ok_or_else(|| VesselError::Fill(format!("outlet centroid {:?} outside the box", outlet_p.centroid)))?;
+    let seed = cell_of(outlet_p.centroid)
+        .ok_or_else(|| VesselError::Fill(format!("outlet centroid {:?} outside the box", outlet_p.centroid)))?;
     let s = Grid::index(n, seed[0], seed[1], seed[2]);
     if kind[s] == CellKind::Wall {
         return Err(VesselError::Fill(format!(
@@ -292,14 +298,17 @@ pub fn build_lumen(grid: &Grid, surface: &Surface, inlet: usize, outlet: usize) 
     }
 
     // Leak check: interior cells on the boundary must touch it through a patch face.
-    let patch_faces: [HashSet<[usize; 3]>; 2] = [inlet_p.faces.iter().copied().collect(), outlet_p.faces.iter().copied().collect()];
+    let patch_faces: [HashSet<[usize; 3]>; 2] =
+        [inlet_p.faces.iter().copied().collect(), outlet_p.faces.iter().copied().collect()];
     let patches = [&inlet_p, &outlet_p];
     let mut inlet_reached = false;
     for k in 0..n[2] {
         for j in 0..n[1] {
             for i in 0..n[0] {
                 let ijk = [i, j, k];
-                if ![0, 1, 2].iter().any(|&a| ijk[a] == 0 || ijk[a] == n[a] - 1) || kind[Grid::index(n, i, j, k)] != CellKind::Interior {
+                if ![0, 1, 2].iter().any(|&a| ijk[a] == 0 || ijk[a] == n[a] - 1)
+                    || kind[Grid::index(n, i, j, k)] != CellKind::Interior
+                {
                     continue;
                 }
                 for axis in 0..3 {
@@ -312,7 +321,9 @@ pub fn build_lumen(grid: &Grid, surface: &Surface, inlet: usize, outlet: usize) 
                         if high {
                             f[axis] += 1;
                         }
-                        let hit = (0..2).find(|&p| patches[p].axis == axis && patches[p].high == high && patch_faces[p].contains(&f));
+                        let hit = (0..2).find(|&p| {
+                            patches[p].axis == axis && patches[p].high == high && patch_faces[p].contains(&f)
+                        });
                         match hit {
                             Some(0) => inlet_reached = true,
                             Some(_) => {}

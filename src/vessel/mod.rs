@@ -170,7 +170,8 @@ pub fn polygon_plane(p: &[[f64; 3]]) -> ([f64; 3], [f64; 3], f64) {
         }
         wsum += w;
     }
-    let centroid = if wsum.abs() > 0.0 { [mean[0] + c[0] / wsum, mean[1] + c[1] / wsum, mean[2] + c[2] / wsum] } else { mean };
+    let centroid =
+        if wsum.abs() > 0.0 { [mean[0] + c[0] / wsum, mean[1] + c[1] / wsum, mean[2] + c[2] / wsum] } else { mean };
     (centroid, un, 0.5 * area2)
 }
 

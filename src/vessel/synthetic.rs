@@ -150,7 +150,8 @@ pub struct SliceSpec {
 impl AortaParams {
     /// Parse from TOML (strict: unknown keys are an error listing the valid ones).
     pub fn from_toml(text: &str) -> Result<AortaParams> {
-        let p: AortaParams = toml::from_str(text).map_err(|e| VesselError::Mesh { path: "aorta parameters".into(), message: e.to_string() })?;
+        let p: AortaParams = toml::from_str(text)
+            .map_err(|e| VesselError::Mesh { path: "aorta parameters".into(), message: e.to_string() })?;
         p.validate()?;
         Ok(p)
     }
@@ -179,10 +180,18 @@ impl AortaParams {
         pos("lvot_bend_radius", self.lvot_bend_radius)?;
         pos("wall_target_stiffness", self.wall_target_stiffness)?;
         if !(self.annulus_wall_gap.is_finite() && self.annulus_wall_gap >= 0.0) {
-            return Err(VesselError::BadParameter { name: "annulus_wall_gap", value: self.annulus_wall_gap, valid: "≥ 0 cm".into() });
+            return Err(VesselError::BadParameter {
+                name: "annulus_wall_gap",
+                value: self.annulus_wall_gap,
+                valid: "≥ 0 cm".into(),
+            });
         }
         if !(self.box_margin.is_finite() && self.box_margin >= 0.0) {
-            return Err(VesselError::BadParameter { name: "box_margin", value: self.box_margin, valid: "≥ 0 cm".into() });
+            return Err(VesselError::BadParameter {
+                name: "box_margin",
+                value: self.box_margin,
+                valid: "≥ 0 cm".into(),
+            });
         }
         let rw = self.annulus_radius + self.annulus_wall_gap;
         let mid = 0.5 * (rw + self.stj_radius);
@@ -193,7 +202,9 @@ impl AortaParams {
                 valid: format!("≥ {mid:.4} cm, the mean of the annulus wall radius and the STJ radius"),
             });
         }
-        if self.lvot_taper_length > self.lvot_length + self.lvot_bend_radius * (90.0 - self.annulus_tilt_deg).to_radians() {
+        if self.lvot_taper_length
+            > self.lvot_length + self.lvot_bend_radius * (90.0 - self.annulus_tilt_deg).to_radians()
+        {
             return Err(VesselError::BadParameter {
                 name: "lvot_taper_length",
                 value: self.lvot_taper_length,
@@ -204,17 +215,29 @@ impl AortaParams {
             return Err(VesselError::BadParameter {
                 name: "lvot_bend_radius",
                 value: self.lvot_bend_radius,
-                valid: format!("> {:.4} cm, the largest LVOT radius (else the inner wall folds over)", self.lvot_radius.max(rw)),
+                valid: format!(
+                    "> {:.4} cm, the largest LVOT radius (else the inner wall folds over)",
+                    self.lvot_radius.max(rw)
+                ),
             });
         }
         if !(self.annulus_tilt_deg >= 0.0 && self.annulus_tilt_deg < 90.0) {
-            return Err(VesselError::BadParameter { name: "annulus_tilt_deg", value: self.annulus_tilt_deg, valid: "[0, 90) degrees".into() });
+            return Err(VesselError::BadParameter {
+                name: "annulus_tilt_deg",
+                value: self.annulus_tilt_deg,
+                valid: "[0, 90) degrees".into(),
+            });
         }
         if !(self.bend_deg >= 0.0 && self.bend_deg <= 120.0) {
-            return Err(VesselError::BadParameter { name: "bend_deg", value: self.bend_deg, valid: "[0, 120] degrees".into() });
+            return Err(VesselError::BadParameter {
+                name: "bend_deg",
+                value: self.bend_deg,
+                valid: "[0, 120] degrees".into(),
+            });
         }
         let rmax = self.sinus_radius.max(self.ascending_radius).max(self.stj_radius);
-        let kmax = (self.bend_deg.to_radians() / self.ascending_length).max((self.bend_deg - self.annulus_tilt_deg).abs().to_radians() / self.return_length);
+        let kmax = (self.bend_deg.to_radians() / self.ascending_length)
+            .max((self.bend_deg - self.annulus_tilt_deg).abs().to_radians() / self.return_length);
         if kmax * rmax >= 1.0 {
             return Err(VesselError::BadParameter {
                 name: "ascending_length",
@@ -223,10 +246,18 @@ impl AortaParams {
             });
         }
         if !self.valve_rotation_deg.is_finite() {
-            return Err(VesselError::BadParameter { name: "valve_rotation_deg", value: self.valve_rotation_deg, valid: "a finite angle".into() });
+            return Err(VesselError::BadParameter {
+                name: "valve_rotation_deg",
+                value: self.valve_rotation_deg,
+                valid: "a finite angle".into(),
+            });
         }
         if self.wall_layers == 0 && self.wall == WallModel::Targets {
-            return Err(VesselError::BadParameter { name: "wall_layers", value: 0.0, valid: "≥ 1 for the target-point wall".into() });
+            return Err(VesselError::BadParameter {
+                name: "wall_layers",
+                value: 0.0,
+                valid: "≥ 1 for the target-point wall".into(),
+            });
         }
         Ok(())
     }
@@ -277,7 +308,13 @@ impl Aorta {
             return Err(VesselError::BadParameter { name: "h", value: h, valid: "a positive cell size in cm".into() });
         }
         let (c, sa) = Self::centreline(params);
-        let probe = Aorta { params: params.clone(), centreline: c, grid: Grid::new([1, 1, 1], h, [0.0; 3]), s_annulus: sa, offset: [0.0; 3] };
+        let probe = Aorta {
+            params: params.clone(),
+            centreline: c,
+            grid: Grid::new([1, 1, 1], h, [0.0; 3]),
+            s_annulus: sa,
+            offset: [0.0; 3],
+        };
         let outer = h * 0.5 * (params.wall_layers.max(1) - 1) as f64;
         let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
         let ns = (probe.centreline.length() / (0.25 * h)).ceil() as usize;
