@@ -33,6 +33,9 @@ use rayon::prelude::*;
 /// Chunk length for deterministic parallel reductions.
 const CHUNK: usize = 4096;
 
+/// Red–black sweep pairs before and after the coarse correction.
+const SWEEPS: usize = 2;
+
 /// The operator of one level: dims and boundary corrections. Side order: x−, x+, y−, y+, z−, z+
 /// (as `grid::Side::ALL`).
 struct Op<T: Real> {
@@ -413,6 +416,8 @@ pub struct Poisson<T: Real> {
     q: Vec<T>,
     partial: Vec<f64>,
     plane_partial: Vec<f64>,
+    /// Grid transfers between level l and l + 1.
+    transfer: Vec<Transfer>,
 }
 
 impl<T: Real> Poisson<T> {
@@ -445,6 +450,7 @@ impl<T: Real> Poisson<T> {
             )));
         }
         let coarse = BandCholesky::new(last, singular)?;
+        let transfer = levels[1..].iter().map(|l| Transfer::new(l.op.n)).collect();
         Ok(Poisson {
             levels,
             coarse,
@@ -455,6 +461,7 @@ impl<T: Real> Poisson<T> {
             q: vec![T::ZERO; len],
             partial: vec![0.0; len.div_ceil(CHUNK)],
             plane_partial: vec![0.0; n[2]],
+            transfer,
         })
     }
 
@@ -498,9 +505,13 @@ impl<T: Real> Poisson<T> {
             let lev = &mut self.levels[l];
             lev.op.sweep(&mut lev.x, &lev.b, 0, true);
             lev.op.sweep(&mut lev.x, &lev.b, 1, false);
+            for _ in 1..SWEEPS {
+                lev.op.sweep(&mut lev.x, &lev.b, 0, false);
+                lev.op.sweep(&mut lev.x, &lev.b, 1, false);
+            }
             lev.op.apply(&lev.x, Some(&lev.b), &mut lev.r);
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
-            restrict(&fine[l], &mut coarse[0]);
+            self.transfer[l].restrict(&fine[l], &mut coarse[0]);
         }
         {
             let lev = &mut self.levels[nl - 1];
@@ -508,10 +519,12 @@ impl<T: Real> Poisson<T> {
         }
         for l in (0..nl - 1).rev() {
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
-            prolong_add(&coarse[0], &mut fine[l]);
+            self.transfer[l].prolong_add(&coarse[0], &mut fine[l]);
             let lev = &mut fine[l];
-            lev.op.sweep(&mut lev.x, &lev.b, 1, false);
-            lev.op.sweep(&mut lev.x, &lev.b, 0, false);
+            for _ in 0..SWEEPS {
+                lev.op.sweep(&mut lev.x, &lev.b, 1, false);
+                lev.op.sweep(&mut lev.x, &lev.b, 0, false);
+            }
         }
     }
 
@@ -602,40 +615,95 @@ impl<T: Real> Poisson<T> {
     }
 }
 
-/// b_H = ½ Σ_children r_h.
-fn restrict<T: Real>(fine: &Level<T>, coarse: &mut Level<T>) {
-    let [f0, f1, _] = fine.op.n;
-    let [c0, c1, _] = coarse.op.n;
-    let half = T::from_f64(0.5);
-    let r = &fine.r;
-    coarse.b.par_chunks_mut(c0 * c1).enumerate().for_each(|(k, plane)| {
-        for j in 0..c1 {
-            for i in 0..c0 {
-                let mut s = T::ZERO;
-                for dk in 0..2 {
-                    for dj in 0..2 {
-                        let o = 2 * i + f0 * ((2 * j + dj) + f1 * (2 * k + dk));
-                        s += r[o] + r[o + 1];
-                    }
-                }
-                plane[i + c0 * j] = half * s;
-            }
-        }
-    });
+/// 1D linear-interpolation weights from nc coarse cells to nf = 2 nc fine cells (cell
+/// centred): fine 2I ← ¾ x_I + ¼ x_{I−1}, fine 2I+1 ← ¾ x_I + ¼ x_{I+1}, with the missing
+/// neighbour at a side replaced by x_I (constant extrapolation). `prolong[f]` = two (coarse
+/// index, weight) pairs; `restrict[I]` = the transposed list, up to four (fine index, weight).
+struct Interp1 {
+    prolong: Vec<[(usize, f64); 2]>,
+    restrict: Vec<Vec<(usize, f64)>>,
 }
 
-/// x_h += x_H (piecewise constant).
-fn prolong_add<T: Real>(coarse: &Level<T>, fine: &mut Level<T>) {
-    let [f0, f1, _] = fine.op.n;
-    let [c0, c1, _] = coarse.op.n;
-    let xc = &coarse.x;
-    fine.x.par_chunks_mut(f0 * f1).enumerate().for_each(|(k, plane)| {
-        let kc = k / 2;
-        for j in 0..f1 {
-            let row = &xc[c0 * (j / 2 + c1 * kc)..];
-            for i in 0..f0 {
-                plane[i + f0 * j] += row[i / 2];
+impl Interp1 {
+    fn new(nc: usize) -> Self {
+        let nf = 2 * nc;
+        let mut prolong = Vec::with_capacity(nf);
+        let mut restrict = vec![Vec::new(); nc];
+        for f in 0..nf {
+            let c = f / 2;
+            let nb = if f % 2 == 0 { c.checked_sub(1) } else { (c + 1 < nc).then_some(c + 1) };
+            let pair = match nb {
+                Some(n) => [(c, 0.75), (n, 0.25)],
+                None => [(c, 1.0), (c, 0.0)],
+            };
+            for &(ci, w) in &pair {
+                if w > 0.0 {
+                    restrict[ci].push((f, w));
+                }
             }
+            prolong.push(pair);
         }
-    });
+        Interp1 { prolong, restrict }
+    }
+}
+
+/// Trilinear prolongation P (tensor product of [`Interp1`]) and restriction R = ½ Pᵀ (the
+/// transpose keeps the V-cycle symmetric; the ½ rescales the averaged residual to the coarse
+/// h², as for the 2×2×2 sum: rows of Pᵀ sum to 8 in the interior).
+struct Transfer {
+    ax: [Interp1; 3],
+}
+
+impl Transfer {
+    fn new(nc: [usize; 3]) -> Self {
+        Transfer { ax: nc.map(Interp1::new) }
+    }
+
+    fn restrict<T: Real>(&self, fine: &Level<T>, coarse: &mut Level<T>) {
+        let [f0, f1, _] = fine.op.n;
+        let [c0, c1, _] = coarse.op.n;
+        let r = &fine.r;
+        let ax = &self.ax;
+        coarse.b.par_chunks_mut(c0 * c1).enumerate().for_each(|(kc, plane)| {
+            for jc in 0..c1 {
+                for ic in 0..c0 {
+                    let mut s = 0.0f64;
+                    for &(k, wk) in &ax[2].restrict[kc] {
+                        for &(j, wj) in &ax[1].restrict[jc] {
+                            let row = &r[f0 * (j + f1 * k)..];
+                            let wjk = wj * wk;
+                            for &(i, wi) in &ax[0].restrict[ic] {
+                                s += wi * wjk * row[i].to_f64();
+                            }
+                        }
+                    }
+                    plane[ic + c0 * jc] = T::from_f64(0.5 * s);
+                }
+            }
+        });
+    }
+
+    fn prolong_add<T: Real>(&self, coarse: &Level<T>, fine: &mut Level<T>) {
+        let [f0, f1, _] = fine.op.n;
+        let [c0, c1, _] = coarse.op.n;
+        let xc = &coarse.x;
+        let ax = &self.ax;
+        fine.x.par_chunks_mut(f0 * f1).enumerate().for_each(|(k, plane)| {
+            for j in 0..f1 {
+                for i in 0..f0 {
+                    let mut s = 0.0f64;
+                    for &(kc, wk) in &ax[2].prolong[k] {
+                        for &(jc, wj) in &ax[1].prolong[j] {
+                            let row = &xc[c0 * (jc + c1 * kc)..];
+                            let wjk = wj * wk;
+                            for &(ic, wi) in &ax[0].prolong[i] {
+                                s += wi * wjk * row[ic].to_f64();
+                            }
+                        }
+                    }
+                    plane[i + f0 * j] += T::from_f64(s);
+                }
+            }
+        });
+    }
 }

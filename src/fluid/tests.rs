@@ -88,11 +88,13 @@ fn poisson_recovers_discrete_solution_with_few_iterations() {
         assert!(err < 1e-6, "m = {m}: max error {err:e}");
         iters.push(st.iterations);
     }
-    // MG-PCG on the Poisson problem: ~10-20 iterations for 10 orders of magnitude, growing at
-    // most mildly with m. 30 is a generous ceiling that an unpreconditioned or broken V-cycle
-    // (hundreds of iterations) cannot meet.
-    assert!(iters.iter().all(|&i| i <= 30), "iterations {iters:?}");
-    assert!(iters[1] <= iters[0] + 6, "iterations grow with the grid: {iters:?}");
+    eprintln!("MG-PCG iterations for 1e-10 at 16³, 32³: {iters:?}");
+    // MG-PCG on the Poisson problem: ~10 iterations for 10 orders of magnitude (measured: 9 at
+    // 16³, 10 at 32³), growing at most mildly with m. 15 is a ceiling that an unpreconditioned
+    // CG (hundreds of iterations) or a V-cycle with a broken transfer (≥ 16 measured with the
+    // cruder constant transfers) cannot meet.
+    assert!(iters.iter().all(|&i| i <= 15), "iterations {iters:?}");
+    assert!(iters[1] <= iters[0] + 3, "iterations grow with the grid: {iters:?}");
 }
 
 /// All-Neumann (walls everywhere): singular; the solver removes the mean and still converges.
