@@ -1,0 +1,116 @@
+//! Issue 2: the 0D scene (default circulation closed by a 0D aortic valve) reaches a periodic
+//! state with physiological aortic pressures, writes its CSV / PNG / summary, and its scene
+//! file is strict.
+
+use cusp::scene::{zero_d, Scene};
+use std::path::{Path, PathBuf};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cusp-zero-d-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+// Periodic: consecutive beats agree to the scene's 0.01 mmHg. Physiological bands as filed:
+// systolic 100–150, diastolic 60–100 mmHg; the design target is 120/80 (mean 96, 5.6 L/min),
+// reported alongside. Cardiac output 4–8 L/min and P_LV max = the table's 142.71 mmHg to
+// 0.05 mmHg (the 1e-4 s step samples the peak) check that the loop drives the right model.
+#[test]
+fn zero_d_scene_is_periodic_and_physiological() {
+    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap();
+    let mut circ = scene.circulation().unwrap();
+    let out = scratch("run");
+    let s = zero_d::run(&scene, &mut circ, Some(&out)).unwrap();
+    println!("{s}");
+    let b = s.last_beat;
+    println!(
+        "against the 120/80 design: systolic {:+.1}, diastolic {:+.1}, mean {:+.1} mmHg, CO {:+.2} L/min",
+        b.systolic_mmhg - 120.0,
+        b.diastolic_mmhg - 80.0,
+        b.mean_mmhg - 96.0,
+        b.cardiac_output_l_min - 5.6
+    );
+    assert!(s.periodic, "not periodic after {} beats: change {}", s.beats, s.last_change_mmhg);
+    assert!(s.last_change_mmhg < 0.01);
+    assert!((100.0..=150.0).contains(&b.systolic_mmhg), "systolic {}", b.systolic_mmhg);
+    assert!((60.0..=100.0).contains(&b.diastolic_mmhg), "diastolic {}", b.diastolic_mmhg);
+    assert!(b.diastolic_mmhg < b.mean_mmhg && b.mean_mmhg < b.systolic_mmhg);
+    assert!((4.0..=8.0).contains(&b.cardiac_output_l_min), "CO {}", b.cardiac_output_l_min);
+    assert!((b.p_lv_max_mmhg - 142.71).abs() < 0.05, "P_LV max {}", b.p_lv_max_mmhg);
+    // Mass balance of the beat: stroke volume = CO · period.
+    assert!((b.stroke_volume_ml * 60.0 / 0.8 / 1000.0 - b.cardiac_output_l_min).abs() < 1e-12);
+
+    // Files: CSV with a header and one row per 10 steps, a PNG, a JSON summary.
+    let csv = std::fs::read_to_string(out.join("0d.csv")).unwrap();
+    let mut lines = csv.lines();
+    assert_eq!(lines.next().unwrap(), "t_s,P_LV_mmHg,P_Ao_mmHg,Q_valve_ml_per_s");
+    assert_eq!(lines.count() as u64, 1 + s.steps / 10);
+    let png = std::fs::read(out.join("last_beat.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(json["periodic"], serde_json::Value::Bool(true));
+}
+
+// The same run is reproducible bit for bit (explicit loop, deterministic integrator).
+#[test]
+fn zero_d_scene_is_deterministic() {
+    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap();
+    let a = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
+    let b = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
+    assert_eq!(a.per_beat, b.per_beat);
+}
+
+fn parse(text: &str) -> Result<Scene, String> {
+    Scene::parse(text, "bad.toml", Path::new(".")).map_err(|e| e.to_string())
+}
+
+const GOOD: &str = r#"
+kind = "0d"
+name = "x"
+[circulation]
+model = "default"
+[valve]
+resistance = 5.0
+inertance = 0.4
+[time]
+dt = 1e-4
+period = 0.8
+max_beats = 10
+periodic_tolerance_mmHg = 0.01
+"#;
+
+#[test]
+fn scene_files_are_strict() {
+    assert!(parse(GOOD).is_ok());
+    let e = parse(&GOOD.replace("inertance = 0.4", "inertance = 0.4\ninertia = 1.0")).unwrap_err();
+    assert!(e.contains("bad.toml") && e.contains("inertia") && e.contains("resistance") && e.contains("inertance"), "{e}");
+    let e = parse(&GOOD.replace("kind = \"0d\"", "kind = \"3d\"")).unwrap_err();
+    assert!(e.contains("3d") && e.contains("0d"), "{e}");
+    let e = parse(&GOOD.replace("inertance = 0.4", "inertance = -0.4")).unwrap_err();
+    assert!(e.contains("valve.inertance") && e.contains("-0.4") && e.contains("positive"), "{e}");
+    let e = parse(&GOOD.replace("dt = 1e-4", "dt = 3e-4")).unwrap_err();
+    assert!(e.contains("time.dt") && e.contains("whole number"), "{e}");
+    let e = parse(&GOOD.replace("max_beats = 10\n", "")).unwrap_err();
+    assert!(e.contains("max_beats"), "{e}");
+}
+
+// `cusp run scenes/0d.toml -o DIR` prints the summary numbers and writes the files.
+#[test]
+fn cusp_run_prints_the_summary() {
+    let out = scratch("cli");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_cusp"))
+        .args(["run", repo().join("scenes/0d.toml").to_str().unwrap(), "-o", out.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{stdout}\n{}", String::from_utf8_lossy(&o.stderr));
+    for want in ["cardiac output", "L/min", "systolic/diastolic", "mean", "periodic"] {
+        assert!(stdout.contains(want), "missing `{want}` in:\n{stdout}");
+    }
+    assert!(out.join("0d.csv").exists() && out.join("last_beat.png").exists());
+}
