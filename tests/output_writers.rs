@@ -186,6 +186,51 @@ fn image_data_parses_and_round_trips_cell_fields() {
 }
 
 #[test]
+fn cell_centred_velocity_averages_faces_and_structures_write() {
+    // An affine field is reproduced exactly at the centres (mean of two faces of a linear
+    // function = its value at the midpoint), to round-off.
+    let g = Grid::new([3, 4, 5], 0.1, [0.5, -0.2, 0.0]);
+    let f = |a: usize, x: [f64; 3]| 1.0 + a as f64 + 2.0 * x[0] - x[1] + 0.5 * x[2];
+    let u: Vec<Vec<f64>> = (0..3)
+        .map(|a| {
+            let d = g.dims(cusp::grid::Loc::Face(a));
+            let mut v = vec![0.0; d[0] * d[1] * d[2]];
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        v[Grid::index(d, i, j, k)] = f(a, g.position(cusp::grid::Loc::Face(a), i, j, k));
+                    }
+                }
+            }
+            v
+        })
+        .collect();
+    let c = cusp::output::cell_centred_velocity(&g, [&u[0], &u[1], &u[2]]).unwrap();
+    for k in 0..5 {
+        for j in 0..4 {
+            for i in 0..3 {
+                let x = g.position(cusp::grid::Loc::Cell, i, j, k);
+                for a in 0..3 {
+                    assert!((c[3 * Grid::index(g.n, i, j, k) + a] - f(a, x)).abs() < 1e-13);
+                }
+            }
+        }
+    }
+    assert!(cusp::output::cell_centred_velocity(&g, [&u[0], &u[1], &u[1]]).is_err());
+    let mut s = cusp::structure::Structure { name: "two".into(), points: vec![[0.0; 3], [1.0, 0.0, 0.0]], ..Default::default() };
+    s.springs.push(cusp::structure::Spring { a: 0, b: 1, rest_length: 1.0, stiffness: 1.0 });
+    s.targets.push(cusp::structure::Target { point: 1, position: [1.0, 0.0, 0.5], stiffness: 1.0 });
+    let path = out_dir().join("structure.vtp");
+    cusp::output::write_structure(&path, &s).unwrap();
+    let root = parse_xml(&std::fs::read_to_string(&path).unwrap());
+    let piece = root.child("PolyData").child("Piece");
+    assert_eq!(piece.attr("NumberOfLines"), "1");
+    let fields = piece.child("PointData").arrays();
+    assert_eq!(decode(fields[0]), vec![0.0, 1.0]);
+    assert_eq!(decode(fields[1]), vec![0.0, 0.5]);
+}
+
+#[test]
 fn polydata_parses_with_lines_polys_and_fields() {
     let pts = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.5], [0.5, 0.5, 2.0]];
     let lines = [[0u32, 4], [2, 4]];

@@ -177,6 +177,19 @@ impl Slice {
         Slice::new(name, centre, n, poly, spacing)
     }
 
+    /// The valve ring (the flow meter of reference-model §1.8): the disk of `radius` at the
+    /// valve frame's z = 0, mapped by the valve placement, normal along the valve axis.
+    pub fn valve_ring(placement: &crate::vessel::Placement, radius: f64, spacing: f64) -> Result<Slice> {
+        let n = 256;
+        let poly = (0..n)
+            .map(|i| {
+                let t = i as f64 * std::f64::consts::TAU / n as f64;
+                placement.apply([radius * t.cos(), radius * t.sin(), 0.0])
+            })
+            .collect();
+        Slice::new("valve ring", placement.translation, placement.rotate([0.0, 0.0, 1.0]), poly, spacing)
+    }
+
     /// From a vessel's slice description.
     pub fn from_spec(spec: &crate::vessel::SliceSpec, spacing: f64) -> Result<Slice> {
         Slice::new(&spec.name, spec.centre, spec.normal, spec.polygon.clone(), spacing)

@@ -186,4 +186,15 @@ fn aorta_slices_have_the_lumen_areas() {
     let f = faces(&g, |_| sl[0].normal.map(|c| 10.0 * c));
     let r = s1.integrate(&g, view(&f), 0).unwrap();
     assert!((r.flow - 10.0 * r.area).abs() < 1e-10 * r.flow);
+    // The valve ring: a 256-gon of radius 1.25 in the annulus plane; a uniform flow along the
+    // valve axis gives Q = U·A; probes lie inside the box.
+    let ring = Slice::valve_ring(&a.placement(), 1.25, 0.1).unwrap();
+    let ring_disk = std::f64::consts::PI * 1.25f64.powi(2);
+    assert!((ring.area() - ring_disk).abs() < 2e-4 * ring_disk);
+    let r = ring.integrate(&g, view(&f), 0).unwrap();
+    assert!((r.flow - 10.0 * ring.area()).abs() < 1e-10 * r.flow);
+    let p = vec![1.0; g.cells()];
+    for (_, x) in a.probes() {
+        assert_eq!(super::pressure_at(&g, &p, x).unwrap(), 1.0);
+    }
 }

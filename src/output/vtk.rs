@@ -435,3 +435,55 @@ mod tests {
         }
     }
 }
+
+/// Velocity at the cell centres from MAC faces, interleaved `[u, v, w]` per cell (for
+/// [`write_image_data`]): each component is the mean of the two faces normal to it that bound
+/// the cell, u_c(i, j, k) = ½(u(i, j, k) + u(i+1, j, k)), which is exact for fields affine along
+/// that component's axis.
+pub fn cell_centred_velocity(grid: &Grid, u: [&[f64]; 3]) -> Result<Vec<f64>> {
+    use crate::grid::Loc;
+    for a in 0..3 {
+        if u[a].len() != grid.len(Loc::Face(a)) {
+            return Err(Error::Output(format!(
+                "velocity component {a} has {} values, the grid needs {} ({grid})",
+                u[a].len(),
+                grid.len(Loc::Face(a))
+            )));
+        }
+    }
+    let n = grid.n;
+    let mut out = vec![0.0; 3 * grid.cells()];
+    for a in 0..3 {
+        let d = grid.dims(Loc::Face(a));
+        let mut step = [0usize; 3];
+        step[a] = 1;
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let lo = Grid::index(d, i, j, k);
+                    let hi = Grid::index(d, i + step[0], j + step[1], k + step[2]);
+                    out[3 * Grid::index(n, i, j, k) + a] = 0.5 * (u[a][lo] + u[a][hi]);
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A structure as `.vtp`: its points, links and springs as line cells, and point fields
+/// `is_target` (1 for target points) and `target_offset_cm` (|X − X_target|, 0 elsewhere).
+pub fn write_structure(path: impl AsRef<Path>, s: &crate::structure::Structure) -> Result<()> {
+    let lines: Vec<[u32; 2]> = s.links.iter().map(|l| [l.a, l.b]).chain(s.springs.iter().map(|l| [l.a, l.b])).collect();
+    let mut is_target = vec![0.0; s.points.len()];
+    let mut offset = vec![0.0; s.points.len()];
+    for t in &s.targets {
+        let i = t.point as usize;
+        if i >= s.points.len() {
+            return Err(Error::Output(format!("structure `{}`: target on point {i}, only {} points", s.name, s.points.len())));
+        }
+        is_target[i] = 1.0;
+        let p = s.points[i];
+        offset[i] = ((p[0] - t.position[0]).powi(2) + (p[1] - t.position[1]).powi(2) + (p[2] - t.position[2]).powi(2)).sqrt();
+    }
+    write_polydata(path, &s.points, &lines, &[], &[("is_target", &is_target, 1), ("target_offset_cm", &offset, 1)])
+}

@@ -541,6 +541,13 @@ impl Aorta {
         Placement { rotation, translation: self.centre(self.s_annulus) }
     }
 
+    /// Pressure probe points (physics.md): P_LV on the centreline 1 cm inside the inlet
+    /// (downstream of the inlet extender), P_Ao on the centreline half a cell inside the outlet.
+    pub fn probes(&self) -> [(&'static str, [f64; 3]); 2] {
+        let len = self.centreline.length();
+        [("P_LV", self.centre(1.0f64.min(len))), ("P_Ao", self.centre(len - 0.5 * self.grid.h))]
+    }
+
     /// The five slices S1…S5 normal to the axis: annulus, STJ, then three in the ascending
     /// aorta at ¼, ½, ¾ of the way from the STJ to the outlet extender.
     pub fn slices(&self) -> Vec<SliceSpec> {
