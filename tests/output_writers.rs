@@ -217,7 +217,11 @@ fn cell_centred_velocity_averages_faces_and_structures_write() {
         }
     }
     assert!(cusp::output::cell_centred_velocity(&g, [&u[0], &u[1], &u[1]]).is_err());
-    let mut s = cusp::structure::Structure { name: "two".into(), points: vec![[0.0; 3], [1.0, 0.0, 0.0]], ..Default::default() };
+    let mut s = cusp::structure::Structure {
+        name: "two".into(),
+        points: vec![[0.0; 3], [1.0, 0.0, 0.0]],
+        ..Default::default()
+    };
     s.springs.push(cusp::structure::Spring { a: 0, b: 1, rest_length: 1.0, stiffness: 1.0 });
     s.targets.push(cusp::structure::Target { point: 1, position: [1.0, 0.0, 0.5], stiffness: 1.0 });
     let path = out_dir().join("structure.vtp");

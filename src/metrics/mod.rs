@@ -19,7 +19,7 @@ pub mod slice;
 
 pub use flow::{patch_flow, Beat, BeatAccumulator};
 pub use interp::{pressure_at, velocity_at, Faces};
-pub use slice::{Slice, SliceIntegrals, SliceMetrics, SliceSeries};
+pub use slice::{Slice, SliceImage, SliceIntegrals, SliceMetrics, SliceSeries};
 
 use thiserror::Error;
 
@@ -53,6 +53,11 @@ pub type Result<T> = std::result::Result<T, MetricsError>;
 /// Transvalvular gradient P_LV − P_Ao (same units as the inputs).
 pub fn transvalvular_gradient(p_lv: f64, p_ao: f64) -> f64 {
     p_lv - p_ao
+}
+
+/// The gradient in mmHg, for reports, from pressures in dyn/cm².
+pub fn transvalvular_gradient_mmhg(p_lv_dyn_per_cm2: f64, p_ao_dyn_per_cm2: f64) -> f64 {
+    (p_lv_dyn_per_cm2 - p_ao_dyn_per_cm2) / lpn::units::MMHG
 }
 
 #[cfg(test)]

@@ -36,6 +36,19 @@ pub struct Slice {
     /// Quadrature points (cm) and weights (cm²).
     pub points: Vec<[f64; 3]>,
     pub weights: Vec<f64>,
+    /// In-plane orthonormal axes (e₁, e₂), with e₁ × e₂ = n.
+    pub basis: [[f64; 3]; 2],
+}
+
+/// Normal velocity on a regular raster of the slice plane, for a heat map: `values[i + nx·j]`
+/// at in-plane coordinates inside `extent = [u_min, u_max, v_min, v_max]` (cm along e₁, e₂),
+/// NaN outside the lumen polygon.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SliceImage {
+    pub nx: usize,
+    pub ny: usize,
+    pub values: Vec<f64>,
+    pub extent: [f64; 4],
 }
 
 /// The raw integrals at one output time.
@@ -143,7 +156,7 @@ impl Slice {
             return Err(err("polygon has zero area".into()));
         }
         let points = pts2.iter().map(|&(u, v)| [0, 1, 2].map(|k| centre[k] + u * e1[k] + v * e2[k])).collect();
-        Ok(Slice { name: name.to_string(), centre, normal: n, polygon, points, weights: wts })
+        Ok(Slice { name: name.to_string(), centre, normal: n, polygon, points, weights: wts, basis: [e1, e2] })
     }
 
     /// A disk of `radius` as a regular `n_vertices`-gon (inscribed).
@@ -211,6 +224,41 @@ impl Slice {
             }
         }
         0.5 * dot(s, self.normal).abs()
+    }
+
+    /// Sample u·n on an `nx`-wide raster of the polygon's bounding box in the plane (pixel
+    /// centres), NaN outside the polygon.
+    pub fn raster(&self, grid: &Grid, u: Faces<'_>, nx: usize) -> Result<SliceImage> {
+        check_faces(grid, u)?;
+        let [e1, e2] = self.basis;
+        let p2: Vec<(f64, f64)> =
+            self.polygon.iter().map(|p| (dot(sub(*p, self.centre), e1), dot(sub(*p, self.centre), e2))).collect();
+        let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+        for q in &p2 {
+            lo = (lo.0.min(q.0), lo.1.min(q.1));
+            hi = (hi.0.max(q.0), hi.1.max(q.1));
+        }
+        let nx = nx.max(2);
+        let px = (hi.0 - lo.0) / nx as f64;
+        let ny = (((hi.1 - lo.1) / px).round() as usize).max(2);
+        let py = (hi.1 - lo.1) / ny as f64;
+        let e = grid.extent();
+        let mut values = vec![f64::NAN; nx * ny];
+        for j in 0..ny {
+            for i in 0..nx {
+                let q = (lo.0 + (i as f64 + 0.5) * px, lo.1 + (j as f64 + 0.5) * py);
+                if !point_in_polygon(q, &p2) {
+                    continue;
+                }
+                let x = [0, 1, 2].map(|k| self.centre[k] + q.0 * e1[k] + q.1 * e2[k]);
+                if (0..3).any(|a| !(x[a] >= grid.origin[a] && x[a] <= grid.origin[a] + e[a])) {
+                    return Err(MetricsError::Outside { x: x[0], y: x[1], z: x[2], grid: grid.to_string() });
+                }
+                let v = [0, 1, 2].map(|a| trilinear(grid, Loc::Face(a), u[a], x));
+                values[i + nx * j] = dot(v, self.normal);
+            }
+        }
+        Ok(SliceImage { nx, ny, values, extent: [lo.0, hi.0, lo.1, hi.1] })
     }
 
     /// Integrate a velocity field over the slice at time `t_ns`.

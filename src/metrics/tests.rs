@@ -153,6 +153,28 @@ fn poiseuille_indices_converge_at_second_order() {
         assert!((i1_exact_field - analytic).abs() < 1e-4, "δ = {}: I1 = {i1_exact_field} vs {analytic}", 0.5 * h);
         errs.push((i1 - i1_exact_field).abs());
     }
+    // A picture of the finest field on the slice (for a person; the values are checked).
+    let g = Grid::new([64, 64, 64], 3.0 / 64.0, [-1.5; 3]);
+    let f = faces(&g, field);
+    let s = Slice::disk("disk", C, n, r, 512, 0.5 * g.h).unwrap();
+    let img = s.raster(&g, view(&f), 80).unwrap();
+    let centre = img.values[img.nx / 2 + img.nx * (img.ny / 2)];
+    // The pixel nearest the axis: 2U(1 − ρ²) with ρ ≤ one pixel diagonal (≈ 0.018 cm), plus the
+    // O(h²) interpolation error ≈ 2U·h²/4 ≈ 0.07 cm/s.
+    assert!((centre - 2.0 * u0).abs() < 0.2, "centre {centre}");
+    assert!(img.values[0].is_nan(), "corner outside the disk is masked");
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target").join("metrics-test");
+    std::fs::create_dir_all(&dir).unwrap();
+    crate::output::heatmap(
+        &dir.join("poiseuille_slice.png"),
+        "Poiseuille u.n (cm/s)",
+        img.nx,
+        img.ny,
+        &img.values,
+        img.extent,
+        None,
+    )
+    .unwrap();
     let o1 = (errs[0] / errs[1]).log2();
     let o2 = (errs[1] / errs[2]).log2();
     println!("Poiseuille I1 interpolation errors {errs:?}, observed orders {o1:.3}, {o2:.3}");

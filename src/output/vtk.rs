@@ -479,11 +479,16 @@ pub fn write_structure(path: impl AsRef<Path>, s: &crate::structure::Structure) 
     for t in &s.targets {
         let i = t.point as usize;
         if i >= s.points.len() {
-            return Err(Error::Output(format!("structure `{}`: target on point {i}, only {} points", s.name, s.points.len())));
+            return Err(Error::Output(format!(
+                "structure `{}`: target on point {i}, only {} points",
+                s.name,
+                s.points.len()
+            )));
         }
         is_target[i] = 1.0;
         let p = s.points[i];
-        offset[i] = ((p[0] - t.position[0]).powi(2) + (p[1] - t.position[1]).powi(2) + (p[2] - t.position[2]).powi(2)).sqrt();
+        offset[i] =
+            ((p[0] - t.position[0]).powi(2) + (p[1] - t.position[1]).powi(2) + (p[2] - t.position[2]).powi(2)).sqrt();
     }
     write_polydata(path, &s.points, &lines, &[], &[("is_target", &is_target, 1), ("target_offset_cm", &offset, 1)])
 }
