@@ -23,23 +23,27 @@ pub fn paper_coarse_grid() -> Grid {
 pub fn synthetic_valve_and_aorta(grid: &Grid) -> Vec<Structure> {
     let e = grid.extent();
     let c = [grid.origin[0] + 0.5 * e[0], grid.origin[1] + 0.5 * e[1], grid.origin[2] + 0.35 * e[2]];
-    // Leaflets: a dome r ∈ [0, 1.2] cm, 66 rings × 96 points per layer = 6,336, layers 0.022 cm apart.
+    // Leaflets: an annular dome r ∈ [0.4, 1.2] cm, 66 rings × 96 points per layer = 6,336
+    // (spacing ≈ 0.013–0.08 cm, the paper's leaflet density), layers 0.022 cm apart.
     let (nr, nt) = (66usize, 96usize);
+    // Radial spacing along the dome z = 0.4 r² (chord of one ring step, at the mid radius).
+    let dr = 0.8 / (nr - 1) as f64;
+    let radial = dr * (1.0 + (0.8 * 0.8f64).powi(2)).sqrt();
     let mut points = Vec::new();
     let mut links = Vec::new();
     let mut springs = Vec::new();
     for layer in 0..3 {
         for i in 0..nr {
             for j in 0..nt {
-                let r = 0.05 + 1.15 * i as f64 / (nr - 1) as f64;
+                let r = 0.4 + 0.8 * i as f64 / (nr - 1) as f64;
                 let t = std::f64::consts::TAU * j as f64 / nt as f64;
                 let z = c[2] + 0.4 * r * r + 0.022 * layer as f64;
                 points.push([c[0] + r * t.cos(), c[1] + r * t.sin(), z]);
                 let p = (layer * nr * nt + i * nt + j) as u32;
                 let next_t = (layer * nr * nt + i * nt + (j + 1) % nt) as u32;
-                links.push(Link { a: p, b: next_t, rest_length: 0.9 * 2.0 * std::f64::consts::PI * r / nt as f64, kappa: 500.0, rate: 57.46, family: Family::Circumferential });
+                links.push(Link { a: p, b: next_t, rest_length: 2.0 * r * (std::f64::consts::PI / nt as f64).sin() / 1.01, kappa: 50.0, rate: 57.46, family: Family::Circumferential });
                 if i + 1 < nr {
-                    links.push(Link { a: p, b: p + nt as u32, rest_length: 0.016, kappa: 500.0, rate: 22.4, family: Family::Radial });
+                    links.push(Link { a: p, b: p + nt as u32, rest_length: radial / 1.01, kappa: 50.0, rate: 22.4, family: Family::Radial });
                 }
                 if layer + 1 < 3 {
                     springs.push(Spring { a: p, b: p + (nr * nt) as u32, rest_length: 0.022, stiffness: 1.0e4 });
@@ -62,9 +66,22 @@ pub fn synthetic_valve_and_aorta(grid: &Grid) -> Vec<Structure> {
     vec![valve, aorta]
 }
 
-/// Median wall time (s) of `reps` runs of `f`.
-pub fn median_time(reps: usize, mut f: impl FnMut()) -> f64 {
+/// CPU time (s) this process's threads have spent on a CPU, from /proc/self/task/*/schedstat
+/// (Linux; first field, ns). The machine these benchmarks run on is shared by several agents,
+/// so wall time measures the load as much as the code; on-CPU time does not.
+pub fn cpu_time() -> f64 {
+    let Ok(dir) = std::fs::read_dir("/proc/self/task") else { return f64::NAN };
+    dir.filter_map(|e| e.ok())
+        .filter_map(|e| std::fs::read_to_string(e.path().join("schedstat")).ok())
+        .filter_map(|s| s.split_whitespace().next().and_then(|v| v.parse::<f64>().ok()))
+        .sum::<f64>()
+        * 1e-9
+}
+
+/// (median wall time, mean on-CPU time summed over threads) in s of `reps` runs of `f`.
+pub fn median_time(reps: usize, mut f: impl FnMut()) -> (f64, f64) {
     f();
+    let c0 = cpu_time();
     let mut t: Vec<f64> = (0..reps)
         .map(|_| {
             let s = Instant::now();
@@ -72,8 +89,9 @@ pub fn median_time(reps: usize, mut f: impl FnMut()) -> f64 {
             s.elapsed().as_secs_f64()
         })
         .collect();
+    let cpu = (cpu_time() - c0) / reps as f64;
     t.sort_by(f64::total_cmp);
-    t[reps / 2]
+    (t[reps / 2], cpu)
 }
 
 fn fields<T: Real>(grid: &Grid) -> [Vec<T>; 3] {
@@ -99,17 +117,19 @@ fn run_operators<T: Real>(label: &str, grid: &Grid, x: &[[f64; 3]], force: &[[f6
             let [a, b, c] = &mut f;
             spread_thread_buffers(&st, force, [a.as_mut_slice(), b, c], &mut bufs)
         });
-        let ops = |t: f64| n as f64 / t;
+        let ms = |t: (f64, f64)| format!("{:7.2} ms wall {:7.2} ms cpu", 1e3 * t.0, 1e3 * t.1);
+        // Markers per second from CPU time on 1 thread (the work), from wall time otherwise.
+        let rate = |t: (f64, f64)| n as f64 / if threads == 1 { t.1 } else { t.0 };
         println!(
-            "{label:>4} {threads} thr | stencils {:7.2} ms | interp {:7.2} ms ({:.2e} markers/s, {:.2e} weights/s) | spread plane-gather {:7.2} ms ({:.2e} markers/s) | spread thread-buffers {:7.2} ms ({:.2e} markers/s)",
-            1e3 * t_st,
-            1e3 * t_in,
-            ops(t_in),
-            375.0 * ops(t_in),
-            1e3 * t_sp,
-            ops(t_sp),
-            1e3 * t_tb,
-            ops(t_tb)
+            "{label} {threads} thr | stencils {} | interp {} ({:.2e} markers/s = {:.2e} weights/s) | spread plane-gather {} ({:.2e} markers/s) | spread thread-buffers {} ({:.2e} markers/s)",
+            ms(t_st),
+            ms(t_in),
+            rate(t_in),
+            375.0 * rate(t_in),
+            ms(t_sp),
+            rate(t_sp),
+            ms(t_tb),
+            rate(t_tb)
         );
     });
 }
@@ -129,10 +149,62 @@ fn interpolation_and_spreading_throughput() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
         let mut scratch = ForceScratch::default();
         let t = pool.install(|| median_time(9, || model.forces(&x, &mut scratch, &mut force).expect("sizes match")));
-        println!("forces {threads} thr | {:7.2} ms ({:.2e} points/s)", 1e3 * t, x.len() as f64 / t);
+        println!("forces {threads} thr | {:7.2} ms wall {:7.2} ms cpu", 1e3 * t.0, 1e3 * t.1);
     }
     for threads in [1, 2] {
         run_operators::<f64>("f64", &grid, &x, &force, threads);
         run_operators::<f32>("f32", &grid, &x, &force, threads);
+    }
+}
+
+/// The full FSI step at the paper's Δx = 0.1 box with ~50k markers: cell-steps per second on 1
+/// and 2 threads, and where the time goes.
+#[test]
+#[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench -- --ignored --nocapture --test-threads=1"]
+fn fsi_step_throughput() {
+    use crate::fluid::{BoundaryBuilder, FluidParams, FluidSolver};
+    use crate::ib::{IbParams, IbSystem, IbTimes};
+    let grid = paper_coarse_grid();
+    let s = synthetic_valve_and_aorta(&grid);
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+        pool.install(|| {
+            let bnd = BoundaryBuilder::paper(grid).build().expect("paper boundary");
+            let fluid = FluidSolver::<f64>::new(grid, FluidParams::default(), bnd).expect("fluid");
+            let mut sys = IbSystem::new(fluid, &s, IbParams::default()).expect("IB system");
+            let est = sys.stable_dt().expect("estimate");
+            let dt = 2.0e-5f64.min(0.5 * est.dt);
+            println!("{est}; Δt = {dt:.2e} s");
+            for _ in 0..3 {
+                sys.step(dt).expect("stable warm-up step");
+            }
+            let steps = 10;
+            let mut times = IbTimes::default();
+            let t0 = Instant::now();
+            let c0 = cpu_time();
+            let mut cg = 0;
+            for _ in 0..steps {
+                let r = sys.step(dt).expect("stable step");
+                times.add(&r.times);
+                cg += r.fluid.poisson.iterations;
+            }
+            let wall = t0.elapsed().as_secs_f64() / steps as f64;
+            let cpu = (cpu_time() - c0) / steps as f64;
+            let per = |t: f64| 1e3 * t / steps as f64;
+            println!(
+                "FSI {threads} thr: {:.1} ms/step wall = {:.2e} cell-steps/s ({:.1} ms/step on-CPU = {:.2e} cell-steps per CPU-second) | phases (wall): stencils {:.1} interp(3×) {:.1} forces {:.1} spread {:.1} fluid {:.1} update {:.1} ms | {:.1} CG its/step | {sys}",
+                1e3 * wall,
+                grid.cells() as f64 / wall,
+                1e3 * cpu,
+                grid.cells() as f64 / cpu,
+                per(times.stencils),
+                per(times.interpolate),
+                per(times.forces),
+                per(times.spread),
+                per(times.fluid),
+                per(times.update),
+                cg as f64 / steps as f64
+            );
+        });
     }
 }

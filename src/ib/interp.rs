@@ -44,6 +44,12 @@ pub struct Stencil {
 }
 
 impl Stencil {
+    /// Whether the whole support lies inside an array of dims `d`.
+    #[inline(always)]
+    fn interior(&self, d: [usize; 3]) -> bool {
+        (0..3).all(|ax| self.base[ax] >= 0 && self.base[ax] + 5 <= d[ax] as i64)
+    }
+
     /// Index ranges (into the five weights) that fall inside an array of dims `d`.
     #[inline(always)]
     fn clip(&self, d: [usize; 3]) -> [(usize, usize); 3] {
@@ -120,17 +126,28 @@ impl Stencils {
         self.grid = Some(*grid);
         self.n = x.len();
         let inv_h = 1.0 / grid.h;
-        for a in 0..3 {
-            let st = &mut self.st[a];
-            st.resize(x.len(), Stencil::default());
-            st.par_iter_mut().zip(x.par_iter()).with_min_len(1024).for_each(|(s, p)| {
+        // Per axis d, components a ≠ d share the cell-centred weights: six weight sets per
+        // marker, not nine.
+        {
+            let [s0, s1, s2] = &mut self.st;
+            for st in [&mut *s0, &mut *s1, &mut *s2] {
+                st.resize(x.len(), Stencil::default());
+            }
+            s0.par_iter_mut().zip(s1.par_iter_mut()).zip(s2.par_iter_mut()).zip(x.par_iter()).with_min_len(1024).for_each(|(((a0, a1), a2), p)| {
                 for d in 0..3 {
-                    let shift = if d == a { 0.0 } else { 0.5 };
-                    let (b, w) = ib5_weights((p[d] - lo[d]) * inv_h - shift);
-                    s.base[d] = b;
-                    s.w[d] = w;
+                    let g = (p[d] - lo[d]) * inv_h;
+                    let face = ib5_weights(g);
+                    let cell = ib5_weights(g - 0.5);
+                    for (a, st) in [&mut *a0, &mut *a1, &mut *a2].into_iter().enumerate() {
+                        let (b, w) = if a == d { face } else { cell };
+                        st.base[d] = b;
+                        st.w[d] = w;
+                    }
                 }
             });
+        }
+        for a in 0..3 {
+            let st = &mut self.st[a];
             // Counting sort by first z-plane of the support, bucket = base_z + 4 clamped into
             // [0, planes + 4]: a marker inside the box has base_z ∈ [−3, planes − 2].
             let planes = grid.dims(Loc::Face(a))[2];
@@ -175,6 +192,24 @@ pub fn interpolate<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
 
 #[inline(always)]
 fn interp_one<T: Real>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
+    let (sx, sxy) = (d[0], d[0] * d[1]);
+    if s.interior(d) {
+        // Fast path: the whole 5×5×5 support is inside; one bounds check per row of five.
+        let o0 = s.base[0] as usize + sx * s.base[1] as usize + sxy * s.base[2] as usize;
+        let [wx, wy, wz] = &s.w;
+        let mut sum = 0.0;
+        for (mk, wzk) in wz.iter().enumerate() {
+            let mut sum_j = 0.0;
+            for (mj, wyj) in wy.iter().enumerate() {
+                let o = o0 + mk * sxy + mj * sx;
+                let row = &u[o..o + 5];
+                let si = wx[0] * row[0].to_f64() + wx[1] * row[1].to_f64() + wx[2] * row[2].to_f64() + wx[3] * row[3].to_f64() + wx[4] * row[4].to_f64();
+                sum_j += wyj * si;
+            }
+            sum += wzk * sum_j;
+        }
+        return sum;
+    }
     let r = s.clip(d);
     let mut sum = 0.0;
     for mk in r[2].0..r[2].1 {
@@ -182,7 +217,7 @@ fn interp_one<T: Real>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
         let mut sum_j = 0.0;
         for mj in r[1].0..r[1].1 {
             let j = (s.base[1] + mj as i64) as usize;
-            let row = (s.base[0] + d[0] as i64 * (j + d[1] * k) as i64) as isize;
+            let row = (s.base[0] + (sx * j + sxy * k) as i64) as isize;
             let mut sum_i = 0.0;
             for mi in r[0].0..r[0].1 {
                 sum_i += s.w[0][mi] * u[(row + mi as isize) as usize].to_f64();
@@ -216,6 +251,19 @@ pub fn spread<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
                     continue;
                 }
                 let fz = force[l][a] * inv_h3 * s.w[2][mk as usize];
+                if s.interior(d) {
+                    let o0 = s.base[0] as usize + d[0] * s.base[1] as usize;
+                    let wx = &s.w[0];
+                    for (mj, wyj) in s.w[1].iter().enumerate() {
+                        let fzy = fz * wyj;
+                        let o = o0 + mj * d[0];
+                        let row = &mut out[o..o + 5];
+                        for (v, w) in row.iter_mut().zip(wx) {
+                            *v = T::from_f64(v.to_f64() + fzy * w);
+                        }
+                    }
+                    continue;
+                }
                 let r = s.clip(d);
                 for mj in r[1].0..r[1].1 {
                     let j = (s.base[1] + mj as i64) as usize;

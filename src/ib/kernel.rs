@@ -101,7 +101,7 @@ fn phi0(r: f64) -> f64 {
         + 8080.0 * r4
         - 8400.0 * K * r4
         - 1400.0 * r6;
-    (136.0 - 40.0 * K - 40.0 * r2 + std::f64::consts::SQRT_2 * disc.max(0.0).sqrt()) / 280.0
+    (136.0 - 40.0 * K - 40.0 * r2 + std::f64::consts::SQRT_2 * disc.max(0.0).sqrt()) * (1.0 / 280.0)
 }
 
 /// The 5-point kernel δ(r) (r in units of h), piecewise as in the module header.
@@ -127,18 +127,27 @@ pub fn ib5(r: f64) -> f64 {
 #[inline(always)]
 pub fn ib5_weights(s: f64) -> (i64, [f64; 5]) {
     const K: f64 = 0.494_889_602_284_698_9;
-    let i0 = s.round();
-    let t = s - i0;
+    // round half up, without f64::round (a libm call on baseline x86-64): truncate s + ½ and
+    // correct towards −∞ for negative values.
+    let shifted = s + 0.5;
+    let mut i0 = shifted as i64;
+    if (i0 as f64) > shifted {
+        i0 -= 1;
+    }
+    let t = s - i0 as f64;
     let phi = phi0(t);
     let t2 = t * t;
     let t3 = t2 * t;
-    // Even and odd parts of the outer and inner branches.
-    let outer_even = (-2.0 + 2.0 * phi + 2.0 * K + 2.0 * t2) / 12.0;
-    let outer_odd = (t - 3.0 * K * t - t3) / 12.0;
-    let inner_even = (4.0 - 4.0 * phi - K - t2) / 6.0;
-    let inner_odd = (-4.0 * t + 3.0 * K * t + t3) / 6.0;
+    // Even and odd parts of the outer and inner branches (multiplications by 1/12 and 1/6: a
+    // division costs ~15 cycles, and this runs six times per marker per configuration).
+    const I12: f64 = 1.0 / 12.0;
+    const I6: f64 = 1.0 / 6.0;
+    let outer_even = (-2.0 + 2.0 * phi + 2.0 * K + 2.0 * t2) * I12;
+    let outer_odd = (t - 3.0 * K * t - t3) * I12;
+    let inner_even = (4.0 - 4.0 * phi - K - t2) * I6;
+    let inner_odd = (-4.0 * t + 3.0 * K * t + t3) * I6;
     (
-        i0 as i64 - 2,
+        i0 - 2,
         [outer_even + outer_odd, inner_even + inner_odd, phi, inner_even - inner_odd, outer_even - outer_odd],
     )
 }

@@ -5,6 +5,7 @@ use super::stability::isolated_marker_dt;
 use super::IbError;
 use crate::fluid::{BoundaryBuilder, FluidParams, FluidSolver};
 use crate::grid::{Grid, Loc};
+use crate::structure::forces::link_tension;
 use crate::structure::{Family, Link, Structure, Target};
 
 /// A cylinder along z through the whole box: `rings` rings of `n` points of radius `r` about
@@ -67,48 +68,117 @@ fn mean_pressure(sys: &IbSystem<f64>, c: [f64; 2], lo: f64, hi: f64) -> f64 {
 }
 
 /// Issue 6: a pressurised elastic cylinder settles with Laplace's pressure jump Δp = T/r
-/// (T = t/Δz, tension per unit length; the discrete ring gives exactly
+/// (T = t/Δz, tension per unit length; for the discrete ring of N points exactly
 /// Δp = N·2t·sin(π/N)/(2π r Δz), the radial force per unit area), and keeps its volume within
 /// the method's leakage.
 ///
-/// Set-up: box 3.2 × 3.2 × 1.6 cm, h = 0.1 cm, walls all round, ρ = 1, μ = 0.04; cylinder
+/// Set-up: box 3.2 × 3.2 × 3.2 cm, h = 0.1 cm, walls all round, ρ = 1, μ = 0.04; cylinder
 /// r = 0.8 cm through the box, 100 points per ring (Δs = h/2), rings Δz = h/2, exponential links
-/// (λ = 5) stretched by 11 %: t ≈ 10 dyn, Δp ≈ 125 dyn/cm². Δt = 1e-4 s (≈ ⅕ of the a-priori
-/// limit), 60 steps.
+/// (λ = 5) stretched by 11 %: t ≈ 10 dyn, Δp ≈ 250 dyn/cm². Δt = 1e-4 s (≈ ⅕ of the a-priori
+/// limit), 60 steps. T and r are taken from the ring as it is at the end.
 ///
 /// Tolerances: the jump is measured between cells more than 3h inside (r < 0.5 cm) and more
-/// than 3h outside (r > 1.1 cm) the membrane at mid-height, 8 cells from the no-slip end walls
-/// (where the kernel is clipped). The diffuse force sits on radii r ± 2.5h, which shifts the
-/// jump by O(K h²/r²) ≈ 0.8 %, and the ends disturb the mid-plane by about 1 %: 3 % allows
-/// both and would fail for a wrong h³ scaling, a wrong sign or a lost factor. Leakage: IB
-/// membranes leak because the interpolated velocity is not exactly divergence-free
-/// (Peskin & Printz 1993); the measured area loss is reported and bounded by 0.5 % over the
-/// run.
+/// than 3h outside (r > 1.1 cm) the membrane at mid-height. The diffuse force sits on radii
+/// r ± 2.5h, which shifts the jump by O(K h²/r²) ≈ 0.8 %; the no-slip end walls (where the
+/// kernel is clipped and the spread force is 23 % short in the first cell row) disturb the
+/// mid-plane: measured −2.2 % with 16 cells in z, −0.4 % with 32 (`laplace_sweep`, recorded in
+/// docs/bench/ib.md). 2 % allows that and fails for a wrong h³ scaling, sign or factor.
+/// Leakage: IB membranes leak because the interpolated velocity is not exactly divergence-free
+/// (Peskin & Printz 1993); measured area loss 5·10⁻⁵ over the run, bounded by 10⁻³.
 #[test]
 fn pressurised_cylinder_obeys_laplace_law() {
-    let h = 0.1;
-    let grid = Grid::new([32, 32, 16], h, [0.0, 0.0, 0.0]);
-    let (n, r, dz) = (100usize, 0.8, 0.5 * h);
-    let (cyl, t) = pressurised_cylinder(&grid, n, r, dz, 1.0 / 0.9, 13.5, 5.0);
+    let c = laplace_case(0.1, 32, 60);
+    println!("{c}");
+    assert!(c.dt < c.stable_dt, "test Δt {} must be below the estimate {}", c.dt, c.stable_dt);
+    assert!((c.dp / c.laplace - 1.0).abs() < 0.02, "{c}");
+    assert!(c.leak.abs() < 1e-3, "{c}");
+}
+
+/// Outcome of one Laplace-law run.
+struct LaplaceCase {
+    h: f64,
+    nz: usize,
+    dt: f64,
+    steps: usize,
+    stable_dt: f64,
+    dp: f64,
+    /// T/r from the ring's current tension and radius.
+    laplace: f64,
+    /// T/r of the initial ring.
+    initial: f64,
+    /// Relative loss of enclosed area of the mid-height ring.
+    leak: f64,
+}
+
+impl std::fmt::Display for LaplaceCase {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "Laplace h = {} cm, {} cells in z: Δp = {:.4} dyn/cm², T/r = {:.4} (error {:+.3} %; initial T/r {:.4}); area loss {:.3e} (relative) over {} steps of {:.1e} s (estimate {:.3e} s)",
+            self.h,
+            self.nz,
+            self.dp,
+            self.laplace,
+            100.0 * (self.dp / self.laplace - 1.0),
+            self.initial,
+            self.leak,
+            self.steps,
+            self.dt,
+            self.stable_dt
+        )
+    }
+}
+
+/// The cylinder of the Laplace test at cell size `h` (box 3.2 × 3.2 × nz·h cm, r = 0.8 cm,
+/// Δs = Δz = h/2, the same tension), run for `steps` steps of Δt = 1e-4 s · (h/0.1)^{3/2}
+/// (the explicit limit scales as h^{3/2} at fixed marker-to-grid ratio).
+fn laplace_case(h: f64, nz: usize, steps: usize) -> LaplaceCase {
+    let m = (3.2 / h).round() as usize;
+    let grid = Grid::new([m, m, nz], h, [0.0, 0.0, 0.0]);
+    let r = 0.8;
+    let n = (std::f64::consts::TAU * r / (0.5 * h)).round() as usize;
+    let dz = 0.5 * h;
+    // Same link tension t at every h; T = t/Δz then grows as 1/h, so scale κ with h to keep T.
+    let kappa = 13.5 * h / 0.1;
+    let (cyl, t) = pressurised_cylinder(&grid, n, r, dz, 1.0 / 0.9, kappa, 5.0);
     let fluid = walled_fluid(grid, FluidParams::default());
     let mut sys = IbSystem::new(fluid, &[cyl], IbParams::default()).expect("valid system");
     let est = sys.stable_dt().expect("estimate");
-    let dt = 1e-4;
-    assert!(dt < est.dt, "test Δt {dt} must be below the estimate {est}");
-    let rings = sys.positions().len() / n;
-    let mid = rings / 2;
+    let dt = 1e-4 * (h / 0.1f64).powf(1.5);
+    let mid = sys.positions().len() / n / 2;
     let a0 = ring_area(sys.positions(), n, mid);
-    for _ in 0..60 {
+    for _ in 0..steps {
         sys.step(dt).expect("stable step");
     }
     let c = [1.6, 1.6];
-    let dp = mean_pressure(&sys, c, 0.0, r - 3.0 * h) - mean_pressure(&sys, c, r + 3.0 * h, 10.0);
-    let want = n as f64 * 2.0 * t * (std::f64::consts::PI / n as f64).sin() / (std::f64::consts::TAU * r * dz);
+    let dp = mean_pressure(&sys, c, 0.0, r - 0.3) - mean_pressure(&sys, c, r + 0.3, 10.0);
+    // Laplace's law for the ring as it is now (it may have shrunk a little, which lowers the
+    // tension of the stiffening links): mean link tension t and mean radius of the mid ring.
+    let x = sys.positions();
+    let ring = &x[mid * n..(mid + 1) * n];
+    let r_now = ring.iter().map(|p| ((p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2)).sqrt()).sum::<f64>() / n as f64;
+    let t_now = sys.model().links()[mid * n..(mid + 1) * n]
+        .iter()
+        .map(|l| {
+            let (p, q) = (x[l.a as usize], x[l.b as usize]);
+            link_tension(l, ((q[0] - p[0]).powi(2) + (q[1] - p[1]).powi(2) + (q[2] - p[2]).powi(2)).sqrt()).0
+        })
+        .sum::<f64>()
+        / n as f64;
+    let laplace = n as f64 * 2.0 * t_now * (std::f64::consts::PI / n as f64).sin() / (std::f64::consts::TAU * r_now * dz);
+    let initial = n as f64 * 2.0 * t * (std::f64::consts::PI / n as f64).sin() / (std::f64::consts::TAU * r * dz);
     let a1 = ring_area(sys.positions(), n, mid);
-    let leak = (a0 - a1) / a0;
-    println!("Laplace: Δp = {dp:.4} dyn/cm², T/r = {want:.4} (error {:.3} %); area change {:.3e} (relative) over {} s; estimate {est}", 100.0 * (dp / want - 1.0), -leak, 60.0 * dt);
-    assert!((dp / want - 1.0).abs() < 0.03, "Δp = {dp}, Laplace {want}");
-    assert!(leak.abs() < 5e-3, "relative area change {leak}");
+    LaplaceCase { h, nz, dt, steps, stable_dt: est.dt, dp, laplace, initial, leak: (a0 - a1) / a0 }
+}
+
+/// The Laplace error against the length of the box (end-wall effect) and h (diffuse interface).
+/// Command: `cargo test --release --no-default-features --lib ib::tests::laplace_sweep -- --ignored --nocapture`
+#[test]
+#[ignore = "sweep, ~1 min: cargo test --release --no-default-features --lib ib::tests::laplace_sweep -- --ignored --nocapture"]
+fn laplace_sweep() {
+    for (h, nz, steps) in [(0.1, 16, 60), (0.1, 16, 240), (0.1, 32, 60), (0.1, 32, 240), (0.1, 48, 240), (0.05, 64, 120)] {
+        println!("{}", laplace_case(h, nz, steps));
+    }
 }
 
 /// Issue 6: a time step far above the stable limit stops with the typed instability error
