@@ -105,6 +105,7 @@ pub struct Model {
     // Scratch.
     work: Work,
     rhs: Vec<f64>,
+    x_old: Vec<f64>,
 }
 
 const TOP_KEYS: &[&str] = &["name", "description", "port", "block", "startup_ramp"];
@@ -438,6 +439,7 @@ impl Model {
             initialized: false,
             work: Work::new(n),
             rhs: vec![0.0; net.nx],
+            x_old: vec![0.0; net.nx],
             net,
             port_infos,
             ramp,
@@ -558,6 +560,7 @@ impl Model {
             return Err(bad(&format!("r_max = {} must be at least r_min = {}", params[1], params[0])));
         }
         self.net.blocks[bi].params = params;
+        self.work.cached = None;
         Ok(())
     }
 
@@ -744,9 +747,9 @@ impl Circulation for Model {
                 self.rhs.copy_from_slice(&self.y[..nx]);
             }
             // History: the current x becomes x_{n−1}.
-            let x_now: Vec<f64> = self.y[..nx].to_vec();
+            self.x_old.copy_from_slice(&self.y[..nx]);
             self.net.solve(t1, &mut self.y, &self.rhs, gamma, flows, &mut self.valve_open, &mut self.work)?;
-            self.x_prev.copy_from_slice(&x_now);
+            std::mem::swap(&mut self.x_prev, &mut self.x_old);
             self.h_prev_ns = h_ns;
             self.have_hist = true;
         }

@@ -43,7 +43,8 @@
 //! Each step solves the (n × n) system above by Newton with the analytic Jacobian and a small
 //! dense LU (dense.rs). A network without smooth nonlinear blocks is linear in `y` for fixed
 //! valve states, so one Newton step from any guess is exact; otherwise Newton iterates until
-//! every update is below `1e-10|y| + atol` (atol: 1e-5 dyn/cm², 1e-8 ml/s, 1e-8 ml), with
+//! every update is below `1e-10|y| + atol` (atol: 1e-5 dyn/cm², 1e-8 ml/s, 1e-8 ml), or until
+//! it stops contracting within 1e3 of that (the round-off floor of a stiff step), with
 //! backtracking far from the root. Ideal
 //! valves are complementarity conditions resolved by state switching: solve with the current
 //! open/closed states, close any open valve whose flow came out negative, open any closed valve
@@ -95,6 +96,8 @@ pub struct Network {
     pub var_name: Vec<String>,
     /// True when no block is nonlinear in y (valve states fixed).
     pub linear: bool,
+    /// True when, in addition, no block's coefficients depend on time (no elastance chamber).
+    pub constant_jacobian: bool,
 }
 
 /// Scratch memory for the solves, owned by the caller so the step never allocates.
@@ -110,11 +113,14 @@ pub struct Work {
     pub trial: Vec<f64>,
     pub scale: Vec<f64>,
     pub lu: Lu,
+    /// The (γ, valve states) the factorisation in `lu` belongs to, when the network's Jacobian
+    /// is constant in time (no elastance, no tanh valve): a repeated step reuses it.
+    pub cached: Option<(u64, Vec<bool>)>,
 }
 
 impl Work {
     pub fn new(n: usize) -> Work {
-        Work { f: vec![0.0; n], jac: vec![0.0; n * n], res: vec![0.0; n], mat: vec![0.0; n * n], tmp: vec![0.0; n], start: vec![0.0; n], delta: vec![0.0; n], trial: vec![0.0; n], scale: vec![1.0; n], lu: Lu::new(n) }
+        Work { f: vec![0.0; n], jac: vec![0.0; n * n], res: vec![0.0; n], mat: vec![0.0; n * n], tmp: vec![0.0; n], start: vec![0.0; n], delta: vec![0.0; n], trial: vec![0.0; n], scale: vec![1.0; n], lu: Lu::new(n), cached: None }
     }
 }
 
@@ -155,7 +161,8 @@ impl Network {
                 linear = false;
             }
         }
-        Network { blocks, nodes, ports, nx, n: next, n_valves, var_kind, var_name, linear }
+        let constant_jacobian = linear && !blocks.iter().any(|b| b.kind == Kind::Elastance);
+        Network { blocks, nodes, ports, nx, n: next, n_valves, var_kind, var_name, linear, constant_jacobian }
     }
 
     /// Row / unknown index of node `i`'s pressure.
@@ -423,8 +430,33 @@ impl Network {
         w: &mut Work,
     ) -> Result<(), LpnError> {
         let n = self.n;
-        let max_iter = if self.linear { 1 } else { 60 };
+        let max_iter = 60;
         let mut last_res = f64::INFINITY;
+        let mut r_prev = f64::INFINITY;
+        if self.linear {
+            // One exact Newton step; the factorisation is reused while (γ, valve states) repeat.
+            self.discretised(t, y, rhs, gamma, flows, valve_open, w);
+            if !w.res.iter().all(|v| v.is_finite()) {
+                let r = w.res.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                return Err(LpnError::NewtonFailed { t_s: t, iterations: 0, residual: r });
+            }
+            let fresh = match &w.cached {
+                Some((g, modes)) => !(self.constant_jacobian && *g == gamma.to_bits() && modes.as_slice() == valve_open),
+                None => true,
+            };
+            if fresh {
+                w.cached = None;
+                w.lu.factor(&w.mat).map_err(|s| LpnError::SingularNetwork { t_s: t, equation: self.var_name[s.row].clone() })?;
+                if self.constant_jacobian {
+                    w.cached = Some((gamma.to_bits(), valve_open.to_vec()));
+                }
+            }
+            w.lu.solve(&mut w.res, &mut w.tmp);
+            for i in 0..n {
+                y[i] -= w.res[i];
+            }
+            return Ok(());
+        }
         for it in 0..max_iter {
             self.discretised(t, y, rhs, gamma, flows, valve_open, w);
             let mut merit0 = 0.0f64;
@@ -442,19 +474,19 @@ impl Network {
                 equation: self.var_name[s.row].clone(),
             })?;
             w.lu.solve(&mut w.res, &mut w.tmp);
-            if self.linear {
-                for i in 0..n {
-                    y[i] -= w.res[i];
-                }
-                return Ok(());
-            }
             w.delta.copy_from_slice(&w.res);
             let tol = |i: usize, y: &[f64]| 1e-10 * y[i].abs() + self.var_kind[i].atol();
-            let converged = (0..n).all(|i| w.delta[i].abs() <= tol(i, y));
-            // Near the root (updates within 1e3 tolerances) the full step is taken: the merit
-            // there is at round-off and backtracking would only stall.
-            let near = (0..n).all(|i| w.delta[i].abs() <= 1e3 * tol(i, y));
-            if converged || near {
+            // Update size in units of the tolerance.
+            let r = (0..n).fold(0.0f64, |m, i| m.max(w.delta[i].abs() / tol(i, y)));
+            // Converged: within tolerance; or at the round-off floor: Newton has stopped
+            // contracting (θ = r_k/r_{k−1} ≥ ½, where it contracts quadratically otherwise)
+            // while already within 1e3 tolerances (1e-7 relative).
+            let theta = r / r_prev;
+            r_prev = r;
+            let converged = r <= 1.0 || (it > 0 && theta >= 0.5 && r <= 1e3);
+            // Near the root the full step is taken: the merit there is at round-off and
+            // backtracking would only stall.
+            if converged || r <= 1e3 {
                 for i in 0..n {
                     y[i] -= w.delta[i];
                 }
