@@ -17,7 +17,9 @@
 //!
 //! The input flow, the same at every port (a rigid 3D domain passes what it receives):
 //! `Q(t) = Q̄ (1 − cos 2πt/T)`, Q̄ = 90 ml/s (5.4 l/min), T = 0.8 s — smooth, so that model
-//! exchange (which interpolates the input linearly) and co-simulation see the same signal.
+//! exchange and co-simulation see the same signal. (fmpy's model exchange also holds the input
+//! over each output interval at its value at the interval's start, so a reference with
+//! `substeps > 1` solves exactly the problem CVode solves.)
 
 use crate::error::{FmuError, Result};
 use crate::vars::VariableTable;
@@ -46,6 +48,16 @@ pub struct Options {
     /// The cdylib (`libcusp_fmu.so`) to put under binaries/.
     pub binary: PathBuf,
     pub experiment: Experiment,
+    /// Internal steps of the native reference per communication step (the input held over
+    /// the whole communication step): 1 gives the co-simulation reference at the native step;
+    /// more gives a near-exact solution of the same held-input ODE (for model exchange checks).
+    pub substeps: u32,
+    /// Write the reference as model exchange reports it: the pressure at `t_k` evaluated with
+    /// the input at `t_k` (`port_pressures_at`), rather than the co-simulation output (the
+    /// pressure at the end of the step into `t_k`, with the flow held over that step).
+    pub me_reference: bool,
+    /// Replace the pulsatile reference input by this constant flow (ml/s) at every port.
+    pub constant_flow: Option<f64>,
 }
 
 /// What [`write`] produced.
@@ -132,7 +144,7 @@ pub fn write(model_file: &Path, out_dir: &Path, opts: &Options) -> Result<Writte
     write_zip(&fmu_path, &md, opts.version, &id, &binary, &files)?;
 
     // Reference run and companions.
-    let (input_csv, ref_csv, steps) = reference(model, &table, e)?;
+    let (input_csv, ref_csv, steps) = reference(model, e, opts.substeps, opts.me_reference, opts.constant_flow)?;
     let input_path = out_dir.join(format!("{id}_in.csv"));
     let ref_path = out_dir.join(format!("{id}_ref.csv"));
     let opt_path = out_dir.join(format!("{id}_ref.opt"));
@@ -171,11 +183,18 @@ fn write_zip(path: &Path, md: &str, version: FmiVersion, id: &str, binary: &[u8]
 }
 
 /// Run the native model on the reference input; returns (input CSV, reference CSV, steps).
-pub fn reference(mut model: Model, table: &VariableTable, e: Experiment) -> Result<(String, String, usize)> {
+pub fn reference(mut model: Model, e: Experiment, substeps: u32, me_reference: bool, constant_flow: Option<f64>) -> Result<(String, String, usize)> {
+    let flow = |t: f64| constant_flow.unwrap_or_else(|| reference_flow(t));
     let ports: Vec<String> = model.ports().iter().map(|p| p.name.clone()).collect();
     let n_steps = ((e.stop_s - e.start_s) / e.step_s).round() as usize;
     let dt_ns = lpn::units::s_to_ns(e.step_s);
-    let _ = table;
+    let sub = i64::from(substeps.max(1));
+    if dt_ns % sub != 0 {
+        return Err(FmuError::Package(format!(
+            "step {dt_ns} ns is not divisible into {sub} substeps of whole nanoseconds; pick a substep count that divides it"
+        )));
+    }
+    let dt_sub_ns = dt_ns / sub;
     let mut input = String::from("time");
     let mut out = String::from("time");
     for p in &ports {
@@ -186,16 +205,28 @@ pub fn reference(mut model: Model, table: &VariableTable, e: Experiment) -> Resu
     out.push('\n');
     let t_at = |k: usize| e.start_s + k as f64 * e.step_s;
     let mut t_ns = lpn::units::s_to_ns(e.start_s);
-    let p0 = model.initialize(t_ns)?;
+    let mut p0 = model.initialize(t_ns)?;
+    if me_reference {
+        p0 = model.clone().port_pressures_at(lpn::units::ns_to_s(t_ns), &vec![flow(t_at(0)); ports.len()])?;
+    }
     row(&mut out, t_at(0), &p0);
     for k in 0..=n_steps {
-        let q = reference_flow(t_at(k));
+        let q = flow(t_at(k));
         row(&mut input, t_at(k), &vec![q; ports.len()]);
         if k == n_steps {
             break;
         }
-        let p = model.advance(t_ns, dt_ns, &vec![q; ports.len()])?;
-        t_ns += dt_ns;
+        let flows = vec![q; ports.len()];
+        let mut p = Vec::new();
+        for _ in 0..sub {
+            p = model.advance(t_ns, dt_sub_ns, &flows)?;
+            t_ns += dt_sub_ns;
+        }
+        if me_reference {
+            // On a copy, so the reference run itself is untouched by the extra evaluation.
+            let q_next = flow(t_at(k + 1));
+            p = model.clone().port_pressures_at(lpn::units::ns_to_s(t_ns), &vec![q_next; ports.len()])?;
+        }
         row(&mut out, t_at(k + 1), &p);
     }
     Ok((input, out, n_steps))

@@ -58,6 +58,17 @@ pub struct Args {
     /// Reference run: step (= communication step), s.
     #[arg(long, default_value_t = DEFAULT_EXPERIMENT.step_s)]
     pub step: f64,
+    /// Reference run: native steps per communication step, the input held over all of them
+    /// (1 = the co-simulation reference; e.g. 100 for a near-exact model-exchange reference).
+    #[arg(long, default_value_t = 1)]
+    pub substeps: u32,
+    /// Write the reference as model exchange reports outputs: the pressure at each time with
+    /// the input at that time (instead of the flow held over the step into it).
+    #[arg(long)]
+    pub me_reference: bool,
+    /// Reference input: this constant flow (ml/s) at every port instead of the pulsatile one.
+    #[arg(long)]
+    pub constant_flow: Option<f64>,
 }
 
 /// Where the FMU binary is looked for, in order.
@@ -122,7 +133,7 @@ pub fn main(args: Args) -> Result<()> {
     let binary = find_binary(args.binary.as_deref())?;
     let experiment = Experiment { stop_s: args.stop, step_s: args.step, ..DEFAULT_EXPERIMENT };
     for (version, dir) in &versions {
-        let opts = Options { version: *version, kinds, binary: binary.clone(), experiment };
+        let opts = Options { version: *version, kinds, binary: binary.clone(), experiment, substeps: args.substeps, me_reference: args.me_reference, constant_flow: args.constant_flow };
         for m in &models {
             let w = package::write(m, dir, &opts).map_err(|e| Error::Usage(format!("{}: {e}", m.display())))?;
             println!(
