@@ -7,7 +7,7 @@
 //! Everything is measured side by side in one run on rayon pools of 1 and 2 threads (the
 //! machine is shared; compare ratios). Figures go to docs/bench/ib.md.
 
-use super::interp::{interpolate, spread, spread_thread_buffers, Stencils};
+use super::interp::{interpolate, spread_plane_gather, spread_slabs, spread_thread_buffers, Stencils};
 use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
 use crate::structure::{Family, ForceModel, ForceScratch, Link, Spring, Structure, Target};
@@ -110,7 +110,11 @@ fn run_operators<T: Real>(label: &str, grid: &Grid, x: &[[f64; 3]], force: &[[f6
         let mut f = fields::<T>(grid);
         let t_sp = median_time(9, || {
             let [a, b, c] = &mut f;
-            spread(&st, force, [a.as_mut_slice(), b, c])
+            spread_slabs(&st, force, [a.as_mut_slice(), b, c])
+        });
+        let t_pg = median_time(9, || {
+            let [a, b, c] = &mut f;
+            spread_plane_gather(&st, force, [a.as_mut_slice(), b, c])
         });
         let mut bufs = Vec::new();
         let t_tb = median_time(9, || {
@@ -121,13 +125,15 @@ fn run_operators<T: Real>(label: &str, grid: &Grid, x: &[[f64; 3]], force: &[[f6
         // Markers per second from CPU time on 1 thread (the work), from wall time otherwise.
         let rate = |t: (f64, f64)| n as f64 / if threads == 1 { t.1 } else { t.0 };
         println!(
-            "{label} {threads} thr | stencils {} | interp {} ({:.2e} markers/s = {:.2e} weights/s) | spread plane-gather {} ({:.2e} markers/s) | spread thread-buffers {} ({:.2e} markers/s)",
+            "{label} {threads} thr | stencils {} | interp {} ({:.2e} markers/s = {:.2e} weights/s) | spread slabs {} ({:.2e} markers/s) | spread plane-gather {} ({:.2e} markers/s) | spread thread-buffers {} ({:.2e} markers/s)",
             ms(t_st),
             ms(t_in),
             rate(t_in),
             375.0 * rate(t_in),
             ms(t_sp),
             rate(t_sp),
+            ms(t_pg),
+            rate(t_pg),
             ms(t_tb),
             rate(t_tb)
         );

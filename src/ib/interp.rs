@@ -23,12 +23,19 @@
 //! ## Parallel spreading without races
 //! [`Stencils`] computes each marker's weights once per configuration (used by spreading and by
 //! the interpolation that follows at the same positions) and buckets the markers by the first
-//! z-plane of their support (a counting sort). [`spread`] then runs one task per z-plane of the
-//! output array: plane k gathers the markers whose support contains k, from five buckets. Every
-//! output value is written by exactly one task, in an order fixed by the marker numbering, so
-//! the result is bitwise identical on any number of threads. The alternative, one accumulation
-//! buffer per thread reduced afterwards, is [`spread_thread_buffers`]; `ib::bench` compares
-//! them.
+//! z-plane of their support (a counting sort). Three race-free spreadings are provided, all in
+//! safe Rust:
+//!
+//! - [`spread_slabs`] (the default, [`spread`]): two passes over disjoint chunks of 2·5
+//!   z-planes, offset by 5 planes between the passes; each chunk scatters the markers whose
+//!   support lies wholly inside it. Each marker is visited once; bitwise independent of the
+//!   thread count.
+//! - [`spread_plane_gather`]: one task per output z-plane gathering from five buckets (each
+//!   marker visited five times); also bitwise independent of the thread count.
+//! - [`spread_thread_buffers`]: one full-size accumulation buffer per thread, summed afterwards;
+//!   depends on the thread count at round-off.
+//!
+//! `ib::bench` measures them side by side (docs/bench/ib.md).
 
 use super::kernel::ib5_weights;
 use crate::fluid::Real;
@@ -230,9 +237,92 @@ fn interp_one<T: Real>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
 }
 
 /// Spreads marker forces `force` (dyn) onto the face-centred force density `f` (dyn/cm³),
-/// ADDING to what `f` holds. One task per z-plane of each component (see the module header):
-/// race-free, and bitwise independent of the number of threads.
+/// ADDING to what `f` holds: the default, [`spread_slabs`].
 pub fn spread<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+    spread_slabs(st, force, f)
+}
+
+/// Slab width (z-planes) of [`spread_slabs`]; chunks are 2·W planes. Must be ≥ 4.
+const SLAB: usize = 5;
+
+/// Spreading by two colours of z-slabs: the output of each component is cut into chunks of
+/// 2W planes (W = 5); in the first pass every chunk takes the markers whose whole support
+/// lies in it (first support plane in [p₀, p₀ + 2W − 4)), in the second pass the chunks are
+/// shifted by W and take the rest (first plane in [p₀ + W − 4, p₀ + W)), which then lie
+/// wholly inside them. Within a pass the chunks are disjoint slices (`par_chunks_mut`), so the
+/// scatter is race-free in safe Rust; each marker is visited once. The summation order is fixed
+/// (pass, then marker number), so the result is bitwise independent of the thread count.
+pub fn spread_slabs<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+    let Some(grid) = st.grid else { return };
+    let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
+    for (a, fa) in f.into_iter().enumerate() {
+        let d = grid.dims(Loc::Face(a));
+        let plane = d[0] * d[1];
+        let (stc, order, start) = (&st.st[a], &st.order[a], &st.start[a]);
+        // Index into `order` of the first marker with first support plane ≥ z.
+        let first = |z: i64| start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize;
+        let chunk = 2 * SLAB * plane;
+        let scatter = |out: &mut [T], p0: usize, markers: &[u32]| {
+            let planes = out.len() / plane;
+            for &l in markers {
+                let l = l as usize;
+                let s = &stc[l];
+                let r = s.clip(d);
+                let fl = force[l][a] * inv_h3;
+                for mk in r[2].0..r[2].1 {
+                    let k = (s.base[2] + mk as i64) as usize;
+                    if k < p0 || k >= p0 + planes {
+                        continue;
+                    }
+                    let fz = fl * s.w[2][mk];
+                    let o_plane = (k - p0) * plane;
+                    if r[0] == (0, 5) && r[1] == (0, 5) {
+                        let o0 = o_plane + s.base[0] as usize + d[0] * s.base[1] as usize;
+                        for (mj, wyj) in s.w[1].iter().enumerate() {
+                            let fzy = fz * wyj;
+                            let o = o0 + mj * d[0];
+                            for (v, w) in out[o..o + 5].iter_mut().zip(&s.w[0]) {
+                                *v = T::from_f64(v.to_f64() + fzy * w);
+                            }
+                        }
+                    } else {
+                        for mj in r[1].0..r[1].1 {
+                            let j = (s.base[1] + mj as i64) as usize;
+                            let fzy = fz * s.w[1][mj];
+                            let row = o_plane as i64 + s.base[0] + (d[0] * j) as i64;
+                            for mi in r[0].0..r[0].1 {
+                                let v = &mut out[(row + mi as i64) as usize];
+                                *v = T::from_f64(v.to_f64() + fzy * s.w[0][mi]);
+                            }
+                        }
+                    }
+                }
+            }
+        };
+        // Pass 1: chunks at planes 2cW; markers with first plane in [2cW, 2cW + 2W − 4)
+        // (chunk 0 also takes first planes < 0).
+        fa.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
+            let p0 = 2 * SLAB * c;
+            let lo = if c == 0 { -4 } else { p0 as i64 };
+            let hi = (p0 + 2 * SLAB - 4) as i64;
+            scatter(out, p0, &order[first(lo)..first(hi)]);
+        });
+        // Pass 2: chunks at planes 2cW + W; first plane in [2cW + 2W − 4, 2cW + 2W).
+        let split = (SLAB * plane).min(fa.len());
+        let (_, rest) = fa.split_at_mut(split);
+        rest.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
+            let p0 = 2 * SLAB * c + SLAB;
+            let lo = (p0 + SLAB - 4) as i64;
+            let hi = (p0 + SLAB) as i64;
+            scatter(out, p0, &order[first(lo)..first(hi)]);
+        });
+    }
+}
+
+/// Spreading by plane gather: one task per z-plane of each component, gathering the markers
+/// whose support contains it from five buckets (each marker is visited five times). Race-free
+/// and bitwise independent of the number of threads; kept for comparison (`ib::bench`).
+pub fn spread_plane_gather<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
     let Some(grid) = st.grid else { return };
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
     for (a, fa) in f.into_iter().enumerate() {
@@ -471,9 +561,10 @@ mod tests {
         }
     }
 
-    /// The plane-gather spreading and the per-thread-buffer spreading agree to round-off, on 1
-    /// and on 3 threads, and plane-gather is bitwise identical across thread counts (its
-    /// summation order is fixed by the marker numbering). f32 fields agree with f64 to f32
+    /// The three spreadings agree to round-off (1e-13 of the largest value: sums of ≤ 500
+    /// terms in different orders), slab and plane-gather spreading are bitwise identical on 1
+    /// and 3 threads (their summation order is fixed by the marker numbering). Markers fill the
+    /// whole box, so every chunk boundary and the clipped sides are exercised. f32 fields agree with f64 to f32
     /// precision.
     #[test]
     fn spreading_variants_agree_and_are_thread_count_independent() {
@@ -482,27 +573,30 @@ mod tests {
         let force: Vec<[f64; 3]> = offsets(1500, 3).chunks(3).map(|c| [c[0], c[1] - 0.5, -c[2]]).collect();
         let mut st = Stencils::new();
         st.update(&grid, &x).unwrap();
-        let run = |threads: usize, buffers: bool| {
+        let run = |threads: usize, method: u8| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
                 let mut sf = [vec![0.0f64; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
                 let [s0, s1, s2] = &mut sf;
-                if buffers {
-                    spread_thread_buffers(&st, &force, [s0.as_mut_slice(), s1, s2], &mut Vec::new());
-                } else {
-                    spread(&st, &force, [s0.as_mut_slice(), s1, s2]);
+                let f = [s0.as_mut_slice(), s1, s2];
+                match method {
+                    0 => spread_slabs(&st, &force, f),
+                    1 => spread_plane_gather(&st, &force, f),
+                    _ => spread_thread_buffers(&st, &force, f, &mut Vec::new()),
                 }
                 sf
             })
         };
-        let g1 = run(1, false);
-        let g3 = run(3, false);
-        assert_eq!(g1, g3, "plane-gather spreading must not depend on the thread count");
-        let b3 = run(3, true);
+        let g1 = run(1, 0);
+        assert_eq!(g1, run(3, 0), "slab spreading must not depend on the thread count");
+        let p1 = run(1, 1);
+        assert_eq!(p1, run(3, 1), "plane-gather spreading must not depend on the thread count");
+        let b3 = run(3, 2);
         let max = g1.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(max > 0.0);
         for a in 0..3 {
-            for (p, q) in g1[a].iter().zip(&b3[a]) {
-                assert!((p - q).abs() <= 1e-13 * max, "{p} vs {q}");
+            for ((p, q), r) in g1[a].iter().zip(&b3[a]).zip(&p1[a]) {
+                assert!((p - q).abs() <= 1e-13 * max && (p - r).abs() <= 1e-13 * max, "{p} vs {q} vs {r}");
             }
         }
         let mut f32s = [vec![0.0f32; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
