@@ -30,6 +30,7 @@ pub mod input;
 pub mod output;
 pub mod param;
 pub mod solver;
+pub mod sparse;
 
 use crate::{LpnError, PortKind};
 use blocks::{Asm, Block};

@@ -14,12 +14,14 @@
 //!
 //! Second-order accurate and A-stable for every ρ∞ ∈ [0, 1]; ρ∞ = 0.5 by default. The linear
 //! systems are solved by dense LU with partial pivoting after row equilibration (the models
-//! this engine runs have tens to a few hundred unknowns). The run loop — steady initial
+//! this engine runs have tens to a few hundred unknowns) by the sparse LU of [`super::sparse`],
+//! whose elimination program is analysed once and replayed under threshold pivoting. The run loop — steady initial
 //! condition (31 steps of Δt = T/10 with time-varying parameters at their mean and Windkessel
 //! capacitances at 0), output selection, the cycle-to-cycle-error extension — reproduces
 //! svZeroD's `Solver::run_integration` step for step, including its bookkeeping of time.
 
 use super::blocks::{Asm, Cap};
+use super::sparse::SparseLu;
 use super::{Model, SvZeroDError};
 
 /// The state `(y, ẏ)` at one time.
@@ -44,6 +46,7 @@ pub struct Integrator {
     y_af: Vec<f64>,
     yd_am: Vec<f64>,
     perm: Vec<usize>,
+    lu: SparseLu,
     /// Newton iterations taken so far (for statistics).
     pub iterations: u64,
     pub steps: u64,
@@ -68,6 +71,7 @@ impl Integrator {
             y_af: vec![0.0; n],
             yd_am: vec![0.0; n],
             perm: vec![0; n],
+            lu: SparseLu::new(n),
             iterations: 0,
             steps: 0,
         }
@@ -112,7 +116,7 @@ impl Integrator {
             for i in 0..n {
                 self.d[i] = -self.r[i];
             }
-            if let Err(row) = lu_solve(&mut self.jac, &mut self.d, &mut self.perm, n) {
+            if let Err(row) = self.lu.solve(&mut self.jac, &mut self.d) {
                 return Err(SvZeroDError::Singular { t_s: t, variable: model.var_names.get(row).cloned().unwrap_or_default() });
             }
             model.post_solve(&mut new.y);
@@ -130,7 +134,12 @@ impl Integrator {
 /// Solve `A x = b` in place (A row-major n×n, overwritten by its LU factors; b becomes x), by
 /// Gaussian elimination with row equilibration and partial pivoting. `Err(col)` names the
 /// column whose pivot vanished.
-pub fn lu_solve(a: &mut [f64], b: &mut [f64], perm: &mut [usize], n: usize) -> Result<(), usize> {
+///
+/// The Newton matrices of lumped networks have a handful of entries per row, so the
+/// elimination visits only the nonzero entries of each pivot row (`cols` is caller-owned
+/// scratch of length n): the work is O(n²) for the scans plus O(fill) for the updates,
+/// instead of O(n³).
+pub fn lu_solve(a: &mut [f64], b: &mut [f64], perm: &mut [usize], cols: &mut Vec<usize>, n: usize) -> Result<(), usize> {
     for i in 0..n {
         let row = &mut a[i * n..(i + 1) * n];
         let m = row.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -156,21 +165,29 @@ pub fn lu_solve(a: &mut [f64], b: &mut [f64], perm: &mut [usize], n: usize) -> R
             return Err(k);
         }
         if p != k {
-            for j in 0..n {
+            for j in k..n {
                 a.swap(k * n + j, p * n + j);
             }
             b.swap(k, p);
             perm.swap(k, p);
         }
-        let piv = a[k * n + k];
+        cols.clear();
+        for j in k + 1..n {
+            if a[k * n + j] != 0.0 {
+                cols.push(j);
+            }
+        }
+        let inv = 1.0 / a[k * n + k];
+        let bk = b[k];
         for i in k + 1..n {
-            let f = a[i * n + k] / piv;
-            if f != 0.0 {
+            let aik = a[i * n + k];
+            if aik != 0.0 {
+                let f = aik * inv;
                 a[i * n + k] = 0.0;
-                for j in k + 1..n {
+                for &j in cols.iter() {
                     a[i * n + j] -= f * a[k * n + j];
                 }
-                b[i] -= f * b[k];
+                b[i] -= f * bk;
             }
         }
     }
@@ -350,7 +367,7 @@ mod tests {
             a[6] * x[0] + a[7] * x[1] + a[8] * x[2],
         ];
         let mut perm = vec![0; 3];
-        lu_solve(&mut a, &mut b, &mut perm, 3).unwrap();
+        lu_solve(&mut a, &mut b, &mut perm, &mut vec![], 3).unwrap();
         for i in 0..3 {
             assert!((b[i] - x[i]).abs() < 1e-14, "{b:?}");
         }
@@ -361,6 +378,6 @@ mod tests {
         let mut a = vec![1.0, 2.0, 2.0, 4.0];
         let mut b = vec![1.0, 2.0];
         let mut perm = vec![0; 2];
-        assert!(lu_solve(&mut a, &mut b, &mut perm, 2).is_err());
+        assert!(lu_solve(&mut a, &mut b, &mut perm, &mut vec![], 2).is_err());
     }
 }
