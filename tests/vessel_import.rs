@@ -182,3 +182,42 @@ fn vtp_appended_raw_with_uint32_headers_and_float32_points() {
     std::fs::write(&q, c.as_bytes()).unwrap();
     assert!(read_surface(&q).unwrap_err().to_string().contains("Compressor Type: None"));
 }
+
+#[test]
+fn simvascular_style_capped_vtp_opens_by_model_face_id() {
+    // The aorta with both ends capped, faces labelled as SimVascular does: wall 1, caps 2, 3.
+    let a = aorta();
+    let s = a.surface(0.5 * H);
+    let reference = build_lumen(&a.grid, &s, 0, 1).unwrap();
+    let mut pts = s.points.clone();
+    let mut tris = s.triangles.clone();
+    let mut ids = vec![1i64; tris.len()];
+    for (f, lp) in s.loops.iter().enumerate() {
+        let (c, _, _) = s.loop_plane(lp);
+        pts.push(c);
+        let ci = (pts.len() - 1) as u32;
+        for i in 0..lp.len() {
+            tris.push([ci, lp[(i + 1) % lp.len()], lp[i]]);
+            ids.push(2 + f as i64);
+        }
+    }
+    let mut x = String::from("<?xml version=\"1.0\"?>\n<VTKFile type=\"PolyData\" version=\"0.1\" byte_order=\"LittleEndian\">\n<PolyData>\n");
+    x += &format!("<Piece NumberOfPoints=\"{}\" NumberOfVerts=\"0\" NumberOfLines=\"0\" NumberOfStrips=\"0\" NumberOfPolys=\"{}\">\n", pts.len(), tris.len());
+    x += "<CellData Scalars=\"ModelFaceID\">\n<DataArray type=\"Int32\" Name=\"ModelFaceID\" format=\"ascii\">\n";
+    x += &ids.iter().map(|i| i.to_string()).collect::<Vec<_>>().join(" ");
+    x += "\n</DataArray>\n</CellData>\n<Points>\n<DataArray type=\"Float64\" NumberOfComponents=\"3\" format=\"ascii\">\n";
+    x += &pts.iter().flat_map(|p| p.iter().map(|c| format!("{c:?}"))).collect::<Vec<_>>().join(" ");
+    x += "\n</DataArray>\n</Points>\n<Polys>\n<DataArray type=\"Int64\" Name=\"connectivity\" format=\"ascii\">\n";
+    x += &tris.iter().flat_map(|t| t.iter().map(|c| c.to_string())).collect::<Vec<_>>().join(" ");
+    x += "\n</DataArray>\n<DataArray type=\"Int64\" Name=\"offsets\" format=\"ascii\">\n";
+    x += &(1..=tris.len()).map(|c| (3 * c).to_string()).collect::<Vec<_>>().join(" ");
+    x += "\n</DataArray>\n</Polys>\n</Piece>\n</PolyData>\n</VTKFile>\n";
+    let p = dir().join("capped_faces.vtp");
+    std::fs::write(&p, x).unwrap();
+    // As is: closed, and the error names the face IDs so the user knows what to keep.
+    let e = import_vessel(&p, &a.grid, &ImportOptions::default()).unwrap_err().to_string();
+    assert!(e.contains("closed") && e.contains("1 (") && e.contains("wall_face_ids"), "{e}");
+    // Keeping the wall (ID 1) gives the open vessel and the same mask.
+    let v = import_vessel(&p, &a.grid, &ImportOptions { wall_face_ids: vec![1], ..Default::default() }).unwrap();
+    same(&reference, &v.lumen);
+}

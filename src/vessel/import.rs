@@ -10,7 +10,9 @@
 //!   connectivity/offsets Int32/Int64/UInt32/UInt64, in `ascii`, inline `binary` (base64) or
 //!   `appended` (raw or base64) form, header UInt32 or UInt64. Compressed files
 //!   (`compressor="vtkZLibDataCompressor"`) are refused with a message saying how to re-save
-//!   them. Polygons with more than three corners are fanned into triangles.
+//!   them. Polygons with more than three corners are fanned into triangles. A `ModelFaceID`
+//!   cell array (SimVascular's face labels) lets the user keep only the wall faces
+//!   ([`ImportOptions::wall_face_ids`]), which opens the capped inlet and outlet.
 //!
 //! The surface must be open (the vessel's caps removed), manifold and consistently oriented;
 //! its boundary loops are the candidate inlet and outlet. They are chosen automatically (the
@@ -57,6 +59,9 @@ pub struct ImportOptions {
     pub wall_layers: usize,
     /// Per point at Δx = 0.05 cm, scaled by (Δx/0.05)² (as for the synthetic aorta).
     pub wall_target_stiffness: f64,
+    /// For a VTP with a `ModelFaceID` cell array (SimVascular): keep only the triangles of these
+    /// faces (the wall), dropping the caps so the inlet and outlet open. Empty: keep all.
+    pub wall_face_ids: Vec<i64>,
 }
 
 impl Default for ImportOptions {
@@ -69,6 +74,7 @@ impl Default for ImportOptions {
             wall: WallModel::Targets,
             wall_layers: 2,
             wall_target_stiffness: 1.165e5,
+            wall_face_ids: Vec::new(),
         }
     }
 }
@@ -79,19 +85,58 @@ fn merr(path: &Path, message: impl Into<String>) -> VesselError {
 
 /// Read a surface by extension (`.stl`, `.vtp`), with its boundary loops found.
 pub fn read_surface(path: impl AsRef<Path>) -> Result<Surface> {
+    read_surface_with(path, &[])
+}
+
+/// [`read_surface`], keeping only the triangles whose VTP `ModelFaceID` is in `wall_face_ids`
+/// (all when empty).
+pub fn read_surface_with(path: impl AsRef<Path>, wall_face_ids: &[i64]) -> Result<Surface> {
     let path = path.as_ref();
     let ext = path.extension().and_then(|e| e.to_str()).map(|e| e.to_ascii_lowercase()).unwrap_or_default();
-    let mut s = match ext.as_str() {
-        "stl" => read_stl(path)?,
-        "vtp" => read_vtp(path)?,
+    let (mut s, ids) = match ext.as_str() {
+        "stl" => (read_stl(path)?, None),
+        "vtp" => read_vtp_faces(path)?,
         other => {
             return Err(merr(path, format!("unknown mesh extension `.{other}`; valid: .stl (ASCII or binary), .vtp")))
         }
     };
+    let summary = |ids: &[i64]| {
+        let mut m: std::collections::BTreeMap<i64, usize> = std::collections::BTreeMap::new();
+        for &i in ids {
+            *m.entry(i).or_default() += 1;
+        }
+        m.iter().map(|(k, v)| format!("{k} ({v} triangles)")).collect::<Vec<_>>().join(", ")
+    };
+    if !wall_face_ids.is_empty() {
+        let ids =
+            ids.as_ref().ok_or_else(|| merr(path, "wall_face_ids given but the file has no ModelFaceID cell array"))?;
+        let before = s.triangles.len();
+        s.triangles =
+            s.triangles.iter().zip(ids).filter(|(_, id)| wall_face_ids.contains(id)).map(|(t, _)| *t).collect();
+        if s.triangles.is_empty() {
+            return Err(merr(
+                path,
+                format!(
+                    "none of the {before} triangles has a ModelFaceID in {wall_face_ids:?}; present: {}",
+                    summary(ids)
+                ),
+            ));
+        }
+    }
     if s.triangles.is_empty() {
         return Err(merr(path, "no triangles"));
     }
     s.loops = s.find_loops().map_err(|m| merr(path, m))?;
+    if s.loops.is_empty() {
+        let hint = match &ids {
+            Some(ids) => format!(
+                "; ModelFaceID values present: {} — set wall_face_ids to the wall's to drop the caps",
+                summary(ids)
+            ),
+            None => "; remove the inlet and outlet caps".to_string(),
+        };
+        return Err(merr(path, format!("the surface is closed (0 loops): no open inlet or outlet{hint}")));
+    }
     Ok(s)
 }
 
@@ -164,6 +209,11 @@ pub fn read_stl(path: &Path) -> Result<Surface> {
 
 /// Read a VTK XML PolyData file (uncompressed).
 pub fn read_vtp(path: &Path) -> Result<Surface> {
+    Ok(read_vtp_faces(path)?.0)
+}
+
+/// Read a VTP and, if present, its `ModelFaceID` cell array mapped to the triangles.
+pub fn read_vtp_faces(path: &Path) -> Result<(Surface, Option<Vec<i64>>)> {
     let bytes = std::fs::read(path)
         .map_err(|e| VesselError::Io { path: path.display().to_string(), message: e.to_string() })?;
     // The XML part ends where appended raw data begins.
@@ -238,6 +288,7 @@ pub fn read_vtp(path: &Path) -> Result<Surface> {
         return Err(merr(path, format!("non-finite point {p:?}")));
     }
     let mut triangles = Vec::new();
+    let mut tri_cell = Vec::new();
     let mut start = 0usize;
     for (c, &o) in offs.iter().enumerate() {
         let end = o as usize;
@@ -253,10 +304,32 @@ pub fn read_vtp(path: &Path) -> Result<Surface> {
         }
         for t in 1..ids.len() - 1 {
             triangles.push([ids[0], ids[t], ids[t + 1]]);
+            tri_cell.push(c);
         }
         start = end;
     }
-    Ok(Surface { points, triangles, loops: vec![] })
+    // Cell data run over verts, lines, strips, then polys.
+    let face_ids = match head.find("<CellData") {
+        Some(a) => {
+            let b = head[a..].find("</CellData>").map(|b| a + b).unwrap_or(head.len());
+            let sec = &head[a..b];
+            if sec.contains("Name=\"ModelFaceID\"") {
+                let v = read_array(sec, Some("ModelFaceID"))?;
+                let skip = count("NumberOfVerts") + count("NumberOfLines");
+                if v.len() != skip + offs.len() {
+                    return Err(merr(
+                        path,
+                        format!("ModelFaceID has {} values for {} cells", v.len(), skip + offs.len()),
+                    ));
+                }
+                Some(tri_cell.iter().map(|&c| v[skip + c] as i64).collect())
+            } else {
+                None
+            }
+        }
+        None => None,
+    };
+    Ok((Surface { points, triangles, loops: vec![] }, face_ids))
 }
 
 fn find(h: &[u8], n: &[u8]) -> Option<usize> {
@@ -519,7 +592,7 @@ pub fn import_vessel(path: impl AsRef<Path>, grid: &Grid, opts: &ImportOptions) 
     if !(opts.scale.is_finite() && opts.scale > 0.0) {
         return Err(VesselError::BadParameter { name: "scale", value: opts.scale, valid: "a positive factor".into() });
     }
-    let mut s = read_surface(path)?;
+    let mut s = read_surface_with(path, &opts.wall_face_ids)?;
     for p in &mut s.points {
         *p = [0, 1, 2].map(|k| p[k] * opts.scale + opts.translate[k]);
     }
