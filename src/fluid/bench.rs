@@ -140,3 +140,34 @@ fn bench_fluid_step() {
         let _ = r.cells;
     }
 }
+
+/// Where the Poisson time goes: each fine-level kernel at the paper box, f64 and f32, 1 and 2
+/// threads, in one run.
+#[test]
+#[ignore = "benchmark: cargo test --release --no-default-features --lib fluid::bench -- --ignored --nocapture"]
+fn bench_poisson_kernels() {
+    fn one<T: Real>(threads: usize) -> Vec<(&'static str, f64)> {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| {
+            let s = setup::<T>(0.1);
+            let n = s.grid().n;
+            let dir: [Vec<bool>; 6] = std::array::from_fn(|k| s.boundary().faces[k].iter().map(|&v| v != super::boundary::WALL).collect());
+            let mut p = Poisson::<T>::new(n, &dir).expect("poisson");
+            p.kernel_timings(10)
+        })
+    }
+    let cells = 72.0 * 48.0 * 112.0;
+    let cols = [one::<f64>(1), one::<f64>(2), one::<f32>(1), one::<f32>(2)];
+    println!("| kernel (72×48×112) | f64 1 thr ns/cell | f64 2 thr | f32 1 thr | f32 2 thr |");
+    println!("|---|---|---|---|---|");
+    for i in 0..cols[0].len() {
+        println!(
+            "| {} | {:.2} | {:.2} | {:.2} | {:.2} |",
+            cols[0][i].0,
+            1e9 * cols[0][i].1 / cells,
+            1e9 * cols[1][i].1 / cells,
+            1e9 * cols[2][i].1 / cells,
+            1e9 * cols[3][i].1 / cells
+        );
+    }
+}

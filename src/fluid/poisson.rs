@@ -528,6 +528,37 @@ impl<T: Real> Poisson<T> {
         }
     }
 
+    /// Seconds per call of each fine-level kernel, `reps` calls each (benchmark profile).
+    #[cfg(test)]
+    pub(crate) fn kernel_timings(&mut self, reps: usize) -> Vec<(&'static str, f64)> {
+        use std::time::Instant;
+        let mut out = Vec::new();
+        let time = |f: &mut dyn FnMut()| {
+            let t = Instant::now();
+            for _ in 0..reps {
+                f();
+            }
+            t.elapsed().as_secs_f64() / reps as f64
+        };
+        self.r.iter_mut().enumerate().for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1000) as f64 * 1e-3));
+        self.d.copy_from_slice(&self.r);
+        let (d, q) = (&self.d, &mut self.q);
+        let op = &self.levels[0].op;
+        out.push(("matvec S·d", time(&mut || op.apply(d, None, q))));
+        let lev = &mut self.levels[0];
+        lev.b.copy_from_slice(&self.r);
+        out.push(("red–black half sweep", time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, false))));
+        out.push(("residual b − S x", time(&mut || lev.op.apply(&lev.x, Some(&lev.b), &mut lev.r))));
+        if self.levels.len() > 1 {
+            let (fine, coarse) = self.levels.split_at_mut(1);
+            let tr = &self.transfer[0];
+            out.push(("restriction", time(&mut || tr.restrict(&fine[0], &mut coarse[0]))));
+            out.push(("prolongation", time(&mut || tr.prolong_add(&coarse[0], &mut fine[0]))));
+        }
+        out.push(("whole V-cycle", time(&mut || self.precondition())));
+        out
+    }
+
     /// z = M⁻¹ r (swaps the buffers in and out of level 0: no copy).
     fn precondition(&mut self) {
         std::mem::swap(&mut self.r, &mut self.levels[0].b);
@@ -617,33 +648,47 @@ impl<T: Real> Poisson<T> {
 
 /// 1D linear-interpolation weights from nc coarse cells to nf = 2 nc fine cells (cell
 /// centred): fine 2I ← ¾ x_I + ¼ x_{I−1}, fine 2I+1 ← ¾ x_I + ¼ x_{I+1}, with the missing
-/// neighbour at a side replaced by x_I (constant extrapolation). `prolong[f]` = two (coarse
-/// index, weight) pairs; `restrict[I]` = the transposed list, up to four (fine index, weight).
+/// neighbour at a side replaced by x_I (constant extrapolation). Prolongation of fine f reads
+/// coarse `pc[f]` (weight `pw[f]`) and `pn[f]` (weight 1 − `pw[f]`); restriction to coarse I
+/// gathers up to four fine cells `rf[I][..rn[I]]` with weights `rw[I]` (the transpose).
 struct Interp1 {
-    prolong: Vec<[(usize, f64); 2]>,
-    restrict: Vec<Vec<(usize, f64)>>,
+    pc: Vec<usize>,
+    pn: Vec<usize>,
+    pw: Vec<f64>,
+    rf: Vec<[usize; 4]>,
+    rw: Vec<[f64; 4]>,
+    rn: Vec<usize>,
 }
 
 impl Interp1 {
     fn new(nc: usize) -> Self {
         let nf = 2 * nc;
-        let mut prolong = Vec::with_capacity(nf);
-        let mut restrict = vec![Vec::new(); nc];
+        let (mut pc, mut pn, mut pw) = (Vec::with_capacity(nf), Vec::with_capacity(nf), Vec::with_capacity(nf));
+        let (mut rf, mut rw, mut rn) = (vec![[0usize; 4]; nc], vec![[0.0; 4]; nc], vec![0usize; nc]);
         for f in 0..nf {
             let c = f / 2;
             let nb = if f % 2 == 0 { c.checked_sub(1) } else { (c + 1 < nc).then_some(c + 1) };
-            let pair = match nb {
-                Some(n) => [(c, 0.75), (n, 0.25)],
-                None => [(c, 1.0), (c, 0.0)],
+            let (n, w) = match nb {
+                Some(n) => (n, 0.75),
+                None => (c, 1.0),
             };
-            for &(ci, w) in &pair {
-                if w > 0.0 {
-                    restrict[ci].push((f, w));
+            pc.push(c);
+            pn.push(n);
+            pw.push(w);
+            let mut add = |ci: usize, wt: f64| {
+                if wt > 0.0 {
+                    let m = rn[ci];
+                    rf[ci][m] = f;
+                    rw[ci][m] = wt;
+                    rn[ci] = m + 1;
                 }
+            };
+            add(c, w);
+            if n != c {
+                add(n, 1.0 - w);
             }
-            prolong.push(pair);
         }
-        Interp1 { prolong, restrict }
+        Interp1 { pc, pn, pw, rf, rw, rn }
     }
 }
 
@@ -664,20 +709,24 @@ impl Transfer {
         let [c0, c1, _] = coarse.op.n;
         let r = &fine.r;
         let ax = &self.ax;
+        let half = T::from_f64(0.5);
         coarse.b.par_chunks_mut(c0 * c1).enumerate().for_each(|(kc, plane)| {
             for jc in 0..c1 {
                 for ic in 0..c0 {
-                    let mut s = 0.0f64;
-                    for &(k, wk) in &ax[2].restrict[kc] {
-                        for &(j, wj) in &ax[1].restrict[jc] {
+                    let mut s = T::ZERO;
+                    for a in 0..ax[2].rn[kc] {
+                        let (k, wk) = (ax[2].rf[kc][a], ax[2].rw[kc][a]);
+                        for b in 0..ax[1].rn[jc] {
+                            let (j, wj) = (ax[1].rf[jc][b], ax[1].rw[jc][b]);
                             let row = &r[f0 * (j + f1 * k)..];
-                            let wjk = wj * wk;
-                            for &(i, wi) in &ax[0].restrict[ic] {
-                                s += wi * wjk * row[i].to_f64();
+                            let mut t = T::ZERO;
+                            for c in 0..ax[0].rn[ic] {
+                                t += T::from_f64(ax[0].rw[ic][c]) * row[ax[0].rf[ic][c]];
                             }
+                            s += T::from_f64(wj * wk) * t;
                         }
                     }
-                    plane[ic + c0 * jc] = T::from_f64(0.5 * s);
+                    plane[ic + c0 * jc] = half * s;
                 }
             }
         });
@@ -688,20 +737,22 @@ impl Transfer {
         let [c0, c1, _] = coarse.op.n;
         let xc = &coarse.x;
         let ax = &self.ax;
+        let one = T::ONE;
         fine.x.par_chunks_mut(f0 * f1).enumerate().for_each(|(k, plane)| {
+            let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
             for j in 0..f1 {
+                let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
+                // Interpolate in y and z first (per coarse row), then in x per fine cell.
+                let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
+                let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
+                let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
+                let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
+                let row = &mut plane[f0 * j..f0 * (j + 1)];
+                let (wj1, wk1) = (one - wj, one - wk);
                 for i in 0..f0 {
-                    let mut s = 0.0f64;
-                    for &(kc, wk) in &ax[2].prolong[k] {
-                        for &(jc, wj) in &ax[1].prolong[j] {
-                            let row = &xc[c0 * (jc + c1 * kc)..];
-                            let wjk = wj * wk;
-                            for &(ic, wi) in &ax[0].prolong[i] {
-                                s += wi * wjk * row[ic].to_f64();
-                            }
-                        }
-                    }
-                    plane[i + f0 * j] += T::from_f64(s);
+                    let (ic, inb, wi) = (ax[0].pc[i], ax[0].pn[i], T::from_f64(ax[0].pw[i]));
+                    let yz = |m: usize| wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
+                    row[i] += wi * yz(ic) + (one - wi) * yz(inb);
                 }
             }
         });
