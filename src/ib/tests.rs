@@ -258,3 +258,36 @@ fn stable_dt_estimate_is_conservative_and_close() {
     println!("isolated target k = {k}: estimate {est:.4e} s, measured limit ≈ {lo:.4e} s (ratio {ratio:.3})");
     assert!((1.0..2.0).contains(&ratio), "measured limit / estimate = {ratio}");
 }
+
+/// The a-priori estimate against the measured limit for a dense structure: the pressurised
+/// cylinder (Δs = Δz = h/2, links stiffened by their pre-stretch) of the instability test.
+/// Bisects the largest Δt that runs 150 steps without the instability error.
+/// Command: `cargo test --release --no-default-features --lib ib::tests::dense_ring_stable_limit -- --ignored --nocapture`
+#[test]
+#[ignore = "bisection, ~1 min: cargo test --release --no-default-features --lib ib::tests::dense_ring_stable_limit -- --ignored --nocapture"]
+fn dense_ring_stable_limit() {
+    let h = 0.1;
+    let grid = Grid::new([24, 24, 8], h, [0.0; 3]);
+    let make = || {
+        let (cyl, _) = pressurised_cylinder(&grid, 76, 0.6, 0.5 * h, 1.0 / 0.9, 13.5, 5.0);
+        let fluid = walled_fluid(grid, FluidParams { cfl_max: 1e6, ..FluidParams::default() });
+        IbSystem::new(fluid, &[cyl], IbParams::default()).unwrap()
+    };
+    let est = make().stable_dt().unwrap().dt;
+    let stable = |dt: f64| {
+        let mut sys = make();
+        (0..150).all(|_| sys.step(dt).is_ok())
+    };
+    let (mut lo, mut hi) = (0.5 * est, 8.0 * est);
+    assert!(stable(lo) && !stable(hi));
+    for _ in 0..8 {
+        let mid = (lo * hi).sqrt();
+        if stable(mid) {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    println!("dense ring: estimate {est:.4e} s, measured limit ≈ {lo:.4e} s (ratio {:.3})", lo / est);
+    assert!(lo >= est);
+}
