@@ -2,12 +2,15 @@
 //!
 //! One glyph per printable ASCII character (32–126) plus a few symbols that plot labels need
 //! (`° ² ³ · × μ Δ θ π −`); anything else draws as a hollow box so a missing glyph is visible,
-//! never silently dropped. Each glyph is 7 rows of 5 bits, bit 4 the leftmost pixel; characters
-//! advance by [`ADVANCE`] = 6 pixels (one blank column), lines by [`LINE`] = 9 pixels.
+//! never silently dropped. Each glyph is 7 rows of 5 bits above the baseline, bit 4 the leftmost
+//! pixel, plus 2 descender rows for g, j, p, q, y; characters advance by [`ADVANCE`] = 6 pixels
+//! (one blank column), lines by [`LINE`] = 9 pixels.
 
 /// Glyph width and height in pixels (at scale 1).
 pub const GLYPH_W: usize = 5;
 pub const GLYPH_H: usize = 7;
+/// Rows below the baseline used by descenders (g, j, p, q, y); text occupies GLYPH_H + DESCENT.
+pub const DESCENT: usize = 2;
 /// Horizontal advance per character and vertical advance per line (pixels at scale 1).
 pub const ADVANCE: usize = 6;
 pub const LINE: usize = 9;
@@ -86,17 +89,17 @@ const ASCII: [[u8; 7]; 95] = [
     [0b00001, 0b00001, 0b01101, 0b10011, 0b10001, 0b10001, 0b01111], // 'd'
     [0b00000, 0b00000, 0b01110, 0b10001, 0b11111, 0b10000, 0b01110], // 'e'
     [0b00110, 0b01001, 0b01000, 0b11100, 0b01000, 0b01000, 0b01000], // 'f'
-    [0b00000, 0b01111, 0b10001, 0b10001, 0b01111, 0b00001, 0b01110], // 'g'
+    [0b00000, 0b00000, 0b01111, 0b10001, 0b10001, 0b10001, 0b01111], // 'g'
     [0b10000, 0b10000, 0b10110, 0b11001, 0b10001, 0b10001, 0b10001], // 'h'
     [0b00100, 0b00000, 0b01100, 0b00100, 0b00100, 0b00100, 0b01110], // 'i'
-    [0b00010, 0b00000, 0b00110, 0b00010, 0b00010, 0b10010, 0b01100], // 'j'
+    [0b00010, 0b00000, 0b00110, 0b00010, 0b00010, 0b00010, 0b00010], // 'j'
     [0b10000, 0b10000, 0b10010, 0b10100, 0b11000, 0b10100, 0b10010], // 'k'
     [0b01100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110], // 'l'
     [0b00000, 0b00000, 0b11010, 0b10101, 0b10101, 0b10001, 0b10001], // 'm'
     [0b00000, 0b00000, 0b10110, 0b11001, 0b10001, 0b10001, 0b10001], // 'n'
     [0b00000, 0b00000, 0b01110, 0b10001, 0b10001, 0b10001, 0b01110], // 'o'
-    [0b00000, 0b00000, 0b11110, 0b10001, 0b11110, 0b10000, 0b10000], // 'p'
-    [0b00000, 0b00000, 0b01101, 0b10011, 0b01111, 0b00001, 0b00001], // 'q'
+    [0b00000, 0b00000, 0b11110, 0b10001, 0b10001, 0b10001, 0b11110], // 'p'
+    [0b00000, 0b00000, 0b01111, 0b10001, 0b10001, 0b10001, 0b01111], // 'q'
     [0b00000, 0b00000, 0b10110, 0b11001, 0b10000, 0b10000, 0b10000], // 'r'
     [0b00000, 0b00000, 0b01110, 0b10000, 0b01110, 0b00001, 0b11110], // 's'
     [0b01000, 0b01000, 0b11100, 0b01000, 0b01000, 0b01001, 0b00110], // 't'
@@ -104,7 +107,7 @@ const ASCII: [[u8; 7]; 95] = [
     [0b00000, 0b00000, 0b10001, 0b10001, 0b10001, 0b01010, 0b00100], // 'v'
     [0b00000, 0b00000, 0b10001, 0b10001, 0b10101, 0b10101, 0b01010], // 'w'
     [0b00000, 0b00000, 0b10001, 0b01010, 0b00100, 0b01010, 0b10001], // 'x'
-    [0b00000, 0b00000, 0b10001, 0b10001, 0b01111, 0b00001, 0b01110], // 'y'
+    [0b00000, 0b00000, 0b10001, 0b10001, 0b10001, 0b10001, 0b01111], // 'y'
     [0b00000, 0b00000, 0b11111, 0b00010, 0b00100, 0b01000, 0b11111], // 'z'
     [0b00010, 0b00100, 0b00100, 0b01000, 0b00100, 0b00100, 0b00010], // '{'
     [0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100], // '|'
@@ -126,16 +129,33 @@ const EXTRA: [(char, [u8; 7]); 10] = [
     ('−', [0b00000, 0b00000, 0b00000, 0b11111, 0b00000, 0b00000, 0b00000]),
 ];
 
+/// Rows below the baseline (the descenders of g, j, p, q, y), drawn under the 7-row cell.
+#[rustfmt::skip]
+const DESCENDERS: [(char, [u8; 2]); 5] = [
+    ('g', [0b00001, 0b01110]),
+    ('j', [0b10010, 0b01100]),
+    ('p', [0b10000, 0b10000]),
+    ('q', [0b00001, 0b00001]),
+    ('y', [0b00001, 0b01110]),
+];
+
 /// The hollow box drawn for characters the font does not have.
 const MISSING: [u8; 7] = [0b11111, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b11111];
 
-/// The 7 rows of `c`'s glyph (bit 4 = leftmost column).
-pub fn glyph(c: char) -> [u8; 7] {
+/// The 7 rows of `c`'s glyph above the baseline (bit 4 = leftmost column).
+pub fn glyph7(c: char) -> [u8; 7] {
     let code = c as u32;
     if (32..127).contains(&code) {
         return ASCII[(code - 32) as usize];
     }
     EXTRA.iter().find(|(e, _)| *e == c).map(|(_, g)| *g).unwrap_or(MISSING)
+}
+
+/// All [`GLYPH_H`] + [`DESCENT`] rows of `c`'s glyph: the 7-row cell and the descender rows.
+pub fn glyph(c: char) -> [u8; 9] {
+    let g = glyph7(c);
+    let d = DESCENDERS.iter().find(|(e, _)| *e == c).map(|(_, d)| *d).unwrap_or([0, 0]);
+    [g[0], g[1], g[2], g[3], g[4], g[5], g[6], d[0], d[1]]
 }
 
 /// Width in pixels of `text` drawn at `scale` (no trailing blank column).
@@ -157,8 +177,8 @@ mod tests {
         // Distinct glyphs: no slip left two characters looking the same. The one pair that is
         // the same by design (ASCII hyphen, Unicode minus) is listed.
         let same_by_design = [('-', '−')];
-        let mut all: Vec<(char, [u8; 7])> = (32u8..127).map(|c| (c as char, glyph(c as char))).collect();
-        all.extend(EXTRA.iter().copied());
+        let mut all: Vec<(char, [u8; 9])> = (32u8..127).map(|c| (c as char, glyph(c as char))).collect();
+        all.extend(EXTRA.iter().map(|(c, _)| (*c, glyph(*c))));
         for (i, (a, ga)) in all.iter().enumerate() {
             assert!(ga.iter().all(|r| *r < 32), "glyph {a:?} wider than 5 columns");
             if *a != ' ' {
@@ -170,7 +190,7 @@ mod tests {
                 }
             }
         }
-        assert_eq!(glyph('\u{2603}'), MISSING);
+        assert_eq!(glyph7('\u{2603}'), MISSING);
         assert_eq!(text_width("ab", 2), 22);
     }
 }
