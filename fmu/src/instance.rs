@@ -807,3 +807,194 @@ impl Instance {
         &self.model_file
     }
 }
+
+#[cfg(test)]
+mod tests {
+    //! Issue 4: the instance state machine, CS stepping, FMU state and resource handling,
+    //! on the shipped lpn models (no importer involved; tests/fmu_fmpy.rs covers those).
+    use super::*;
+    use lpn::{Circulation, Model};
+
+    fn models_dir() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../lpn/models")
+    }
+
+    /// A resources folder holding `<name>.toml` as model.toml (and the LV table).
+    fn resources(name: &str) -> (PathBuf, String) {
+        let dir = std::env::temp_dir().join(format!("cusp-fmu-unit-{name}-{}-{:?}", std::process::id(), std::thread::current().id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::copy(models_dir().join(format!("{name}.toml")), dir.join(MODEL_FILE)).unwrap();
+        let _ = std::fs::copy(models_dir().join("lv_pressure.csv"), dir.join("lv_pressure.csv"));
+        let m = Model::from_file(&dir.join(MODEL_FILE)).unwrap();
+        let token = VariableTable::from_model(&m).token("2.0", &std::fs::read(dir.join(MODEL_FILE)).unwrap());
+        (dir, token)
+    }
+
+    fn instance(name: &str, kind: Kind) -> Instance {
+        let (dir, token) = resources(name);
+        Instance::new("t", FmiVersion::V2, kind, dir.to_str().unwrap(), &token, Logger::None, false).unwrap()
+    }
+
+    fn flow_vrs(i: &Instance) -> Vec<u32> {
+        i.table.vars.iter().filter(|v| matches!(v.role, Role::Flow(_))).map(|v| v.vr).collect()
+    }
+    fn pressure_vrs(i: &Instance) -> Vec<u32> {
+        i.table.vars.iter().filter(|v| matches!(v.role, Role::Pressure(_))).map(|v| v.vr).collect()
+    }
+
+    #[test]
+    fn co_simulation_equals_native_bitwise() {
+        let mut inst = instance("default_circulation", Kind::CoSimulation);
+        let mut native = Model::from_file(&models_dir().join("default_circulation.toml")).unwrap();
+        inst.setup_experiment(0.0).unwrap();
+        inst.enter_initialization(None).unwrap();
+        inst.exit_initialization().unwrap();
+        native.initialize(0).unwrap();
+        let (q, p) = (flow_vrs(&inst), pressure_vrs(&inst));
+        let mut out = vec![0.0; p.len()];
+        for k in 0..300 {
+            let f = crate::package::reference_flow(k as f64 * 1e-3);
+            inst.set_real(&q, &vec![f; q.len()]).unwrap();
+            inst.do_step(k as f64 * 1e-3, 1e-3).unwrap();
+            inst.get_real(&p, &mut out).unwrap();
+            let want = native.advance(k * 1_000_000, 1_000_000, &vec![f; q.len()]).unwrap();
+            // Same calls, same inputs: identical bits, no tolerance.
+            assert!(out.iter().zip(&want).all(|(a, b)| a.to_bits() == b.to_bits()), "step {k}: {out:?} vs {want:?}");
+        }
+    }
+
+    #[test]
+    fn out_of_order_and_bad_calls_are_errors_that_change_nothing() {
+        let mut inst = instance("rcr", Kind::CoSimulation);
+        assert!(matches!(inst.do_step(0.0, 1e-3), Err(FmuError::IllegalCall { .. })));
+        assert!(matches!(inst.exit_initialization(), Err(FmuError::IllegalCall { .. })));
+        let mut out = [0.0];
+        assert!(matches!(inst.get_real(&[2], &mut out), Err(FmuError::IllegalCall { .. })));
+        inst.enter_initialization(Some(0.0)).unwrap();
+        inst.exit_initialization().unwrap();
+        let q = flow_vrs(&inst);
+        assert!(matches!(inst.set_real(&q, &[f64::NAN]), Err(FmuError::NonFinite { .. })));
+        assert!(matches!(inst.set_real(&[2], &[1.0]), Err(FmuError::NotSettable { .. })));
+        assert!(matches!(inst.set_real(&[99], &[1.0]), Err(FmuError::UnknownValueReference { vr: 99, .. })));
+        for h in [0.0, -1e-3, f64::NAN, 1e-12] {
+            assert!(matches!(inst.do_step(0.0, h), Err(FmuError::BadArgument { .. })), "h = {h}");
+        }
+        assert!(matches!(inst.do_step(0.002, 1e-3), Err(FmuError::BadArgument { arg: "currentCommunicationPoint", .. })));
+        assert!(matches!(inst.set_time(0.0), Err(FmuError::Unsupported(_))));
+        // Nothing above changed the state: the first step still starts at t = 0 with Q = 0.
+        assert_eq!(inst.mode, Mode::StepComplete);
+        inst.do_step(0.0, 1e-3).unwrap();
+        inst.terminate().unwrap();
+        assert!(matches!(inst.do_step(1e-3, 1e-3), Err(FmuError::IllegalCall { .. })));
+        inst.reset().unwrap();
+        assert_eq!(inst.mode, Mode::Instantiated);
+    }
+
+    #[test]
+    fn fmu_state_bytes_round_trip_and_continue_bitwise() {
+        let mut inst = instance("windkessel4", Kind::CoSimulation);
+        inst.enter_initialization(Some(0.0)).unwrap();
+        inst.exit_initialization().unwrap();
+        let (q, p) = (flow_vrs(&inst), pressure_vrs(&inst));
+        let run = |inst: &mut Instance, k0: i64, k1: i64| -> Vec<u64> {
+            let mut bits = Vec::new();
+            let mut out = vec![0.0; p.len()];
+            for k in k0..k1 {
+                inst.set_real(&q, &[crate::package::reference_flow(k as f64 * 1e-3)]).unwrap();
+                inst.do_step(k as f64 * 1e-3, 1e-3).unwrap();
+                inst.get_real(&p, &mut out).unwrap();
+                bits.extend(out.iter().map(|x| x.to_bits()));
+            }
+            bits
+        };
+        run(&mut inst, 0, 100);
+        let bytes = inst.get_state().unwrap().to_bytes();
+        let a = run(&mut inst, 100, 200);
+        let s = FmuState::from_bytes(&bytes).unwrap();
+        assert_eq!(s.to_bytes(), bytes);
+        inst.set_state(&s).unwrap();
+        assert_eq!(run(&mut inst, 100, 200), a);
+        // Truncated or foreign buffers are errors, not panics.
+        for n in [0, 7, 8, 20, bytes.len() - 1] {
+            assert!(FmuState::from_bytes(&bytes[..n]).is_err(), "truncated to {n}");
+        }
+        assert!(FmuState::from_bytes(b"not a cusp state at all").is_err());
+    }
+
+    #[test]
+    fn model_exchange_view_is_the_models_ode() {
+        let mut inst = instance("rcr", Kind::ModelExchange);
+        inst.enter_initialization(Some(0.0)).unwrap();
+        inst.exit_initialization().unwrap();
+        assert_eq!(inst.mode, Mode::EventMode);
+        assert_eq!(inst.new_discrete_states().unwrap(), EventInfo::default());
+        inst.enter_continuous_time_mode().unwrap();
+        let q = flow_vrs(&inst);
+        inst.set_real(&q, &[90.0]).unwrap();
+        inst.set_time(0.3).unwrap();
+        inst.set_continuous_states(&[1.1e5]).unwrap();
+        let mut d = [0.0];
+        inst.get_derivatives(&mut d).unwrap();
+        // RCR: C dp_c/dt = Q − (p_c − p_d)/R_d with the shipped values (p_d = 0); the model
+        // solves this linear relation exactly, so agreement is to round-off (a few ulp).
+        let (r_d, c) = (1287.646, 1.67055e-3);
+        let want = (90.0 - 1.1e5 / r_d) / c;
+        assert!((d[0] - want).abs() <= 1e-12 * want.abs().max(1.0), "{} vs {want}", d[0]);
+        let mut p = [0.0];
+        inst.get_real(&pressure_vrs(&inst), &mut p).unwrap();
+        let want_p = 1.1e5 + 83.6698 * 90.0;
+        assert!((p[0] - want_p).abs() <= 1e-12 * want_p, "{} vs {want_p}", p[0]);
+        assert!(matches!(inst.set_continuous_states(&[1.0, 2.0]), Err(FmuError::BadArgument { .. })));
+        assert!(matches!(inst.do_step(0.0, 1e-3), Err(FmuError::Unsupported(_))));
+    }
+
+    #[test]
+    fn resources_and_token_are_checked() {
+        let (dir, token) = resources("rcr");
+        let new = |loc: &str, tok: &str| Instance::new("t", FmiVersion::V2, Kind::CoSimulation, loc, tok, Logger::None, false);
+        assert!(matches!(new(dir.to_str().unwrap(), "{wrong}"), Err(FmuError::Token { .. })));
+        // The FMI 3 token differs from the FMI 2 GUID: a description of the other version is refused.
+        assert!(Instance::new("t", FmiVersion::V3, Kind::CoSimulation, dir.to_str().unwrap(), &token, Logger::None, false).is_err());
+        assert!(matches!(new("/nonexistent/cusp/resources", &token), Err(FmuError::Resource(_))));
+        std::fs::remove_file(dir.join(MODEL_FILE)).unwrap();
+        assert!(matches!(new(dir.to_str().unwrap(), &token), Err(FmuError::Resource(_))));
+        assert!(matches!(new("", &token), Err(FmuError::Resource(_))));
+    }
+
+    #[test]
+    fn resource_locations_parse() {
+        assert_eq!(resource_dir("file:///tmp/a%20b/resources").unwrap(), PathBuf::from("/tmp/a b/resources"));
+        assert_eq!(resource_dir("file://localhost/x/resources").unwrap(), PathBuf::from("/x/resources"));
+        assert_eq!(resource_dir("file:/x/resources").unwrap(), PathBuf::from("/x/resources"));
+        assert_eq!(resource_dir("/x/resources/").unwrap(), PathBuf::from("/x/resources/"));
+        assert!(resource_dir("http://example/resources").is_err());
+        assert!(resource_dir("file:///bad%zzescape").is_err());
+    }
+
+    /// FMI 3 through the C ABI: a missing resource gives a null instance and a logged error;
+    /// a null instance gives an error status, never a crash.
+    #[test]
+    fn c_abi_reports_failures_through_the_logger() {
+        use std::sync::Mutex;
+        static LOG: Mutex<Vec<(i32, String)>> = Mutex::new(Vec::new());
+        unsafe extern "C" fn log(_env: *mut c_void, status: c_int, _cat: *const c_char, msg: *const c_char) {
+            let m = unsafe { std::ffi::CStr::from_ptr(msg) }.to_string_lossy().into_owned();
+            LOG.lock().unwrap().push((status, m));
+        }
+        let name = CString::new("t").unwrap();
+        let token = CString::new("{x}").unwrap();
+        let path = CString::new("/nonexistent/cusp/resources/").unwrap();
+        let inst = unsafe {
+            crate::fmi3::fmi3InstantiateCoSimulation(
+                name.as_ptr(), token.as_ptr(), path.as_ptr(), false, false, false, false,
+                std::ptr::null(), 0, std::ptr::null_mut(), Some(log), std::ptr::null_mut(),
+            )
+        };
+        assert!(inst.is_null());
+        let logged = LOG.lock().unwrap().clone();
+        assert!(logged.iter().any(|(s, m)| *s == Status::Error as c_int && m.contains("does not exist")), "{logged:?}");
+        let st = unsafe { crate::fmi3::fmi3DoStep(std::ptr::null_mut(), 0.0, 1e-3, true, std::ptr::null_mut(), std::ptr::null_mut(), std::ptr::null_mut(), std::ptr::null_mut()) };
+        assert_eq!(st, Status::Error as c_int);
+    }
+}

@@ -293,3 +293,36 @@ fn fmi3(h: &Header, t: &VariableTable) -> String {
     o.push_str("  </ModelStructure>\n</fmiModelDescription>\n");
     o
 }
+
+#[cfg(test)]
+mod tests {
+    //! Issue 4: modelDescription.xml comes from the variable table alone.
+    use super::*;
+    use crate::vars::VariableTable;
+
+    #[test]
+    fn every_variable_appears_once_with_its_value_reference() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../lpn/models/default_circulation.toml");
+        let m = lpn::Model::from_file(&path).unwrap();
+        let t = VariableTable::from_model(&m);
+        let h = Header {
+            model_name: "m",
+            identifier: "m",
+            description: "d <&>",
+            token: "{t}",
+            kinds: Kinds { cs: true, me: true },
+            experiment: crate::package::DEFAULT_EXPERIMENT,
+        };
+        for v in [FmiVersion::V2, FmiVersion::V3] {
+            let x = model_description(v, &h, &t);
+            for var in &t.vars {
+                let tag = format!("name=\"{}\" valueReference=\"{}\"", escape(&var.name), var.vr);
+                assert_eq!(x.matches(&tag).count(), 1, "{} in FMI {}", var.name, v.as_str());
+            }
+            assert!(x.contains("d &lt;&amp;&gt;"));
+            assert_eq!(x.matches("causality=\"output\"").count(), t.n_ports);
+        }
+        // Value reference = index: the dispatch in instance.rs relies on it.
+        assert!(t.vars.iter().enumerate().all(|(i, v)| v.vr as usize == i));
+    }
+}
