@@ -114,3 +114,37 @@ fn cusp_run_prints_the_summary() {
     }
     assert!(out.join("0d.csv").exists() && out.join("last_beat.png").exists());
 }
+
+// Benchmark (not a test): steps per second of the 0D scene's loop at the paper's 3D step
+// (8 µs), without file output, next to the circulation alone driven by the same flows, in one
+// run. `cargo test --no-default-features --test zero_d_scene -- --ignored --nocapture bench`
+#[test]
+#[ignore]
+fn bench_zero_d_scene_steps_per_second() {
+    use lpn::Circulation;
+    let text = std::fs::read_to_string(repo().join("scenes/0d.toml")).unwrap();
+    let text = text.replace("dt = 1.0e-4", "dt = 8.0e-6").replace("max_beats = 60", "max_beats = 12");
+    let Scene::ZeroD(scene) = Scene::parse(&text, "0d-bench.toml", &repo().join("scenes")).unwrap();
+    for round in 0..3 {
+        let s = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
+        // The circulation alone, same number of steps, flows from a half-sine.
+        let mut m = scene.circulation().unwrap();
+        m.initialize(0).unwrap();
+        let t0 = std::time::Instant::now();
+        let mut acc = 0.0;
+        for k in 0..s.steps as i64 {
+            let q = 400.0 * (2.0 * std::f64::consts::PI * (k as f64 * 8e-6) / 0.8).sin().max(0.0);
+            acc += m.advance(k * 8_000, 8_000, &[q, q]).unwrap()[1];
+        }
+        let alone = s.steps as f64 / t0.elapsed().as_secs_f64();
+        std::hint::black_box(acc);
+        println!(
+            "round {round}: 0D scene {} steps ({} beats) {:.0} steps/s; circulation alone {:.0} steps/s; ratio {:.2}",
+            s.steps,
+            s.beats,
+            s.steps_per_second(),
+            alone,
+            s.steps_per_second() / alone
+        );
+    }
+}
