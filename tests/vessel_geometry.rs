@@ -214,3 +214,24 @@ fn parameters_are_strict() {
     let g = Grid::new([20, 20, 40], H, [-4.0, -2.0, 0.0]);
     assert!(Aorta::new(&AortaParams::default(), &g).unwrap_err().to_string().contains("box"));
 }
+
+#[test]
+fn plane_sections_of_the_surface_recover_the_slices() {
+    // Cutting the triangulated surface with each slice plane gives a closed polygon of the
+    // same area as the analytic cross-section. The surface is a polyhedron inscribed at spacing
+    // h/4 = 0.05 cm (n_θ ≈ 200): its chords lose ≈ (2π/n_θ)²/6 ≈ 2e-4 of the area, and the
+    // 256-gon of the analytic slice ≈ 1e-4; 1e-3 covers both.
+    let a = aorta();
+    let s = a.surface(0.25 * H);
+    for sl in a.slices() {
+        let poly = s.section(sl.centre, sl.normal).expect("a closed section around the centre");
+        let area = |p: &[[f64; 3]]| {
+            let c = cusp::vessel::polygon_plane(p);
+            c.2
+        };
+        let (got, want) = (area(&poly), area(&sl.polygon));
+        assert!((got - want).abs() < 1e-3 * want, "{}: section area {got} vs {want}", sl.name);
+    }
+    // A plane outside the vessel has no section around its point.
+    assert!(s.section([a.grid.origin[0] + 0.1, 0.0, a.grid.origin[2] + 0.1], [0.0, 0.0, 1.0]).is_none());
+}

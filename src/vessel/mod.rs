@@ -139,6 +139,114 @@ impl Surface {
         Ok(loops)
     }
 
+    /// The cross-section of the surface by the plane through `centre` with normal `normal`:
+    /// the closed intersection polyline that encloses `centre` (the smallest, if several do),
+    /// for slices of an imported vessel. Each crossing of a triangle edge is one vertex,
+    /// identified by the edge, so neighbouring triangles' segments chain exactly. `None` if no
+    /// closed section encloses `centre`.
+    pub fn section(&self, centre: [f64; 3], normal: [f64; 3]) -> Option<Vec<[f64; 3]>> {
+        use std::collections::HashMap;
+        let nn = norm(normal);
+        if !(nn > 0.0) {
+            return None;
+        }
+        let n = normal.map(|c| c / nn);
+        // Signed distances, with exact zeros nudged to one side so every crossing is proper.
+        let d: Vec<f64> = self
+            .points
+            .iter()
+            .map(|p| {
+                let v = dot(sub(*p, centre), n);
+                if v == 0.0 {
+                    f64::MIN_POSITIVE
+                } else {
+                    v
+                }
+            })
+            .collect();
+        let key = |a: u32, b: u32| (a.min(b), a.max(b));
+        // Each crossed triangle gives a segment between its two cut edges; chain them.
+        let mut adj: HashMap<(u32, u32), Vec<(u32, u32)>> = HashMap::new();
+        for t in &self.triangles {
+            let cuts: Vec<_> = (0..3)
+                .map(|e| (t[e], t[(e + 1) % 3]))
+                .filter(|&(a, b)| (d[a as usize] > 0.0) != (d[b as usize] > 0.0))
+                .map(|(a, b)| key(a, b))
+                .collect();
+            if cuts.len() == 2 {
+                adj.entry(cuts[0]).or_default().push(cuts[1]);
+                adj.entry(cuts[1]).or_default().push(cuts[0]);
+            }
+        }
+        let point = |k: (u32, u32)| {
+            let (pa, pb) = (self.points[k.0 as usize], self.points[k.1 as usize]);
+            let (da, db) = (d[k.0 as usize], d[k.1 as usize]);
+            let t = da / (da - db);
+            [0, 1, 2].map(|c| pa[c] + t * (pb[c] - pa[c]))
+        };
+        let a0 = if n[0].abs() < 0.9 { [1.0, 0.0, 0.0] } else { [0.0, 1.0, 0.0] };
+        let e1 = {
+            let v = sub(a0, n.map(|c| c * dot(a0, n)));
+            let l = norm(v);
+            v.map(|c| c / l)
+        };
+        let e2 = cross(n, e1);
+        let mut seen = std::collections::HashSet::new();
+        let mut best: Option<(f64, Vec<[f64; 3]>)> = None;
+        let mut starts: Vec<_> = adj.keys().copied().collect();
+        starts.sort_unstable();
+        for s0 in starts {
+            if seen.contains(&s0) {
+                continue;
+            }
+            let mut lp = vec![s0];
+            seen.insert(s0);
+            let (mut prev, mut cur) = (s0, *adj[&s0].first()?);
+            let mut closed = false;
+            while seen.insert(cur) {
+                lp.push(cur);
+                let nb = &adj[&cur];
+                let nxt = if nb[0] != prev {
+                    nb[0]
+                } else if nb.len() > 1 {
+                    nb[1]
+                } else {
+                    break;
+                };
+                prev = cur;
+                cur = nxt;
+            }
+            if cur == s0 && lp.len() >= 3 {
+                closed = true;
+            }
+            if !closed {
+                continue;
+            }
+            let poly: Vec<[f64; 3]> = lp.iter().map(|&k| point(k)).collect();
+            let p2: Vec<(f64, f64)> =
+                poly.iter().map(|p| (dot(sub(*p, centre), e1), dot(sub(*p, centre), e2))).collect();
+            let mut inside = false;
+            for i in 0..p2.len() {
+                let (a, b) = (p2[i], p2[(i + 1) % p2.len()]);
+                if (a.1 <= 0.0) != (b.1 <= 0.0) && 0.0 < a.0 + (0.0 - a.1) / (b.1 - a.1) * (b.0 - a.0) {
+                    inside = !inside;
+                }
+            }
+            if !inside {
+                continue;
+            }
+            let area: f64 = (0..p2.len())
+                .map(|i| p2[i].0 * p2[(i + 1) % p2.len()].1 - p2[i].1 * p2[(i + 1) % p2.len()].0)
+                .sum::<f64>()
+                .abs()
+                / 2.0;
+            if best.as_ref().is_none_or(|b| area < b.0) {
+                best = Some((area, poly));
+            }
+        }
+        best.map(|b| b.1)
+    }
+
     /// Centroid of a loop's polygon (area-weighted by Newell's method) and its unit normal,
     /// oriented by the loop order (right-hand rule), and its area.
     pub fn loop_plane(&self, lp: &[u32]) -> ([f64; 3], [f64; 3], f64) {
