@@ -2,9 +2,9 @@
 //! (N = 192, 384), all in one run so the ratios are comparable on a shared machine.
 //!
 //! ```text
-//! cargo test --no-default-features --release --test valve_bench -- --ignored --nocapture
+//! cargo test --no-default-features --test valve_bench -- --ignored --nocapture
 //! ```
-//! (the dev profile is optimised too; `--release` only drops debug assertions).
+//! (the dev/test profile of this workspace is optimised, opt-level 3).
 
 use cusp::valve::*;
 

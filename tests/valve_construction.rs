@@ -91,6 +91,17 @@ fn tangent_moduli_agree_with_the_paper_in_order_of_magnitude() {
     println!("  circumferential paper      6.6e7      1.4e8      1.7e9      9.4e7");
     println!("  radial ours                {:.3e}  {:.3e}  {:.3e}  {:.3e}", r.min, r.mean, r.max, r.belly);
     println!("  radial paper               2.4e5      5.7e6      3.2e7      8.5e6");
+    // profile along the centre column of leaflet 0, annulus → free edge
+    let moduli = mat.tangent_moduli(&lat, &l.x, 0.044);
+    let jb = lat.n_each / 2;
+    let mut prof = String::new();
+    for (r, e) in mat.links.iter().zip(moduli.iter()) {
+        let (j, k) = lat.jk(r.a);
+        if j == jb && r.family == Family::Radial && k % 2 == 0 {
+            prof += &format!(" k={k}: {e:.2e}");
+        }
+    }
+    println!("  radial modulus along the centre column:{prof}");
     let close = |ours: f64, paper: f64| (ours / paper).log10().abs() < 0.5;
     for (name, ours, paper) in [
         ("circ min", c.min, 6.6e7),

@@ -180,3 +180,32 @@ pub fn fused_guess(
     let geom = FusionGeometry { rest_radius, h_c, z_star, f, exact, half };
     Ok((x, pairs, geom))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::valve::loaded::solve_loaded;
+    use crate::valve::{Variant, ValveSpec};
+
+    // Issue 7: the fused free edge starts slack (f < rest radius), reaches the axis, and every
+    // fused node lies on the three-sphere intersection (exact) with its pair bit-identical.
+    #[test]
+    fn fused_edge_geometry() {
+        let spec = ValveSpec::new(Variant::FusedLcRc, 48);
+        let lat = spec.validate().unwrap();
+        let l = solve_loaded(&lat, &spec).unwrap();
+        let mat = Material::from_loaded(&lat, &spec, &l.x, &l.tension);
+        let (x, pairs, g) = fused_guess(&lat, &spec, &mat, 0).unwrap();
+        println!("{g:?}");
+        assert!(g.f < g.rest_radius && g.h_c > RADIUS);
+        assert_eq!(g.exact, g.half, "{} of {} fused nodes off the sphere intersection", g.half - g.exact, g.half);
+        for &(a, b) in &pairs {
+            assert_eq!(x[a], x[b]);
+            assert_eq!(x[a][1], 0.0); // on the symmetry plane y = 0 of commissure 0
+        }
+        // the last pair is the axis point (0, 0, z*) to round-off of the circle intersection
+        let p = x[pairs[pairs.len() - 1].0];
+        assert!(p[0].abs() < 1e-9 && (p[2] - g.z_star).abs() < 1e-9, "{p:?} vs z* = {}", g.z_star);
+        assert!(fused_guess(&lat, &spec, &mat, 3).is_err());
+    }
+}
