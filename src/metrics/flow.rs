@@ -16,6 +16,12 @@ use crate::grid::{Grid, Loc};
 /// Flux (ml/s) out of the box through the faces of a patch on face (`axis`, `high`), from the
 /// face-normal velocity array `u_axis` (layout `Loc::Face(axis)`).
 pub fn patch_flow(grid: &Grid, u_axis: &[f64], axis: usize, high: bool, faces: &[[usize; 3]]) -> Result<f64> {
+    if axis > 2 {
+        return Err(MetricsError::Slice {
+            name: "patch".into(),
+            message: format!("axis {axis} invalid; valid: 0, 1, 2"),
+        });
+    }
     let d = grid.dims(Loc::Face(axis));
     if u_axis.len() != grid.len(Loc::Face(axis)) {
         return Err(MetricsError::BadLength {

@@ -17,8 +17,9 @@ use crate::grid::{Grid, Loc};
 /// The three face-velocity arrays of a MAC field, `Loc::Face(0)`, `Face(1)`, `Face(2)`.
 pub type Faces<'a> = [&'a [f64]; 3];
 
-/// Check a face field's lengths against the grid.
+/// Check a face field's lengths against the grid (which must have cells).
 pub fn check_faces(grid: &Grid, u: Faces<'_>) -> Result<()> {
+    check_grid(grid)?;
     for a in 0..3 {
         let expected = grid.len(Loc::Face(a));
         if u[a].len() != expected {
@@ -33,7 +34,15 @@ pub fn check_faces(grid: &Grid, u: Faces<'_>) -> Result<()> {
     Ok(())
 }
 
+fn check_grid(grid: &Grid) -> Result<()> {
+    if grid.n.contains(&0) || !(grid.h.is_finite() && grid.h > 0.0) {
+        return Err(MetricsError::EmptyGrid { grid: grid.to_string() });
+    }
+    Ok(())
+}
+
 fn inside(grid: &Grid, x: [f64; 3]) -> Result<()> {
+    check_grid(grid)?;
     let e = grid.extent();
     for a in 0..3 {
         let tol = 1e-12 * (1.0 + e[a]);

@@ -28,6 +28,8 @@ use thiserror::Error;
 pub enum MetricsError {
     #[error("field `{name}` has {len} values, the grid {grid} needs {expected}")]
     BadLength { name: String, len: usize, expected: usize, grid: String },
+    #[error("the grid {grid} has no cells or a non-positive cell size")]
+    EmptyGrid { grid: String },
     #[error("point ({x:.4}, {y:.4}, {z:.4}) cm is outside the box {grid}")]
     Outside { x: f64, y: f64, z: f64, grid: String },
     #[error("slice `{name}`: {message}")]

@@ -453,6 +453,9 @@ fn decode_array(
                 }
                 let rest = &data[off..end];
                 let hdr = b64(path, &rest[..rest.len().min(if header64 { 12 } else { 8 })])?;
+                if hdr.len() < hw {
+                    return Err(merr(path, "appended base64 DataArray shorter than its header"));
+                }
                 let n = if header64 {
                     u64::from_le_bytes(hdr[..8].try_into().unwrap_or([0; 8])) as usize
                 } else {

@@ -208,6 +208,12 @@ pub fn make_patch(grid: &Grid, name: &str, poly: Vec<[f64; 3]>) -> Result<Patch>
 /// Classify the grid's cells and find the patches for a surface whose loops `inlet` and
 /// `outlet` lie on box faces.
 pub fn build_lumen(grid: &Grid, surface: &Surface, inlet: usize, outlet: usize) -> Result<Lumen> {
+    if grid.n.contains(&0) || !(grid.h.is_finite() && grid.h > 0.0) {
+        return Err(VesselError::DoesNotFit {
+            what: "the grid has no cells or a non-positive h".into(),
+            grid: grid.to_string(),
+        });
+    }
     let nl = surface.loops.len();
     if inlet >= nl || outlet >= nl || inlet == outlet {
         return Err(VesselError::Fill(format!(

@@ -342,6 +342,12 @@ impl Aorta {
     /// centred in y. Fails if any part of it leaves the box.
     pub fn new(params: &AortaParams, grid: &Grid) -> Result<Aorta> {
         params.validate()?;
+        if grid.n.contains(&0) || !(grid.h.is_finite() && grid.h > 0.0) {
+            return Err(VesselError::DoesNotFit {
+                what: "the grid has no cells or a non-positive h".into(),
+                grid: grid.to_string(),
+            });
+        }
         let (c, sa) = Self::centreline(params);
         let e = grid.extent();
         let top = c.position(c.length())[2];
