@@ -136,18 +136,18 @@ pub fn resample(surface: &Surface, spacing: f64, mut f: impl FnMut([f64; 3])) {
 /// Which box face a loop lies on (axis, high), within `tol` (cm).
 fn loop_face(grid: &Grid, poly: &[[f64; 3]], name: &str, tol: f64) -> Result<(usize, bool)> {
     let ext = grid.extent();
-    let mut best: Option<(f64, usize, bool)> = None;
+    let mut best = (f64::INFINITY, 0usize, false);
     for axis in 0..3 {
         for high in [false, true] {
             let plane = grid.origin[axis] + if high { ext[axis] } else { 0.0 };
             let d = poly.iter().map(|p| (p[axis] - plane).abs()).fold(0.0, f64::max);
-            if best.is_none_or(|b| d < b.0) {
-                best = Some((d, axis, high));
+            if d < best.0 {
+                best = (d, axis, high);
             }
         }
     }
-    let (d, axis, high) = best.expect("six faces");
-    if d > tol {
+    let (d, axis, high) = best;
+    if !(d <= tol) {
         return Err(VesselError::DoesNotFit {
             what: format!(
                 "the {name} loop is not on a box face: nearest is {}{} with a vertex {d:.4} cm off it (tolerance {tol:.4} cm = h/4); extend the vessel to the face or move the box",
