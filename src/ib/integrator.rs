@@ -35,7 +35,7 @@
 //! and sets `fluid_mut().set_port_pressure(..)` for the next.
 
 use super::interp::{interpolate, spread, BadMarker, Stencils};
-use super::stability::{stable_dt, StabilityScratch, StableDt};
+use super::stability::{stable_dt, stable_dt_power, StabilityScratch, StableDt};
 use super::{IbError, StableDtText};
 use crate::fluid::{FaceField, FluidSolver, Real, StepReport};
 use crate::structure::{ForceModel, ForceScratch, Structure};
@@ -208,6 +208,16 @@ impl<T: Real> IbSystem<T> {
             return Err(self.marker_error(b, "position"));
         }
         Ok(stable_dt(&self.model, &self.x, &self.stencils, self.fluid.params().rho, &mut self.stab_scratch)?)
+    }
+
+    /// The sharper stable-Δt estimate (power iteration, see `ib::stability::stable_dt_power`)
+    /// at the current configuration.
+    pub fn stable_dt_power(&mut self, iterations: usize) -> Result<StableDt, IbError> {
+        let grid = *self.fluid.grid();
+        if let Err(b) = self.stencils.update(&grid, &self.x) {
+            return Err(self.marker_error(b, "position"));
+        }
+        Ok(stable_dt_power(&self.model, &self.x, &self.stencils, self.fluid.params().rho, iterations, &mut self.stab_scratch)?)
     }
 
     fn structure_of(&self, point: usize) -> String {

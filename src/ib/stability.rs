@@ -67,13 +67,14 @@ pub fn isolated_marker_dt(rho: f64, h: f64, k: f64) -> f64 {
     2.0 * (rho * h * h * h / (c * c * c * k)).sqrt()
 }
 
-/// Caller-owned scratch for [`stable_dt`].
+/// Caller-owned scratch for [`stable_dt`] and [`stable_dt_power`].
 #[derive(Debug, Clone, Default)]
 pub struct StabilityScratch {
     r: Vec<f64>,
     rf: Vec<[f64; 3]>,
     back: Vec<[f64; 3]>,
     grid: [Vec<f64>; 3],
+    force: crate::structure::ForceScratch,
 }
 
 /// The estimate of the module header at positions `x`, with `stencils` computed at `x`.
@@ -106,6 +107,59 @@ pub fn stable_dt(model: &ForceModel, x: &[[f64; 3]], stencils: &Stencils, rho: f
     Ok(StableDt { dt, point, omega2 })
 }
 
+/// The sharper estimate: ω²_max of M⁻¹K = (J S / ρ) K itself by `iterations` steps of power
+/// iteration (K v by [`ForceModel::force_differential`], then spread, interpolate, ÷ρ),
+/// Δt = 2/ω_max. Only the projection and viscosity are left out, so the limit it gives is
+/// still below the true one once converged; the Gershgorin bound of [`stable_dt`] can be far
+/// more conservative for dense structures, whose stiffest (grid-scale alternating) modes are
+/// the ones the kernel hardly lets the fluid see. Power iteration approaches ω²_max from
+/// below, so few iterations err on the unsafe side: use ≥ 30 and a safety factor.
+pub fn stable_dt_power(model: &ForceModel, x: &[[f64; 3]], stencils: &Stencils, rho: f64, iterations: usize, scratch: &mut StabilityScratch) -> Result<StableDt, StructureError> {
+    let n = x.len();
+    let Some(grid) = stencils.grid().copied() else {
+        return Ok(StableDt { dt: f64::INFINITY, point: 0, omega2: 0.0 });
+    };
+    // Deterministic start with every component and a spread of wavelengths.
+    let mut v: Vec<[f64; 3]> = (0..n).map(|p| [0, 1, 2].map(|d| ((p * 3 + d) as f64 * 0.618_033_988_75).fract() - 0.5)).collect();
+    scratch.rf.resize(n, [0.0; 3]);
+    scratch.back.resize(n, [0.0; 3]);
+    let mut omega2 = 0.0;
+    for _ in 0..iterations.max(1) {
+        let nv = v.iter().flatten().map(|a| a * a).sum::<f64>().sqrt();
+        if nv == 0.0 {
+            break;
+        }
+        model.force_differential(x, &v, &mut scratch.force, &mut scratch.rf)?;
+        for f in scratch.rf.iter_mut() {
+            *f = [-f[0], -f[1], -f[2]]; // K v = −δF
+        }
+        for a in 0..3 {
+            let g = &mut scratch.grid[a];
+            g.clear();
+            g.resize(grid.len(Loc::Face(a)), 0.0);
+        }
+        let [g0, g1, g2] = &mut scratch.grid;
+        spread(stencils, &scratch.rf, [g0.as_mut_slice(), g1.as_mut_slice(), g2.as_mut_slice()]);
+        interpolate(stencils, [g0.as_slice(), g1.as_slice(), g2.as_slice()], &mut scratch.back);
+        let nb = scratch.back.iter().flatten().map(|a| a * a).sum::<f64>().sqrt();
+        omega2 = nb / nv / rho;
+        if nb == 0.0 {
+            break;
+        }
+        for (vp, b) in v.iter_mut().zip(&scratch.back) {
+            *vp = [b[0] / nb, b[1] / nb, b[2] / nb];
+        }
+    }
+    let point = v
+        .iter()
+        .enumerate()
+        .map(|(i, a)| (i, a[0] * a[0] + a[1] * a[1] + a[2] * a[2]))
+        .fold((0, -1.0), |b, c| if c.1 > b.1 { c } else { b })
+        .0;
+    let dt = if omega2 > 0.0 { 2.0 / omega2.sqrt() } else { f64::INFINITY };
+    Ok(StableDt { dt, point, omega2 })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -126,6 +180,9 @@ mod tests {
         let e = stable_dt(&m, &x, &st, 1.0, &mut StabilityScratch::default()).unwrap();
         let closed = isolated_marker_dt(1.0, 0.1, 5.8e4);
         assert!((e.dt - closed).abs() < 1e-12 * closed, "{} vs {closed}", e.dt);
+        // For one target M⁻¹K = (C³k/(ρh³)) I: power iteration is exact after one step.
+        let p = stable_dt_power(&m, &x, &st, 1.0, 3, &mut StabilityScratch::default()).unwrap();
+        assert!((p.dt - closed).abs() < 1e-12 * closed, "{} vs {closed}", p.dt);
     }
 
     /// A dense sheet of markers (spacing h/2) has a smaller limit than an isolated marker of

@@ -269,17 +269,25 @@ fn dense_ring_stable_limit() {
     let h = 0.1;
     let grid = Grid::new([24, 24, 8], h, [0.0; 3]);
     let make = || {
-        let (cyl, _) = pressurised_cylinder(&grid, 76, 0.6, 0.5 * h, 1.0 / 0.9, 13.5, 5.0);
+        let (mut cyl, _) = pressurised_cylinder(&grid, 76, 0.6, 0.5 * h, 1.0 / 0.9, 13.5, 5.0);
+        // Seed every mode: a deterministic jitter of 10⁻³ h.
+        for (p, x) in cyl.points.iter_mut().enumerate() {
+            for (d, v) in x.iter_mut().enumerate() {
+                *v += 1e-3 * h * ((p * 3 + d) as f64 * 0.754877666).fract() - 0.5e-3 * h;
+            }
+        }
         let fluid = walled_fluid(grid, FluidParams { cfl_max: 1e6, ..FluidParams::default() });
         IbSystem::new(fluid, &[cyl], IbParams::default()).unwrap()
     };
     let est = make().stable_dt().unwrap().dt;
+    let sharp = make().stable_dt_power(60).unwrap().dt;
     let stable = |dt: f64| {
         let mut sys = make();
         (0..150).all(|_| sys.step(dt).is_ok())
     };
-    let (mut lo, mut hi) = (0.5 * est, 8.0 * est);
-    assert!(stable(lo) && !stable(hi));
+    let (mut lo, mut hi) = (0.5 * est, 64.0 * est);
+    let (s_lo, s_hi) = (stable(lo), stable(hi));
+    assert!(s_lo && !s_hi, "stable at ½ estimate: {s_lo}, at 64×: {s_hi} (estimate {est:.3e} s)");
     for _ in 0..8 {
         let mid = (lo * hi).sqrt();
         if stable(mid) {
@@ -288,6 +296,6 @@ fn dense_ring_stable_limit() {
             hi = mid;
         }
     }
-    println!("dense ring: estimate {est:.4e} s, measured limit ≈ {lo:.4e} s (ratio {:.3})", lo / est);
-    assert!(lo >= est);
+    println!("dense ring: Gershgorin estimate {est:.4e} s, power-iteration estimate {sharp:.4e} s, measured limit ≈ {lo:.4e} s (ratios {:.3}, {:.3})", lo / est, lo / sharp);
+    assert!(lo >= est && lo >= 0.9 * sharp);
 }

@@ -328,6 +328,53 @@ impl ForceModel {
         Ok(())
     }
 
+    /// The force differential δF = (∂F/∂X)·v = −K v at positions `x` for displacements `v`
+    /// (dyn per cm of `v`), into `out`: each two-point element contributes K_e (v_b − v_a) to
+    /// its `a` end and the negative to its `b` end, each target −k v. Parallel, like
+    /// [`ForceModel::forces`].
+    pub fn force_differential(&self, x: &[[f64; 3]], v: &[[f64; 3]], scratch: &mut ForceScratch, out: &mut [[f64; 3]]) -> Result<(), StructureError> {
+        self.check_len("positions", x.len())?;
+        self.check_len("displacements", v.len())?;
+        self.check_len("force differentials", out.len())?;
+        let nl = self.links.len();
+        let ns = self.springs.len();
+        let ef = &mut scratch.element_force;
+        ef.resize(nl + ns + self.targets.len(), [0.0; 3]);
+        let (fl, rest) = ef.split_at_mut(nl);
+        let (fs, ft) = rest.split_at_mut(ns);
+        let apply = |a: u32, b: u32, t: f64, dt: f64| {
+            let d = sub(x[b as usize], x[a as usize]);
+            let k = two_point_tangent(d, t, dt);
+            let dv = sub(v[b as usize], v[a as usize]);
+            [0, 1, 2].map(|i| k[i][0] * dv[0] + k[i][1] * dv[1] + k[i][2] * dv[2])
+        };
+        fl.par_iter_mut().zip(self.links.par_iter()).with_min_len(512).for_each(|(f, l)| {
+            let (t, dt) = link_tension(l, norm(sub(x[l.b as usize], x[l.a as usize])));
+            *f = apply(l.a, l.b, t, dt);
+        });
+        fs.par_iter_mut().zip(self.springs.par_iter()).with_min_len(512).for_each(|(f, s)| {
+            let (t, dt) = spring_tension(s, norm(sub(x[s.b as usize], x[s.a as usize])));
+            *f = apply(s.a, s.b, t, dt);
+        });
+        ft.par_iter_mut().zip(self.targets.par_iter()).with_min_len(512).for_each(|(f, t)| {
+            let d = v[t.point as usize];
+            *f = [-t.stiffness * d[0], -t.stiffness * d[1], -t.stiffness * d[2]];
+        });
+        let ef = &*ef;
+        out.par_iter_mut().enumerate().with_min_len(512).for_each(|(p, o)| {
+            let mut f = [0.0; 3];
+            for &e in &self.adj[self.adj_start[p] as usize..self.adj_start[p + 1] as usize] {
+                let g = ef[(e & !SIGN_BIT) as usize];
+                let sign = if e & SIGN_BIT == 0 { 1.0 } else { -1.0 };
+                for i in 0..3 {
+                    f[i] += sign * g[i];
+                }
+            }
+            *o = f;
+        });
+        Ok(())
+    }
+
     /// Total stored energy (erg) at positions `x`.
     pub fn energy(&self, x: &[[f64; 3]]) -> Result<f64, StructureError> {
         self.check_len("positions", x.len())?;
@@ -612,5 +659,35 @@ mod tests {
         alone.forces(&b.points, &mut ForceScratch::default(), &mut fb).unwrap();
         assert_eq!(&f[8..], &fb[..]);
         assert!(both.forces(&x[..3], &mut ForceScratch::default(), &mut f).is_err());
+    }
+
+    /// The force differential equals the directional derivative of the assembled forces
+    /// (central differences, ε = 1e-7 cm; tolerance 1e-5 of the largest entry, as for the
+    /// energy-gradient test).
+    #[test]
+    fn force_differential_matches_finite_differences() {
+        let s = sample();
+        let m = ForceModel::new(std::slice::from_ref(&s)).unwrap();
+        let x = s.points.clone();
+        let v: Vec<[f64; 3]> = jitter(5, 3 * x.len()).chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+        let mut df = vec![[0.0; 3]; x.len()];
+        let mut sc = ForceScratch::default();
+        m.force_differential(&x, &v, &mut sc, &mut df).unwrap();
+        let eps = 1e-7;
+        let shifted = |sign: f64| {
+            let xs: Vec<[f64; 3]> = x.iter().zip(&v).map(|(p, d)| [p[0] + sign * eps * d[0], p[1] + sign * eps * d[1], p[2] + sign * eps * d[2]]).collect();
+            let mut f = vec![[0.0; 3]; x.len()];
+            m.forces(&xs, &mut ForceScratch::default(), &mut f).unwrap();
+            f
+        };
+        let (fp, fm) = (shifted(1.0), shifted(-1.0));
+        let scale = df.iter().flatten().fold(0.0f64, |a, b| a.max(b.abs()));
+        assert!(scale > 0.0);
+        for p in 0..x.len() {
+            for d in 0..3 {
+                let fd = (fp[p][d] - fm[p][d]) / (2.0 * eps);
+                assert!((df[p][d] - fd).abs() < 1e-5 * scale, "point {p} axis {d}: {} vs FD {fd}", df[p][d]);
+            }
+        }
     }
 }
