@@ -151,7 +151,16 @@ fn draw_view(dir: &Path, h: f64, cutaway: bool) {
 fn pictures_are_written() {
     let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("vessel_picture");
     draw(&dir, 0.2);
-    for f in ["aorta.png", "aorta_cutaway.png", "aorta_mask.png", "aorta_surface.vtp"] {
+    // The ParaView set: surface, wall targets, mask, patches.
+    let p = AortaParams::default();
+    let a = Aorta::new(&p, &Aorta::suggest_grid(&p, 0.2).unwrap()).unwrap();
+    let files = cusp::output::write_vessel(&dir, "aorta", &a.vessel().unwrap()).unwrap();
+    assert_eq!(files.len(), 4);
+    let mask = std::fs::read_to_string(dir.join("aorta_mask.vti")).unwrap();
+    assert!(mask.contains("Name=\"kind\"") && mask.contains("RangeMax=\"2.0\""));
+    for f in
+        ["aorta.png", "aorta_cutaway.png", "aorta_mask.png", "aorta_surface.vtp", "aorta_wall.vtp", "aorta_patches.vtp"]
+    {
         assert!(std::fs::metadata(dir.join(f)).unwrap().len() > 1000, "{f} written");
     }
 }

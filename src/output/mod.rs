@@ -26,4 +26,6 @@ pub use self::csv::CsvWriter;
 pub use self::plot::{chart_grid, heatmap, line_chart, Chart, Heatmap, Series};
 pub use self::png::{Canvas, Rgb};
 pub use self::render::{render_png, Projection, Scene3d, View};
-pub use self::vtk::{cell_centred_velocity, write_image_data, write_polydata, write_stl, write_structure, Encoding};
+pub use self::vtk::{
+    cell_centred_velocity, write_image_data, write_polydata, write_stl, write_structure, write_vessel, Encoding,
+};

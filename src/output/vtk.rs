@@ -492,3 +492,39 @@ pub fn write_structure(path: impl AsRef<Path>, s: &crate::structure::Structure) 
     }
     write_polydata(path, &s.points, &lines, &[], &[("is_target", &is_target, 1), ("target_offset_cm", &offset, 1)])
 }
+
+/// Everything about a vessel for ParaView, written into `dir` as `<stem>_surface.vtp`,
+/// `<stem>_wall.vtp` (if it has a target wall), `<stem>_mask.vti` (cell field `kind`: 0
+/// exterior, 1 wall, 2 interior) and `<stem>_patches.vtp` (the inlet and outlet polygons, point
+/// field `patch`: 0 inlet, 1 outlet). Returns the paths written.
+pub fn write_vessel(dir: impl AsRef<Path>, stem: &str, v: &crate::vessel::Vessel) -> Result<Vec<std::path::PathBuf>> {
+    let dir = dir.as_ref();
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut written = Vec::new();
+    let p = dir.join(format!("{stem}_surface.vtp"));
+    let polys: Vec<Vec<u32>> = v.surface.triangles.iter().map(|t| t.to_vec()).collect();
+    write_polydata(&p, &v.surface.points, &[], &polys, &[])?;
+    written.push(p);
+    if let Some(w) = &v.wall {
+        let p = dir.join(format!("{stem}_wall.vtp"));
+        write_structure(&p, w)?;
+        written.push(p);
+    }
+    let p = dir.join(format!("{stem}_mask.vti"));
+    let kind: Vec<f64> = v.lumen.mask.kind.iter().map(|&k| k as u8 as f64).collect();
+    write_image_data(&p, &v.lumen.mask.grid, &[("kind", &kind, 1)])?;
+    written.push(p);
+    let p = dir.join(format!("{stem}_patches.vtp"));
+    let mut pts = Vec::new();
+    let mut polys = Vec::new();
+    let mut tag = Vec::new();
+    for (i, patch) in [&v.lumen.inlet, &v.lumen.outlet].iter().enumerate() {
+        let base = pts.len() as u32;
+        pts.extend_from_slice(&patch.polygon);
+        tag.extend(std::iter::repeat_n(i as f64, patch.polygon.len()));
+        polys.push((0..patch.polygon.len() as u32).map(|k| base + k).collect());
+    }
+    write_polydata(&p, &pts, &[], &polys, &[("patch", &tag, 1)])?;
+    written.push(p);
+    Ok(written)
+}
