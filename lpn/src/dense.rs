@@ -9,6 +9,8 @@
 //!
 //! Storage is row-major `n × n` in a caller-owned buffer; nothing allocates inside the solve.
 
+#![allow(clippy::needless_range_loop)] // index loops read like the algorithm
+
 /// An LU factorisation of a square matrix, in place, with its row permutation.
 #[derive(Debug, Clone, Default)]
 pub struct Lu {

@@ -12,6 +12,19 @@
 //!
 //! Every way of running a model — in process, behind the Zenoh server, inside an FMU —
 //! goes through the [`Circulation`] trait, so all three give the same numbers.
+//!
+//! Modules, in dependency order:
+//! - [`units`]: the mmHg and nanosecond conversions at the edge;
+//! - [`table`]: periodic tables (CSV), linear and periodic-cubic-spline interpolation;
+//! - [`waveform`]: the project's LV pressure waveform from the published control points;
+//! - [`dense`]: the small equilibrated LU the Newton iterations use;
+//! - [`blocks`]: the block catalogue — terminals, parameters with units, equations;
+//! - [`network`]: blocks joined at nodes, and the BDF2 integrator with Newton;
+//! - [`model`]: strict TOML model files and [`Model`], which implements [`Circulation`];
+//! - [`circulation`]: the trait, ports and snapshots shared by every transport.
+//!
+//! Shipped models (lpn/models/): `rcr.toml`, `lv_table.toml` (+ `lv_pressure.csv`),
+//! `default_circulation.toml`, `windkessel4.toml`, `elastance_ventricle.toml`.
 
 pub mod blocks;
 pub mod circulation;

@@ -457,7 +457,8 @@ impl Model {
     }
 
     /// The model file and every table it uses (the FMU packs them). For
-    /// [`Model::default_circulation`] these are the shipped files' paths in the source tree.
+    /// [`Model::default_circulation`] these are the shipped files' paths in the source tree;
+    /// for [`Model::from_toml_str`] only the tables (there is no model file).
     pub fn files(&self) -> Vec<PathBuf> {
         self.files.clone()
     }
@@ -778,6 +779,9 @@ impl Circulation for Model {
         }
         if s.values.len() != self.snapshot_len() {
             return Err(LpnError::BadSnapshot(format!("{} values, this model keeps {}", s.values.len(), self.snapshot_len())));
+        }
+        if let Some(i) = s.values.iter().position(|v| !v.is_finite()) {
+            return Err(LpnError::BadSnapshot(format!("value {i} is {}", s.values[i])));
         }
         let (n, nx) = (self.net.n, self.net.nx);
         let v = &s.values;

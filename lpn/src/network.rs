@@ -51,6 +51,8 @@
 //! whose pressure difference came out positive, and re-solve until no state changes (at most
 //! 2·#valves + 2 rounds; a cycle is reported as a Newton failure naming the time).
 
+#![allow(clippy::needless_range_loop)] // index loops read like the algorithm
+
 use crate::blocks::{activation, Kind, Source, VarKind};
 use crate::dense::Lu;
 use crate::{LpnError, PortInfo, PortKind};
