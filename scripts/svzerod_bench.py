@@ -44,9 +44,14 @@ def main() -> int:
     for m in a.models:
         name = os.path.splitext(os.path.basename(m))[0]
         tc, ts = [], []
-        for _ in range(a.repeat):
-            tc.append(wall([a.cusp, "lpn", "run", m, "-o", os.path.join(out, "c.csv")]))
-            ts.append(wall([a.svzerodsolver, m, os.path.join(out, "s.csv")]))
+        try:
+            for _ in range(a.repeat):
+                tc.append(wall([a.cusp, "lpn", "run", m, "-o", os.path.join(out, "c.csv")]))
+                ts.append(wall([a.svzerodsolver, m, os.path.join(out, "s.csv")]))
+        except RuntimeError as e:
+            last = str(e).strip().splitlines()[-1]
+            print(f"| {name} | {statistics.median(tc) * 1e3:.1f} | n/a: {last} | |" if tc else f"| {name} | failed: {last} | | |")
+            continue
         c, s = statistics.median(tc), statistics.median(ts)
         tot_c += c
         tot_s += s

@@ -21,7 +21,11 @@ pub enum Kind {
     BloodVesselCrl,
     /// `Cp·Ṗ_in + (P_in − P_out)/Rpd − Q_in = 0`, `Q_in − Q_out = 0`. Params Rpd, Cp.
     BloodVesselRc,
-    /// Spherical active chamber; internal radius, velo, stress, tau, volume.
+    /// Spherical active chamber (listed under `vessels`); internal radius r, velo v, stress S,
+    /// tau τ, volume V. With 𝐂 = (1 + r/r0)²: `ρ·d0·v̇ + (d0/r0)(1 + r/r0)S − P_out·𝐂 = 0`,
+    /// `−S + τ + 4(1 − 𝐂⁻³)(W1 + 𝐂·W2) + η·𝐂̇(1 + 2𝐂⁻⁶) = 0`, `4π·r0²·𝐂·v − V̇ = 0`,
+    /// `τ̇ + |a|τ − σmax·a₊ = 0` (a(t) the tanh-smoothed activation rate), `ṙ = v`,
+    /// `Q_in − Q_out = V̇`, `P_in = P_out`.
     ChamberSphere,
     /// All pressures equal, `ΣQ_in = ΣQ_out`.
     NormalJunction,

@@ -259,15 +259,10 @@ impl Builder {
     ) -> Result<usize, SvZeroDError> {
         let ctx = format!("{type_name} block `{name}`");
         let specs = kind.params();
+        // `t` is valid wherever a parameter may be a table.
         let mut valid: Vec<&str> = specs.iter().map(|s| s.name).collect();
-        if specs.iter().any(|s| values.get(s.name).is_some_and(Value::is_array)) || values.contains_key("t") {
-            valid.push("t");
-        }
+        valid.push("t");
         valid.extend_from_slice(extra_keys);
-        if !valid.contains(&"t") {
-            // `t` is valid wherever a parameter may be a table.
-            valid.push("t");
-        }
         check_keys(values, &valid, &ctx)?;
         let mut ids = Vec::new();
         for s in specs {

@@ -45,7 +45,6 @@ pub struct Integrator {
     d: Vec<f64>,
     y_af: Vec<f64>,
     yd_am: Vec<f64>,
-    perm: Vec<usize>,
     lu: SparseLu,
     /// Newton iterations taken so far (for statistics).
     pub iterations: u64,
@@ -70,7 +69,6 @@ impl Integrator {
             d: vec![0.0; n],
             y_af: vec![0.0; n],
             yd_am: vec![0.0; n],
-            perm: vec![0; n],
             lu: SparseLu::new(n),
             iterations: 0,
             steps: 0,
