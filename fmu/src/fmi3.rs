@@ -42,6 +42,7 @@ pub extern "C" fn fmi3GetVersion() -> *const c_char {
     VERSION.as_ptr() as *const c_char
 }
 
+#[allow(clippy::too_many_arguments)]
 unsafe fn instantiate(
     function: &str,
     kind: Kind,

@@ -865,6 +865,33 @@ mod tests {
     }
 
     #[test]
+    fn parameters_set_before_initialisation_reach_the_model() {
+        let mut inst = instance("rcr", Kind::CoSimulation);
+        let vr = inst.table.vars.iter().find(|v| v.name == "windkessel.r_d").map(|v| v.vr).unwrap();
+        inst.set_real(&[vr], &[900.0]).unwrap();
+        inst.enter_initialization(Some(0.0)).unwrap();
+        let mut got = [0.0];
+        inst.get_real(&[vr], &mut got).unwrap();
+        assert_eq!(got[0], 900.0);
+        inst.exit_initialization().unwrap();
+        let mut native = Model::from_file(&models_dir().join("rcr.toml")).unwrap();
+        native.set_parameter("windkessel.r_d", 900.0).unwrap();
+        native.initialize(0).unwrap();
+        let (q, p) = (flow_vrs(&inst), pressure_vrs(&inst));
+        let mut out = [0.0];
+        for k in 0..50 {
+            inst.set_real(&q, &[80.0]).unwrap();
+            inst.do_step(k as f64 * 1e-3, 1e-3).unwrap();
+            inst.get_real(&p, &mut out).unwrap();
+            let want = native.advance(k * 1_000_000, 1_000_000, &[80.0]).unwrap();
+            assert_eq!(out[0].to_bits(), want[0].to_bits(), "step {k}");
+        }
+        // An out-of-range value is the model's error, with its reason.
+        let mut inst = instance("rcr", Kind::CoSimulation);
+        assert!(matches!(inst.set_real(&[vr], &[-1.0]), Err(FmuError::Lpn(_))));
+    }
+
+    #[test]
     fn out_of_order_and_bad_calls_are_errors_that_change_nothing() {
         let mut inst = instance("rcr", Kind::CoSimulation);
         assert!(matches!(inst.do_step(0.0, 1e-3), Err(FmuError::IllegalCall { .. })));

@@ -4,6 +4,8 @@
 //!   <name>.fmu                 zip: modelDescription.xml
 //!                                   binaries/<platform>/<name>.so   (this crate's cdylib)
 //!                                   resources/model.toml + the model's tables
+//!                                   resources/variables.csv   (the variable table, for people;
+//!                                                              the binary rebuilds it from model.toml)
 //!   <name>_in.csv              the input signal: time, Q_<port> ... at every step
 //!   <name>_ref.csv             the native model's result for that input: time, P_<port> ...
 //!   <name>_ref.opt             StartTime, StopTime, StepSize, RelTol
@@ -138,6 +140,8 @@ pub fn write(model_file: &Path, out_dir: &Path, opts: &Options) -> Result<Writte
         experiment: e,
     };
     let md = xml::model_description(opts.version, &header, &table);
+    let mut files = files;
+    files.push(("variables.csv".to_string(), variables_csv(&table).into_bytes()));
 
     std::fs::create_dir_all(out_dir).map_err(|err| FmuError::io(out_dir, err))?;
     let fmu_path = out_dir.join(format!("{id}.fmu"));
@@ -159,6 +163,27 @@ pub fn write(model_file: &Path, out_dir: &Path, opts: &Options) -> Result<Writte
         std::fs::write(p, text).map_err(|err| FmuError::io(p, err))?;
     }
     Ok(Written { fmu: fmu_path, input_csv: input_path, ref_csv: ref_path, ref_opt: opt_path, identifier: id, steps })
+}
+
+/// The variable table as CSV: one row per variable, in value-reference order.
+pub fn variables_csv(t: &VariableTable) -> String {
+    let q = |s: &str| format!("\"{}\"", s.replace('"', "\"\""));
+    let mut o = String::from("value_reference,name,causality,variability,initial,unit,display_unit,start,description\n");
+    for v in &t.vars {
+        o.push_str(&format!(
+            "{},{},{},{},{},{},{},{},{}\n",
+            v.vr,
+            q(&v.name),
+            v.causality.as_str(),
+            v.variability.as_str(),
+            v.initial.map(|i| i.as_str()).unwrap_or(""),
+            q(&v.unit),
+            v.display_unit.unwrap_or(""),
+            v.start.map(xml::num).unwrap_or_default(),
+            q(&v.description)
+        ));
+    }
+    o
 }
 
 fn write_zip(path: &Path, md: &str, version: FmiVersion, id: &str, binary: &[u8], files: &[(String, Vec<u8>)]) -> Result<()> {
