@@ -2,7 +2,7 @@
 //! test run):
 //!
 //! ```text
-//! cargo test --release --no-default-features --lib fluid::bench -- --ignored --nocapture
+//! cargo test --no-default-features --lib fluid::bench -- --ignored --nocapture --test-threads 1
 //! ```
 //!
 //! Sweeps the grid (Δx = 0.2 and 0.1 cm over the 7.2 × 4.8 × 11.2 cm box), the storage type
@@ -111,7 +111,7 @@ fn run<T: Real>(h: f64, threads: usize, warm: usize, steps: usize) -> Row {
 }
 
 #[test]
-#[ignore = "benchmark: cargo test --release --no-default-features --lib fluid::bench -- --ignored --nocapture"]
+#[ignore = "benchmark: cargo test --no-default-features --lib fluid::bench -- --ignored --nocapture --test-threads 1"]
 fn bench_fluid_step() {
     let mut rows = Vec::new();
     for &(h, warm, steps) in &[(0.2, 3, 20), (0.1, 3, 10)] {
@@ -144,7 +144,7 @@ fn bench_fluid_step() {
 /// Where the Poisson time goes: each fine-level kernel at the paper box, f64 and f32, 1 and 2
 /// threads, in one run.
 #[test]
-#[ignore = "benchmark: cargo test --release --no-default-features --lib fluid::bench -- --ignored --nocapture"]
+#[ignore = "benchmark: cargo test --no-default-features --lib fluid::bench -- --ignored --nocapture --test-threads 1"]
 fn bench_poisson_kernels() {
     fn one<T: Real>(threads: usize) -> Vec<(&'static str, f64)> {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");

@@ -52,6 +52,9 @@ struct Level<T: Real> {
     x: Vec<T>,
     b: Vec<T>,
     r: Vec<T>,
+    /// Restriction scratch (coarse levels): fine residual reduced along x, then along x and y.
+    t1: Vec<T>,
+    t2: Vec<T>,
 }
 
 /// Raw pointer for the in-place red–black sweep. Each task writes only cells of one colour in
@@ -290,7 +293,7 @@ impl<T: Real> Op<T> {
 impl<T: Real> Level<T> {
     fn new(op: Op<T>) -> Self {
         let len = op.len();
-        Level { op, x: vec![T::ZERO; len], b: vec![T::ZERO; len], r: vec![T::ZERO; len] }
+        Level { op, x: vec![T::ZERO; len], b: vec![T::ZERO; len], r: vec![T::ZERO; len], t1: Vec::new(), t2: Vec::new() }
     }
 }
 
@@ -439,7 +442,11 @@ impl<T: Real> Poisson<T> {
                 break;
             }
             let c = levels[levels.len() - 1].op.coarsen();
-            levels.push(Level::new(c));
+            let mut lev = Level::new(c);
+            let cn = lev.op.n;
+            lev.t1 = vec![T::ZERO; cn[0] * 2 * cn[1] * 2 * cn[2]];
+            lev.t2 = vec![T::ZERO; cn[0] * cn[1] * 2 * cn[2]];
+            levels.push(lev);
         }
         let last = &levels[levels.len() - 1].op;
         let bw = last.n[0] * last.n[1];
@@ -704,29 +711,52 @@ impl Transfer {
         Transfer { ax: nc.map(Interp1::new) }
     }
 
+    /// b_H = ½ Pᵀ r_h, applied one axis at a time (x, then y, then z) through the coarse
+    /// level's scratch arrays: ≈ 3.5 multiply-adds per fine cell instead of 8.
     fn restrict<T: Real>(&self, fine: &Level<T>, coarse: &mut Level<T>) {
         let [f0, f1, _] = fine.op.n;
         let [c0, c1, _] = coarse.op.n;
         let r = &fine.r;
         let ax = &self.ax;
-        let half = T::from_f64(0.5);
-        coarse.b.par_chunks_mut(c0 * c1).enumerate().for_each(|(kc, plane)| {
-            for jc in 0..c1 {
+        let Level { b, t1, t2, .. } = coarse;
+        // x: t1(ic, j, k)
+        t1.par_chunks_mut(c0 * f1).enumerate().for_each(|(k, pl)| {
+            for j in 0..f1 {
+                let row = &r[f0 * (j + f1 * k)..f0 * (j + f1 * k) + f0];
                 for ic in 0..c0 {
                     let mut s = T::ZERO;
-                    for a in 0..ax[2].rn[kc] {
-                        let (k, wk) = (ax[2].rf[kc][a], ax[2].rw[kc][a]);
-                        for b in 0..ax[1].rn[jc] {
-                            let (j, wj) = (ax[1].rf[jc][b], ax[1].rw[jc][b]);
-                            let row = &r[f0 * (j + f1 * k)..];
-                            let mut t = T::ZERO;
-                            for c in 0..ax[0].rn[ic] {
-                                t += T::from_f64(ax[0].rw[ic][c]) * row[ax[0].rf[ic][c]];
-                            }
-                            s += T::from_f64(wj * wk) * t;
-                        }
+                    for c in 0..ax[0].rn[ic] {
+                        s += T::from_f64(ax[0].rw[ic][c]) * row[ax[0].rf[ic][c]];
                     }
-                    plane[ic + c0 * jc] = half * s;
+                    pl[ic + c0 * j] = s;
+                }
+            }
+        });
+        // y: t2(ic, jc, k)
+        let t1 = &*t1;
+        t2.par_chunks_mut(c0 * c1).enumerate().for_each(|(k, pl)| {
+            for jc in 0..c1 {
+                let out = &mut pl[c0 * jc..c0 * (jc + 1)];
+                out.iter_mut().for_each(|v| *v = T::ZERO);
+                for c in 0..ax[1].rn[jc] {
+                    let (j, w) = (ax[1].rf[jc][c], T::from_f64(ax[1].rw[jc][c]));
+                    let src = &t1[c0 * (j + f1 * k)..c0 * (j + f1 * k) + c0];
+                    for (o, &v) in out.iter_mut().zip(src) {
+                        *o += w * v;
+                    }
+                }
+            }
+        });
+        // z: b(ic, jc, kc), with the ½
+        let t2 = &*t2;
+        let half = T::from_f64(0.5);
+        b.par_chunks_mut(c0 * c1).enumerate().for_each(|(kc, pl)| {
+            pl.iter_mut().for_each(|v| *v = T::ZERO);
+            for c in 0..ax[2].rn[kc] {
+                let (k, w) = (ax[2].rf[kc][c], half * T::from_f64(ax[2].rw[kc][c]));
+                let src = &t2[c0 * c1 * k..c0 * c1 * (k + 1)];
+                for (o, &v) in pl.iter_mut().zip(src) {
+                    *o += w * v;
                 }
             }
         });
