@@ -43,8 +43,8 @@ fn fmu_steps_per_second() {
     let out = Command::new(&py).arg(root.join("tests/python/fmu_bench.py")).arg(&out_dir).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8_lossy(&out.stdout).to_string();
-    println!("| model | native steps/s | FMI | fmpy CS steps/s | fmpy ME (CVode) output steps/s | native / fmpy CS |");
-    println!("|---|---:|---|---:|---:|---:|");
+    println!("| model | native steps/s | FMI | fmpy doStep loop steps/s | fmpy simulate_fmu CS steps/s | fmpy simulate_fmu ME (CVode) output steps/s | native / loop |");
+    println!("|---|---:|---|---:|---:|---:|---:|");
     for m in MODELS {
         let native = n as f64 / native_seconds(&root.join(format!("lpn/models/{m}.toml")), n);
         for ver in ["fmi2", "fmi3"] {
@@ -57,8 +57,8 @@ fn fmu_steps_per_second() {
                     .next()
                     .unwrap_or(f64::NAN)
             };
-            let (cs, me) = (get("CoSimulation"), get("ModelExchange"));
-            println!("| {m} | {native:.0} | {ver} | {cs:.0} | {me:.0} | {:.0} |", native / cs);
+            let (lp, cs, me) = (get("Loop"), get("CoSimulation"), get("ModelExchange"));
+            println!("| {m} | {native:.0} | {ver} | {lp:.0} | {cs:.0} | {me:.0} | {:.0} |", native / lp);
         }
     }
     let _ = std::fs::remove_dir_all(&out_dir);
