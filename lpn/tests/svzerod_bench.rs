@@ -23,6 +23,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn svzerod_engine_vs_svzerodsolver() {
     let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let py = std::env::var_os("CUSP_PYTHON").map(PathBuf::from).unwrap_or_else(|| repo.join("target/venv/bin/python"));
+    // A relative CUSP_PYTHON is taken from the repository root (tests run in lpn/).
+    let py = if py.is_relative() { repo.join(py) } else { py };
     let repeat: usize = std::env::var("SVZEROD_BENCH_REPEAT").ok().and_then(|s| s.parse().ok()).unwrap_or(5);
     let mut models = vec![];
     let shared = std::env::var_os("CUSP_SHARED").map(PathBuf::from).unwrap_or_else(|| repo.join("../shared"));
