@@ -265,3 +265,62 @@ fn row(s: &mut String, t: f64, v: &[f64]) {
     }
     s.push('\n');
 }
+
+#[cfg(test)]
+mod tests {
+    //! Issue 4: the .fmu layout and the cross-check companions (no importer needed).
+    use super::*;
+    use std::io::Read;
+
+    #[test]
+    fn writes_fmu_layout_and_companions() {
+        let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../lpn/models");
+        let out = std::env::temp_dir().join(format!("cusp-fmu-pkg-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        std::fs::create_dir_all(&out).unwrap();
+        let fake_so = out.join("libfake.so");
+        std::fs::write(&fake_so, b"\x7fELF not really").unwrap();
+        let e = Experiment { stop_s: 0.2, ..DEFAULT_EXPERIMENT };
+        for (version, dir) in [(FmiVersion::V2, "linux64"), (FmiVersion::V3, "x86_64-linux")] {
+            let opts = Options { version, kinds: Kinds { cs: true, me: true }, binary: fake_so.clone(), experiment: e, substeps: 1, me_reference: false, constant_flow: None };
+            let w = write(&models.join("default_circulation.toml"), &out.join(version.as_str()), &opts).unwrap();
+            let mut z = zip::ZipArchive::new(std::fs::File::open(&w.fmu).unwrap()).unwrap();
+            let mut names: Vec<String> = z.file_names().map(str::to_string).collect();
+            names.sort();
+            assert_eq!(
+                names,
+                [
+                    format!("binaries/{dir}/default_circulation.so"),
+                    "modelDescription.xml".into(),
+                    "resources/lv_pressure.csv".into(),
+                    "resources/model.toml".into(),
+                    "resources/variables.csv".into(),
+                ]
+            );
+            let mut md = String::new();
+            z.by_name("modelDescription.xml").unwrap().read_to_string(&mut md).unwrap();
+            let mut model = Vec::new();
+            z.by_name("resources/model.toml").unwrap().read_to_end(&mut model).unwrap();
+            // The token in the description is the one the binary will recompute from resources/.
+            let m = Model::from_file(&models.join("default_circulation.toml")).unwrap();
+            let token = VariableTable::from_model(&m).token(version.as_str(), &model);
+            assert!(md.contains(&token), "token {token} not in the FMI {} description", version.as_str());
+            // 0.2 s at 1 ms: 201 rows plus the header, in both tables.
+            let rows = |p: &Path| std::fs::read_to_string(p).unwrap().lines().count();
+            assert_eq!((rows(&w.ref_csv), rows(&w.input_csv), w.steps), (202, 202, 200));
+            let opt = std::fs::read_to_string(&w.ref_opt).unwrap();
+            assert_eq!(opt, "StartTime, 0.0\nStopTime, 0.2\nStepSize, 0.001\nRelTol, 1e-6\n");
+        }
+        // A substep count that does not divide the step into whole nanoseconds is refused.
+        let opts = Options { version: FmiVersion::V2, kinds: Kinds { cs: true, me: false }, binary: fake_so.clone(), experiment: e, substeps: 7, me_reference: false, constant_flow: None };
+        assert!(write(&models.join("rcr.toml"), &out, &opts).is_err());
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn identifiers_are_c_names() {
+        assert_eq!(identifier("default_circulation"), "default_circulation");
+        assert_eq!(identifier("my model-2"), "my_model_2");
+        assert_eq!(identifier("4chamber"), "m4chamber");
+    }
+}
