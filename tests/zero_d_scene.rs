@@ -148,3 +148,87 @@ fn bench_zero_d_scene_steps_per_second() {
         );
     }
 }
+
+// Cross-check of the explicit coupling: the same circuit assembled as ONE lpn network (LV
+// table → inertance → resistance → ideal valve → RCR), integrated implicitly without the
+// start-up ramp, reaches the same periodic beat. The explicit loop lags the pressures by one
+// step (dt = 1e-4 s); the difference is O(dt): observed < 0.01 mmHg and 0.02 % in cardiac
+// output. Tolerance 0.1 mmHg on systolic / diastolic / mean and 0.5 % on cardiac output; a
+// wrong sign, a missing R_p·Q or a port mix-up moves these by tens of mmHg. (The network's
+// valve has a 1e9 dyn·s/cm⁵ leak when closed, 1e-4 ml/s: an ideal valve in series with an
+// inductor is index 2, see lpn::blocks.)
+#[test]
+fn explicit_scene_matches_the_monolithic_network() {
+    use lpn::units::MMHG;
+    use lpn::Circulation;
+    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap();
+    let s = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
+    let text = format!(
+        r#"
+name = "monolithic"
+[[block]]
+name = "lv"
+kind = "pressure"
+node = "lv"
+table = "lv_pressure.csv"
+interpolation = "smooth"
+[[block]]
+name = "valve_l"
+kind = "inductor"
+inlet = "lv"
+outlet = "a"
+l = {l}
+[[block]]
+name = "valve_r"
+kind = "resistor"
+inlet = "a"
+outlet = "b"
+r = {r}
+[[block]]
+name = "valve"
+kind = "valve"
+inlet = "b"
+outlet = "ao"
+r_open = 0.0
+r_closed = 1.0e9
+[[block]]
+name = "windkessel"
+kind = "rcr"
+inlet = "ao"
+r_p = 83.6698
+c = 1.67055e-3
+r_d = 1287.646
+p0_mmHg = 94.0
+"#,
+        l = scene.valve.inertance,
+        r = scene.valve.resistance
+    );
+    let mut m = lpn::Model::from_toml_str(&text, "monolithic.toml", &repo().join("lpn/models")).unwrap();
+    m.initialize(0).unwrap();
+    let dt = 100_000i64;
+    let per_beat = 8000i64;
+    let beats = 15i64;
+    let (mut sys, mut dia, mut mean, mut vol) = (0.0f64, f64::MAX, 0.0, 0.0);
+    for k in 0..beats * per_beat {
+        m.advance(k * dt, dt, &[]).unwrap();
+        if k >= (beats - 1) * per_beat {
+            let obs = m.observables();
+            let get = |n: &str| obs.iter().find(|o| o.0 == n).unwrap().1;
+            let p = get("P_ao") / MMHG;
+            sys = sys.max(p);
+            dia = dia.min(p);
+            mean += p * 1e-4 / 0.8;
+            vol += get("Q_valve") * 1e-4;
+        }
+    }
+    let co = vol * 60.0 / 0.8 / 1000.0;
+    let b = s.last_beat;
+    println!(
+        "explicit scene {:.2}/{:.2} mean {:.2} CO {:.3}; monolithic implicit {sys:.2}/{dia:.2} mean {mean:.2} CO {co:.3}",
+        b.systolic_mmhg, b.diastolic_mmhg, b.mean_mmhg, b.cardiac_output_l_min
+    );
+    assert!((b.systolic_mmhg - sys).abs() < 0.1, "systolic {} vs {sys}", b.systolic_mmhg);
+    assert!((b.diastolic_mmhg - dia).abs() < 0.1, "diastolic {} vs {dia}", b.diastolic_mmhg);
+    assert!((b.mean_mmhg - mean).abs() < 0.1, "mean {} vs {mean}", b.mean_mmhg);
+    assert!((b.cardiac_output_l_min / co - 1.0).abs() < 0.005, "CO {} vs {co}", b.cardiac_output_l_min);
+}

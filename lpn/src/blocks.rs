@@ -12,7 +12,7 @@
 //! | `resistor` | inlet, outlet | `P_in − P_out = R Q` |
 //! | `capacitor` | inlet, outlet (`ground` allowed) | `C du/dt = Q`, `u = P_in − P_out` |
 //! | `inductor` | inlet, outlet | `L dQ/dt = P_in − P_out` |
-//! | `valve` (ideal diode) | inlet, outlet | open: `P_in − P_out = R_open Q`; closed: `Q = 0`; open ⇔ `Q ≥ 0`, closed ⇔ `P_in ≤ P_out` |
+//! | `valve` (ideal diode) | inlet, outlet | open: `P_in − P_out = R_open Q`; closed: `Q = 0` (or `P_in − P_out = R_closed Q` with a leak); open ⇔ `Q ≥ 0`, closed ⇔ `P_in ≤ P_out` |
 //! | `valve_tanh` | inlet, outlet | `P_in − P_out = R(ΔP) Q`, `R = R_min + (R_max − R_min)·½(1 − tanh(k ΔP))` |
 //! | `pressure` | node | `P_node = p(t)` (constant or periodic table, mmHg in the CSV) |
 //! | `flow` | inlet, outlet | `Q = q(t)` (constant or periodic table, ml/s in the CSV) |
@@ -27,6 +27,12 @@
 //! by switching inside each implicit solve. The tanh valve is a smooth regularisation in the
 //! spirit of svZeroD's `ValveTanh` (steepness `k`, 1/pressure); at `ΔP = 0` its resistance is
 //! the mean of `R_min` and `R_max`.
+//!
+//! An ideal valve (`r_closed = 0`) in series with an inductor is an index-2 constraint when
+//! closed: the pressures between them are then fixed only by the implicit step (their node
+//! pressure is the multiplier that stops the inductor's flow), not by the algebraic equations
+//! alone, so `initialize` and the ODE view report the network singular. Give such a valve a
+//! leak (`r_closed`, e.g. 1e9 dyn·s/cm⁵: 1e-4 ml/s at 100 mmHg) or use `valve_tanh`.
 //!
 //! The elastance chamber uses a cosine activation (as in many lumped heart models, e.g.
 //! Mynard et al. 2012, Int J Numer Meth Biomed Eng 28:626): with `τ = (t − t_onset) mod T`,
@@ -201,7 +207,10 @@ impl Kind {
                 const S: KindSpec = KindSpec {
                     name: "valve",
                     terminals: TWO,
-                    params: &[p("r_open", U_R, Rule::NonNegative, None, "resistance when open")],
+                    params: &[
+                        p("r_open", U_R, Rule::NonNegative, None, "resistance when open"),
+                        p("r_closed", U_R, Rule::NonNegative, Some(0.0), "leak resistance when closed (0: no backflow at all)"),
+                    ],
                     states: &[],
                     n_alg: 1,
                     extra_keys: &[],

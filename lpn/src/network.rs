@@ -271,6 +271,11 @@ impl Network {
                         f[q] = dp - r * y[q];
                         add_dp(jac, q, 1.0);
                         jac[q * n + q] = -r;
+                    } else if par[1] > 0.0 {
+                        let r = par[1];
+                        f[q] = dp - r * y[q];
+                        add_dp(jac, q, 1.0);
+                        jac[q * n + q] = -r;
                     } else {
                         f[q] = y[q];
                         jac[q * n + q] = 1.0;
