@@ -177,3 +177,33 @@ fn variable_steps_keep_second_order() {
     assert!((1.7..2.3).contains(&(j1 / j2)), "ratio {}", j1 / j2);
     assert!(j1 < 0.1 * MMHG, "{j1}");
 }
+
+// A closed valve with a leak resistance passes exactly ΔP/r_closed backwards (1e-12
+// relative), and opens again with ΔP/r_open forwards when the pressure difference reverses.
+#[test]
+fn leaky_valve_backflow_is_exact() {
+    for (dp_mmhg, want_r) in [(-80.0, 1.0e7), (30.0, 20.0)] {
+        let mut m = model(&format!(
+            r#"
+name = "leak"
+[[block]]
+name = "up"
+kind = "pressure"
+node = "a"
+p_mmHg = {dp_mmhg}
+[[block]]
+name = "v"
+kind = "valve"
+inlet = "a"
+outlet = "ground"
+r_open = 20.0
+r_closed = 1.0e7
+"#
+        ));
+        m.initialize(0).unwrap();
+        m.advance(0, 1_000_000, &[]).unwrap();
+        let want = dp_mmhg * MMHG / want_r;
+        let q = obs(&m, "Q_v");
+        assert!((q - want).abs() <= 1e-12 * want.abs(), "ΔP {dp_mmhg} mmHg: {q} vs {want}");
+    }
+}
