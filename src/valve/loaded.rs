@@ -29,6 +29,9 @@
 //! decreases; converged when ‖F‖₂ < tol (1e‑3 dyn by default), then up to 2 more steps while
 //! ‖F‖₂ keeps falling. Pressure continuation: try the target; on failure divide the increment
 //! by 4 and retry from the last converged pressure.
+//!
+//! Set `CUSP_VALVE_TRACE=1` to print every Newton step (‖F‖₂, step length, time to assemble and
+//! factor) to stderr.
 
 use std::sync::Arc;
 
