@@ -14,14 +14,28 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn cusp(args: &[&std::ffi::OsStr]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_cusp")).arg("lpn").arg("run").args(args).output().expect("cusp runs")
+    Command::new(env!("CARGO_BIN_EXE_cusp"))
+        .arg("lpn")
+        .arg("run")
+        .args(args)
+        .output()
+        .expect("cusp runs")
 }
 
 fn csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut l = text.lines();
-    let h = l.next().unwrap_or_default().split(',').map(String::from).collect();
-    (h, l.map(|r| r.split(',').map(String::from).collect()).collect())
+    let h = l
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(String::from)
+        .collect();
+    (
+        h,
+        l.map(|r| r.split(',').map(String::from).collect())
+            .collect(),
+    )
 }
 
 #[test]
@@ -30,7 +44,11 @@ fn svzerod_json_writes_the_library_table_byte_for_byte() {
     let out = tmp("coronary.csv");
     let o = cusp(&[model.as_os_str(), "-o".as_ref(), out.as_os_str()]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let expected = lpn::svzerod::Model::from_path(&model).unwrap().simulate().unwrap().to_csv();
+    let expected = lpn::svzerod::Model::from_path(&model)
+        .unwrap()
+        .simulate()
+        .unwrap()
+        .to_csv();
     assert_eq!(std::fs::read_to_string(&out).unwrap(), expected);
     let (h, rows) = csv(&out);
     assert_eq!(h, ["name", "time", "y", "ydot"]);
@@ -40,11 +58,16 @@ fn svzerod_json_writes_the_library_table_byte_for_byte() {
 #[test]
 fn svzerod_json_matches_the_svzerodsolver_command() {
     // The `svzerodsolver` command of the Python package writes the same CSV layout.
-    let py = std::env::var_os("CUSP_PYTHON").map(PathBuf::from).or_else(|| {
-        let p = repo().join("target/venv/bin/python");
-        p.is_file().then_some(p)
-    });
-    let solver = py.as_ref().and_then(|p| p.parent().map(|d| d.join("svzerodsolver"))).filter(|p| p.is_file());
+    let py = std::env::var_os("CUSP_PYTHON")
+        .map(PathBuf::from)
+        .or_else(|| {
+            let p = repo().join("target/venv/bin/python");
+            p.is_file().then_some(p)
+        });
+    let solver = py
+        .as_ref()
+        .and_then(|p| p.parent().map(|d| d.join("svzerodsolver")))
+        .filter(|p| p.is_file());
     let Some(solver) = solver else {
         if std::env::var_os("CI").is_some() {
             panic!("svzerodsolver not found next to CUSP_PYTHON (CI is set); run scripts/test");
@@ -54,8 +77,14 @@ fn svzerod_json_matches_the_svzerodsolver_command() {
     };
     let model = repo().join("lpn/tests/svzerod_models/rcr_stenosis.json");
     let (ours, theirs) = (tmp("ours.csv"), tmp("theirs.csv"));
-    assert!(cusp(&[model.as_os_str(), "-o".as_ref(), ours.as_os_str()]).status.success());
-    let o = Command::new(&solver).arg(&model).arg(&theirs).output().expect("svzerodsolver runs");
+    assert!(cusp(&[model.as_os_str(), "-o".as_ref(), ours.as_os_str()])
+        .status
+        .success());
+    let o = Command::new(&solver)
+        .arg(&model)
+        .arg(&theirs)
+        .output()
+        .expect("svzerodsolver runs");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let ((ha, ra), (hb, rb)) = (csv(&ours), csv(&theirs));
     assert_eq!(ha, hb);
@@ -65,7 +94,12 @@ fn svzerod_json_matches_the_svzerodsolver_command() {
         for k in 1..a.len() {
             let (x, y): (f64, f64) = (a[k].parse().unwrap(), b[k].parse().unwrap());
             // Upstream's own acceptance rule.
-            assert!((x - y).abs() <= 1e-7 * (1.0 + y.abs()), "{} {}: {x} vs {y}", a[0], ha[k]);
+            assert!(
+                (x - y).abs() <= 1e-7 * (1.0 + y.abs()),
+                "{} {}: {x} vs {y}",
+                a[0],
+                ha[k]
+            );
         }
     }
 }
@@ -76,8 +110,17 @@ fn toml_model_is_driven_by_a_flow_csv() {
     let flows = tmp("flows.csv");
     std::fs::write(&flows, "time_s,aorta\n0.0,0.0\n0.05,400.0\n0.1,0.0\n").unwrap();
     let out = tmp("rcr.csv");
-    let o = cusp(&[model.as_os_str(), "-o".as_ref(), out.as_os_str(), "--flows".as_ref(), flows.as_os_str(),
-        "--dt".as_ref(), "0.001".as_ref(), "--duration".as_ref(), "0.1".as_ref()]);
+    let o = cusp(&[
+        model.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--flows".as_ref(),
+        flows.as_os_str(),
+        "--dt".as_ref(),
+        "0.001".as_ref(),
+        "--duration".as_ref(),
+        "0.1".as_ref(),
+    ]);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (h, rows) = csv(&out);
     assert_eq!(&h[..3], ["time_s", "flow:aorta", "pressure:aorta"]);
@@ -88,12 +131,25 @@ fn toml_model_is_driven_by_a_flow_csv() {
     m.initialize(0).unwrap();
     for (n, r) in rows.iter().enumerate().skip(1) {
         let t_mid = (n as f64 - 0.5) * 1e-3;
-        let q = if t_mid < 0.05 { 400.0 * t_mid / 0.05 } else { 400.0 * (0.1 - t_mid) / 0.05 };
-        let p = m.advance((n as i64 - 1) * 1_000_000, 1_000_000, &[q]).unwrap();
+        let q = if t_mid < 0.05 {
+            400.0 * t_mid / 0.05
+        } else {
+            400.0 * (0.1 - t_mid) / 0.05
+        };
+        let p = m
+            .advance((n as i64 - 1) * 1_000_000, 1_000_000, &[q])
+            .unwrap();
         let (qf, pf): (f64, f64) = (r[1].parse().unwrap(), r[2].parse().unwrap());
         // The CSV carries 17 significant digits; the flow interpolation differs by rounding only.
-        assert!((qf - q).abs() <= 1e-9 * (1.0 + q.abs()), "row {n}: flow {qf} vs {q}");
-        assert!((pf - p[0]).abs() <= 1e-9 * p[0].abs(), "row {n}: pressure {pf} vs {}", p[0]);
+        assert!(
+            (qf - q).abs() <= 1e-9 * (1.0 + q.abs()),
+            "row {n}: flow {qf} vs {q}"
+        );
+        assert!(
+            (pf - p[0]).abs() <= 1e-9 * p[0].abs(),
+            "row {n}: pressure {pf} vs {}",
+            p[0]
+        );
     }
 }
 
@@ -108,11 +164,20 @@ fn bad_inputs_are_clear_errors() {
     let o = cusp(&[bad.as_os_str(), "-o".as_ref(), out.as_os_str()]);
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
-    assert!(e.contains("unknown key `vessel`") && e.contains("vessels"), "{e}");
+    assert!(
+        e.contains("unknown key `vessel`") && e.contains("vessels"),
+        "{e}"
+    );
     let flows = tmp("badflows.csv");
     std::fs::write(&flows, "time_s,aortaa\n0,1\n").unwrap();
     let model = repo().join("lpn/models/rcr.toml");
-    let o = cusp(&[model.as_os_str(), "-o".as_ref(), out.as_os_str(), "--flows".as_ref(), flows.as_os_str()]);
+    let o = cusp(&[
+        model.as_os_str(),
+        "-o".as_ref(),
+        out.as_os_str(),
+        "--flows".as_ref(),
+        flows.as_os_str(),
+    ]);
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("aorta") && e.contains("port"), "{e}");

@@ -25,7 +25,12 @@ fn reference(path: &PathBuf) -> (Vec<String>, Vec<(String, Option<f64>, Vec<(Str
     let v: Value = serde_json::from_str(&text).expect("reference is JSON");
     let obj = v.as_object().expect("object");
     let cols: Vec<String> = obj.keys().cloned().collect();
-    let mut idx: Vec<usize> = obj["name"].as_object().expect("name column").keys().map(|k| k.parse().expect("row index")).collect();
+    let mut idx: Vec<usize> = obj["name"]
+        .as_object()
+        .expect("name column")
+        .keys()
+        .map(|k| k.parse().expect("row index"))
+        .collect();
     idx.sort_unstable();
     let rows = idx
         .iter()
@@ -48,7 +53,11 @@ fn reference(path: &PathBuf) -> (Vec<String>, Vec<(String, Option<f64>, Vec<(Str
 fn compare(table: &Table, refpath: &PathBuf, tol: f64) -> Result<(usize, f64), String> {
     let (cols, rows) = reference(refpath);
     if table.rows.len() != rows.len() {
-        return Err(format!("{} rows, reference has {}", table.rows.len(), rows.len()));
+        return Err(format!(
+            "{} rows, reference has {}",
+            table.rows.len(),
+            rows.len()
+        ));
     }
     let mut checked = 0;
     let mut worst = 0.0f64;
@@ -65,18 +74,26 @@ fn compare(table: &Table, refpath: &PathBuf, tol: f64) -> Result<(usize, f64), S
             (a, e) => return Err(format!("row {i} ({name}): time {a:?}, reference {e:?}")),
         }
         for (c, e) in vals {
-            let compared = if cols.iter().any(|c| c == "y") { c == "y" } else { c.contains("flow") || c.contains("pressure") };
+            let compared = if cols.iter().any(|c| c == "y") {
+                c == "y"
+            } else {
+                c.contains("flow") || c.contains("pressure")
+            };
             if !compared {
                 continue;
             }
-            let k = table.column(c).ok_or_else(|| format!("missing column {c}"))?;
+            let k = table
+                .column(c)
+                .ok_or_else(|| format!("missing column {c}"))?;
             let a = row.values[k];
             let scaled = (a - e).abs() / (1.0 + e.abs());
             checked += 1;
             if !(scaled <= tol) {
                 failures += 1;
                 if first.is_none() {
-                    first = Some(format!("row {i} {name} t={time:?} {c}: {a} vs {e} (scaled {scaled:.2e})"));
+                    first = Some(format!(
+                        "row {i} {name} t={time:?} {c}: {a} vs {e} (scaled {scaled:.2e})"
+                    ));
                 }
             }
             if scaled.is_finite() {
@@ -87,7 +104,9 @@ fn compare(table: &Table, refpath: &PathBuf, tol: f64) -> Result<(usize, f64), S
         }
     }
     match first {
-        Some(f) => Err(format!("{failures}/{checked} values off; worst {worst:.2e}; first: {f}")),
+        Some(f) => Err(format!(
+            "{failures}/{checked} values off; worst {worst:.2e}; first: {f}"
+        )),
         None => Ok((checked, worst)),
     }
 }
@@ -95,14 +114,27 @@ fn compare(table: &Table, refpath: &PathBuf, tol: f64) -> Result<(usize, f64), S
 #[test]
 fn every_svzerod_case_matches_its_reference() {
     let Some(dir) = shared() else {
-        println!("SKIP: shared svZeroD cases not found (set CUSP_SHARED or provide <repo>/../shared)");
+        println!(
+            "SKIP: shared svZeroD cases not found (set CUSP_SHARED or provide <repo>/../shared)"
+        );
         return;
     };
     let tsv = std::fs::read_to_string(dir.join("cases.tsv")).expect("cases.tsv");
     let mut lines = tsv.lines();
     let header: Vec<&str> = lines.next().expect("header").split('\t').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).expect("column in cases.tsv");
-    let (c_case, c_in, c_ref, c_exp, c_tol) = (col("case"), col("input"), col("reference"), col("expected"), col("tolerance"));
+    let col = |n: &str| {
+        header
+            .iter()
+            .position(|h| *h == n)
+            .expect("column in cases.tsv")
+    };
+    let (c_case, c_in, c_ref, c_exp, c_tol) = (
+        col("case"),
+        col("input"),
+        col("reference"),
+        col("expected"),
+        col("tolerance"),
+    );
     let only = std::env::var("SVZEROD_CASE").ok();
     let mut bad = vec![];
     let mut n = 0;
@@ -119,7 +151,9 @@ fn every_svzerod_case_matches_its_reference() {
         let expected = f[c_exp];
         if let Some(msg) = expected.strip_prefix("error: ") {
             match result {
-                Err(e) if e.to_string().contains(msg) => println!("ok    {case:48} expected error: {e}"),
+                Err(e) if e.to_string().contains(msg) => {
+                    println!("ok    {case:48} expected error: {e}")
+                }
                 Err(e) => bad.push(format!("{case}: wrong error: {e} (expected `{msg}`)")),
                 Ok(_) => bad.push(format!("{case}: ran, but upstream rejects it with `{msg}`")),
             }
@@ -129,7 +163,9 @@ fn every_svzerod_case_matches_its_reference() {
         match result {
             Err(e) => bad.push(format!("{case}: {e}")),
             Ok(table) => match compare(&table, &dir.join(f[c_ref]), tol) {
-                Ok((k, worst)) => println!("ok    {case:48} {k:6} values, worst |a−e|/(1+|e|) = {worst:.1e}, {ms:.1} ms"),
+                Ok((k, worst)) => println!(
+                    "ok    {case:48} {k:6} values, worst |a−e|/(1+|e|) = {worst:.1e}, {ms:.1} ms"
+                ),
                 Err(e) => bad.push(format!("{case}: {e}")),
             },
         }
@@ -138,5 +174,10 @@ fn every_svzerod_case_matches_its_reference() {
         println!("FAIL  {b}");
     }
     assert!(n > 0, "no case ran");
-    assert!(bad.is_empty(), "{} of {n} svZeroD cases failed:\n{}", bad.len(), bad.join("\n"));
+    assert!(
+        bad.is_empty(),
+        "{} of {n} svZeroD cases failed:\n{}",
+        bad.len(),
+        bad.join("\n")
+    );
 }

@@ -33,7 +33,12 @@ fn generalized_alpha_is_second_order_on_windkessel_decay() {
     let mut errs = vec![];
     for pts in [26, 51, 101, 201] {
         let t = model(&decay(pts)).unwrap().simulate().unwrap();
-        let row = t.rows.iter().filter(|r| r.name == "pressure_c:OUT").last().unwrap();
+        let row = t
+            .rows
+            .iter()
+            .filter(|r| r.name == "pressure_c:OUT")
+            .last()
+            .unwrap();
         assert!((row.time.unwrap() - 1.0).abs() < 1e-12);
         errs.push((row.values[0] - exact).abs());
     }
@@ -41,7 +46,10 @@ fn generalized_alpha_is_second_order_on_windkessel_decay() {
         let order = (w[0] / w[1]).log2();
         // Generalised-α is second order for every ρ∞; on a smooth linear ODE the observed
         // order sits within ±0.15 of 2 once Δt ≤ τ/5 (asymptotic regime reached at 26 points).
-        assert!((order - 2.0).abs() < 0.15, "observed order {order:.3} from errors {errs:?}");
+        assert!(
+            (order - 2.0).abs() < 0.15,
+            "observed order {order:.3} from errors {errs:?}"
+        );
     }
     // And the finest run is accurate in absolute terms (error ≈ C·Δt², C = O(P0)).
     assert!(errs[3] < 1e-2 * exact, "{errs:?}");
@@ -55,16 +63,29 @@ fn mean_output_is_the_time_average_of_the_full_output() {
     full["simulation_parameters"]["output_mean_only"] = json!(true);
     let t_mean = model(&full).unwrap().simulate().unwrap();
     for r in &t_mean.rows {
-        let vals: Vec<f64> = t_full.rows.iter().filter(|x| x.name == r.name).map(|x| x.values[0]).collect();
+        let vals: Vec<f64> = t_full
+            .rows
+            .iter()
+            .filter(|x| x.name == r.name)
+            .map(|x| x.values[0])
+            .collect();
         let mean = vals.iter().sum::<f64>() / vals.len() as f64;
         assert!(r.time.is_none());
         // Same sums in the same order: equal up to one rounding per term.
-        assert!((r.values[0] - mean).abs() <= 1e-12 * (1.0 + mean.abs()), "{}: {} vs {mean}", r.name, r.values[0]);
+        assert!(
+            (r.values[0] - mean).abs() <= 1e-12 * (1.0 + mean.abs()),
+            "{}: {} vs {mean}",
+            r.name,
+            r.values[0]
+        );
     }
 }
 
 fn assert_err(v: &Value, needles: &[&str]) {
-    let e = model(v).err().unwrap_or_else(|| panic!("expected an error for {v}")).to_string();
+    let e = model(v)
+        .err()
+        .unwrap_or_else(|| panic!("expected an error for {v}"))
+        .to_string();
     for n in needles {
         assert!(e.contains(n), "error `{e}` should mention `{n}`");
     }
@@ -74,11 +95,26 @@ fn assert_err(v: &Value, needles: &[&str]) {
 fn strict_input_names_the_bad_key_and_the_valid_ones() {
     let mut v = decay(11);
     v["vessels"][0]["zero_d_element_values"]["R_poiseiulle"] = json!(3.0);
-    assert_err(&v, &["BloodVessel block `v`", "R_poiseiulle", "R_poiseuille", "stenosis_coefficient"]);
+    assert_err(
+        &v,
+        &[
+            "BloodVessel block `v`",
+            "R_poiseiulle",
+            "R_poiseuille",
+            "stenosis_coefficient",
+        ],
+    );
 
     let mut v = decay(11);
     v["simulation_parameters"]["number_of_cycles"] = json!(3);
-    assert_err(&v, &["simulation_parameters", "number_of_cycles", "number_of_cardiac_cycles"]);
+    assert_err(
+        &v,
+        &[
+            "simulation_parameters",
+            "number_of_cycles",
+            "number_of_cardiac_cycles",
+        ],
+    );
 
     let mut v = decay(11);
     v["valvs"] = json!([]);
@@ -86,7 +122,16 @@ fn strict_input_names_the_bad_key_and_the_valid_ones() {
 
     let mut v = decay(11);
     v["boundary_conditions"][1]["bc_type"] = json!("WINDKESSEL");
-    assert_err(&v, &["OUT", "WINDKESSEL", "RCR", "CORONARY_VAR_RES", "ClosedLoopRCR"]);
+    assert_err(
+        &v,
+        &[
+            "OUT",
+            "WINDKESSEL",
+            "RCR",
+            "CORONARY_VAR_RES",
+            "ClosedLoopRCR",
+        ],
+    );
 
     let mut v = decay(11);
     v["vessels"][0]["zero_d_element_type"] = json!("BloodVesselA");
@@ -97,21 +142,33 @@ fn strict_input_names_the_bad_key_and_the_valid_ones() {
     assert_err(&v, &["OUTT", "does not exist", "OUT"]);
 
     let mut v = decay(11);
-    v["boundary_conditions"][1]["bc_values"].as_object_mut().unwrap().remove("Rd");
+    v["boundary_conditions"][1]["bc_values"]
+        .as_object_mut()
+        .unwrap()
+        .remove("Rd");
     assert_err(&v, &["OUT", "missing", "Rd"]);
 
     let mut v = decay(11);
-    v["vessels"][0]["boundary_conditions"].as_object_mut().unwrap().remove("outlet");
+    v["vessels"][0]["boundary_conditions"]
+        .as_object_mut()
+        .unwrap()
+        .remove("outlet");
     assert_err(&v, &["`v`", "outlet"]);
 
     let mut v = decay(11);
     v["boundary_conditions"][0]["bc_values"] = json!({"t": [0.0, 0.5], "Q": [1.0, 1.0]});
-    assert_err(&v, &["Inconsistent cardiac cycle period defined in parameters"]);
+    assert_err(
+        &v,
+        &["Inconsistent cardiac cycle period defined in parameters"],
+    );
 }
 
 #[test]
 fn external_coupling_block_is_a_port_and_reproduces_the_standalone_run() {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/svzerod_models/external_inlet_rcr.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/svzerod_models/external_inlet_rcr.json"
+    );
     let m = Model::from_path(path).unwrap();
     let (run, _) = m.run().unwrap();
     let port = m.ports[0].clone();
@@ -137,7 +194,11 @@ fn external_coupling_block_is_a_port_and_reproduces_the_standalone_run() {
         let e = run.states[n].y[port.pres_var];
         // The only difference to the standalone run is t = n·10⁷ ns·1e-9 versus n·0.01 in
         // floating point (a few ulp), which moves the table lookup by ~1e-16 s.
-        assert!((p[0] - e).abs() <= 1e-9 * e.abs(), "step {n}: {} vs {e}", p[0]);
+        assert!(
+            (p[0] - e).abs() <= 1e-9 * e.abs(),
+            "step {n}: {} vs {e}",
+            p[0]
+        );
         if n == 100 {
             snap = Some(c.save());
         }

@@ -25,7 +25,9 @@ fn python() -> Option<PathBuf> {
 
 fn skip_or_fail(msg: &str) {
     if std::env::var_os("CI").is_some() {
-        panic!("{msg} (CI is set, so this is a failure; run scripts/test to install the Python peers)");
+        panic!(
+            "{msg} (CI is set, so this is a failure; run scripts/test to install the Python peers)"
+        );
     }
     println!("SKIP: {msg}; run scripts/test (or set CUSP_PYTHON) to compare against svZeroDSolver");
 }
@@ -34,15 +36,25 @@ fn skip_or_fail(msg: &str) {
 fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<String>>) {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
-    let header = lines.next().unwrap_or_default().split(',').map(str::to_string).collect();
-    let rows = lines.filter(|l| !l.is_empty()).map(|l| l.split(',').map(str::to_string).collect()).collect();
+    let header = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let rows = lines
+        .filter(|l| !l.is_empty())
+        .map(|l| l.split(',').map(str::to_string).collect())
+        .collect();
     (header, rows)
 }
 
 #[test]
 fn own_models_match_svzerodsolver() {
     let Some(py) = python() else {
-        return skip_or_fail("no Python interpreter for svZeroDSolver (CUSP_PYTHON unset, target/venv absent)");
+        return skip_or_fail(
+            "no Python interpreter for svZeroDSolver (CUSP_PYTHON unset, target/venv absent)",
+        );
     };
     let dir = repo().join("lpn/tests/svzerod_models");
     let mut models: Vec<PathBuf> = std::fs::read_dir(&dir)
@@ -51,14 +63,21 @@ fn own_models_match_svzerodsolver() {
         .filter(|p| p.extension().is_some_and(|e| e == "json"))
         .collect();
     models.sort();
-    assert!(models.len() >= 5, "expected the project's svZeroD test models in {}", dir.display());
+    assert!(
+        models.len() >= 5,
+        "expected the project's svZeroD test models in {}",
+        dir.display()
+    );
     let tmp = std::env::temp_dir().join(format!("cusp-svzerod-py-{}", std::process::id()));
     std::fs::create_dir_all(&tmp).expect("temp dir");
     // Start every Python run at once (each spends most of its time importing), then check.
     let runs: Vec<_> = models
         .iter()
         .map(|m| {
-            let out = tmp.join(format!("{}.csv", m.file_stem().unwrap_or_default().to_string_lossy()));
+            let out = tmp.join(format!(
+                "{}.csv",
+                m.file_stem().unwrap_or_default().to_string_lossy()
+            ));
             let child = Command::new(&py)
                 .arg(repo().join("scripts/svzerod_run.py"))
                 .arg(m)
@@ -71,7 +90,11 @@ fn own_models_match_svzerodsolver() {
         .collect();
     let mut failures = vec![];
     for (model, out, child) in runs {
-        let name = model.file_stem().unwrap_or_default().to_string_lossy().to_string();
+        let name = model
+            .file_stem()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .to_string();
         let child = match child {
             Ok(c) => c,
             Err(e) => return skip_or_fail(&format!("cannot start {}: {e}", py.display())),
@@ -81,7 +104,10 @@ fn own_models_match_svzerodsolver() {
             return skip_or_fail(&format!("{} cannot import svzerod", py.display()));
         }
         if !o.status.success() {
-            failures.push(format!("{name}: svZeroDSolver failed: {}", String::from_utf8_lossy(&o.stderr)));
+            failures.push(format!(
+                "{name}: svZeroDSolver failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            ));
             continue;
         }
         let ours = match Model::from_path(&model).and_then(|m| m.simulate()) {
@@ -94,7 +120,11 @@ fn own_models_match_svzerodsolver() {
         let (header, rows) = read_csv(&out);
         assert_eq!(header, ours.columns, "{name}: columns");
         if rows.len() != ours.rows.len() {
-            failures.push(format!("{name}: {} rows, svZeroDSolver {}", ours.rows.len(), rows.len()));
+            failures.push(format!(
+                "{name}: {} rows, svZeroDSolver {}",
+                ours.rows.len(),
+                rows.len()
+            ));
             continue;
         }
         let mut worst = 0.0f64;
@@ -104,7 +134,10 @@ fn own_models_match_svzerodsolver() {
             match (r.time, e[1].parse::<f64>().ok()) {
                 (None, None) => {}
                 // Both sides compute t = i·Δt (or the shifted last cycle) in double precision.
-                (Some(a), Some(b)) => assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()), "{name}: row {i} time {a} vs {b}"),
+                (Some(a), Some(b)) => assert!(
+                    (a - b).abs() <= 1e-12 * (1.0 + b.abs()),
+                    "{name}: row {i} time {a} vs {b}"
+                ),
                 (a, b) => panic!("{name}: row {i} time {a:?} vs {b:?}"),
             }
             for (k, col) in ours.columns.iter().enumerate().skip(2) {
@@ -114,13 +147,19 @@ fn own_models_match_svzerodsolver() {
                 if !(s <= 1e-7) {
                     bad += 1;
                     if bad == 1 {
-                        failures.push(format!("{name}: row {i} ({}) {col}: cusp {x} vs svZeroDSolver {y}", r.name));
+                        failures.push(format!(
+                            "{name}: row {i} ({}) {col}: cusp {x} vs svZeroDSolver {y}",
+                            r.name
+                        ));
                     }
                 }
                 worst = worst.max(s);
             }
         }
-        println!("{name:24} {:6} rows, worst |a−e|/(1+|e|) = {worst:.1e}", rows.len());
+        println!(
+            "{name:24} {:6} rows, worst |a−e|/(1+|e|) = {worst:.1e}",
+            rows.len()
+        );
     }
     let _ = std::fs::remove_dir_all(&tmp);
     assert!(failures.is_empty(), "{}", failures.join("\n"));

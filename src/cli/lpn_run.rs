@@ -36,7 +36,12 @@ pub struct Args {
 }
 
 pub fn main(args: Args) -> Result<()> {
-    let ext = args.model.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = args
+        .model
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     match ext.as_str() {
         "json" => run_svzerod(&args),
         "toml" => run_native(&args),
@@ -85,21 +90,38 @@ impl FlowTable {
     fn read(path: &Path, ports: &[String]) -> Result<FlowTable> {
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let bad = |m: String| Error::Usage(format!("{}: {m}", path.display()));
-        let mut lines = text.lines().filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
-        let header: Vec<String> = lines.next().ok_or_else(|| bad("empty file".into()))?.split(',').map(|s| s.trim().to_string()).collect();
+        let mut lines = text
+            .lines()
+            .filter(|l| !l.trim().is_empty() && !l.trim_start().starts_with('#'));
+        let header: Vec<String> = lines
+            .next()
+            .ok_or_else(|| bad("empty file".into()))?
+            .split(',')
+            .map(|s| s.trim().to_string())
+            .collect();
         if header.first().map(String::as_str) != Some("time_s") {
-            return Err(bad(format!("the first column must be `time_s`, found `{}`", header.first().cloned().unwrap_or_default())));
+            return Err(bad(format!(
+                "the first column must be `time_s`, found `{}`",
+                header.first().cloned().unwrap_or_default()
+            )));
         }
         let mut cols = vec![];
         for p in ports {
             let c = header.iter().position(|h| h == p).ok_or_else(|| {
-                bad(format!("no column for port `{p}`; the model's ports are: {}; the file has: {}", ports.join(", "), header.join(", ")))
+                bad(format!(
+                    "no column for port `{p}`; the model's ports are: {}; the file has: {}",
+                    ports.join(", "),
+                    header.join(", ")
+                ))
             })?;
             cols.push(c);
         }
         for h in header.iter().skip(1) {
             if !ports.contains(h) {
-                return Err(bad(format!("column `{h}` is not a port; the model's ports are: {}", ports.join(", "))));
+                return Err(bad(format!(
+                    "column `{h}` is not a port; the model's ports are: {}",
+                    ports.join(", ")
+                )));
             }
         }
         let mut t = vec![];
@@ -107,10 +129,18 @@ impl FlowTable {
         for (i, line) in lines.enumerate() {
             let f: Vec<&str> = line.split(',').map(str::trim).collect();
             let num = |s: &str| -> Result<f64> {
-                s.parse::<f64>().ok().filter(|v| v.is_finite()).ok_or_else(|| bad(format!("row {}: `{s}` is not a finite number", i + 1)))
+                s.parse::<f64>()
+                    .ok()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| bad(format!("row {}: `{s}` is not a finite number", i + 1)))
             };
             if f.len() != header.len() {
-                return Err(bad(format!("row {}: {} fields, the header has {}", i + 1, f.len(), header.len())));
+                return Err(bad(format!(
+                    "row {}: {} fields, the header has {}",
+                    i + 1,
+                    f.len(),
+                    header.len()
+                )));
             }
             let ti = num(f[0])?;
             if t.last().is_some_and(|&l| ti <= l) {
@@ -146,8 +176,13 @@ impl FlowTable {
 }
 
 fn run_native(args: &Args) -> Result<()> {
-    if !(args.dt > 0.0 && args.dt.is_finite()) || !(args.duration > 0.0 && args.duration.is_finite()) {
-        return Err(Error::Usage(format!("--dt ({}) and --duration ({}) must be positive", args.dt, args.duration)));
+    if !(args.dt > 0.0 && args.dt.is_finite())
+        || !(args.duration > 0.0 && args.duration.is_finite())
+    {
+        return Err(Error::Usage(format!(
+            "--dt ({}) and --duration ({}) must be positive",
+            args.dt, args.duration
+        )));
     }
     let mut model = lpn::model::Model::from_file(&args.model)?;
     let ports: Vec<String> = model.ports().iter().map(|p| p.name.clone()).collect();
@@ -157,7 +192,11 @@ fn run_native(args: &Args) -> Result<()> {
     };
     let dt_ns = s_to_ns(args.dt);
     let steps = (args.duration * NS_PER_S as f64 / dt_ns as f64).round() as i64;
-    let flows_at = |t_s: f64| table.as_ref().map_or_else(|| vec![0.0; ports.len()], |tb| tb.at(t_s));
+    let flows_at = |t_s: f64| {
+        table
+            .as_ref()
+            .map_or_else(|| vec![0.0; ports.len()], |tb| tb.at(t_s))
+    };
     let mut p = model.initialize(0)?;
     let obs_names: Vec<String> = model.observables().into_iter().map(|(n, _)| n).collect();
     let mut out = String::from("time_s");
@@ -184,9 +223,19 @@ fn run_native(args: &Args) -> Result<()> {
         // Flows held over the step: the table's value at the step's midpoint.
         let q = flows_at((t_ns as f64 + 0.5 * dt_ns as f64) / NS_PER_S as f64);
         p = model.advance(t_ns, dt_ns, &q)?;
-        write_row((t_ns + dt_ns) as f64 / NS_PER_S as f64, &q, &p, model.observables());
+        write_row(
+            (t_ns + dt_ns) as f64 / NS_PER_S as f64,
+            &q,
+            &p,
+            model.observables(),
+        );
     }
     std::fs::write(&args.output, out).map_err(|e| Error::io(&args.output, e))?;
-    eprintln!("{}: {steps} steps of {} s to {}", args.model.display(), args.dt, args.output.display());
+    eprintln!(
+        "{}: {steps} steps of {} s to {}",
+        args.model.display(),
+        args.dt,
+        args.output.display()
+    );
     Ok(())
 }

@@ -74,21 +74,53 @@ pub(crate) fn wrapping_cosine(t: f64, period: f64, tsa: f64, tpwave: f64) -> f64
 /// An activation function with its parameters (and normalisation, where it has one).
 #[derive(Debug, Clone, PartialEq)]
 pub enum Activation {
-    HalfCosine { t_active: f64, t_twitch: f64 },
-    PiecewiseCosine { contract_start: f64, relax_start: f64, contract_duration: f64, relax_duration: f64 },
-    TwoHill { t_shift: f64, tau_1: f64, tau_2: f64, m1: f64, m2: f64, scale: f64 },
-    Fourier { min: f64, range: f64 },
-    WrappingCosine { tsa: f64, tpwave: f64 },
+    HalfCosine {
+        t_active: f64,
+        t_twitch: f64,
+    },
+    PiecewiseCosine {
+        contract_start: f64,
+        relax_start: f64,
+        contract_duration: f64,
+        relax_duration: f64,
+    },
+    TwoHill {
+        t_shift: f64,
+        tau_1: f64,
+        tau_2: f64,
+        m1: f64,
+        m2: f64,
+        scale: f64,
+    },
+    Fourier {
+        min: f64,
+        range: f64,
+    },
+    WrappingCosine {
+        tsa: f64,
+        tpwave: f64,
+    },
 }
 
 /// The activation types a chamber accepts, for error messages.
-pub const ACTIVATION_TYPES: &[&str] = &["half_cosine", "piecewise_cosine", "two_hill", "fourier", "wrapping_cosine"];
+pub const ACTIVATION_TYPES: &[&str] = &[
+    "half_cosine",
+    "piecewise_cosine",
+    "two_hill",
+    "fourier",
+    "wrapping_cosine",
+];
 
 /// The parameter names of each activation type.
 pub fn activation_keys(kind: &str) -> Option<&'static [&'static str]> {
     Some(match kind {
         "half_cosine" => &["t_active", "t_twitch"],
-        "piecewise_cosine" => &["contract_start", "relax_start", "contract_duration", "relax_duration"],
+        "piecewise_cosine" => &[
+            "contract_start",
+            "relax_start",
+            "contract_duration",
+            "relax_duration",
+        ],
         "two_hill" => &["t_shift", "tau_1", "tau_2", "m1", "m2"],
         "fourier" => &[],
         "wrapping_cosine" => &["Tsa", "tpwave"],
@@ -99,9 +131,17 @@ pub fn activation_keys(kind: &str) -> Option<&'static [&'static str]> {
 impl Activation {
     /// Build from the type name and its parameter values (in [`activation_keys`] order), for a
     /// cardiac period `period` (s). Normalisations are computed here.
-    pub fn new(block: &str, kind: &str, v: &[f64], period: f64) -> Result<Activation, SvZeroDError> {
+    pub fn new(
+        block: &str,
+        kind: &str,
+        v: &[f64],
+        period: f64,
+    ) -> Result<Activation, SvZeroDError> {
         Ok(match kind {
-            "half_cosine" => Activation::HalfCosine { t_active: v[0], t_twitch: v[1] },
+            "half_cosine" => Activation::HalfCosine {
+                t_active: v[0],
+                t_twitch: v[1],
+            },
             "piecewise_cosine" => Activation::PiecewiseCosine {
                 contract_start: v[0],
                 relax_start: v[1],
@@ -125,7 +165,14 @@ impl Activation {
                         message: format!("two_hill maximum is {max}; tau_1, tau_2 must be > 0 and the period positive"),
                     });
                 }
-                Activation::TwoHill { t_shift: v[0], tau_1, tau_2, m1, m2, scale: 1.0 / max }
+                Activation::TwoHill {
+                    t_shift: v[0],
+                    tau_1,
+                    tau_2,
+                    m1,
+                    m2,
+                    scale: 1.0 / max,
+                }
             }
             "fourier" => {
                 let n = 10_000;
@@ -139,7 +186,10 @@ impl Activation {
                 let range = if mx - mn > 0.0 { mx - mn } else { 1.0 };
                 Activation::Fourier { min: mn, range }
             }
-            "wrapping_cosine" => Activation::WrappingCosine { tsa: v[0], tpwave: v[1] },
+            "wrapping_cosine" => Activation::WrappingCosine {
+                tsa: v[0],
+                tpwave: v[1],
+            },
             other => {
                 return Err(SvZeroDError::Unsupported {
                     what: "activation_function type".into(),
@@ -164,7 +214,12 @@ impl Activation {
                     0.0
                 }
             }
-            Activation::PiecewiseCosine { contract_start, relax_start, contract_duration, relax_duration } => {
+            Activation::PiecewiseCosine {
+                contract_start,
+                relax_start,
+                contract_duration,
+                relax_duration,
+            } => {
                 let c = (t - contract_start) % period;
                 if (0.0..contract_duration).contains(&c) {
                     0.5 * (1.0 - (PI * c / contract_duration).cos())
@@ -177,7 +232,14 @@ impl Activation {
                     }
                 }
             }
-            Activation::TwoHill { t_shift, tau_1, tau_2, m1, m2, scale } => {
+            Activation::TwoHill {
+                t_shift,
+                tau_1,
+                tau_2,
+                m1,
+                m2,
+                scale,
+            } => {
                 let tc = t % period;
                 let mut ts = (tc - t_shift) % period;
                 if ts < 0.0 {

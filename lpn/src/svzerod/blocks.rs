@@ -52,7 +52,11 @@ pub enum Kind {
     /// Closed-loop coronary; `P_im = im·P_ventricle` from the heart block.
     /// Params Ra, Ram, Rv, Ca, Cim. `heart_var` and `im_param` are resolved when the model is
     /// finalised.
-    ClosedLoopCoronary { left: bool, heart_var: usize, im_param: usize },
+    ClosedLoopCoronary {
+        left: bool,
+        heart_var: usize,
+        im_param: usize,
+    },
     /// `P_in − P_out − Q_in[Rmin + (Rmax − Rmin)·½(1 + tanh(k(P_out − P_in)))] = 0`,
     /// `Q_in = Q_out`, `s = ½(1 + tanh(k(P_out − P_in)))`. Params Rmax, Rmin, Steepness.
     ValveTanh,
@@ -86,18 +90,46 @@ macro_rules! specs {
 }
 
 const fn req(name: &'static str) -> ParamSpec {
-    ParamSpec { name, default: None }
+    ParamSpec {
+        name,
+        default: None,
+    }
 }
 const fn opt(name: &'static str, d: f64) -> ParamSpec {
-    ParamSpec { name, default: Some(d) }
+    ParamSpec {
+        name,
+        default: Some(d),
+    }
 }
 
 pub const CLH_PARAMS: &[ParamSpec] = &[
-    req("Tsa"), req("tpwave"), req("Erv_s"), req("Elv_s"), req("iml"), req("imr"),
-    req("Lra_v"), req("Rra_v"), req("Lrv_a"), req("Rrv_a"), req("Lla_v"), req("Rla_v"),
-    req("Llv_a"), req("Rlv_ao"), req("Vrv_u"), req("Vlv_u"), req("Rpd"), req("Cp"), req("Cpa"),
-    req("Kxp_ra"), req("Kxv_ra"), req("Kxp_la"), req("Kxv_la"), req("Emax_ra"), req("Emax_la"),
-    req("Vaso_ra"), req("Vaso_la"),
+    req("Tsa"),
+    req("tpwave"),
+    req("Erv_s"),
+    req("Elv_s"),
+    req("iml"),
+    req("imr"),
+    req("Lra_v"),
+    req("Rra_v"),
+    req("Lrv_a"),
+    req("Rrv_a"),
+    req("Lla_v"),
+    req("Rla_v"),
+    req("Llv_a"),
+    req("Rlv_ao"),
+    req("Vrv_u"),
+    req("Vlv_u"),
+    req("Rpd"),
+    req("Cp"),
+    req("Cpa"),
+    req("Kxp_ra"),
+    req("Kxv_ra"),
+    req("Kxp_la"),
+    req("Kxv_la"),
+    req("Emax_ra"),
+    req("Emax_la"),
+    req("Vaso_ra"),
+    req("Vaso_la"),
 ];
 // Indices into CLH_PARAMS.
 const TSA: usize = 0;
@@ -136,31 +168,77 @@ impl Kind {
     pub fn params(&self) -> &'static [ParamSpec] {
         match self {
             Kind::BloodVessel | Kind::BloodVesselCrl => {
-                specs![req("R_poiseuille"), opt("C", 0.0), opt("L", 0.0), opt("stenosis_coefficient", 0.0)]
+                specs![
+                    req("R_poiseuille"),
+                    opt("C", 0.0),
+                    opt("L", 0.0),
+                    opt("stenosis_coefficient", 0.0)
+                ]
             }
             Kind::BloodVesselRc => specs![req("Rpd"), req("Cp")],
             Kind::ChamberSphere => specs![
-                req("rho"), req("thick0"), req("radius0"), req("W1"), req("W2"), req("eta"),
-                req("sigma_max"), req("alpha_max"), req("alpha_min"), req("tsys"), req("tdias"),
+                req("rho"),
+                req("thick0"),
+                req("radius0"),
+                req("W1"),
+                req("W2"),
+                req("eta"),
+                req("sigma_max"),
+                req("alpha_max"),
+                req("alpha_min"),
+                req("tsys"),
+                req("tdias"),
                 req("steepness"),
             ],
-            Kind::NormalJunction | Kind::BloodVesselJunction { .. } | Kind::ResistiveJunction => specs![],
+            Kind::NormalJunction | Kind::BloodVesselJunction { .. } | Kind::ResistiveJunction => {
+                specs![]
+            }
             Kind::Flow => specs![req("Q")],
             Kind::Pressure => specs![req("P")],
             Kind::Resistance => specs![req("R"), req("Pd")],
             Kind::Rcr => specs![req("Rp"), req("C"), req("Rd"), opt("Pd", 0.0)],
-            Kind::Coronary => specs![req("Ra1"), req("Ra2"), req("Rv1"), req("Ca"), req("Cc"), req("Pim"), req("P_v")],
+            Kind::Coronary => specs![
+                req("Ra1"),
+                req("Ra2"),
+                req("Rv1"),
+                req("Ca"),
+                req("Cc"),
+                req("Pim"),
+                req("P_v")
+            ],
             Kind::CoronaryVarRes => specs![
-                req("Ra1"), req("Ra2_min"), req("Ra2_max"), req("Rv1"), req("Ca"), req("Cc"),
-                req("Pim"), req("P_v"), req("T_vc"), req("T_vr"),
+                req("Ra1"),
+                req("Ra2_min"),
+                req("Ra2_max"),
+                req("Rv1"),
+                req("Ca"),
+                req("Cc"),
+                req("Pim"),
+                req("P_v"),
+                req("T_vc"),
+                req("T_vr"),
             ],
             Kind::ClosedLoopRcr => specs![req("Rp"), req("C"), req("Rd")],
-            Kind::ClosedLoopCoronary { .. } => specs![req("Ra"), req("Ram"), req("Rv"), req("Ca"), req("Cim")],
+            Kind::ClosedLoopCoronary { .. } => {
+                specs![req("Ra"), req("Ram"), req("Rv"), req("Ca"), req("Cim")]
+            }
             Kind::ValveTanh => specs![req("Rmax"), req("Rmin"), req("Steepness")],
             Kind::PiecewiseValve => specs![req("Rmax"), req("Rmin")],
-            Kind::ChamberElastanceInductor => specs![req("Emax"), req("Emin"), req("Vrd"), req("Vrs"), req("Impedance")],
+            Kind::ChamberElastanceInductor => specs![
+                req("Emax"),
+                req("Emin"),
+                req("Vrd"),
+                req("Vrs"),
+                req("Impedance")
+            ],
             Kind::ChamberElastanceInductorExponential => {
-                specs![req("Emax"), req("Impedance"), req("Kxp"), req("Kxv"), req("Vaso")]
+                specs![
+                    req("Emax"),
+                    req("Impedance"),
+                    req("Kxp"),
+                    req("Kxv"),
+                    req("Vaso")
+                ]
             }
             Kind::LinearElastanceChamber => specs![req("Emax"), req("Epass"), req("Vrest")],
             Kind::ClosedLoopHeart => CLH_PARAMS,
@@ -173,15 +251,18 @@ impl Kind {
             Kind::ChamberSphere => &["radius", "velo", "stress", "tau", "volume"],
             Kind::ResistiveJunction => &["pressure_c"],
             Kind::Rcr => &["pressure_c"],
-            Kind::Coronary | Kind::CoronaryVarRes | Kind::ClosedLoopCoronary { .. } => &["volume_im"],
+            Kind::Coronary | Kind::CoronaryVarRes | Kind::ClosedLoopCoronary { .. } => {
+                &["volume_im"]
+            }
             Kind::ClosedLoopRcr => &["P_c"],
             Kind::ValveTanh => &["valve_status"],
             Kind::ChamberElastanceInductor
             | Kind::ChamberElastanceInductorExponential
             | Kind::LinearElastanceChamber => &["Vc"],
-            Kind::ClosedLoopHeart => {
-                &["V_RA", "Q_RA", "P_RV", "V_RV", "Q_RV", "P_pul", "P_LA", "V_LA", "Q_LA", "P_LV", "V_LV", "Q_LV"]
-            }
+            Kind::ClosedLoopHeart => &[
+                "V_RA", "Q_RA", "P_RV", "V_RV", "Q_RV", "P_pul", "P_LA", "V_LA", "Q_LA", "P_LV",
+                "V_LV", "Q_LV",
+            ],
             _ => &[],
         }
     }
@@ -189,7 +270,10 @@ impl Kind {
     /// Number of equations, given the block's node counts.
     pub fn n_equations(&self, n_in: usize, n_out: usize) -> usize {
         match self {
-            Kind::BloodVessel | Kind::BloodVesselCrl | Kind::BloodVesselRc | Kind::PiecewiseValve => 2,
+            Kind::BloodVessel
+            | Kind::BloodVesselCrl
+            | Kind::BloodVesselRc
+            | Kind::PiecewiseValve => 2,
             Kind::ChamberSphere => 7,
             Kind::NormalJunction => n_in + n_out,
             Kind::BloodVesselJunction { outlets } => outlets + 1,
@@ -209,9 +293,12 @@ impl Kind {
         match self {
             Kind::NormalJunction | Kind::ResistiveJunction => NodeRule::Many,
             Kind::BloodVesselJunction { .. } => NodeRule::OneToMany,
-            Kind::Flow | Kind::Pressure | Kind::Resistance | Kind::Rcr | Kind::Coronary | Kind::CoronaryVarRes => {
-                NodeRule::Single
-            }
+            Kind::Flow
+            | Kind::Pressure
+            | Kind::Resistance
+            | Kind::Rcr
+            | Kind::Coronary
+            | Kind::CoronaryVarRes => NodeRule::Single,
             _ => NodeRule::OneOne,
         }
     }
@@ -220,7 +307,11 @@ impl Kind {
     pub fn in_vessel_output(&self) -> bool {
         matches!(
             self,
-            Kind::BloodVessel | Kind::BloodVesselCrl | Kind::ChamberSphere | Kind::LinearElastanceChamber | Kind::PiecewiseValve
+            Kind::BloodVessel
+                | Kind::BloodVesselCrl
+                | Kind::ChamberSphere
+                | Kind::LinearElastanceChamber
+                | Kind::PiecewiseValve
         )
     }
 
@@ -340,7 +431,8 @@ impl Block {
         match self.kind {
             Kind::ChamberElastanceInductor => {
                 let a = self.activation.as_ref().map_or(0.0, |a| a.eval(t, period));
-                let (emax, emin, vrd, vrs) = (self.p(pv, 0), self.p(pv, 1), self.p(pv, 2), self.p(pv, 3));
+                let (emax, emin, vrd, vrs) =
+                    (self.p(pv, 0), self.p(pv, 1), self.p(pv, 2), self.p(pv, 3));
                 self.cache[0] = (emax - emin) * a + emin;
                 self.cache[1] = (1.0 - a) * (vrd - vrs) + vrs;
             }
@@ -352,8 +444,13 @@ impl Block {
                 self.cache[0] = self.p(pv, 1) + self.p(pv, 0) * a;
             }
             Kind::ChamberSphere => {
-                let (amax, amin, tsys, tdias, steep) =
-                    (self.p(pv, 7), self.p(pv, 8), self.p(pv, 9), self.p(pv, 10), self.p(pv, 11));
+                let (amax, amin, tsys, tdias, steep) = (
+                    self.p(pv, 7),
+                    self.p(pv, 8),
+                    self.p(pv, 9),
+                    self.p(pv, 10),
+                    self.p(pv, 11),
+                );
                 let tc = t % period;
                 let sp = 0.5 * (1.0 + ((tc - tsys) / steep).tanh());
                 let sm = 0.5 * (1.0 - ((tc - tdias) / steep).tanh());
@@ -363,7 +460,8 @@ impl Block {
                 self.cache[1] = a.max(0.0);
             }
             Kind::CoronaryVarRes => {
-                let (rmin, rmax, tvc, tvr) = (self.p(pv, 1), self.p(pv, 2), self.p(pv, 8), self.p(pv, 9));
+                let (rmin, rmax, tvc, tvr) =
+                    (self.p(pv, 1), self.p(pv, 2), self.p(pv, 8), self.p(pv, 9));
                 let e = coronary_e(t % period, tvc, tvr);
                 let r = rmin.sqrt() + (rmax.sqrt() - rmin.sqrt()) * e;
                 self.cache[0] = r * r;
@@ -453,7 +551,13 @@ impl Block {
             }
             Kind::ChamberSphere => {
                 let (rho, d0, r0, w1, w2, eta, smax) = (
-                    self.p(pv, 0), self.p(pv, 1), self.p(pv, 2), self.p(pv, 3), self.p(pv, 4), self.p(pv, 5), self.p(pv, 6),
+                    self.p(pv, 0),
+                    self.p(pv, 1),
+                    self.p(pv, 2),
+                    self.p(pv, 3),
+                    self.p(pv, 4),
+                    self.p(pv, 5),
+                    self.p(pv, 6),
                 );
                 let (act, act_plus) = (self.cache[0], self.cache[1]);
                 // Constant part.
@@ -487,14 +591,24 @@ impl Block {
                 let r0_6 = r0.powi(6);
                 let rr11 = rr.powi(11);
                 let rr12 = rr * rr11;
-                a.c(e + 1, 4.0 * rr.powi(5) * (rr.powi(6) - r0_6) * (w1 * r02 + w2 * rr * rr) / (r02 * rr11));
+                a.c(
+                    e + 1,
+                    4.0 * rr.powi(5) * (rr.powi(6) - r0_6) * (w1 * r02 + w2 * rr * rr)
+                        / (r02 * rr11),
+                );
                 a.dy(
                     e + 1,
                     v[4],
-                    24.0 * w1 * r0_6 / rr.powi(7) + 8.0 * w2 * rad / r02 + 16.0 * w2 * r0.powi(4) / rr.powi(5) + 8.0 * w2 / r0,
+                    24.0 * w1 * r0_6 / rr.powi(7)
+                        + 8.0 * w2 * rad / r02
+                        + 16.0 * w2 * r0.powi(4) / rr.powi(5)
+                        + 8.0 * w2 / r0,
                 );
                 let r0_10 = r0.powi(10);
-                a.c(e + 1, eta * (2.0 * rr * drdt / r02) * (1.0 + 2.0 * r0_10 * r02 / rr12));
+                a.c(
+                    e + 1,
+                    eta * (2.0 * rr * drdt / r02) * (1.0 + 2.0 * r0_10 * r02 / rr12),
+                );
                 a.dy(e + 1, v[4], eta * drdt * (2.0 / r02 - 44.0 * r0_10 / rr12));
                 a.dyd(e + 1, v[4], eta * (2.0 * rr / r02 + 4.0 * r0_10 / rr11));
                 let pi = std::f64::consts::PI;
@@ -580,8 +694,13 @@ impl Block {
                 let ra = self.p(pv, 0);
                 let ram = if var { self.cache[0] } else { self.p(pv, 1) };
                 let ram_steady = self.p(pv, 1);
-                let (rv, ca, cim, pim, p_v) =
-                    (self.p(pv, 2 + o), self.p(pv, 3 + o), self.p(pv, 4 + o), self.p(pv, 5 + o), self.p(pv, 6 + o));
+                let (rv, ca, cim, pim, p_v) = (
+                    self.p(pv, 2 + o),
+                    self.p(pv, 3 + o),
+                    self.p(pv, 4 + o),
+                    self.p(pv, 5 + o),
+                    self.p(pv, 6 + o),
+                );
                 if steady {
                     a.f(e, v[2], 1.0);
                     a.f(e + 1, v[0], -1.0);
@@ -599,7 +718,10 @@ impl Block {
                     a.e(e, v[2], -cim * rv);
                     a.e(e + 1, v[2], -cim * rv * ram);
                     a.c(e, cim * (-pim + p_v + pim0 - pcim0));
-                    a.c(e + 1, ram * cim * p_v - cim * (rv + ram) * (pim + pcim0 - pim0));
+                    a.c(
+                        e + 1,
+                        ram * cim * p_v - cim * (rv + ram) * (pim + pcim0 - pim0),
+                    );
                 }
             }
             Kind::ClosedLoopRcr => {
@@ -614,8 +736,18 @@ impl Block {
                 a.f(e + 2, v[2], -1.0);
                 a.f(e + 2, v[3], -rd);
             }
-            Kind::ClosedLoopCoronary { heart_var, im_param, .. } => {
-                let (ra, ram, rv, ca, cim) = (self.p(pv, 0), self.p(pv, 1), self.p(pv, 2), self.p(pv, 3), self.p(pv, 4));
+            Kind::ClosedLoopCoronary {
+                heart_var,
+                im_param,
+                ..
+            } => {
+                let (ra, ram, rv, ca, cim) = (
+                    self.p(pv, 0),
+                    self.p(pv, 1),
+                    self.p(pv, 2),
+                    self.p(pv, 3),
+                    self.p(pv, 4),
+                );
                 a.e(e, v[0], -ram * ca);
                 a.e(e, v[1], ram * ra * ca);
                 a.e(e + 1, v[0], -ca);
@@ -675,7 +807,13 @@ impl Block {
                 a.e(e + 2, v[4], -1.0);
             }
             Kind::ChamberElastanceInductorExponential => {
-                let (emax, l, kxp, kxv, vaso) = (self.p(pv, 0), self.p(pv, 1), self.p(pv, 2), self.p(pv, 3), self.p(pv, 4));
+                let (emax, l, kxp, kxv, vaso) = (
+                    self.p(pv, 0),
+                    self.p(pv, 1),
+                    self.p(pv, 2),
+                    self.p(pv, 3),
+                    self.p(pv, 4),
+                );
                 let act = self.cache[0];
                 a.f(e, v[0], 1.0);
                 a.f(e, v[4], -act * emax);

@@ -34,15 +34,36 @@ impl SvZeroDCirculation {
         if model.ports.is_empty() {
             return Err(SvZeroDError::Topology {
                 block: "model".into(),
-                message: "has no external_solver_coupling_blocks, so it has no ports to couple".into(),
+                message: "has no external_solver_coupling_blocks, so it has no ports to couple"
+                    .into(),
             });
         }
-        let ports = model.ports.iter().map(|p| PortInfo { name: p.name.clone(), kind: p.kind }).collect();
-        let port_params = model.ports.iter().map(|p| model.blocks[p.block].params[0]).collect();
+        let ports = model
+            .ports
+            .iter()
+            .map(|p| PortInfo {
+                name: p.name.clone(),
+                kind: p.kind,
+            })
+            .collect();
+        let port_params = model
+            .ports
+            .iter()
+            .map(|p| model.blocks[p.block].params[0])
+            .collect();
         let n = model.size();
         let s = &model.sim;
-        let integrator = Integrator::new(n, model.period / (s.pts_per_cycle as f64 - 1.0), s.rho, s.atol, s.max_iter);
-        let state = State { y: model.y0.clone(), yd: model.yd0.clone() };
+        let integrator = Integrator::new(
+            n,
+            model.period / (s.pts_per_cycle as f64 - 1.0),
+            s.rho,
+            s.atol,
+            s.max_iter,
+        );
+        let state = State {
+            y: model.y0.clone(),
+            yd: model.yd0.clone(),
+        };
         Ok(SvZeroDCirculation {
             name: name.to_string(),
             template: model.clone(),
@@ -58,7 +79,11 @@ impl SvZeroDCirculation {
     }
 
     fn pressures(&self) -> Vec<f64> {
-        self.model.ports.iter().map(|p| self.state.y[p.pres_var]).collect()
+        self.model
+            .ports
+            .iter()
+            .map(|p| self.state.y[p.pres_var])
+            .collect()
     }
 
     /// The full state vector and its unknown names.
@@ -88,25 +113,40 @@ impl Circulation for SvZeroDCirculation {
 
     fn advance(&mut self, t_ns: i64, dt_ns: i64, flows: &[f64]) -> Result<Vec<f64>, LpnError> {
         if !self.initialized {
-            return Err(LpnError::BadInput("advance called before initialize".into()));
+            return Err(LpnError::BadInput(
+                "advance called before initialize".into(),
+            ));
         }
         if t_ns != self.t_ns {
-            return Err(LpnError::BadInput(format!("advance at t = {t_ns} ns but the model is at {} ns", self.t_ns)));
+            return Err(LpnError::BadInput(format!(
+                "advance at t = {t_ns} ns but the model is at {} ns",
+                self.t_ns
+            )));
         }
         if dt_ns <= 0 {
-            return Err(LpnError::BadInput(format!("dt = {dt_ns} ns must be positive")));
+            return Err(LpnError::BadInput(format!(
+                "dt = {dt_ns} ns must be positive"
+            )));
         }
         if flows.len() != self.ports.len() {
-            return Err(LpnError::PortCount { expected: self.ports.len(), got: flows.len() });
+            return Err(LpnError::PortCount {
+                expected: self.ports.len(),
+                got: flows.len(),
+            });
         }
         if let Some((i, q)) = flows.iter().enumerate().find(|(_, q)| !q.is_finite()) {
-            return Err(LpnError::BadInput(format!("flow {q} at port `{}` is not finite", self.ports[i].name)));
+            return Err(LpnError::BadInput(format!(
+                "flow {q} at port `{}` is not finite",
+                self.ports[i].name
+            )));
         }
         for (&pid, &q) in self.port_params.iter().zip(flows) {
             self.model.params[pid].set_constant(q);
         }
         self.integrator.set_dt(ns_to_s(dt_ns));
-        let new = self.integrator.step(&mut self.model, &self.state, ns_to_s(t_ns))?;
+        let new = self
+            .integrator
+            .step(&mut self.model, &self.state, ns_to_s(t_ns))?;
         self.state = new;
         self.t_ns = t_ns + dt_ns;
         self.step += 1;
@@ -119,7 +159,12 @@ impl Circulation for SvZeroDCirculation {
         for b in &self.model.blocks {
             values.extend_from_slice(&b.init);
         }
-        Snapshot { model: self.name.clone(), t_ns: self.t_ns, step: self.step, values }
+        Snapshot {
+            model: self.name.clone(),
+            t_ns: self.t_ns,
+            step: self.step,
+            values,
+        }
     }
 
     fn restore(&mut self, s: &Snapshot) -> Result<(), LpnError> {
@@ -136,7 +181,8 @@ impl Circulation for SvZeroDCirculation {
         self.state.y.copy_from_slice(&s.values[..n]);
         self.state.yd.copy_from_slice(&s.values[n..2 * n]);
         for (k, b) in self.model.blocks.iter_mut().enumerate() {
-            b.init.copy_from_slice(&s.values[2 * n + 2 * k..2 * n + 2 * k + 2]);
+            b.init
+                .copy_from_slice(&s.values[2 * n + 2 * k..2 * n + 2 * k + 2]);
         }
         self.t_ns = s.t_ns;
         self.step = s.step;
@@ -145,6 +191,11 @@ impl Circulation for SvZeroDCirculation {
     }
 
     fn observables(&self) -> Vec<(String, f64)> {
-        self.model.var_names.iter().cloned().zip(self.state.y.iter().copied()).collect()
+        self.model
+            .var_names
+            .iter()
+            .cloned()
+            .zip(self.state.y.iter().copied())
+            .collect()
     }
 }

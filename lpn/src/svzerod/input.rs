@@ -56,9 +56,20 @@ const SIM_KEYS: &[&str] = &[
     "viscosity",
     "model_name",
 ];
-const VESSEL_KEYS: &[&str] =
-    &["vessel_id", "vessel_name", "zero_d_element_type", "zero_d_element_values", "boundary_conditions", "vessel_length"];
-const VESSEL_TYPES: &[&str] = &["BloodVessel", "BloodVesselCRL", "BloodVesselRC", "ChamberSphere"];
+const VESSEL_KEYS: &[&str] = &[
+    "vessel_id",
+    "vessel_name",
+    "zero_d_element_type",
+    "zero_d_element_values",
+    "boundary_conditions",
+    "vessel_length",
+];
+const VESSEL_TYPES: &[&str] = &[
+    "BloodVessel",
+    "BloodVesselCRL",
+    "BloodVesselRC",
+    "ChamberSphere",
+];
 const BC_KEYS: &[&str] = &["bc_name", "bc_type", "bc_values"];
 const BC_TYPES: &[&str] = &[
     "FLOW",
@@ -71,15 +82,44 @@ const BC_TYPES: &[&str] = &[
     "ClosedLoopCoronaryLeft",
     "ClosedLoopCoronaryRight",
 ];
-const JUNCTION_KEYS: &[&str] =
-    &["junction_name", "junction_type", "inlet_vessels", "outlet_vessels", "inlet_blocks", "outlet_blocks", "junction_values"];
-const JUNCTION_TYPES: &[&str] = &["NORMAL_JUNCTION", "internal_junction", "BloodVesselJunction", "resistive_junction"];
+const JUNCTION_KEYS: &[&str] = &[
+    "junction_name",
+    "junction_type",
+    "inlet_vessels",
+    "outlet_vessels",
+    "inlet_blocks",
+    "outlet_blocks",
+    "junction_values",
+];
+const JUNCTION_TYPES: &[&str] = &[
+    "NORMAL_JUNCTION",
+    "internal_junction",
+    "BloodVesselJunction",
+    "resistive_junction",
+];
 const VALVE_KEYS: &[&str] = &["type", "name", "params"];
 const VALVE_TYPES: &[&str] = &["ValveTanh", "PiecewiseValve"];
 const CHAMBER_KEYS: &[&str] = &["type", "name", "values", "activation_function"];
-const CHAMBER_TYPES: &[&str] = &["ChamberElastanceInductor", "ChamberElastanceInductorExponential", "LinearElastanceChamber"];
-const CLOSED_LOOP_KEYS: &[&str] = &["closed_loop_type", "cardiac_cycle_period", "parameters", "outlet_blocks", "name"];
-const EXT_KEYS: &[&str] = &["name", "type", "location", "connected_block", "periodic", "values"];
+const CHAMBER_TYPES: &[&str] = &[
+    "ChamberElastanceInductor",
+    "ChamberElastanceInductorExponential",
+    "LinearElastanceChamber",
+];
+const CLOSED_LOOP_KEYS: &[&str] = &[
+    "closed_loop_type",
+    "cardiac_cycle_period",
+    "parameters",
+    "outlet_blocks",
+    "name",
+];
+const EXT_KEYS: &[&str] = &[
+    "name",
+    "type",
+    "location",
+    "connected_block",
+    "periodic",
+    "values",
+];
 
 fn list(v: &[&str]) -> Vec<String> {
     v.iter().map(|s| s.to_string()).collect()
@@ -90,7 +130,11 @@ fn check_keys(obj: &Obj, valid: &[&str], context: &str) -> Result<(), SvZeroDErr
         if k.starts_with('_') || valid.contains(&k.as_str()) {
             continue;
         }
-        return Err(SvZeroDError::UnknownKey { context: context.to_string(), key: k.clone(), valid: list(valid) });
+        return Err(SvZeroDError::UnknownKey {
+            context: context.to_string(),
+            key: k.clone(),
+            valid: list(valid),
+        });
     }
     Ok(())
 }
@@ -113,16 +157,21 @@ fn short(v: &Value) -> String {
 }
 
 fn get<'a>(obj: &'a Obj, key: &str, context: &str) -> Result<&'a Value, SvZeroDError> {
-    obj.get(key).ok_or_else(|| SvZeroDError::MissingKey { context: context.to_string(), key: key.to_string() })
+    obj.get(key).ok_or_else(|| SvZeroDError::MissingKey {
+        context: context.to_string(),
+        key: key.to_string(),
+    })
 }
 
 fn get_str(obj: &Obj, key: &str, context: &str) -> Result<String, SvZeroDError> {
     let v = get(obj, key, context)?;
-    v.as_str().map(str::to_string).ok_or_else(|| SvZeroDError::BadValue {
-        context: context.to_string(),
-        key: key.to_string(),
-        message: format!("expected a string, found {}", short(v)),
-    })
+    v.as_str()
+        .map(str::to_string)
+        .ok_or_else(|| SvZeroDError::BadValue {
+            context: context.to_string(),
+            key: key.to_string(),
+            message: format!("expected a string, found {}", short(v)),
+        })
 }
 
 fn num(v: &Value, key: &str, context: &str) -> Result<f64, SvZeroDError> {
@@ -155,9 +204,17 @@ fn get_bool(obj: &Obj, key: &str, default: bool, context: &str) -> Result<bool, 
     }
 }
 
-fn get_uint(obj: &Obj, key: &str, default: Option<u64>, context: &str) -> Result<u64, SvZeroDError> {
+fn get_uint(
+    obj: &Obj,
+    key: &str,
+    default: Option<u64>,
+    context: &str,
+) -> Result<u64, SvZeroDError> {
     match obj.get(key) {
-        None => default.ok_or_else(|| SvZeroDError::MissingKey { context: context.to_string(), key: key.to_string() }),
+        None => default.ok_or_else(|| SvZeroDError::MissingKey {
+            context: context.to_string(),
+            key: key.to_string(),
+        }),
         Some(v) => v.as_u64().ok_or_else(|| SvZeroDError::BadValue {
             context: context.to_string(),
             key: key.to_string(),
@@ -196,7 +253,11 @@ struct Builder {
 impl Builder {
     fn note_period(&mut self, p: f64, source: &str) -> Result<(), SvZeroDError> {
         match self.period {
-            Some(q) if q != p => Err(SvZeroDError::InconsistentPeriod { first: q, second: p, origin: source.to_string() }),
+            Some(q) if q != p => Err(SvZeroDError::InconsistentPeriod {
+                first: q,
+                second: p,
+                origin: source.to_string(),
+            }),
             _ => {
                 self.period = Some(p);
                 Ok(())
@@ -205,16 +266,32 @@ impl Builder {
     }
 
     /// Read a parameter value (number or list with `t`) and register it.
-    fn param(&mut self, values: &Obj, key: &str, default: Option<f64>, periodic: bool, ctx: &str) -> Result<usize, SvZeroDError> {
+    fn param(
+        &mut self,
+        values: &Obj,
+        key: &str,
+        default: Option<f64>,
+        periodic: bool,
+        ctx: &str,
+    ) -> Result<usize, SvZeroDError> {
         let p = match values.get(key) {
             None => match default {
                 Some(d) => Parameter::constant(d),
-                None => return Err(SvZeroDError::MissingKey { context: ctx.to_string(), key: key.to_string() }),
+                None => {
+                    return Err(SvZeroDError::MissingKey {
+                        context: ctx.to_string(),
+                        key: key.to_string(),
+                    })
+                }
             },
             Some(Value::Array(_)) => {
                 let v = num_list(&values[key], key, ctx)?;
                 if v.is_empty() {
-                    return Err(SvZeroDError::BadValue { context: ctx.into(), key: key.into(), message: "empty list".into() });
+                    return Err(SvZeroDError::BadValue {
+                        context: ctx.into(),
+                        key: key.into(),
+                        message: "empty list".into(),
+                    });
                 }
                 if v.len() == 1 {
                     Parameter::constant(v[0])
@@ -273,7 +350,10 @@ impl Builder {
 
     fn add(&mut self, name: &str, kind: Kind, params: Vec<usize>) -> Result<usize, SvZeroDError> {
         if self.by_name.contains_key(name) {
-            return Err(SvZeroDError::Topology { block: name.to_string(), message: "two blocks have this name".into() });
+            return Err(SvZeroDError::Topology {
+                block: name.to_string(),
+                message: "two blocks have this name".into(),
+            });
         }
         self.blocks.push(Block {
             name: name.to_string(),
@@ -299,10 +379,16 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
     let root: Value = serde_json::from_str(text).map_err(|e| SvZeroDError::Json(e.to_string()))?;
     let root = as_obj(&root, "model")?;
     check_keys(root, TOP_KEYS, "model")?;
-    let sim = as_obj(get(root, "simulation_parameters", "model")?, "simulation_parameters")?;
+    let sim = as_obj(
+        get(root, "simulation_parameters", "model")?,
+        "simulation_parameters",
+    )?;
     check_keys(sim, SIM_KEYS, "simulation_parameters")?;
     if !root.contains_key("boundary_conditions") {
-        return Err(SvZeroDError::MissingKey { context: "model".into(), key: "boundary_conditions".into() });
+        return Err(SvZeroDError::MissingKey {
+            context: "model".into(),
+            key: "boundary_conditions".into(),
+        });
     }
     let ctx = "simulation_parameters";
     if get_bool(sim, "coupled_simulation", false, ctx)? {
@@ -339,7 +425,11 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         });
     }
     if sp.output_interval < 1 {
-        return Err(SvZeroDError::BadValue { context: ctx.into(), key: "output_interval".into(), message: "must be ≥ 1".into() });
+        return Err(SvZeroDError::BadValue {
+            context: ctx.into(),
+            key: "output_interval".into(),
+            message: "must be ≥ 1".into(),
+        });
     }
     if !(0.0..=1.0).contains(&sp.rho) {
         return Err(SvZeroDError::BadValue {
@@ -355,7 +445,10 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
             message: "use_cycle_to_cycle_error needs at least 2 cycles".into(),
         });
     }
-    let sim_period = sim.get("cardiac_period").map(|v| num(v, "cardiac_period", ctx)).transpose()?;
+    let sim_period = sim
+        .get("cardiac_period")
+        .map(|v| num(v, "cardiac_period", ctx))
+        .transpose()?;
 
     let mut b = Builder {
         blocks: vec![],
@@ -376,11 +469,13 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         check_keys(vo, VESSEL_KEYS, &c0)?;
         let name = get_str(vo, "vessel_name", &c0)?;
         let ctx = format!("vessel `{name}`");
-        let id = get(vo, "vessel_id", &ctx)?.as_i64().ok_or_else(|| SvZeroDError::BadValue {
-            context: ctx.clone(),
-            key: "vessel_id".into(),
-            message: "expected an integer".into(),
-        })?;
+        let id = get(vo, "vessel_id", &ctx)?
+            .as_i64()
+            .ok_or_else(|| SvZeroDError::BadValue {
+                context: ctx.clone(),
+                key: "vessel_id".into(),
+                message: "expected an integer".into(),
+            })?;
         vessel_ids.insert(id, name.clone());
         let ty = get_str(vo, "zero_d_element_type", &ctx)?;
         let kind = match ty.as_str() {
@@ -401,14 +496,20 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         let id = b.block(&name, &ty, kind, values, &[], true)?;
         if let Some(bc) = vo.get("boundary_conditions") {
             let bco = as_obj(bc, &ctx)?;
-            check_keys(bco, &["inlet", "outlet"], &format!("{ctx} boundary_conditions"))?;
+            check_keys(
+                bco,
+                &["inlet", "outlet"],
+                &format!("{ctx} boundary_conditions"),
+            )?;
             let mut cap = Cap::None;
             if bco.contains_key("inlet") {
-                b.connections.push((get_str(bco, "inlet", &ctx)?, name.clone()));
+                b.connections
+                    .push((get_str(bco, "inlet", &ctx)?, name.clone()));
                 cap = Cap::Inlet;
             }
             if bco.contains_key("outlet") {
-                b.connections.push((name.clone(), get_str(bco, "outlet", &ctx)?));
+                b.connections
+                    .push((name.clone(), get_str(bco, "outlet", &ctx)?));
                 cap = Cap::Outlet; // upstream overwrites `both` with `outlet`
             }
             vessel_caps.push((id, cap));
@@ -428,7 +529,10 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
     }
 
     // External coupling blocks.
-    for (i, ext) in array(root, "external_solver_coupling_blocks")?.iter().enumerate() {
+    for (i, ext) in array(root, "external_solver_coupling_blocks")?
+        .iter()
+        .enumerate()
+    {
         let c0 = format!("external_solver_coupling_blocks[{i}]");
         let o = as_obj(ext, &c0)?;
         check_keys(o, EXT_KEYS, &c0)?;
@@ -467,11 +571,23 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         } else if vessel_ids.values().any(|v| *v == connected) {
             "BloodVessel".to_string()
         } else {
-            return Err(SvZeroDError::UnknownBlock { name: connected, referenced_by: ctx, known: vec![] });
+            return Err(SvZeroDError::UnknownBlock {
+                name: connected,
+                referenced_by: ctx,
+                known: vec![],
+            });
         };
         match loc.as_str() {
             "inlet" => {
-                let ok = ["RESISTANCE", "RCR", "ClosedLoopRCR", "CORONARY", "ClosedLoopCoronaryLeft", "ClosedLoopCoronaryRight", "BloodVessel"];
+                let ok = [
+                    "RESISTANCE",
+                    "RCR",
+                    "ClosedLoopRCR",
+                    "CORONARY",
+                    "ClosedLoopCoronaryLeft",
+                    "ClosedLoopCoronaryRight",
+                    "BloodVessel",
+                ];
                 if !ok.contains(&connected_type.as_str()) {
                     return Err(SvZeroDError::Topology {
                         block: name,
@@ -483,7 +599,11 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
                 b.ports.push((name, PortKind::Outlet));
             }
             "outlet" => {
-                let ok = ["ClosedLoopRCR", "ClosedLoopHeartAndPulmonary", "BloodVessel"];
+                let ok = [
+                    "ClosedLoopRCR",
+                    "ClosedLoopHeartAndPulmonary",
+                    "BloodVessel",
+                ];
                 if !ok.contains(&connected_type.as_str()) {
                     return Err(SvZeroDError::Topology {
                         block: name,
@@ -524,13 +644,30 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
             "CORONARY" => Kind::Coronary,
             "CORONARY_VAR_RES" => Kind::CoronaryVarRes,
             "ClosedLoopRCR" => Kind::ClosedLoopRcr,
-            "ClosedLoopCoronaryLeft" => Kind::ClosedLoopCoronary { left: true, heart_var: 0, im_param: 0 },
-            "ClosedLoopCoronaryRight" => Kind::ClosedLoopCoronary { left: false, heart_var: 0, im_param: 0 },
+            "ClosedLoopCoronaryLeft" => Kind::ClosedLoopCoronary {
+                left: true,
+                heart_var: 0,
+                im_param: 0,
+            },
+            "ClosedLoopCoronaryRight" => Kind::ClosedLoopCoronary {
+                left: false,
+                heart_var: 0,
+                im_param: 0,
+            },
             _ => {
-                return Err(SvZeroDError::Unsupported { what: "bc_type".into(), name: ctx, given: ty, supported: list(BC_TYPES) })
+                return Err(SvZeroDError::Unsupported {
+                    what: "bc_type".into(),
+                    name: ctx,
+                    given: ty,
+                    supported: list(BC_TYPES),
+                })
             }
         };
-        let extra: &[&str] = if kind == Kind::ClosedLoopRcr { &["closed_loop_outlet"] } else { &[] };
+        let extra: &[&str] = if kind == Kind::ClosedLoopRcr {
+            &["closed_loop_outlet"]
+        } else {
+            &[]
+        };
         let id = b.block(&name, &ty, kind.clone(), values, extra, true)?;
         match kind {
             Kind::Rcr => {
@@ -560,46 +697,56 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         let name = get_str(o, "junction_name", &c0)?;
         let ctx = format!("junction `{name}`");
         let ty = get_str(o, "junction_type", &ctx)?;
-        let (ins, outs): (Vec<String>, Vec<String>) = if o.contains_key("inlet_vessels") || o.contains_key("outlet_vessels") {
-            let ids = |key: &str| -> Result<Vec<String>, SvZeroDError> {
-                let mut out = vec![];
-                for x in get(o, key, &ctx)?.as_array().map(|a| a.as_slice()).unwrap_or(&[]) {
-                    let id = x.as_i64().ok_or_else(|| SvZeroDError::BadValue {
-                        context: ctx.clone(),
-                        key: key.into(),
-                        message: "expected vessel ids (integers)".into(),
-                    })?;
-                    out.push(vessel_ids.get(&id).cloned().ok_or_else(|| SvZeroDError::UnknownBlock {
-                        name: format!("vessel_id {id}"),
-                        referenced_by: ctx.clone(),
-                        known: {
-                            let mut k: Vec<String> = vessel_ids.keys().map(|k| k.to_string()).collect();
-                            k.sort();
-                            k
-                        },
-                    })?);
-                }
-                Ok(out)
-            };
-            (ids("inlet_vessels")?, ids("outlet_vessels")?)
-        } else {
-            let names = |key: &str| -> Result<Vec<String>, SvZeroDError> {
-                get(o, key, &ctx)?
-                    .as_array()
-                    .map(|a| a.as_slice())
-                    .unwrap_or(&[])
-                    .iter()
-                    .map(|x| {
-                        x.as_str().map(str::to_string).ok_or_else(|| SvZeroDError::BadValue {
+        let (ins, outs): (Vec<String>, Vec<String>) =
+            if o.contains_key("inlet_vessels") || o.contains_key("outlet_vessels") {
+                let ids = |key: &str| -> Result<Vec<String>, SvZeroDError> {
+                    let mut out = vec![];
+                    for x in get(o, key, &ctx)?
+                        .as_array()
+                        .map(|a| a.as_slice())
+                        .unwrap_or(&[])
+                    {
+                        let id = x.as_i64().ok_or_else(|| SvZeroDError::BadValue {
                             context: ctx.clone(),
                             key: key.into(),
-                            message: "expected block names".into(),
+                            message: "expected vessel ids (integers)".into(),
+                        })?;
+                        out.push(vessel_ids.get(&id).cloned().ok_or_else(|| {
+                            SvZeroDError::UnknownBlock {
+                                name: format!("vessel_id {id}"),
+                                referenced_by: ctx.clone(),
+                                known: {
+                                    let mut k: Vec<String> =
+                                        vessel_ids.keys().map(|k| k.to_string()).collect();
+                                    k.sort();
+                                    k
+                                },
+                            }
+                        })?);
+                    }
+                    Ok(out)
+                };
+                (ids("inlet_vessels")?, ids("outlet_vessels")?)
+            } else {
+                let names = |key: &str| -> Result<Vec<String>, SvZeroDError> {
+                    get(o, key, &ctx)?
+                        .as_array()
+                        .map(|a| a.as_slice())
+                        .unwrap_or(&[])
+                        .iter()
+                        .map(|x| {
+                            x.as_str()
+                                .map(str::to_string)
+                                .ok_or_else(|| SvZeroDError::BadValue {
+                                    context: ctx.clone(),
+                                    key: key.into(),
+                                    message: "expected block names".into(),
+                                })
                         })
-                    })
-                    .collect()
+                        .collect()
+                };
+                (names("inlet_blocks")?, names("outlet_blocks")?)
             };
-            (names("inlet_blocks")?, names("outlet_blocks")?)
-        };
         let empty = Obj::new();
         let jv = match o.get("junction_values") {
             Some(v) => as_obj(v, &ctx)?,
@@ -619,7 +766,10 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
                     let vals = match jv.get(k) {
                         Some(v) => num_list(v, k, &ctx)?,
                         None if k == "R_poiseuille" => {
-                            return Err(SvZeroDError::MissingKey { context: ctx.clone(), key: k.into() })
+                            return Err(SvZeroDError::MissingKey {
+                                context: ctx.clone(),
+                                key: k.into(),
+                            })
                         }
                         None => vec![0.0; n],
                     };
@@ -627,7 +777,11 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
                         return Err(SvZeroDError::BadValue {
                             context: ctx.clone(),
                             key: k.into(),
-                            message: format!("{} values for {} outlets (one per outlet)", vals.len(), n),
+                            message: format!(
+                                "{} values for {} outlets (one per outlet)",
+                                vals.len(),
+                                n
+                            ),
                         });
                     }
                     for x in vals {
@@ -644,7 +798,11 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
                     return Err(SvZeroDError::BadValue {
                         context: ctx.clone(),
                         key: "R".into(),
-                        message: format!("{} values for {} inlets + outlets", vals.len(), ins.len() + outs.len()),
+                        message: format!(
+                            "{} values for {} inlets + outlets",
+                            vals.len(),
+                            ins.len() + outs.len()
+                        ),
                     });
                 }
                 let mut ids = vec![];
@@ -655,7 +813,12 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
                 b.add(&name, Kind::ResistiveJunction, ids)?;
             }
             _ => {
-                return Err(SvZeroDError::Unsupported { what: "junction_type".into(), name: ctx, given: ty, supported: list(JUNCTION_TYPES) })
+                return Err(SvZeroDError::Unsupported {
+                    what: "junction_type".into(),
+                    name: ctx,
+                    given: ty,
+                    supported: list(JUNCTION_TYPES),
+                })
             }
         }
         for x in ins {
@@ -682,15 +845,29 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
             });
         }
         if heart.is_some() {
-            return Err(SvZeroDError::Topology { block: "CLH".into(), message: "only one ClosedLoopHeartAndPulmonary can be included".into() });
+            return Err(SvZeroDError::Topology {
+                block: "CLH".into(),
+                message: "only one ClosedLoopHeartAndPulmonary can be included".into(),
+            });
         }
         let ctx = "ClosedLoopHeartAndPulmonary block `CLH`".to_string();
-        let per = num(get(o, "cardiac_cycle_period", &ctx)?, "cardiac_cycle_period", &ctx)?;
+        let per = num(
+            get(o, "cardiac_cycle_period", &ctx)?,
+            "cardiac_cycle_period",
+            &ctx,
+        )?;
         b.note_period(per, &ctx)?;
         let params = as_obj(get(o, "parameters", &ctx)?, &ctx)?;
         let valid: Vec<&str> = CLH_PARAMS.iter().map(|s| s.name).collect();
         check_keys(params, &valid, &ctx)?;
-        heart = Some(b.block("CLH", "ClosedLoopHeartAndPulmonary", Kind::ClosedLoopHeart, params, &[], true)?);
+        heart = Some(b.block(
+            "CLH",
+            "ClosedLoopHeartAndPulmonary",
+            Kind::ClosedLoopHeart,
+            params,
+            &[],
+            true,
+        )?);
         b.connections.push(("J_heart_inlet".into(), "CLH".into()));
         b.add("J_heart_inlet", Kind::NormalJunction, vec![])?;
         for x in &closed_loop_bcs {
@@ -698,7 +875,11 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         }
         b.connections.push(("CLH".into(), "J_heart_outlet".into()));
         b.add("J_heart_outlet", Kind::NormalJunction, vec![])?;
-        for x in get(o, "outlet_blocks", &ctx)?.as_array().map(|a| a.as_slice()).unwrap_or(&[]) {
+        for x in get(o, "outlet_blocks", &ctx)?
+            .as_array()
+            .map(|a| a.as_slice())
+            .unwrap_or(&[])
+        {
             let s = x.as_str().ok_or_else(|| SvZeroDError::BadValue {
                 context: ctx.clone(),
                 key: "outlet_blocks".into(),
@@ -719,12 +900,28 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         let kind = match ty.as_str() {
             "ValveTanh" => Kind::ValveTanh,
             "PiecewiseValve" => Kind::PiecewiseValve,
-            _ => return Err(SvZeroDError::Unsupported { what: "valve type".into(), name: ctx, given: ty, supported: list(VALVE_TYPES) }),
+            _ => {
+                return Err(SvZeroDError::Unsupported {
+                    what: "valve type".into(),
+                    name: ctx,
+                    given: ty,
+                    supported: list(VALVE_TYPES),
+                })
+            }
         };
         let params = as_obj(get(o, "params", &ctx)?, &ctx)?;
-        b.block(&name, &ty, kind, params, &["upstream_block", "downstream_block"], true)?;
-        b.connections.push((get_str(params, "upstream_block", &ctx)?, name.clone()));
-        b.connections.push((name.clone(), get_str(params, "downstream_block", &ctx)?));
+        b.block(
+            &name,
+            &ty,
+            kind,
+            params,
+            &["upstream_block", "downstream_block"],
+            true,
+        )?;
+        b.connections
+            .push((get_str(params, "upstream_block", &ctx)?, name.clone()));
+        b.connections
+            .push((name.clone(), get_str(params, "downstream_block", &ctx)?));
     }
 
     // Chambers.
@@ -741,7 +938,12 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
             "ChamberElastanceInductorExponential" => Kind::ChamberElastanceInductorExponential,
             "LinearElastanceChamber" => Kind::LinearElastanceChamber,
             _ => {
-                return Err(SvZeroDError::Unsupported { what: "chamber type".into(), name: ctx, given: ty, supported: list(CHAMBER_TYPES) })
+                return Err(SvZeroDError::Unsupported {
+                    what: "chamber type".into(),
+                    name: ctx,
+                    given: ty,
+                    supported: list(CHAMBER_TYPES),
+                })
             }
         };
         let values = as_obj(get(o, "values", &ctx)?, &ctx)?;
@@ -759,7 +961,11 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         check_keys(af, &valid, &format!("{ctx} activation_function"))?;
         let mut vals = vec![];
         for k in keys {
-            vals.push(num(get(af, k, &format!("{ctx} activation_function"))?, k, &ctx)?);
+            vals.push(num(
+                get(af, k, &format!("{ctx} activation_function"))?,
+                k,
+                &ctx,
+            )?);
         }
         activations.push((id, aty, vals));
     }
@@ -768,12 +974,20 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
     // simulation parameters.
     if let (Some(p), Some(q)) = (b.period, sim_period) {
         if p != q {
-            return Err(SvZeroDError::InconsistentPeriod { first: p, second: q, origin: "simulation_parameters.cardiac_period".into() });
+            return Err(SvZeroDError::InconsistentPeriod {
+                first: p,
+                second: q,
+                origin: "simulation_parameters.cardiac_period".into(),
+            });
         }
     }
     let period = b.period.or(sim_period).unwrap_or(1.0);
     if !(period > 0.0) {
-        return Err(SvZeroDError::BadValue { context: ctx.into(), key: "cardiac_period".into(), message: format!("{period} must be > 0") });
+        return Err(SvZeroDError::BadValue {
+            context: ctx.into(),
+            key: "cardiac_period".into(),
+            message: format!("{period} must be > 0"),
+        });
     }
     for (id, aty, vals) in activations {
         let name = b.blocks[id].name.clone();
@@ -788,18 +1002,28 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
             k.sort();
             k
         };
-        let iu = *b.by_name.get(up).ok_or_else(|| SvZeroDError::UnknownBlock {
-            name: up.clone(),
-            referenced_by: format!("the connection {up} → {down}"),
-            known: known(),
-        })?;
-        let id = *b.by_name.get(down).ok_or_else(|| SvZeroDError::UnknownBlock {
-            name: down.clone(),
-            referenced_by: format!("the connection {up} → {down}"),
-            known: known(),
-        })?;
+        let iu = *b
+            .by_name
+            .get(up)
+            .ok_or_else(|| SvZeroDError::UnknownBlock {
+                name: up.clone(),
+                referenced_by: format!("the connection {up} → {down}"),
+                known: known(),
+            })?;
+        let id = *b
+            .by_name
+            .get(down)
+            .ok_or_else(|| SvZeroDError::UnknownBlock {
+                name: down.clone(),
+                referenced_by: format!("the connection {up} → {down}"),
+                known: known(),
+            })?;
         let k = nodes.len();
-        nodes.push(Node { name: format!("{up}:{down}"), flow: 0, pres: 0 });
+        nodes.push(Node {
+            name: format!("{up}:{down}"),
+            flow: 0,
+            pres: 0,
+        });
         b.blocks[iu].outlets.push(k);
         b.blocks[id].inlets.push(k);
     }
@@ -836,7 +1060,9 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
             if outlets != no {
                 return Err(SvZeroDError::Topology {
                     block: blk.name.clone(),
-                    message: format!("junction_values list {outlets} outlets but the junction has {no}"),
+                    message: format!(
+                        "junction_values list {outlets} outlets but the junction has {no}"
+                    ),
                 });
             }
         }
@@ -858,7 +1084,11 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
     if n_eq != var_names.len() {
         return Err(SvZeroDError::Topology {
             block: "model".into(),
-            message: format!("{} equations for {} unknowns; check that every vessel end is connected", n_eq, var_names.len()),
+            message: format!(
+                "{} equations for {} unknowns; check that every vessel end is connected",
+                n_eq,
+                var_names.len()
+            ),
         });
     }
 
@@ -866,13 +1096,23 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
     if !coronaries.is_empty() {
         let h = heart.ok_or_else(|| SvZeroDError::Topology {
             block: b.blocks[coronaries[0]].name.clone(),
-            message: "a ClosedLoopCoronary boundary condition needs a ClosedLoopHeartAndPulmonary block".into(),
+            message:
+                "a ClosedLoopCoronary boundary condition needs a ClosedLoopHeartAndPulmonary block"
+                    .into(),
         })?;
         let (hvars, hparams) = (b.blocks[h].vars.clone(), b.blocks[h].params.clone());
         for c in coronaries {
             if let Kind::ClosedLoopCoronary { left, .. } = b.blocks[c].kind {
-                let (var, par) = if left { (hvars[CLH_P_LV], hparams[IML]) } else { (hvars[CLH_P_RV], hparams[IMR]) };
-                b.blocks[c].kind = Kind::ClosedLoopCoronary { left, heart_var: var, im_param: par };
+                let (var, par) = if left {
+                    (hvars[CLH_P_LV], hparams[IML])
+                } else {
+                    (hvars[CLH_P_RV], hparams[IMR])
+                };
+                b.blocks[c].kind = Kind::ClosedLoopCoronary {
+                    left,
+                    heart_var: var,
+                    im_param: par,
+                };
             }
         }
     }
@@ -884,20 +1124,36 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
     let mut warnings = vec![];
     if let Some(ic) = root.get("initial_condition") {
         let ic = as_obj(ic, "initial_condition")?;
-        let p_all = ic.get("pressure_all").map(|v| num(v, "pressure_all", "initial_condition")).transpose()?;
-        let q_all = ic.get("flow_all").map(|v| num(v, "flow_all", "initial_condition")).transpose()?;
+        let p_all = ic
+            .get("pressure_all")
+            .map(|v| num(v, "pressure_all", "initial_condition"))
+            .transpose()?;
+        let q_all = ic
+            .get("flow_all")
+            .map(|v| num(v, "flow_all", "initial_condition"))
+            .transpose()?;
         for (i, name) in var_names.iter().enumerate() {
             y0[i] = match ic.get(name) {
                 Some(v) => num(v, name, "initial_condition")?,
-                None if p_all.is_some() && (name.starts_with("pressure:") || name.starts_with("P_c:")) => p_all.unwrap_or(0.0),
+                None if p_all.is_some()
+                    && (name.starts_with("pressure:") || name.starts_with("P_c:")) =>
+                {
+                    p_all.unwrap_or(0.0)
+                }
                 None if q_all.is_some() && name.starts_with("flow:") => q_all.unwrap_or(0.0),
                 None => 0.0,
             };
         }
         for k in ic.keys() {
-            if k != "pressure_all" && k != "flow_all" && !k.starts_with('_') && !var_names.contains(k) {
+            if k != "pressure_all"
+                && k != "flow_all"
+                && !k.starts_with('_')
+                && !var_names.contains(k)
+            {
                 // svZeroD ignores these silently (one of its own test cases has such names).
-                warnings.push(format!("initial_condition: `{k}` is not an unknown of this model; ignored"));
+                warnings.push(format!(
+                    "initial_condition: `{k}` is not an unknown of this model; ignored"
+                ));
             }
         }
     }
@@ -910,7 +1166,9 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         }
         for k in ic.keys() {
             if !k.starts_with('_') && !var_names.contains(k) {
-                warnings.push(format!("initial_condition_d: `{k}` is not an unknown of this model; ignored"));
+                warnings.push(format!(
+                    "initial_condition_d: `{k}` is not an unknown of this model; ignored"
+                ));
             }
         }
     }
@@ -931,8 +1189,19 @@ pub fn read(text: &str) -> Result<Model, SvZeroDError> {
         .iter()
         .map(|(name, kind)| {
             let blk = b.by_name[name];
-            let node = b.blocks[blk].inlets.first().or(b.blocks[blk].outlets.first()).copied().unwrap_or(0);
-            Port { name: name.clone(), kind: *kind, block: blk, flow_var: nodes[node].flow, pres_var: nodes[node].pres }
+            let node = b.blocks[blk]
+                .inlets
+                .first()
+                .or(b.blocks[blk].outlets.first())
+                .copied()
+                .unwrap_or(0);
+            Port {
+                name: name.clone(),
+                kind: *kind,
+                block: blk,
+                flow_var: nodes[node].flow,
+                pres_var: nodes[node].pres,
+            }
         })
         .collect();
 

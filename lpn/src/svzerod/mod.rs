@@ -47,21 +47,46 @@ pub enum SvZeroDError {
     #[error("not valid JSON: {0}")]
     Json(String),
     #[error("{context}: unknown key `{key}`; valid keys are: {}", valid.join(", "))]
-    UnknownKey { context: String, key: String, valid: Vec<String> },
+    UnknownKey {
+        context: String,
+        key: String,
+        valid: Vec<String>,
+    },
     #[error("{context}: missing key `{key}`")]
     MissingKey { context: String, key: String },
     #[error("{context}: `{key}`: {message}")]
-    BadValue { context: String, key: String, message: String },
+    BadValue {
+        context: String,
+        key: String,
+        message: String,
+    },
     #[error("{name}: unsupported {what} `{given}`; supported: {}", supported.join(", "))]
-    Unsupported { what: String, name: String, given: String, supported: Vec<String> },
+    Unsupported {
+        what: String,
+        name: String,
+        given: String,
+        supported: Vec<String>,
+    },
     #[error("{referenced_by} names the block `{name}`, which does not exist{}", if known.is_empty() { String::new() } else { format!("; blocks are: {}", known.join(", ")) })]
-    UnknownBlock { name: String, referenced_by: String, known: Vec<String> },
+    UnknownBlock {
+        name: String,
+        referenced_by: String,
+        known: Vec<String>,
+    },
     #[error("Inconsistent cardiac cycle period defined in parameters: {first} s, then {second} s from {origin}")]
-    InconsistentPeriod { first: f64, second: f64, origin: String },
+    InconsistentPeriod {
+        first: f64,
+        second: f64,
+        origin: String,
+    },
     #[error("block `{block}`: {message}")]
     Topology { block: String, message: String },
     #[error("Newton did not converge at t = {t_s} s in {iterations} iterations (max residual {residual:e}); try a smaller time step or a larger maximum_nonlinear_iterations")]
-    NewtonFailed { t_s: f64, iterations: usize, residual: f64 },
+    NewtonFailed {
+        t_s: f64,
+        iterations: usize,
+        residual: f64,
+    },
     #[error("singular Newton matrix at t = {t_s} s (at unknown `{variable}`); the model is under-determined there")]
     Singular { t_s: f64, variable: String },
     #[error("non-finite residual at t = {t_s} s in an equation of block `{variable}`")]
@@ -149,7 +174,10 @@ impl Model {
     /// Read a model file.
     pub fn from_path(path: impl AsRef<Path>) -> Result<Model, SvZeroDError> {
         let p = path.as_ref();
-        let text = std::fs::read_to_string(p).map_err(|e| SvZeroDError::Io { path: p.display().to_string(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(p).map_err(|e| SvZeroDError::Io {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        })?;
         Model::from_json(&text).map_err(|e| match e {
             SvZeroDError::Json(m) => SvZeroDError::Json(format!("{}: {m}", p.display())),
             other => other,
@@ -227,6 +255,11 @@ impl Model {
 
     /// The block that owns global equation `eq`.
     pub(crate) fn equation_owner(&self, eq: usize) -> String {
-        self.blocks.iter().rev().find(|b| b.eq0 <= eq).map(|b| b.name.clone()).unwrap_or_default()
+        self.blocks
+            .iter()
+            .rev()
+            .find(|b| b.eq0 <= eq)
+            .map(|b| b.name.clone())
+            .unwrap_or_default()
     }
 }

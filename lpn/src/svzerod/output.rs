@@ -36,26 +36,54 @@ impl Table {
         let mut rows = vec![];
         let columns: Vec<String>;
         if sp.output_variable_based {
-            columns = if deriv { vec!["name", "time", "y", "ydot"] } else { vec!["name", "time", "y"] }
-                .into_iter()
-                .map(String::from)
-                .collect();
+            columns = if deriv {
+                vec!["name", "time", "y", "ydot"]
+            } else {
+                vec!["name", "time", "y"]
+            }
+            .into_iter()
+            .map(String::from)
+            .collect();
             for (i, name) in model.var_names.iter().enumerate() {
                 if mean {
                     let my = run.states.iter().map(|s| s.y[i]).sum::<f64>() / ns;
                     let myd = run.states.iter().map(|s| s.yd[i]).sum::<f64>() / ns;
-                    rows.push(Row { name: name.clone(), time: None, values: if deriv { vec![my, myd] } else { vec![my] } });
+                    rows.push(Row {
+                        name: name.clone(),
+                        time: None,
+                        values: if deriv { vec![my, myd] } else { vec![my] },
+                    });
                 } else {
                     for (t, s) in run.times.iter().zip(&run.states) {
-                        let values = if deriv { vec![s.y[i], s.yd[i]] } else { vec![s.y[i]] };
-                        rows.push(Row { name: name.clone(), time: Some(*t), values });
+                        let values = if deriv {
+                            vec![s.y[i], s.yd[i]]
+                        } else {
+                            vec![s.y[i]]
+                        };
+                        rows.push(Row {
+                            name: name.clone(),
+                            time: Some(*t),
+                            values,
+                        });
                     }
                 }
             }
         } else {
-            let mut c = vec!["name", "time", "flow_in", "flow_out", "pressure_in", "pressure_out"];
+            let mut c = vec![
+                "name",
+                "time",
+                "flow_in",
+                "flow_out",
+                "pressure_in",
+                "pressure_out",
+            ];
             if deriv {
-                c.extend_from_slice(&["d_flow_in", "d_flow_out", "d_pressure_in", "d_pressure_out"]);
+                c.extend_from_slice(&[
+                    "d_flow_in",
+                    "d_flow_out",
+                    "d_pressure_in",
+                    "d_pressure_out",
+                ]);
             }
             columns = c.into_iter().map(String::from).collect();
             for b in &model.blocks {
@@ -79,10 +107,18 @@ impl Table {
                         }
                     }
                     acc.iter_mut().for_each(|a| *a /= ns);
-                    rows.push(Row { name: b.name.clone(), time: None, values: acc });
+                    rows.push(Row {
+                        name: b.name.clone(),
+                        time: None,
+                        values: acc,
+                    });
                 } else {
                     for (t, s) in run.times.iter().zip(&run.states) {
-                        rows.push(Row { name: b.name.clone(), time: Some(*t), values: pick(s) });
+                        rows.push(Row {
+                            name: b.name.clone(),
+                            time: Some(*t),
+                            values: pick(s),
+                        });
                     }
                 }
             }
@@ -119,7 +155,13 @@ impl Table {
 /// `x` formatted like C's `printf("%.16e", x)`: `-1.2345678901234567e+05`.
 pub fn c_exp(x: f64) -> String {
     if !x.is_finite() {
-        return if x.is_nan() { "nan".into() } else if x > 0.0 { "inf".into() } else { "-inf".into() };
+        return if x.is_nan() {
+            "nan".into()
+        } else if x > 0.0 {
+            "inf".into()
+        } else {
+            "-inf".into()
+        };
     }
     let s = format!("{x:.16e}");
     match s.split_once('e') {

@@ -22,21 +22,37 @@ pub struct Parameter {
 #[derive(Debug, Clone)]
 enum Kind {
     Const(f64),
-    Table { t: Vec<f64>, v: Vec<f64>, period: f64 },
+    Table {
+        t: Vec<f64>,
+        v: Vec<f64>,
+        period: f64,
+    },
 }
 
 impl Parameter {
     pub fn constant(v: f64) -> Parameter {
-        Parameter { kind: Kind::Const(v), periodic: true, steady: None }
+        Parameter {
+            kind: Kind::Const(v),
+            periodic: true,
+            steady: None,
+        }
     }
 
     /// A table; one sample is a constant.
     pub fn table(t: Vec<f64>, v: Vec<f64>, periodic: bool) -> Parameter {
         if v.len() == 1 {
-            return Parameter { kind: Kind::Const(v[0]), periodic, steady: None };
+            return Parameter {
+                kind: Kind::Const(v[0]),
+                periodic,
+                steady: None,
+            };
         }
         let period = t[t.len() - 1] - t[0];
-        Parameter { kind: Kind::Table { t, v, period }, periodic, steady: None }
+        Parameter {
+            kind: Kind::Table { t, v, period },
+            periodic,
+            steady: None,
+        }
     }
 
     /// The period `t_last − t_first` of a periodic table; `None` for constants and

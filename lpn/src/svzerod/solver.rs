@@ -80,9 +80,21 @@ impl Integrator {
     }
 
     /// One step from `old` at time `time` (s); returns the state at `time + Δt`.
-    pub fn step(&mut self, model: &mut Model, old: &State, time: f64) -> Result<State, SvZeroDError> {
+    pub fn step(
+        &mut self,
+        model: &mut Model,
+        old: &State,
+        time: f64,
+    ) -> Result<State, SvZeroDError> {
         let n = self.n;
-        let mut new = State { y: old.y.clone(), yd: old.yd.iter().map(|v| v * (1.0 - 1.0 / self.gamma)).collect() };
+        let mut new = State {
+            y: old.y.clone(),
+            yd: old
+                .yd
+                .iter()
+                .map(|v| v * (1.0 - 1.0 / self.gamma))
+                .collect(),
+        };
         let t = time + self.af * self.dt;
         model.update_time(t);
         let cy = self.af * self.gamma * self.dt;
@@ -96,26 +108,44 @@ impl Integrator {
             self.r.iter_mut().for_each(|v| *v = 0.0);
             self.jac.iter_mut().for_each(|v| *v = 0.0);
             {
-                let mut a = Asm { y: &self.y_af, yd: &self.yd_am, r: &mut self.r, jac: &mut self.jac, n, cy, cyd };
+                let mut a = Asm {
+                    y: &self.y_af,
+                    yd: &self.yd_am,
+                    r: &mut self.r,
+                    jac: &mut self.jac,
+                    n,
+                    cy,
+                    cyd,
+                };
                 model.assemble(&mut a);
             }
             let mut res = 0.0f64;
             for (i, v) in self.r.iter().enumerate() {
                 if !v.is_finite() {
-                    return Err(SvZeroDError::NonFinite { t_s: t, variable: model.equation_owner(i) });
+                    return Err(SvZeroDError::NonFinite {
+                        t_s: t,
+                        variable: model.equation_owner(i),
+                    });
                 }
                 res = res.max(v.abs());
             }
             if res < self.atol {
                 break;
             } else if it == self.max_iter - 1 {
-                return Err(SvZeroDError::NewtonFailed { t_s: t, iterations: self.max_iter, residual: res });
+                return Err(SvZeroDError::NewtonFailed {
+                    t_s: t,
+                    iterations: self.max_iter,
+                    residual: res,
+                });
             }
             for i in 0..n {
                 self.d[i] = -self.r[i];
             }
             if let Err(row) = self.lu.solve(&mut self.jac, &mut self.d) {
-                return Err(SvZeroDError::Singular { t_s: t, variable: model.var_names.get(row).cloned().unwrap_or_default() });
+                return Err(SvZeroDError::Singular {
+                    t_s: t,
+                    variable: model.var_names.get(row).cloned().unwrap_or_default(),
+                });
             }
             model.post_solve(&mut new.y);
             let c = self.gamma * self.dt;
@@ -137,7 +167,13 @@ impl Integrator {
 /// elimination visits only the nonzero entries of each pivot row (`cols` is caller-owned
 /// scratch of length n): the work is O(n²) for the scans plus O(fill) for the updates,
 /// instead of O(n³).
-pub fn lu_solve(a: &mut [f64], b: &mut [f64], perm: &mut [usize], cols: &mut Vec<usize>, n: usize) -> Result<(), usize> {
+pub fn lu_solve(
+    a: &mut [f64],
+    b: &mut [f64],
+    perm: &mut [usize],
+    cols: &mut Vec<usize>,
+    n: usize,
+) -> Result<(), usize> {
     for i in 0..n {
         let row = &mut a[i * n..(i + 1) * n];
         let m = row.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -212,11 +248,20 @@ pub struct Run {
 
 /// The steady initial condition (when configured) and the initial-state-dependent constants.
 pub fn setup_initial(model: &mut Model) -> Result<State, SvZeroDError> {
-    let mut state = State { y: model.y0.clone(), yd: model.yd0.clone() };
+    let mut state = State {
+        y: model.y0.clone(),
+        yd: model.yd0.clone(),
+    };
     if model.sim.steady_initial {
         let dt = model.period / 10.0;
         model.to_steady();
-        let mut int = Integrator::new(model.var_names.len(), dt, model.sim.rho, model.sim.atol, model.sim.max_iter);
+        let mut int = Integrator::new(
+            model.var_names.len(),
+            dt,
+            model.sim.rho,
+            model.sim.atol,
+            model.sim.max_iter,
+        );
         for i in 0..31 {
             state = int.step(model, &state, dt * i as f64)?;
         }
@@ -244,7 +289,11 @@ pub fn run(model: &mut Model) -> Result<Run, SvZeroDError> {
         states.push(state.clone());
     }
     let two = 2 * (pts - 1) + 1;
-    let mut last_two: Vec<State> = if sp.use_cycle_to_cycle_error { vec![state.clone(); two] } else { vec![] };
+    let mut last_two: Vec<State> = if sp.use_cycle_to_cycle_error {
+        vec![state.clone(); two]
+    } else {
+        vec![]
+    };
     let mut counter2 = 0usize;
     let mut interval = 0usize;
     for i in 1..num_steps {
@@ -287,7 +336,9 @@ pub fn run(model: &mut Model) -> Result<Run, SvZeroDError> {
                 c += 1;
                 interval += 1;
                 time = dt * i as f64;
-                if interval == sp.output_interval || (!sp.output_all_cycles && i as i64 == start_last) {
+                if interval == sp.output_interval
+                    || (!sp.output_all_cycles && i as i64 == start_last)
+                {
                     if sp.output_all_cycles || i as i64 >= start_last {
                         times.push(time);
                         states.push(state.clone());
@@ -304,8 +355,17 @@ pub fn run(model: &mut Model) -> Result<Run, SvZeroDError> {
             times.iter_mut().for_each(|t| *t -= t0);
         }
     }
-    let avg_newton = if int.steps > 0 { int.iterations as f64 / int.steps as f64 } else { 0.0 };
-    Ok(Run { times, states, avg_newton, extra_cycles: extra })
+    let avg_newton = if int.steps > 0 {
+        int.iterations as f64 / int.steps as f64
+    } else {
+        0.0
+    };
+    Ok(Run {
+        times,
+        states,
+        avg_newton,
+        extra_cycles: extra,
+    })
 }
 
 /// svZeroD's cap-convergence check: the relative change of the cycle means of flow and

@@ -5,16 +5,22 @@
 //! equilibration and partial pivoting on the dense matrix, recording, for each column `k`, its
 //! pivot row, the rows it eliminates and the columns of the pivot row (structure including
 //! fill). Later solves replay that program, touching only structural nonzeros — O(nnz(L+U))
-//! work instead of O(n³) — under threshold pivoting: a multiplier larger than
-//! [`GROWTH_LIMIT`] (i.e. a pivot less than 1/10 of its column's largest entry), a zero
-//! pivot, or an entry outside the recorded structure triggers a fresh analysis with partial
-//! pivoting on the current values. This is the threshold partial pivoting of sparse direct
-//! solvers (Duff, Erisman & Reid, *Direct Methods for Sparse Matrices*, 2nd ed., §7.8, u = 0.1).
+//! work instead of O(n³) — as long as every recorded pivot is still the largest entry of its
+//! column, i.e. as long as partial pivoting would pick the same rows: then the replay performs
+//! exactly the floating-point operations of dense partial pivoting, in the same order, and
+//! gives the same bits. A multiplier larger than [`GROWTH_LIMIT`], a zero pivot, or an entry
+//! outside the recorded structure triggers a fresh analysis on the current values.
 //!
+//! Why not the looser threshold pivoting of sparse direct solvers (u = 0.1, Duff, Erisman &
+//! Reid, *Direct Methods for Sparse Matrices*, §7.8)? It was tried: the closed-loop heart's
+//! valves switch on the sign of flows that post-solve sets to exactly zero, so rounding-level
+//! differences in the Newton updates flip valve states, and one of the project's closed-loop
+//! models drifted by 1e-2 from svZeroDSolver (from 7e-15 with partial pivoting).
+
 //! Storage stays dense row-major `n × n` (caller-owned); rows are never moved.
 
-/// Largest multiplier accepted when replaying a pivot sequence (threshold u = 0.1).
-pub const GROWTH_LIMIT: f64 = 10.0;
+/// Largest multiplier accepted when replaying a pivot sequence (1: partial pivoting).
+pub const GROWTH_LIMIT: f64 = 1.0;
 
 /// The sparse LU workspace and elimination program.
 #[derive(Debug, Clone)]
@@ -74,7 +80,9 @@ impl SparseLu {
     fn replay(&mut self, a: &mut [f64], b: &mut [f64]) -> bool {
         let n = self.n;
         for i in 0..n {
-            let m = self.rowpat[i].iter().fold(0.0f64, |m, &j| m.max(a[i * n + j].abs()));
+            let m = self.rowpat[i]
+                .iter()
+                .fold(0.0f64, |m, &j| m.max(a[i * n + j].abs()));
             if m == 0.0 || !m.is_finite() {
                 return false;
             }
@@ -134,7 +142,9 @@ impl SparseLu {
         }
         for i in 0..n {
             self.rowpat[i] = (0..n).filter(|&j| self.pattern[i * n + j]).collect();
-            let m = self.rowpat[i].iter().fold(0.0f64, |m, &j| m.max(a[i * n + j].abs()));
+            let m = self.rowpat[i]
+                .iter()
+                .fold(0.0f64, |m, &j| m.max(a[i * n + j].abs()));
             if m == 0.0 || !m.is_finite() {
                 return Err(i);
             }
@@ -161,7 +171,9 @@ impl SparseLu {
             self.used[r] = true;
             self.piv_row[k] = r;
             self.ucols[k] = (k + 1..n).filter(|&j| pat[r * n + j]).collect();
-            self.lrows[k] = (0..n).filter(|&i| !self.used[i] && pat[i * n + k]).collect();
+            self.lrows[k] = (0..n)
+                .filter(|&i| !self.used[i] && pat[i * n + k])
+                .collect();
             let inv = 1.0 / a[r * n + k];
             let br = b[r];
             for &i in &self.lrows[k] {
@@ -190,7 +202,9 @@ mod tests {
     use super::*;
 
     fn matvec(a: &[f64], x: &[f64], n: usize) -> Vec<f64> {
-        (0..n).map(|i| (0..n).map(|j| a[i * n + j] * x[j]).sum()).collect()
+        (0..n)
+            .map(|i| (0..n).map(|j| a[i * n + j] * x[j]).sum())
+            .collect()
     }
 
     #[test]
@@ -199,7 +213,9 @@ mod tests {
         // analysis, replay with perturbed values, and values that force re-pivoting.
         // Residuals are compared to n·ε·‖A‖‖x‖ ≈ 1e-14.
         let n = 4;
-        let base = vec![0.0, 1.0, 0.0, 2.0, 3.0, 0.0, 1.0, 0.0, 0.0, 4.0, 1.0, 0.0, 1.0, 0.0, 0.0, 5.0];
+        let base = vec![
+            0.0, 1.0, 0.0, 2.0, 3.0, 0.0, 1.0, 0.0, 0.0, 4.0, 1.0, 0.0, 1.0, 0.0, 0.0, 5.0,
+        ];
         let x = [1.0, -2.0, 3.0, 0.5];
         let mut lu = SparseLu::new(n);
         for scale in [1.0, 1.1, 1e-6] {
@@ -214,7 +230,40 @@ mod tests {
                 assert!((r[i] - rhs[i]).abs() < 1e-12, "scale {scale}: {b:?}");
             }
         }
-        assert!(lu.analyses >= 2, "the small pivot must trigger a re-analysis");
+        assert!(
+            lu.analyses >= 2,
+            "the small pivot must trigger a re-analysis"
+        );
+    }
+
+    #[test]
+    fn replay_gives_the_bits_of_dense_partial_pivoting() {
+        // The claim of the module doc: same pivots ⇒ same floating-point operations ⇒ same
+        // bits as `solver::lu_solve`. A 12×12 sparse matrix (three entries per row, no zero
+        // pivot issue), with pseudo-random values changed between solves.
+        let n = 12;
+        let mut lu = SparseLu::new(n);
+        let mut seed = 12345u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        for round in 0..4 {
+            let mut a = vec![0.0; n * n];
+            for i in 0..n {
+                a[i * n + i] = 4.0 + rnd();
+                a[i * n + (i + 1) % n] = rnd();
+                a[i * n + (i + 5) % n] = rnd();
+            }
+            let b: Vec<f64> = (0..n).map(|_| rnd()).collect();
+            let (mut a1, mut b1) = (a.clone(), b.clone());
+            let (mut a2, mut b2) = (a, b);
+            lu.solve(&mut a1, &mut b1).unwrap();
+            super::super::solver::lu_solve(&mut a2, &mut b2, &mut vec![0; n], &mut vec![], n).unwrap();
+            for i in 0..n {
+                assert_eq!(b1[i].to_bits(), b2[i].to_bits(), "round {round}, x[{i}]: {} vs {}", b1[i], b2[i]);
+            }
+        }
     }
 
     #[test]
