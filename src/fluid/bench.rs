@@ -17,7 +17,7 @@ use crate::grid::{Grid, Side};
 use lpn::PortKind;
 use std::time::Instant;
 
-fn setup<T: Real>(h: f64) -> FluidSolver<T> {
+fn setup<T: Real>(h: f64, rtol: f64) -> FluidSolver<T> {
     let n = [(7.2 / h).round() as usize, (4.8 / h).round() as usize, (11.2 / h).round() as usize];
     let g = Grid::new(n, h, [0.0; 3]);
     let r = 1.2;
@@ -28,7 +28,7 @@ fn setup<T: Real>(h: f64) -> FluidSolver<T> {
         .port(Side::Z_HI, "ao", PortKind::Outlet, |x| (x[0] - xc).powi(2) + (x[1] - yc2).powi(2) < r * r)
         .build()
         .expect("benchmark boundary");
-    let mut s = FluidSolver::<T>::new(g, FluidParams::default(), bnd).expect("benchmark solver");
+    let mut s = FluidSolver::<T>::new(g, FluidParams { poisson_rtol: rtol, ..FluidParams::default() }, bnd).expect("benchmark solver");
     let mut inside = vec![false; g.cells()];
     for k in 0..n[2] {
         for j in 0..n[1] {
@@ -56,14 +56,15 @@ struct Row {
     cell_steps_per_s: f64,
     ms_per_step: f64,
     iters: f64,
+    max_div: f64,
     times: PhaseTimes,
     roofline: f64,
 }
 
-fn run<T: Real>(h: f64, threads: usize, warm: usize, steps: usize) -> Row {
+fn run<T: Real>(h: f64, rtol: f64, threads: usize, warm: usize, steps: usize) -> Row {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
     pool.install(|| {
-        let mut s = setup::<T>(h);
+        let mut s = setup::<T>(h, rtol);
         let g = *s.grid();
         // A body force like the IB's: smooth, O(10⁴) dyn/cm³ in a band.
         let f = FaceField::<T>::from_fn(g, |a, x| if a == 2 && (x[2] - 6.0).abs() < 0.5 { 1e4 } else { 0.0 });
@@ -73,10 +74,12 @@ fn run<T: Real>(h: f64, threads: usize, warm: usize, steps: usize) -> Row {
         }
         let mut t = PhaseTimes::default();
         let mut its = 0usize;
+        let mut max_div: f64 = 0.0;
         let t0 = Instant::now();
         for _ in 0..steps {
             let r = s.step(dt, &f).expect("step");
             its += r.poisson.iterations;
+            max_div = max_div.max(r.max_divergence);
             t.momentum += r.times.momentum;
             t.penalties += r.times.penalties;
             t.rhs += r.times.rhs;
@@ -86,18 +89,21 @@ fn run<T: Real>(h: f64, threads: usize, warm: usize, steps: usize) -> Row {
         let wall = t0.elapsed().as_secs_f64();
         let cells = g.cells();
         let iters = its as f64 / steps as f64;
-        // Traffic model (values moved per cell per step): predictor 15, rhs 4, projection 7,
-        // per CG iteration ≈ 36 (matvec 2, dots 5, axpys 6, V-cycle fine level ≈ 16, coarse
-        // levels 1/7 of that). Bandwidth: STREAM triad 25 GB/s on 1 core, 40 GB/s on 2.
-        let bytes = std::mem::size_of::<T>() as f64 * (26.0 + 36.0 * iters);
+        // Traffic model (values moved per cell per step, neighbours assumed cached): predictor
+        // 15, rhs 4, initial residual and norm 5, projection 7; per CG iteration ≈ 47: matvec
+        // 2, fused update 6, r·z 2, direction update 3, V-cycle ≈ 34 (8 half sweeps ≈ 23,
+        // residual 3, transfers 3.5, coarse levels 1/7 of the fine work). Bandwidth: STREAM
+        // triad 25 GB/s on 1 core, 40 GB/s on 2 (the brief's figures for this machine).
+        let bytes = std::mem::size_of::<T>() as f64 * (31.0 + 47.0 * iters);
         let bw = if threads == 1 { 25e9 } else { 40e9 };
         Row {
-            label: format!("{}×{}×{} {}", g.n[0], g.n[1], g.n[2], T::NAME),
+            label: format!("{}×{}×{} {} rtol {:.0e}", g.n[0], g.n[1], g.n[2], T::NAME, s.params().poisson_rtol.max(100.0 * T::EPSILON)),
             cells,
             threads,
             cell_steps_per_s: cells as f64 * steps as f64 / wall,
             ms_per_step: 1e3 * wall / steps as f64,
             iters,
+            max_div,
             times: PhaseTimes {
                 momentum: t.momentum / wall,
                 penalties: t.penalties / wall,
@@ -116,20 +122,24 @@ fn bench_fluid_step() {
     let mut rows = Vec::new();
     for &(h, warm, steps) in &[(0.2, 3, 20), (0.1, 3, 10)] {
         for threads in [1, 2] {
-            rows.push(run::<f64>(h, threads, warm, steps));
-            rows.push(run::<f32>(h, threads, warm, steps));
+            rows.push(run::<f64>(h, 1e-9, threads, warm, steps));
+            rows.push(run::<f64>(h, 1e-7, threads, warm, steps));
+            // f64 at the tolerance f32 can reach, to separate precision from tolerance.
+            rows.push(run::<f64>(h, 100.0 * f32::EPSILON as f64, threads, warm, steps));
+            rows.push(run::<f32>(h, 1e-9, threads, warm, steps));
         }
     }
-    println!("| grid | threads | cell-steps/s | ms/step | CG its/step | momentum | penalties | rhs | Poisson | projection | roofline cell-steps/s |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| grid | threads | cell-steps/s | ms/step | CG its/step | max div·Δt | momentum | penalties | rhs | Poisson | projection | roofline cell-steps/s |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         println!(
-            "| {} | {} | {:.3e} | {:.1} | {:.1} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.2e} |",
+            "| {} | {} | {:.3e} | {:.1} | {:.1} | {:.1e} | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.0} % | {:.2e} |",
             r.label,
             r.threads,
             r.cell_steps_per_s,
             r.ms_per_step,
             r.iters,
+            r.max_div * 2e-5,
             100.0 * r.times.momentum,
             100.0 * r.times.penalties,
             100.0 * r.times.rhs,
@@ -149,7 +159,7 @@ fn bench_poisson_kernels() {
     fn one<T: Real>(threads: usize) -> Vec<(&'static str, f64)> {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
         pool.install(|| {
-            let s = setup::<T>(0.1);
+            let s = setup::<T>(0.1, 1e-9);
             let n = s.grid().n;
             let dir: [Vec<bool>; 6] = std::array::from_fn(|k| s.boundary().faces[k].iter().map(|&v| v != super::boundary::WALL).collect());
             let mut p = Poisson::<T>::new(n, &dir).expect("poisson");

@@ -75,14 +75,16 @@ pub struct FluidParams {
     /// Largest allowed CFL number Δt Σ_a max|u_a| / h before the step is declared unstable.
     pub cfl_max: f64,
     /// Relative residual ‖b − Sp‖₂/‖b‖₂ of the pressure solve (floored at 100 ε of the
-    /// storage type: 1.2·10⁻⁵ for f32).
+    /// storage type: 1.2·10⁻⁵ for f32). Default 10⁻⁷: at the paper box this leaves a relative
+    /// volume change max|∇·u|·Δt of order 10⁻¹⁰ per step (10⁻¹¹ at 10⁻⁹, 6·10⁻⁸ at 1.2·10⁻⁵;
+    /// docs/bench/fluid.md), far below the IB method's own volume error.
     pub poisson_rtol: f64,
     pub poisson_max_iter: usize,
 }
 
 impl Default for FluidParams {
     fn default() -> Self {
-        FluidParams { rho: 1.0, mu: 0.04, convection: Convection::Centred, cfl_max: 0.5, poisson_rtol: 1e-9, poisson_max_iter: 200 }
+        FluidParams { rho: 1.0, mu: 0.04, convection: Convection::Centred, cfl_max: 0.5, poisson_rtol: 1e-7, poisson_max_iter: 200 }
     }
 }
 
@@ -187,7 +189,7 @@ impl<T: Real> FluidSolver<T> {
         chk("rho", params.rho, params.rho > 0.0, "density must be > 0 g/cm³ (blood: 1.0)")?;
         chk("mu", params.mu, params.mu >= 0.0, "viscosity must be ≥ 0 P (blood: 0.04)")?;
         chk("cfl_max", params.cfl_max, params.cfl_max > 0.0, "must be > 0 (typically 0.3–1)")?;
-        chk("poisson_rtol", params.poisson_rtol, params.poisson_rtol > 0.0 && params.poisson_rtol < 1.0, "must lie in (0, 1), e.g. 1e-9")?;
+        chk("poisson_rtol", params.poisson_rtol, params.poisson_rtol > 0.0 && params.poisson_rtol < 1.0, "must lie in (0, 1), e.g. 1e-7")?;
         chk("grid.h", grid.h, grid.h > 0.0, "cell size must be > 0 cm")?;
         if boundary.grid() != &grid {
             return Err(FluidError::GridMismatch { expected: grid.to_string(), got: boundary.grid().to_string() });

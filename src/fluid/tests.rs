@@ -341,7 +341,7 @@ fn duct_run(m: usize) -> (f64, f64, f64) {
         .build()
         .unwrap();
     let (rho, mu) = (1.0, 1.0);
-    let mut s = FluidSolver::<f64>::new(g, FluidParams { rho, mu, ..FluidParams::default() }, bnd).unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { rho, mu, poisson_rtol: 1e-10, ..FluidParams::default() }, bnd).unwrap();
     let dp = 8.0;
     s.set_port_pressure(0, dp);
     s.set_port_pressure(1, 0.0);
@@ -385,8 +385,8 @@ fn poiseuille_square_duct_between_pressure_patches() {
     assert!(q16 < 0.025, "flow error {q16}");
     assert!(p16 < 0.015, "profile error {p16}");
     assert!((q8 / q16).log2() >= 1.8, "flow-rate order {}", (q8 / q16).log2());
-    // Steady and divergence-free: the two port flows agree to the Poisson tolerance (1e-9
-    // relative) amplified by the remaining transient (5e-11); 1e-7 leaves margin.
+    // Steady and divergence-free: the two port flows agree to the Poisson tolerance (1e-10
+    // relative) plus the remaining transient (5e-11); 1e-7 leaves margin.
     assert!(mass < 1e-7, "inflow − outflow = {mass:e} of Q");
 }
 
@@ -510,7 +510,7 @@ fn port_flow_signs_follow_the_circulation_convention() {
         .fixed_pressure(Side::Z_LO, "vent", 0.0, |x| x[0] < 0.25)
         .build()
         .unwrap();
-    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 0.5, ..FluidParams::default() }, bnd).unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 0.5, poisson_rtol: 1e-11, ..FluidParams::default() }, bnd).unwrap();
     assert_eq!(s.ports().len(), 2);
     s.set_port_pressure(0, 50.0);
     s.set_port_pressure(1, 50.0);
