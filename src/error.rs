@@ -7,6 +7,7 @@ use thiserror::Error;
 pub enum Error {
     #[error(transparent)]
     Lpn(#[from] lpn::LpnError),
+    #[error(transparent)] Fmu(#[from] cusp_fmu::FmuError),
     #[error("fluid: {0}")]
     Fluid(String),
     #[error("immersed boundary: {0}")]

@@ -135,7 +135,7 @@ pub fn main(args: Args) -> Result<()> {
     for (version, dir) in &versions {
         let opts = Options { version: *version, kinds, binary: binary.clone(), experiment, substeps: args.substeps, me_reference: args.me_reference, constant_flow: args.constant_flow };
         for m in &models {
-            let w = package::write(m, dir, &opts).map_err(|e| Error::Usage(format!("{}: {e}", m.display())))?;
+            let w = package::write(m, dir, &opts)?;
             println!(
                 "FMI {} {}: {} (+ {}_in.csv, {}_ref.csv over {} steps, {}_ref.opt)",
                 version.as_str(),
