@@ -381,3 +381,43 @@ impl TryFrom<&Valve> for Structure {
         v.structure()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    // Issue 7: each variant fuses the commissure between exactly the two cusps it names
+    // (commissure c lies between leaflets c−1 and c), and the cusp order is LC → NC → RC
+    // counter-clockwise seen from the aorta (the module-doc convention the vessel relies on).
+    #[test]
+    fn variant_names_match_the_fused_cusps() {
+        use Cusp::*;
+        let named = |v: Variant| -> [Cusp; 2] {
+            match v {
+                Variant::FusedLcRc => [LeftCoronary, RightCoronary],
+                Variant::FusedRcNc => [RightCoronary, NonCoronary],
+                Variant::FusedNcLc => [NonCoronary, LeftCoronary],
+                Variant::Tricuspid => unreachable!(),
+            }
+        };
+        let mut seen = Vec::new();
+        for v in [Variant::FusedLcRc, Variant::FusedRcNc, Variant::FusedNcLc] {
+            let c = v.fused_commissure().unwrap();
+            let pair = [Cusp::of_leaflet((c + 2) % 3), Cusp::of_leaflet(c)];
+            let want = named(v);
+            assert!(pair.contains(&want[0]) && pair.contains(&want[1]), "{v}: commissure {c} joins {pair:?}");
+            seen.push(c);
+        }
+        seen.sort();
+        assert_eq!(seen, vec![0, 1, 2]);
+        assert_eq!(Variant::Tricuspid.fused_commissure(), None);
+        // counter-clockwise order of centres: LC (60°) < NC (180°) < RC (300°)
+        let deg = |c: Cusp| c.centre_angle().to_degrees();
+        assert!((deg(LeftCoronary) - 60.0).abs() < 1e-12);
+        assert!((deg(NonCoronary) - 180.0).abs() < 1e-12);
+        assert!((deg(RightCoronary) - 300.0).abs() < 1e-12);
+        // the builder picks N from Δx
+        assert_eq!(ValveBuilder::new(Variant::Tricuspid).dx(0.05).spec().unwrap().n, 384);
+        assert_eq!(ValveBuilder::new(Variant::Tricuspid).n(96).spec().unwrap().n, 96);
+    }
+}
