@@ -17,8 +17,9 @@
 //! A call out of order returns `Error` with a message naming the state and the states where
 //! the call is allowed, and leaves the instance as it was.
 //!
-//! Co-simulation time is integer nanoseconds: `doStep(t, h)` must have `round(t·1e9)` equal
-//! to the instance's time, and advances it by `round(h·1e9)` ns through one
+//! Co-simulation time is integer nanoseconds: `doStep(t, h)` must have `t·1e9` equal to the
+//! instance's time (within 0.5 ns + 1e-9 relative, for importers that accumulate `t += h`),
+//! and advances it by `round(h·1e9)` ns through one
 //! `Circulation::advance`, so an importer stepping at the native step gets the native numbers
 //! bit for bit. Outputs are the pressures at the end of the last step (as in the native
 //! coupling); an input set now acts over the next step.
@@ -571,8 +572,12 @@ impl Instance {
                 reason: format!("{h_s} s; the step must be positive and finite"),
             });
         }
+        // The importer's time is a float, often accumulated (t += h); accept it as the
+        // instance's integer time when within half a nanosecond plus 1e-9 relative (1 ns per
+        // simulated second: far above accumulated round-off, far below any step).
         let t_ns = s_to_ns(t_s);
-        if t_ns != self.t_ns {
+        let tol = 0.5 + 1e-9 * (self.t_ns as f64).abs();
+        if (t_s * 1e9 - self.t_ns as f64).abs() > tol {
             return Err(FmuError::BadArgument {
                 arg: "currentCommunicationPoint",
                 reason: format!(
@@ -908,6 +913,7 @@ mod tests {
             assert!(matches!(inst.do_step(0.0, h), Err(FmuError::BadArgument { .. })), "h = {h}");
         }
         assert!(matches!(inst.do_step(0.002, 1e-3), Err(FmuError::BadArgument { arg: "currentCommunicationPoint", .. })));
+        assert!(matches!(inst.do_step(1e-9, 1e-3), Err(FmuError::BadArgument { arg: "currentCommunicationPoint", .. })));
         assert!(matches!(inst.set_time(0.0), Err(FmuError::Unsupported(_))));
         // Nothing above changed the state: the first step still starts at t = 0 with Q = 0.
         assert_eq!(inst.mode, Mode::StepComplete);
@@ -916,6 +922,23 @@ mod tests {
         assert!(matches!(inst.do_step(1e-3, 1e-3), Err(FmuError::IllegalCall { .. })));
         inst.reset().unwrap();
         assert_eq!(inst.mode, Mode::Instantiated);
+    }
+
+    /// An importer that accumulates `t += h` in floats stays on the instance's integer clock.
+    #[test]
+    fn accumulated_float_time_is_accepted() {
+        let mut inst = instance("rcr", Kind::CoSimulation);
+        inst.enter_initialization(Some(0.0)).unwrap();
+        inst.exit_initialization().unwrap();
+        let (h, mut t) = (1e-4, 0.0f64);
+        for _ in 0..20_000 {
+            inst.do_step(t, h).unwrap();
+            t += h;
+        }
+        let mut now = [0.0];
+        inst.get_real(&[0], &mut now).unwrap();
+        assert_eq!(now[0], 2.0);
+        assert!(t != 2.0, "the float sum drifted ({t}); the test needs that to mean anything");
     }
 
     #[test]
