@@ -185,6 +185,42 @@ def run_state(coarse):
         shutil.rmtree(d, ignore_errors=True)
 
 
+def run_simulate_continuation(coarse):
+    """fmpy.simulate_fmu's own continuation: stop at 0.8 s without terminating, serialise the
+    FMU state, then continue to 1.6 s twice from that state (fmu_state=bytes). The two
+    continuations must be bitwise identical. Against the uninterrupted native run they agree
+    to round-off only: restarted, fmpy's time grid is 0.8 + n*h instead of k*h, which differs
+    in the last bit at some points, so the linearly interpolated input does too (measured
+    3.5e-17 of max|P|; we allow 1e-14)."""
+    for ver in ["fmi2", "fmi3"]:
+        m = "elastance_ventricle"
+        fmu = os.path.join(coarse, ver, m + ".fmu")
+        inp = read_csv(os.path.join(coarse, ver, m + "_in.csv"))
+        ref = read_csv(os.path.join(coarse, ver, m + "_ref.csv"))
+        md = fmpy.read_model_description(fmu)
+        d = unzip(fmu)
+        inst = fmpy.instantiate_fmu(d, md, "CoSimulation")
+        h = float(ref["time"][1] - ref["time"][0])
+        fmpy.simulate_fmu(d, start_time=0.0, stop_time=0.8, output_interval=h, input=inp,
+                          fmu_instance=inst, terminate=False)
+        state = inst.getFMUState()
+        blob = inst.serializeFMUState(state)
+        inst.freeFMUState(state)
+        runs = [fmpy.simulate_fmu(d, start_time=0.8, stop_time=1.6, output_interval=h, input=inp,
+                                  fmu_instance=inst, fmu_state=blob, terminate=False) for _ in range(2)]
+        k0 = int(round(0.8 / h))
+        same = len(runs[0]) == len(runs[1]) and all(np.array_equal(runs[0][c], runs[1][c]) for c in outputs(ref))
+        if len(runs[0]) == len(ref) - k0:
+            err = max(float(np.abs(runs[0][c] - ref[c][k0:]).max() / np.abs(ref[c]).max()) for c in outputs(ref))
+        else:
+            err = float("inf")
+        check(f"{ver} {m}: simulate_fmu continuations from one serialised state are bitwise identical", same)
+        check(f"{ver} {m}: simulate_fmu continuation == uninterrupted native run to round-off", err <= 1e-14, f"max rel. diff {err:.1e}")
+        inst.terminate()
+        inst.freeInstance()
+        shutil.rmtree(d, ignore_errors=True)
+
+
 def expect_error(name, messages, fn, needle):
     messages.clear()
     try:
@@ -309,6 +345,7 @@ if __name__ == "__main__":
     run_cs(coarse)
     run_me(fine)
     run_state(coarse)
+    run_simulate_continuation(coarse)
     run_misuse(coarse)
     run_fmuloader(coarse)
     print(f"{len(FAILED)} failed" if FAILED else "all passed")
