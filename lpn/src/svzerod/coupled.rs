@@ -7,6 +7,10 @@
 //! Each `advance` holds the port flows constant over the step and takes one generalised-α
 //! step of length `dt` with the model's ρ∞ and Newton settings; the returned pressures are the
 //! coupling nodes' pressures at the end of the step.
+//!
+//! `initialize` starts from the file's initial condition and, when the file asks for it, runs
+//! svZeroD's steady initial condition with the coupling blocks' own `values` (their mean) as
+//! the port flows; from then on the 3D side's flows replace those values.
 
 use super::solver::{setup_initial, Integrator, State};
 use super::{Model, SvZeroDError};

@@ -22,6 +22,8 @@
 //!
 //! Unsupported: 3D-coupled simulation parameters (`coupled_simulation`), PRESSURE-type
 //! external coupling blocks (a cusp port takes a flow), parameters given as expressions.
+//! `resistive_junction` follows the equations in the shared README but has no upstream test
+//! case and could not be cross-checked (svzerod 3.2 rejects or crashes on it).
 
 pub mod activation;
 pub mod blocks;
