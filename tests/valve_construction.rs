@@ -211,6 +211,31 @@ fn bicuspid_variants_fuse_exactly_and_share_the_material() {
     assert!(moved > 0.1, "fusion changed nothing ({moved})");
 }
 
+/// End to end: the open tricuspid valve, loaded with 60 mmHg through the exponential law and
+/// its designed material, closes exactly onto the designed loaded configuration (the material
+/// makes that shape an equilibrium; Newton finds it again from the open state). Tolerance
+/// 1e-9 cm: both are Newton solutions to ‖F‖₂ < 1e-3 dyn of the same equations (measured
+/// 3e-16 cm). The bicuspid valves close too, their fused pairs staying one point.
+#[test]
+fn open_valve_under_load_closes_onto_the_design() {
+    let tri = build(&ValveSpec::new(Variant::Tricuspid, 48)).unwrap();
+    let (x, s) = fusion::solve_closed(&tri).unwrap();
+    let d = x.iter().zip(tri.loaded.iter()).map(|(a, b)| dist(*a, *b)).fold(0.0, f64::max);
+    println!("tricuspid: closed from open in {} Newton steps ({} continuation steps), max |X − X_loaded| = {d:.3e} cm", s.iterations, s.continuation_steps);
+    assert!(s.residual < tri.spec.tol);
+    assert!(d < 1e-9, "closed ≠ design: {d}");
+    let b = build(&ValveSpec::new(Variant::FusedRcNc, 48)).unwrap();
+    let (x, s) = fusion::solve_closed(&b).unwrap();
+    assert!(s.residual < b.spec.tol);
+    for &(p, q) in &b.fused_pairs {
+        assert_eq!(x[p], x[q]);
+    }
+    // the fused valve closes differently from the tricuspid one
+    let d = x.iter().zip(tri.loaded.iter()).map(|(a, b)| dist(*a, *b)).fold(0.0, f64::max);
+    println!("fused RC/NC: closed in {} Newton steps, differs from the tricuspid closed state by up to {d:.3} cm", s.iterations);
+    assert!(d > 0.05);
+}
+
 /// Three layers 0.022 cm apart, κ split over the layers, targets and cross springs as §1.8;
 /// links of 2·ds or longer split into pieces that each keep the original strain (so the chain
 /// carries the original force); the scaffold is all targets.

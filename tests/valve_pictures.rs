@@ -1,4 +1,5 @@
-//! Issue 7: pictures of the four valves (closed and open tricuspid, the three bicuspid fusions).
+//! Issue 7: pictures of the four valves, each open (the FSI initial state) and closed under
+//! 60 mmHg (the tricuspid design, and each bicuspid valve loaded through its material).
 //!
 //! `pictures_render` (default run) draws a coarse valve and checks the image shows it.
 //! The committed pictures docs/img/valve_*.png come from the ignored test:
@@ -85,8 +86,12 @@ fn write_docs_pictures() {
     picture(&lat, &tri.initial, "tricuspid, open", 360).save_png(img.join("valve_tricuspid_open.png")).unwrap();
     for (v, name) in [(Variant::FusedLcRc, "LC/RC"), (Variant::FusedRcNc, "RC/NC"), (Variant::FusedNcLc, "NC/LC")] {
         let b = build(&ValveSpec::new(v, n)).unwrap();
-        let path = img.join(format!("valve_{}.png", v.name()));
-        picture(&lat, &b.initial, &format!("bicuspid, {name} fused"), 360).save_png(&path).unwrap();
+        let path = img.join(format!("valve_{}_open.png", v.name()));
+        picture(&lat, &b.initial, &format!("bicuspid {name}, initial"), 360).save_png(&path).unwrap();
+        println!("wrote {}", path.display());
+        let (closed, _) = fusion::solve_closed(&b).unwrap();
+        let path = img.join(format!("valve_{}_closed.png", v.name()));
+        picture(&lat, &closed, &format!("bicuspid {name}, closed (60 mmHg)"), 360).save_png(&path).unwrap();
         println!("wrote {}", path.display());
     }
     // VTK of each, for ParaView (not committed)

@@ -181,6 +181,33 @@ pub fn fused_guess(
     Ok((x, pairs, geom))
 }
 
+/// The closed configuration of a built valve under its load pressure, with the exponential law
+/// and the valve's own material: annulus and commissures fixed, free edge free, each fused pair
+/// one point (shared unknowns, so it stays bit-identical). Newton at the full load first, then
+/// pressure continuation from p = 0 (the valve's initial state). For the tricuspid valve the
+/// answer must be the designed loaded configuration (the material was built to make it an
+/// equilibrium); for a bicuspid valve it is its closed state.
+pub fn solve_closed(valve: &super::Valve) -> Result<(Vec<[f64; 3]>, SolveStats), ValveError> {
+    use super::loaded::{Membrane, NewtonOptions, NewtonSolver};
+    let lat = valve.lattice;
+    let links = super::open::exponential_links(&valve.material);
+    let fixed: Vec<bool> = (0..lat.nodes())
+        .map(|i| {
+            let (j, k) = lat.jk(i);
+            lat.is_boundary(j, k)
+        })
+        .collect();
+    let m = Membrane::with_merged(lat, &links, &fixed, &valve.fused_pairs);
+    let solver = NewtonSolver::new(&m, NewtonOptions { tol: valve.spec.tol, ..Default::default() })?;
+    let p0 = -valve.spec.load_pressure;
+    let mut x = valve.initial.clone();
+    let stats = match solver.solve(&mut x, p0) {
+        Ok(s) => s,
+        Err(_) => solver.continuation(&mut x, 0.0, p0, false, 40)?,
+    };
+    Ok((x, stats))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

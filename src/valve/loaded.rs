@@ -132,8 +132,10 @@ pub struct Membrane<'a> {
     pub fixed: &'a [bool],
     /// Unknown index per node (usize::MAX where fixed).
     unk: Vec<usize>,
-    /// The free nodes, in unknown order.
+    /// The free nodes (a merged pair contributes both nodes, sharing one unknown).
     free: Vec<usize>,
+    /// Number of distinct free points.
+    nunk: usize,
     /// Indices of the links with at least one free end.
     active: Vec<usize>,
 }
@@ -169,27 +171,49 @@ fn weight(lat: &Lattice, i: usize) -> f64 {
 
 impl<'a> Membrane<'a> {
     pub fn new(lat: Lattice, links: &'a [MLink], fixed: &'a [bool]) -> Membrane<'a> {
+        Self::with_merged(lat, links, fixed, &[])
+    }
+
+    /// A membrane whose node pairs (a, b) are one point: they share their unknowns, so their
+    /// equation is the sum of both nodes' forces and they move together (fused free edges).
+    pub fn with_merged(lat: Lattice, links: &'a [MLink], fixed: &'a [bool], merged: &[(usize, usize)]) -> Membrane<'a> {
         let mut unk = vec![usize::MAX; lat.nodes()];
+        let mut is_b = vec![false; lat.nodes()];
+        for &(a, b) in merged {
+            if !fixed[a] && !fixed[b] && a != b {
+                is_b[b] = true;
+            }
+        }
         let mut free = Vec::new();
+        let mut nunk = 0;
         for (i, f) in fixed.iter().enumerate() {
             if !f {
-                unk[i] = free.len();
                 free.push(i);
+                if !is_b[i] {
+                    unk[i] = nunk;
+                    nunk += 1;
+                }
+            }
+        }
+        for &(a, b) in merged {
+            if is_b[b] {
+                unk[b] = unk[a];
             }
         }
         let active = (0..links.len()).filter(|&l| !fixed[links[l].a] || !fixed[links[l].b]).collect();
-        Membrane { lat, links, fixed, unk, free, active }
+        Membrane { lat, links, fixed, unk, free, nunk, active }
     }
 
     pub fn unknowns(&self) -> usize {
-        3 * self.free.len()
+        3 * self.nunk
     }
 
     /// Residual F (length 3·free nodes) at positions x under pressure coefficient p₀.
     pub fn residual(&self, x: &[[f64; 3]], p0: f64, f: &mut [f64]) {
         f.iter_mut().for_each(|v| *v = 0.0);
         let lat = &self.lat;
-        for (u, &i) in self.free.iter().enumerate() {
+        for &i in &self.free {
+            let u = self.unk[i];
             let [ja, jb, ka, kb] = stencil(lat, i);
             let c = cross(sub(x[ja], x[jb]), sub(x[ka], x[kb]));
             let s = p0 * weight(lat, i);
@@ -225,7 +249,8 @@ impl<'a> Membrane<'a> {
                 }
             }
         };
-        for (u, &i) in self.free.iter().enumerate() {
+        for &i in &self.free {
+            let u = self.unk[i];
             for n in stencil(lat, i) {
                 let v = self.unk[n];
                 if v != usize::MAX {
@@ -302,7 +327,8 @@ impl<'a> Membrane<'a> {
     }
 
     fn scatter(&self, x: &mut [[f64; 3]], base: &[[f64; 3]], dx: &[f64], step: f64) {
-        for (u, &i) in self.free.iter().enumerate() {
+        for &i in &self.free {
+            let u = self.unk[i];
             for d in 0..3 {
                 x[i][d] = base[i][d] + step * dx[3 * u + d];
             }

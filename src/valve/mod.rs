@@ -7,7 +7,9 @@
 //!    Newton with an analytic sparse Jacobian (faer LU), pressure continuation (§1.3–1.4);
 //! 3. [`reference`] — rest length R = L/(1 + ε*) and κ = t/(e^{λε*} − 1) per link (§1.5);
 //! 4. [`open`] — the open (FSI initial) configuration with the exponential law (§1.6);
-//! 5. [`fusion`] — the bicuspid variants: half of two leaflets' free edges fused (§1.7);
+//! 5. [`fusion`] — the bicuspid variants: half of two leaflets' free edges fused (§1.7); and
+//!    [`fusion::solve_closed`], any valve's closed state under the load through its material
+//!    (for the tricuspid valve it returns the designed loaded shape — the end-to-end check);
 //! 6. [`layers`] — three layers over 0.044 cm, cross-layer springs, target points, the scaffold
 //!    (§1.8); [`pictures`] — VTK polydata and PNG pictures.
 //!
@@ -366,6 +368,13 @@ impl Valve {
     /// The scaffold sealing the valve to the vessel (target points and linear springs).
     pub fn scaffold(&self) -> Structure {
         layers::scaffold(&self.lattice, &self.spec).structure
+    }
+
+    /// The closed state under the load pressure with the exponential law (fused pairs kept one
+    /// point); for the tricuspid valve this reproduces [`Valve::loaded`]. See
+    /// [`fusion::solve_closed`].
+    pub fn closed(&self) -> Result<Vec<[f64; 3]>, ValveError> {
+        fusion::solve_closed(self).map(|(x, _)| x)
     }
 
     /// Number of links of each family.
