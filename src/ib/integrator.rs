@@ -41,6 +41,9 @@ use crate::fluid::{FaceField, FluidSolver, Real, StepReport};
 use crate::structure::{ForceModel, ForceScratch, Structure};
 use std::time::Instant;
 
+/// Power iterations spent on the stable-Δt estimate reported with an instability error.
+const ERROR_POWER_ITERATIONS: usize = 40;
+
 /// Parameters of the IB coupling.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IbParams {
@@ -220,6 +223,13 @@ impl<T: Real> IbSystem<T> {
         Ok(stable_dt_power(&self.model, &self.x, &self.stencils, self.fluid.params().rho, iterations, &mut self.stab_scratch)?)
     }
 
+    /// Writes the structures at X^n with the last step's forces F^{n+½} and marker velocities
+    /// as legacy VTK polydata (`ib::vtk`).
+    pub fn write_vtk(&self, path: impl AsRef<std::path::Path>) -> Result<(), IbError> {
+        let title = format!("cusp structures, step {}, t = {:.9} s", self.fluid.step_count(), self.fluid.time());
+        super::vtk::write_structures(path, &title, &self.model, &self.x, &self.force, Some(&self.u_b))
+    }
+
     fn structure_of(&self, point: usize) -> String {
         (0..self.model.names().len())
             .find(|&s| self.model.range(s).contains(&point))
@@ -238,17 +248,22 @@ impl<T: Real> IbSystem<T> {
                 what,
                 position,
                 dt: 0.0,
-                stable: StableDtText(None),
+                stable: StableDtText::default(),
             },
             BadMarker::OutsideGrid { point, position, lo, hi } => IbError::OutsideGrid { step, time, point, structure: self.structure_of(point), position, lo, hi },
         }
     }
 
-    /// The stable-Δt estimate at X^n, for error messages (None if it cannot be computed).
-    fn estimate_at_start(&mut self) -> Option<StableDt> {
+    /// Both stable-Δt estimates at X^n, for error messages.
+    fn estimate_at_start(&mut self) -> StableDtText {
         let grid = *self.fluid.grid();
-        self.stencils.update(&grid, &self.x).ok()?;
-        stable_dt(&self.model, &self.x, &self.stencils, self.fluid.params().rho, &mut self.stab_scratch).ok()
+        if self.stencils.update(&grid, &self.x).is_err() {
+            return StableDtText::default();
+        }
+        let rho = self.fluid.params().rho;
+        let bound = stable_dt(&self.model, &self.x, &self.stencils, rho, &mut self.stab_scratch).ok();
+        let power = stable_dt_power(&self.model, &self.x, &self.stencils, rho, ERROR_POWER_ITERATIONS, &mut self.stab_scratch).ok();
+        StableDtText { bound, power }
     }
 
     /// One IB step of length `dt` (s), without extra body forces.
@@ -293,7 +308,7 @@ impl<T: Real> IbSystem<T> {
         for (p, f) in self.force.iter().enumerate() {
             let m = f[0].abs().max(f[1].abs()).max(f[2].abs());
             if !m.is_finite() {
-                let e = IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "force", position: self.x_half[p], dt, stable: StableDtText(None) };
+                let e = IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "force", position: self.x_half[p], dt, stable: StableDtText::default() };
                 return Err(self.with_estimate(e, dt));
             }
             max_force = max_force.max(m);
@@ -348,10 +363,10 @@ impl<T: Real> IbSystem<T> {
                     moved_h: worst.1 / grid.h,
                     limit_h: self.params.max_step_displacement,
                     dt,
-                    stable: StableDtText(None),
+                    stable: StableDtText::default(),
                 }
             } else {
-                IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "velocity", position: self.x[p], dt, stable: StableDtText(None) }
+                IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "velocity", position: self.x[p], dt, stable: StableDtText::default() }
             };
             return Err(self.with_estimate(e, dt));
         }
@@ -373,7 +388,7 @@ impl<T: Real> IbSystem<T> {
         let est = self.estimate_at_start();
         match &mut e {
             IbError::NonFinite { stable, dt, .. } | IbError::MovedTooFar { stable, dt, .. } => {
-                *stable = StableDtText(est);
+                *stable = est;
                 *dt = dt_used;
             }
             _ => {}

@@ -42,15 +42,23 @@ pub enum IbError {
     Output { path: String, message: String },
 }
 
-/// The stable-Δt estimate as carried by an error (it may not be computable at a blow-up).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StableDtText(pub Option<StableDt>);
+/// The stable-Δt estimates carried by an error, computed at the last good configuration: the
+/// Gershgorin bound (`stability::stable_dt`, safe but loose for dense structures) and the
+/// power-iteration estimate (`stability::stable_dt_power`, close to the real limit). Either may
+/// be missing when it cannot be computed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct StableDtText {
+    pub bound: Option<StableDt>,
+    pub power: Option<StableDt>,
+}
 
 impl std::fmt::Display for StableDtText {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self.0 {
-            Some(s) => write!(f, "{s} (estimated at the last good configuration)"),
-            None => write!(f, "no stable-Δt estimate available"),
+        match (self.bound, self.power) {
+            (Some(b), Some(p)) => write!(f, "{b}; power iteration: stable Δt ≈ {:.3e} s (estimated at the last good configuration)", p.dt),
+            (Some(b), None) => write!(f, "{b} (estimated at the last good configuration)"),
+            (None, Some(p)) => write!(f, "power iteration: stable Δt ≈ {:.3e} s (estimated at the last good configuration)", p.dt),
+            (None, None) => write!(f, "no stable-Δt estimate available"),
         }
     }
 }

@@ -207,7 +207,19 @@ fn too_large_dt_stops_with_an_instability_error() {
     let msg = e.to_string();
     println!("{msg}");
     assert!(matches!(e, IbError::MovedTooFar { .. } | IbError::NonFinite { .. }), "{e:?}");
-    assert!(msg.contains("stable Δt ≤"), "the error must carry the estimate: {msg}");
+    assert!(msg.contains("stable Δt ≤") && msg.contains("power iteration: stable Δt ≈"), "the error must carry the estimates: {msg}");
+    match e {
+        IbError::MovedTooFar { stable, dt: used, .. } | IbError::NonFinite { stable, dt: used, .. } => {
+            let (b, p) = (stable.bound.expect("bound"), stable.power.expect("power estimate"));
+            assert!(b.dt < used && p.dt < used && b.dt <= p.dt * 1.001, "bound {b}, power {:.3e}, used {used:.3e}", p.dt);
+        }
+        _ => unreachable!(),
+    }
+    // The state can still be written for inspection.
+    let path = std::env::temp_dir().join(format!("cusp-ib-unstable-{}.vtk", std::process::id()));
+    sys.write_vtk(&path).expect("VTK of the last good state");
+    assert!(std::fs::read_to_string(&path).unwrap().starts_with("# vtk DataFile"));
+    let _ = std::fs::remove_file(&path);
     assert!(sys.positions().iter().flatten().all(|v| v.is_finite()));
 }
 
