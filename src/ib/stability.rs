@@ -36,7 +36,14 @@
 //! that fluid mass: a sheet of spacing Δs = h/2 bears ≈ 4× more stiffness per unit of fluid
 //! mass, and the estimate sees that through (J S r). The projection (which only removes
 //! energy: ‖P‖ ≤ 1) and viscosity (which damps) make the true limit larger, so the estimate is
-//! conservative; a test measures how conservative with the fluid solver.
+//! conservative; a test measures how conservative with the fluid solver: ×1.22 for an isolated
+//! target (the projection's 3/2 in mass), ×8.9 for a dense pressurised ring, because Gershgorin
+//! pairs the stiffest mode (grid-scale alternation, which the kernel hides from the fluid)
+//! with the most mobile one.
+//!
+//! [`stable_dt_power`] estimates ω²_max of (J S/ρ) K itself by power iteration (K v from the
+//! analytic force differential): within ×1.73 of the measured limit for the dense ring, and
+//! exact for an isolated marker (docs/bench/ib.md).
 
 use super::interp::{interpolate, spread, Stencils};
 use crate::grid::Loc;
