@@ -33,7 +33,12 @@ fn valve_build_times() {
             let cpu = cpu_seconds().unwrap_or(f64::NAN) - c0;
             println!(
                 "| {dx} | {} | {} | {v} | {:.2} | {:.2} | {wall:.2} | {cpu:.2} | {} / {} |",
-                spec.n, valve.loaded_stats.unknowns, valve.times.loaded, valve.times.open, valve.loaded_stats.iterations, valve.open_stats.iterations
+                spec.n,
+                valve.loaded_stats.unknowns,
+                valve.times.loaded,
+                valve.times.open,
+                valve.loaded_stats.iterations,
+                valve.open_stats.iterations
             );
             eprintln!("  {s}; {sc}");
         }

@@ -28,7 +28,10 @@ fn loaded_solve_converges_and_geometry_converges_with_resolution() {
         let spec = ValveSpec::new(Variant::Tricuspid, n);
         let lat = spec.validate().unwrap();
         let l = solve_loaded(&lat, &spec).unwrap();
-        println!("N = {n}: loaded ‖F‖₂ = {:.3e} dyn after {} Newton steps ({} unknowns)", l.stats.residual, l.stats.iterations, l.stats.unknowns);
+        println!(
+            "N = {n}: loaded ‖F‖₂ = {:.3e} dyn after {} Newton steps ({} unknowns)",
+            l.stats.residual, l.stats.iterations, l.stats.unknowns
+        );
         assert!(l.stats.residual < spec.tol, "N = {n}: ‖F‖ = {}", l.stats.residual);
         assert!(l.x.iter().flatten().all(|v| v.is_finite()));
         sols.push((lat, l.x));
@@ -221,7 +224,10 @@ fn open_valve_under_load_closes_onto_the_design() {
     let tri = build(&ValveSpec::new(Variant::Tricuspid, 48)).unwrap();
     let (x, s) = fusion::solve_closed(&tri).unwrap();
     let d = x.iter().zip(tri.loaded.iter()).map(|(a, b)| dist(*a, *b)).fold(0.0, f64::max);
-    println!("tricuspid: closed from open in {} Newton steps ({} continuation steps), max |X − X_loaded| = {d:.3e} cm", s.iterations, s.continuation_steps);
+    println!(
+        "tricuspid: closed from open in {} Newton steps ({} continuation steps), max |X − X_loaded| = {d:.3e} cm",
+        s.iterations, s.continuation_steps
+    );
     assert!(s.residual < tri.spec.tol);
     assert!(d < 1e-9, "closed ≠ design: {d}");
     let b = build(&ValveSpec::new(Variant::FusedRcNc, 48)).unwrap();
@@ -257,7 +263,8 @@ fn layers_targets_and_scaffold() {
             assert!((sp.stiffness - 1e4 / 65536.0 * valve.spec.load_pressure / 0.00477 / 3.0).abs() < 1e-6);
         }
         // unsplit links come first, layer by layer, in material order
-        let unsplit: Vec<_> = valve.material.links.iter().filter(|r| dist(valve.initial[r.a], valve.initial[r.b]) < 2.0 * lat.ds()).collect();
+        let unsplit: Vec<_> =
+            valve.material.links.iter().filter(|r| dist(valve.initial[r.a], valve.initial[r.b]) < 2.0 * lat.ds()).collect();
         for (l, r) in s.links.iter().zip(unsplit.iter().cycle()).take(unsplit.len()) {
             assert_eq!((l.a as usize, l.b as usize), (r.a, r.b));
             assert_eq!(l.kappa, r.kappa / 3.0);
@@ -265,7 +272,8 @@ fn layers_targets_and_scaffold() {
         }
         // every piece of a split link keeps the strain of its parent: E = L/R − 1 is the same
         // for all pieces of a chain; check it against the parent via the layer-0 chains
-        let split: Vec<_> = valve.material.links.iter().filter(|r| dist(valve.initial[r.a], valve.initial[r.b]) >= 2.0 * lat.ds()).collect();
+        let split: Vec<_> =
+            valve.material.links.iter().filter(|r| dist(valve.initial[r.a], valve.initial[r.b]) >= 2.0 * lat.ds()).collect();
         let pieces: Vec<_> = s.links.iter().filter(|l| l.a as usize >= 3 * np || l.b as usize >= 3 * np).collect();
         assert!(!split.is_empty() && !pieces.is_empty());
         let mut chain_start = 0;

@@ -212,7 +212,7 @@ pub fn solve_closed(valve: &super::Valve) -> Result<(Vec<[f64; 3]>, SolveStats),
 mod tests {
     use super::*;
     use crate::valve::loaded::solve_loaded;
-    use crate::valve::{Variant, ValveSpec};
+    use crate::valve::{ValveSpec, Variant};
 
     // Issue 7: the fused free edge starts slack (f < rest radius), reaches the axis, and every
     // fused node lies on the three-sphere intersection (exact) with its pair bit-identical.

@@ -70,7 +70,13 @@ pub fn normals(lat: &Lattice, x: &[[f64; 3]], fused_commissure: Option<usize>) -
             }
             let a = x[lat.idx(lat.jp(j), k)];
             let b = x[lat.idx(lat.jm(j), k)];
-            let (kp, km) = if k == 0 { (1, 0) } else if k == lat.kmax - 1 { (k, k - 1) } else { (k + 1, k - 1) };
+            let (kp, km) = if k == 0 {
+                (1, 0)
+            } else if k == lat.kmax - 1 {
+                (k, k - 1)
+            } else {
+                (k + 1, k - 1)
+            };
             let p = x[lat.idx(j, kp)];
             let q = x[lat.idx(j, km)];
             let u = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
@@ -78,7 +84,9 @@ pub fn normals(lat: &Lattice, x: &[[f64; 3]], fused_commissure: Option<usize>) -
             let c = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
             let len = (c[0] * c[0] + c[1] * c[1] + c[2] * c[2]).sqrt();
             if !(len > 1e-14) {
-                return Err(ValveError::Geometry(format!("degenerate normal at node (j, k) = ({j}, {k}): |X_u × X_v| = {len:.3e}")));
+                return Err(ValveError::Geometry(format!(
+                    "degenerate normal at node (j, k) = ({j}, {k}): |X_u × X_v| = {len:.3e}"
+                )));
             }
             nrm[i] = [c[0] / len, c[1] / len, c[2] / len];
         }
@@ -211,6 +219,7 @@ pub fn scaffold(lat: &Lattice, spec: &ValveSpec) -> Scaffold {
             }
         }
     }
-    s.targets = (0..s.points.len()).map(|i| Target { point: i as u32, position: s.points[i], stiffness: p.target_stiffness }).collect();
+    s.targets =
+        (0..s.points.len()).map(|i| Target { point: i as u32, position: s.points[i], stiffness: p.target_stiffness }).collect();
     Scaffold { structure: s, heights }
 }

@@ -50,7 +50,6 @@ pub enum Law {
     Decreasing { alpha_du: f64, c: f64 },
     /// t(L) = κ(e^{λ(L/R−1)} − 1) for L > R, else 0 (dyn).
     Exponential { kappa: f64, rate: f64, rest: f64 },
-
 }
 
 impl Law {
@@ -274,9 +273,8 @@ impl<'a> Membrane<'a> {
         vals.clear();
         let lat = &self.lat;
         // [v]× as a row-major 3×3
-        let skew = |v: [f64; 3], s: f64| -> [f64; 9] {
-            [0.0, -v[2] * s, v[1] * s, v[2] * s, 0.0, -v[0] * s, -v[1] * s, v[0] * s, 0.0]
-        };
+        let skew =
+            |v: [f64; 3], s: f64| -> [f64; 9] { [0.0, -v[2] * s, v[1] * s, v[2] * s, 0.0, -v[0] * s, -v[1] * s, v[0] * s, 0.0] };
         for &i in &self.free {
             let st = stencil(lat, i);
             let [ja, jb, ka, kb] = st;
@@ -360,12 +358,17 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
             .map_err(|e| ValveError::Solver(format!("sparse pattern: {e:?}")))?;
         let t = std::time::Instant::now();
         // supernodal LU: 1.3–1.5× faster than faer's automatic choice at N = 384 (measured)
-        let params = LuSymbolicParams { supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL, ..Default::default() };
+        let params =
+            LuSymbolicParams { supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL, ..Default::default() };
         let symlu = Arc::new(
             factorize_symbolic_lu(symbolic.as_ref(), params).map_err(|e| ValveError::Solver(format!("symbolic LU: {e:?}")))?,
         );
         if std::env::var_os("CUSP_VALVE_TRACE").is_some() {
-            eprintln!("valve newton: {n} unknowns, {} pattern entries, symbolic LU {:.3} s", pat.len(), t.elapsed().as_secs_f64());
+            eprintln!(
+                "valve newton: {n} unknowns, {} pattern entries, symbolic LU {:.3} s",
+                pat.len(),
+                t.elapsed().as_secs_f64()
+            );
         }
         Ok(NewtonSolver { m, symbolic, argsort, symlu, opts })
     }
@@ -392,7 +395,8 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
             self.symlu.factorize_numeric_lu_scratch::<f64>(par, Default::default()),
             self.symlu.solve_in_place_scratch::<f64>(1, par),
         ]);
-        let mut mem = MemBuffer::try_new(req).map_err(|_| ValveError::Solver(format!("out of memory for the LU of {n} unknowns")))?;
+        let mut mem =
+            MemBuffer::try_new(req).map_err(|_| ValveError::Solver(format!("out of memory for the LU of {n} unknowns")))?;
         let mut numeric = NumericLu::<usize, f64>::new();
         let x0 = x.to_vec();
         let mut base = x.to_vec();
@@ -422,7 +426,13 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
                 Ok(m) => m,
                 Err(e) => return fail(x, format!("Jacobian assembly: {e:?}")),
             };
-            let lu = match self.symlu.factorize_numeric_lu(&mut numeric, mat.as_ref(), par, MemStack::new(&mut mem), Default::default()) {
+            let lu = match self.symlu.factorize_numeric_lu(
+                &mut numeric,
+                mat.as_ref(),
+                par,
+                MemStack::new(&mut mem),
+                Default::default(),
+            ) {
                 Ok(lu) => lu,
                 Err(e) => return fail(x, format!("singular Jacobian at iteration {it}, ‖F‖ = {r:.3e}: {e:?}")),
             };
@@ -508,10 +518,7 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
             if attempts >= max_steps {
                 return Err(ValveError::NotConverged {
                     pressure: -p_target,
-                    residual: format!(
-                        "continuation stopped at p = {:.1} dyn/cm² after {attempts} tries (limit {max_steps})",
-                        -p
-                    ),
+                    residual: format!("continuation stopped at p = {:.1} dyn/cm² after {attempts} tries (limit {max_steps})", -p),
                 });
             }
             attempts += 1;
@@ -536,7 +543,6 @@ impl<'m, 'a> NewtonSolver<'m, 'a> {
     }
 }
 
-
 /// Solve the three leaflets as three independent problems, in parallel.
 ///
 /// The leaflets touch only through the commissure columns, which are Dirichlet in every solve
@@ -560,8 +566,7 @@ where
     let results: Vec<Result<(Vec<[f64; 3]>, SolveStats), ValveError>> = (0..3)
         .into_par_iter()
         .map(|m| {
-            let fixed_m: Vec<bool> =
-                (0..lat.nodes()).map(|i| fixed[i] || lat.leaflet(lat.jk(i).0) != Some(m)).collect();
+            let fixed_m: Vec<bool> = (0..lat.nodes()).map(|i| fixed[i] || lat.leaflet(lat.jk(i).0) != Some(m)).collect();
             let mem = Membrane::new(*lat, links, &fixed_m);
             let solver = NewtonSolver::new(&mem, opts)?;
             let mut xm = x0.to_vec();
@@ -671,7 +676,12 @@ mod tests {
             p[1] += 1e-3 * ((i * 3 % 7) as f64 - 3.0);
             p[2] += 1e-3 * ((i * 5 % 13) as f64 - 6.0);
         }
-        let fixed: Vec<bool> = (0..lat.nodes()).map(|i| { let (j, k) = lat.jk(i); lat.is_boundary(j, k) }).collect();
+        let fixed: Vec<bool> = (0..lat.nodes())
+            .map(|i| {
+                let (j, k) = lat.jk(i);
+                lat.is_boundary(j, k)
+            })
+            .collect();
         let mut links = Vec::new();
         for k in 1..lat.kmax {
             for j in 0..lat.n {
@@ -689,40 +699,49 @@ mod tests {
                 }
             }
         }
-        let m = Membrane::new(lat, &links, &fixed);
-        let n = m.unknowns();
-        let p0 = -8.0e4;
-        let pat = m.pattern();
-        let mut vals = Vec::new();
-        m.jacobian_values(&x, p0, 0.0, &mut vals);
-        let mut dense = vec![0.0; n * n];
-        for (p, v) in pat.iter().zip(vals.iter()) {
-            dense[p.row * n + p.col] += v;
-        }
-        let h = 1e-6;
-        let mut fp = vec![0.0; n];
-        let mut fm = vec![0.0; n];
-        let mut maxabs: f64 = 0.0;
-        let mut maxerr: f64 = 0.0;
-        for i in 0..lat.nodes() {
-            let u = m.unk[i];
-            if u == usize::MAX {
-                continue;
+        // without and with a merged pair (two free-edge nodes of different leaflets as one point)
+        let pair = [(lat.idx(2, lat.kmax - 1), lat.idx(lat.n - 2, lat.kmax - 1))];
+        for merged in [&[][..], &pair[..]] {
+            let m = Membrane::with_merged(lat, &links, &fixed, merged);
+            let n = m.unknowns();
+            let p0 = -8.0e4;
+            let mut xs = x.clone();
+            if let Some(&(a, b)) = merged.first() {
+                xs[b] = xs[a]; // a merged pair starts as one point
             }
-            for d in 0..3 {
-                let mut xp = x.clone();
-                xp[i][d] += h;
-                m.residual(&xp, p0, &mut fp);
-                xp[i][d] -= 2.0 * h;
-                m.residual(&xp, p0, &mut fm);
-                for r in 0..n {
-                    let fd = (fp[r] - fm[r]) / (2.0 * h);
-                    let an = dense[r * n + 3 * u + d];
-                    maxabs = maxabs.max(an.abs());
-                    maxerr = maxerr.max((fd - an).abs());
+            let pat = m.pattern();
+            let mut vals = Vec::new();
+            m.jacobian_values(&xs, p0, 0.0, &mut vals);
+            let mut dense = vec![0.0; n * n];
+            for (p, v) in pat.iter().zip(vals.iter()) {
+                dense[p.row * n + p.col] += v;
+            }
+            let h = 1e-6;
+            let mut fp = vec![0.0; n];
+            let mut fm = vec![0.0; n];
+            let mut maxabs: f64 = 0.0;
+            let mut maxerr: f64 = 0.0;
+            for u in 0..n / 3 {
+                let nodes: Vec<usize> = (0..lat.nodes()).filter(|&i| m.unk[i] == u).collect();
+                for d in 0..3 {
+                    let mut xp = xs.clone();
+                    for &i in &nodes {
+                        xp[i][d] += h;
+                    }
+                    m.residual(&xp, p0, &mut fp);
+                    for &i in &nodes {
+                        xp[i][d] -= 2.0 * h;
+                    }
+                    m.residual(&xp, p0, &mut fm);
+                    for r in 0..n {
+                        let fd = (fp[r] - fm[r]) / (2.0 * h);
+                        let an = dense[r * n + 3 * u + d];
+                        maxabs = maxabs.max(an.abs());
+                        maxerr = maxerr.max((fd - an).abs());
+                    }
                 }
             }
+            assert!(maxerr < 1e-6 * maxabs, "merged {merged:?}: max |J − J_fd| = {maxerr:.3e}, max |J| = {maxabs:.3e}");
         }
-        assert!(maxerr < 1e-6 * maxabs, "max |J − J_fd| = {maxerr:.3e}, max |J| = {maxabs:.3e}");
     }
 }

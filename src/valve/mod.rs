@@ -56,7 +56,9 @@ pub use skeleton::{n_for_dx, Lattice};
 /// Errors of valve construction; every variant carries the numbers a user needs.
 #[derive(Debug, Error)]
 pub enum ValveError {
-    #[error("N = {n} points around the annulus is not supported: N must be a multiple of 3 with N/3 a power of two; valid: {valid}")]
+    #[error(
+        "N = {n} points around the annulus is not supported: N must be a multiple of 3 with N/3 a power of two; valid: {valid}"
+    )]
     BadResolution { n: usize, valid: String },
     #[error("parameter `{name}` = {value} is invalid: expected {valid}")]
     BadParameter { name: &'static str, value: f64, valid: String },
@@ -227,7 +229,11 @@ impl ValveSpec {
             });
         }
         if self.layers == 0 || self.layers > 16 {
-            return Err(ValveError::BadParameter { name: "layers", value: self.layers as f64, valid: "1 ≤ layers ≤ 16 (paper: 3)".into() });
+            return Err(ValveError::BadParameter {
+                name: "layers",
+                value: self.layers as f64,
+                valid: "1 ≤ layers ≤ 16 (paper: 3)".into(),
+            });
         }
         if self.scaffold_layers > 64 {
             return Err(ValveError::BadParameter {

@@ -47,7 +47,15 @@ pub fn cumulative_rest(lat: &Lattice, rr: &[f64], j: usize, k: usize) -> f64 {
 
 /// Place column j on the straight line from its annulus node toward `aim`, node k at
 /// `stretch`·(cumulative rest length); the free-edge node goes to `free` when given.
-pub fn place_column(lat: &Lattice, rr: &[f64], x: &mut [[f64; 3]], j: usize, aim: [f64; 3], stretch: f64, free: Option<[f64; 3]>) {
+pub fn place_column(
+    lat: &Lattice,
+    rr: &[f64],
+    x: &mut [[f64; 3]],
+    j: usize,
+    aim: [f64; 3],
+    stretch: f64,
+    free: Option<[f64; 3]>,
+) {
     let a = x[lat.idx(j, 0)];
     let d = [aim[0] - a[0], aim[1] - a[1], aim[2] - a[2]];
     let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt().max(f64::MIN_POSITIVE);
@@ -109,8 +117,8 @@ pub fn solve_open(lat: &Lattice, spec: &ValveSpec, mat: &Material) -> Result<(Ve
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::valve::loaded::{solve_loaded, NewtonSolver, Membrane};
-    use crate::valve::{Variant, ValveSpec};
+    use crate::valve::loaded::{solve_loaded, Membrane, NewtonSolver};
+    use crate::valve::{ValveSpec, Variant};
 
     // Issue 7: the direct p = 0 solve and the authors' continuation from p₀/10 reach the same
     // equilibrium. Both stop at ‖F‖₂ < 1e-3 dyn; with link stiffnesses κλ/R ≳ 1e3 dyn/cm that

@@ -30,7 +30,8 @@ pub fn write_vtk(path: &std::path::Path, lat: &Lattice, x: &[[f64; 3]], title: &
     let f = std::fs::File::create(path).map_err(io)?;
     let mut w = std::io::BufWriter::new(f);
     let q = quads(lat);
-    writeln!(w, "# vtk DataFile Version 3.0\n{}\nASCII\nDATASET POLYDATA\nPOINTS {} double", title.replace('\n', " "), x.len()).map_err(io)?;
+    writeln!(w, "# vtk DataFile Version 3.0\n{}\nASCII\nDATASET POLYDATA\nPOINTS {} double", title.replace('\n', " "), x.len())
+        .map_err(io)?;
     for p in x {
         writeln!(w, "{:.12e} {:.12e} {:.12e}", p[0], p[1], p[2]).map_err(io)?;
     }

@@ -99,7 +99,13 @@ impl Material {
         };
         let xv = |i: usize| -> f64 {
             let (j, k) = lat.jk(i);
-            let (kp, km) = if k == 0 { (1, 0) } else if k == lat.kmax - 1 { (k, k - 1) } else { (k + 1, k - 1) };
+            let (kp, km) = if k == 0 {
+                (1, 0)
+            } else if k == lat.kmax - 1 {
+                (k, k - 1)
+            } else {
+                (k + 1, k - 1)
+            };
             dist(x[lat.idx(j, kp)], x[lat.idx(j, km)]) / ((kp - km) as f64 * du)
         };
         self.links

@@ -140,11 +140,7 @@ pub fn valid_n_list() -> String {
 /// (N = 192 at Δx = 0.1 cm, 384 at 0.05 cm).
 pub fn n_for_dx(dx: f64) -> Result<usize, ValveError> {
     if !(dx.is_finite() && dx > 0.0) {
-        return Err(ValveError::BadParameter {
-            name: "dx",
-            value: dx,
-            valid: "a finite fluid spacing > 0 cm".into(),
-        });
+        return Err(ValveError::BadParameter { name: "dx", value: dx, valid: "a finite fluid spacing > 0 cm".into() });
     }
     let need = std::f64::consts::TAU * RADIUS / (0.5 * dx);
     let mut n = Lattice::MIN_N;
@@ -173,11 +169,7 @@ pub fn annulus_height(s: f64) -> f64 {
 /// Position of boundary node (j, k): annulus row or commissure post.
 pub fn boundary_position(lat: &Lattice, j: usize, k: usize) -> [f64; 3] {
     let th = lat.theta(j);
-    let z = if lat.is_commissure(j) {
-        H1 + HC * k as f64 / (lat.kmax - 1) as f64
-    } else {
-        annulus_height(lat.s(j))
-    };
+    let z = if lat.is_commissure(j) { H1 + HC * k as f64 / (lat.kmax - 1) as f64 } else { annulus_height(lat.s(j)) };
     [RADIUS * th.cos(), RADIUS * th.sin(), z]
 }
 
