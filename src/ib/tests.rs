@@ -311,3 +311,29 @@ fn dense_ring_stable_limit() {
     println!("dense ring: Gershgorin estimate {est:.4e} s, power-iteration estimate {sharp:.4e} s, measured limit ≈ {lo:.4e} s (ratios {:.3}, {:.3})", lo / est, lo / sharp);
     assert!(lo >= est && lo >= 0.9 * sharp);
 }
+
+/// f32 fluid storage runs the same IB step: after 10 steps of the small pressurised ring the
+/// pressure agrees with the f64 run to 1e-3 of its range (f32 rounding ~6e-8 per operation and
+/// the pressure solver's f32 tolerance floor of 1.2e-5 leave that margin; a unit or conversion
+/// error at the grid would give O(1)).
+#[test]
+fn f32_fields_match_f64() {
+    let h = 0.1;
+    let grid = Grid::new([24, 24, 8], h, [0.0; 3]);
+    let (cyl, _) = pressurised_cylinder(&grid, 76, 0.6, 0.5 * h, 1.0 / 0.9, 13.5, 5.0);
+    let bnd = || BoundaryBuilder::walls(grid).build().expect("walls");
+    let mut a = IbSystem::new(FluidSolver::<f64>::new(grid, FluidParams::default(), bnd()).unwrap(), std::slice::from_ref(&cyl), IbParams::default()).unwrap();
+    let mut b = IbSystem::new(FluidSolver::<f32>::new(grid, FluidParams::default(), bnd()).unwrap(), &[cyl], IbParams::default()).unwrap();
+    for _ in 0..10 {
+        a.step(1e-4).unwrap();
+        b.step(1e-4).unwrap();
+    }
+    let pa = &a.fluid().pressure().v;
+    let pb = &b.fluid().pressure().v;
+    let (mean_a, mean_b) = (pa.iter().sum::<f64>() / pa.len() as f64, pb.iter().map(|v| *v as f64).sum::<f64>() / pb.len() as f64);
+    let range = pa.iter().fold(0.0f64, |m, v| m.max((v - mean_a).abs()));
+    let diff = pa.iter().zip(pb).fold(0.0f64, |m, (p, q)| m.max(((p - mean_a) - (*q as f64 - mean_b)).abs()));
+    assert!(range > 10.0, "the ring must be pressurised: range {range}");
+    assert!(diff < 1e-3 * range, "f32 vs f64 pressure: max difference {diff}, range {range}");
+    println!("{b}");
+}
