@@ -18,25 +18,44 @@ use lpn::PortKind;
 use std::time::Instant;
 
 fn setup<T: Real>(h: f64, rtol: f64) -> FluidSolver<T> {
-    let n = [(7.2 / h).round() as usize, (4.8 / h).round() as usize, (11.2 / h).round() as usize];
+    let n = [
+        (7.2 / h).round() as usize,
+        (4.8 / h).round() as usize,
+        (11.2 / h).round() as usize,
+    ];
     let g = Grid::new(n, h, [0.0; 3]);
     let r = 1.2;
     let (yc, zc) = (2.4, 8.0);
     let (xc, yc2) = (3.6, 2.4);
     let bnd = BoundaryBuilder::paper(g)
-        .port(Side::X_HI, "lv", PortKind::Inlet, |x| (x[1] - yc).powi(2) + (x[2] - zc).powi(2) < r * r)
-        .port(Side::Z_HI, "ao", PortKind::Outlet, |x| (x[0] - xc).powi(2) + (x[1] - yc2).powi(2) < r * r)
+        .port(Side::X_HI, "lv", PortKind::Inlet, |x| {
+            (x[1] - yc).powi(2) + (x[2] - zc).powi(2) < r * r
+        })
+        .port(Side::Z_HI, "ao", PortKind::Outlet, |x| {
+            (x[0] - xc).powi(2) + (x[1] - yc2).powi(2) < r * r
+        })
         .build()
         .expect("benchmark boundary");
-    let mut s = FluidSolver::<T>::new(g, FluidParams { poisson_rtol: rtol, ..FluidParams::default() }, bnd).expect("benchmark solver");
+    let mut s = FluidSolver::<T>::new(
+        g,
+        FluidParams {
+            poisson_rtol: rtol,
+            ..FluidParams::default()
+        },
+        bnd,
+    )
+    .expect("benchmark solver");
     let mut inside = vec![false; g.cells()];
     for k in 0..n[2] {
         for j in 0..n[1] {
             for i in 0..n[0] {
                 let x = g.position(crate::grid::Loc::Cell, i, j, k);
-                let tube_x = x[0] > xc && (x[1] - yc).powi(2) + (x[2] - zc).powi(2) < (r + 0.2).powi(2);
-                let tube_z = x[2] < zc + r && (x[0] - xc).powi(2) + (x[1] - yc2).powi(2) < (r + 0.2).powi(2);
-                inside[Grid::index(n, i, j, k)] = tube_x || tube_z || (x[2] > zc - r && (x[0] - xc).abs() < r);
+                let tube_x =
+                    x[0] > xc && (x[1] - yc).powi(2) + (x[2] - zc).powi(2) < (r + 0.2).powi(2);
+                let tube_z =
+                    x[2] < zc + r && (x[0] - xc).powi(2) + (x[1] - yc2).powi(2) < (r + 0.2).powi(2);
+                inside[Grid::index(n, i, j, k)] =
+                    tube_x || tube_z || (x[2] > zc - r && (x[0] - xc).abs() < r);
             }
         }
     }
@@ -62,12 +81,21 @@ struct Row {
 }
 
 fn run<T: Real>(h: f64, rtol: f64, threads: usize, warm: usize, steps: usize) -> Row {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool");
     pool.install(|| {
         let mut s = setup::<T>(h, rtol);
         let g = *s.grid();
         // A body force like the IB's: smooth, O(10⁴) dyn/cm³ in a band.
-        let f = FaceField::<T>::from_fn(g, |a, x| if a == 2 && (x[2] - 6.0).abs() < 0.5 { 1e4 } else { 0.0 });
+        let f = FaceField::<T>::from_fn(g, |a, x| {
+            if a == 2 && (x[2] - 6.0).abs() < 0.5 {
+                1e4
+            } else {
+                0.0
+            }
+        });
         let dt = 2e-5;
         for _ in 0..warm {
             s.step(dt, &f).expect("warm-up step");
@@ -97,7 +125,14 @@ fn run<T: Real>(h: f64, rtol: f64, threads: usize, warm: usize, steps: usize) ->
         let bytes = std::mem::size_of::<T>() as f64 * (31.0 + 47.0 * iters);
         let bw = if threads == 1 { 25e9 } else { 40e9 };
         Row {
-            label: format!("{}×{}×{} {} rtol {:.0e}", g.n[0], g.n[1], g.n[2], T::NAME, s.params().poisson_rtol.max(100.0 * T::EPSILON)),
+            label: format!(
+                "{}×{}×{} {} rtol {:.0e}",
+                g.n[0],
+                g.n[1],
+                g.n[2],
+                T::NAME,
+                s.params().poisson_rtol.max(100.0 * T::EPSILON)
+            ),
             cells,
             threads,
             cell_steps_per_s: cells as f64 * steps as f64 / wall,
@@ -125,7 +160,13 @@ fn bench_fluid_step() {
             rows.push(run::<f64>(h, 1e-9, threads, warm, steps));
             rows.push(run::<f64>(h, 1e-7, threads, warm, steps));
             // f64 at the tolerance f32 can reach, to separate precision from tolerance.
-            rows.push(run::<f64>(h, 100.0 * f32::EPSILON as f64, threads, warm, steps));
+            rows.push(run::<f64>(
+                h,
+                100.0 * f32::EPSILON as f64,
+                threads,
+                warm,
+                steps,
+            ));
             rows.push(run::<f32>(h, 1e-9, threads, warm, steps));
         }
     }
@@ -157,11 +198,19 @@ fn bench_fluid_step() {
 #[ignore = "benchmark: cargo test --no-default-features --lib fluid::bench -- --ignored --nocapture --test-threads 1"]
 fn bench_poisson_kernels() {
     fn one<T: Real>(threads: usize) -> Vec<(&'static str, f64)> {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("pool");
         pool.install(|| {
             let s = setup::<T>(0.1, 1e-9);
             let n = s.grid().n;
-            let dir: [Vec<bool>; 6] = std::array::from_fn(|k| s.boundary().faces[k].iter().map(|&v| v != super::boundary::WALL).collect());
+            let dir: [Vec<bool>; 6] = std::array::from_fn(|k| {
+                s.boundary().faces[k]
+                    .iter()
+                    .map(|&v| v != super::boundary::WALL)
+                    .collect()
+            });
             let mut p = Poisson::<T>::new(n, &dir).expect("poisson");
             p.kernel_timings(10)
         })

@@ -78,12 +78,17 @@ impl Boundary {
 
     /// Number of ports.
     pub fn port_count(&self) -> usize {
-        self.patches.iter().filter(|p| matches!(p.role, PatchRole::Port { .. })).count()
+        self.patches
+            .iter()
+            .filter(|p| matches!(p.role, PatchRole::Port { .. }))
+            .count()
     }
 
     /// Patch index of port `port`.
     pub fn port_patch(&self, port: usize) -> Option<usize> {
-        self.patches.iter().position(|p| matches!(p.role, PatchRole::Port { port: q, .. } if q == port))
+        self.patches
+            .iter()
+            .position(|p| matches!(p.role, PatchRole::Port { port: q, .. } if q == port))
     }
 
     /// True when at least one boundary face carries a pressure (the Poisson problem is then
@@ -101,7 +106,11 @@ impl std::fmt::Display for Boundary {
                 PatchRole::Fixed => "fixed".to_string(),
                 PatchRole::Port { kind, port } => format!("port {port} ({kind:?})"),
             };
-            write!(f, "; `{}` on {} ({role}, {} faces, {:.1} dyn/cm²)", p.name, p.side, p.count, p.pressure)?;
+            write!(
+                f,
+                "; `{}` on {} ({role}, {} faces, {:.1} dyn/cm²)",
+                p.name, p.side, p.count, p.pressure
+            )?;
         }
         Ok(())
     }
@@ -120,7 +129,13 @@ impl BoundaryBuilder {
             let m = grid.side_dims(s);
             vec![WALL; m[0] * m[1]]
         });
-        BoundaryBuilder { b: Boundary { grid, faces, patches: Vec::new() } }
+        BoundaryBuilder {
+            b: Boundary {
+                grid,
+                faces,
+                patches: Vec::new(),
+            },
+        }
     }
 
     /// The paper's layout before the ports are cut in (reference-model.md §2.4): the three
@@ -150,17 +165,36 @@ impl BoundaryBuilder {
 
     /// A port made of the boundary face samples on `side` whose centre (cm) satisfies
     /// `inside` (e.g. a point-in-polygon test for the inlet or outlet polygon).
-    pub fn port(self, side: Side, name: &str, kind: PortKind, inside: impl Fn([f64; 3]) -> bool) -> Self {
+    pub fn port(
+        self,
+        side: Side,
+        name: &str,
+        kind: PortKind,
+        inside: impl Fn([f64; 3]) -> bool,
+    ) -> Self {
         let port = self.b.port_count();
         self.patch(side, name, PatchRole::Port { kind, port }, 0.0, inside)
     }
 
     /// A fixed-pressure patch made of the samples on `side` whose centre satisfies `inside`.
-    pub fn fixed_pressure(self, side: Side, name: &str, pressure: f64, inside: impl Fn([f64; 3]) -> bool) -> Self {
+    pub fn fixed_pressure(
+        self,
+        side: Side,
+        name: &str,
+        pressure: f64,
+        inside: impl Fn([f64; 3]) -> bool,
+    ) -> Self {
         self.patch(side, name, PatchRole::Fixed, pressure, inside)
     }
 
-    fn patch(mut self, side: Side, name: &str, role: PatchRole, pressure: f64, inside: impl Fn([f64; 3]) -> bool) -> Self {
+    fn patch(
+        mut self,
+        side: Side,
+        name: &str,
+        role: PatchRole,
+        pressure: f64,
+        inside: impl Fn([f64; 3]) -> bool,
+    ) -> Self {
         let id = self.b.patches.len();
         let g = self.b.grid;
         let m = g.side_dims(side);
@@ -173,7 +207,13 @@ impl BoundaryBuilder {
                 }
             }
         }
-        self.b.patches.push(Patch { name: name.to_string(), side, role, pressure, count: 0 });
+        self.b.patches.push(Patch {
+            name: name.to_string(),
+            side,
+            role,
+            pressure,
+            count: 0,
+        });
         self
     }
 
@@ -199,7 +239,10 @@ impl BoundaryBuilder {
         }
         for p in &self.b.patches {
             if !p.pressure.is_finite() {
-                return Err(FluidError::BadBoundary(format!("patch `{}` has pressure {}", p.name, p.pressure)));
+                return Err(FluidError::BadBoundary(format!(
+                    "patch `{}` has pressure {}",
+                    p.name, p.pressure
+                )));
             }
             if matches!(p.role, PatchRole::Port { .. }) && p.count == 0 {
                 return Err(FluidError::BadBoundary(format!(

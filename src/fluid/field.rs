@@ -27,7 +27,10 @@ pub struct CellField<T: Real = f64> {
 
 impl<T: Real> FaceField<T> {
     pub fn zeros(grid: Grid) -> Self {
-        FaceField { grid, c: [0, 1, 2].map(|a| vec![T::ZERO; grid.len(Loc::Face(a))]) }
+        FaceField {
+            grid,
+            c: [0, 1, 2].map(|a| vec![T::ZERO; grid.len(Loc::Face(a))]),
+        }
     }
 
     /// Sample `f(axis, position)` at every face centre (`f` returns component `axis`).
@@ -68,26 +71,32 @@ impl<T: Real> FaceField<T> {
         let g = self.grid;
         let n = g.n;
         let mut out = vec![0.0; 3 * g.cells()];
-        out.par_chunks_mut(3 * n[0] * n[1]).enumerate().for_each(|(k, plane)| {
-            for j in 0..n[1] {
-                for i in 0..n[0] {
-                    let o = 3 * (i + n[0] * j);
-                    for a in 0..3 {
-                        let d = g.dims(Loc::Face(a));
-                        let lo = Grid::index(d, i, j, k);
-                        let step = [1, d[0], d[0] * d[1]][a];
-                        plane[o + a] = 0.5 * (self.c[a][lo].to_f64() + self.c[a][lo + step].to_f64());
+        out.par_chunks_mut(3 * n[0] * n[1])
+            .enumerate()
+            .for_each(|(k, plane)| {
+                for j in 0..n[1] {
+                    for i in 0..n[0] {
+                        let o = 3 * (i + n[0] * j);
+                        for a in 0..3 {
+                            let d = g.dims(Loc::Face(a));
+                            let lo = Grid::index(d, i, j, k);
+                            let step = [1, d[0], d[0] * d[1]][a];
+                            plane[o + a] =
+                                0.5 * (self.c[a][lo].to_f64() + self.c[a][lo + step].to_f64());
+                        }
                     }
                 }
-            }
-        });
+            });
         out
     }
 }
 
 impl<T: Real> CellField<T> {
     pub fn zeros(grid: Grid) -> Self {
-        CellField { grid, v: vec![T::ZERO; grid.cells()] }
+        CellField {
+            grid,
+            v: vec![T::ZERO; grid.cells()],
+        }
     }
 
     /// Sample `f(position)` at every cell centre.
@@ -110,7 +119,9 @@ impl<T: Real> CellField<T> {
 
 /// Largest |x| of a slice (f64), in parallel.
 pub fn max_abs<T: Real>(x: &[T]) -> f64 {
-    x.par_iter().map(|v| v.to_f64().abs()).reduce(|| 0.0, f64::max)
+    x.par_iter()
+        .map(|v| v.to_f64().abs())
+        .reduce(|| 0.0, f64::max)
 }
 
 /// (D u)_c = Σ_a (u_a(c + e_a) − u_a(c)) / h into `out` (1/s), every cell.
@@ -119,17 +130,20 @@ pub fn divergence<T: Real>(u: &FaceField<T>, out: &mut CellField<T>) {
     let n = g.n;
     let inv_h = T::from_f64(1.0 / g.h);
     let d = [0, 1, 2].map(|a| g.dims(Loc::Face(a)));
-    out.v.par_chunks_mut(n[0] * n[1]).enumerate().for_each(|(k, plane)| {
-        for j in 0..n[1] {
-            let ux = &u.c[0][Grid::index(d[0], 0, j, k)..];
-            let vy0 = &u.c[1][Grid::index(d[1], 0, j, k)..];
-            let vy1 = &u.c[1][Grid::index(d[1], 0, j + 1, k)..];
-            let wz0 = &u.c[2][Grid::index(d[2], 0, j, k)..];
-            let wz1 = &u.c[2][Grid::index(d[2], 0, j, k + 1)..];
-            let row = &mut plane[n[0] * j..n[0] * (j + 1)];
-            for i in 0..n[0] {
-                row[i] = (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]) * inv_h;
+    out.v
+        .par_chunks_mut(n[0] * n[1])
+        .enumerate()
+        .for_each(|(k, plane)| {
+            for j in 0..n[1] {
+                let ux = &u.c[0][Grid::index(d[0], 0, j, k)..];
+                let vy0 = &u.c[1][Grid::index(d[1], 0, j, k)..];
+                let vy1 = &u.c[1][Grid::index(d[1], 0, j + 1, k)..];
+                let wz0 = &u.c[2][Grid::index(d[2], 0, j, k)..];
+                let wz1 = &u.c[2][Grid::index(d[2], 0, j, k + 1)..];
+                let row = &mut plane[n[0] * j..n[0] * (j + 1)];
+                for i in 0..n[0] {
+                    row[i] = (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]) * inv_h;
+                }
             }
-        }
-    });
+        });
 }

@@ -46,9 +46,9 @@ pub mod real;
 pub mod vtk;
 
 #[cfg(test)]
-mod tests;
-#[cfg(test)]
 mod bench;
+#[cfg(test)]
+mod tests;
 
 pub use boundary::{Boundary, BoundaryBuilder, Patch, PatchRole};
 pub use field::{divergence, CellField, FaceField};
@@ -84,7 +84,14 @@ pub struct FluidParams {
 
 impl Default for FluidParams {
     fn default() -> Self {
-        FluidParams { rho: 1.0, mu: 0.04, convection: Convection::Centred, cfl_max: 0.5, poisson_rtol: 1e-7, poisson_max_iter: 200 }
+        FluidParams {
+            rho: 1.0,
+            mu: 0.04,
+            convection: Convection::Centred,
+            cfl_max: 0.5,
+            poisson_rtol: 1e-7,
+            poisson_max_iter: 200,
+        }
     }
 }
 
@@ -95,9 +102,21 @@ pub enum FluidError {
         "unstable at step {step}, t = {t:.6e} s, near ({:.4}, {:.4}, {:.4}) cm: {what}; CFL = {cfl:.3}, dt = {dt:.3e} s, largest stable dt ≈ {dt_stable:.3e} s",
         location[0], location[1], location[2]
     )]
-    Unstable { step: u64, t: f64, location: [f64; 3], cfl: f64, dt: f64, dt_stable: f64, what: String },
+    Unstable {
+        step: u64,
+        t: f64,
+        location: [f64; 3],
+        cfl: f64,
+        dt: f64,
+        dt_stable: f64,
+        what: String,
+    },
     #[error("bad parameter {name} = {value}: {valid}")]
-    BadParameter { name: &'static str, value: f64, valid: &'static str },
+    BadParameter {
+        name: &'static str,
+        value: f64,
+        valid: &'static str,
+    },
     #[error("field on {got} does not match the solver's {expected}")]
     GridMismatch { expected: String, got: String },
     #[error("bad boundary: {0}")]
@@ -175,6 +194,8 @@ pub struct FluidSolver<T: Real = f64> {
     t_ns: i64,
     steps: u64,
     dt_prev: f64,
+    /// An error from a setter without a Result, reported by the next step.
+    pending_error: Option<FluidError>,
 }
 
 impl<T: Real> FluidSolver<T> {
@@ -183,18 +204,50 @@ impl<T: Real> FluidSolver<T> {
             if ok && v.is_finite() {
                 Ok(())
             } else {
-                Err(FluidError::BadParameter { name, value: v, valid })
+                Err(FluidError::BadParameter {
+                    name,
+                    value: v,
+                    valid,
+                })
             }
         };
-        chk("rho", params.rho, params.rho > 0.0, "density must be > 0 g/cm³ (blood: 1.0)")?;
-        chk("mu", params.mu, params.mu >= 0.0, "viscosity must be ≥ 0 P (blood: 0.04)")?;
-        chk("cfl_max", params.cfl_max, params.cfl_max > 0.0, "must be > 0 (typically 0.3–1)")?;
-        chk("poisson_rtol", params.poisson_rtol, params.poisson_rtol > 0.0 && params.poisson_rtol < 1.0, "must lie in (0, 1), e.g. 1e-7")?;
+        chk(
+            "rho",
+            params.rho,
+            params.rho > 0.0,
+            "density must be > 0 g/cm³ (blood: 1.0)",
+        )?;
+        chk(
+            "mu",
+            params.mu,
+            params.mu >= 0.0,
+            "viscosity must be ≥ 0 P (blood: 0.04)",
+        )?;
+        chk(
+            "cfl_max",
+            params.cfl_max,
+            params.cfl_max > 0.0,
+            "must be > 0 (typically 0.3–1)",
+        )?;
+        chk(
+            "poisson_rtol",
+            params.poisson_rtol,
+            params.poisson_rtol > 0.0 && params.poisson_rtol < 1.0,
+            "must lie in (0, 1), e.g. 1e-7",
+        )?;
         chk("grid.h", grid.h, grid.h > 0.0, "cell size must be > 0 cm")?;
         if boundary.grid() != &grid {
-            return Err(FluidError::GridMismatch { expected: grid.to_string(), got: boundary.grid().to_string() });
+            return Err(FluidError::GridMismatch {
+                expected: grid.to_string(),
+                got: boundary.grid().to_string(),
+            });
         }
-        let dirichlet: [Vec<bool>; 6] = std::array::from_fn(|s| boundary.faces[s].iter().map(|&v| v != boundary::WALL).collect());
+        let dirichlet: [Vec<bool>; 6] = std::array::from_fn(|s| {
+            boundary.faces[s]
+                .iter()
+                .map(|&v| v != boundary::WALL)
+                .collect()
+        });
         let poisson = Poisson::new(grid.n, &dirichlet)?;
         let np = boundary.patches().len();
         let penalties = Penalties::none();
@@ -215,6 +268,7 @@ impl<T: Real> FluidSolver<T> {
             t_ns: 0,
             steps: 0,
             dt_prev: 0.0,
+            pending_error: None,
         })
     }
 
@@ -268,7 +322,11 @@ impl<T: Real> FluidSolver<T> {
             });
         }
         if !(p.layer_width.is_finite() && p.layer_width >= 0.0) {
-            return Err(FluidError::BadParameter { name: "layer_width", value: p.layer_width, valid: "must be ≥ 0 cm (paper: 0.1)" });
+            return Err(FluidError::BadParameter {
+                name: "layer_width",
+                value: p.layer_width,
+                valid: "must be ≥ 0 cm (paper: 0.1)",
+            });
         }
         self.layers = penalty::layer_faces(&self.grid, &self.boundary, &p);
         self.penalties = p;
@@ -279,7 +337,10 @@ impl<T: Real> FluidSolver<T> {
     /// order. Used by the exterior damping.
     pub fn set_interior_mask(&mut self, inside: &[bool]) -> Result<(), FluidError> {
         if inside.len() != self.grid.cells() {
-            return Err(FluidError::BadMask { expected: self.grid.cells(), got: inside.len() });
+            return Err(FluidError::BadMask {
+                expected: self.grid.cells(),
+                got: inside.len(),
+            });
         }
         self.outside = Some(inside.iter().map(|&b| (!b) as u8).collect());
         Ok(())
@@ -287,21 +348,34 @@ impl<T: Real> FluidSolver<T> {
 
     /// The interior mask as set (`true` = inside), if any.
     pub fn interior_mask(&self) -> Option<Vec<bool>> {
-        self.outside.as_ref().map(|m| m.iter().map(|&o| o == 0).collect())
+        self.outside
+            .as_ref()
+            .map(|m| m.iter().map(|&o| o == 0).collect())
     }
 
-    /// Set port `port`'s pressure (dyn/cm²), used from the next step on. Non-finite values
-    /// are refused.
+    /// Set port `port`'s pressure (dyn/cm²), used from the next step on. A bad port index or
+    /// a non-finite value is not silently dropped: the pressure is left unchanged and the next
+    /// [`step`](Self::step) returns the error ([`try_set_port_pressure`](Self::try_set_port_pressure)
+    /// returns it at once).
     pub fn set_port_pressure(&mut self, port: usize, p_dyn_cm2: f64) {
-        let _ = self.try_set_port_pressure(port, p_dyn_cm2);
+        if let Err(e) = self.try_set_port_pressure(port, p_dyn_cm2) {
+            self.pending_error.get_or_insert(e);
+        }
     }
 
     /// [`set_port_pressure`](Self::set_port_pressure) with the error for a bad port or value.
     pub fn try_set_port_pressure(&mut self, port: usize, p_dyn_cm2: f64) -> Result<(), FluidError> {
         let count = self.boundary.port_count();
-        let pid = self.boundary.port_patch(port).ok_or(FluidError::NoSuchPort { port, count })?;
+        let pid = self
+            .boundary
+            .port_patch(port)
+            .ok_or(FluidError::NoSuchPort { port, count })?;
         if !p_dyn_cm2.is_finite() {
-            return Err(FluidError::BadParameter { name: "port pressure", value: p_dyn_cm2, valid: "must be finite (dyn/cm²)" });
+            return Err(FluidError::BadParameter {
+                name: "port pressure",
+                value: p_dyn_cm2,
+                valid: "must be finite (dyn/cm²)",
+            });
         }
         self.boundary.patches[pid].pressure = p_dyn_cm2;
         Ok(())
@@ -309,7 +383,10 @@ impl<T: Real> FluidSolver<T> {
 
     /// Pressure (dyn/cm²) of each port, in port order.
     pub fn port_pressures(&self) -> Vec<f64> {
-        (0..self.boundary.port_count()).filter_map(|q| self.boundary.port_patch(q)).map(|p| self.boundary.patches[p].pressure).collect()
+        (0..self.boundary.port_count())
+            .filter_map(|q| self.boundary.port_patch(q))
+            .map(|p| self.boundary.patches[p].pressure)
+            .collect()
     }
 
     /// Name and kind of each port, in port order.
@@ -340,8 +417,14 @@ impl<T: Real> FluidSolver<T> {
             .iter()
             .zip(out)
             .filter_map(|(p, q)| match p.role {
-                PatchRole::Port { kind: PortKind::Inlet, .. } => Some(-q),
-                PatchRole::Port { kind: PortKind::Outlet, .. } => Some(q),
+                PatchRole::Port {
+                    kind: PortKind::Inlet,
+                    ..
+                } => Some(-q),
+                PatchRole::Port {
+                    kind: PortKind::Outlet,
+                    ..
+                } => Some(q),
                 PatchRole::Fixed => None,
             })
             .collect()
@@ -357,18 +440,32 @@ impl<T: Real> FluidSolver<T> {
     }
 
     fn dt_stable(&self, umax_sum: f64) -> f64 {
-        let adv = if umax_sum > 0.0 { self.params.cfl_max * self.grid.h / umax_sum } else { f64::INFINITY };
+        let adv = if umax_sum > 0.0 {
+            self.params.cfl_max * self.grid.h / umax_sum
+        } else {
+            f64::INFINITY
+        };
         adv.min(self.dt_viscous())
     }
 
     /// u^n → u^{n+1}, with the body force density `body_force` (dyn/cm³ on the faces) held over
     /// the step. Patch pressures are those set before the call.
     pub fn step(&mut self, dt: f64, body_force: &FaceField<T>) -> Result<StepReport, FluidError> {
+        if let Some(e) = self.pending_error.take() {
+            return Err(e);
+        }
         if !(dt.is_finite() && dt > 0.0) {
-            return Err(FluidError::BadParameter { name: "dt", value: dt, valid: "time step must be finite and > 0 s" });
+            return Err(FluidError::BadParameter {
+                name: "dt",
+                value: dt,
+                valid: "time step must be finite and > 0 s",
+            });
         }
         if body_force.grid != self.grid {
-            return Err(FluidError::GridMismatch { expected: self.grid.to_string(), got: body_force.grid.to_string() });
+            return Err(FluidError::GridMismatch {
+                expected: self.grid.to_string(),
+                got: body_force.grid.to_string(),
+            });
         }
         let g = self.grid;
         let (rho, h) = (self.params.rho, g.h);
@@ -407,7 +504,11 @@ impl<T: Real> FluidSolver<T> {
             eta: T::from_f64(pen.eta_factor),
             damp_all,
         };
-        let outside = if exterior { self.outside.as_deref() } else { None };
+        let outside = if exterior {
+            self.outside.as_deref()
+        } else {
+            None
+        };
         for a in 0..3 {
             momentum::predict(
                 a,
@@ -454,7 +555,12 @@ impl<T: Real> FluidSolver<T> {
 
         // 4. Pressure.
         let rtol = self.params.poisson_rtol.max(100.0 * T::EPSILON);
-        let stats = match self.poisson.solve(&mut self.p.v, &mut self.rhs, rtol, self.params.poisson_max_iter) {
+        let stats = match self.poisson.solve(
+            &mut self.p.v,
+            &mut self.rhs,
+            rtol,
+            self.params.poisson_max_iter,
+        ) {
             Ok(s) => s,
             Err(e) => return Err(self.locate_nonfinite(dt).unwrap_or(e)),
         };
@@ -462,16 +568,30 @@ impl<T: Real> FluidSolver<T> {
         times.poisson = (t4 - t3).as_secs_f64();
 
         // 5. Projection, with the stability scan fused in.
-        let scan = project(&g, &self.boundary, &self.ustar, &self.p, T::from_f64(dt / rho), &mut self.u);
+        let scan = project(
+            &g,
+            &self.boundary,
+            &self.ustar,
+            &self.p,
+            T::from_f64(dt / rho),
+            &mut self.u,
+        );
         times.projection = t4.elapsed().as_secs_f64();
 
         let umax_sum: f64 = scan.iter().map(|s| s.max).sum();
         let cfl = dt * umax_sum / h;
         let t_new_ns = self.t_ns + (dt * 1e9).round() as i64;
-        let bad = scan.iter().find_map(|s| s.nonfinite.map(|loc| (s.axis, loc)));
+        let bad = scan
+            .iter()
+            .find_map(|s| s.nonfinite.map(|loc| (s.axis, loc)));
         if let Some((a, idx)) = bad {
             let d = g.dims(Loc::Face(a));
-            let loc = g.position(Loc::Face(a), idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1]));
+            let loc = g.position(
+                Loc::Face(a),
+                idx % d[0],
+                (idx / d[0]) % d[1],
+                idx / (d[0] * d[1]),
+            );
             return Err(FluidError::Unstable {
                 step: self.steps + 1,
                 t: t_new_ns as f64 * 1e-9,
@@ -483,10 +603,19 @@ impl<T: Real> FluidSolver<T> {
             });
         }
         if !(cfl <= self.params.cfl_max) {
-            let worst = scan.iter().max_by(|x, y| x.max.total_cmp(&y.max)).copied().unwrap_or_default();
+            let worst = scan
+                .iter()
+                .max_by(|x, y| x.max.total_cmp(&y.max))
+                .copied()
+                .unwrap_or_default();
             let d = g.dims(Loc::Face(worst.axis));
             let idx = worst.argmax;
-            let loc = g.position(Loc::Face(worst.axis), idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1]));
+            let loc = g.position(
+                Loc::Face(worst.axis),
+                idx % d[0],
+                (idx / d[0]) % d[1],
+                idx / (d[0] * d[1]),
+            );
             return Err(FluidError::Unstable {
                 step: self.steps + 1,
                 t: t_new_ns as f64 * 1e-9,
@@ -538,7 +667,11 @@ impl<T: Real> FluidSolver<T> {
 
     fn apply_layers(&mut self, co: &MomentumCoeffs<T>, damp_all: bool, exterior: bool) {
         let g = self.grid;
-        let outside = if exterior { self.outside.as_deref() } else { None };
+        let outside = if exterior {
+            self.outside.as_deref()
+        } else {
+            None
+        };
         let h2 = g.h * g.h;
         let eta = co.eta;
         for a in 0..3 {
@@ -651,19 +784,21 @@ fn patch_outflow<T: Real>(g: &Grid, b: &Boundary, u: &FaceField<T>, out: &mut [f
 fn assemble_rhs<T: Real>(g: &Grid, u: &FaceField<T>, scale: T, rhs: &mut [T]) {
     let n = g.n;
     let d = [0, 1, 2].map(|a| g.dims(Loc::Face(a)));
-    rhs.par_chunks_mut(n[0] * n[1]).enumerate().for_each(|(k, plane)| {
-        for j in 0..n[1] {
-            let ux = &u.c[0][Grid::index(d[0], 0, j, k)..];
-            let vy0 = &u.c[1][Grid::index(d[1], 0, j, k)..];
-            let vy1 = &u.c[1][Grid::index(d[1], 0, j + 1, k)..];
-            let wz0 = &u.c[2][Grid::index(d[2], 0, j, k)..];
-            let wz1 = &u.c[2][Grid::index(d[2], 0, j, k + 1)..];
-            let row = &mut plane[n[0] * j..n[0] * (j + 1)];
-            for i in 0..n[0] {
-                row[i] = scale * (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]);
+    rhs.par_chunks_mut(n[0] * n[1])
+        .enumerate()
+        .for_each(|(k, plane)| {
+            for j in 0..n[1] {
+                let ux = &u.c[0][Grid::index(d[0], 0, j, k)..];
+                let vy0 = &u.c[1][Grid::index(d[1], 0, j, k)..];
+                let vy1 = &u.c[1][Grid::index(d[1], 0, j + 1, k)..];
+                let wz0 = &u.c[2][Grid::index(d[2], 0, j, k)..];
+                let wz1 = &u.c[2][Grid::index(d[2], 0, j, k + 1)..];
+                let row = &mut plane[n[0] * j..n[0] * (j + 1)];
+                for i in 0..n[0] {
+                    row[i] = scale * (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]);
+                }
             }
-        }
-    });
+        });
 }
 
 /// Result of the fused stability scan for one component.
@@ -677,7 +812,14 @@ struct Scan {
 
 /// u = u* − (Δt/ρ) G p on every face (walls stay 0); returns max|u_a|, its index and the first
 /// non-finite value per component.
-fn project<T: Real>(g: &Grid, b: &Boundary, us: &FaceField<T>, p: &CellField<T>, dt_rho: T, u: &mut FaceField<T>) -> [Scan; 3] {
+fn project<T: Real>(
+    g: &Grid,
+    b: &Boundary,
+    us: &FaceField<T>,
+    p: &CellField<T>,
+    dt_rho: T,
+    u: &mut FaceField<T>,
+) -> [Scan; 3] {
     let n = g.n;
     let coef = dt_rho * T::from_f64(1.0 / g.h);
     let two = T::from_f64(2.0);
@@ -746,6 +888,11 @@ fn project<T: Real>(g: &Grid, b: &Boundary, us: &FaceField<T>, p: &CellField<T>,
                     (m.0, m.1, x.2.or(y.2))
                 },
             );
-        Scan { axis: a, max: res.0, argmax: res.1, nonfinite: res.2 }
+        Scan {
+            axis: a,
+            max: res.0,
+            argmax: res.1,
+            nonfinite: res.2,
+        }
     })
 }

@@ -85,155 +85,192 @@ pub(crate) fn predict<T: Real>(
     let conv_on = co.convection == Convection::Centred;
     // Fast-path range along each axis: samples whose whole stencil is interior (no ghost, no
     // side face): 1..=n−1 along the normal axis a, 1..=n−2 along the tangential axes.
-    let fast = |b: usize| if b == a { (1, n[b]) } else { (1, n[b].saturating_sub(1)) };
+    let fast = |b: usize| {
+        if b == a {
+            (1, n[b])
+        } else {
+            (1, n[b].saturating_sub(1))
+        }
+    };
     let (fx, fy, fz) = (fast(0), fast(1), fast(2));
-    nhist.par_chunks_mut(pl).zip(ustar.par_chunks_mut(pl)).enumerate().for_each(|(k, (nh, us))| {
-        for j in 0..d[1] {
-            let row_fast = j >= fy.0 && j < fy.1 && k >= fz.0 && k < fz.1 && fx.1 > fx.0;
-            if row_fast {
-                let (lo, hi) = fx;
-                let len = hi - lo;
-                let base = lo + d[0] * j + pl * k;
-                let li0 = lo + d[0] * j;
-                let c = &ua[base..base + len];
-                let am = &ua[base - st[a]..base - st[a] + len];
-                let ap = &ua[base + st[a]..base + st[a] + len];
-                let [b1, b2] = others;
-                let b1m = &ua[base - st[b1]..base - st[b1] + len];
-                let b1p = &ua[base + st[b1]..base + st[b1] + len];
-                let b2m = &ua[base - st[b2]..base - st[b2] + len];
-                let b2p = &ua[base + st[b2]..base + st[b2] + len];
-                let ubs = |oi: usize| {
-                    let ub = &u[others[oi]][..];
-                    let ib = Grid::index(db[oi], lo, j, k);
-                    let sa = stb[oi][a];
-                    let sb = stb[oi][others[oi]];
-                    (&ub[ib..ib + len], &ub[ib - sa..ib - sa + len], &ub[ib + sb..ib + sb + len], &ub[ib + sb - sa..ib + sb - sa + len])
-                };
-                let (u10, u10m, u11, u11m) = ubs(0);
-                let (u20, u20m, u21, u21m) = ubs(1);
-                let fr = &force[base..base + len];
-                let nhr = &mut nh[li0..li0 + len];
-                let usr = &mut us[li0..li0 + len];
-                let six = T::from_f64(6.0);
-                let cs = if conv_on { T::ONE } else { T::ZERO };
-                let quarter = T::from_f64(0.25);
-                for i in 0..len {
-                    let uc = c[i];
-                    let lap = am[i] + ap[i] + b1m[i] + b1p[i] + b2m[i] + b2p[i] - six * uc;
-                    let fp = uc + ap[i];
-                    let fm = am[i] + uc;
-                    let conv = fp * fp - fm * fm
-                        + (u11[i] + u11m[i]) * (uc + b1p[i])
-                        - (u10[i] + u10m[i]) * (uc + b1m[i])
-                        + (u21[i] + u21m[i]) * (uc + b2p[i])
-                        - (u20[i] + u20m[i]) * (uc + b2m[i]);
-                    let nval = co.nu * lap * co.inv_h2 - cs * quarter * conv * co.inv_h;
-                    let mut v = uc + co.dt * (co.c_new * nval - co.c_old * nhr[i]) + co.dt_over_rho * fr[i];
-                    if co.damp_all {
-                        v -= co.eta * uc;
-                    }
-                    nhr[i] = nval;
-                    usr[i] = v;
-                }
-                if let (Some(mask), false) = (outside, co.damp_all) {
-                    // Exterior damping on this row: cells q − e_a and q.
+    nhist
+        .par_chunks_mut(pl)
+        .zip(ustar.par_chunks_mut(pl))
+        .enumerate()
+        .for_each(|(k, (nh, us))| {
+            for j in 0..d[1] {
+                let row_fast = j >= fy.0 && j < fy.1 && k >= fz.0 && k < fz.1 && fx.1 > fx.0;
+                if row_fast {
+                    let (lo, hi) = fx;
+                    let len = hi - lo;
+                    let base = lo + d[0] * j + pl * k;
+                    let li0 = lo + d[0] * j;
+                    let c = &ua[base..base + len];
+                    let am = &ua[base - st[a]..base - st[a] + len];
+                    let ap = &ua[base + st[a]..base + st[a] + len];
+                    let [b1, b2] = others;
+                    let b1m = &ua[base - st[b1]..base - st[b1] + len];
+                    let b1p = &ua[base + st[b1]..base + st[b1] + len];
+                    let b2m = &ua[base - st[b2]..base - st[b2] + len];
+                    let b2p = &ua[base + st[b2]..base + st[b2] + len];
+                    let ubs = |oi: usize| {
+                        let ub = &u[others[oi]][..];
+                        let ib = Grid::index(db[oi], lo, j, k);
+                        let sa = stb[oi][a];
+                        let sb = stb[oi][others[oi]];
+                        (
+                            &ub[ib..ib + len],
+                            &ub[ib - sa..ib - sa + len],
+                            &ub[ib + sb..ib + sb + len],
+                            &ub[ib + sb - sa..ib + sb - sa + len],
+                        )
+                    };
+                    let (u10, u10m, u11, u11m) = ubs(0);
+                    let (u20, u20m, u21, u21m) = ubs(1);
+                    let fr = &force[base..base + len];
+                    let nhr = &mut nh[li0..li0 + len];
+                    let usr = &mut us[li0..li0 + len];
+                    let six = T::from_f64(6.0);
+                    let cs = if conv_on { T::ONE } else { T::ZERO };
+                    let quarter = T::from_f64(0.25);
                     for i in 0..len {
-                        let q = [lo + i, j, k];
-                        let mut ql = q;
-                        ql[a] -= 1;
-                        let cell = |qq: [usize; 3]| mask[qq[0] + cn[1] * qq[1] + cn[0] * qq[2]] != 0;
-                        if cell(ql) && cell(q) {
-                            usr[i] -= co.eta * c[i];
+                        let uc = c[i];
+                        let lap = am[i] + ap[i] + b1m[i] + b1p[i] + b2m[i] + b2p[i] - six * uc;
+                        let fp = uc + ap[i];
+                        let fm = am[i] + uc;
+                        let conv = fp * fp - fm * fm + (u11[i] + u11m[i]) * (uc + b1p[i])
+                            - (u10[i] + u10m[i]) * (uc + b1m[i])
+                            + (u21[i] + u21m[i]) * (uc + b2p[i])
+                            - (u20[i] + u20m[i]) * (uc + b2m[i]);
+                        let nval = co.nu * lap * co.inv_h2 - cs * quarter * conv * co.inv_h;
+                        let mut v = uc
+                            + co.dt * (co.c_new * nval - co.c_old * nhr[i])
+                            + co.dt_over_rho * fr[i];
+                        if co.damp_all {
+                            v -= co.eta * uc;
+                        }
+                        nhr[i] = nval;
+                        usr[i] = v;
+                    }
+                    if let (Some(mask), false) = (outside, co.damp_all) {
+                        // Exterior damping on this row: cells q − e_a and q.
+                        for i in 0..len {
+                            let q = [lo + i, j, k];
+                            let mut ql = q;
+                            ql[a] -= 1;
+                            let cell =
+                                |qq: [usize; 3]| mask[qq[0] + cn[1] * qq[1] + cn[0] * qq[2]] != 0;
+                            if cell(ql) && cell(q) {
+                                usr[i] -= co.eta * c[i];
+                            }
                         }
                     }
                 }
-            }
-            for i in 0..d[0] {
-                if row_fast && i >= fx.0 && i < fx.1 {
-                    continue;
-                }
-                let q = [i, j, k];
-                let idx = i + d[0] * j + pl * k;
-                let li = i + d[0] * j;
-                let uc = ua[idx];
-                let qa = q[a];
-                let boundary = qa == 0 || qa == n[a];
-                let nval;
-                if boundary {
-                    let side = 2 * a + (qa == n[a]) as usize;
-                    let t = match a {
-                        0 => j + n[1] * k,
-                        1 => i + n[0] * k,
-                        _ => i + n[0] * j,
-                    };
-                    if faces[side][t] == WALL {
-                        nh[li] = T::ZERO;
-                        us[li] = T::ZERO;
+                for i in 0..d[0] {
+                    if row_fast && i >= fx.0 && i < fx.1 {
                         continue;
                     }
-                    // Pressure patch: mirror ghost along a, −u ghosts tangentially; no convection.
-                    let inner = if qa == 0 { ua[idx + st[a]] } else { ua[idx - st[a]] };
-                    let mut lap = two * (inner - uc);
-                    for &b in &others {
-                        let m = if q[b] > 0 { ua[idx - st[b]] } else { -uc };
-                        let p = if q[b] + 1 < n[b] { ua[idx + st[b]] } else { -uc };
-                        lap += m + p - two * uc;
-                    }
-                    nval = co.nu * lap * co.inv_h2;
-                } else {
-                    // Interior face.
-                    let um = ua[idx - st[a]];
-                    let up = ua[idx + st[a]];
-                    let mut lap = um + up - two * uc;
-                    let mut conv = T::ZERO;
-                    if co.convection == Convection::Centred {
-                        let fp = half * (uc + up);
-                        let fm = half * (um + uc);
-                        conv = fp * fp - fm * fm;
-                    }
-                    for (oi, &b) in others.iter().enumerate() {
-                        let has_m = q[b] > 0;
-                        let has_p = q[b] + 1 < n[b];
-                        let m = if has_m { ua[idx - st[b]] } else { -uc };
-                        let p = if has_p { ua[idx + st[b]] } else { -uc };
-                        lap += m + p - two * uc;
-                        if co.convection == Convection::Centred {
-                            let ubv = &u[b][..];
-                            let ib = Grid::index(db[oi], i, j, k);
-                            let sa = stb[oi][a];
-                            let sb = stb[oi][b];
-                            let fup = if has_p { half * (ubv[ib + sb] + ubv[ib + sb - sa]) * half * (uc + p) } else { T::ZERO };
-                            let flo = if has_m { half * (ubv[ib] + ubv[ib - sa]) * half * (uc + m) } else { T::ZERO };
-                            conv += fup - flo;
+                    let q = [i, j, k];
+                    let idx = i + d[0] * j + pl * k;
+                    let li = i + d[0] * j;
+                    let uc = ua[idx];
+                    let qa = q[a];
+                    let boundary = qa == 0 || qa == n[a];
+                    let nval;
+                    if boundary {
+                        let side = 2 * a + (qa == n[a]) as usize;
+                        let t = match a {
+                            0 => j + n[1] * k,
+                            1 => i + n[0] * k,
+                            _ => i + n[0] * j,
+                        };
+                        if faces[side][t] == WALL {
+                            nh[li] = T::ZERO;
+                            us[li] = T::ZERO;
+                            continue;
                         }
-                    }
-                    nval = co.nu * lap * co.inv_h2 - conv * co.inv_h;
-                }
-                let mut v = uc + co.dt * (co.c_new * nval - co.c_old * nh[li]) + co.dt_over_rho * force[idx];
-                let damp = co.damp_all
-                    || match outside {
-                        None => false,
-                        Some(mask) => {
-                            // Outside when both neighbouring cells (or the one, on a side) are outside.
-                            let cell = |qq: [usize; 3]| mask[qq[0] + cn[1] * qq[1] + cn[0] * qq[2]] != 0;
-                            let lo_out = if qa > 0 {
-                                let mut c = q;
-                                c[a] -= 1;
-                                cell(c)
+                        // Pressure patch: mirror ghost along a, −u ghosts tangentially; no convection.
+                        let inner = if qa == 0 {
+                            ua[idx + st[a]]
+                        } else {
+                            ua[idx - st[a]]
+                        };
+                        let mut lap = two * (inner - uc);
+                        for &b in &others {
+                            let m = if q[b] > 0 { ua[idx - st[b]] } else { -uc };
+                            let p = if q[b] + 1 < n[b] {
+                                ua[idx + st[b]]
                             } else {
-                                true
+                                -uc
                             };
-                            let hi_out = if qa < n[a] { cell(q) } else { true };
-                            lo_out && hi_out
+                            lap += m + p - two * uc;
                         }
-                    };
-                if damp {
-                    v -= co.eta * uc;
+                        nval = co.nu * lap * co.inv_h2;
+                    } else {
+                        // Interior face.
+                        let um = ua[idx - st[a]];
+                        let up = ua[idx + st[a]];
+                        let mut lap = um + up - two * uc;
+                        let mut conv = T::ZERO;
+                        if co.convection == Convection::Centred {
+                            let fp = half * (uc + up);
+                            let fm = half * (um + uc);
+                            conv = fp * fp - fm * fm;
+                        }
+                        for (oi, &b) in others.iter().enumerate() {
+                            let has_m = q[b] > 0;
+                            let has_p = q[b] + 1 < n[b];
+                            let m = if has_m { ua[idx - st[b]] } else { -uc };
+                            let p = if has_p { ua[idx + st[b]] } else { -uc };
+                            lap += m + p - two * uc;
+                            if co.convection == Convection::Centred {
+                                let ubv = &u[b][..];
+                                let ib = Grid::index(db[oi], i, j, k);
+                                let sa = stb[oi][a];
+                                let sb = stb[oi][b];
+                                let fup = if has_p {
+                                    half * (ubv[ib + sb] + ubv[ib + sb - sa]) * half * (uc + p)
+                                } else {
+                                    T::ZERO
+                                };
+                                let flo = if has_m {
+                                    half * (ubv[ib] + ubv[ib - sa]) * half * (uc + m)
+                                } else {
+                                    T::ZERO
+                                };
+                                conv += fup - flo;
+                            }
+                        }
+                        nval = co.nu * lap * co.inv_h2 - conv * co.inv_h;
+                    }
+                    let mut v = uc
+                        + co.dt * (co.c_new * nval - co.c_old * nh[li])
+                        + co.dt_over_rho * force[idx];
+                    let damp = co.damp_all
+                        || match outside {
+                            None => false,
+                            Some(mask) => {
+                                // Outside when both neighbouring cells (or the one, on a side) are outside.
+                                let cell = |qq: [usize; 3]| {
+                                    mask[qq[0] + cn[1] * qq[1] + cn[0] * qq[2]] != 0
+                                };
+                                let lo_out = if qa > 0 {
+                                    let mut c = q;
+                                    c[a] -= 1;
+                                    cell(c)
+                                } else {
+                                    true
+                                };
+                                let hi_out = if qa < n[a] { cell(q) } else { true };
+                                lo_out && hi_out
+                            }
+                        };
+                    if damp {
+                        v -= co.eta * uc;
+                    }
+                    nh[li] = nval;
+                    us[li] = v;
                 }
-                nh[li] = nval;
-                us[li] = v;
             }
-        }
-    });
+        });
 }

@@ -101,7 +101,11 @@ pub(crate) struct LayerFace<T> {
 }
 
 /// The layer faces for each component, claimed in priority order.
-pub(crate) fn layer_faces<T: Real>(grid: &Grid, boundary: &Boundary, pen: &Penalties) -> [Vec<LayerFace<T>>; 3] {
+pub(crate) fn layer_faces<T: Real>(
+    grid: &Grid,
+    boundary: &Boundary,
+    pen: &Penalties,
+) -> [Vec<LayerFace<T>>; 3] {
     let h = grid.h;
     let n = grid.n;
     let width = pen.layer_width;
@@ -125,7 +129,11 @@ pub(crate) fn layer_faces<T: Real>(grid: &Grid, boundary: &Boundary, pen: &Penal
                     let qa = if side.high { d[ax] - 1 - layer } else { layer };
                     // Distance from the side: faces of the normal component sit on integer
                     // multiples of h, the others half a cell in.
-                    let dist = if a == ax { layer as f64 * h } else { (layer as f64 + 0.5) * h };
+                    let dist = if a == ax {
+                        layer as f64 * h
+                    } else {
+                        (layer as f64 + 0.5) * h
+                    };
                     if dist >= width {
                         continue;
                     }
@@ -145,16 +153,40 @@ pub(crate) fn layer_faces<T: Real>(grid: &Grid, boundary: &Boundary, pen: &Penal
                             let pid = boundary.face(side, s0, s1);
                             let role = pid.map(|p| (p, patches[p].role));
                             let rule = match (pass, role) {
-                                (0, Some((p, PatchRole::Port { kind: PortKind::Inlet, .. }))) if pen.inlet_averaging => {
+                                (
+                                    0,
+                                    Some((
+                                        p,
+                                        PatchRole::Port {
+                                            kind: PortKind::Inlet,
+                                            ..
+                                        },
+                                    )),
+                                ) if pen.inlet_averaging => {
                                     if a == ax {
-                                        LayerRule::InletNormal { patch: p as u16, inward: -side.outward_sign() as i8 }
+                                        LayerRule::InletNormal {
+                                            patch: p as u16,
+                                            inward: -side.outward_sign() as i8,
+                                        }
                                     } else {
                                         LayerRule::Zero
                                     }
                                 }
-                                (0, Some((p, PatchRole::Port { kind: PortKind::Outlet, .. }))) if pen.outlet_backflow => {
+                                (
+                                    0,
+                                    Some((
+                                        p,
+                                        PatchRole::Port {
+                                            kind: PortKind::Outlet,
+                                            ..
+                                        },
+                                    )),
+                                ) if pen.outlet_backflow => {
                                     if a == ax {
-                                        LayerRule::OutletNormal { patch: p as u16, outward: side.outward_sign() as i8 }
+                                        LayerRule::OutletNormal {
+                                            patch: p as u16,
+                                            outward: side.outward_sign() as i8,
+                                        }
                                     } else {
                                         LayerRule::Free
                                     }
@@ -169,7 +201,11 @@ pub(crate) fn layer_faces<T: Real>(grid: &Grid, boundary: &Boundary, pen: &Penal
                                 _ => continue,
                             };
                             claimed[idx] = true;
-                            out_a.push(LayerFace { idx: idx as u32, w: T::from_f64(w), rule });
+                            out_a.push(LayerFace {
+                                idx: idx as u32,
+                                w: T::from_f64(w),
+                                rule,
+                            });
                         }
                     }
                 }

@@ -85,11 +85,31 @@ impl<T: Real> Op<T> {
     fn adj_rows(&self, j: usize, k: usize) -> ([&[T]; 4], T, T) {
         let [n0, n1, n2] = self.n;
         let z = &self.zero_row[..];
-        let ylo = if j == 0 { &self.adj[2][n0 * k..n0 * (k + 1)] } else { z };
-        let yhi = if j + 1 == n1 { &self.adj[3][n0 * k..n0 * (k + 1)] } else { z };
-        let zlo = if k == 0 { &self.adj[4][n0 * j..n0 * (j + 1)] } else { z };
-        let zhi = if k + 1 == n2 { &self.adj[5][n0 * j..n0 * (j + 1)] } else { z };
-        (self_rows4(ylo, yhi, zlo, zhi), self.adj[0][j + n1 * k], self.adj[1][j + n1 * k])
+        let ylo = if j == 0 {
+            &self.adj[2][n0 * k..n0 * (k + 1)]
+        } else {
+            z
+        };
+        let yhi = if j + 1 == n1 {
+            &self.adj[3][n0 * k..n0 * (k + 1)]
+        } else {
+            z
+        };
+        let zlo = if k == 0 {
+            &self.adj[4][n0 * j..n0 * (j + 1)]
+        } else {
+            z
+        };
+        let zhi = if k + 1 == n2 {
+            &self.adj[5][n0 * j..n0 * (j + 1)]
+        } else {
+            z
+        };
+        (
+            self_rows4(ylo, yhi, zlo, zhi),
+            self.adj[0][j + n1 * k],
+            self.adj[1][j + n1 * k],
+        )
     }
 
     /// out = b − S x (when `b` is given) or out = S x, for all cells, in parallel over planes.
@@ -108,10 +128,26 @@ impl<T: Real> Op<T> {
             for j in 0..n1 {
                 let o = pl * k + n0 * j;
                 let c = &x[o..o + n0];
-                let jm = if j > 0 { &x[o - n0..o] } else { &self.zero_row[..] };
-                let jp = if j + 1 < n1 { &x[o + n0..o + 2 * n0] } else { &self.zero_row[..] };
-                let km = if k > 0 { &x[o - pl..o - pl + n0] } else { &self.zero_row[..] };
-                let kp = if k + 1 < n2 { &x[o + pl..o + pl + n0] } else { &self.zero_row[..] };
+                let jm = if j > 0 {
+                    &x[o - n0..o]
+                } else {
+                    &self.zero_row[..]
+                };
+                let jp = if j + 1 < n1 {
+                    &x[o + n0..o + 2 * n0]
+                } else {
+                    &self.zero_row[..]
+                };
+                let km = if k > 0 {
+                    &x[o - pl..o - pl + n0]
+                } else {
+                    &self.zero_row[..]
+                };
+                let kp = if k + 1 < n2 {
+                    &x[o + pl..o + pl + n0]
+                } else {
+                    &self.zero_row[..]
+                };
                 let (ad, xl, xh) = self.adj_rows(j, k);
                 let orow = &mut oplane[n0 * j..n0 * (j + 1)];
                 let brow = b.map(|b| &b[o..o + n0]);
@@ -136,7 +172,12 @@ impl<T: Real> Op<T> {
                     orow[n0 - 1] = general(n0 - 1);
                     let (o1, c1) = (&mut orow[1..n0 - 1], &c[1..n0 - 1]);
                     let (cm, cp) = (&c[0..n0 - 2], &c[2..n0]);
-                    let (jm, jp, km, kp) = (&jm[1..n0 - 1], &jp[1..n0 - 1], &km[1..n0 - 1], &kp[1..n0 - 1]);
+                    let (jm, jp, km, kp) = (
+                        &jm[1..n0 - 1],
+                        &jp[1..n0 - 1],
+                        &km[1..n0 - 1],
+                        &kp[1..n0 - 1],
+                    );
                     for i in 0..n0 - 2 {
                         o1[i] = six * c1[i] - (cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i]);
                     }
@@ -151,14 +192,21 @@ impl<T: Real> Op<T> {
                     }
                 }
                 if want_dot {
-                    acc += c.iter().zip(orow.iter()).map(|(a, b)| a.to_f64() * b.to_f64()).sum::<f64>();
+                    acc += c
+                        .iter()
+                        .zip(orow.iter())
+                        .map(|(a, b)| a.to_f64() * b.to_f64())
+                        .sum::<f64>();
                 }
             }
             acc
         };
         match dots {
             Some(dv) => {
-                out.par_chunks_mut(pl).zip(dv.par_iter_mut()).enumerate().for_each(|(k, (op, d))| *d = plane(k, op));
+                out.par_chunks_mut(pl)
+                    .zip(dv.par_iter_mut())
+                    .enumerate()
+                    .for_each(|(k, (op, d))| *d = plane(k, op));
                 dv.iter().sum()
             }
             None => {
@@ -248,7 +296,12 @@ impl<T: Real> Op<T> {
                         }
                         while i + 1 < n0 {
                             let c = o + i;
-                            let off = rd(c - 1) + rd(c + 1) + rd(c - n0) + rd(c + n0) + rd(c - pl) + rd(c + pl);
+                            let off = rd(c - 1)
+                                + rd(c + 1)
+                                + rd(c - n0)
+                                + rd(c + n0)
+                                + rd(c - pl)
+                                + rd(c + pl);
                             wr(c, (b[c] + off) * sixth);
                             i += 2;
                         }
@@ -286,14 +339,25 @@ impl<T: Real> Op<T> {
             }
             a
         });
-        Op { n, adj, zero_row: vec![T::ZERO; n[0]] }
+        Op {
+            n,
+            adj,
+            zero_row: vec![T::ZERO; n[0]],
+        }
     }
 }
 
 impl<T: Real> Level<T> {
     fn new(op: Op<T>) -> Self {
         let len = op.len();
-        Level { op, x: vec![T::ZERO; len], b: vec![T::ZERO; len], r: vec![T::ZERO; len], t1: Vec::new(), t2: Vec::new() }
+        Level {
+            op,
+            x: vec![T::ZERO; len],
+            b: vec![T::ZERO; len],
+            r: vec![T::ZERO; len],
+            t1: Vec::new(),
+            t2: Vec::new(),
+        }
     }
 }
 
@@ -326,7 +390,11 @@ impl BandCholesky {
                 let (ad, xl, xh) = lev.adj_rows(j, k);
                 for i in 0..n0 {
                     let c = i + n0 * (j + n1 * k);
-                    let mut diag = six + ad[0][i].to_f64() + ad[1][i].to_f64() + ad[2][i].to_f64() + ad[3][i].to_f64();
+                    let mut diag = six
+                        + ad[0][i].to_f64()
+                        + ad[1][i].to_f64()
+                        + ad[2][i].to_f64()
+                        + ad[3][i].to_f64();
                     if i == 0 {
                         diag += xl.to_f64();
                     }
@@ -373,7 +441,12 @@ impl BandCholesky {
                 }
             }
         }
-        Ok(BandCholesky { n, bw, l: a, y: vec![0.0; n] })
+        Ok(BandCholesky {
+            n,
+            bw,
+            l: a,
+            y: vec![0.0; n],
+        })
     }
 
     fn solve<T: Real>(&mut self, b: &[T], x: &mut [T]) {
@@ -428,13 +501,24 @@ impl<T: Real> Poisson<T> {
     /// (true = pressure prescribed), ordered as `Grid::side_dims`. `n`: cells per axis.
     pub fn new(n: [usize; 3], dirichlet: &[Vec<bool>; 6]) -> Result<Self, FluidError> {
         if n.iter().any(|&m| m < 2) {
-            return Err(FluidError::Poisson(format!("grid {}×{}×{}: need at least 2 cells per axis", n[0], n[1], n[2])));
+            return Err(FluidError::Poisson(format!(
+                "grid {}×{}×{}: need at least 2 cells per axis",
+                n[0], n[1], n[2]
+            )));
         }
-        let adj: [Vec<T>; 6] =
-            std::array::from_fn(|s| dirichlet[s].iter().map(|&d| if d { T::ONE } else { -T::ONE }).collect());
+        let adj: [Vec<T>; 6] = std::array::from_fn(|s| {
+            dirichlet[s]
+                .iter()
+                .map(|&d| if d { T::ONE } else { -T::ONE })
+                .collect()
+        });
         let singular = !dirichlet.iter().any(|s| s.iter().any(|&d| d));
         let len = n[0] * n[1] * n[2];
-        let mut levels = vec![Level::new(Op { n, adj, zero_row: vec![T::ZERO; n[0]] })];
+        let mut levels = vec![Level::new(Op {
+            n,
+            adj,
+            zero_row: vec![T::ZERO; n[0]],
+        })];
         loop {
             let l = levels[levels.len() - 1].op.n;
             let even = l.iter().all(|&m| m % 2 == 0 && m >= 4);
@@ -493,14 +577,20 @@ impl<T: Real> Poisson<T> {
 
     /// Deterministic f64 dot product (fixed chunks, summed in order).
     fn dot(partial: &mut [f64], a: &[T], b: &[T]) -> f64 {
-        partial.par_iter_mut().zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK))).for_each(|(p, (a, b))| {
-            *p = a.iter().zip(b).map(|(x, y)| x.to_f64() * y.to_f64()).sum();
-        });
+        partial
+            .par_iter_mut()
+            .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
+            .for_each(|(p, (a, b))| {
+                *p = a.iter().zip(b).map(|(x, y)| x.to_f64() * y.to_f64()).sum();
+            });
         partial.iter().sum()
     }
 
     fn mean_free(partial: &mut [f64], v: &mut [T]) {
-        partial.par_iter_mut().zip(v.par_chunks(CHUNK)).for_each(|(p, c)| *p = c.iter().map(|x| x.to_f64()).sum());
+        partial
+            .par_iter_mut()
+            .zip(v.par_chunks(CHUNK))
+            .for_each(|(p, c)| *p = c.iter().map(|x| x.to_f64()).sum());
         let m = T::from_f64(partial.iter().sum::<f64>() / v.len() as f64);
         v.par_iter_mut().for_each(|x| *x -= m);
     }
@@ -547,20 +637,35 @@ impl<T: Real> Poisson<T> {
             }
             t.elapsed().as_secs_f64() / reps as f64
         };
-        self.r.iter_mut().enumerate().for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1000) as f64 * 1e-3));
+        self.r
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1000) as f64 * 1e-3));
         self.d.copy_from_slice(&self.r);
         let (d, q) = (&self.d, &mut self.q);
         let op = &self.levels[0].op;
         out.push(("matvec S·d", time(&mut || op.apply(d, None, q))));
         let lev = &mut self.levels[0];
         lev.b.copy_from_slice(&self.r);
-        out.push(("red–black half sweep", time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, false))));
-        out.push(("residual b − S x", time(&mut || lev.op.apply(&lev.x, Some(&lev.b), &mut lev.r))));
+        out.push((
+            "red–black half sweep",
+            time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, false)),
+        ));
+        out.push((
+            "residual b − S x",
+            time(&mut || lev.op.apply(&lev.x, Some(&lev.b), &mut lev.r)),
+        ));
         if self.levels.len() > 1 {
             let (fine, coarse) = self.levels.split_at_mut(1);
             let tr = &self.transfer[0];
-            out.push(("restriction", time(&mut || tr.restrict(&fine[0], &mut coarse[0]))));
-            out.push(("prolongation", time(&mut || tr.prolong_add(&coarse[0], &mut fine[0]))));
+            out.push((
+                "restriction",
+                time(&mut || tr.restrict(&fine[0], &mut coarse[0])),
+            ));
+            out.push((
+                "prolongation",
+                time(&mut || tr.prolong_add(&coarse[0], &mut fine[0])),
+            ));
         }
         out.push(("whole V-cycle", time(&mut || self.precondition())));
         out
@@ -581,13 +686,21 @@ impl<T: Real> Poisson<T> {
     /// Solve S p = b to ‖b − S p‖₂ ≤ rtol·‖b‖₂ from the given `p` (warm start), at most
     /// `max_iter` CG iterations. When the problem is singular (no Dirichlet face), `b` is made
     /// mean-free first (it is, up to round-off, whenever the walls carry no net flux).
-    pub fn solve(&mut self, p: &mut [T], b: &mut [T], rtol: f64, max_iter: usize) -> Result<PoissonStats, FluidError> {
+    pub fn solve(
+        &mut self,
+        p: &mut [T],
+        b: &mut [T],
+        rtol: f64,
+        max_iter: usize,
+    ) -> Result<PoissonStats, FluidError> {
         if self.singular {
             Self::mean_free(&mut self.partial, b);
         }
         let bnorm = Self::dot(&mut self.partial, b, b).sqrt();
         if !bnorm.is_finite() {
-            return Err(FluidError::Poisson(format!("right-hand side is not finite (‖b‖₂ = {bnorm})")));
+            return Err(FluidError::Poisson(format!(
+                "right-hand side is not finite (‖b‖₂ = {bnorm})"
+            )));
         }
         if bnorm == 0.0 {
             p.par_iter_mut().for_each(|v| *v = T::ZERO);
@@ -604,7 +717,12 @@ impl<T: Real> Poisson<T> {
             let mut rz = Self::dot(&mut self.partial, &self.r, &self.z);
             loop {
                 it += 1;
-                let dq = self.levels[0].op.apply_dot(&self.d, None, &mut self.q, Some(&mut self.plane_partial));
+                let dq = self.levels[0].op.apply_dot(
+                    &self.d,
+                    None,
+                    &mut self.q,
+                    Some(&mut self.plane_partial),
+                );
                 if !(dq > 0.0) || !rz.is_finite() {
                     return Err(FluidError::Poisson(format!(
                         "CG breakdown at iteration {it}: dᵀSd = {dq:e}, rᵀz = {rz:e} (non-finite input or an indefinite preconditioner)"
@@ -642,14 +760,21 @@ impl<T: Real> Poisson<T> {
                 let beta = T::from_f64(rz_new / rz);
                 rz = rz_new;
                 let z = &self.z;
-                self.d.par_iter_mut().zip(z.par_iter()).for_each(|(d, &zv)| *d = zv + beta * *d);
+                self.d
+                    .par_iter_mut()
+                    .zip(z.par_iter())
+                    .for_each(|(d, &zv)| *d = zv + beta * *d);
             }
         }
         if self.singular {
             Self::mean_free(&mut self.partial, p);
         }
         let max_residual = super::field::max_abs(&self.r);
-        Ok(PoissonStats { iterations: it, relative_residual: res / bnorm, max_residual })
+        Ok(PoissonStats {
+            iterations: it,
+            relative_residual: res / bnorm,
+            max_residual,
+        })
     }
 }
 
@@ -670,11 +795,20 @@ struct Interp1 {
 impl Interp1 {
     fn new(nc: usize) -> Self {
         let nf = 2 * nc;
-        let (mut pc, mut pn, mut pw) = (Vec::with_capacity(nf), Vec::with_capacity(nf), Vec::with_capacity(nf));
-        let (mut rf, mut rw, mut rn) = (vec![[0usize; 4]; nc], vec![[0.0; 4]; nc], vec![0usize; nc]);
+        let (mut pc, mut pn, mut pw) = (
+            Vec::with_capacity(nf),
+            Vec::with_capacity(nf),
+            Vec::with_capacity(nf),
+        );
+        let (mut rf, mut rw, mut rn) =
+            (vec![[0usize; 4]; nc], vec![[0.0; 4]; nc], vec![0usize; nc]);
         for f in 0..nf {
             let c = f / 2;
-            let nb = if f % 2 == 0 { c.checked_sub(1) } else { (c + 1 < nc).then_some(c + 1) };
+            let nb = if f % 2 == 0 {
+                c.checked_sub(1)
+            } else {
+                (c + 1 < nc).then_some(c + 1)
+            };
             let (n, w) = match nb {
                 Some(n) => (n, 0.75),
                 None => (c, 1.0),
@@ -695,7 +829,14 @@ impl Interp1 {
                 add(n, 1.0 - w);
             }
         }
-        Interp1 { pc, pn, pw, rf, rw, rn }
+        Interp1 {
+            pc,
+            pn,
+            pw,
+            rf,
+            rw,
+            rn,
+        }
     }
 }
 
@@ -708,7 +849,9 @@ struct Transfer {
 
 impl Transfer {
     fn new(nc: [usize; 3]) -> Self {
-        Transfer { ax: nc.map(Interp1::new) }
+        Transfer {
+            ax: nc.map(Interp1::new),
+        }
     }
 
     /// b_H = ½ Pᵀ r_h, applied one axis at a time (x, then y, then z) through the coarse
@@ -768,23 +911,29 @@ impl Transfer {
         let xc = &coarse.x;
         let ax = &self.ax;
         let one = T::ONE;
-        fine.x.par_chunks_mut(f0 * f1).enumerate().for_each(|(k, plane)| {
-            let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
-            for j in 0..f1 {
-                let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
-                // Interpolate in y and z first (per coarse row), then in x per fine cell.
-                let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
-                let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
-                let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
-                let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
-                let row = &mut plane[f0 * j..f0 * (j + 1)];
-                let (wj1, wk1) = (one - wj, one - wk);
-                for i in 0..f0 {
-                    let (ic, inb, wi) = (ax[0].pc[i], ax[0].pn[i], T::from_f64(ax[0].pw[i]));
-                    let yz = |m: usize| wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
-                    row[i] += wi * yz(ic) + (one - wi) * yz(inb);
+        fine.x
+            .par_chunks_mut(f0 * f1)
+            .enumerate()
+            .for_each(|(k, plane)| {
+                let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
+                for j in 0..f1 {
+                    let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
+                    // Interpolate in y and z first (per coarse row), then in x per fine cell.
+                    let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
+                    let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
+                    let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
+                    let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
+                    let row = &mut plane[f0 * j..f0 * (j + 1)];
+                    let (wj1, wk1) = (one - wj, one - wk);
+                    for i in 0..f0 {
+                        let (ic, inb, wi) = (ax[0].pc[i], ax[0].pn[i], T::from_f64(ax[0].pw[i]));
+                        let yz = |m: usize| {
+                            wk * (wj * r_cc[m] + wj1 * r_nc[m])
+                                + wk1 * (wj * r_cn[m] + wj1 * r_nn[m])
+                        };
+                        row[i] += wi * yz(ic) + (one - wi) * yz(inb);
+                    }
                 }
-            }
-        });
+            });
     }
 }

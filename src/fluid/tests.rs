@@ -38,7 +38,10 @@ fn mixed_dirichlet(n: [usize; 3]) -> [Vec<bool>; 6] {
             for t0 in 0..m[0] {
                 v[t0 + m[0] * t1] = match s {
                     0 => t0 < m[0] / 2,
-                    5 => (m[0] / 4..3 * m[0] / 4).contains(&t0) && (m[1] / 4..3 * m[1] / 4).contains(&t1),
+                    5 => {
+                        (m[0] / 4..3 * m[0] / 4).contains(&t0)
+                            && (m[1] / 4..3 * m[1] / 4).contains(&t1)
+                    }
                     _ => false,
                 };
             }
@@ -63,7 +66,10 @@ fn poisson_operator_is_symmetric() {
     let a: f64 = sx.iter().zip(&y).map(|(p, q)| p * q).sum();
     let b: f64 = x.iter().zip(&sy).map(|(p, q)| p * q).sum();
     // Sums of ~500 O(1) products: round-off ~1e-13; 1e-11 relative leaves margin.
-    assert!((a - b).abs() <= 1e-11 * a.abs().max(1.0), "⟨Sx,y⟩ = {a}, ⟨x,Sy⟩ = {b}");
+    assert!(
+        (a - b).abs() <= 1e-11 * a.abs().max(1.0),
+        "⟨Sx,y⟩ = {a}, ⟨x,Sy⟩ = {b}"
+    );
 }
 
 /// The solve recovers a known discrete solution (b = S p_exact) to the requested tolerance,
@@ -84,7 +90,11 @@ fn poisson_recovers_discrete_solution_with_few_iterations() {
         let st = ps.solve(&mut p, &mut b, 1e-10, 200).unwrap();
         assert!(st.relative_residual <= 1e-10);
         // Error ≤ κ(S)·rtol·‖p‖: κ ≈ (2m/π)² ≈ 400 at m = 32 (Neumann-dominated), so 1e-6 holds.
-        let err = p.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        let err = p
+            .iter()
+            .zip(&exact)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
         assert!(err < 1e-6, "m = {m}: max error {err:e}");
         iters.push(st.iterations);
     }
@@ -94,7 +104,10 @@ fn poisson_recovers_discrete_solution_with_few_iterations() {
     // CG (hundreds of iterations) or a V-cycle with a broken transfer (≥ 16 measured with the
     // cruder constant transfers) cannot meet.
     assert!(iters.iter().all(|&i| i <= 15), "iterations {iters:?}");
-    assert!(iters[1] <= iters[0] + 3, "iterations grow with the grid: {iters:?}");
+    assert!(
+        iters[1] <= iters[0] + 3,
+        "iterations grow with the grid: {iters:?}"
+    );
 }
 
 /// All-Neumann (walls everywhere): singular; the solver removes the mean and still converges.
@@ -116,7 +129,11 @@ fn poisson_all_neumann_is_solved_up_to_a_constant() {
     ps.apply(&exact, &mut b);
     let mut p = vec![0.0; len];
     ps.solve(&mut p, &mut b, 1e-10, 200).unwrap();
-    let err = p.iter().zip(&exact).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let err = p
+        .iter()
+        .zip(&exact)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
     assert!(err < 1e-6, "max error {err:e}");
 }
 
@@ -154,7 +171,11 @@ impl Mms {
         let a = [gx * dgy * gz, -dgx * gy * gz, 0.0];
         let b = [0.0, gy * dgz * gx, -dgy * gz * gx];
         // Scaled so that max|U| ≈ 1 cm/s.
-        [0.25 * (a[0] + b[0]), 0.25 * (a[1] + b[1]), 0.25 * (a[2] + b[2])]
+        [
+            0.25 * (a[0] + b[0]),
+            0.25 * (a[1] + b[1]),
+            0.25 * (a[2] + b[2]),
+        ]
     }
 
     fn pres(x: [f64; 3]) -> f64 {
@@ -172,10 +193,13 @@ impl Mms {
             y
         };
         let d1 = |f: &dyn Fn([f64; 3]) -> f64, b: usize| {
-            (8.0 * (f(at(b, dlt)) - f(at(b, -dlt))) - (f(at(b, 2.0 * dlt)) - f(at(b, -2.0 * dlt)))) / (12.0 * dlt)
+            (8.0 * (f(at(b, dlt)) - f(at(b, -dlt))) - (f(at(b, 2.0 * dlt)) - f(at(b, -2.0 * dlt))))
+                / (12.0 * dlt)
         };
         let d2 = |f: &dyn Fn([f64; 3]) -> f64, b: usize| {
-            (16.0 * (f(at(b, dlt)) + f(at(b, -dlt))) - (f(at(b, 2.0 * dlt)) + f(at(b, -2.0 * dlt))) - 30.0 * f(x))
+            (16.0 * (f(at(b, dlt)) + f(at(b, -dlt)))
+                - (f(at(b, 2.0 * dlt)) + f(at(b, -2.0 * dlt)))
+                - 30.0 * f(x))
                 / (12.0 * dlt * dlt)
         };
         let ua = |y: [f64; 3]| Mms::vel(y)[a];
@@ -196,14 +220,33 @@ struct MmsFields {
 
 fn mms_fields(g: Grid) -> MmsFields {
     let f = |k: usize| FaceField::<f64>::from_fn(g, move |a, x| Mms::parts(a, x)[k]);
-    MmsFields { u: f(0), adv: f(1), lap: f(2), gp: f(3) }
+    MmsFields {
+        u: f(0),
+        adv: f(1),
+        lap: f(2),
+        gp: f(3),
+    }
 }
 
 /// Run the manufactured problem on grid g to time t_end with nsteps steps; returns the
 /// velocity error at t_end (max norm, RMS over faces) and the final velocity.
-fn run_mms<T: Real>(g: Grid, t_end: f64, nsteps: usize, m: &Mms, fields: &MmsFields) -> ([f64; 2], FaceField<f64>) {
-    let bnd = BoundaryBuilder::walls(g).fixed_pressure_side(Side::X_LO, "open", 0.0).build().unwrap();
-    let params = FluidParams { rho: m.rho, mu: m.mu, poisson_rtol: 1e-11, ..FluidParams::default() };
+fn run_mms<T: Real>(
+    g: Grid,
+    t_end: f64,
+    nsteps: usize,
+    m: &Mms,
+    fields: &MmsFields,
+) -> ([f64; 2], FaceField<f64>) {
+    let bnd = BoundaryBuilder::walls(g)
+        .fixed_pressure_side(Side::X_LO, "open", 0.0)
+        .build()
+        .unwrap();
+    let params = FluidParams {
+        rho: m.rho,
+        mu: m.mu,
+        poisson_rtol: 1e-11,
+        ..FluidParams::default()
+    };
     let mut s = FluidSolver::<T>::new(g, params, bnd).unwrap();
     for a in 0..3 {
         for (v, e) in s.velocity_mut().c[a].iter_mut().zip(&fields.u.c[a]) {
@@ -217,7 +260,8 @@ fn run_mms<T: Real>(g: Grid, t_end: f64, nsteps: usize, m: &Mms, fields: &MmsFie
         let (a, da, b) = (Mms::a(t), Mms::da(t), Mms::b(t));
         for c in 0..3 {
             for i in 0..force.c[c].len() {
-                let f = m.rho * (da * fields.u.c[c][i] + a * a * fields.adv.c[c][i]) - m.mu * a * fields.lap.c[c][i]
+                let f = m.rho * (da * fields.u.c[c][i] + a * a * fields.adv.c[c][i])
+                    - m.mu * a * fields.lap.c[c][i]
                     + b * fields.gp.c[c][i];
                 force.c[c][i] = T::from_f64(f);
             }
@@ -260,10 +304,19 @@ fn manufactured_solution_second_order_in_space() {
         let (e, _) = run_mms::<f64>(g, t_end, steps, &m, &mms_fields(g));
         errs.push(e);
     }
-    let order = |k: usize| -> Vec<f64> { errs.windows(2).map(|w: &[[f64; 2]]| (w[0][k] / w[1][k]).log2()).collect() };
+    let order = |k: usize| -> Vec<f64> {
+        errs.windows(2)
+            .map(|w: &[[f64; 2]]| (w[0][k] / w[1][k]).log2())
+            .collect()
+    };
     let (omax, orms) = (order(0), order(1));
-    eprintln!("MMS velocity errors [max, rms] {errs:?}; observed orders max {omax:.3?}, rms {orms:.3?}");
-    assert!(orms.iter().all(|&p| p >= 1.8), "errors {errs:?}, rms orders {orms:?}");
+    eprintln!(
+        "MMS velocity errors [max, rms] {errs:?}; observed orders max {omax:.3?}, rms {orms:.3?}"
+    );
+    assert!(
+        orms.iter().all(|&p| p >= 1.8),
+        "errors {errs:?}, rms orders {orms:?}"
+    );
     assert!(omax[1] >= 1.8, "errors {errs:?}, max-norm orders {omax:?}");
 }
 
@@ -277,9 +330,20 @@ fn manufactured_solution_second_order_in_time() {
     let fields = mms_fields(g);
     let t_end = 0.2;
     let base = 64; // Δt = 3.1e-3 ≈ 0.5 of the viscous limit h²/(12ν) = 6.5e-3 s
-    let sols: Vec<FaceField<f64>> = [base, 2 * base, 4 * base].iter().map(|&k| run_mms::<f64>(g, t_end, k, &m, &fields).1).collect();
+    let sols: Vec<FaceField<f64>> = [base, 2 * base, 4 * base]
+        .iter()
+        .map(|&k| run_mms::<f64>(g, t_end, k, &m, &fields).1)
+        .collect();
     let diff = |x: &FaceField<f64>, y: &FaceField<f64>| {
-        (0..3).flat_map(|c| x.c[c].iter().zip(&y.c[c]).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>()).fold(0.0, f64::max)
+        (0..3)
+            .flat_map(|c| {
+                x.c[c]
+                    .iter()
+                    .zip(&y.c[c])
+                    .map(|(a, b)| (a - b).abs())
+                    .collect::<Vec<_>>()
+            })
+            .fold(0.0, f64::max)
     };
     let d1 = diff(&sols[0], &sols[1]);
     let d2 = diff(&sols[1], &sols[2]);
@@ -297,9 +361,20 @@ fn f32_matches_f64_below_discretisation_error() {
     let fields = mms_fields(g);
     let ([e64, _], u64) = run_mms::<f64>(g, 0.05, 10, &m, &fields);
     let (_, u32_) = run_mms::<f32>(g, 0.05, 10, &m, &fields);
-    let d = (0..3).flat_map(|c| u64.c[c].iter().zip(&u32_.c[c]).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>()).fold(0.0, f64::max);
+    let d = (0..3)
+        .flat_map(|c| {
+            u64.c[c]
+                .iter()
+                .zip(&u32_.c[c])
+                .map(|(a, b)| (a - b).abs())
+                .collect::<Vec<_>>()
+        })
+        .fold(0.0, f64::max);
     eprintln!("f64 error {e64:.3e}, |f32 − f64| {d:.3e}");
-    assert!(d < 0.05 * e64, "f32 differs by {d:e}, discretisation error {e64:e}");
+    assert!(
+        d < 0.05 * e64,
+        "f32 differs by {d:e}, discretisation error {e64:e}"
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -313,7 +388,8 @@ fn duct_exact(g_over_mu: f64, a: f64, y: f64, z: f64) -> f64 {
     for m in (1..200).step_by(2) {
         for n in (1..200).step_by(2) {
             let (mf, nf) = (m as f64, n as f64);
-            s += (mf * PI * y / a).sin() * (nf * PI * z / a).sin() / (mf * nf * (mf * mf + nf * nf));
+            s +=
+                (mf * PI * y / a).sin() * (nf * PI * z / a).sin() / (mf * nf * (mf * mf + nf * nf));
         }
     }
     16.0 * g_over_mu * a * a / PI.powi(4) * s
@@ -341,7 +417,17 @@ fn duct_run(m: usize) -> (f64, f64, f64) {
         .build()
         .unwrap();
     let (rho, mu) = (1.0, 1.0);
-    let mut s = FluidSolver::<f64>::new(g, FluidParams { rho, mu, poisson_rtol: 1e-10, ..FluidParams::default() }, bnd).unwrap();
+    let mut s = FluidSolver::<f64>::new(
+        g,
+        FluidParams {
+            rho,
+            mu,
+            poisson_rtol: 1e-10,
+            ..FluidParams::default()
+        },
+        bnd,
+    )
+    .unwrap();
     let dp = 8.0;
     s.set_port_pressure(0, dp);
     s.set_port_pressure(1, 0.0);
@@ -384,7 +470,11 @@ fn poiseuille_square_duct_between_pressure_patches() {
     eprintln!("duct: flow error {q8:.3e} (8²), {q16:.3e} (16²); profile error {p8:.3e}, {p16:.3e}; |Qin−Qout|/Q {mass:.1e}");
     assert!(q16 < 0.025, "flow error {q16}");
     assert!(p16 < 0.015, "profile error {p16}");
-    assert!((q8 / q16).log2() >= 1.8, "flow-rate order {}", (q8 / q16).log2());
+    assert!(
+        (q8 / q16).log2() >= 1.8,
+        "flow-rate order {}",
+        (q8 / q16).log2()
+    );
     // Steady and divergence-free: the two port flows agree to the Poisson tolerance (1e-10
     // relative) plus the remaining transient (5e-11); 1e-7 leaves margin.
     assert!(mass < 1e-7, "inflow − outflow = {mass:e} of Q");
@@ -399,8 +489,21 @@ fn poiseuille_square_duct_between_pressure_patches() {
 #[test]
 fn divergence_after_projection_is_at_solver_tolerance() {
     let g = unit_grid([12, 16, 20]);
-    let bnd = BoundaryBuilder::paper(g).port(Side::Z_HI, "outlet", PortKind::Outlet, |x| x[0] > 0.3 && x[1] > 0.3).build().unwrap();
-    let mut s = FluidSolver::<f64>::new(g, FluidParams { poisson_rtol: 1e-10, ..FluidParams::default() }, bnd).unwrap();
+    let bnd = BoundaryBuilder::paper(g)
+        .port(Side::Z_HI, "outlet", PortKind::Outlet, |x| {
+            x[0] > 0.3 && x[1] > 0.3
+        })
+        .build()
+        .unwrap();
+    let mut s = FluidSolver::<f64>::new(
+        g,
+        FluidParams {
+            poisson_rtol: 1e-10,
+            ..FluidParams::default()
+        },
+        bnd,
+    )
+    .unwrap();
     s.set_port_pressure(0, 100.0);
     for a in 0..3 {
         let r = noise(10 + a as u64, s.velocity().c[a].len());
@@ -414,11 +517,21 @@ fn divergence_after_projection_is_at_solver_tolerance() {
     let rep = s.step(1e-3, &FaceField::zeros(g)).unwrap();
     divergence(s.velocity(), &mut div);
     let after = div.max_abs();
-    eprintln!("max|div u| {before:.3e} → {after:.3e} (reported {:.3e}, {} CG its)", rep.max_divergence, rep.poisson.iterations);
+    eprintln!(
+        "max|div u| {before:.3e} → {after:.3e} (reported {:.3e}, {} CG its)",
+        rep.max_divergence, rep.poisson.iterations
+    );
     // The reported value is the residual identity D u = −Δt/(ρh²) r; the direct computation
     // agrees up to the round-off of forming D u (1e-10 of the O(1/h) velocity differences).
-    assert!((after - rep.max_divergence).abs() <= 1e-9 * before, "{after:e} vs reported {:e}", rep.max_divergence);
-    assert!(after < 1e-7 * before, "divergence only reduced from {before:e} to {after:e}");
+    assert!(
+        (after - rep.max_divergence).abs() <= 1e-9 * before,
+        "{after:e} vs reported {:e}",
+        rep.max_divergence
+    );
+    assert!(
+        after < 1e-7 * before,
+        "divergence only reduced from {before:e} to {after:e}"
+    );
 }
 
 /// A time step above the viscous limit is refused with the instability error, naming the
@@ -427,10 +540,20 @@ fn divergence_after_projection_is_at_solver_tolerance() {
 fn too_large_dt_is_an_instability_error_not_a_nan() {
     let g = unit_grid([8, 8, 8]);
     let bnd = BoundaryBuilder::walls(g).build().unwrap();
-    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 1.0, ..FluidParams::default() }, bnd).unwrap();
+    let mut s = FluidSolver::<f64>::new(
+        g,
+        FluidParams {
+            mu: 1.0,
+            ..FluidParams::default()
+        },
+        bnd,
+    )
+    .unwrap();
     let lim = s.dt_viscous();
     match s.step(3.0 * lim, &FaceField::zeros(g)) {
-        Err(FluidError::Unstable { step, dt_stable, .. }) => {
+        Err(FluidError::Unstable {
+            step, dt_stable, ..
+        }) => {
             assert_eq!(step, 1);
             assert!((dt_stable - lim).abs() <= 1e-15 * lim);
         }
@@ -450,7 +573,15 @@ fn runaway_flow_stops_at_the_cfl_limit() {
         .port_side(Side::X_HI, "out", PortKind::Outlet)
         .build()
         .unwrap();
-    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 1e-4, ..FluidParams::default() }, bnd).unwrap();
+    let mut s = FluidSolver::<f64>::new(
+        g,
+        FluidParams {
+            mu: 1e-4,
+            ..FluidParams::default()
+        },
+        bnd,
+    )
+    .unwrap();
     s.set_port_pressure(0, 1e4);
     let f = FaceField::zeros(g);
     let dt = 1e-3;
@@ -465,16 +596,29 @@ fn runaway_flow_stops_at_the_cfl_limit() {
         }
     }
     match failed {
-        Some(FluidError::Unstable { step, location, cfl, dt_stable, .. }) => {
+        Some(FluidError::Unstable {
+            step,
+            location,
+            cfl,
+            dt_stable,
+            ..
+        }) => {
             assert!(step > 1, "failed at step {step}");
             assert!(cfl > 0.5 && cfl.is_finite());
             assert!(dt_stable < dt && dt_stable > 0.0);
             let e = g.extent();
-            assert!((0..3).all(|a| location[a] >= 0.0 && location[a] <= e[a]), "location {location:?}");
+            assert!(
+                (0..3).all(|a| location[a] >= 0.0 && location[a] <= e[a]),
+                "location {location:?}"
+            );
         }
         other => panic!("expected an Unstable error, got {other:?}"),
     }
-    assert!(s.velocity().c.iter().all(|c| c.iter().all(|v| v.is_finite())));
+    assert!(s
+        .velocity()
+        .c
+        .iter()
+        .all(|c| c.iter().all(|v| v.is_finite())));
 }
 
 /// A non-finite body force (e.g. from a broken structure) is reported as an instability at its
@@ -510,12 +654,27 @@ fn port_flow_signs_follow_the_circulation_convention() {
         .fixed_pressure(Side::Z_LO, "vent", 0.0, |x| x[0] < 0.25)
         .build()
         .unwrap();
-    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 0.5, poisson_rtol: 1e-11, ..FluidParams::default() }, bnd).unwrap();
+    let mut s = FluidSolver::<f64>::new(
+        g,
+        FluidParams {
+            mu: 0.5,
+            poisson_rtol: 1e-11,
+            ..FluidParams::default()
+        },
+        bnd,
+    )
+    .unwrap();
     assert_eq!(s.ports().len(), 2);
     s.set_port_pressure(0, 50.0);
     s.set_port_pressure(1, 50.0);
     assert!(s.try_set_port_pressure(2, 1.0).is_err());
     assert!(s.try_set_port_pressure(0, f64::NAN).is_err());
+    // The Result-less setter reports the bad value at the next step instead of dropping it.
+    s.set_port_pressure(5, 1.0);
+    assert!(matches!(
+        s.step(1e-3, &FaceField::zeros(g)),
+        Err(FluidError::NoSuchPort { port: 5, count: 2 })
+    ));
     let f = FaceField::zeros(g);
     for _ in 0..20 {
         s.step(1e-3, &f).unwrap();
@@ -524,7 +683,10 @@ fn port_flow_signs_follow_the_circulation_convention() {
     // positive, "forward" flow at the outlet (out of the domain) is negative.
     let q = s.port_flows();
     let vent = s.patch_outflows()[2];
-    assert!(q[0] > 0.0 && q[1] < 0.0 && vent > 0.0, "flows {q:?}, vent {vent}");
+    assert!(
+        q[0] > 0.0 && q[1] < 0.0 && vent > 0.0,
+        "flows {q:?}, vent {vent}"
+    );
     // Mass balance over all patches: Σ outflow = 0 to the solver tolerance.
     let total: f64 = s.patch_outflows().iter().sum();
     assert!(total.abs() < 1e-8 * vent, "net outflow {total:e}");
@@ -540,20 +702,31 @@ fn penalties_average_the_inlet_and_damp_only_backflow() {
         .port_side(Side::X_HI, "out", PortKind::Outlet)
         .build()
         .unwrap();
-    let params = FluidParams { mu: 1e-3, convection: Convection::Off, ..FluidParams::default() };
+    let params = FluidParams {
+        mu: 1e-3,
+        convection: Convection::Off,
+        ..FluidParams::default()
+    };
     let mut s = FluidSolver::<f64>::new(g, params, bnd).unwrap();
-    let pen = Penalties { inlet_averaging: true, outlet_backflow: true, ..Penalties::none() };
+    let pen = Penalties {
+        inlet_averaging: true,
+        outlet_backflow: true,
+        ..Penalties::none()
+    };
     s.set_penalties(pen).unwrap();
     // Non-uniform inflow at x−; at x+ a net outflow with one backflowing face.
     let d = g.dims(Loc::Face(0));
     for k in 0..8 {
         for j in 0..8 {
             s.velocity_mut().c[0][Grid::index(d, 0, j, k)] = 1.0 + 0.5 * ((j + k) % 2) as f64;
-            s.velocity_mut().c[0][Grid::index(d, 8, j, k)] = if (j, k) == (3, 3) { -1.0 } else { 1.0 };
+            s.velocity_mut().c[0][Grid::index(d, 8, j, k)] =
+                if (j, k) == (3, 3) { -1.0 } else { 1.0 };
         }
     }
     let spread = |s: &FluidSolver<f64>| {
-        let v: Vec<f64> = (0..64).map(|t| s.velocity().c[0][Grid::index(d, 0, t % 8, t / 8)]).collect();
+        let v: Vec<f64> = (0..64)
+            .map(|t| s.velocity().c[0][Grid::index(d, 0, t % 8, t / 8)])
+            .collect();
         let mean = v.iter().sum::<f64>() / 64.0;
         v.iter().map(|x| (x - mean).abs()).fold(0.0, f64::max)
     };
@@ -579,7 +752,10 @@ fn penalties_average_the_inlet_and_damp_only_backflow() {
 fn bitwise_identical_on_one_and_two_threads() {
     let g = unit_grid([8, 12, 16]);
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let bnd = BoundaryBuilder::paper(g)
                 .port(Side::X_HI, "in", PortKind::Inlet, |x| x[2] < 0.5)
@@ -616,7 +792,11 @@ fn vtk_output_has_header_and_payload() {
     let _ = std::fs::remove_file(&path);
     let text = String::from_utf8_lossy(&bytes);
     assert!(text.starts_with("# vtk DataFile Version 3.0"));
-    assert!(text.contains("DIMENSIONS 5 4 3") && text.contains("SPACING 0.5 0.5 0.5") && text.contains("CELL_DATA 24"));
+    assert!(
+        text.contains("DIMENSIONS 5 4 3")
+            && text.contains("SPACING 0.5 0.5 0.5")
+            && text.contains("CELL_DATA 24")
+    );
     // 24 cells: velocity 3×8 bytes, pressure 8 bytes, mask 4 bytes each, plus headers.
     assert!(bytes.len() > 24 * (24 + 8 + 4));
 }
@@ -626,12 +806,30 @@ fn vtk_output_has_header_and_payload() {
 fn bad_parameters_are_named() {
     let g = unit_grid([8, 8, 8]);
     let bnd = BoundaryBuilder::walls(g).build().unwrap();
-    let e = FluidSolver::<f64>::new(g, FluidParams { rho: -1.0, ..FluidParams::default() }, bnd.clone()).err().unwrap();
+    let e = FluidSolver::<f64>::new(
+        g,
+        FluidParams {
+            rho: -1.0,
+            ..FluidParams::default()
+        },
+        bnd.clone(),
+    )
+    .err()
+    .unwrap();
     assert!(e.to_string().contains("rho"), "{e}");
-    let e = BoundaryBuilder::walls(g).port(Side::X_LO, "nowhere", PortKind::Inlet, |_| false).build().unwrap_err();
+    let e = BoundaryBuilder::walls(g)
+        .port(Side::X_LO, "nowhere", PortKind::Inlet, |_| false)
+        .build()
+        .unwrap_err();
     assert!(e.to_string().contains("nowhere"), "{e}");
     let mut s = FluidSolver::<f64>::new(g, FluidParams::default(), bnd).unwrap();
-    assert!(matches!(s.step(f64::NAN, &FaceField::zeros(g)), Err(FluidError::BadParameter { name: "dt", .. })));
+    assert!(matches!(
+        s.step(f64::NAN, &FaceField::zeros(g)),
+        Err(FluidError::BadParameter { name: "dt", .. })
+    ));
     let other = FaceField::<f64>::zeros(unit_grid([8, 8, 4]));
-    assert!(matches!(s.step(1e-4, &other), Err(FluidError::GridMismatch { .. })));
+    assert!(matches!(
+        s.step(1e-4, &other),
+        Err(FluidError::GridMismatch { .. })
+    ));
 }
