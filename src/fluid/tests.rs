@@ -833,3 +833,76 @@ fn bad_parameters_are_named() {
         Err(FluidError::GridMismatch { .. })
     ));
 }
+
+/// Start-up clamp and exterior damping are exact identities on an inviscid, non-convecting,
+/// divergence-free flow (the step is then linear and the projection the identity): the clamp,
+/// and an all-outside mask, scale every velocity by 1 − κ_f = 0.75 per step; an all-inside
+/// mask leaves it unchanged. Tolerance 1e-9 of max|u|: the Poisson tolerance (1e-11) times the
+/// conditioning, with room for round-off.
+#[test]
+fn startup_clamp_and_exterior_damping_scale_the_flow_by_three_quarters() {
+    let g = unit_grid([8, 8, 8]);
+    let fields = mms_fields(g);
+    let run = |pen: Penalties, inside: Option<bool>| {
+        let bnd = BoundaryBuilder::walls(g).build().unwrap();
+        let params = FluidParams {
+            mu: 0.0,
+            convection: Convection::Off,
+            poisson_rtol: 1e-11,
+            ..FluidParams::default()
+        };
+        let mut s = FluidSolver::<f64>::new(g, params, bnd).unwrap();
+        s.set_penalties(pen).unwrap();
+        if let Some(v) = inside {
+            s.set_interior_mask(&vec![v; g.cells()]).unwrap();
+        }
+        s.velocity_mut().c = fields.u.c.clone();
+        s.step(1e-3, &FaceField::zeros(g)).unwrap();
+        // Ratio at the largest exact value, then the deviation from that ratio everywhere.
+        let (mut best, mut ratio) = (0.0f64, 0.0);
+        for c in 0..3 {
+            for (v, e) in s.velocity().c[c].iter().zip(&fields.u.c[c]) {
+                if e.abs() > best {
+                    best = e.abs();
+                    ratio = v / e;
+                }
+            }
+        }
+        let mut worst: f64 = 0.0;
+        for c in 0..3 {
+            for (v, e) in s.velocity().c[c].iter().zip(&fields.u.c[c]) {
+                worst = worst.max((v - ratio * e).abs());
+            }
+        }
+        (ratio, worst)
+    };
+    let umax = fields.u.max_abs();
+    let mut div = CellField::zeros(g);
+    divergence(&fields.u, &mut div);
+    // The premise: the sampled field is discretely divergence-free (for g = sin², the MAC
+    // differences of g(x)g'(y) and g'(x)g(y) both equal π sin2πx sin2πy · sin(πh)/(πh)).
+    assert!(
+        div.max_abs() < 1e-12 * umax / g.h,
+        "sampled field has divergence {:e}",
+        div.max_abs()
+    );
+    let clamp = Penalties {
+        startup_until: 0.1,
+        ..Penalties::none()
+    };
+    let exterior = Penalties {
+        exterior_damping: true,
+        ..Penalties::none()
+    };
+    for (name, pen, mask, expect) in [
+        ("clamp", clamp, None, 0.75),
+        ("all outside", exterior.clone(), Some(false), 0.75),
+        ("all inside", exterior, Some(true), 1.0),
+    ] {
+        let (ratio, worst) = run(pen, mask);
+        assert!(
+            (ratio - expect).abs() < 1e-9 && worst < 1e-9 * umax,
+            "{name}: ratio {ratio}, deviation {worst:e}"
+        );
+    }
+}
