@@ -10,6 +10,7 @@
 //! [`Scene`], a module beside `zero_d`, and an arm in [`Scene::parse`]. Paths inside a scene
 //! (a circulation model, a mesh) are relative to the scene file.
 
+pub mod stability;
 pub mod zero_d;
 
 use crate::error::{Error, Result};
