@@ -27,7 +27,9 @@ from fmpy.fmi3 import FMU3Slave
 from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
-MODELS = ["rcr", "lv_table", "default_circulation", "windkessel4", "elastance_ventricle"]
+# Every exported model is checked (discovered in COARSE_DIR/fmi2); these must be among them.
+REQUIRED = ["rcr", "lv_table", "default_circulation", "windkessel4", "elastance_ventricle"]
+MODELS = []
 FAILED = []
 
 
@@ -342,6 +344,8 @@ def run_fmuloader(coarse):
 
 if __name__ == "__main__":
     coarse, fine = sys.argv[1], sys.argv[2]
+    MODELS.extend(sorted(f[:-4] for f in os.listdir(os.path.join(coarse, "fmi2")) if f.endswith(".fmu")))
+    check(f"shipped models exported: {', '.join(MODELS)}", all(m in MODELS for m in REQUIRED))
     run_cs(coarse)
     run_me(fine)
     run_state(coarse)
