@@ -34,6 +34,10 @@
 //! buffers have their sizes. Coupling: after each step the caller reads `fluid().port_flows()`
 //! and sets `fluid_mut().set_port_pressure(..)` for the next.
 
+// IbError carries the numbers of a failure (positions, both Δt estimates); it is returned at
+// most once per run, never on a hot path, so its size does not matter.
+#![allow(clippy::result_large_err)]
+
 use super::interp::{interpolate, spread, BadMarker, Stencils};
 use super::stability::{stable_dt, stable_dt_power, StabilityScratch, StableDt};
 use super::{IbError, StableDtText};
@@ -273,6 +277,8 @@ impl<T: Real> IbSystem<T> {
 
     /// One IB step; `extra(fluid, x_half, f)` may add body-force density (dyn/cm³) to `f` after
     /// spreading and before the fluid step (e.g. penalty forces computed from u^n).
+    // `!(a <= b)` is deliberate below: it is true for NaN as well.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn step_with(&mut self, dt: f64, mut extra: impl FnMut(&FluidSolver<T>, &[[f64; 3]], &mut FaceField<T>)) -> Result<IbStepReport, IbError> {
         let grid = *self.fluid.grid();
         let step = self.fluid.step_count() + 1;

@@ -11,6 +11,10 @@
 //! This writer lives here rather than in `output` because `ib` sits below `output` in the
 //! module order (nothing imports upward); `output` may wrap it.
 
+// IbError carries the numbers of a failure (positions, both Δt estimates); it is returned at
+// most once per run, never on a hot path, so its size does not matter.
+#![allow(clippy::result_large_err)]
+
 use super::IbError;
 use crate::structure::forces::{link_tension, spring_tension};
 use crate::structure::ForceModel;
