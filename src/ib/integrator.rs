@@ -26,7 +26,8 @@
 //! Δx = 0.1 cm a 300 cm/s jet moves a marker 0.06 h). Forces must be finite. On failure the
 //! step returns [`IbError`] naming step, time, marker, position, and the a-priori stable Δt
 //! of `ib::stability` at the last good configuration — never a silent NaN. Positions are left
-//! at X^n then; the fluid has taken the failed step, so the system is for inspection only.
+//! at X^n then; if the failure came after the fluid step, the fluid has taken it, so treat the
+//! system as for inspection only (e.g. `write_vtk`).
 //!
 //! ## Ownership and memory
 //! [`IbSystem`] owns the fluid solver, the force model (every structure's elements indexed
