@@ -355,6 +355,12 @@ fn bench_round_trip() {
     let mut rec = Recorder::create(tmp("bench_native64.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { flush_every: 64, ..Default::default() }).unwrap();
     let (r64_med, r64_p99) = percentiles(time_steps(&mut rec, steps));
     let (_, st) = rec.finish().unwrap();
+    let mut rec = Recorder::create(tmp("bench_lz4.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { compression: Some(mcap::Compression::Zstd), ..Default::default() }).unwrap();
+    let (lz_med, lz_p99) = percentiles(time_steps(&mut rec, steps));
+    let (_, st_lz) = rec.finish().unwrap();
+    let mut rec = Recorder::create(tmp("bench_none.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { compression: None, ..Default::default() }).unwrap();
+    let (nc_med, nc_p99) = percentiles(time_steps(&mut rec, steps));
+    let (_, st_nc) = rec.finish().unwrap();
     let mut loopback = cusp::coupling::Remote::hello(cusp::coupling::Loopback::new(Box::new(Model::from_file(&model_path("rcr")).unwrap())), "bench").unwrap();
     let (l_med, l_p99) = percentiles(time_steps(&mut loopback, steps));
     let mut served = serve(&model_path("rcr"), "bench");
@@ -367,9 +373,11 @@ fn bench_round_trip() {
     let _ = wait_exit(&mut served.child, Duration::from_secs(5));
     println!("per-step time, µs, {steps} steps of the RCR model (median / p99):");
     println!("  in process                      {n_med:8.2} / {n_p99:8.2}");
-    println!("  in process + MCAP (flush 1)     {r_med:8.2} / {r_p99:8.2}");
-    println!("  in process + MCAP (flush 64)    {r64_med:8.2} / {r64_p99:8.2}   ({} bytes for {} messages)", st.bytes, st.messages);
+    println!("  in process + MCAP (flush 1, lz4) {r_med:8.2} / {r_p99:8.2}");
+    println!("  in process + MCAP (flush 64,lz4) {r64_med:8.2} / {r64_p99:8.2}   ({} bytes for {} messages)", st.bytes, st.messages);
+    println!("  in process + MCAP (flush 1, zstd){lz_med:8.2} / {lz_p99:8.2}   ({} bytes)", st_lz.bytes);
+    println!("  in process + MCAP (flush 1, raw) {nc_med:8.2} / {nc_p99:8.2}   ({} bytes)", st_nc.bytes);
     println!("  loopback protocol (JSON)        {l_med:8.2} / {l_p99:8.2}");
     println!("  zenoh, two processes            {z_med:8.2} / {z_p99:8.2}");
-    println!("  zenoh + MCAP (flush 1)          {zr_med:8.2} / {zr_p99:8.2}");
+    println!("  zenoh + MCAP (flush 1, lz4)     {zr_med:8.2} / {zr_p99:8.2}");
 }

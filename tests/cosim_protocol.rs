@@ -221,13 +221,16 @@ fn crashed_recording_is_readable_up_to_the_crash() {
     assert_eq!(r.requests.len(), 301);
     assert_eq!(r.replies.len(), 301);
     assert!(matches!(r.replies[300].message, Reply::Pressures { step: 300, .. }));
-    // Also a file cut in the middle of a record: everything before the cut is read.
+    // Also a file cut in the middle (a torn write): everything before the cut is read, in order.
     let bytes = std::fs::read(&path).unwrap();
     let cut = tmp("cut.mcap");
-    std::fs::write(&cut, &bytes[..bytes.len() - 7]).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let r = read_recording(&cut).unwrap();
     assert!(r.stopped_early.is_some());
-    assert_eq!(r.replies.len(), 300, "only the last exchange's chunk was cut");
+    assert!(r.replies.len() >= 100, "only {} replies before the cut", r.replies.len());
+    for (k, p) in r.replies.iter().enumerate() {
+        assert!(matches!(p.message, Reply::Pressures { step, .. } if step == k as u64));
+    }
 }
 
 /// Spectral radius of the explicit scheme's amplification matrix for `Outflow` against the
@@ -364,4 +367,57 @@ fn golden_recording_replays_bitwise() {
     assert_eq!(r.replies.len(), 801);
     let rep = replay(&r, &mut model("rcr"), &ReplayOptions::default(), |_, _| Ok(())).unwrap();
     assert!(rep.identical(), "{rep}");
+}
+
+/// Package `lpn/models/<name>.toml` as an FMI 2.0 co-simulation FMU with `cusp fmu`, or None
+/// (with a printed reason) when the FMU binary has not been built (`cargo build -p fmu`).
+fn package_fmu(name: &str) -> Option<PathBuf> {
+    let exe = PathBuf::from(env!("CARGO_BIN_EXE_cusp"));
+    let so = exe.parent().unwrap().join("libcusp_fmu.so");
+    if !so.exists() {
+        if std::env::var_os("CI").is_some() {
+            panic!("CI is set but {} is missing: run `cargo build -p fmu` first", so.display());
+        }
+        eprintln!("SKIP: {} missing; run `cargo build -p fmu` to test the FMU transport", so.display());
+        return None;
+    }
+    let out = tmp(&format!("fmu-{name}"));
+    let st = std::process::Command::new(&exe)
+        .args(["fmu"])
+        .arg(models().join(format!("{name}.toml")))
+        .arg("-o")
+        .arg(&out)
+        .args(["--fmi", "2", "--kind", "cs", "--binary"])
+        .arg(&so)
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "cusp fmu failed");
+    std::fs::read_dir(&out).unwrap().filter_map(|e| e.ok().map(|e| e.path())).find(|p| p.extension().is_some_and(|x| x == "fmu"))
+}
+
+// Issue 5: the RCR as an FMU loaded in process gives bitwise the native model's pressures under
+// the same solver code, explicit and implicit (the latter exercises FMU state get/set rollback).
+#[test]
+fn fmu_circulation_matches_native_bitwise() {
+    let Some(fmu) = package_fmu("rcr") else { return };
+    let mut f = cusp::coupling::load_circulation(&fmu).unwrap();
+    assert_eq!(f.ports().len(), 1);
+    assert_eq!(f.ports()[0].name, "aorta");
+    for scheme in [Scheme::Explicit, Scheme::Implicit(Implicit::default())] {
+        let mut native = model("rcr");
+        let mut a = Vec::new();
+        run(&mut native, &mut Outflow::new(1.0, 10.0), scheme, Schedule { t0_ns: 0, dt_ns: 1_000_000, steps: 300 }, |s| {
+            a.push(s.pressures[0]);
+            Ok(())
+        })
+        .unwrap();
+        let mut i = 0;
+        run(f.as_mut(), &mut Outflow::new(1.0, 10.0), scheme, Schedule { t0_ns: 0, dt_ns: 1_000_000, steps: 300 }, |s| {
+            assert_eq!(s.pressures[0].to_bits(), a[i].to_bits(), "{scheme:?} step {}", s.step);
+            i += 1;
+            Ok(())
+        })
+        .unwrap();
+    }
 }

@@ -5,8 +5,10 @@
 //! (JSON with a JSON Schema, so Foxglove plots `pressures.<port>` as is), with log time =
 //! simulated time. The layout is specified in docs/protocol.md §6.
 //!
-//! Crash safety: chunks are zstd-compressed and closed + flushed to the file every
-//! `flush_every` exchanges (default 1). A process that dies mid-run leaves a file without
+//! Crash safety: chunks are compressed (lz4 by default) and closed + flushed to the file every
+//! `flush_every` exchanges (default 1). Measured (docs/bench/cosim.md): a one-exchange chunk
+//! costs ≈ 20 µs with lz4 but ≈ 170 µs with zstd (a fresh zstd context per chunk), so zstd
+//! pays off only with `flush_every` ≫ 1 (64: ≈ 4 µs per step, 5× smaller files). A process that dies mid-run leaves a file without
 //! summary or footer; [`read_recording`] reads such a file linearly up to the last complete
 //! record and says that it stopped early.
 
@@ -35,7 +37,7 @@ pub struct RecorderOptions {
     /// Close the chunk and flush the file every this many exchanges (≥ 1). 1 = a crash loses
     /// nothing that was exchanged; larger values compress better and cost less per step.
     pub flush_every: u32,
-    /// Chunk compression (zstd by default).
+    /// Chunk compression (lz4 by default: cheap for small chunks; zstd for large `flush_every`).
     pub compression: Option<mcap::Compression>,
     /// Extra key/values for the `cusp` metadata record (e.g. `scheme`, `scene`).
     pub metadata: BTreeMap<String, String>,
@@ -45,7 +47,7 @@ pub struct RecorderOptions {
 
 impl Default for RecorderOptions {
     fn default() -> Self {
-        RecorderOptions { flush_every: 1, compression: Some(mcap::Compression::Zstd), metadata: BTreeMap::new(), attachments: Vec::new() }
+        RecorderOptions { flush_every: 1, compression: Some(mcap::Compression::Lz4), metadata: BTreeMap::new(), attachments: Vec::new() }
     }
 }
 

@@ -160,6 +160,10 @@ impl<E: Exchange> Circulation for Remote<E> {
             value: dt_ns.to_string(),
             reason: "t_ns + dt_ns overflows".into(),
         })?;
+        if let Some(i) = flows.iter().position(|q| !q.is_finite()) {
+            let name = self.ports.get(i).map_or("?", |p| p.name.as_str());
+            return Err(ProtocolError::BadValue { field: format!("flows.{name}"), value: flows[i].to_string(), reason: format!("must be a finite number (step {})", n + 1) }.into());
+        }
         let flows = lpn::protocol::PortValues::from_ports(&self.ports, flows)?;
         let reply = self.call(&Request::Step { step: n + 1, t_ns, dt_ns, flows }, n + 1)?;
         let p = self.pressures(reply, "step", n + 1, t_end)?;
