@@ -1,6 +1,7 @@
 //! `cusp run SCENE [-o DIR]`: run a scene file and write its outputs.
 
 use crate::error::Result;
+use crate::scene::fsi::{self, Assembly, OutputSpec, TimeSpec, Transport};
 use crate::scene::{zero_d, Scene};
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -12,11 +13,23 @@ pub struct Args {
     /// Output directory (default: out/<scene name>/).
     #[arg(short, long)]
     pub output: Option<PathBuf>,
+    /// 3D scenes: the resolution rung by name or Δx (coarsest 0.2, coarse 0.1, medium 0.075, fine 0.05, finest 0.0375), overriding the scene's.
+    #[arg(long)]
+    pub rung: Option<String>,
+    /// 3D scenes: run the circulation in this process instead of a separate one over Zenoh.
+    #[arg(long)]
+    pub in_process: bool,
+    /// 3D scenes: number of beats, overriding the scene's.
+    #[arg(long)]
+    pub beats: Option<f64>,
+    /// 3D scenes: no progress bar.
+    #[arg(long)]
+    pub quiet: bool,
 }
 
 pub fn main(args: Args) -> Result<()> {
     let scene = Scene::from_file(&args.scene)?;
-    let out = args.output.unwrap_or_else(|| PathBuf::from("out").join(scene.name()));
+    let out = args.output.clone().unwrap_or_else(|| PathBuf::from("out").join(scene.name()));
     match &scene {
         Scene::ZeroD(s) => {
             let mut circ = s.circulation()?;
@@ -34,6 +47,42 @@ pub fn main(args: Args) -> Result<()> {
                 );
             }
         }
+        Scene::Aorta(s) => {
+            let dx = s.dx(args.rung.as_deref())?;
+            let a = s.build(dx);
+            let transport = if args.in_process { Transport::InProcess } else { s.circulation.transport };
+            run_3d(a, &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?;
+        }
+        Scene::Tube(s) => {
+            let dx = s.dx(args.rung.as_deref())?;
+            let a = s.build(dx);
+            let transport = if args.in_process { Transport::InProcess } else { s.circulation.transport };
+            run_3d(a, &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?;
+        }
+    }
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_3d(a: Result<Assembly>, model: &std::path::Path, transport: Transport, record: bool, args: &Args, time: &TimeSpec, output: &OutputSpec, out: &std::path::Path) -> Result<()> {
+    let t0 = std::time::Instant::now();
+    let mut a = a?;
+    for line in &a.built {
+        eprintln!("built: {line}");
+    }
+    eprintln!("assembly built in {:.1} s", t0.elapsed().as_secs_f64());
+    let mut opts = fsi::run_options(time, output, !args.quiet);
+    if let Some(b) = args.beats {
+        if !(b.is_finite() && b > 0.0) {
+            return Err(crate::Error::Usage(format!("--beats {b}: must be a positive number of beats")));
+        }
+        opts.beats = b;
+    }
+    let summary = fsi::run_coupled(&mut a, model, transport, record, Some(&args.scene), &opts, Some(out))?;
+    let mut so = std::io::stdout().lock();
+    let _ = write!(so, "{summary}");
+    for f in &summary.files {
+        let _ = writeln!(so, "wrote {}", f.display());
     }
     Ok(())
 }

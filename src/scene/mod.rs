@@ -10,7 +10,10 @@
 //! [`Scene`], a module beside `zero_d`, and an arm in [`Scene::parse`]. Paths inside a scene
 //! (a circulation model, a mesh) are relative to the scene file.
 
+pub mod aorta;
+pub mod fsi;
 pub mod stability;
+pub mod tube;
 pub mod zero_d;
 
 use crate::error::{Error, Result};
@@ -20,10 +23,12 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone)]
 pub enum Scene {
     ZeroD(zero_d::ZeroDScene),
+    Aorta(Box<aorta::AortaScene>),
+    Tube(Box<tube::TubeScene>),
 }
 
 /// The `kind` values a scene file may have.
-pub const KINDS: &[&str] = &["0d"];
+pub const KINDS: &[&str] = &["0d", "aorta", "tube"];
 
 impl Scene {
     /// Read and check a scene file.
@@ -49,6 +54,18 @@ impl Scene {
                     .map_err(|e: toml::de::Error| err(format!("(kind \"0d\") {}", e.message())))?;
                 Ok(Scene::ZeroD(s.resolved(origin, base_dir)?))
             }
+            "aorta" => {
+                let s: aorta::AortaScene = toml::Value::Table(table)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| err(format!("(kind \"aorta\") {}", e.message())))?;
+                Ok(Scene::Aorta(Box::new(s.resolved(origin, base_dir)?)))
+            }
+            "tube" => {
+                let s: tube::TubeScene = toml::Value::Table(table)
+                    .try_into()
+                    .map_err(|e: toml::de::Error| err(format!("(kind \"tube\") {}", e.message())))?;
+                Ok(Scene::Tube(Box::new(s.resolved(origin, base_dir)?)))
+            }
             other => Err(err(format!("`kind` = \"{other}\" is not a scene kind; valid kinds: {}", KINDS.join(", ")))),
         }
     }
@@ -57,6 +74,8 @@ impl Scene {
     pub fn name(&self) -> &str {
         match self {
             Scene::ZeroD(s) => &s.name,
+            Scene::Aorta(s) => &s.name,
+            Scene::Tube(s) => &s.name,
         }
     }
 }

@@ -1,0 +1,202 @@
+//! # The valve in the aorta (`kind = "aorta"`): the paper's four cases
+//!
+//! Reads top-down: the valve variant, the resolution rung, time, the circulation, the vessel
+//! (the synthetic aorta of `vessel::synthetic`, every dimension in `[aorta]`, or a user's STL/VTP
+//! surface in `[mesh]`), the fluid and the outputs. It builds exactly what it names:
+//!
+//! - the box of `Aorta::suggest_grid` at the rung's Δx, inlet on x+, outlet on z+;
+//! - boundary (reference-model §2.4): x−, y−, z− zero-pressure faces, x+ and z+ walls except the
+//!   `lv` inlet port and the `aorta` outlet port, cut from the vessel's inlet/outlet polygons;
+//! - the paper's penalties (§2.5) with the vessel's interior mask driving the exterior damping;
+//! - structures: the wall (target points in layers, or none for `wall = "penalty"`), the valve
+//!   leaflets (N from `valve::n_for_dx` unless given) and the scaffold, both placed by
+//!   `Aorta::placement` (valve axis = annulus normal, commissures where the sinus bulges vanish);
+//! - probes P_LV / P_Ao and the five slices S1…S5 (physics.md), the valve-ring flow meter.
+//!
+//! Target stiffnesses follow the resolution: the valve's κ_t = (8/N)(192/N)·(p/0.00477)/layers
+//! (reference-model §1.8, in `valve::layers`), the wall's k·(Δx/0.05)² (in `vessel::synthetic`).
+
+use super::fsi::{self, Assembly, CirculationSpec, FluidSpec, GridSpec, OutputSpec, TimeSpec};
+use crate::error::{Error, Result};
+use crate::fluid::{BoundaryBuilder, Penalties};
+use crate::grid::Side;
+use crate::metrics::Slice;
+use crate::valve::{self, ValveSpec, Variant};
+use crate::vessel::import::ImportOptions;
+use crate::vessel::{Aorta, AortaParams, Placement};
+use lpn::PortKind;
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+/// The aorta scene file.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AortaScene {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub valve: ValveSection,
+    pub grid: GridSpec,
+    pub time: TimeSpec,
+    pub circulation: CirculationSpec,
+    /// The synthetic aorta (every key optional; defaults of `vessel::synthetic`). Ignored if
+    /// `[mesh]` is given.
+    #[serde(default)]
+    pub aorta: AortaParams,
+    /// A user's surface instead of the synthetic aorta.
+    #[serde(default)]
+    pub mesh: Option<MeshSection>,
+    #[serde(default)]
+    pub fluid: FluidSpec,
+    #[serde(default)]
+    pub output: OutputSpec,
+    #[serde(skip)]
+    pub origin: String,
+    #[serde(skip)]
+    pub base_dir: PathBuf,
+}
+
+/// `[valve]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ValveSection {
+    /// "tricuspid", "fused_lc_rc", "fused_rc_nc", "fused_nc_lc".
+    pub variant: Variant,
+    /// Points around the annulus; default from Δx (`valve::n_for_dx`).
+    #[serde(default)]
+    pub n: Option<usize>,
+}
+
+/// `[mesh]`: an imported lumen surface.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSection {
+    /// STL or VTP file, relative to the scene.
+    pub path: String,
+    /// Box size in cells is chosen to hold the mesh: the box's low corner (cm) and extent (cm).
+    pub box_origin: [f64; 3],
+    pub box_extent: [f64; 3],
+    /// Annulus centre (cm, box coordinates) and the valve axis (downstream).
+    pub annulus_centre: [f64; 3],
+    pub valve_axis: [f64; 3],
+    /// Direction (perpendicular to the axis) of the valve frame's θ = 0 commissure.
+    pub commissure_direction: [f64; 3],
+    #[serde(default)]
+    pub import: ImportOptions,
+}
+
+impl AortaScene {
+    pub fn resolved(mut self, origin: &str, base_dir: &Path) -> Result<AortaScene> {
+        self.origin = origin.to_string();
+        self.base_dir = base_dir.to_path_buf();
+        let err = |m: String| Error::Scene { file: origin.to_string(), message: m };
+        if self.name.is_empty() || self.name.contains(['/', '\\']) {
+            return Err(err(format!("`name` = {:?}: must be a non-empty name without path separators", self.name)));
+        }
+        fsi::rung_dx(&self.grid.rung).map_err(|m| err(format!("`grid.rung`: {m}")))?;
+        self.time.check(origin)?;
+        self.aorta.validate()?;
+        Ok(self)
+    }
+
+    /// Δx of the scene's rung, or of `rung_override` (`--rung`).
+    pub fn dx(&self, rung_override: Option<&str>) -> Result<f64> {
+        let r = rung_override.unwrap_or(&self.grid.rung);
+        fsi::rung_dx(r).map_err(|m| Error::Scene { file: self.origin.clone(), message: format!("rung: {m}") })
+    }
+
+    /// The circulation model file.
+    pub fn model_path(&self) -> PathBuf {
+        self.base_dir.join(&self.circulation.model)
+    }
+
+    /// Build the assembly at spacing `dx` (module doc).
+    pub fn build(&self, dx: f64) -> Result<Assembly> {
+        let mut built = Vec::new();
+        let (grid, vessel, placement, slices, probes) = match &self.mesh {
+            None => {
+                let grid = fsi::multigrid_friendly(Aorta::suggest_grid(&self.aorta, dx)?);
+                let aorta = Aorta::new(&self.aorta, &grid)?;
+                built.push(aorta.to_string());
+                let vessel = aorta.vessel()?;
+                let slices = aorta.slices().iter().map(|s| Slice::from_spec(s, 0.5 * dx)).collect::<std::result::Result<Vec<_>, _>>()?;
+                let probes = aorta.probes().iter().map(|(n, x)| (n.to_string(), *x)).collect::<Vec<_>>();
+                (grid, vessel, aorta.placement(), slices, probes)
+            }
+            Some(m) => {
+                let n = [0, 1, 2].map(|a| (m.box_extent[a] / dx).round().max(1.0) as usize);
+                let grid = crate::grid::Grid::new(n, dx, m.box_origin);
+                let path = self.base_dir.join(&m.path);
+                let vessel = crate::vessel::import::import_vessel(&path, &grid, &m.import)?;
+                let placement = placement_from(m).map_err(|msg| Error::Scene { file: self.origin.clone(), message: msg })?;
+                let l = &vessel.lumen;
+                let inward = |p: &crate::vessel::Patch, d: f64| {
+                    let nrm = p.outward_normal();
+                    [0, 1, 2].map(|k| p.centroid[k] - d * nrm[k])
+                };
+                let probes = vec![("P_LV".to_string(), inward(&l.inlet, 1.0)), ("P_Ao".to_string(), inward(&l.outlet, 0.5 * dx))];
+                built.push(format!("imported vessel {} (no S1…S5 slices for an imported mesh yet)", path.display()));
+                (grid, vessel, placement, Vec::new(), probes)
+            }
+        };
+        built.push(grid.to_string());
+        built.push(vessel.to_string());
+        let lumen = &vessel.lumen;
+        let side = |p: &crate::vessel::Patch| Side { axis: p.axis, high: p.high };
+        let boundary = BoundaryBuilder::paper(grid)
+            .port(side(&lumen.inlet), "lv", PortKind::Inlet, fsi::patch_faces_predicate(&grid, &lumen.inlet))
+            .port(side(&lumen.outlet), "aorta", PortKind::Outlet, fsi::patch_faces_predicate(&grid, &lumen.outlet))
+            .build()?;
+        built.push(boundary.to_string());
+        let n = match self.valve.n {
+            Some(n) => n,
+            None => valve::n_for_dx(dx)?,
+        };
+        let v = valve::build(&ValveSpec::new(self.valve.variant, n))?;
+        built.push(v.to_string());
+        let mut leaflets = v.structure()?;
+        let mut scaffold = v.scaffold();
+        placement.apply_structure(&mut leaflets);
+        placement.apply_structure(&mut scaffold);
+        built.push(placement.to_string());
+        let mut structures = Vec::new();
+        if let Some(w) = &vessel.wall {
+            let (w, dropped) = fsi::clip_targets(w, &grid, 0.25 * dx);
+            if dropped > 0 {
+                built.push(format!("{dropped} wall points within Δx/4 of a box face dropped (the box wall or a port is there)"));
+            }
+            structures.push(w);
+        }
+        structures.push(leaflets);
+        structures.push(scaffold);
+        for s in &structures {
+            built.push(s.to_string());
+        }
+        let interior = lumen.mask.interior();
+        let ib = fsi::immerse(grid, boundary, self.fluid.rho, self.fluid.mu, Penalties::paper(), Some(&interior), &structures)?;
+        let valve_ring = Some(Slice::valve_ring(&placement, valve::skeleton::RADIUS, 0.5 * dx)?);
+        Ok(Assembly { name: self.name.clone(), ib, probes, slices, valve_ring, built })
+    }
+}
+
+/// The valve placement of a `[mesh]` section: a proper rotation taking +z to the axis and +x to
+/// the commissure direction (made perpendicular to the axis).
+fn placement_from(m: &MeshSection) -> std::result::Result<Placement, String> {
+    let nrm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let a = m.valve_axis;
+    let la = nrm(a);
+    if !(la > 0.0) {
+        return Err(format!("`mesh.valve_axis` = {a:?} must be a non-zero vector"));
+    }
+    let z = a.map(|c| c / la);
+    let c = m.commissure_direction;
+    let d = c[0] * z[0] + c[1] * z[1] + c[2] * z[2];
+    let x0 = [c[0] - d * z[0], c[1] - d * z[1], c[2] - d * z[2]];
+    let lx = nrm(x0);
+    if !(lx > 1e-9) {
+        return Err(format!("`mesh.commissure_direction` = {c:?} must not be parallel to the valve axis"));
+    }
+    let x = x0.map(|v| v / lx);
+    let y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
+    Ok(Placement { rotation: [0, 1, 2].map(|i| [x[i], y[i], z[i]]), translation: m.annulus_centre })
+}

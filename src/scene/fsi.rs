@@ -1,0 +1,860 @@
+//! # The one FSI assembly path and time loop of the 3D scenes
+//!
+//! A 3D scene (the valve in the aorta, [`super::aorta`]; the valve in a tube, [`super::tube`])
+//! builds an [`Assembly`]: a MAC grid whose box faces carry the two ports `lv` (inlet) and
+//! `aorta` (outlet) and the paper's fixed zero-pressure faces, the feedback penalties and the
+//! interior mask (reference-model.md §2.4–2.5), the immersed structures (vessel wall targets,
+//! valve leaflets, scaffold), the pressure probes and the metric slices. [`run`] then couples it
+//! to any [`lpn::Circulation`] with the paper's explicit scheme (Kaiser et al. §2):
+//!
+//! ```text
+//!   p_0 = circ.initialize(0)
+//!   for n = 0, 1, …:
+//!       set port pressures p_n on the fluid
+//!       IB step (ib::IbSystem::step: interpolate, half step, forces, spread, fluid, interpolate, move)
+//!       q_{n+1} = port flows of u^{n+1}
+//!       p_{n+1} = circ.advance(t_n, Δt, q_{n+1})
+//!       record (CSV), metrics (slices every `metrics_every` steps), VTK at chosen times
+//! ```
+//!
+//! ## Time step
+//! `dt = "auto"`: Δt = safety · min(Δt_IB, Δt_CFL) with Δt_IB the a-priori estimate of
+//! `ib::stability` (Gershgorin bound on (J S/ρ) K at the initial configuration) and
+//! Δt_CFL = cfl_max · h / u_ref for a reference jet speed u_ref (default 400 cm/s, above the
+//! paper's ≈ 300 cm/s peak). Δt is rounded down to whole nanoseconds (the interface unit).
+//!
+//! ## Summary (last complete beat, or the whole run if none is complete)
+//! Cardiac output and stroke volume from the net inlet (`lv`) port volume; regurgitant volume
+//! its backward part; peak flow; transvalvular gradient P_LV − P_Ao from the probes, its peak
+//! and its mean over systole (the samples with inlet flow > 10 % of the peak); aortic systolic /
+//! diastolic / mean pressure from the P_Ao probe. Metrics: I1, I2, IR on the slices with U_T
+//! formed at the end (`metrics::slice`).
+
+use crate::error::{Error, Result};
+use crate::fluid::{FluidSolver, Penalties};
+use crate::grid::Grid;
+use crate::ib::{IbParams, IbSystem};
+use crate::metrics::{pressure_at, BeatAccumulator, Slice, SliceSeries};
+use crate::output::{chart_grid, heatmap, Chart, CsvWriter, Series};
+use crate::structure::Structure;
+use lpn::units::MMHG;
+use lpn::{Circulation, PortInfo};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Everything a 3D run needs, built by a scene.
+pub struct Assembly {
+    pub name: String,
+    pub ib: IbSystem<f64>,
+    /// Probe points (name, position cm): `P_LV` and `P_Ao`.
+    pub probes: Vec<(String, [f64; 3])>,
+    /// Metric slices (S1…S5 in the aorta).
+    pub slices: Vec<Slice>,
+    /// The flow meter at the valve ring (reference-model §1.8), if any.
+    pub valve_ring: Option<Slice>,
+    /// Human-readable lines of what was built.
+    pub built: Vec<String>,
+}
+
+/// Fluid, boundary and penalties from pieces: a helper for the scenes.
+pub fn immerse(grid: Grid, boundary: crate::fluid::Boundary, rho: f64, mu: f64, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<f64>> {
+    let params = crate::fluid::FluidParams { rho, mu, ..Default::default() };
+    let mut fluid: FluidSolver<f64> = FluidSolver::new(grid, params, boundary)?;
+    fluid.set_penalties(penalties)?;
+    if let Some(m) = interior {
+        fluid.set_interior_mask(m)?;
+    }
+    Ok(IbSystem::new(fluid, structures, IbParams::default())?)
+}
+
+/// How the time step is chosen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum DtChoice {
+    Auto { safety: f64, u_ref: f64 },
+    Fixed(f64),
+}
+
+/// What the run does besides stepping.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub dt: DtChoice,
+    pub period: f64,
+    pub beats: f64,
+    /// CSV row every this many steps.
+    pub every: u64,
+    /// Slice metrics every this many steps.
+    pub metrics_every: u64,
+    /// VTK snapshots at these times (s).
+    pub vtk_times: Vec<f64>,
+    pub plots: bool,
+    pub progress: bool,
+    /// Stop after this many steps (tests); None: the whole run.
+    pub max_steps: Option<u64>,
+}
+
+/// The run summary (module doc).
+#[derive(Debug, Clone, Default)]
+pub struct FsiSummary {
+    pub name: String,
+    pub steps: u64,
+    pub dt: f64,
+    pub dt_ib_estimate: f64,
+    pub dt_cfl: f64,
+    pub simulated: f64,
+    pub wall_seconds: f64,
+    pub beat_used: String,
+    pub cardiac_output_l_min: f64,
+    pub stroke_volume_ml: f64,
+    pub regurgitant_volume_ml: f64,
+    pub peak_flow_ml_s: f64,
+    pub peak_gradient_mmhg: f64,
+    pub mean_systolic_gradient_mmhg: f64,
+    pub aortic_systolic_mmhg: f64,
+    pub aortic_diastolic_mmhg: f64,
+    pub aortic_mean_mmhg: f64,
+    /// Mean inlet flow while the LV pressure is below the aortic (valve should be closed), ml/s.
+    pub closed_leak_ml_s: f64,
+    pub max_velocity: f64,
+    /// Per slice: name, U_T, and the peaks of I1, I2, IR.
+    pub slices: Vec<(String, f64, f64, f64, f64)>,
+    pub files: Vec<PathBuf>,
+}
+
+impl std::fmt::Display for FsiSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "scene {}: {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s), {:.4} s simulated in {:.1} s wall", self.name, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.simulated, self.wall_seconds)?;
+        writeln!(f, "  summary over {}", self.beat_used)?;
+        writeln!(f, "  cardiac output {:.3} L/min, stroke volume {:.2} ml, regurgitant volume {:.2} ml, peak flow {:.1} ml/s", self.cardiac_output_l_min, self.stroke_volume_ml, self.regurgitant_volume_ml, self.peak_flow_ml_s)?;
+        writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg)?;
+        writeln!(f, "  aortic pressure {:.1}/{:.1} mmHg, mean {:.1} mmHg", self.aortic_systolic_mmhg, self.aortic_diastolic_mmhg, self.aortic_mean_mmhg)?;
+        writeln!(f, "  valve sealing: mean inlet flow while P_LV < P_Ao {:.2} ml/s; max |u| {:.1} cm/s", self.closed_leak_ml_s, self.max_velocity)?;
+        for (n, ut, i1, i2, ir) in &self.slices {
+            writeln!(f, "  {n}: U_T {ut:.2} cm/s, max I1 {i1:.3}, max I2 {i2:.3}, max IR {ir:.3}")?;
+        }
+        Ok(())
+    }
+}
+
+fn out_err(path: &Path, e: std::io::Error) -> Error {
+    Error::io(path, e)
+}
+
+/// Map circulation port i → fluid port index, by name and kind.
+fn port_map(circ: &[PortInfo], fluid: &[(String, lpn::PortKind)]) -> Result<Vec<usize>> {
+    let names = fluid.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ");
+    if circ.len() != fluid.len() {
+        return Err(Error::Coupling(format!("the circulation has {} ports, the 3D side [{names}]", circ.len())));
+    }
+    circ.iter()
+        .map(|c| {
+            let j = fluid
+                .iter()
+                .position(|(n, _)| *n == c.name)
+                .ok_or_else(|| Error::Coupling(format!("the circulation's port `{}` has no 3D boundary; the 3D side has [{names}]", c.name)))?;
+            if fluid[j].1 != c.kind {
+                return Err(Error::Coupling(format!("port `{}` is {:?} in the circulation but {:?} on the 3D side", c.name, c.kind, fluid[j].1)));
+            }
+            Ok(j)
+        })
+        .collect()
+}
+
+/// The time step of `opts.dt` for this assembly: (dt, IB estimate, CFL limit).
+pub fn choose_dt(a: &mut Assembly, dt: DtChoice) -> Result<(f64, f64, f64)> {
+    let est = a.ib.stable_dt()?.dt;
+    let h = a.ib.fluid().grid().h;
+    let cfl = a.ib.fluid().params().cfl_max;
+    match dt {
+        DtChoice::Fixed(d) => Ok((d, est, f64::NAN)),
+        DtChoice::Auto { safety, u_ref } => {
+            let d_cfl = cfl * h / u_ref;
+            let d = safety * est.min(d_cfl);
+            let d = (d * 1e9).floor() * 1e-9;
+            if !(d > 0.0 && d.is_finite()) {
+                return Err(Error::Ib(format!("automatic Δt = {d} s from IB estimate {est:.3e} s and CFL limit {d_cfl:.3e} s is not usable; give time.dt explicitly")));
+            }
+            Ok((d, est, d_cfl))
+        }
+    }
+}
+
+/// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
+pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
+    let wall0 = Instant::now();
+    let (dt, dt_est, dt_cfl) = choose_dt(a, opts.dt)?;
+    let dt_ns = (dt * 1e9).round() as i64;
+    let period_ns = (opts.period * 1e9).round() as i64;
+    let t_end_ns = (opts.beats * opts.period * 1e9).round() as i64;
+    let mut steps_total = ((t_end_ns + dt_ns - 1) / dt_ns) as u64;
+    if let Some(m) = opts.max_steps {
+        steps_total = steps_total.min(m);
+    }
+    let fports = a.ib.fluid().ports();
+    let map = port_map(circ.ports(), &fports)?;
+    let cports: Vec<PortInfo> = circ.ports().to_vec();
+    let i_lv = cports.iter().position(|p| p.kind == lpn::PortKind::Inlet).unwrap_or(0);
+    let i_ao = cports.iter().position(|p| p.kind == lpn::PortKind::Outlet).unwrap_or(cports.len().saturating_sub(1));
+
+    if let Some(o) = out {
+        std::fs::create_dir_all(o).map_err(|e| out_err(o, e))?;
+    }
+    let mut files = Vec::new();
+    let mut cols: Vec<String> = vec!["t_s".into()];
+    for p in &cports {
+        cols.push(format!("p_{}_mmHg", p.name));
+    }
+    for p in &cports {
+        cols.push(format!("q_{}_ml_s", p.name));
+    }
+    for (n, _) in &a.probes {
+        cols.push(format!("{n}_mmHg"));
+    }
+    cols.push("gradient_mmHg".into());
+    cols.push("q_valve_ring_ml_s".into());
+    cols.push("max_u_cm_s".into());
+    let col_refs: Vec<&str> = cols.iter().map(String::as_str).collect();
+    let mut csv = match out {
+        Some(o) => Some(CsvWriter::create(o.join("pressures_flows.csv"), &col_refs)?),
+        None => None,
+    };
+    let mut slice_cols: Vec<String> = vec!["t_s".into()];
+    for s in &a.slices {
+        for q in ["flow_ml_s", "area_cm2", "normal_sq", "tangential_sq", "reverse_area_cm2"] {
+            slice_cols.push(format!("{}:{q}", s.name.split(' ').next().unwrap_or("S")));
+        }
+    }
+    let sc: Vec<&str> = slice_cols.iter().map(String::as_str).collect();
+    let mut slice_csv = match (out, a.slices.is_empty()) {
+        (Some(o), false) => Some(CsvWriter::create(o.join("slice_integrals.csv"), &sc)?),
+        _ => None,
+    };
+
+    let mut p = circ.initialize(0)?;
+    let mut series: Vec<SliceSeries> = a.slices.iter().map(|s| SliceSeries::new(&s.name)).collect();
+    let mut beats_in = BeatAccumulator::new(period_ns)?;
+    // History for the summary and plots: (t, p_lv, p_ao, q_in, q_out, probe_lv, probe_ao, q_ring).
+    let mut hist: Vec<[f64; 8]> = Vec::new();
+    let mut vtk_left: Vec<f64> = opts.vtk_times.clone();
+    vtk_left.sort_by(|x, y| x.total_cmp(y));
+    vtk_left.reverse();
+    let mut max_u: f64 = 0.0;
+    let mut peak_flow_seen = (f64::NEG_INFINITY, 0i64);
+    let mut peak_image: Option<crate::metrics::SliceImage> = None;
+    let mut last_print = Instant::now();
+    let mut flows_c = vec![0.0; cports.len()];
+    for n in 0..steps_total {
+        let t_ns = n as i64 * dt_ns;
+        for (ci, &fi) in map.iter().enumerate() {
+            a.ib.fluid_mut().try_set_port_pressure(fi, p[ci])?;
+        }
+        let rep = a.ib.step(dt)?;
+        max_u = max_u.max(rep.fluid.max_velocity);
+        let fq = a.ib.fluid().port_flows();
+        for (ci, &fi) in map.iter().enumerate() {
+            flows_c[ci] = fq[fi];
+        }
+        p = circ.advance(t_ns, dt_ns, &flows_c)?;
+        let t1 = t_ns + dt_ns;
+        beats_in.push(t1, flows_c[i_lv])?;
+        let want_row = (n + 1) % opts.every == 0 || n + 1 == steps_total;
+        let want_metrics = !a.slices.is_empty() && ((n + 1) % opts.metrics_every == 0 || n + 1 == steps_total);
+        if want_row || want_metrics {
+            let fl = a.ib.fluid();
+            let g = *fl.grid();
+            let u = &fl.velocity().c;
+            let faces = [u[0].as_slice(), u[1].as_slice(), u[2].as_slice()];
+            if want_row {
+                let pv = &fl.pressure().v;
+                let mut probes = Vec::with_capacity(a.probes.len());
+                for (_, x) in &a.probes {
+                    probes.push(pressure_at(&g, pv, *x)?);
+                }
+                let ring = match &a.valve_ring {
+                    Some(s) => s.integrate(&g, faces, t1)?.flow,
+                    None => f64::NAN,
+                };
+                let mut row = vec![t1 as f64 * 1e-9];
+                row.extend(p.iter().map(|v| v / MMHG));
+                row.extend(flows_c.iter().copied());
+                row.extend(probes.iter().map(|v| v / MMHG));
+                let grad = if probes.len() >= 2 { (probes[0] - probes[1]) / MMHG } else { f64::NAN };
+                row.push(grad);
+                row.push(ring);
+                row.push(rep.fluid.max_velocity);
+                if let Some(c) = csv.as_mut() {
+                    c.row(&row)?;
+                }
+                let pl = probes.first().copied().unwrap_or(f64::NAN);
+                let pa = probes.get(1).copied().unwrap_or(f64::NAN);
+                hist.push([t1 as f64 * 1e-9, p[i_lv], p[i_ao], flows_c[i_lv], flows_c[i_ao], pl, pa, ring]);
+                if flows_c[i_lv] > peak_flow_seen.0 {
+                    peak_flow_seen = (flows_c[i_lv], t1);
+                    if opts.plots {
+                        if let Some(s) = a.slices.get(1).or(a.slices.first()) {
+                            peak_image = s.raster(&g, faces, 96).ok();
+                        }
+                    }
+                }
+            }
+            if want_metrics {
+                let mut row = vec![t1 as f64 * 1e-9];
+                for (s, ser) in a.slices.iter().zip(series.iter_mut()) {
+                    let r = s.integrate(&g, faces, t1)?;
+                    row.extend([r.flow, r.area, r.normal_sq, r.tangential_sq, r.reverse_area]);
+                    ser.push(r);
+                }
+                if let Some(c) = slice_csv.as_mut() {
+                    c.row(&row)?;
+                }
+            }
+        }
+        if let (Some(o), Some(&tv)) = (out, vtk_left.last()) {
+            if t1 as f64 * 1e-9 >= tv - 0.5 * dt {
+                vtk_left.pop();
+                let stem = format!("snapshot_t{:.4}", tv);
+                let f = o.join(format!("{stem}_fluid.vti"));
+                a.ib.fluid().write_vtk(&f)?;
+                files.push(f);
+                let sf = o.join(format!("{stem}_structures.vtp"));
+                let st = Structure { name: "markers".into(), points: a.ib.positions().to_vec(), ..Default::default() };
+                crate::output::vtk::write_structure(&sf, &st)?;
+                files.push(sf);
+            }
+        }
+        if opts.progress && (last_print.elapsed().as_secs_f64() > 1.0 || n + 1 == steps_total) {
+            last_print = Instant::now();
+            let frac = (n + 1) as f64 / steps_total as f64;
+            let el = wall0.elapsed().as_secs_f64();
+            let eta = if frac > 0.0 { el * (1.0 - frac) / frac } else { 0.0 };
+            let w = 30usize;
+            let done = (frac * w as f64) as usize;
+            let bar: String = "#".repeat(done) + &"-".repeat(w - done);
+            let mut e = std::io::stderr().lock();
+            let _ = write!(
+                e,
+                "\r[{bar}] {:5.1}% t = {:.4} s / {:.4} s  step {}/{}  P_LV {:.1} P_Ao {:.1} mmHg  Q {:.1} ml/s  elapsed {:.0} s  ETA {:.0} s   ",
+                100.0 * frac,
+                t1 as f64 * 1e-9,
+                steps_total as f64 * dt,
+                n + 1,
+                steps_total,
+                p[i_lv] / MMHG,
+                p[i_ao] / MMHG,
+                flows_c[i_lv],
+                el,
+                eta
+            );
+            if n + 1 == steps_total {
+                let _ = writeln!(e);
+            }
+        }
+    }
+    if let Some(c) = csv.as_mut() {
+        c.flush()?;
+        files.push(c.path().to_path_buf());
+    }
+    if let Some(c) = slice_csv.as_mut() {
+        c.flush()?;
+        files.push(c.path().to_path_buf());
+    }
+
+    // Summary over the last complete beat (or the whole run).
+    let beats = beats_in.beats();
+    let last_complete = beats.iter().rev().find(|b| b.complete).copied();
+    let (b_lo, b_hi, beat_used) = match last_complete {
+        Some(b) => (b.index as f64 * opts.period, (b.index + 1) as f64 * opts.period, format!("beat {} (complete)", b.index + 1)),
+        None => (0.0, f64::INFINITY, format!("the whole run ({:.4} s; no complete beat)", steps_total as f64 * dt)),
+    };
+    let rows: Vec<&[f64; 8]> = hist.iter().filter(|r| r[0] > b_lo && r[0] <= b_hi + 1e-12).collect();
+    let dur = rows.last().map_or(0.0, |r| r[0]) - rows.first().map_or(0.0, |r| r[0]);
+    let (mut fwd, mut back, mut net) = (0.0, 0.0, 0.0);
+    for w in rows.windows(2) {
+        let dtt = w[1][0] - w[0][0];
+        let q = w[1][3];
+        net += q * dtt;
+        if q > 0.0 {
+            fwd += q * dtt;
+        } else {
+            back -= q * dtt;
+        }
+    }
+    let _ = fwd;
+    let peak = rows.iter().map(|r| r[3]).fold(f64::NEG_INFINITY, f64::max);
+    let grads: Vec<f64> = rows.iter().map(|r| (r[5] - r[6]) / MMHG).collect();
+    let peak_grad = grads.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let sys: Vec<f64> = rows.iter().zip(&grads).filter(|(r, _)| r[3] > 0.1 * peak && peak > 0.0).map(|(_, g)| *g).collect();
+    let mean_sys = if sys.is_empty() { f64::NAN } else { sys.iter().sum::<f64>() / sys.len() as f64 };
+    let pao: Vec<f64> = rows.iter().map(|r| r[6] / MMHG).collect();
+    let closed: Vec<f64> = rows.iter().filter(|r| r[1] < r[2]).map(|r| r[3]).collect();
+    let period_used = if last_complete.is_some() { opts.period } else { dur.max(1e-12) };
+    let mut slices_out = Vec::new();
+    let mut metrics_all = Vec::new();
+    for s in &series {
+        match s.metrics() {
+            Ok(m) => {
+                let mx = |k: usize| m.rows.iter().map(|r| [r.1, r.2, r.3][k]).fold(f64::NEG_INFINITY, f64::max);
+                slices_out.push((s.name.clone(), m.u_t, mx(0), mx(1), mx(2)));
+                metrics_all.push(m);
+            }
+            Err(e) => {
+                eprintln!("note: {e}");
+            }
+        }
+    }
+    let summary = FsiSummary {
+        name: a.name.clone(),
+        steps: steps_total,
+        dt,
+        dt_ib_estimate: dt_est,
+        dt_cfl,
+        simulated: steps_total as f64 * dt,
+        wall_seconds: wall0.elapsed().as_secs_f64(),
+        beat_used,
+        cardiac_output_l_min: net / period_used * 60.0 / 1000.0,
+        stroke_volume_ml: net,
+        regurgitant_volume_ml: back,
+        peak_flow_ml_s: peak,
+        peak_gradient_mmhg: peak_grad,
+        mean_systolic_gradient_mmhg: mean_sys,
+        aortic_systolic_mmhg: pao.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        aortic_diastolic_mmhg: pao.iter().copied().fold(f64::INFINITY, f64::min),
+        aortic_mean_mmhg: if pao.is_empty() { f64::NAN } else { pao.iter().sum::<f64>() / pao.len() as f64 },
+        closed_leak_ml_s: if closed.is_empty() { f64::NAN } else { closed.iter().sum::<f64>() / closed.len() as f64 },
+        max_velocity: max_u,
+        slices: slices_out,
+        files,
+    };
+    let mut summary = summary;
+    if let Some(o) = out {
+        if !metrics_all.is_empty() {
+            let path = o.join("slice_metrics.csv");
+            let mut c = CsvWriter::create(&path, &["slice", "t_s", "I1", "I2", "IR", "Q_over_A_cm_s"])?;
+            for (k, m) in metrics_all.iter().enumerate() {
+                for r in &m.rows {
+                    c.row(&[(k + 1) as f64, r.0 as f64 * 1e-9, r.1, r.2, r.3, r.4])?;
+                }
+            }
+            c.flush()?;
+            summary.files.push(path);
+        }
+        if opts.plots && hist.len() >= 2 {
+            let t: Vec<f64> = hist.iter().map(|r| r[0]).collect();
+            let col = |k: usize, s: f64| hist.iter().map(|r| r[k] * s).collect::<Vec<f64>>();
+            let charts = vec![
+                Chart {
+                    title: "Pressures".into(),
+                    x_label: "t (s)".into(),
+                    y_label: "p (mmHg)".into(),
+                    series: vec![
+                        Series::new("P_LV port", t.clone(), col(1, 1.0 / MMHG)),
+                        Series::new("P_Ao port", t.clone(), col(2, 1.0 / MMHG)),
+                        Series::new("P_LV probe", t.clone(), col(5, 1.0 / MMHG)),
+                        Series::new("P_Ao probe", t.clone(), col(6, 1.0 / MMHG)),
+                    ],
+                },
+                Chart {
+                    title: "Flows".into(),
+                    x_label: "t (s)".into(),
+                    y_label: "Q (ml/s)".into(),
+                    series: vec![Series::new("inlet", t.clone(), col(3, 1.0)), Series::new("outlet", t.clone(), col(4, 1.0))],
+                },
+            ];
+            let path = o.join("waveforms.png");
+            chart_grid(&path, &charts, 2)?;
+            summary.files.push(path);
+            if !metrics_all.is_empty() {
+                let mut charts = Vec::new();
+                for (k, label) in ["I1", "I2", "IR"].iter().enumerate() {
+                    let series = metrics_all
+                        .iter()
+                        .map(|m| {
+                            let x = m.rows.iter().map(|r| r.0 as f64 * 1e-9).collect();
+                            let y = m.rows.iter().map(|r| [r.1, r.2, r.3][k]).collect();
+                            Series::new(m.name.split(' ').next().unwrap_or("S"), x, y)
+                        })
+                        .collect();
+                    charts.push(Chart { title: format!("{label} per slice"), x_label: "t (s)".into(), y_label: (*label).into(), series });
+                }
+                let path = o.join("slice_metrics.png");
+                chart_grid(&path, &charts, 3)?;
+                summary.files.push(path);
+            }
+            if let Some(img) = &peak_image {
+                let path = o.join("velocity_slice_peak.png");
+                let title = format!("u·n on {} at peak inlet flow (t = {:.3} s)", a.slices.get(1).or(a.slices.first()).map_or("slice", |s| s.name.as_str()), peak_flow_seen.1 as f64 * 1e-9);
+                heatmap(&path, &title, img.nx, img.ny, &img.values, img.extent, None)?;
+                summary.files.push(path);
+            }
+        }
+        let path = o.join("summary.txt");
+        std::fs::write(&path, format!("{summary}")).map_err(|e| out_err(&path, e))?;
+        summary.files.push(path);
+    }
+    Ok(summary)
+}
+
+// ---------------------------------------------------------------------------------------------
+// The scene-file sections shared by the 3D kinds.
+
+/// The resolution ladder: (name, Δx cm).
+pub const RUNGS: &[(&str, f64)] = &[("coarsest", 0.2), ("coarse", 0.1), ("medium", 0.075), ("fine", 0.05), ("finest", 0.0375)];
+
+/// Resolve a rung given by name or by Δx (a number that must be on the ladder).
+pub fn rung_dx(rung: &str) -> std::result::Result<f64, String> {
+    let valid = || RUNGS.iter().map(|(n, d)| format!("{n} ({d})")).collect::<Vec<_>>().join(", ");
+    if let Some((_, d)) = RUNGS.iter().find(|(n, _)| *n == rung) {
+        return Ok(*d);
+    }
+    match rung.parse::<f64>() {
+        Ok(v) => RUNGS.iter().find(|(_, d)| (d - v).abs() < 1e-9).map(|(_, d)| *d).ok_or_else(|| format!("Δx = {v} cm is not on the ladder; valid: {}", valid())),
+        Err(_) => Err(format!("`{rung}` is not a rung; valid: {}", valid())),
+    }
+}
+
+/// `[grid]`.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSpec {
+    /// A rung of the ladder by name or Δx: "coarsest" (0.2), "coarse" (0.1), "medium" (0.075),
+    /// "fine" (0.05), "finest" (0.0375).
+    pub rung: String,
+}
+
+/// `dt = "auto"` or a number of seconds.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(untagged)]
+pub enum DtSpec {
+    Seconds(f64),
+    Word(AutoWord),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AutoWord {
+    Auto,
+}
+
+/// `[time]`.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TimeSpec {
+    pub dt: DtSpec,
+    /// Fraction of the stable estimate used by `dt = "auto"`.
+    #[serde(default = "default_safety")]
+    pub dt_safety: f64,
+    /// Reference jet speed for the CFL part of `dt = "auto"` (cm/s).
+    #[serde(default = "default_u_ref")]
+    pub u_ref: f64,
+    /// Beat length (s).
+    pub period: f64,
+    /// Number of beats (may be fractional).
+    pub beats: f64,
+}
+
+fn default_safety() -> f64 {
+    0.5
+}
+fn default_u_ref() -> f64 {
+    400.0
+}
+
+/// How the circulation is reached.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Transport {
+    /// A separate `cusp lpn serve` process over Zenoh on loopback (the default).
+    Zenoh,
+    /// The model in this process.
+    InProcess,
+}
+
+/// `[circulation]`.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CirculationSpec {
+    /// An lpn model file (.toml), svZeroD (.json) or FMU, relative to the scene file.
+    pub model: String,
+    #[serde(default = "default_transport")]
+    pub transport: Transport,
+    /// Record every exchange to `exchanges.mcap` in the output directory.
+    #[serde(default = "yes")]
+    pub record: bool,
+}
+
+fn default_transport() -> Transport {
+    Transport::Zenoh
+}
+fn yes() -> bool {
+    true
+}
+
+/// `[fluid]`.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FluidSpec {
+    /// g/cm³.
+    #[serde(default = "default_rho")]
+    pub rho: f64,
+    /// P.
+    #[serde(default = "default_mu")]
+    pub mu: f64,
+}
+
+fn default_rho() -> f64 {
+    1.0
+}
+fn default_mu() -> f64 {
+    0.04
+}
+impl Default for FluidSpec {
+    fn default() -> Self {
+        FluidSpec { rho: 1.0, mu: 0.04 }
+    }
+}
+
+/// `[output]`.
+#[derive(Debug, Clone, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSpec {
+    /// CSV row every this many steps.
+    #[serde(default = "default_every")]
+    pub every: u64,
+    /// Slice metrics every this many steps.
+    #[serde(default = "default_metrics_every")]
+    pub metrics_every: u64,
+    /// VTK snapshots at these times (s).
+    #[serde(default)]
+    pub vtk_times: Vec<f64>,
+    #[serde(default = "yes")]
+    pub plots: bool,
+}
+
+fn default_every() -> u64 {
+    10
+}
+fn default_metrics_every() -> u64 {
+    50
+}
+impl Default for OutputSpec {
+    fn default() -> Self {
+        OutputSpec { every: 10, metrics_every: 50, vtk_times: Vec::new(), plots: true }
+    }
+}
+
+impl TimeSpec {
+    pub fn check(&self, origin: &str) -> Result<()> {
+        let err = |m: String| Error::Scene { file: origin.to_string(), message: m };
+        if let DtSpec::Seconds(d) = self.dt {
+            if !(d.is_finite() && d > 0.0) {
+                return Err(err(format!("`time.dt` = {d}: give \"auto\" or a positive number of seconds")));
+            }
+        }
+        for (k, v) in [("time.period", self.period), ("time.beats", self.beats), ("time.u_ref", self.u_ref)] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(err(format!("`{k}` = {v}: must be positive")));
+            }
+        }
+        if !(self.dt_safety > 0.0 && self.dt_safety <= 1.0) {
+            return Err(err(format!("`time.dt_safety` = {}: must lie in (0, 1]", self.dt_safety)));
+        }
+        Ok(())
+    }
+
+    pub fn dt_choice(&self) -> DtChoice {
+        match self.dt {
+            DtSpec::Seconds(d) => DtChoice::Fixed(d),
+            DtSpec::Word(AutoWord::Auto) => DtChoice::Auto { safety: self.dt_safety, u_ref: self.u_ref },
+        }
+    }
+}
+
+/// The options of [`run`] from the shared sections.
+pub fn run_options(time: &TimeSpec, output: &OutputSpec, progress: bool) -> RunOptions {
+    RunOptions {
+        dt: time.dt_choice(),
+        period: time.period,
+        beats: time.beats,
+        every: output.every.max(1),
+        metrics_every: output.metrics_every.max(1),
+        vtk_times: output.vtk_times.clone(),
+        plots: output.plots,
+        progress,
+        max_steps: None,
+    }
+}
+
+/// A port on `side` made of the boundary faces listed in a vessel patch.
+pub fn patch_faces_predicate(grid: &Grid, patch: &crate::vessel::Patch) -> impl Fn([f64; 3]) -> bool {
+    let side = crate::grid::Side { axis: patch.axis, high: patch.high };
+    let [ta, tb] = side.tangential();
+    let set: std::collections::HashSet<(usize, usize)> = patch.faces.iter().map(|f| (f[ta], f[tb])).collect();
+    let g = *grid;
+    move |x: [f64; 3]| {
+        let i = ((x[ta] - g.origin[ta]) / g.h).floor();
+        let j = ((x[tb] - g.origin[tb]) / g.h).floor();
+        i >= 0.0 && j >= 0.0 && set.contains(&(i as usize, j as usize))
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The circulation: in process, or a separate `cusp lpn serve` process over Zenoh; recorded.
+
+/// Couple `a` to the circulation in `model` by `transport`, recording every exchange to
+/// `<out>/exchanges.mcap` when `record` (and `out`) are set. `scene_file` is attached to the
+/// recording.
+pub fn run_coupled(a: &mut Assembly, model: &Path, transport: Transport, record: bool, scene_file: Option<&Path>, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
+    use crate::coupling::recorder::{Dyn, Recorder, RecorderOptions};
+    let scene_name = a.name.clone();
+    let recorder_opts = move |transport: &str| -> Result<RecorderOptions> {
+        let mut o = RecorderOptions { flush_every: 64, ..Default::default() };
+        o.metadata.insert("scene".into(), scene_name.clone());
+        o.metadata.insert("transport".into(), transport.into());
+        o.metadata.insert("scheme".into(), "explicit".into());
+        o = o.attach_file("model", model)?;
+        if let Some(s) = scene_file {
+            o = o.attach_file("scene", s)?;
+        }
+        Ok(o)
+    };
+    match transport {
+        Transport::InProcess => {
+            let circ = crate::coupling::load_circulation(model)?;
+            match (record, out) {
+                (true, Some(o)) => {
+                    std::fs::create_dir_all(o).map_err(|e| Error::io(o, e))?;
+                    let path = o.join("exchanges.mcap");
+                    let mut rec = Recorder::create(&path, Dyn(circ), recorder_opts("in_process")?)?;
+                    let mut s = run(a, &mut rec, opts, out)?;
+                    rec.finish()?;
+                    s.files.push(path);
+                    Ok(s)
+                }
+                _ => {
+                    let mut circ = circ;
+                    run(a, circ.as_mut(), opts, out)
+                }
+            }
+        }
+        Transport::Zenoh => run_zenoh(a, model, record, opts, out, recorder_opts),
+    }
+}
+
+#[cfg(feature = "bus")]
+fn run_zenoh(
+    a: &mut Assembly,
+    model: &Path,
+    record: bool,
+    opts: &RunOptions,
+    out: Option<&Path>,
+    recorder_opts: impl Fn(&str) -> Result<crate::coupling::RecorderOptions>,
+) -> Result<FsiSummary> {
+    use crate::coupling::bus::{self, BusOptions};
+    use crate::coupling::Recorder;
+    use std::time::Duration;
+    // A free loopback port for the circulation to listen on.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map_err(|e| Error::Coupling(format!("no free loopback port: {e}")))?.port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let prefix = format!("cusp/run{}", std::process::id());
+    let exe = std::env::current_exe().map_err(|e| Error::Coupling(format!("cannot find the cusp executable to start the circulation: {e}")))?;
+    let mut child = std::process::Command::new(&exe)
+        .args(["lpn", "serve"])
+        .arg(model)
+        .args(["--listen", &endpoint, "--prefix", &prefix, "--idle-timeout", "120", "--quiet"])
+        .stdin(std::process::Stdio::null())
+        .spawn()
+        .map_err(|e| Error::Coupling(format!("starting `{} lpn serve {}`: {e}", exe.display(), model.display())))?;
+    let result = (|| -> Result<FsiSummary> {
+        let bo = BusOptions::client(&prefix, Vec::new(), vec![endpoint.clone()]);
+        let coupling = |e: lpn::protocol::ProtocolError| Error::Coupling(e.to_string());
+        let remote = bus::connect(&bo, "cusp run", Duration::from_secs(30), Duration::from_secs(30)).map_err(coupling)?;
+        eprintln!("circulation: separate process (pid {}) over {}", child.id(), remote.describe());
+        match (record, out) {
+            (true, Some(o)) => {
+                std::fs::create_dir_all(o).map_err(|e| Error::io(o, e))?;
+                let path = o.join("exchanges.mcap");
+                let mut rec = Recorder::create(&path, remote, recorder_opts("zenoh")?)?;
+                let r = run(a, &mut rec, opts, out);
+                let (mut remote, _) = rec.finish()?;
+                let _ = remote.shutdown("run finished");
+                let mut s = r?;
+                s.files.push(path);
+                Ok(s)
+            }
+            _ => {
+                let mut remote = remote;
+                let r = run(a, &mut remote, opts, out);
+                let _ = remote.shutdown("run finished");
+                r
+            }
+        }
+    })();
+    // The server exits after `shutdown`; make sure it is gone either way.
+    let deadline = Instant::now() + std::time::Duration::from_secs(5);
+    loop {
+        match child.try_wait() {
+            Ok(Some(_)) => break,
+            Ok(None) if Instant::now() < deadline => std::thread::sleep(std::time::Duration::from_millis(50)),
+            _ => {
+                let _ = child.kill();
+                let _ = child.wait();
+                break;
+            }
+        }
+    }
+    result
+}
+
+#[cfg(not(feature = "bus"))]
+fn run_zenoh(
+    _a: &mut Assembly,
+    _model: &Path,
+    _record: bool,
+    _opts: &RunOptions,
+    _out: Option<&Path>,
+    _recorder_opts: impl Fn(&str) -> Result<crate::coupling::RecorderOptions>,
+) -> Result<FsiSummary> {
+    Err(Error::Usage("the circulation over Zenoh needs the `bus` feature; rebuild with default features or run with --in-process".into()))
+}
+
+/// `n` rounded up to a multiple of 8 (the pressure multigrid coarsens by halving).
+pub fn round_up8(n: usize) -> usize {
+    n.div_ceil(8) * 8
+}
+
+/// The box grown to multiples of 8 cells per axis, keeping its x+ and z+ faces (inlet and
+/// outlet) in place and its y-centre.
+pub fn multigrid_friendly(g: Grid) -> Grid {
+    let n = g.n.map(round_up8);
+    let e = g.extent();
+    let h = g.h;
+    let origin = [g.origin[0] + e[0] - n[0] as f64 * h, g.origin[1] + 0.5 * e[1] - 0.5 * n[1] as f64 * h, g.origin[2] + e[2] - n[2] as f64 * h];
+    Grid::new(n, h, origin)
+}
+
+/// A target-point-only structure without the points closer than `clearance` to a box face (or
+/// outside the box). Returns the structure and the number dropped. Structures with links or
+/// springs are returned unchanged.
+pub fn clip_targets(s: &Structure, grid: &Grid, clearance: f64) -> (Structure, usize) {
+    if !s.links.is_empty() || !s.springs.is_empty() {
+        return (s.clone(), 0);
+    }
+    let e = grid.extent();
+    let inside = |p: &[f64; 3]| (0..3).all(|a| p[a] >= grid.origin[a] + clearance && p[a] <= grid.origin[a] + e[a] - clearance);
+    let mut out = Structure { name: s.name.clone(), ..Default::default() };
+    let mut new_index = vec![u32::MAX; s.points.len()];
+    for (i, p) in s.points.iter().enumerate() {
+        if inside(p) {
+            new_index[i] = out.points.len() as u32;
+            out.points.push(*p);
+        }
+    }
+    for t in &s.targets {
+        let ni = new_index[t.point as usize];
+        if ni != u32::MAX {
+            out.targets.push(crate::structure::Target { point: ni, ..*t });
+        }
+    }
+    let dropped = s.points.len() - out.points.len();
+    (out, dropped)
+}
