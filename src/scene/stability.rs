@@ -124,6 +124,41 @@ pub fn auto_dt<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64) -> Result
     Ok(AutoDt { dt, safety, u_ref, ib: est, ib_power, cfl, viscous, limit })
 }
 
+/// Explicit-coupling limit of the 0D scene (module doc of `scene::zero_d`): the flow's
+/// amplification factor per step is (1 − Δt·R_p/L)/(1 + Δt·R/L), so the loop is stable for
+/// Δt < 2L/(R_p − R), with R, L the 0D valve's resistance and inertance and R_p the proximal
+/// resistance fed back with one step of lag. R_p is the largest `*.r_p` parameter of `model`
+/// (conservative with several RCR blocks); `None` when the model has none or R_p ≤ R (no
+/// limit from this mechanism).
+pub fn zero_d_coupling_limit(resistance: f64, inertance: f64, model: &lpn::Model) -> Option<f64> {
+    let r_p = model.parameters().iter().filter(|p| p.name.ends_with(".r_p")).map(|p| p.value).fold(f64::NEG_INFINITY, f64::max);
+    (r_p.is_finite() && r_p > resistance).then(|| 2.0 * inertance / (r_p - resistance))
+}
+
+/// Refuses a 0D scene whose Δt is at or above the explicit-coupling limit: past it the loop
+/// does not blow up to NaN (the valve's Q ≥ 0 clip bounds the oscillation) but returns finite,
+/// unphysical pressures (tests/extremes.rs measures 222 mmHg systolic from a 143 mmHg
+/// ventricle at Δt = 20 ms), so the check must come before the run. Returns the limit.
+pub fn check_zero_d_dt(scene: &super::zero_d::ZeroDScene, model: &lpn::Model) -> Result<Option<f64>> {
+    let limit = zero_d_coupling_limit(scene.valve.resistance, scene.valve.inertance, model);
+    if let Some(l) = limit {
+        if scene.time.dt >= l {
+            return Err(Error::Scene {
+                file: scene.origin.clone(),
+                message: format!(
+                    "`time.dt` = {:.3e} s is at or above the explicit-coupling stability limit 2L/(R_p − R) = {l:.3e} s (L = {} g/cm⁴, R = {} dyn·s/cm⁵, R_p = {:.4} dyn·s/cm⁵); give time.dt below {:.3e} s (half of it keeps the flow monotone)",
+                    scene.time.dt,
+                    scene.valve.inertance,
+                    scene.valve.resistance,
+                    2.0 * scene.valve.inertance / l + scene.valve.resistance,
+                    l
+                ),
+            });
+        }
+    }
+    Ok(limit)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
