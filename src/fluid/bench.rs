@@ -230,3 +230,88 @@ fn bench_poisson_kernels() {
         );
     }
 }
+
+/// Smoother and cycle, side by side in one run on 1 thread, timed by on-CPU time of the
+/// thread (the machine is shared; wall time is printed alongside): (a) the fine-level
+/// red–black half sweep, strided scalar vs vectorised; (b) the whole fluid step at
+/// 72×48×112, rtol 10⁻⁷, with 2 vs 1 sweep pairs per smoothing step, the two solvers stepped
+/// alternately so that both see the same machine state.
+#[test]
+#[ignore = "benchmark: cargo test --no-default-features --lib fluid::bench::bench_smoother -- --ignored --nocapture --test-threads 1"]
+fn bench_smoother() {
+    fn sweeps<T: Real>() -> Option<[f64; 4]> {
+        let s = setup::<T>(0.1, 1e-7);
+        let n = s.grid().n;
+        let dir: [Vec<bool>; 6] = std::array::from_fn(|k| {
+            s.boundary().faces[k]
+                .iter()
+                .map(|&v| v != super::boundary::WALL)
+                .collect()
+        });
+        let mut p = Poisson::<T>::new(n, &dir).expect("poisson");
+        p.sweep_timings(20)
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        let cells = 72.0 * 48.0 * 112.0;
+        let (Some(a), Some(b)) = (sweeps::<f64>(), sweeps::<f32>()) else {
+            println!("SKIP bench_smoother: /proc/thread-self/schedstat not readable");
+            return;
+        };
+        println!("| half sweep, 72×48×112, 1 thread | scalar CPU ns/cell | vector CPU ns/cell | speed-up (CPU) | scalar wall | vector wall |");
+        println!("|---|---|---|---|---|---|");
+        for (name, t) in [("f64", a), ("f32", b)] {
+            println!(
+                "| {name} | {:.2} | {:.2} | {:.2}× | {:.2} | {:.2} |",
+                1e9 * t[0] / cells,
+                1e9 * t[1] / cells,
+                t[0] / t[1],
+                1e9 * t[2] / cells,
+                1e9 * t[3] / cells
+            );
+        }
+        let g = *setup::<f64>(0.1, 1e-7).grid();
+        let f = FaceField::<f64>::from_fn(g, |a, x| {
+            if a == 2 && (x[2] - 6.0).abs() < 0.5 {
+                1e4
+            } else {
+                0.0
+            }
+        });
+        let dt = 2e-5;
+        let mut solvers = [setup::<f64>(0.1, 1e-7), setup::<f64>(0.1, 1e-7)];
+        solvers[1].poisson.set_sweeps(1);
+        for s in solvers.iter_mut() {
+            for _ in 0..3 {
+                s.step(dt, &f).expect("warm-up step");
+            }
+        }
+        let steps = 8;
+        let (mut cpu, mut wall, mut its) = ([0.0f64; 2], [0.0f64; 2], [0usize; 2]);
+        for _ in 0..steps {
+            for (w, s) in solvers.iter_mut().enumerate() {
+                let (c0, t0) = (Poisson::<f64>::thread_cpu_ns().unwrap_or(0), Instant::now());
+                let r = s.step(dt, &f).expect("step");
+                wall[w] += t0.elapsed().as_secs_f64();
+                cpu[w] += (Poisson::<f64>::thread_cpu_ns().unwrap_or(0) - c0) as f64 * 1e-9;
+                its[w] += r.poisson.iterations;
+            }
+        }
+        println!();
+        println!("| fluid step 72×48×112 f64 rtol 1e-7, 1 thread | CG its/step | CPU ms/step | cell-steps/s (CPU) | wall ms/step |");
+        println!("|---|---|---|---|---|");
+        for (w, name) in ["2 sweep pairs (before)", "1 sweep pair"].iter().enumerate() {
+            let ms = 1e3 * cpu[w] / steps as f64;
+            println!(
+                "| {name} | {:.1} | {:.1} | {:.3e} | {:.1} |",
+                its[w] as f64 / steps as f64,
+                ms,
+                cells / (ms * 1e-3),
+                1e3 * wall[w] / steps as f64
+            );
+        }
+    });
+}

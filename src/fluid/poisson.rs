@@ -33,6 +33,9 @@ use rayon::prelude::*;
 /// Chunk length for deterministic parallel reductions.
 const CHUNK: usize = 4096;
 
+/// Row block of the vectorised sweep (stack scratch; longer rows are done in blocks).
+const TB: usize = 256;
+
 /// Red–black sweep pairs before and after the coarse correction.
 const SWEEPS: usize = 2;
 
@@ -221,7 +224,231 @@ impl<T: Real> Op<T> {
     /// One red–black Gauss–Seidel half sweep over colour `colour` (0 = red: i+j+k even),
     /// in place on x. With `first`, x is taken as zero on entry: red cells get b/diag and the
     /// black cells are zeroed in the same pass (saves clearing x).
+    ///
+    /// Vectorised form: the planes are visited in two parallel passes, even k then odd k, so
+    /// while plane k is updated its neighbour planes k ± 1 are not written by anyone. For an
+    /// interior row the Jacobi value (b + Σ nbrs)/6 is then computed for *every* interior cell
+    /// of the row in one contiguous, branch-free loop over i (SIMD; twice the arithmetic, but
+    /// unit stride), and only the cells of colour `colour` are stored. The neighbours of a
+    /// colour cell are all of the other colour, unchanged in this half sweep, so the result
+    /// is bitwise that of the strided cell-by-cell sweep (same summation order), checked by
+    /// test `poisson_vector_sweep_matches_scalar`.
     fn sweep(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
+        let [n0, n1, n2] = self.n;
+        assert_eq!(x.len(), self.len());
+        assert_eq!(b.len(), self.len());
+        if first || n0 < 3 {
+            return self.sweep_planes(x, b, colour, first);
+        }
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        let sixth = T::from_f64(1.0 / 6.0);
+        let xp = SharedMut(x.as_mut_ptr());
+        for parity in 0..2 {
+            (0..n2.div_ceil(2))
+                .into_par_iter()
+                .map(|h| 2 * h + parity)
+                .filter(|&k| k < n2)
+                .for_each(|k| {
+                    let xp = xp;
+                    let mut t = [T::ZERO; TB];
+                    for j in 0..n1 {
+                        let o = pl * k + n0 * j;
+                        let (ad, xl, xh) = self.adj_rows(j, k);
+                        let i0 = (colour + j + k) & 1;
+                        let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
+                        // SAFETY: all offsets are inside x (len n0·n1·n2, asserted above;
+                        // the neighbour offsets are guarded by the range tests). In this pass
+                        // only planes of parity `parity` are written, each by one task, so the
+                        // planes k ± 1 read here are not written concurrently; within plane k
+                        // this task works row by row, and the row slices below are dropped
+                        // before the row is written.
+                        let general = |i: usize| -> T {
+                            let rd = |idx: usize| unsafe { *xp.0.add(idx) };
+                            let mut off = T::ZERO;
+                            if j > 0 {
+                                off += rd(o + i - n0);
+                            }
+                            if j + 1 < n1 {
+                                off += rd(o + i + n0);
+                            }
+                            if k > 0 {
+                                off += rd(o + i - pl);
+                            }
+                            if k + 1 < n2 {
+                                off += rd(o + i + pl);
+                            }
+                            let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                            if i > 0 {
+                                off += rd(o + i - 1);
+                            } else {
+                                diag += xl;
+                            }
+                            if i + 1 < n0 {
+                                off += rd(o + i + 1);
+                            } else {
+                                diag += xh;
+                            }
+                            (b[o + i] + off) / diag
+                        };
+                        let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
+                        if !interior {
+                            let mut i = i0;
+                            while i < n0 {
+                                wr(o + i, general(i));
+                                i += 2;
+                            }
+                            continue;
+                        }
+                        // Ends of the row (x− / x+ boundary cells) first: their values are
+                        // of colour `colour` and not read by the interior cells of that colour.
+                        if i0 == 0 {
+                            wr(o, general(0));
+                        }
+                        if (n0 - 1) & 1 == i0 {
+                            wr(o + n0 - 1, general(n0 - 1));
+                        }
+                        let row = |off: usize| unsafe {
+                            std::slice::from_raw_parts(xp.0.add(off) as *const T, n0)
+                        };
+                        let mut s = 1;
+                        while s + 1 < n0 {
+                            let e = (s + TB).min(n0 - 1);
+                            let m = e - s;
+                            {
+                                let (c, jm, jp) = (row(o), row(o - n0), row(o + n0));
+                                let (km, kp) = (row(o - pl), row(o + pl));
+                                let (cm, cp) = (&c[s - 1..e - 1], &c[s + 1..e + 1]);
+                                let (jm, jp, km, kp) =
+                                    (&jm[s..e], &jp[s..e], &km[s..e], &kp[s..e]);
+                                let bb = &b[o + s..o + e];
+                                let t = &mut t[..m];
+                                for i in 0..m {
+                                    let off = cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i];
+                                    t[i] = (bb[i] + off) * sixth;
+                                }
+                            }
+                            let mut i = s + ((s + i0) & 1);
+                            while i < e {
+                                wr(o + i, t[i - s]);
+                                i += 2;
+                            }
+                            s = e;
+                        }
+                    }
+                });
+        }
+    }
+
+    /// Cell-by-cell half sweep, one task per plane (the `first` pass, and rows too short for
+    /// the vector form). With `first`, x is taken as zero on entry: red cells get b/diag and the
+    /// black cells are zeroed in the same pass (saves clearing x).
+    fn sweep_planes(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
+        let [n0, n1, n2] = self.n;
+        assert_eq!(x.len(), self.len());
+        assert_eq!(b.len(), self.len());
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        let sixth = T::from_f64(1.0 / 6.0);
+        let xp = SharedMut(x.as_mut_ptr());
+        (0..n2).into_par_iter().for_each(|k| {
+            let xp = xp;
+            for j in 0..n1 {
+                let o = pl * k + n0 * j;
+                let (ad, xl, xh) = self.adj_rows(j, k);
+                let i0 = (colour + j + k) & 1;
+                let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
+                // SAFETY: every index is inside x (x.len() = n0·n1·n2, asserted above; the
+                // neighbour reads are guarded by the range tests); this task writes only
+                // colour-`colour` cells of plane k (and, with `first`, the other colour of
+                // plane k, which no task reads in that pass), and reads only other-colour
+                // cells, which no task writes during this half sweep.
+                unsafe {
+                    let rd = |idx: usize| *xp.0.add(idx);
+                    let wr = |idx: usize, v: T| *xp.0.add(idx) = v;
+                    let general = |i: usize| -> T {
+                        let mut off = T::ZERO;
+                        if j > 0 {
+                            off += rd(o + i - n0);
+                        }
+                        if j + 1 < n1 {
+                            off += rd(o + i + n0);
+                        }
+                        if k > 0 {
+                            off += rd(o + i - pl);
+                        }
+                        if k + 1 < n2 {
+                            off += rd(o + i + pl);
+                        }
+                        let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                        if i > 0 {
+                            off += rd(o + i - 1);
+                        } else {
+                            diag += xl;
+                        }
+                        if i + 1 < n0 {
+                            off += rd(o + i + 1);
+                        } else {
+                            diag += xh;
+                        }
+                        (b[o + i] + off) / diag
+                    };
+                    if first {
+                        for i in 0..n0 {
+                            if (i & 1) == i0 {
+                                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                                if i == 0 {
+                                    diag += xl;
+                                }
+                                if i + 1 == n0 {
+                                    diag += xh;
+                                }
+                                wr(o + i, b[o + i] / diag);
+                            } else {
+                                wr(o + i, T::ZERO);
+                            }
+                        }
+                        continue;
+                    }
+                    if interior {
+                        let mut i = i0;
+                        if i == 0 {
+                            wr(o, general(0));
+                            i += 2;
+                        }
+                        while i + 1 < n0 {
+                            let c = o + i;
+                            let off = rd(c - 1)
+                                + rd(c + 1)
+                                + rd(c - n0)
+                                + rd(c + n0)
+                                + rd(c - pl)
+                                + rd(c + pl);
+                            wr(c, (b[c] + off) * sixth);
+                            i += 2;
+                        }
+                        if i + 1 == n0 {
+                            wr(o + i, general(i));
+                        }
+                    } else {
+                        let mut i = i0;
+                        while i < n0 {
+                            wr(o + i, general(i));
+                            i += 2;
+                        }
+                    }
+                }
+            }
+        });
+    }
+
+    /// The original strided scalar half sweep, kept as the reference for
+    /// [`Op::sweep`] (bitwise-equality test and the side-by-side kernel benchmark).
+    /// One red–black Gauss–Seidel half sweep over colour `colour` (0 = red: i+j+k even),
+    /// in place on x. With `first`, x is taken as zero on entry: red cells get b/diag and the
+    /// black cells are zeroed in the same pass (saves clearing x).
+    #[cfg(test)]
+    pub(super) fn sweep_scalar(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
         let [n0, n1, n2] = self.n;
         assert_eq!(x.len(), self.len());
         assert_eq!(b.len(), self.len());
@@ -494,6 +721,8 @@ pub struct Poisson<T: Real> {
     plane_partial: Vec<f64>,
     /// Grid transfers between level l and l + 1.
     transfer: Vec<Transfer>,
+    /// Red–black sweep pairs before and after the coarse correction (default [`SWEEPS`]).
+    sweeps: usize,
 }
 
 impl<T: Real> Poisson<T> {
@@ -553,6 +782,7 @@ impl<T: Real> Poisson<T> {
             partial: vec![0.0; len.div_ceil(CHUNK)],
             plane_partial: vec![0.0; n[2]],
             transfer,
+            sweeps: SWEEPS,
         })
     }
 
@@ -602,7 +832,7 @@ impl<T: Real> Poisson<T> {
             let lev = &mut self.levels[l];
             lev.op.sweep(&mut lev.x, &lev.b, 0, true);
             lev.op.sweep(&mut lev.x, &lev.b, 1, false);
-            for _ in 1..SWEEPS {
+            for _ in 1..self.sweeps {
                 lev.op.sweep(&mut lev.x, &lev.b, 0, false);
                 lev.op.sweep(&mut lev.x, &lev.b, 1, false);
             }
@@ -618,11 +848,55 @@ impl<T: Real> Poisson<T> {
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             self.transfer[l].prolong_add(&coarse[0], &mut fine[l]);
             let lev = &mut fine[l];
-            for _ in 0..SWEEPS {
+            for _ in 0..self.sweeps {
                 lev.op.sweep(&mut lev.x, &lev.b, 1, false);
                 lev.op.sweep(&mut lev.x, &lev.b, 0, false);
             }
         }
+    }
+
+    /// Set the number of sweep pairs per smoothing step (benchmark of cycle cost × iterations).
+    #[cfg(test)]
+    pub(crate) fn set_sweeps(&mut self, sweeps: usize) {
+        self.sweeps = sweeps.max(1);
+    }
+
+    /// On-CPU nanoseconds of the calling thread (Linux `/proc/thread-self/schedstat`, first
+    /// field), or `None` where that is not available. Used by the benchmarks, which run on a
+    /// shared, loaded machine where wall time mostly measures the other users.
+    #[cfg(test)]
+    pub(crate) fn thread_cpu_ns() -> Option<u64> {
+        let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+        s.split_whitespace().next()?.parse().ok()
+    }
+
+    /// Side-by-side fine-level half sweep, strided scalar (before) vs vectorised (after):
+    /// `reps` rounds, each timing one call of each, alternating; returns on-CPU seconds per
+    /// call (scalar, vector) of the calling thread, and wall seconds (scalar, vector).
+    #[cfg(test)]
+    pub(crate) fn sweep_timings(&mut self, reps: usize) -> Option<[f64; 4]> {
+        use std::time::Instant;
+        let lev = &mut self.levels[0];
+        lev.b
+            .iter_mut()
+            .enumerate()
+            .for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1000) as f64 * 1e-3));
+        let mut acc = [0.0f64; 4];
+        for r in 0..reps {
+            for which in 0..2 {
+                let (c0, t0) = (Self::thread_cpu_ns()?, Instant::now());
+                if which == 0 {
+                    lev.op.sweep_scalar(&mut lev.x, &lev.b, r & 1, false);
+                } else {
+                    lev.op.sweep(&mut lev.x, &lev.b, r & 1, false);
+                }
+                let wall = t0.elapsed().as_secs_f64();
+                let cpu = (Self::thread_cpu_ns()? - c0) as f64 * 1e-9;
+                acc[which] += cpu / reps as f64;
+                acc[2 + which] += wall / reps as f64;
+            }
+        }
+        Some(acc)
     }
 
     /// Seconds per call of each fine-level kernel, `reps` calls each (benchmark profile).
@@ -650,6 +924,10 @@ impl<T: Real> Poisson<T> {
         out.push((
             "red–black half sweep",
             time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, false)),
+        ));
+        out.push((
+            "red–black half sweep, scalar (before)",
+            time(&mut || lev.op.sweep_scalar(&mut lev.x, &lev.b, 0, false)),
         ));
         out.push((
             "residual b − S x",
@@ -935,5 +1213,56 @@ impl Transfer {
                     }
                 }
             });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The vectorised half sweep must reproduce the strided scalar one bit for bit (same
+    /// updates, same summation order), on a grid with Dirichlet patches on several sides, odd
+    /// and even row lengths, a row longer than the block `TB`, both colours, and 1 / 2 threads.
+    #[test]
+    fn poisson_vector_sweep_matches_scalar() {
+        for n in [[7usize, 5, 6], [8, 4, 5], [TB + 9, 3, 4], [3, 3, 3]] {
+            let dir: [Vec<bool>; 6] = std::array::from_fn(|s| {
+                let m = match s / 2 {
+                    0 => n[1] * n[2],
+                    1 => n[0] * n[2],
+                    _ => n[0] * n[1],
+                };
+                (0..m).map(|q| (q * 7 + s) % 3 == 0).collect()
+            });
+            let adj: [Vec<f64>; 6] = std::array::from_fn(|s| {
+                dir[s].iter().map(|&d| if d { 1.0 } else { -1.0 }).collect()
+            });
+            let op = Op {
+                n,
+                adj,
+                zero_row: vec![0.0; n[0]],
+            };
+            let len = op.len();
+            let b: Vec<f64> = (0..len).map(|i| ((i * 7919) % 1013) as f64 * 1e-3 - 0.4).collect();
+            let x0: Vec<f64> = (0..len).map(|i| ((i * 104729) % 997) as f64 * 1e-3).collect();
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .expect("pool");
+                pool.install(|| {
+                    let (mut xs, mut xv) = (x0.clone(), x0.clone());
+                    for colour in [0, 1, 1, 0, 0, 1] {
+                        op.sweep_scalar(&mut xs, &b, colour, false);
+                        op.sweep(&mut xv, &b, colour, false);
+                        // Exact: identical arithmetic in identical order.
+                        assert!(
+                            xs.iter().zip(&xv).all(|(a, c)| a.to_bits() == c.to_bits()),
+                            "grid {n:?}, colour {colour}, {threads} threads: vector sweep differs"
+                        );
+                    }
+                });
+            }
+        }
     }
 }
