@@ -1,0 +1,160 @@
+//! The 3D scenes on tiny grids: strict files, what a scene builds, a short coupled run, and a
+//! short run over Zenoh with its MCAP recording (issue 8).
+//!
+//! Every run here is a few dozen steps on the coarsest rung (Δx = 0.2 cm); the whole file runs
+//! in well under a minute on 2 cores.
+
+use cusp::scene::fsi::{self, rung_dx, DtChoice, RunOptions, Transport};
+use cusp::scene::Scene;
+use std::path::PathBuf;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn scene(name: &str) -> Scene {
+    match Scene::from_file(&root().join("scenes").join(name)) {
+        Ok(s) => s,
+        Err(e) => panic!("{name}: {e}"),
+    }
+}
+
+fn tiny_opts(steps: u64) -> RunOptions {
+    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0 }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps) }
+}
+
+#[test]
+fn shipped_scenes_parse_with_their_kinds_and_variants() {
+    use cusp::valve::Variant;
+    for (file, v) in [
+        ("aorta-tricuspid.toml", Variant::Tricuspid),
+        ("aorta-lc-rc.toml", Variant::FusedLcRc),
+        ("aorta-rc-nc.toml", Variant::FusedRcNc),
+        ("aorta-nc-lc.toml", Variant::FusedNcLc),
+    ] {
+        match scene(file) {
+            Scene::Aorta(s) => {
+                assert_eq!(s.valve.variant, v, "{file}");
+                assert_eq!(s.circulation.transport, Transport::Zenoh, "{file}: the default transport is a separate process");
+                assert_eq!(s.dx(None).unwrap(), 0.2);
+            }
+            other => panic!("{file} is not an aorta scene: {other:?}"),
+        }
+    }
+    assert!(matches!(scene("valve-in-tube.toml"), Scene::Tube(_)));
+    assert!(matches!(scene("0d.toml"), Scene::ZeroD(_)));
+}
+
+#[test]
+fn unknown_keys_are_errors_that_list_the_valid_keys() {
+    let text = std::fs::read_to_string(root().join("scenes/aorta-tricuspid.toml")).unwrap();
+    let bad = text.replace("beats = 1", "beats = 1\nbeat = 2");
+    let e = Scene::parse(&bad, "bad.toml", &root().join("scenes")).unwrap_err().to_string();
+    assert!(e.contains("beat") && e.contains("period") && e.contains("dt_safety"), "{e}");
+    let bad = text.replace("[aorta]", "[aorta]\nsinus_diameter = 3.2");
+    let e = Scene::parse(&bad, "bad.toml", &root().join("scenes")).unwrap_err().to_string();
+    assert!(e.contains("sinus_diameter") && e.contains("sinus_radius"), "{e}");
+    let bad = text.replace("rung = \"coarsest\"", "rung = \"0.3\"");
+    let e = Scene::parse(&bad, "bad.toml", &root().join("scenes")).unwrap_err().to_string();
+    assert!(e.contains("0.3") && e.contains("coarsest (0.2)") && e.contains("finest (0.0375)"), "{e}");
+    let bad = text.replace("kind = \"aorta\"", "kind = \"aortic\"");
+    let e = Scene::parse(&bad, "bad.toml", &root().join("scenes")).unwrap_err().to_string();
+    assert!(e.contains("0d, aorta, tube"), "{e}");
+}
+
+#[test]
+fn resolution_ladder_by_name_and_by_dx() {
+    for (n, d) in [("coarsest", 0.2), ("coarse", 0.1), ("medium", 0.075), ("fine", 0.05), ("finest", 0.0375)] {
+        assert_eq!(rung_dx(n).unwrap(), d);
+        assert_eq!(rung_dx(&d.to_string()).unwrap(), d);
+    }
+    assert!(rung_dx("0.15").is_err());
+    assert!(rung_dx("huge").is_err());
+}
+
+#[test]
+fn aorta_scene_builds_what_it_names_and_the_vessel_is_watertight() {
+    let Scene::Aorta(s) = scene("aorta-lc-rc.toml") else { panic!() };
+    let a = s.build(0.2).unwrap();
+    let names = a.ib.model().names().to_vec();
+    assert_eq!(names.len(), 3, "wall, leaflets, scaffold and nothing else: {names:?}");
+    assert_eq!(names[0], "aorta");
+    assert!(names[1].contains("fused_lc_rc") || names[1].contains("valve"), "{names:?}");
+    assert!(names[2].starts_with("scaffold"), "{names:?}");
+    let f = a.ib.fluid();
+    let ports = f.ports();
+    assert_eq!(ports.iter().map(|p| p.0.as_str()).collect::<Vec<_>>(), ["lv", "aorta"]);
+    // Watertight: both crossings found (ports on x+ and z+ with faces), the interior fill
+    // succeeded (mask set, interior cells present and fewer than half the box).
+    let b = f.boundary();
+    for (q, side) in [(0, "x+"), (1, "z+")] {
+        let p = &b.patches()[b.port_patch(q).unwrap()];
+        assert_eq!(p.side.name(), side);
+        // Inlet (r = 1.1 cm) ≈ 3.8 cm², outlet (r = 1.45 cm) ≈ 6.6 cm²; at h = 0.2 the face
+        // count is the disk area / h² to within the boundary cells (±25 %).
+        let area = p.count as f64 * 0.04;
+        let exact = if q == 0 { std::f64::consts::PI * 1.1f64.powi(2) } else { std::f64::consts::PI * 1.45f64.powi(2) };
+        assert!((area / exact - 1.0).abs() < 0.25, "port {q}: {area} cm² against {exact} cm²");
+    }
+    let mask = f.interior_mask().expect("interior mask set");
+    let inside = mask.iter().filter(|&&m| m).count();
+    assert!(inside > 1000 && inside < mask.len() / 2, "{inside} of {}", mask.len());
+    assert_eq!(a.slices.len(), 5);
+    assert_eq!(a.probes.len(), 2);
+    // Penalised wall: no wall structure at all.
+    let text = std::fs::read_to_string(root().join("scenes/aorta-lc-rc.toml")).unwrap().replace("wall = \"targets\"", "wall = \"penalty\"");
+    let Scene::Aorta(p) = Scene::parse(&text, "penalty.toml", &root().join("scenes")).unwrap() else { panic!() };
+    let a = p.build(0.2).unwrap();
+    assert_eq!(a.ib.model().names().len(), 2, "{:?}", a.ib.model().names());
+}
+
+#[test]
+fn tube_scene_short_coupled_run_in_process() {
+    let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
+    let mut a = s.build(0.2).unwrap();
+    assert_eq!(a.ib.model().names().len(), 3);
+    let dir = std::env::temp_dir().join(format!("cusp-scene-tube-{}", std::process::id()));
+    let steps = 12;
+    let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, true, None, &tiny_opts(steps), Some(&dir)).unwrap();
+    assert_eq!(sum.steps, steps);
+    assert!(sum.dt > 0.0 && sum.dt <= 0.5 * sum.dt_ib_estimate * (1.0 + 1e-9), "dt {} against the IB estimate {}", sum.dt, sum.dt_ib_estimate);
+    let csv = std::fs::read_to_string(dir.join("pressures_flows.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().filter(|l| !l.starts_with('#')).collect();
+    assert_eq!(lines.len() as u64, 1 + steps, "header + one row per step");
+    for l in &lines[1..] {
+        for v in l.split(',') {
+            let x: f64 = v.trim().parse().unwrap();
+            assert!(x.is_finite(), "{l}");
+        }
+    }
+    let rec = cusp::coupling::read_recording(dir.join("exchanges.mcap")).unwrap();
+    assert!(rec.complete);
+    // hello-free in process: initialize + one advance per step.
+    assert_eq!(rec.exchanges().count() as u64, 1 + steps);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[cfg(feature = "bus")]
+#[test]
+fn cusp_run_over_zenoh_writes_a_complete_mcap() {
+    let dir = std::env::temp_dir().join(format!("cusp-scene-zenoh-{}", std::process::id()));
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cusp"))
+        .args(["run", "scenes/valve-in-tube.toml", "--beats", "0.0002", "--quiet", "-o"])
+        .arg(&dir)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("separate process"), "the circulation must run in another process: {stderr}");
+    let rec = cusp::coupling::read_recording(dir.join("exchanges.mcap")).unwrap();
+    assert!(rec.complete, "MCAP footer missing");
+    assert_eq!(rec.metadata.get("transport").map(String::as_str), Some("zenoh"));
+    let csv = std::fs::read_to_string(dir.join("pressures_flows.csv")).unwrap();
+    let rows = csv.lines().filter(|l| !l.starts_with('#')).count() as u64 - 1;
+    let summary = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
+    let steps: u64 = summary.split(": ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).unwrap();
+    assert!(rows >= steps / 10, "{rows} rows for {steps} steps");
+    assert_eq!(rec.exchanges().count() as u64, 1 + steps, "initialize + one advance per step, every one recorded");
+    let _ = std::fs::remove_dir_all(&dir);
+}
