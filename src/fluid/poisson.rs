@@ -22,6 +22,15 @@
 //! and black-then-red after the coarse correction, so the V-cycle is a symmetric operator and a
 //! valid CG preconditioner. Coarsest level: banded Cholesky (f64), factored once.
 //!
+//! Precision: the CG (iterate, residual, matvec, dots) runs in the storage precision T; the
+//! whole V-cycle runs in f32 whatever T is (the preconditioner need not be exact; it halves
+//! the memory traffic of the cycle, ≈ 70 % of an iteration's). Since f32 rounding makes the
+//! preconditioner slightly input-dependent, β is the flexible (Polak–Ribière) choice, which
+//! keeps the convergence of exact MG-PCG (Notay 2000, SIAM J. Sci. Comput. 22:1444). The
+//! attainable residual is set by the f64 recurrences, not by the f32 cycle.
+//! Smoother kernel: a unit-stride, branch-free loop over each interior row (see
+//! [`Op::sweep`]), bitwise equal to the cell-by-cell red–black update.
+//!
 //! Parallelism: every pass runs over z-planes with rayon; reductions are summed over
 //! fixed-size chunks in a fixed order, so results are bitwise identical for any thread count.
 //! All work arrays are allocated once in [`Poisson::new`]; [`Poisson::solve`] allocates nothing.
@@ -710,7 +719,10 @@ pub struct PoissonStats {
 
 /// MG-preconditioned CG for the pressure, with all work arrays owned.
 pub struct Poisson<T: Real> {
-    levels: Vec<Level<T>>,
+    /// The fine operator in the storage precision (matvec and residual of the CG).
+    fine: Op<T>,
+    /// The multigrid hierarchy of the preconditioner, always in f32 (see [`Poisson::solve`]).
+    levels: Vec<Level<f32>>,
     coarse: BandCholesky,
     singular: bool,
     r: Vec<T>,
@@ -718,6 +730,7 @@ pub struct Poisson<T: Real> {
     d: Vec<T>,
     q: Vec<T>,
     partial: Vec<f64>,
+    partial2: Vec<f64>,
     plane_partial: Vec<f64>,
     /// Grid transfers between level l and l + 1.
     transfer: Vec<Transfer>,
@@ -743,10 +756,15 @@ impl<T: Real> Poisson<T> {
         });
         let singular = !dirichlet.iter().any(|s| s.iter().any(|&d| d));
         let len = n[0] * n[1] * n[2];
-        let mut levels = vec![Level::new(Op {
+        let fine = Op {
             n,
             adj,
             zero_row: vec![T::ZERO; n[0]],
+        };
+        let mut levels = vec![Level::new(Op {
+            n,
+            adj: std::array::from_fn(|s| fine.adj[s].iter().map(|v| v.to_f64() as f32).collect()),
+            zero_row: vec![0.0f32; n[0]],
         })];
         loop {
             let l = levels[levels.len() - 1].op.n;
@@ -757,8 +775,8 @@ impl<T: Real> Poisson<T> {
             let c = levels[levels.len() - 1].op.coarsen();
             let mut lev = Level::new(c);
             let cn = lev.op.n;
-            lev.t1 = vec![T::ZERO; cn[0] * 2 * cn[1] * 2 * cn[2]];
-            lev.t2 = vec![T::ZERO; cn[0] * cn[1] * 2 * cn[2]];
+            lev.t1 = vec![0.0; cn[0] * 2 * cn[1] * 2 * cn[2]];
+            lev.t2 = vec![0.0; cn[0] * cn[1] * 2 * cn[2]];
             levels.push(lev);
         }
         let last = &levels[levels.len() - 1].op;
@@ -772,6 +790,7 @@ impl<T: Real> Poisson<T> {
         let coarse = BandCholesky::new(last, singular)?;
         let transfer = levels[1..].iter().map(|l| Transfer::new(l.op.n)).collect();
         Ok(Poisson {
+            fine,
             levels,
             coarse,
             singular,
@@ -780,6 +799,7 @@ impl<T: Real> Poisson<T> {
             d: vec![T::ZERO; len],
             q: vec![T::ZERO; len],
             partial: vec![0.0; len.div_ceil(CHUNK)],
+            partial2: vec![0.0; len.div_ceil(CHUNK)],
             plane_partial: vec![0.0; n[2]],
             transfer,
             sweeps: SWEEPS,
@@ -797,7 +817,7 @@ impl<T: Real> Poisson<T> {
 
     /// y = S x on the fine grid.
     pub fn apply(&self, x: &[T], y: &mut [T]) {
-        self.levels[0].op.apply(x, None, y);
+        self.fine.apply(x, None, y);
     }
 
     /// The fine-level residual of the last solve (b − S p).
@@ -814,6 +834,24 @@ impl<T: Real> Poisson<T> {
                 *p = a.iter().zip(b).map(|(x, y)| x.to_f64() * y.to_f64()).sum();
             });
         partial.iter().sum()
+    }
+
+    /// (a·b, a·c), deterministic as [`Self::dot`], in one pass over a.
+    fn dot2(p1: &mut [f64], p2: &mut [f64], a: &[T], b: &[T], c: &[T]) -> (f64, f64) {
+        p1.par_iter_mut()
+            .zip(p2.par_iter_mut())
+            .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK).zip(c.par_chunks(CHUNK))))
+            .for_each(|((s1, s2), (a, (b, c)))| {
+                let (mut x, mut y) = (0.0f64, 0.0f64);
+                for i in 0..a.len() {
+                    let av = a[i].to_f64();
+                    x += av * b[i].to_f64();
+                    y += av * c[i].to_f64();
+                }
+                *s1 = x;
+                *s2 = y;
+            });
+        (p1.iter().sum(), p2.iter().sum())
     }
 
     fn mean_free(partial: &mut [f64], v: &mut [T]) {
@@ -876,19 +914,19 @@ impl<T: Real> Poisson<T> {
     #[cfg(test)]
     pub(crate) fn sweep_timings(&mut self, reps: usize) -> Option<[f64; 4]> {
         use std::time::Instant;
-        let lev = &mut self.levels[0];
-        lev.b
-            .iter_mut()
-            .enumerate()
-            .for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1000) as f64 * 1e-3));
+        let op = &self.fine;
+        let b: Vec<T> = (0..op.len())
+            .map(|i| T::from_f64(((i * 7919) % 1000) as f64 * 1e-3))
+            .collect();
+        let mut x = vec![T::ZERO; op.len()];
         let mut acc = [0.0f64; 4];
         for r in 0..reps {
             for which in 0..2 {
                 let (c0, t0) = (Self::thread_cpu_ns()?, Instant::now());
                 if which == 0 {
-                    lev.op.sweep_scalar(&mut lev.x, &lev.b, r & 1, false);
+                    op.sweep_scalar(&mut x, &b, r & 1, false);
                 } else {
-                    lev.op.sweep(&mut lev.x, &lev.b, r & 1, false);
+                    op.sweep(&mut x, &b, r & 1, false);
                 }
                 let wall = t0.elapsed().as_secs_f64();
                 let cpu = (Self::thread_cpu_ns()? - c0) as f64 * 1e-9;
@@ -917,17 +955,24 @@ impl<T: Real> Poisson<T> {
             .for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1000) as f64 * 1e-3));
         self.d.copy_from_slice(&self.r);
         let (d, q) = (&self.d, &mut self.q);
-        let op = &self.levels[0].op;
+        let op = &self.fine;
         out.push(("matvec S·d", time(&mut || op.apply(d, None, q))));
-        let lev = &mut self.levels[0];
-        lev.b.copy_from_slice(&self.r);
+        let mut x = vec![T::ZERO; op.len()];
         out.push((
-            "red–black half sweep",
-            time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, false)),
+            "red–black half sweep (storage precision)",
+            time(&mut || op.sweep(&mut x, d, 0, false)),
         ));
         out.push((
             "red–black half sweep, scalar (before)",
-            time(&mut || lev.op.sweep_scalar(&mut lev.x, &lev.b, 0, false)),
+            time(&mut || op.sweep_scalar(&mut x, d, 0, false)),
+        ));
+        let lev = &mut self.levels[0];
+        for (o, i) in lev.b.iter_mut().zip(&self.r) {
+            *o = i.to_f64() as f32;
+        }
+        out.push((
+            "f32 red–black half sweep (preconditioner)",
+            time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, false)),
         ));
         out.push((
             "residual b − S x",
@@ -949,13 +994,43 @@ impl<T: Real> Poisson<T> {
         out
     }
 
-    /// z = M⁻¹ r (swaps the buffers in and out of level 0: no copy).
+    /// With f32 storage, swap r ↔ levels[0].b and z ↔ levels[0].x (no copy); returns false
+    /// (and does nothing) for any other storage type.
+    fn swap_f32(&mut self) -> bool {
+        use std::any::Any;
+        let lev0 = &mut self.levels[0];
+        match (
+            (&mut self.r as &mut dyn Any).downcast_mut::<Vec<f32>>(),
+            (&mut self.z as &mut dyn Any).downcast_mut::<Vec<f32>>(),
+        ) {
+            (Some(r), Some(z)) => {
+                std::mem::swap(r, &mut lev0.b);
+                std::mem::swap(z, &mut lev0.x);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// z = M⁻¹ r: one f32 V-cycle. f32 storage swaps its buffers in and out of level 0;
+    /// other storage is rounded to f32 on the way in and widened on the way out.
     fn precondition(&mut self) {
-        std::mem::swap(&mut self.r, &mut self.levels[0].b);
-        std::mem::swap(&mut self.z, &mut self.levels[0].x);
-        self.vcycle();
-        std::mem::swap(&mut self.r, &mut self.levels[0].b);
-        std::mem::swap(&mut self.z, &mut self.levels[0].x);
+        if self.swap_f32() {
+            self.vcycle();
+            self.swap_f32();
+        } else {
+            let lev0 = &mut self.levels[0];
+            lev0.b
+                .par_chunks_mut(CHUNK)
+                .zip(self.r.par_chunks(CHUNK))
+                .for_each(|(o, i)| o.iter_mut().zip(i).for_each(|(o, i)| *o = i.to_f64() as f32));
+            self.vcycle();
+            let lev0 = &self.levels[0];
+            self.z
+                .par_chunks_mut(CHUNK)
+                .zip(lev0.x.par_chunks(CHUNK))
+                .for_each(|(o, i)| o.iter_mut().zip(i).for_each(|(o, &i)| *o = T::from_f64(i as f64)));
+        }
         if self.singular {
             Self::mean_free(&mut self.partial, &mut self.z);
         }
@@ -986,7 +1061,7 @@ impl<T: Real> Poisson<T> {
             return Ok(PoissonStats::default());
         }
         let tol = rtol * bnorm;
-        self.levels[0].op.apply(p, Some(b), &mut self.r);
+        self.fine.apply(p, Some(b), &mut self.r);
         let mut res = Self::dot(&mut self.partial, &self.r, &self.r).sqrt();
         let mut it = 0;
         if res > tol {
@@ -995,7 +1070,7 @@ impl<T: Real> Poisson<T> {
             let mut rz = Self::dot(&mut self.partial, &self.r, &self.z);
             loop {
                 it += 1;
-                let dq = self.levels[0].op.apply_dot(
+                let dq = self.fine.apply_dot(
                     &self.d,
                     None,
                     &mut self.q,
@@ -1034,8 +1109,18 @@ impl<T: Real> Poisson<T> {
                     )));
                 }
                 self.precondition();
-                let rz_new = Self::dot(&mut self.partial, &self.r, &self.z);
-                let beta = T::from_f64(rz_new / rz);
+                // Flexible (Polak–Ribière) β = z⁺·(r⁺ − r)/(z·r) = −α z⁺·q/(z·r): equal to
+                // the Fletcher–Reeves z⁺·r⁺/(z·r) for an exactly symmetric preconditioner, and
+                // robust to the rounding of the f32 V-cycle (Notay 2000, "Flexible conjugate
+                // gradients"). Both dots in one pass.
+                let (rz_new, zq) = Self::dot2(
+                    &mut self.partial,
+                    &mut self.partial2,
+                    &self.z,
+                    &self.r,
+                    &self.q,
+                );
+                let beta = T::from_f64(-(rz / dq) * zq / rz);
                 rz = rz_new;
                 let z = &self.z;
                 self.d
