@@ -71,7 +71,9 @@ pub fn immerse(grid: Grid, boundary: crate::fluid::Boundary, rho: f64, mu: f64, 
 /// How the time step is chosen.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum DtChoice {
-    Auto { safety: f64, u_ref: f64 },
+    /// `power`: the sharper power-iteration estimate (`ib::stability::stable_dt_power`, 60
+    /// iterations) instead of the Gershgorin bound.
+    Auto { safety: f64, u_ref: f64, power: bool },
     Fixed(f64),
 }
 
@@ -162,12 +164,15 @@ fn port_map(circ: &[PortInfo], fluid: &[(String, lpn::PortKind)]) -> Result<Vec<
 
 /// The time step of `opts.dt` for this assembly: (dt, IB estimate, CFL limit).
 pub fn choose_dt(a: &mut Assembly, dt: DtChoice) -> Result<(f64, f64, f64)> {
-    let est = a.ib.stable_dt()?.dt;
+    let est = match dt {
+        DtChoice::Auto { power: true, .. } => a.ib.stable_dt_power(60)?.dt,
+        _ => a.ib.stable_dt()?.dt,
+    };
     let h = a.ib.fluid().grid().h;
     let cfl = a.ib.fluid().params().cfl_max;
     match dt {
         DtChoice::Fixed(d) => Ok((d, est, f64::NAN)),
-        DtChoice::Auto { safety, u_ref } => {
+        DtChoice::Auto { safety, u_ref, .. } => {
             let d_cfl = cfl * h / u_ref;
             let d = safety * est.min(d_cfl);
             let d = (d * 1e9).floor() * 1e-9;
@@ -546,6 +551,10 @@ pub struct TimeSpec {
     /// Reference jet speed for the CFL part of `dt = "auto"` (cm/s).
     #[serde(default = "default_u_ref")]
     pub u_ref: f64,
+    /// Which IB estimate `dt = "auto"` uses: "bound" (Gershgorin, conservative; default) or
+    /// "power" (power iteration on (J S/ρ) K, sharper).
+    #[serde(default)]
+    pub dt_estimate: DtEstimate,
     /// Beat length (s).
     pub period: f64,
     /// Number of beats (may be fractional).
@@ -557,6 +566,15 @@ fn default_safety() -> f64 {
 }
 fn default_u_ref() -> f64 {
     400.0
+}
+
+/// The IB stable-Δt estimate used by `dt = "auto"`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DtEstimate {
+    #[default]
+    Bound,
+    Power,
 }
 
 /// How the circulation is reached.
@@ -664,7 +682,7 @@ impl TimeSpec {
     pub fn dt_choice(&self) -> DtChoice {
         match self.dt {
             DtSpec::Seconds(d) => DtChoice::Fixed(d),
-            DtSpec::Word(AutoWord::Auto) => DtChoice::Auto { safety: self.dt_safety, u_ref: self.u_ref },
+            DtSpec::Word(AutoWord::Auto) => DtChoice::Auto { safety: self.dt_safety, u_ref: self.u_ref, power: self.dt_estimate == DtEstimate::Power },
         }
     }
 }
