@@ -22,7 +22,9 @@ fn scratch(name: &str) -> PathBuf {
 // 0.05 mmHg (the 1e-4 s step samples the peak) check that the loop drives the right model.
 #[test]
 fn zero_d_scene_is_periodic_and_physiological() {
-    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap();
+    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap() else {
+        panic!("expected a 0d scene")
+    };
     let mut circ = scene.circulation().unwrap();
     let out = scratch("run");
     let s = zero_d::run(&scene, &mut circ, Some(&out)).unwrap();
@@ -59,7 +61,9 @@ fn zero_d_scene_is_periodic_and_physiological() {
 // The same run is reproducible bit for bit (explicit loop, deterministic integrator).
 #[test]
 fn zero_d_scene_is_deterministic() {
-    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap();
+    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap() else {
+        panic!("expected a 0d scene")
+    };
     let a = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
     let b = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
     assert_eq!(a.per_beat, b.per_beat);
@@ -124,7 +128,9 @@ fn bench_zero_d_scene_steps_per_second() {
     use lpn::Circulation;
     let text = std::fs::read_to_string(repo().join("scenes/0d.toml")).unwrap();
     let text = text.replace("dt = 1.0e-4", "dt = 8.0e-6").replace("max_beats = 60", "max_beats = 12");
-    let Scene::ZeroD(scene) = Scene::parse(&text, "0d-bench.toml", &repo().join("scenes")).unwrap();
+    let Scene::ZeroD(scene) = Scene::parse(&text, "0d-bench.toml", &repo().join("scenes")).unwrap() else {
+        panic!("expected a 0d scene")
+    };
     for round in 0..3 {
         let s = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
         // The circulation alone, same number of steps, flows from a half-sine.
@@ -161,7 +167,9 @@ fn bench_zero_d_scene_steps_per_second() {
 fn explicit_scene_matches_the_monolithic_network() {
     use lpn::units::MMHG;
     use lpn::Circulation;
-    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap();
+    let Scene::ZeroD(scene) = Scene::from_file(&repo().join("scenes/0d.toml")).unwrap() else {
+        panic!("expected a 0d scene")
+    };
     let s = zero_d::run(&scene, &mut scene.circulation().unwrap(), None).unwrap();
     let text = format!(
         r#"

@@ -33,6 +33,9 @@ pub fn main(args: Args) -> Result<()> {
     match &scene {
         Scene::ZeroD(s) => {
             let mut circ = s.circulation()?;
+            // Explicit coupling of the 0D valve is only stable below 2L/(R_p − R): refuse a
+            // step past it instead of writing finite but wrong pressures.
+            crate::scene::stability::check_zero_d_dt(s, &circ)?;
             let summary = zero_d::run(s, &mut circ, Some(&out))?;
             // A closed stdout (`| head`) is not an error of the run.
             let mut out = std::io::stdout().lock();
