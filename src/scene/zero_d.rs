@@ -439,9 +439,22 @@ mod tests {
             v.step(1000.0, 0.0, 1e-4);
         }
         assert!((v.q - 100.0).abs() < 1e-9, "{}", v.q);
-        for _ in 0..100 {
-            assert_eq!(v.step(0.0, 1000.0, 1e-4).max(0.0), v.q);
+        // Reversed ΔP: L dQ/dt = ΔP − RQ from Q = 100 gives Q(t) = −100 + 200·e^{−tR/L}, zero at
+        // t = (L/R)·ln 2 = 277.3 steps of 1e-4 s. The backward-Euler flow must fall monotonically,
+        // stop exactly at 0 within ±2 steps of that (first-order time error), and stay closed.
+        let mut prev = v.q;
+        let mut closed_at = None;
+        for n in 0..1000 {
+            let q = v.step(0.0, 1000.0, 1e-4);
+            assert!(q >= 0.0 && q <= prev, "step {n}: {q} after {prev}");
+            if q == 0.0 && closed_at.is_none() {
+                closed_at = Some(n);
+            }
+            prev = q;
         }
+        let n = closed_at.expect("the valve never closed under a reversed gradient");
+        let expected = 0.4 / 10.0 * std::f64::consts::LN_2 / 1e-4;
+        assert!((n as f64 - expected).abs() <= 2.0, "closed after {n} steps, expected ≈ {expected:.1}");
         assert_eq!(v.q, 0.0);
     }
 }
