@@ -25,10 +25,14 @@ pub struct Args {
     /// 3D scenes: no progress bar.
     #[arg(long)]
     pub quiet: bool,
+    /// Override a scene key before the scene is checked, e.g. `--set aorta.wall=penalty
+    /// --set time.dt_safety=0.7` (repeatable; the key must exist in the scene's kind).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 pub fn main(args: Args) -> Result<()> {
-    let scene = Scene::from_file(&args.scene)?;
+    let scene = Scene::from_file_with(&args.scene, &args.set)?;
     let out = args.output.clone().unwrap_or_else(|| PathBuf::from("out").join(scene.name()));
     match &scene {
         Scene::ZeroD(s) => {

@@ -17,8 +17,10 @@
 //! fixed over the step at the midpoint configuration, so the coupled step is second order in
 //! time for smooth problems (Peskin 2002 §8; Griffith & Luo 2017).
 //!
-//! J(X^{n+½}) is applied to u^n before the fluid step and to u^{n+1} after it (the fluid owns
-//! one velocity field); the two are averaged at the markers, which equals J of the average.
+//! Step 5 keeps a copy of u^n across the fluid step, averages it with u^{n+1} on the grid and
+//! interpolates once: J is linear, so this equals averaging J(X^{n+½})u^n and
+//! J(X^{n+½})u^{n+1} to round-off, and saves one of three interpolations per step (a grid pass
+//! is far cheaper than 125 kernel weights per marker and component).
 //!
 //! ## Instability detection
 //! After every step the new positions must be finite, inside the box, and no marker may move
@@ -45,6 +47,7 @@ use super::{IbError, StableDtText};
 use crate::fluid::{FaceField, FluidSolver, Real, StepReport};
 use crate::structure::{ForceModel, ForceScratch, Structure};
 use std::time::Instant;
+use rayon::prelude::*;
 
 /// Power iterations spent on the stable-Δt estimate reported with an instability error.
 const ERROR_POWER_ITERATIONS: usize = 40;
@@ -118,10 +121,13 @@ pub struct IbSystem<T: Real = f64> {
     /// X^n (cm).
     x: Vec<[f64; 3]>,
     x_half: Vec<[f64; 3]>,
-    /// Marker velocities: J(X^n) u^n, then J(X^{n+½}) u^n.
+    /// Marker velocities J(X^n) u^n.
     u_a: Vec<[f64; 3]>,
-    /// J(X^{n+½}) u^{n+1}; after the step, the average (the velocity that moved X).
+    /// J(X^{n+½}) (u^n + u^{n+1})/2, the velocity that moved X.
     u_b: Vec<[f64; 3]>,
+    /// u^n kept across the fluid step, then (u^n + u^{n+1})/2: interpolation is linear, so one
+    /// interpolation of the averaged field replaces two (the same value to round-off).
+    u_mid: FaceField<T>,
     force: Vec<[f64; 3]>,
     stencils: Stencils,
     force_scratch: ForceScratch,
@@ -144,6 +150,7 @@ impl<T: Real> IbSystem<T> {
         let grid = *fluid.grid();
         let mut sys = IbSystem {
             body: FaceField::zeros(grid),
+            u_mid: FaceField::zeros(grid),
             fluid,
             model,
             params,
@@ -290,7 +297,7 @@ impl<T: Real> IbSystem<T> {
         }
         // 1. X^{n+½} = X^n + (Δt/2) J(X^n) u^n.
         let t0 = Instant::now();
-        if let Err(b) = self.stencils.update(&grid, &self.x) {
+        if let Err(b) = self.stencils.update_weights(&grid, &self.x) {
             return Err(self.marker_error(b, "position"));
         }
         let t1 = Instant::now();
@@ -329,25 +336,31 @@ impl<T: Real> IbSystem<T> {
         }
         extra(&self.fluid, &self.x_half, &mut self.body);
         let t6 = Instant::now();
-        // J(X^{n+½}) u^n, before the fluid overwrites u^n.
+        // Keep u^n; the fluid step overwrites it.
         {
             let u = &self.fluid.velocity().c;
-            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_a);
+            for (m, c) in self.u_mid.c.iter_mut().zip(u) {
+                m.copy_from_slice(c);
+            }
         }
         let t7 = Instant::now();
         // 4. Fluid step.
         let report = self.fluid.step(dt, &self.body).map_err(|e| IbError::Fluid { step, time, message: e.to_string() })?;
         let t8 = Instant::now();
-        // 5. X^{n+1} = X^n + Δt J(X^{n+½}) (u^n + u^{n+1})/2.
+        // 5. X^{n+1} = X^n + Δt J(X^{n+½}) (u^n + u^{n+1})/2, one interpolation of the average.
         {
             let u = &self.fluid.velocity().c;
-            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_b);
+            let half = T::from_f64(0.5);
+            for (m, c) in self.u_mid.c.iter_mut().zip(u) {
+                m.par_iter_mut().zip(c.par_iter()).with_min_len(4096).for_each(|(a, &b)| *a = half * (*a + b));
+            }
+            let [m0, m1, m2] = &self.u_mid.c;
+            interpolate(&self.stencils, [m0, m1, m2], &mut self.u_b);
         }
         let t9 = Instant::now();
         let limit = self.params.max_step_displacement * grid.h;
         let mut worst = (0usize, 0.0f64);
-        for (p, (ub, ua)) in self.u_b.iter_mut().zip(&self.u_a).enumerate() {
-            *ub = [0.5 * (ub[0] + ua[0]), 0.5 * (ub[1] + ua[1]), 0.5 * (ub[2] + ua[2])];
+        for (p, ub) in self.u_b.iter().enumerate() {
             let d = dt * (ub[0] * ub[0] + ub[1] * ub[1] + ub[2] * ub[2]).sqrt();
             // `!(d <= worst)` also catches NaN.
             if !(d <= worst.1) {

@@ -92,6 +92,9 @@ pub struct Stencils {
     start: [Vec<u32>; 3],
     /// Counting-sort cursor (scratch).
     next: Vec<u32>,
+    /// Whether `order`/`start` belong to the current weights ([`Stencils::update`]); false
+    /// after [`Stencils::update_weights`], which is enough for interpolation only.
+    sorted: bool,
 }
 
 impl Stencils {
@@ -118,9 +121,22 @@ impl Stencils {
         &self.st[a]
     }
 
-    /// Computes the weights of markers at `x` (cm) on `grid`. A marker must be finite and inside
-    /// the box [origin, origin + n·h].
+    /// Computes the weights of markers at `x` (cm) on `grid` and buckets them for spreading. A
+    /// marker must be finite and inside the box [origin, origin + n·h].
     pub fn update(&mut self, grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {
+        self.update_weights(grid, x)?;
+        self.sort(grid);
+        Ok(())
+    }
+
+    /// Whether the stencils are bucketed for spreading (the last call was [`Stencils::update`]).
+    pub fn is_sorted(&self) -> bool {
+        self.sorted
+    }
+
+    /// The weights only, without the (serial) bucketing that spreading needs: enough for
+    /// [`interpolate`]. The spreading functions panic on stencils left unsorted by this call.
+    pub fn update_weights(&mut self, grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {
         let lo = grid.origin;
         let e = grid.extent();
         let hi = [lo[0] + e[0], lo[1] + e[1], lo[2] + e[2]];
@@ -153,6 +169,11 @@ impl Stencils {
                 }
             });
         }
+        self.sorted = false;
+        Ok(())
+    }
+
+    fn sort(&mut self, grid: &Grid) {
         for a in 0..3 {
             let st = &mut self.st[a];
             // Counting sort by first z-plane of the support, bucket = base_z + 4 clamped into
@@ -173,14 +194,14 @@ impl Stencils {
             next.clear();
             next.extend_from_slice(start);
             let order = &mut self.order[a];
-            order.resize(x.len(), 0);
+            order.resize(self.n, 0);
             for (l, s) in st.iter().enumerate() {
                 let b = bucket(s);
                 order[next[b] as usize] = l as u32;
                 next[b] += 1;
             }
         }
-        Ok(())
+        self.sorted = true;
     }
 }
 
@@ -253,6 +274,7 @@ const SLAB: usize = 5;
 /// scatter is race-free in safe Rust; each marker is visited once. The summation order is fixed
 /// (pass, then marker number), so the result is bitwise independent of the thread count.
 pub fn spread_slabs<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+    assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
     let Some(grid) = st.grid else { return };
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
     for (a, fa) in f.into_iter().enumerate() {
@@ -323,6 +345,7 @@ pub fn spread_slabs<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]
 /// whose support contains it from five buckets (each marker is visited five times). Race-free
 /// and bitwise independent of the number of threads; kept for comparison (`ib::bench`).
 pub fn spread_plane_gather<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+    assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
     let Some(grid) = st.grid else { return };
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
     for (a, fa) in f.into_iter().enumerate() {

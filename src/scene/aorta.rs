@@ -65,6 +65,20 @@ pub struct ValveSection {
     /// Points around the annulus; default from Δx (`valve::n_for_dx`).
     #[serde(default)]
     pub n: Option<usize>,
+    /// Leaflet layers across the 0.044 cm thickness (paper: 3; 1 is the cheap option).
+    #[serde(default)]
+    pub layers: Option<usize>,
+}
+
+impl ValveSection {
+    /// The valve to build with `n` points around the annulus.
+    pub fn spec(&self, n: usize) -> ValveSpec {
+        let mut s = ValveSpec::new(self.variant, n);
+        if let Some(l) = self.layers {
+            s.layers = l;
+        }
+        s
+    }
 }
 
 /// `[mesh]`: an imported lumen surface.
@@ -143,7 +157,14 @@ impl AortaScene {
         built.push(vessel.to_string());
         let lumen = &vessel.lumen;
         let side = |p: &crate::vessel::Patch| Side { axis: p.axis, high: p.high };
-        let boundary = BoundaryBuilder::paper(grid)
+        // The paper's box has zero-pressure lower faces, fed only through the damped exterior
+        // (a compliant target-point wall moves fluid there). A penalised wall is rigid and its
+        // exterior damping (η = ρ/(4Δt)) is a porous medium, not a seal: with open faces the
+        // outlet drains through it (measured: −530 ml/s backflow at the outlet in diastole and a
+        // CFL stop at 0.175 s, Δx = 0.2). So with `wall = "penalty"` every face is a wall
+        // except the two ports.
+        let base = if vessel.wall.is_some() { BoundaryBuilder::paper(grid) } else { BoundaryBuilder::walls(grid) };
+        let boundary = base
             .port(side(&lumen.inlet), "lv", PortKind::Inlet, fsi::patch_faces_predicate(&grid, &lumen.inlet))
             .port(side(&lumen.outlet), "aorta", PortKind::Outlet, fsi::patch_faces_predicate(&grid, &lumen.outlet))
             .build()?;
@@ -152,7 +173,7 @@ impl AortaScene {
             Some(n) => n,
             None => valve::n_for_dx(dx)?,
         };
-        let v = valve::build(&ValveSpec::new(self.valve.variant, n))?;
+        let v = valve::build(&self.valve.spec(n))?;
         built.push(v.to_string());
         let mut leaflets = v.structure()?;
         let mut scaffold = v.scaffold();

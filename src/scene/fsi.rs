@@ -120,6 +120,15 @@ pub struct FsiSummary {
     pub max_velocity: f64,
     /// Per slice: name, U_T, and the peaks of I1, I2, IR.
     pub slices: Vec<(String, f64, f64, f64, f64)>,
+    /// Wall seconds of each IB phase summed over the run, and of everything else per step
+    /// (circulation exchange, metrics, output): where the time went.
+    pub times: crate::ib::IbTimes,
+    pub other_seconds: f64,
+    /// Seconds spent before the first step (the automatic Δt estimate).
+    pub setup_seconds: f64,
+    /// Eulerian cells and Lagrangian markers (for cell-steps per second).
+    pub cells: usize,
+    pub markers: usize,
     pub files: Vec<PathBuf>,
 }
 
@@ -133,6 +142,27 @@ impl std::fmt::Display for FsiSummary {
         writeln!(f, "  valve sealing: mean inlet flow while P_LV < P_Ao {:.2} ml/s; max |u| {:.1} cm/s", self.closed_leak_ml_s, self.max_velocity)?;
         for (n, ut, i1, i2, ir) in &self.slices {
             writeln!(f, "  {n}: U_T {ut:.2} cm/s, max I1 {i1:.3}, max I2 {i2:.3}, max IR {ir:.3}")?;
+        }
+        let t = &self.times;
+        let stepping = t.total() + self.other_seconds;
+        if self.steps > 0 && stepping > 0.0 {
+            let pc = |x: f64| 100.0 * x / stepping;
+            writeln!(
+                f,
+                "  time: setup {:.1} s; {:.1} s stepping = {:.3e} cell-steps/s ({} cells, {} markers): fluid {:.0} %, interpolate {:.0} %, spread {:.0} %, forces {:.0} %, stencils {:.0} %, updates {:.0} %, coupling+metrics+output {:.0} %",
+                self.setup_seconds,
+                stepping,
+                self.cells as f64 * self.steps as f64 / stepping,
+                self.cells,
+                self.markers,
+                pc(t.fluid),
+                pc(t.interpolate),
+                pc(t.spread),
+                pc(t.forces),
+                pc(t.stencils),
+                pc(t.update),
+                pc(self.other_seconds)
+            )?;
         }
         Ok(())
     }
@@ -188,6 +218,10 @@ pub fn choose_dt(a: &mut Assembly, dt: DtChoice) -> Result<(f64, f64, f64)> {
 pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     let wall0 = Instant::now();
     let (dt, dt_est, dt_cfl) = choose_dt(a, opts.dt)?;
+    let setup_seconds = wall0.elapsed().as_secs_f64();
+    let mut times = crate::ib::IbTimes::default();
+    let mut ib_seconds = 0.0;
+    let loop0 = Instant::now();
     let dt_ns = (dt * 1e9).round() as i64;
     let period_ns = (opts.period * 1e9).round() as i64;
     let t_end_ns = (opts.beats * opts.period * 1e9).round() as i64;
@@ -254,6 +288,8 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
             a.ib.fluid_mut().try_set_port_pressure(fi, p[ci])?;
         }
         let rep = a.ib.step(dt)?;
+        times.add(&rep.times);
+        ib_seconds += rep.times.total();
         max_u = max_u.max(rep.fluid.max_velocity);
         let fq = a.ib.fluid().port_flows();
         for (ci, &fi) in map.iter().enumerate() {
@@ -355,6 +391,7 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
             }
         }
     }
+    let loop_seconds = loop0.elapsed().as_secs_f64();
     if let Some(c) = csv.as_mut() {
         c.flush()?;
         files.push(c.path().to_path_buf());
@@ -428,6 +465,11 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
         closed_leak_ml_s: if closed.is_empty() { f64::NAN } else { closed.iter().sum::<f64>() / closed.len() as f64 },
         max_velocity: max_u,
         slices: slices_out,
+        times,
+        other_seconds: (loop_seconds - ib_seconds).max(0.0),
+        setup_seconds,
+        cells: a.ib.fluid().grid().cells(),
+        markers: a.ib.positions().len(),
         files,
     };
     let mut summary = summary;

@@ -17,7 +17,7 @@ use crate::fluid::{BoundaryBuilder, Penalties};
 use crate::grid::{Grid, Side};
 use crate::metrics::Slice;
 use crate::structure::{Structure, Target};
-use crate::valve::{self, ValveSpec};
+use crate::valve;
 use crate::vessel::{Placement, WallModel};
 use lpn::PortKind;
 use serde::Deserialize;
@@ -171,7 +171,7 @@ impl TubeScene {
             }
             structures.push(w);
         }
-        let v = valve::build(&ValveSpec::new(self.valve.variant, n_valve))?;
+        let v = valve::build(&self.valve.spec(n_valve))?;
         built.push(v.to_string());
         let placement = Placement { rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], translation: [0.0, 0.0, t.upstream_length] };
         let mut leaflets = v.structure()?;
