@@ -67,7 +67,7 @@ impl Default for IbParams {
 }
 
 /// Wall-clock seconds of each phase of one IB step.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct IbTimes {
     /// Kernel weights (twice per step).
     pub stencils: f64,

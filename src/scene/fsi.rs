@@ -95,8 +95,9 @@ pub struct RunOptions {
     pub max_steps: Option<u64>,
 }
 
-/// The run summary (module doc).
-#[derive(Debug, Clone, Default)]
+/// The run summary (module doc); also written as `summary.json` (NaN as null) for tools such as
+/// `cusp bench ladder`.
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct FsiSummary {
     pub name: String,
     pub steps: u64,
@@ -537,6 +538,10 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
         let path = o.join("summary.txt");
         std::fs::write(&path, format!("{summary}")).map_err(|e| out_err(&path, e))?;
         summary.files.push(path);
+        let path = o.join("summary.json");
+        summary.files.push(path.clone());
+        let json = serde_json::to_string_pretty(&summary).map_err(|e| Error::Usage(format!("summary.json: {e}")))?;
+        std::fs::write(&path, json).map_err(|e| out_err(&path, e))?;
     }
     Ok(summary)
 }
