@@ -1,14 +1,164 @@
-//! `cusp bench`.
+//! `cusp bench`: benchmarks. `cusp bench ladder SCENE` runs the speed–accuracy ladder of
+//! `scene::ladder` (each variant a child `cusp run`) and writes ladder.md, ladder.csv and
+//! ladder.png.
 
 use crate::error::{Error, Result};
+use crate::scene::ladder::{self, Outcome, RunData};
+use crate::scene::Scene;
+use std::io::Write as _;
+use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// Remaining arguments (this subcommand is being built).
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    pub rest: Vec<String>,
+    #[command(subcommand)]
+    pub command: BenchCommand,
 }
 
-pub fn main(_args: Args) -> Result<()> {
-    Err(Error::Usage("`cusp bench` is not available in this build yet".into()))
+#[derive(clap::Subcommand, Debug)]
+pub enum BenchCommand {
+    /// The speed–accuracy price list of a 3D scene: baselines at several rungs, and one
+    /// variant per knob at the coarsest, each a child `cusp run`; errors against the finest.
+    Ladder(LadderArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct LadderArgs {
+    /// The 3D scene file (kind aorta or tube).
+    pub scene: PathBuf,
+    /// Rungs for the baselines (names or Δx); the finest is the reference, the coarsest gets
+    /// the knob variants.
+    #[arg(long, default_value = "coarsest,coarse")]
+    pub rungs: String,
+    /// Beats per run (the comparison window), overriding the scene's.
+    #[arg(long)]
+    pub beats: Option<f64>,
+    /// Knob variants at the coarsest rung: wall, layers, dt, wall_stiffness, transport (or none).
+    #[arg(long, default_value = "wall,layers,dt,wall_stiffness,transport")]
+    pub knobs: String,
+    /// A scene override passed to every variant (repeatable), e.g. `--set output.plots=false`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+    /// Output directory (default out/ladder-<scene name>/); variant runs go to its sub-directories.
+    #[arg(short, long)]
+    pub output: Option<PathBuf>,
+    /// Print the variant commands and run nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+}
+
+pub fn main(args: Args) -> Result<()> {
+    match args.command {
+        BenchCommand::Ladder(a) => run_ladder(a),
+    }
+}
+
+fn run_ladder(a: LadderArgs) -> Result<()> {
+    if let Some(b) = a.beats {
+        if !(b.is_finite() && b > 0.0) {
+            return Err(Error::Usage(format!("--beats {b}: must be a positive number of beats")));
+        }
+    }
+    let rungs = ladder::parse_rungs(&a.rungs)?;
+    let knobs = ladder::parse_knobs(&a.knobs)?;
+    let scene = Scene::from_file_with(&a.scene, &a.set)?;
+    let plan = ladder::plan(&scene, &rungs, &knobs, &a.set)?;
+    let dir = a.output.clone().unwrap_or_else(|| PathBuf::from("out").join(format!("ladder-{}", scene.name())));
+    let exe = std::env::current_exe().map_err(|e| Error::Usage(format!("cannot find the running cusp executable: {e}")))?;
+    let exe_name = exe.display().to_string();
+    let commands: Vec<(Vec<String>, PathBuf)> = plan
+        .variants
+        .iter()
+        .map(|v| {
+            let out = dir.join(&v.name);
+            (ladder::run_args(&a.scene, v, a.beats, &out), out)
+        })
+        .collect();
+    for n in &plan.notes {
+        eprintln!("note: {n}");
+    }
+    if a.dry_run {
+        let mut so = std::io::stdout().lock();
+        for (args, _) in &commands {
+            let _ = writeln!(so, "{}", ladder::shell_line(&exe_name, args));
+        }
+        return Ok(());
+    }
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let machine = ladder::machine_note();
+    let mut results: Vec<(Outcome, Option<RunData>, String)> = Vec::new();
+    let total = plan.variants.len();
+    for (k, (v, (args, out))) in plan.variants.iter().zip(&commands).enumerate() {
+        eprintln!("[{}/{total}] {}: {}", k + 1, v.name, ladder::shell_line(&exe_name, args));
+        let o = ladder::run_child(&exe, args, out)?;
+        let (data, outcome) = match &o.result {
+            Ok(()) => match RunData::read(out) {
+                Ok(d) => (Some(d), "ok".to_string()),
+                Err(e) => (None, format!("ran but its outputs are unreadable: {e}")),
+            },
+            Err(m) => (None, format!("failed ({m})")),
+        };
+        eprintln!("[{}/{total}] {}: {outcome}; {:.1} s wall, peak {:.0} MiB", k + 1, v.name, o.wall_seconds, o.peak_mib);
+        results.push((o, data, outcome));
+    }
+    let ref_index = plan.variants.iter().position(|v| v.is_reference);
+    let reference = ref_index.and_then(|i| results[i].1.clone());
+    let rows: Vec<ladder::Row> = plan
+        .variants
+        .iter()
+        .zip(&results)
+        .map(|(v, (o, d, outcome))| ladder::row(v, o, d.as_ref(), reference.as_ref(), outcome.clone()))
+        .collect();
+
+    let [md_path, csv_path, png_path] = ladder::output_paths(&dir);
+    let table = ladder::markdown_table(&rows);
+    let mut md = String::new();
+    md.push_str(&format!("# Speed–accuracy ladder: {}\n\n", scene.name()));
+    md.push_str(&format!("Machine: {machine}.\n\n"));
+    let reference_name = ref_index.map(|i| plan.variants[i].name.clone()).unwrap_or_default();
+    md.push_str(&format!(
+        "Reference: `{reference_name}`{}. Errors over the common time window of each run and the reference: cumulative inlet flow ∫q_lv dt (relative, %), peak gradient (variant − reference, mmHg), I1/I2/IR relative L2 (max over slices; n/a where a series is missing or undefined). Wall s is measured around the child process; cell-steps/s uses the run's own stepping time; peak MiB is the child's ru_maxrss.\n\n",
+        if reference.is_none() { " (failed: no errors computed)" } else { "" }
+    ));
+    md.push_str(&table);
+    md.push_str("\n| variant | what differs |\n|---|---|\n");
+    for v in &plan.variants {
+        md.push_str(&format!("| {} | {} |\n", v.name, v.what));
+    }
+    if !plan.notes.is_empty() {
+        md.push('\n');
+        for n in &plan.notes {
+            md.push_str(&format!("- {n}\n"));
+        }
+    }
+    md.push_str("\nCommands:\n\n```\n");
+    let mut top = vec!["bench".to_string(), "ladder".into(), a.scene.display().to_string(), "--rungs".into(), a.rungs.clone(), "--knobs".into(), a.knobs.clone()];
+    if let Some(b) = a.beats {
+        top.push("--beats".into());
+        top.push(format!("{b:?}"));
+    }
+    for s in &a.set {
+        top.push("--set".into());
+        top.push(s.clone());
+    }
+    top.push("-o".into());
+    top.push(dir.display().to_string());
+    md.push_str(&format!("{}\n", ladder::shell_line("cusp", &top)));
+    for (args, _) in &commands {
+        md.push_str(&format!("{}\n", ladder::shell_line("cusp", args)));
+    }
+    md.push_str("```\n");
+    std::fs::write(&md_path, md).map_err(|e| Error::io(&md_path, e))?;
+    std::fs::write(&csv_path, ladder::csv_table(&rows)).map_err(|e| Error::io(&csv_path, e))?;
+    let plotted = ladder::plot(&png_path, &rows)?;
+
+    let mut so = std::io::stdout().lock();
+    let _ = write!(so, "{table}");
+    let _ = writeln!(so, "wrote {}", md_path.display());
+    let _ = writeln!(so, "wrote {}", csv_path.display());
+    if plotted {
+        let _ = writeln!(so, "wrote {}", png_path.display());
+    } else {
+        eprintln!("note: no variant has a finite error to plot; {} not written", png_path.display());
+    }
+    Ok(())
 }

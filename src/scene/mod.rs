@@ -12,6 +12,7 @@
 
 pub mod aorta;
 pub mod fsi;
+pub mod ladder;
 pub mod stability;
 pub mod tube;
 pub mod zero_d;

@@ -1,0 +1,913 @@
+//! # The speed–accuracy ladder (`cusp bench ladder SCENE`)
+//!
+//! One scene, run several times, each run differing from a baseline in one thing; every run is
+//! a child process (`cusp run SCENE --quiet --set … -o DIR/<variant>`), so its peak resident
+//! memory (`ru_maxrss` from `wait4`) and its wall time are its own. The variants:
+//!
+//! - a baseline at each listed rung; the finest listed is the *reference*;
+//! - at the coarsest listed rung, one variant per knob: `wall` (the mask-only penalised wall),
+//!   `layers` (one leaflet layer), `dt` (half the time step: `time.dt_safety`, or `time.dt` when
+//!   fixed), `wall_stiffness` (wall target stiffness × 0.1), `transport` (in process instead of
+//!   over Zenoh, or the reverse).
+//!
+//! ## Errors against the reference
+//!
+//! All comparisons use the *common window* [max(t₀, t₀ʳ), min(t₁, t₁ʳ)] of the two series (the
+//! CSV rows begin after the first `output.every` steps, whose time depends on Δt).
+//!
+//! - Cumulative inlet flow V = ∫ q_lv dt by the trapezoid rule over the samples inside the
+//!   window, with the series linearly interpolated at the window's ends (exact for a q linear
+//!   in t). Error: 100 (V − Vʳ)/|Vʳ| %.
+//! - Peak transvalvular gradient (from `summary.json`): the difference in mmHg.
+//! - I1, I2, IR per slice: the relative L2 error
+//!
+//!   e = ‖x̃ − xʳ‖₂ / ‖xʳ‖₂ = √(Σᵢ (x̃(tᵢ) − xʳᵢ)²) / √(Σᵢ (xʳᵢ)²),
+//!
+//!   over the reference's sample times tᵢ inside the common window, x̃ the variant's series
+//!   linearly interpolated there; the maximum over the slices both runs have. NaN (shown
+//!   "n/a") when a series is missing, the window holds no reference sample, or ‖xʳ‖₂ = 0.
+//!
+//! Reference for the quadrature: the composite trapezoid rule, exact for piecewise-linear
+//! integrands (Süli & Mayers, *An Introduction to Numerical Analysis*, 2003, §7.1).
+
+use crate::error::{Error, Result};
+use crate::output::{chart_grid, Chart, Series};
+use crate::scene::fsi::{self, DtSpec, TimeSpec, Transport};
+use crate::scene::Scene;
+use crate::vessel::WallModel;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// One way a variant differs from the baseline at the coarsest rung.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Knob {
+    Wall,
+    Layers,
+    Dt,
+    WallStiffness,
+    Transport,
+}
+
+impl Knob {
+    pub const ALL: [Knob; 5] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Knob::Wall => "wall",
+            Knob::Layers => "layers",
+            Knob::Dt => "dt",
+            Knob::WallStiffness => "wall_stiffness",
+            Knob::Transport => "transport",
+        }
+    }
+
+    fn valid() -> String {
+        Knob::ALL.iter().map(|k| k.name()).collect::<Vec<_>>().join(", ")
+    }
+}
+
+/// `--knobs wall,layers,…` (order kept, repeats dropped; `none` or empty: no knob variants).
+pub fn parse_knobs(list: &str) -> Result<Vec<Knob>> {
+    let mut out = Vec::new();
+    let list = list.trim();
+    if list.is_empty() || list == "none" {
+        return Ok(out);
+    }
+    for part in list.split(',').map(str::trim) {
+        let k = Knob::ALL
+            .iter()
+            .copied()
+            .find(|k| k.name() == part)
+            .ok_or_else(|| Error::Usage(format!("--knobs: `{part}` is not a knob; valid knobs: {} (or none)", Knob::valid())))?;
+        if !out.contains(&k) {
+            out.push(k);
+        }
+    }
+    Ok(out)
+}
+
+/// `--rungs coarsest,coarse` → (name, Δx) sorted coarsest first, repeats dropped. A rung may be
+/// given by name or by Δx (see [`fsi::rung_dx`]).
+pub fn parse_rungs(list: &str) -> Result<Vec<(String, f64)>> {
+    let mut out: Vec<(String, f64)> = Vec::new();
+    for part in list.split(',').map(str::trim) {
+        let dx = fsi::rung_dx(part).map_err(|m| Error::Usage(format!("--rungs: {m}")))?;
+        let name = fsi::RUNGS.iter().find(|(_, d)| *d == dx).map(|(n, _)| n.to_string()).unwrap_or_else(|| part.to_string());
+        if !out.iter().any(|(_, d)| *d == dx) {
+            out.push((name, dx));
+        }
+    }
+    if out.is_empty() {
+        return Err(Error::Usage("--rungs: give at least one rung".into()));
+    }
+    out.sort_by(|a, b| b.1.total_cmp(&a.1));
+    Ok(out)
+}
+
+/// One run of the ladder.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Variant {
+    /// Also its output sub-directory.
+    pub name: String,
+    /// What differs from the baseline, in words.
+    pub what: String,
+    pub rung: String,
+    pub dx: f64,
+    /// `--set` overrides: the common ones, then the variant's own.
+    pub sets: Vec<String>,
+    pub in_process: bool,
+    pub is_reference: bool,
+}
+
+/// The variants to run and the knobs skipped (with why).
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub variants: Vec<Variant>,
+    pub notes: Vec<String>,
+}
+
+/// What the knobs need to know about a 3D scene.
+struct SceneFacts {
+    /// (key prefix, wall model, wall target stiffness) when the scene has a vessel wall.
+    wall: Option<(&'static str, WallModel, f64)>,
+    layers: Option<usize>,
+    time: TimeSpec,
+    transport: Transport,
+}
+
+fn facts(scene: &Scene) -> Result<SceneFacts> {
+    match scene {
+        Scene::ZeroD(s) => Err(Error::Usage(format!("scene `{}` is a 0D scene; the ladder needs a 3D scene (kind aorta or tube)", s.name))),
+        Scene::Aorta(s) => {
+            let wall = match &s.mesh {
+                Some(m) => ("mesh.import", m.import.wall, m.import.wall_target_stiffness),
+                None => ("aorta", s.aorta.wall, s.aorta.wall_target_stiffness),
+            };
+            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport })
+        }
+        Scene::Tube(s) => Ok(SceneFacts {
+            wall: Some(("tube", s.tube.wall, s.tube.wall_target_stiffness)),
+            layers: s.valve.layers,
+            time: s.time.clone(),
+            transport: s.circulation.transport,
+        }),
+    }
+}
+
+/// The ladder for `scene` (parsed with the `common` overrides applied): a baseline per rung,
+/// then one variant per knob at the coarsest rung.
+pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[String]) -> Result<Plan> {
+    let f = facts(scene)?;
+    let Some((coarse_name, coarse_dx)) = rungs.first().cloned() else {
+        return Err(Error::Usage("--rungs: give at least one rung".into()));
+    };
+    let finest = rungs.len() - 1;
+    let mut variants: Vec<Variant> = rungs
+        .iter()
+        .enumerate()
+        .map(|(i, (n, dx))| Variant {
+            name: format!("baseline-{n}"),
+            what: if i == finest { "baseline (reference)".into() } else { "baseline".into() },
+            rung: n.clone(),
+            dx: *dx,
+            sets: common.to_vec(),
+            in_process: false,
+            is_reference: i == finest,
+        })
+        .collect();
+    let mut notes = Vec::new();
+    let knob_variant = |name: String, what: String, set: Option<String>, in_process: bool| Variant {
+        name,
+        what,
+        rung: coarse_name.clone(),
+        dx: coarse_dx,
+        sets: common.iter().cloned().chain(set).collect(),
+        in_process,
+        is_reference: false,
+    };
+    for &k in knobs {
+        match k {
+            Knob::Wall => match f.wall {
+                None => notes.push("knob wall skipped: this scene kind has no vessel wall".into()),
+                Some((_, WallModel::Penalty, _)) => notes.push("knob wall skipped: the scene's wall is already `penalty`".into()),
+                Some((p, WallModel::Targets, _)) => {
+                    variants.push(knob_variant("wall-penalty".into(), "mask-only penalised wall".into(), Some(format!("{p}.wall=penalty")), false))
+                }
+            },
+            Knob::Layers => {
+                if f.layers == Some(1) {
+                    notes.push("knob layers skipped: the scene's valve already has 1 layer".into());
+                } else {
+                    variants.push(knob_variant("layers-1".into(), "one leaflet layer".into(), Some("valve.layers=1".into()), false));
+                }
+            }
+            Knob::Dt => {
+                let set = match f.time.dt {
+                    DtSpec::Seconds(d) => format!("time.dt={:?}", 0.5 * d),
+                    DtSpec::Word(_) => format!("time.dt_safety={:?}", 0.5 * f.time.dt_safety),
+                };
+                variants.push(knob_variant("dt-half".into(), format!("half the time step ({set})"), Some(set), false));
+            }
+            Knob::WallStiffness => match f.wall {
+                None => notes.push("knob wall_stiffness skipped: this scene kind has no vessel wall".into()),
+                Some((_, WallModel::Penalty, _)) => notes.push("knob wall_stiffness skipped: the scene's wall is `penalty` (no target points)".into()),
+                Some((p, WallModel::Targets, k)) => {
+                    let set = format!("{p}.wall_target_stiffness={:?}", 0.1 * k);
+                    variants.push(knob_variant("wall-stiffness-0.1".into(), format!("wall target stiffness × 0.1 ({set})"), Some(set), false));
+                }
+            },
+            Knob::Transport => match f.transport {
+                Transport::Zenoh => variants.push(knob_variant("transport-in-process".into(), "circulation in process (scene: zenoh)".into(), None, true)),
+                Transport::InProcess => variants.push(knob_variant(
+                    "transport-zenoh".into(),
+                    "circulation over zenoh (scene: in process)".into(),
+                    Some("circulation.transport=zenoh".into()),
+                    false,
+                )),
+            },
+        }
+    }
+    Ok(Plan { variants, notes })
+}
+
+/// The arguments after the executable for one variant's `cusp run`.
+pub fn run_args(scene: &Path, v: &Variant, beats: Option<f64>, out: &Path) -> Vec<String> {
+    let mut a = vec!["run".to_string(), scene.display().to_string(), "--quiet".into(), "--rung".into(), v.rung.clone()];
+    if let Some(b) = beats {
+        a.push("--beats".into());
+        a.push(format!("{b:?}"));
+    }
+    if v.in_process {
+        a.push("--in-process".into());
+    }
+    for s in &v.sets {
+        a.push("--set".into());
+        a.push(s.clone());
+    }
+    a.push("-o".into());
+    a.push(out.display().to_string());
+    a
+}
+
+/// A shell-readable command line.
+pub fn shell_line(exe: &str, args: &[String]) -> String {
+    let q = |s: &str| {
+        if !s.is_empty() && s.chars().all(|c| c.is_ascii_alphanumeric() || "-_./=,:+".contains(c)) {
+            s.to_string()
+        } else {
+            format!("'{}'", s.replace('\'', "'\\''"))
+        }
+    };
+    std::iter::once(exe).chain(args.iter().map(String::as_str)).map(q).collect::<Vec<_>>().join(" ")
+}
+
+// ---------------------------------------------------------------------------------------------
+// Error maths.
+
+/// Linear interpolation of the samples (t, x) (t strictly increasing) at `at`; NaN outside
+/// [t₀, t_last] or for no samples.
+pub fn interp(t: &[f64], x: &[f64], at: f64) -> f64 {
+    let n = t.len().min(x.len());
+    if n == 0 || !(at >= t[0] && at <= t[n - 1]) {
+        return f64::NAN;
+    }
+    // First index with t[j] ≥ at.
+    let j = t[..n].partition_point(|&s| s < at);
+    if t[j] == at {
+        return x[j];
+    }
+    let (t0, t1, x0, x1) = (t[j - 1], t[j], x[j - 1], x[j]);
+    x0 + (x1 - x0) * (at - t0) / (t1 - t0)
+}
+
+/// [max of the starts, min of the ends] of two sample-time lists, or None if they do not overlap.
+pub fn common_window(a: &[f64], b: &[f64]) -> Option<(f64, f64)> {
+    let (a0, a1, b0, b1) = (a.first()?, a.last()?, b.first()?, b.last()?);
+    let (lo, hi) = (a0.max(*b0), a1.min(*b1));
+    (lo <= hi).then_some((lo, hi))
+}
+
+/// ∫_lo^hi x dt by the trapezoid rule on the samples inside [lo, hi] and the interpolated ends;
+/// NaN if [lo, hi] is not inside the samples' range.
+pub fn integral(t: &[f64], x: &[f64], lo: f64, hi: f64) -> f64 {
+    let (xl, xh) = (interp(t, x, lo), interp(t, x, hi));
+    if !(xl.is_finite() && xh.is_finite()) || hi < lo {
+        return f64::NAN;
+    }
+    let mut pts = vec![(lo, xl)];
+    pts.extend(t.iter().zip(x).filter(|(s, _)| **s > lo && **s < hi).map(|(s, v)| (*s, *v)));
+    pts.push((hi, xh));
+    pts.windows(2).map(|w| 0.5 * (w[1].0 - w[0].0) * (w[0].1 + w[1].1)).sum()
+}
+
+/// Relative L2 error of the series (t, x) against (t_ref, x_ref) over the reference's sample
+/// times in the common window (module doc); NaN when undefined.
+pub fn rel_l2(t: &[f64], x: &[f64], t_ref: &[f64], x_ref: &[f64]) -> f64 {
+    let Some((lo, hi)) = common_window(t, t_ref) else {
+        return f64::NAN;
+    };
+    let (mut num, mut den, mut n) = (0.0, 0.0, 0usize);
+    for (&s, &r) in t_ref.iter().zip(x_ref) {
+        if s < lo || s > hi {
+            continue;
+        }
+        let v = interp(t, x, s);
+        num += (v - r) * (v - r);
+        den += r * r;
+        n += 1;
+    }
+    if n == 0 || den == 0.0 || !num.is_finite() {
+        return f64::NAN;
+    }
+    (num / den).sqrt()
+}
+
+/// Relative error of the cumulative flow of (t, q) against (t_ref, q_ref), in %.
+pub fn cumulative_flow_error_pct(t: &[f64], q: &[f64], t_ref: &[f64], q_ref: &[f64]) -> f64 {
+    let Some((lo, hi)) = common_window(t, t_ref) else {
+        return f64::NAN;
+    };
+    let (v, r) = (integral(t, q, lo, hi), integral(t_ref, q_ref, lo, hi));
+    if r == 0.0 {
+        return f64::NAN;
+    }
+    100.0 * (v - r) / r.abs()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Reading a run's outputs.
+
+/// A CSV table of numbers: header and columns.
+#[derive(Debug, Clone)]
+pub struct Table {
+    pub header: Vec<String>,
+    pub columns: Vec<Vec<f64>>,
+}
+
+impl Table {
+    pub fn read(path: &Path) -> Result<Table> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Table::parse(&text).map_err(|m| Error::Output(format!("{}: {m}", path.display())))
+    }
+
+    pub fn parse(text: &str) -> std::result::Result<Table, String> {
+        let mut lines = text.lines().filter(|l| !l.trim().is_empty());
+        let header: Vec<String> = lines.next().ok_or("empty file")?.split(',').map(|s| s.trim().to_string()).collect();
+        let mut columns = vec![Vec::new(); header.len()];
+        for (i, line) in lines.enumerate() {
+            let vals: Vec<&str> = line.split(',').collect();
+            if vals.len() != header.len() {
+                return Err(format!("row {} has {} values, the header {}", i + 1, vals.len(), header.len()));
+            }
+            for (c, v) in columns.iter_mut().zip(vals) {
+                c.push(v.trim().parse::<f64>().map_err(|_| format!("row {}: `{v}` is not a number", i + 1))?);
+            }
+        }
+        Ok(Table { header, columns })
+    }
+
+    pub fn column(&self, name: &str) -> Option<&[f64]> {
+        self.header.iter().position(|h| h == name).map(|i| self.columns[i].as_slice())
+    }
+}
+
+/// What one variant's run left behind, as the ladder needs it.
+#[derive(Debug, Clone, Default)]
+pub struct RunData {
+    pub steps: f64,
+    pub dt: f64,
+    pub simulated: f64,
+    pub run_wall_seconds: f64,
+    pub cells: f64,
+    pub markers: f64,
+    pub peak_gradient_mmhg: f64,
+    /// (t, q) of the inlet port.
+    pub inlet: (Vec<f64>, Vec<f64>),
+    /// Per slice index: (t, I1, I2, IR).
+    pub slices: Vec<(usize, Vec<f64>, [Vec<f64>; 3])>,
+}
+
+impl RunData {
+    /// Read `summary.json`, `pressures_flows.csv` and (if present) `slice_metrics.csv` in `dir`.
+    pub fn read(dir: &Path) -> Result<RunData> {
+        let sp = dir.join("summary.json");
+        let text = std::fs::read_to_string(&sp).map_err(|e| Error::io(&sp, e))?;
+        let j: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Output(format!("{}: {e}", sp.display())))?;
+        let num = |k: &str| j.get(k).and_then(serde_json::Value::as_f64).unwrap_or(f64::NAN);
+        let pf = Table::read(&dir.join("pressures_flows.csv"))?;
+        let t = pf.column("t_s").ok_or_else(|| Error::Output(format!("{}: no column t_s", dir.join("pressures_flows.csv").display())))?;
+        let qname = if pf.column("q_lv_ml_s").is_some() {
+            Some("q_lv_ml_s".to_string())
+        } else {
+            pf.header.iter().find(|h| h.starts_with("q_") && h.ends_with("_ml_s") && *h != "q_valve_ring_ml_s").cloned()
+        };
+        let q = qname.as_deref().and_then(|n| pf.column(n)).ok_or_else(|| Error::Output(format!("{}: no inlet flow column q_lv_ml_s; columns: {}", dir.join("pressures_flows.csv").display(), pf.header.join(", "))))?;
+        let mut slices = Vec::new();
+        let mp = dir.join("slice_metrics.csv");
+        if mp.exists() {
+            let m = Table::read(&mp)?;
+            let col = |n: &str| m.column(n).ok_or_else(|| Error::Output(format!("{}: no column {n}", mp.display())));
+            let (k, tt, i1, i2, ir) = (col("slice")?, col("t_s")?, col("I1")?, col("I2")?, col("IR")?);
+            let mut ids: Vec<usize> = k.iter().map(|v| *v as usize).collect();
+            ids.sort_unstable();
+            ids.dedup();
+            for id in ids {
+                let pick = |c: &[f64]| k.iter().zip(c).filter(|(s, _)| **s as usize == id).map(|(_, v)| *v).collect::<Vec<f64>>();
+                slices.push((id, pick(tt), [pick(i1), pick(i2), pick(ir)]));
+            }
+        }
+        Ok(RunData {
+            steps: num("steps"),
+            dt: num("dt"),
+            simulated: num("simulated"),
+            run_wall_seconds: num("wall_seconds"),
+            cells: num("cells"),
+            markers: num("markers"),
+            peak_gradient_mmhg: num("peak_gradient_mmhg"),
+            inlet: (t.to_vec(), q.to_vec()),
+            slices,
+        })
+    }
+}
+
+/// Max over the slices both runs have of the relative L2 error of metric `m` (0 = I1, 1 = I2,
+/// 2 = IR); NaN if no slice pair gives a defined error.
+pub fn slice_error(run: &RunData, reference: &RunData, m: usize) -> f64 {
+    let mut worst = f64::NAN;
+    for (id, t, x) in &run.slices {
+        if let Some((_, tr, xr)) = reference.slices.iter().find(|(i, _, _)| i == id) {
+            let e = rel_l2(t, &x[m], tr, &xr[m]);
+            if e.is_finite() && !(worst >= e) {
+                worst = e;
+            }
+        }
+    }
+    worst
+}
+
+// ---------------------------------------------------------------------------------------------
+// Running a variant.
+
+/// How a child run went: measured around the child, and its outcome.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    pub wall_seconds: f64,
+    /// Peak resident set of the child (MiB; NaN where the platform does not report it).
+    pub peak_mib: f64,
+    /// Ok, or the failure in words (exit status and the tail of its stderr).
+    pub result: std::result::Result<(), String>,
+}
+
+/// Run `exe args…` with stdout/stderr to `dir/stdout.txt` / `dir/stderr.txt`; wait for it,
+/// measuring its wall time and peak memory.
+pub fn run_child(exe: &Path, args: &[String], dir: &Path) -> Result<Outcome> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    // Stale outputs of an earlier ladder must not pass for this run's.
+    for f in ["summary.json", "pressures_flows.csv", "slice_metrics.csv"] {
+        let p = dir.join(f);
+        if p.exists() {
+            std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
+        }
+    }
+    let (so, se) = (dir.join("stdout.txt"), dir.join("stderr.txt"));
+    let fo = std::fs::File::create(&so).map_err(|e| Error::io(&so, e))?;
+    let fe = std::fs::File::create(&se).map_err(|e| Error::io(&se, e))?;
+    let t0 = std::time::Instant::now();
+    let child = std::process::Command::new(exe).args(args).stdin(std::process::Stdio::null()).stdout(fo).stderr(fe).spawn().map_err(|e| Error::io(exe, e))?;
+    let (status, peak_mib) = wait_child(child)?;
+    let wall_seconds = t0.elapsed().as_secs_f64();
+    let result = match status {
+        Ok(()) => Ok(()),
+        Err(how) => {
+            let text = std::fs::read_to_string(&se).unwrap_or_default();
+            let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+            let tail = lines[lines.len().saturating_sub(3)..].join(" | ");
+            Err(format!("{how}: {tail}"))
+        }
+    };
+    Ok(Outcome { wall_seconds, peak_mib, result })
+}
+
+#[cfg(unix)]
+fn wait_child(child: std::process::Child) -> Result<(std::result::Result<(), String>, f64)> {
+    let pid = child.id() as libc::pid_t;
+    let mut status: libc::c_int = 0;
+    // SAFETY: an all-zero rusage is a valid value of this plain C struct.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    loop {
+        // SAFETY: `pid` is our own un-reaped child (std's `Child` has not waited on it), and
+        // both out-pointers point at live locals.
+        let r = unsafe { libc::wait4(pid, &mut status, 0, &mut ru) };
+        if r == pid {
+            break;
+        }
+        let e = std::io::Error::last_os_error();
+        if e.kind() != std::io::ErrorKind::Interrupted {
+            return Err(Error::Usage(format!("waiting for child {pid}: {e}")));
+        }
+    }
+    // Linux reports ru_maxrss in KiB, macOS in bytes.
+    let kib = if cfg!(target_os = "macos") { ru.ru_maxrss as f64 / 1024.0 } else { ru.ru_maxrss as f64 };
+    let outcome = if libc::WIFEXITED(status) {
+        match libc::WEXITSTATUS(status) {
+            0 => Ok(()),
+            c => Err(format!("exit status {c}")),
+        }
+    } else if libc::WIFSIGNALED(status) {
+        Err(format!("killed by signal {}", libc::WTERMSIG(status)))
+    } else {
+        Err(format!("wait status {status}"))
+    };
+    Ok((outcome, kib / 1024.0))
+}
+
+#[cfg(not(unix))]
+fn wait_child(mut child: std::process::Child) -> Result<(std::result::Result<(), String>, f64)> {
+    let s = child.wait().map_err(|e| Error::Usage(format!("waiting for child: {e}")))?;
+    Ok((if s.success() { Ok(()) } else { Err(format!("{s}")) }, f64::NAN))
+}
+
+// ---------------------------------------------------------------------------------------------
+// The table.
+
+/// One row of the ladder.
+#[derive(Debug, Clone)]
+pub struct Row {
+    pub variant: String,
+    pub what: String,
+    pub dx: f64,
+    pub dt: f64,
+    pub steps: f64,
+    pub cells: f64,
+    pub markers: f64,
+    pub wall_s: f64,
+    pub wall_per_simulated: f64,
+    pub peak_mib: f64,
+    pub cell_steps_per_s: f64,
+    pub flow_err_pct: f64,
+    pub peak_gradient_diff_mmhg: f64,
+    pub i1_err: f64,
+    pub i2_err: f64,
+    pub ir_err: f64,
+    /// "ok" or the failure.
+    pub outcome: String,
+}
+
+/// The row of a variant from its outcome and data (None if it failed or left no data), against
+/// the reference's data.
+pub fn row(v: &Variant, o: &Outcome, data: Option<&RunData>, reference: Option<&RunData>, outcome: String) -> Row {
+    let nan = f64::NAN;
+    let mut r = Row {
+        variant: v.name.clone(),
+        what: v.what.clone(),
+        dx: v.dx,
+        dt: nan,
+        steps: nan,
+        cells: nan,
+        markers: nan,
+        wall_s: o.wall_seconds,
+        wall_per_simulated: nan,
+        peak_mib: o.peak_mib,
+        cell_steps_per_s: nan,
+        flow_err_pct: nan,
+        peak_gradient_diff_mmhg: nan,
+        i1_err: nan,
+        i2_err: nan,
+        ir_err: nan,
+        outcome,
+    };
+    if let Some(d) = data {
+        r.dt = d.dt;
+        r.steps = d.steps;
+        r.cells = d.cells;
+        r.markers = d.markers;
+        r.wall_per_simulated = if d.simulated > 0.0 { o.wall_seconds / d.simulated } else { nan };
+        r.cell_steps_per_s = if d.run_wall_seconds > 0.0 { d.cells * d.steps / d.run_wall_seconds } else { nan };
+        if let Some(rf) = reference {
+            r.flow_err_pct = cumulative_flow_error_pct(&d.inlet.0, &d.inlet.1, &rf.inlet.0, &rf.inlet.1);
+            r.peak_gradient_diff_mmhg = d.peak_gradient_mmhg - rf.peak_gradient_mmhg;
+            r.i1_err = slice_error(d, rf, 0);
+            r.i2_err = slice_error(d, rf, 1);
+            r.ir_err = slice_error(d, rf, 2);
+        }
+    }
+    r
+}
+
+fn cell(v: f64, prec: usize) -> String {
+    if v.is_finite() {
+        format!("{v:.prec$}")
+    } else {
+        "n/a".into()
+    }
+}
+
+fn sci(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3e}")
+    } else {
+        "n/a".into()
+    }
+}
+
+const COLUMNS: [&str; 17] = [
+    "variant",
+    "dx_cm",
+    "dt_s",
+    "steps",
+    "cells",
+    "markers",
+    "wall_s",
+    "wall_s_per_simulated_s",
+    "peak_MiB",
+    "cell_steps_per_s",
+    "cumulative_inlet_flow_err_pct",
+    "peak_gradient_diff_mmHg",
+    "I1_rel_L2_max",
+    "I2_rel_L2_max",
+    "IR_rel_L2_max",
+    "what",
+    "outcome",
+];
+
+/// The Markdown table.
+pub fn markdown_table(rows: &[Row]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "| variant | Δx (cm) | Δt (s) | steps | cells | markers | wall s | wall s / sim s | peak MiB | cell-steps/s | ∫q_lv err % | peak grad Δ mmHg | I1 rel L2 | I2 rel L2 | IR rel L2 | outcome |"
+    );
+    let _ = writeln!(s, "|{}", "---|".repeat(16));
+    for r in rows {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.variant,
+            r.dx,
+            sci(r.dt),
+            cell(r.steps, 0),
+            cell(r.cells, 0),
+            cell(r.markers, 0),
+            cell(r.wall_s, 1),
+            sci(r.wall_per_simulated),
+            cell(r.peak_mib, 0),
+            sci(r.cell_steps_per_s),
+            cell(r.flow_err_pct, 2),
+            cell(r.peak_gradient_diff_mmhg, 3),
+            cell(r.i1_err, 3),
+            cell(r.i2_err, 3),
+            cell(r.ir_err, 3),
+            r.outcome.replace('|', "\\|"),
+        );
+    }
+    s
+}
+
+/// The CSV table (NaN written as `NaN`, text fields quoted).
+pub fn csv_table(rows: &[Row]) -> String {
+    let q = |s: &str| format!("\"{}\"", s.replace('"', "\"\"").replace(['\n', '\r'], " "));
+    let n = |v: f64| if v.is_finite() { format!("{v:?}") } else { "NaN".into() };
+    let mut s = COLUMNS.join(",");
+    s.push('\n');
+    for r in rows {
+        let nums = [
+            r.dx,
+            r.dt,
+            r.steps,
+            r.cells,
+            r.markers,
+            r.wall_s,
+            r.wall_per_simulated,
+            r.peak_mib,
+            r.cell_steps_per_s,
+            r.flow_err_pct,
+            r.peak_gradient_diff_mmhg,
+            r.i1_err,
+            r.i2_err,
+            r.ir_err,
+        ];
+        let _ = writeln!(s, "{},{},{},{}", r.variant, nums.iter().map(|v| n(*v)).collect::<Vec<_>>().join(","), q(&r.what), q(&r.outcome));
+    }
+    s
+}
+
+/// `ladder.png`: |error| against wall seconds per simulated second, one point per variant,
+/// for the cumulative inlet flow and for I1. Returns false (nothing written) when no variant
+/// has a finite point to draw.
+pub fn plot(path: &Path, rows: &[Row]) -> Result<bool> {
+    let chart = |title: &str, y_label: &str, f: &dyn Fn(&Row) -> f64| Chart {
+        title: title.into(),
+        x_label: "wall s per simulated s".into(),
+        y_label: y_label.into(),
+        series: rows
+            .iter()
+            .filter(|r| r.wall_per_simulated.is_finite() && f(r).is_finite())
+            .map(|r| Series::new(r.variant.clone(), vec![r.wall_per_simulated], vec![f(r).abs()]))
+            .collect(),
+    };
+    let charts: Vec<Chart> = [
+        chart("Cumulative inlet flow", "|error| (%)", &|r| r.flow_err_pct),
+        chart("I1 (max over slices)", "relative L2 error", &|r| r.i1_err),
+    ]
+    .into_iter()
+    .filter(|c| !c.series.is_empty())
+    .collect();
+    if charts.is_empty() {
+        return Ok(false);
+    }
+    let n = charts.len();
+    chart_grid(path, &charts, n)?;
+    Ok(true)
+}
+
+/// The machine: `nproc` (available parallelism), the CPU model from /proc/cpuinfo and the load.
+pub fn machine_note() -> String {
+    let nproc = std::thread::available_parallelism().map(|n| n.get().to_string()).unwrap_or_else(|_| "?".into());
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| c.lines().find(|l| l.starts_with("model name")).and_then(|l| l.split_once(':')).map(|(_, m)| m.trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    let load = std::fs::read_to_string("/proc/loadavg").ok().map(|l| l.split_whitespace().take(3).collect::<Vec<_>>().join(" ")).unwrap_or_else(|| "n/a".into());
+    format!("nproc {nproc}, {model}, load average at start {load}")
+}
+
+/// Output paths of a ladder in `dir`.
+pub fn output_paths(dir: &Path) -> [PathBuf; 3] {
+    [dir.join("ladder.md"), dir.join("ladder.csv"), dir.join("ladder.png")]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scene(name: &str) -> Scene {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes");
+        Scene::from_file(&dir.join(name)).unwrap()
+    }
+
+    #[test]
+    fn identical_series_have_zero_error() {
+        let t: Vec<f64> = (0..20).map(|i| 0.01 * i as f64).collect();
+        let x: Vec<f64> = t.iter().map(|s| (30.0 * s).sin() + 2.0).collect();
+        // x − x is exactly 0 in floating point.
+        assert_eq!(rel_l2(&t, &x, &t, &x), 0.0);
+        assert_eq!(cumulative_flow_error_pct(&t, &x, &t, &x), 0.0);
+    }
+
+    #[test]
+    fn constant_offset_gives_known_relative_l2() {
+        // x_ref = 2 everywhere, x = 2.5: e = √(n·0.25)/√(n·4) = 0.25 exactly up to round-off.
+        let t: Vec<f64> = (0..11).map(|i| 0.1 * i as f64).collect();
+        let r = vec![2.0; t.len()];
+        let x = vec![2.5; t.len()];
+        let e = rel_l2(&t, &x, &t, &r);
+        assert!((e - 0.25).abs() < 1e-14, "{e}");
+        // x_ref = 1 + t, x = x_ref + c: e = c √n / √Σ(1+tᵢ)².
+        let r: Vec<f64> = t.iter().map(|s| 1.0 + s).collect();
+        let x: Vec<f64> = r.iter().map(|v| v + 0.3).collect();
+        let exact = 0.3 * (t.len() as f64).sqrt() / r.iter().map(|v| v * v).sum::<f64>().sqrt();
+        assert!((rel_l2(&t, &x, &t, &r) - exact).abs() < 1e-14);
+        // A zero reference: undefined, not infinite.
+        assert!(rel_l2(&t, &x, &t, &vec![0.0; t.len()]).is_nan());
+    }
+
+    #[test]
+    fn interpolation_onto_other_times_is_exact_for_lines() {
+        // Variant sampled every 0.1 s, reference every 0.03 s, both the same line 3 − 2t:
+        // linear interpolation reproduces a line, so the error is round-off only (≤ 1e-14).
+        let tv: Vec<f64> = (0..11).map(|i| 0.1 * i as f64).collect();
+        let xv: Vec<f64> = tv.iter().map(|s| 3.0 - 2.0 * s).collect();
+        let tr: Vec<f64> = (0..40).map(|i| 0.05 + 0.03 * i as f64).collect();
+        let xr: Vec<f64> = tr.iter().map(|s| 3.0 - 2.0 * s).collect();
+        assert!((interp(&tv, &xv, 0.37) - (3.0 - 0.74)).abs() < 1e-14);
+        assert!(interp(&tv, &xv, 1.2).is_nan() && interp(&tv, &xv, -0.1).is_nan());
+        assert_eq!(common_window(&tv, &tr), Some((0.05, 1.0)));
+        assert!(rel_l2(&tv, &xv, &tr, &xr) < 1e-14);
+        // A kink the coarse samples miss: variant = |t − 0.5| sampled at 0, 0.5, 1 is exact at
+        // every reference time; sampled at 0 and 1 only it is the constant 0.5, error known.
+        let tk = [0.0, 1.0];
+        let xk = [0.5, 0.5];
+        let trk = [0.0, 0.25, 0.5, 0.75, 1.0];
+        let xrk: Vec<f64> = trk.iter().map(|s: &f64| (s - 0.5).abs()).collect();
+        let num: f64 = xrk.iter().map(|r| (0.5 - r) * (0.5 - r)).sum::<f64>().sqrt();
+        let den: f64 = xrk.iter().map(|r| r * r).sum::<f64>().sqrt();
+        assert!((rel_l2(&tk, &xk, &trk, &xrk) - num / den).abs() < 1e-14);
+        // No overlap: undefined.
+        assert!(rel_l2(&[2.0, 3.0], &[1.0, 1.0], &tv, &xv).is_nan());
+    }
+
+    #[test]
+    fn cumulative_flow_is_exact_for_linear_q() {
+        // q = 4 + 6t on [0.2, 0.9]: ∫ = 4·0.7 + 3(0.81 − 0.04) = 5.11; the trapezoid rule is
+        // exact for a line (to round-off, 1e-12), whatever the uneven sample times.
+        let t = [0.0, 0.13, 0.2, 0.47, 0.5, 0.88, 1.0];
+        let q: Vec<f64> = t.iter().map(|s| 4.0 + 6.0 * s).collect();
+        assert!((integral(&t, &q, 0.2, 0.9) - 5.11).abs() < 1e-12);
+        assert!((integral(&t, &q, 0.0, 1.0) - 7.0).abs() < 1e-12);
+        // Variant q' = 1.1 q on other samples: error +10 % over the common window.
+        let tv = [0.1, 0.35, 0.6, 0.95];
+        let qv: Vec<f64> = tv.iter().map(|s| 1.1 * (4.0 + 6.0 * s)).collect();
+        let e = cumulative_flow_error_pct(&tv, &qv, &t, &q);
+        assert!((e - 10.0).abs() < 1e-10, "{e}");
+        assert!(integral(&t, &q, 0.5, 1.5).is_nan());
+    }
+
+    #[test]
+    fn slice_error_is_the_max_over_shared_slices() {
+        let t = vec![0.0, 1.0];
+        let mk = |k: f64| [vec![k, k], vec![1.0, 1.0], vec![1.0, 1.0]];
+        let reference = RunData { slices: vec![(1, t.clone(), mk(1.0)), (2, t.clone(), mk(1.0))], ..Default::default() };
+        // Slice 1 off by 10 %, slice 2 by 30 %, slice 3 not in the reference (ignored).
+        let run = RunData { slices: vec![(1, t.clone(), mk(1.1)), (2, t.clone(), mk(1.3)), (3, t.clone(), mk(9.0))], ..Default::default() };
+        assert!((slice_error(&run, &reference, 0) - 0.3).abs() < 1e-12);
+        assert_eq!(slice_error(&run, &reference, 1), 0.0);
+        assert!(slice_error(&RunData::default(), &reference, 0).is_nan());
+    }
+
+    #[test]
+    fn unknown_knob_or_rung_names_it_and_lists_the_valid_ones() {
+        let e = parse_knobs("wall,stifness").unwrap_err().to_string();
+        assert!(e.contains("stifness") && e.contains("wall_stiffness") && e.contains("transport"), "{e}");
+        let e = parse_rungs("coarsest,medum").unwrap_err().to_string();
+        assert!(e.contains("medum") && e.contains("finest (0.0375)"), "{e}");
+        let e = parse_rungs("0.3").unwrap_err().to_string();
+        assert!(e.contains("0.3") && e.contains("coarse (0.1)"), "{e}");
+        assert_eq!(parse_knobs("dt,layers,dt").unwrap(), vec![Knob::Dt, Knob::Layers]);
+        assert!(parse_knobs("none").unwrap().is_empty());
+        // Sorted coarsest first, numbers resolved to names.
+        let r = parse_rungs("0.1,coarsest").unwrap();
+        assert_eq!(r, vec![("coarsest".to_string(), 0.2), ("coarse".to_string(), 0.1)]);
+    }
+
+    #[test]
+    fn plan_varies_one_thing_per_knob_at_the_coarsest_rung() {
+        let s = scene("aorta-tricuspid.toml");
+        let rungs = parse_rungs("coarsest,coarse").unwrap();
+        let common = vec!["output.plots=false".to_string()];
+        let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
+        let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-0.1", "transport-in-process"]);
+        assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
+        let base = &p.variants[0];
+        for v in &p.variants[2..] {
+            assert_eq!(v.rung, "coarsest");
+            assert_eq!(v.sets[0], "output.plots=false");
+            // Exactly one difference from the coarsest baseline.
+            let extra = v.sets.len() - base.sets.len() + usize::from(v.in_process);
+            assert_eq!(extra, 1, "{v:?}");
+        }
+        let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
+        // The scene's dt_safety is 0.5; its wall stiffness the default 1.165e5 dyn/cm.
+        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=11650.0"]);
+        // Each knob variant's overrides are accepted by the strict scene reader.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
+        for v in &p.variants {
+            Scene::from_file_with(&path, &v.sets).unwrap();
+        }
+        // The tube's keys are under [tube]; an in-process scene's transport knob goes to zenoh.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/valve-in-tube.toml");
+        let sets = vec!["circulation.transport=in_process".to_string()];
+        let t = Scene::from_file_with(&path, &sets).unwrap();
+        let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::Wall, Knob::Transport], &sets).unwrap();
+        assert_eq!(p.variants[1].sets[1], "tube.wall=penalty");
+        assert_eq!(p.variants[2].sets[1], "circulation.transport=zenoh");
+        for v in &p.variants {
+            Scene::from_file_with(&path, &v.sets).unwrap();
+        }
+        // A penalty wall already: the wall knobs are skipped with a note.
+        let sets = vec!["tube.wall=penalty".to_string()];
+        let t = Scene::from_file_with(&path, &sets).unwrap();
+        let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::Wall, Knob::WallStiffness], &sets).unwrap();
+        assert_eq!(p.variants.len(), 1);
+        assert_eq!(p.notes.len(), 2, "{:?}", p.notes);
+    }
+
+    #[test]
+    fn run_args_pass_rung_beats_transport_and_sets() {
+        let v = Variant {
+            name: "dt-half".into(),
+            what: String::new(),
+            rung: "coarsest".into(),
+            dx: 0.2,
+            sets: vec!["time.dt_safety=0.25".into()],
+            in_process: true,
+            is_reference: false,
+        };
+        let a = run_args(Path::new("s.toml"), &v, Some(0.5), Path::new("out/x"));
+        assert_eq!(a.join(" "), "run s.toml --quiet --rung coarsest --beats 0.5 --in-process --set time.dt_safety=0.25 -o out/x");
+        assert_eq!(shell_line("cusp", &["a b".into(), "x=1".into()]), "cusp 'a b' x=1");
+    }
+
+    #[test]
+    fn tables_show_missing_numbers_as_n_a() {
+        let o = Outcome { wall_seconds: 2.0, peak_mib: 100.0, result: Ok(()) };
+        let v = Variant { name: "x".into(), what: "w, with comma".into(), rung: "coarsest".into(), dx: 0.2, sets: vec![], in_process: false, is_reference: false };
+        let r = row(&v, &o, None, None, "failed: boom".into());
+        let md = markdown_table(std::slice::from_ref(&r));
+        assert!(md.contains("| x | 0.2 | n/a |") && md.contains("failed: boom"), "{md}");
+        let csv = csv_table(&[r]);
+        let line = csv.lines().nth(1).unwrap();
+        assert!(line.starts_with("x,0.2,NaN,") && line.ends_with("\"w, with comma\",\"failed: boom\""), "{line}");
+        assert_eq!(csv.lines().next().unwrap().split(',').count(), COLUMNS.len());
+    }
+}
