@@ -239,7 +239,7 @@ impl Kind {
                     params: &[pr("p", None, "prescribed pressure (or give `table`)")],
                     states: &[],
                     n_alg: 1,
-                    extra_keys: &["table", "interpolation"],
+                    extra_keys: &["table", "interpolation", "table_shift"],
                 };
                 &S
             }
@@ -250,7 +250,7 @@ impl Kind {
                     params: &[p("q", "ml/s", Rule::Any, None, "prescribed flow (or give `table`)")],
                     states: &[],
                     n_alg: 1,
-                    extra_keys: &["table", "interpolation"],
+                    extra_keys: &["table", "interpolation", "table_shift"],
                 };
                 &S
             }

@@ -337,11 +337,17 @@ impl Model {
                 let tab = PeriodicTable::from_csv(&text, interp)
                     .map_err(|r| ctx.err(format!("{bname}.table"), &tname, format!("{}: {r}", path.display())))?;
                 let scale = if kind == Kind::Pressure { MMHG } else { 1.0 };
-                source = Source::Table(tab.scaled(scale));
+                let shift = ctx.number(bt, "table_shift", &bname)?.unwrap_or(0.0);
+                if !shift.is_finite() {
+                    return Err(ctx.err(format!("{bname}.table_shift"), shift, "a finite time in seconds: the table is read that far ahead"));
+                }
+                source = Source::Table(tab.scaled(scale).shifted(shift));
                 files.push(path.clone());
                 sources.push((path, text));
             } else if bt.contains_key("interpolation") {
                 return Err(ctx.err(format!("{bname}.interpolation"), &bt["interpolation"], "only meaningful with `table`"));
+            } else if bt.contains_key("table_shift") {
+                return Err(ctx.err(format!("{bname}.table_shift"), &bt["table_shift"], "only meaningful with `table`"));
             }
             if kind == Kind::Elastance && params[6] + params[7] > params[4] {
                 return Err(ctx.err(

@@ -46,6 +46,8 @@ pub struct PeriodicTable {
     /// Spline second derivatives at the rows (empty for linear).
     m: Vec<f64>,
     interp: Interpolation,
+    /// Time shift (s): [`PeriodicTable::eval`] at t reads the table at t + shift.
+    shift: f64,
 }
 
 impl PeriodicTable {
@@ -83,7 +85,7 @@ impl PeriodicTable {
                 t[n] - t[0]
             ));
         }
-        let mut table = PeriodicTable { t, v, m: Vec::new(), interp };
+        let mut table = PeriodicTable { t, v, m: Vec::new(), interp, shift: 0.0 };
         // Make the closure exact so the interpolant is exactly periodic.
         table.v[n] = table.v[0];
         if interp == Interpolation::Smooth && n >= 3 {
@@ -134,6 +136,18 @@ impl PeriodicTable {
         self
     }
 
+    /// The same table read `shift` seconds ahead: v'(t) = v(t + shift), e.g. to start a run at
+    /// another phase of the beat (any finite shift; the table is periodic).
+    pub fn shifted(mut self, shift: f64) -> PeriodicTable {
+        self.shift = shift;
+        self
+    }
+
+    /// The time shift of [`PeriodicTable::shifted`] (s).
+    pub fn shift(&self) -> f64 {
+        self.shift
+    }
+
     /// The period `t_N − t_0`, seconds.
     pub fn period(&self) -> f64 {
         self.t[self.t.len() - 1] - self.t[0]
@@ -156,7 +170,7 @@ impl PeriodicTable {
         let n = self.t.len() - 1;
         let t0 = self.t[0];
         let period = self.period();
-        let mut tau = (t_s - t0).rem_euclid(period) + t0;
+        let mut tau = (t_s + self.shift - t0).rem_euclid(period) + t0;
         if tau >= self.t[n] {
             tau = t0;
         }
@@ -267,6 +281,20 @@ mod tests {
     }
 
     // Identity: both interpolants pass through the rows exactly (to round-off) and repeat.
+    #[test]
+    fn shift_reads_the_table_ahead() {
+        // v'(t) = v(t + s) exactly: same arithmetic path after the shift, any interpolation.
+        for interp in [Interpolation::Linear, Interpolation::Smooth] {
+            let tab = sampled(16, interp);
+            let sh = tab.clone().shifted(0.3);
+            for k in 0..50 {
+                let t = 0.037 * k as f64;
+                assert!((sh.eval(t) - tab.eval(t + 0.3)).abs() < 1e-12, "{interp:?} t = {t}");
+            }
+            assert_eq!(sh.shift(), 0.3);
+        }
+    }
+
     #[test]
     fn interpolates_rows_and_repeats() {
         for interp in [Interpolation::Linear, Interpolation::Smooth] {
