@@ -481,11 +481,24 @@ pub fn run_child(exe: &Path, args: &[String], dir: &Path) -> Result<Outcome> {
         Err(how) => {
             let text = std::fs::read_to_string(&se).unwrap_or_default();
             let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-            let tail = lines[lines.len().saturating_sub(3)..].join(" | ");
-            Err(format!("{how}: {tail}"))
+            Err(format!("{how}: {}", stderr_tail(&lines)))
         }
     };
     Ok(Outcome { wall_seconds, peak_mib, result })
+}
+
+/// The part of a failed child's stderr worth a table cell: from its last `error:` line on, or
+/// else its last three lines; at most 400 characters.
+pub fn stderr_tail(lines: &[&str]) -> String {
+    let from = lines.iter().rposition(|l| l.trim_start().starts_with("error")).unwrap_or(lines.len().saturating_sub(3));
+    let s = lines[from..].iter().map(|l| l.trim()).collect::<Vec<_>>().join(" | ");
+    if s.is_empty() {
+        return "no stderr".into();
+    }
+    match s.char_indices().nth(400) {
+        Some((i, _)) => format!("{}…", &s[..i]),
+        None => s,
+    }
 }
 
 #[cfg(unix)]
@@ -896,6 +909,23 @@ mod tests {
         let a = run_args(Path::new("s.toml"), &v, Some(0.5), Path::new("out/x"));
         assert_eq!(a.join(" "), "run s.toml --quiet --rung coarsest --beats 0.5 --in-process --set time.dt_safety=0.25 -o out/x");
         assert_eq!(shell_line("cusp", &["a b".into(), "x=1".into()]), "cusp 'a b' x=1");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_failing_child_is_an_outcome_with_its_error_not_an_abort() {
+        let dir = std::env::temp_dir().join(format!("cusp-ladder-child-{}", std::process::id()));
+        let args = vec!["-c".to_string(), "echo built: x >&2; echo 'error: boom 42' >&2; exit 3".to_string()];
+        let o = run_child(Path::new("/bin/sh"), &args, &dir).unwrap();
+        let e = o.result.unwrap_err();
+        assert!(e.contains("exit status 3") && e.contains("boom 42") && !e.contains("built"), "{e}");
+        // The shell's own resident set: some MiB, surely between 0.1 and 1000.
+        assert!(o.peak_mib > 0.1 && o.peak_mib < 1000.0, "{}", o.peak_mib);
+        let ok = run_child(Path::new("/bin/sh"), &["-c".to_string(), "exit 0".to_string()], &dir).unwrap();
+        assert!(ok.result.is_ok() && ok.wall_seconds >= 0.0);
+        let _ = std::fs::remove_dir_all(&dir);
+        assert_eq!(stderr_tail(&["a", "b", "c", "d"]), "b | c | d");
+        assert_eq!(stderr_tail(&[]), "no stderr");
     }
 
     #[test]

@@ -1,0 +1,106 @@
+//! `cusp bench ladder` end to end on a tiny window of the valve-in-tube scene (in process, no
+//! recording, a CSV row every step): three variants, the table files, finite numbers.
+//! About 20 s on a busy 2-core machine (three runs of 45–90 steps at Δx = 0.2 cm).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn cusp() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cusp"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cusp-ladder-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+const COMMON: &[&str] = &[
+    "--set",
+    "output.plots=false",
+    "--set",
+    "circulation.transport=in_process",
+    "--set",
+    "circulation.record=false",
+    "--set",
+    "output.every=1",
+    "--set",
+    "output.metrics_every=5",
+];
+
+fn num(s: &str) -> f64 {
+    s.parse::<f64>().unwrap_or(f64::NAN)
+}
+
+#[test]
+fn tiny_ladder_writes_three_rows_with_a_finite_baseline() {
+    let dir = out_dir("tiny");
+    let o = cusp()
+        .args(["bench", "ladder", "scenes/valve-in-tube.toml", "--rungs", "coarsest", "--beats", "0.0005", "--knobs", "layers,dt"])
+        .args(COMMON)
+        .arg("-o")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    let md = std::fs::read_to_string(dir.join("ladder.md")).unwrap();
+    assert!(md.contains("| baseline-coarsest |") && md.contains("nproc"), "{md}");
+    let csv = std::fs::read_to_string(dir.join("ladder.csv")).unwrap();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert_eq!(lines.len(), 4, "{csv}");
+    let header: Vec<&str> = lines[0].split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name} in {}", lines[0]));
+    let rows: Vec<Vec<&str>> = lines[1..].iter().map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), ["baseline-coarsest", "layers-1", "dt-half"]);
+    for r in &rows {
+        assert!(lines[rows.iter().position(|x| x == r).unwrap() + 1].ends_with("\"ok\""), "{r:?}");
+        for c in ["dx_cm", "dt_s", "steps", "cells", "markers", "wall_s", "wall_s_per_simulated_s", "peak_MiB", "cell_steps_per_s", "cumulative_inlet_flow_err_pct", "peak_gradient_diff_mmHg"] {
+            let v = num(r[col(c)]);
+            assert!(v.is_finite(), "{} {c} = {}", r[0], r[col(c)]);
+        }
+    }
+    let base = &rows[0];
+    // The reference row compares with itself: exactly 0.
+    for c in ["cumulative_inlet_flow_err_pct", "peak_gradient_diff_mmHg", "I1_rel_L2_max", "I2_rel_L2_max", "IR_rel_L2_max"] {
+        assert_eq!(num(base[col(c)]), 0.0, "{c}");
+    }
+    assert_eq!(num(base[col("dx_cm")]), 0.2);
+    assert!(num(base[col("peak_MiB")]) > 1.0 && num(base[col("steps")]) >= 10.0);
+    // Halving dt_safety halves Δt (the IB estimate is the same grid and structure): twice the
+    // steps to within one step of rounding.
+    let (s0, s1) = (num(base[col("steps")]), num(rows[2][col("steps")]));
+    assert!((s1 - 2.0 * s0).abs() <= 2.0, "steps {s0} → {s1}");
+    // Δt is a whole number of nanoseconds (time across interfaces is integer ns), so half of
+    // it is exact to within 1 ns.
+    let (d0, d1) = (num(base[col("dt_s")]), num(rows[2][col("dt_s")]));
+    assert!((d1 - 0.5 * d0).abs() <= 1.0e-9 + 1e-15, "dt {d0} → {d1}");
+    // One layer: fewer markers.
+    assert!(num(rows[1][col("markers")]) < num(base[col("markers")]));
+    assert!(Path::new(&dir.join("baseline-coarsest/summary.json")).exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn dry_run_prints_one_command_per_variant_and_runs_nothing() {
+    let dir = out_dir("dry");
+    let o = cusp().args(["bench", "ladder", "scenes/aorta-tricuspid.toml", "--rungs", "coarse,coarsest", "--dry-run", "-o"]).arg(&dir).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = String::from_utf8_lossy(&o.stdout);
+    let lines: Vec<&str> = text.lines().collect();
+    // Two baselines and the five knobs.
+    assert_eq!(lines.len(), 7, "{text}");
+    assert!(lines[0].contains("--rung coarsest") && lines[1].contains("--rung coarse "), "{text}");
+    assert!(lines.iter().any(|l| l.contains("--set aorta.wall=penalty")) && lines.iter().any(|l| l.contains("--in-process")), "{text}");
+    assert!(!dir.exists());
+}
+
+#[test]
+fn unknown_knob_is_an_error_listing_the_valid_ones() {
+    let o = cusp().args(["bench", "ladder", "scenes/valve-in-tube.toml", "--knobs", "layers,walls", "--dry-run"]).output().unwrap();
+    assert!(!o.status.success());
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("`walls`") && e.contains("wall_stiffness"), "{e}");
+}
