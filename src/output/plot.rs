@@ -221,7 +221,16 @@ pub fn draw_chart(c: &mut Canvas, x0: usize, y0: usize, w: usize, h: usize, char
     if !chart.series.is_empty() {
         let lw = chart.series.iter().map(|s| font::text_width(&s.name, ts)).max().unwrap_or(0) + 48;
         let lh = chart.series.len() * (ch + 8) + 8;
-        let (lx, ly) = (right - 10 - lw, top + 10);
+        // Top right, unless data points lie under it: then the first free corner of top left,
+        // bottom right, bottom left (top right again if none is free).
+        let corners = [(right - 10 - lw, top + 10), (left + 10, top + 10), (right - 10 - lw, bottom.saturating_sub(10 + lh)), (left + 10, bottom.saturating_sub(10 + lh))];
+        let hides = |(lx, ly): (usize, usize)| {
+            chart.series.iter().flat_map(|s| s.x.iter().zip(&s.y)).any(|(&x, &y)| {
+                let (px, py) = (sx(x), sy(y));
+                px >= lx as f64 - 4.0 && px <= (lx + lw) as f64 + 4.0 && py >= ly as f64 - 4.0 && py <= (ly + lh) as f64 + 4.0
+            })
+        };
+        let (lx, ly) = corners.iter().copied().find(|&c| !hides(c)).unwrap_or(corners[0]);
         c.fill_rect(lx as i64, ly as i64, (lx + lw) as i64, (ly + lh) as i64, Rgb::WHITE);
         c.rect(lx as i64, ly as i64, (lx + lw) as i64, (ly + lh) as i64, Rgb::GREY);
         for (k, s) in chart.series.iter().enumerate() {
@@ -466,5 +475,31 @@ mod tests {
         assert!(draw_chart(&mut c, 0, 0, CHART_W, CHART_H, &chart).is_err());
         let chart = Chart { series: vec![Series::new("a", vec![0.0, 1.0], vec![0.0, f64::NAN])], ..chart };
         assert!(draw_chart(&mut c, 0, 0, CHART_W, CHART_H, &chart).is_err());
+    }
+
+    #[test]
+    fn legend_moves_off_a_point_it_would_hide() {
+        // Full-colour pixels of series 2 (a single point) with the point at p: the legend's
+        // sample segment is there in every case, so the point's own share is the difference to
+        // the chart without it. Under the top-right legend (0.95, 0.9) it must stay visible,
+        // at least half as many pixels as in the open (0.45, 0.55) — sub-pixel placement
+        // changes the count by a few, a hidden point would lose them all.
+        let count = |p: Option<(f64, f64)>| {
+            let (x, y) = p.map(|(x, y)| (vec![x], vec![y])).unwrap_or_default();
+            let chart = Chart {
+                title: "t".into(),
+                x_label: "x".into(),
+                y_label: "y".into(),
+                series: vec![Series::new("a", vec![0.0], vec![0.0]), Series::new("b", vec![1.0], vec![1.0]), Series::new("c", x, y)],
+            };
+            let mut c = Canvas::new(CHART_W, CHART_H);
+            draw_chart(&mut c, 0, 0, CHART_W, CHART_H, &chart).unwrap();
+            c.pixels().iter().filter(|&&q| q == PALETTE[2]).count() as i64
+        };
+        let none = count(None);
+        let open = count(Some((0.45, 0.55))) - none;
+        let corner = count(Some((0.95, 0.9))) - none;
+        assert!(open >= 8, "a free point shows {open} full pixels");
+        assert!(corner >= open / 2, "point under the legend corner shows {corner} of {open} pixels");
     }
 }
