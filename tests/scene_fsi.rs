@@ -115,8 +115,15 @@ fn tube_scene_short_coupled_run_in_process() {
     assert_eq!(a.ib.model().names().len(), 3);
     let dir = std::env::temp_dir().join(format!("cusp-scene-tube-{}", std::process::id()));
     let steps = 12;
-    let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, true, None, &tiny_opts(steps), Some(&dir)).unwrap();
+    // A summary period of 4e-5 s (about 4.5 steps): beats 1 and 2 are complete, and the
+    // summary must say it uses the last complete one (the t = 0 state opens beat 1).
+    let opts = RunOptions { period: 4e-5, beats: 3.0, ..tiny_opts(steps) };
+    let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, true, None, &opts, Some(&dir)).unwrap();
     assert_eq!(sum.steps, steps);
+    assert_eq!(sum.beat_used, "beat 2 (complete)", "{sum}");
+    let json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(json["steps"].as_u64(), Some(steps));
+    assert!(json["cells"].as_u64().unwrap_or(0) > 0 && json["markers"].as_u64().unwrap_or(0) > 0, "{json}");
     assert!(sum.dt > 0.0 && sum.dt <= 0.5 * sum.dt_ib_estimate * (1.0 + 1e-9), "dt {} against the IB estimate {}", sum.dt, sum.dt_ib_estimate);
     let csv = std::fs::read_to_string(dir.join("pressures_flows.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().filter(|l| !l.starts_with('#')).collect();

@@ -273,6 +273,8 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
     let mut p = circ.initialize(0)?;
     let mut series: Vec<SliceSeries> = a.slices.iter().map(|s| SliceSeries::new(&s.name)).collect();
     let mut beats_in = BeatAccumulator::new(period_ns)?;
+    // The state at t = 0 opens the first beat (without it beat 1 never counts as complete).
+    beats_in.push(0, a.ib.fluid().port_flows().get(map.get(i_lv).copied().unwrap_or(0)).copied().unwrap_or(0.0))?;
     // History for the summary and plots: (t, p_lv, p_ao, q_in, q_out, probe_lv, probe_ao, q_ring).
     let mut hist: Vec<[f64; 8]> = Vec::new();
     let mut vtk_left: Vec<f64> = opts.vtk_times.clone();

@@ -7,7 +7,7 @@
 //! - a baseline at each listed rung; the finest listed is the *reference*;
 //! - at the coarsest listed rung, one variant per knob: `wall` (the mask-only penalised wall),
 //!   `layers` (one leaflet layer), `dt` (half the time step: `time.dt_safety`, or `time.dt` when
-//!   fixed), `wall_stiffness` (wall target stiffness × 0.1), `transport` (in process instead of
+//!   fixed), `wall_stiffness` (wall target stiffness × 10: the paper-indicative 1.165e5 from the shipped 1.165e4), `transport` (in process instead of
 //!   over Zenoh, or the reverse).
 //!
 //! ## Errors against the reference
@@ -212,8 +212,8 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 None => notes.push("knob wall_stiffness skipped: this scene kind has no vessel wall".into()),
                 Some((_, WallModel::Penalty, _)) => notes.push("knob wall_stiffness skipped: the scene's wall is `penalty` (no target points)".into()),
                 Some((p, WallModel::Targets, k)) => {
-                    let set = format!("{p}.wall_target_stiffness={:?}", 0.1 * k);
-                    variants.push(knob_variant("wall-stiffness-0.1".into(), format!("wall target stiffness × 0.1 ({set})"), Some(set), false));
+                    let set = format!("{p}.wall_target_stiffness={:?}", 10.0 * k);
+                    variants.push(knob_variant("wall-stiffness-10".into(), format!("wall target stiffness × 10 ({set})"), Some(set), false));
                 }
             },
             Knob::Transport => match f.transport {
@@ -859,7 +859,7 @@ mod tests {
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-0.1", "transport-in-process"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-10", "transport-in-process"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
@@ -870,8 +870,8 @@ mod tests {
             assert_eq!(extra, 1, "{v:?}");
         }
         let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
-        // The scene's dt_safety is 0.5; its wall stiffness the default 1.165e5 dyn/cm.
-        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=11650.0"]);
+        // The scene's dt_safety is 0.5; its wall stiffness 1.165e4 dyn/cm.
+        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=116500.0"]);
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
         for v in &p.variants {
