@@ -72,6 +72,9 @@ pub struct FluidParams {
     /// Dynamic viscosity μ (P = g/(cm·s)).
     pub mu: f64,
     pub convection: Convection,
+    /// Upwind bias β ∈ [0, 1] of the convective fluxes (`momentum` module doc): 0 centred
+    /// (default), 1 first-order upwind.
+    pub upwind: f64,
     /// Largest allowed CFL number Δt Σ_a max|u_a| / h before the step is declared unstable.
     pub cfl_max: f64,
     /// Relative residual ‖b − Sp‖₂/‖b‖₂ of the pressure solve (floored at 100 ε of the
@@ -88,6 +91,7 @@ impl Default for FluidParams {
             rho: 1.0,
             mu: 0.04,
             convection: Convection::Centred,
+            upwind: 0.0,
             cfl_max: 0.5,
             poisson_rtol: 1e-7,
             poisson_max_iter: 200,
@@ -222,6 +226,12 @@ impl<T: Real> FluidSolver<T> {
             params.mu,
             params.mu >= 0.0,
             "viscosity must be ≥ 0 P (blood: 0.04)",
+        )?;
+        chk(
+            "upwind",
+            params.upwind,
+            (0.0..=1.0).contains(&params.upwind),
+            "upwind bias must lie in [0, 1] (0 centred, 1 first-order upwind)",
         )?;
         chk(
             "cfl_max",
@@ -501,6 +511,7 @@ impl<T: Real> FluidSolver<T> {
             c_old: T::from_f64(0.5 * r),
             dt_over_rho: T::from_f64(dt / rho),
             convection: self.params.convection,
+            upwind: T::from_f64(self.params.upwind),
             eta: T::from_f64(pen.eta_factor),
             damp_all,
         };

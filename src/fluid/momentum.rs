@@ -12,6 +12,15 @@
 //!   ((u_b + u_b)/2)((u_a + u_a)/2), differenced over h. For a discretely divergence-free u it
 //!   conserves momentum and kinetic energy (no numerical dissipation), which is the right
 //!   baseline at the tiny CFL numbers the explicit IB step imposes (CFL ≈ 0.03 at Δx = 0.1);
+//! - optional upwind bias β ∈ [0, 1] (`FluidParams::upwind`): every convective flux U·φ̄ through
+//!   a cell centre or edge gets −β|U|(φ_R − φ_L)/2, i.e. φ at the flux point is
+//!   (1 − β)·centred + β·upwind. β = 0 is the centred scheme above (bitwise); β = 1 is
+//!   first-order upwind (monotone, numerical viscosity |U|h/2); in between the added viscosity
+//!   β|U|h/2 damps the grid-scale oscillations the centred scheme lets grow at cell Reynolds
+//!   numbers |U|h/ν ≫ 2 (≈ 1,200 for a 240 cm/s jet at Δx = 0.2 cm). The paper's IBAMR runs use
+//!   an upwind-biased PPM advection for the same reason; this is the cheap first-order relative;
+//!   the spatial order drops to 1 in the convective term where β > 0 (Ferziger & Perić,
+//!   Computational Methods for Fluid Dynamics, §4.4);
 //! - viscosity: the 7-point Laplacian of each component.
 //!
 //! Boundary closure (all six sides: tangential velocity 0, see `boundary`):
@@ -53,6 +62,8 @@ pub(crate) struct MomentumCoeffs<T> {
     pub c_old: T,
     pub dt_over_rho: T,
     pub convection: Convection,
+    /// Upwind bias β of the convective fluxes (module doc); 0 = centred.
+    pub upwind: T,
     /// Penalty applied in the main loop: u* −= eta·u where `damp_all` or the face is outside.
     pub eta: T,
     pub damp_all: bool,
@@ -133,15 +144,21 @@ pub(crate) fn predict<T: Real>(
                     let six = T::from_f64(6.0);
                     let cs = if conv_on { T::ONE } else { T::ZERO };
                     let quarter = T::from_f64(0.25);
+                    let beta = co.upwind;
                     for i in 0..len {
                         let uc = c[i];
                         let lap = am[i] + ap[i] + b1m[i] + b1p[i] + b2m[i] + b2p[i] - six * uc;
                         let fp = uc + ap[i];
                         let fm = am[i] + uc;
-                        let conv = fp * fp - fm * fm + (u11[i] + u11m[i]) * (uc + b1p[i])
-                            - (u10[i] + u10m[i]) * (uc + b1m[i])
-                            + (u21[i] + u21m[i]) * (uc + b2p[i])
-                            - (u20[i] + u20m[i]) * (uc + b2m[i]);
+                        // Four times each flux: (2U)(2φ̄) − β|2U|(φ_R − φ_L).
+                        let (v1p, v1m, v2p, v2m) = (u11[i] + u11m[i], u10[i] + u10m[i], u21[i] + u21m[i], u20[i] + u20m[i]);
+                        let mut conv = fp * fp - fm * fm + v1p * (uc + b1p[i]) - v1m * (uc + b1m[i]) + v2p * (uc + b2p[i]) - v2m * (uc + b2m[i]);
+                        if beta != T::ZERO {
+                            conv -= beta
+                                * (fp.abs() * (ap[i] - uc) - fm.abs() * (uc - am[i]) + v1p.abs() * (b1p[i] - uc) - v1m.abs() * (uc - b1m[i])
+                                    + v2p.abs() * (b2p[i] - uc)
+                                    - v2m.abs() * (uc - b2m[i]));
+                        }
                         let nval = co.nu * lap * co.inv_h2 - cs * quarter * conv * co.inv_h;
                         let mut v = uc
                             + co.dt * (co.c_new * nval - co.c_old * nhr[i])
@@ -215,7 +232,7 @@ pub(crate) fn predict<T: Real>(
                         if co.convection == Convection::Centred {
                             let fp = half * (uc + up);
                             let fm = half * (um + uc);
-                            conv = fp * fp - fm * fm;
+                            conv = fp * fp - fm * fm - co.upwind * half * (fp.abs() * (up - uc) - fm.abs() * (uc - um));
                         }
                         for (oi, &b) in others.iter().enumerate() {
                             let has_m = q[b] > 0;
@@ -229,12 +246,14 @@ pub(crate) fn predict<T: Real>(
                                 let sa = stb[oi][a];
                                 let sb = stb[oi][b];
                                 let fup = if has_p {
-                                    half * (ubv[ib + sb] + ubv[ib + sb - sa]) * half * (uc + p)
+                                    let v = half * (ubv[ib + sb] + ubv[ib + sb - sa]);
+                                    v * half * (uc + p) - co.upwind * half * v.abs() * (p - uc)
                                 } else {
                                     T::ZERO
                                 };
                                 let flo = if has_m {
-                                    half * (ubv[ib] + ubv[ib - sa]) * half * (uc + m)
+                                    let v = half * (ubv[ib] + ubv[ib - sa]);
+                                    v * half * (uc + m) - co.upwind * half * v.abs() * (uc - m)
                                 } else {
                                     T::ZERO
                                 };

@@ -237,6 +237,17 @@ fn run_mms<T: Real>(
     m: &Mms,
     fields: &MmsFields,
 ) -> ([f64; 2], FaceField<f64>) {
+    run_mms_upwind::<T>(g, t_end, nsteps, m, fields, 0.0)
+}
+
+fn run_mms_upwind<T: Real>(
+    g: Grid,
+    t_end: f64,
+    nsteps: usize,
+    m: &Mms,
+    fields: &MmsFields,
+    upwind: f64,
+) -> ([f64; 2], FaceField<f64>) {
     let bnd = BoundaryBuilder::walls(g)
         .fixed_pressure_side(Side::X_LO, "open", 0.0)
         .build()
@@ -244,6 +255,7 @@ fn run_mms<T: Real>(
     let params = FluidParams {
         rho: m.rho,
         mu: m.mu,
+        upwind,
         poisson_rtol: 1e-11,
         ..FluidParams::default()
     };
@@ -318,6 +330,32 @@ fn manufactured_solution_second_order_in_space() {
         "errors {errs:?}, rms orders {orms:?}"
     );
     assert!(omax[1] >= 1.8, "errors {errs:?}, max-norm orders {omax:?}");
+}
+
+/// The upwind bias: β = 1 (first-order upwind fluxes) turns the observed spatial order of the
+/// same manufactured problem to ≈ 1 — asserted in [0.6, 1.5] on 8³/16³/32³, which a centred
+/// scheme (≥ 1.8 above) fails — with larger errors than the centred scheme on the finest grid;
+/// β = 0.2 stays between the two. Measured: orders 0.70, 0.86 (approaching 1 from below: on
+/// 8³ the numerical viscosity |U|h/2 ≈ 0.06 exceeds ν = 0.05, so the error is pre-asymptotic),
+/// rms error 1.1e-2 at 16³ and 6.2e-3 at 32³; at 16³ centred and β = 0.2 are compared.
+#[test]
+fn upwind_bias_is_first_order_and_between_centred_and_upwind() {
+    let m = Mms { rho: 1.0, mu: 0.05 };
+    let t_end = 0.1;
+    let run = |n: usize, beta: f64| {
+        let g = unit_grid([n, n, n]);
+        let h = g.h;
+        let steps = (t_end / (0.25 * h * h / (12.0 * m.mu / m.rho))).ceil() as usize;
+        run_mms_upwind::<f64>(g, t_end, steps, &m, &mms_fields(g), beta).0[1]
+    };
+    let up: Vec<f64> = [8usize, 16, 32].iter().map(|&n| run(n, 1.0)).collect();
+    let orders: Vec<f64> = up.windows(2).map(|w| (w[0] / w[1]).log2()).collect();
+    let centred = run(16, 0.0);
+    let blend = run(16, 0.2);
+    eprintln!("upwind β = 1 rms errors {up:?}, orders {orders:.3?}; 16³: centred {centred:.3e}, β = 0.2 {blend:.3e}");
+    assert!(orders.iter().all(|&p| (0.6..=1.5).contains(&p)), "β = 1 orders {orders:?} (errors {up:?})");
+    assert!(up[1] > 2.0 * centred, "upwind error {} not above centred {centred}", up[1]);
+    assert!(blend > centred && blend < up[1], "β = 0.2 error {blend} not between centred {centred} and upwind {}", up[1]);
 }
 
 /// Second order in time: on one grid (16³) with Δt, Δt/2, Δt/4, the differences between
@@ -804,6 +842,12 @@ fn vtk_output_has_header_and_payload() {
 /// Bad input is refused with what would be valid.
 #[test]
 fn bad_parameters_are_named() {
+    {
+        let g = unit_grid([8, 8, 8]);
+        let p = FluidParams { upwind: 1.5, ..FluidParams::default() };
+        let e = FluidSolver::<f64>::new(g, p, BoundaryBuilder::walls(g).build().unwrap()).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("upwind") && e.contains("[0, 1]"), "{e}");
+    }
     let g = unit_grid([8, 8, 8]);
     let bnd = BoundaryBuilder::walls(g).build().unwrap();
     let e = FluidSolver::<f64>::new(

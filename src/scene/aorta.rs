@@ -194,7 +194,7 @@ impl AortaScene {
             built.push(s.to_string());
         }
         let interior = lumen.mask.interior();
-        let ib = fsi::immerse(grid, boundary, self.fluid.rho, self.fluid.mu, Penalties::paper(), Some(&interior), &structures)?;
+        let ib = fsi::immerse(grid, boundary, &self.fluid, Penalties::paper(), Some(&interior), &structures)?;
         let valve_ring = Some(Slice::valve_ring(&placement, valve::skeleton::RADIUS, 0.5 * dx)?);
         Ok(Assembly { name: self.name.clone(), ib, probes, slices, valve_ring, built })
     }

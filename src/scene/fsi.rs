@@ -58,8 +58,8 @@ pub struct Assembly {
 }
 
 /// Fluid, boundary and penalties from pieces: a helper for the scenes.
-pub fn immerse(grid: Grid, boundary: crate::fluid::Boundary, rho: f64, mu: f64, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<f64>> {
-    let params = crate::fluid::FluidParams { rho, mu, ..Default::default() };
+pub fn immerse(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec: &FluidSpec, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<f64>> {
+    let params = crate::fluid::FluidParams { rho: fluid_spec.rho, mu: fluid_spec.mu, upwind: fluid_spec.upwind, ..Default::default() };
     let mut fluid: FluidSolver<f64> = FluidSolver::new(grid, params, boundary)?;
     fluid.set_penalties(penalties)?;
     if let Some(m) = interior {
@@ -666,6 +666,11 @@ pub struct FluidSpec {
     /// P.
     #[serde(default = "default_mu")]
     pub mu: f64,
+    /// Upwind bias β ∈ [0, 1] of the convective fluxes (`fluid::momentum`): 0 centred (default),
+    /// 1 first-order upwind. The centred scheme lets grid-scale oscillations grow where the
+    /// cell Reynolds number |u|h/ν is large (a 240 cm/s jet at Δx = 0.2: ≈ 1,200).
+    #[serde(default)]
+    pub upwind: f64,
 }
 
 fn default_rho() -> f64 {
@@ -676,7 +681,7 @@ fn default_mu() -> f64 {
 }
 impl Default for FluidSpec {
     fn default() -> Self {
-        FluidSpec { rho: 1.0, mu: 0.04 }
+        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0 }
     }
 }
 

@@ -183,7 +183,7 @@ impl TubeScene {
         for s in &structures {
             built.push(s.to_string());
         }
-        let ib = fsi::immerse(grid, boundary, self.fluid.rho, self.fluid.mu, Penalties::paper(), Some(&interior), &structures)?;
+        let ib = fsi::immerse(grid, boundary, &self.fluid, Penalties::paper(), Some(&interior), &structures)?;
         let mut slices = Vec::new();
         for (k, dz) in [0.0, 1.0, 2.0, 3.0, 4.0].iter().enumerate() {
             let z = t.upstream_length + dz;
