@@ -129,11 +129,6 @@ impl Stencils {
         Ok(())
     }
 
-    /// Whether the stencils are bucketed for spreading (the last call was [`Stencils::update`]).
-    pub fn is_sorted(&self) -> bool {
-        self.sorted
-    }
-
     /// The weights only, without the (serial) bucketing that spreading needs: enough for
     /// [`interpolate`]. The spreading functions panic on stencils left unsorted by this call.
     pub fn update_weights(&mut self, grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {

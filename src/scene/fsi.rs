@@ -221,7 +221,6 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
     let (dt, dt_est, dt_cfl) = choose_dt(a, opts.dt)?;
     let setup_seconds = wall0.elapsed().as_secs_f64();
     let mut times = crate::ib::IbTimes::default();
-    let mut ib_seconds = 0.0;
     let loop0 = Instant::now();
     let dt_ns = (dt * 1e9).round() as i64;
     let period_ns = (opts.period * 1e9).round() as i64;
@@ -274,7 +273,8 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
     let mut series: Vec<SliceSeries> = a.slices.iter().map(|s| SliceSeries::new(&s.name)).collect();
     let mut beats_in = BeatAccumulator::new(period_ns)?;
     // The state at t = 0 opens the first beat (without it beat 1 never counts as complete).
-    beats_in.push(0, a.ib.fluid().port_flows().get(map.get(i_lv).copied().unwrap_or(0)).copied().unwrap_or(0.0))?;
+    let q0 = a.ib.fluid().port_flows();
+    beats_in.push(0, map.get(i_lv).map_or(0.0, |&fi| q0[fi]))?;
     // History for the summary and plots: (t, p_lv, p_ao, q_in, q_out, probe_lv, probe_ao, q_ring).
     let mut hist: Vec<[f64; 8]> = Vec::new();
     let mut vtk_left: Vec<f64> = opts.vtk_times.clone();
@@ -292,7 +292,6 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
         }
         let rep = a.ib.step(dt)?;
         times.add(&rep.times);
-        ib_seconds += rep.times.total();
         max_u = max_u.max(rep.fluid.max_velocity);
         let fq = a.ib.fluid().port_flows();
         for (ci, &fi) in map.iter().enumerate() {
@@ -469,7 +468,7 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
         max_velocity: max_u,
         slices: slices_out,
         times,
-        other_seconds: (loop_seconds - ib_seconds).max(0.0),
+        other_seconds: (loop_seconds - times.total()).max(0.0),
         setup_seconds,
         cells: a.ib.fluid().grid().cells(),
         markers: a.ib.positions().len(),
