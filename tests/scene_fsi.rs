@@ -106,6 +106,19 @@ fn aorta_scene_builds_what_it_names_and_the_vessel_is_watertight() {
     let Scene::Aorta(p) = Scene::parse(&text, "penalty.toml", &root().join("scenes")).unwrap() else { panic!() };
     let a = p.build(0.2).unwrap();
     assert_eq!(a.ib.model().names().len(), 2, "{:?}", a.ib.model().names());
+    // The wall's face clearance: a wider one drops more of the wall's rim, a bad one is refused
+    // by name.
+    let wall_points = |c: &str| {
+        let t = std::fs::read_to_string(root().join("scenes/aorta-lc-rc.toml")).unwrap().replace("wall_face_clearance = 0.5", &format!("wall_face_clearance = {c}"));
+        Scene::parse(&t, "clearance.toml", &root().join("scenes")).and_then(|sc| {
+            let Scene::Aorta(s) = sc else { panic!() };
+            s.build(0.2).map(|a| a.ib.model().range(0).len())
+        })
+    };
+    let (quarter, one) = (wall_points("0.25").unwrap(), wall_points("1.0").unwrap());
+    assert!(one < quarter, "clearance Δx keeps {one} wall points, Δx/4 {quarter}");
+    let e = wall_points("3.0").unwrap_err().to_string();
+    assert!(e.contains("wall_face_clearance") && e.contains("[0, 2.5]"), "{e}");
 }
 
 #[test]
@@ -133,6 +146,25 @@ fn tube_scene_short_coupled_run_in_process() {
             let x: f64 = v.trim().parse().unwrap();
             assert!(x.is_finite(), "{l}");
         }
+    }
+    // Target excursions: one column per structure with targets; the last row is max |X − X_t|
+    // of the final positions, recomputed here independently.
+    let header: Vec<&str> = lines[0].split(',').map(str::trim).collect();
+    let last: Vec<f64> = lines[lines.len() - 1].split(',').map(|v| v.trim().parse().unwrap()).collect();
+    let model = a.ib.model();
+    assert_eq!(sum.max_target_excursion.len(), 3, "{:?}", sum.max_target_excursion);
+    for (s_idx, (name, worst, _)) in sum.max_target_excursion.iter().enumerate() {
+        let col = header.iter().position(|h| *h == format!("excursion_{name}_cm")).unwrap_or_else(|| panic!("no column for {name}: {header:?}"));
+        let r = model.range(s_idx);
+        let x = a.ib.positions();
+        let now = model.targets().iter().filter(|t| r.contains(&(t.point as usize))).map(|t| {
+            let p = x[t.point as usize];
+            ((p[0] - t.position[0]).powi(2) + (p[1] - t.position[1]).powi(2) + (p[2] - t.position[2]).powi(2)).sqrt()
+        });
+        let now = now.fold(0.0f64, f64::max);
+        assert!((last[col] - now).abs() <= 1e-12 * now.max(1e-300) + 1e-300, "{name}: CSV {} against {now}", last[col]);
+        // Twelve steps move nothing by more than a small fraction of h = 0.2 cm.
+        assert!(*worst >= now && *worst < 0.01, "{name}: worst {worst}, now {now}");
     }
     let rec = cusp::coupling::read_recording(dir.join("exchanges.mcap")).unwrap();
     assert!(rec.complete);

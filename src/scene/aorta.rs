@@ -182,9 +182,11 @@ impl AortaScene {
         built.push(placement.to_string());
         let mut structures = Vec::new();
         if let Some(w) = &vessel.wall {
-            let (w, dropped) = fsi::clip_targets(w, &grid, 0.25 * dx);
+            let c = self.mesh.as_ref().map_or(self.aorta.wall_face_clearance, |m| m.import.wall_face_clearance);
+            crate::vessel::synthetic::check_face_clearance(c)?;
+            let (w, dropped) = fsi::clip_targets(w, &grid, c * dx);
             if dropped > 0 {
-                built.push(format!("{dropped} wall points within Δx/4 of a box face dropped (the box wall or a port is there)"));
+                built.push(format!("{dropped} wall points within {c} Δx of a box face dropped (the box wall or a port is there)"));
             }
             structures.push(w);
         }

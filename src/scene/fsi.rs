@@ -119,6 +119,9 @@ pub struct FsiSummary {
     /// Mean inlet flow while the LV pressure is below the aortic (valve should be closed), ml/s.
     pub closed_leak_ml_s: f64,
     pub max_velocity: f64,
+    /// Per structure with target points: the largest |X − X_target| over the run (cm), and the
+    /// point that reached it (index within the structure). How far the wall and the tethers give.
+    pub max_target_excursion: Vec<(String, f64, usize)>,
     /// Per slice: name, U_T, and the peaks of I1, I2, IR.
     pub slices: Vec<(String, f64, f64, f64, f64)>,
     /// Wall seconds of each IB phase summed over the run, and of everything else per step
@@ -141,6 +144,10 @@ impl std::fmt::Display for FsiSummary {
         writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg)?;
         writeln!(f, "  aortic pressure {:.1}/{:.1} mmHg, mean {:.1} mmHg", self.aortic_systolic_mmhg, self.aortic_diastolic_mmhg, self.aortic_mean_mmhg)?;
         writeln!(f, "  valve sealing: mean inlet flow while P_LV < P_Ao {:.2} ml/s; max |u| {:.1} cm/s", self.closed_leak_ml_s, self.max_velocity)?;
+        if !self.max_target_excursion.is_empty() {
+            let parts: Vec<String> = self.max_target_excursion.iter().map(|(n, e, p)| format!("{n} {e:.2e} cm (point {p})")).collect();
+            writeln!(f, "  largest target-point excursion |X − X_target|: {}", parts.join(", "))?;
+        }
         for (n, ut, i1, i2, ir) in &self.slices {
             writeln!(f, "  {n}: U_T {ut:.2} cm/s, max I1 {i1:.3}, max I2 {i2:.3}, max IR {ir:.3}")?;
         }
@@ -171,6 +178,57 @@ impl std::fmt::Display for FsiSummary {
 
 fn out_err(path: &Path, e: std::io::Error) -> Error {
     Error::io(path, e)
+}
+
+/// Target excursions per structure: for each structure that has target points, its index and
+/// the targets' (global point, position) — built once, evaluated every output row.
+struct Excursions {
+    structures: Vec<usize>,
+    /// Per entry of `structures`: (global point index, X_target).
+    targets: Vec<Vec<(usize, [f64; 3])>>,
+    /// Largest excursion so far and the structure-local point that had it.
+    worst: Vec<(f64, usize)>,
+}
+
+impl Excursions {
+    fn new(model: &crate::structure::ForceModel) -> Excursions {
+        let ns = model.names().len();
+        let mut per: Vec<Vec<(usize, [f64; 3])>> = vec![Vec::new(); ns];
+        for t in model.targets() {
+            let p = t.point as usize;
+            if let Some(s) = (0..ns).find(|&s| model.range(s).contains(&p)) {
+                per[s].push((p, t.position));
+            }
+        }
+        let structures: Vec<usize> = (0..ns).filter(|&s| !per[s].is_empty()).collect();
+        let targets: Vec<Vec<(usize, [f64; 3])>> = structures.iter().map(|&s| std::mem::take(&mut per[s])).collect();
+        let worst = vec![(0.0, 0); structures.len()];
+        Excursions { structures, targets, worst }
+    }
+
+    /// Current largest excursion per structure (cm), updating the running maxima.
+    fn measure(&mut self, model: &crate::structure::ForceModel, x: &[[f64; 3]]) -> Vec<f64> {
+        let mut now = Vec::with_capacity(self.structures.len());
+        for (k, (&s, ts)) in self.structures.iter().zip(&self.targets).enumerate() {
+            let off = model.range(s).start;
+            let (mut e, mut at) = (0.0f64, 0usize);
+            for &(p, xt) in ts {
+                let d = ((x[p][0] - xt[0]).powi(2) + (x[p][1] - xt[1]).powi(2) + (x[p][2] - xt[2]).powi(2)).sqrt();
+                if d > e {
+                    (e, at) = (d, p - off);
+                }
+            }
+            if e > self.worst[k].0 {
+                self.worst[k] = (e, at);
+            }
+            now.push(e);
+        }
+        now
+    }
+
+    fn summary(&self, model: &crate::structure::ForceModel) -> Vec<(String, f64, usize)> {
+        self.structures.iter().zip(&self.worst).map(|(&s, &(e, p))| (model.names()[s].clone(), e, p)).collect()
+    }
 }
 
 /// Map circulation port i → fluid port index, by name and kind.
@@ -252,6 +310,10 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
     cols.push("gradient_mmHg".into());
     cols.push("q_valve_ring_ml_s".into());
     cols.push("max_u_cm_s".into());
+    let mut excursions = Excursions::new(a.ib.model());
+    for &st in &excursions.structures {
+        cols.push(format!("excursion_{}_cm", a.ib.model().names()[st]));
+    }
     let col_refs: Vec<&str> = cols.iter().map(String::as_str).collect();
     let mut csv = match out {
         Some(o) => Some(CsvWriter::create(o.join("pressures_flows.csv"), &col_refs)?),
@@ -325,6 +387,7 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
                 row.push(grad);
                 row.push(ring);
                 row.push(rep.fluid.max_velocity);
+                row.extend(excursions.measure(a.ib.model(), a.ib.positions()));
                 if let Some(c) = csv.as_mut() {
                     c.row(&row)?;
                 }
@@ -466,6 +529,7 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
         aortic_mean_mmhg: if pao.is_empty() { f64::NAN } else { pao.iter().sum::<f64>() / pao.len() as f64 },
         closed_leak_ml_s: if closed.is_empty() { f64::NAN } else { closed.iter().sum::<f64>() / closed.len() as f64 },
         max_velocity: max_u,
+        max_target_excursion: excursions.summary(a.ib.model()),
         slices: slices_out,
         times,
         other_seconds: (loop_seconds - times.total()).max(0.0),

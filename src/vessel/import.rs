@@ -59,6 +59,8 @@ pub struct ImportOptions {
     pub wall_layers: usize,
     /// Per point at Δx = 0.05 cm, scaled by (Δx/0.05)² (as for the synthetic aorta).
     pub wall_target_stiffness: f64,
+    /// Wall points closer than this to a box face are dropped (in Δx; as for the synthetic aorta).
+    pub wall_face_clearance: f64,
     /// For a VTP with a `ModelFaceID` cell array (SimVascular): keep only the triangles of these
     /// faces (the wall), dropping the caps so the inlet and outlet open. Empty: keep all.
     pub wall_face_ids: Vec<i64>,
@@ -74,6 +76,7 @@ impl Default for ImportOptions {
             wall: WallModel::Targets,
             wall_layers: 2,
             wall_target_stiffness: 1.165e5,
+            wall_face_clearance: 0.5,
             wall_face_ids: Vec::new(),
         }
     }

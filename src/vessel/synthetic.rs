@@ -99,9 +99,23 @@ pub struct AortaParams {
     /// Target stiffness per wall point at Δx = 0.05 cm (dyn/cm), scaled by (Δx/0.05)² like the
     /// valve's targets (§1.8). Default 1.165e5, the 2025 script's value (§2.4; indicative).
     pub wall_target_stiffness: f64,
+    /// Wall points closer than this to a box face are dropped (in Δx): the face (a no-slip wall
+    /// or a port) is there. Default ½: the outlet flow carries the rim of the wall along the
+    /// extender, and at ¼ a rim point was carried out of the box (tricuspid beat, Δx = 0.2 cm).
+    pub wall_face_clearance: f64,
     /// Clearance between the outermost wall layer and the box faces without patches (cm), for
     /// [`Aorta::suggest_grid`].
     pub box_margin: f64,
+}
+
+/// `wall_face_clearance` must lie in [0, 2.5] Δx (beyond 2.5 Δx the kernel no longer reaches the
+/// face, so nothing is gained by dropping more of the wall).
+pub fn check_face_clearance(c: f64) -> Result<()> {
+    if c.is_finite() && (0.0..=2.5).contains(&c) {
+        Ok(())
+    } else {
+        Err(VesselError::BadParameter { name: "wall_face_clearance", value: c, valid: "a fraction of Δx in [0, 2.5] (default 0.5)".into() })
+    }
 }
 
 impl Default for AortaParams {
@@ -129,6 +143,7 @@ impl Default for AortaParams {
             wall: WallModel::Targets,
             wall_layers: 2,
             wall_target_stiffness: 1.165e5,
+            wall_face_clearance: 0.5,
             box_margin: 0.3,
         }
     }
@@ -179,6 +194,7 @@ impl AortaParams {
         pos("return_length", self.return_length)?;
         pos("lvot_bend_radius", self.lvot_bend_radius)?;
         pos("wall_target_stiffness", self.wall_target_stiffness)?;
+        check_face_clearance(self.wall_face_clearance)?;
         if !(self.annulus_wall_gap.is_finite() && self.annulus_wall_gap >= 0.0) {
             return Err(VesselError::BadParameter {
                 name: "annulus_wall_gap",
