@@ -197,3 +197,42 @@ fn cusp_run_over_zenoh_writes_a_complete_mcap() {
     assert_eq!(rec.exchanges().count() as u64, 1 + steps, "initialize + one advance per step, every one recorded");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `[fluid] precision = "f32"`: the same tube run with grid fields in f32 reports f32 and follows
+/// the f64 run to well within the discretisation error. Tolerances: the f32 pressure solve stops
+/// at a relative residual of 100 ε₃₂ ≈ 1.2·10⁻⁵ (against 10⁻⁷ in f64), so over a dozen steps the
+/// port flows may differ by about that fraction of their size; 10⁻³ of the largest |q| leaves
+/// room for the accumulation and still fails for any mix-up of fields (which is O(1)). Markers
+/// move ≈ 10⁻⁴ cm in these steps; they must agree to 10⁻⁷ cm.
+#[test]
+fn tube_scene_in_f32_follows_f64() {
+    let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
+    let steps = 12;
+    let opts = tiny_opts(steps);
+    let mut a64 = s.build_with::<f64>(0.2).unwrap();
+    let mut a32 = s.build_with::<f32>(0.2).unwrap();
+    let d64 = std::env::temp_dir().join(format!("cusp-scene-f64-{}", std::process::id()));
+    let d32 = std::env::temp_dir().join(format!("cusp-scene-f32-{}", std::process::id()));
+    let s64 = fsi::run_coupled(&mut a64, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d64)).unwrap();
+    let s32 = fsi::run_coupled(&mut a32, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d32)).unwrap();
+    assert_eq!((s64.precision.as_str(), s32.precision.as_str()), ("f64", "f32"));
+    assert_eq!(s64.dt, s32.dt, "the Δt estimate does not depend on the field type at this size");
+    let q = |d: &std::path::Path| -> Vec<f64> {
+        let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
+        let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = header.iter().position(|h| *h == "q_lv_ml_s").unwrap();
+        lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect()
+    };
+    let (q64, q32) = (q(&d64), q(&d32));
+    assert_eq!(q64.len() as u64, steps);
+    let scale = q64.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(scale > 0.0);
+    let diff = q64.iter().zip(&q32).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(diff <= 1e-3 * scale, "q_lv: f32 and f64 differ by {diff:e} ml/s (max |q| {scale:e})");
+    let dx = a64.ib.positions().iter().zip(a32.ib.positions()).fold(0.0f64, |m, (p, r)| m.max((0..3).map(|k| (p[k] - r[k]).abs()).fold(0.0, f64::max)));
+    assert!(dx < 1e-7, "markers differ by {dx:e} cm");
+    eprintln!("f32 against f64 over {steps} steps: q_lv differs by {diff:e} of max |q| {scale:e} ml/s; markers by {dx:e} cm");
+    let _ = std::fs::remove_dir_all(&d64);
+    let _ = std::fs::remove_dir_all(&d32);
+}

@@ -1,7 +1,8 @@
 //! `cusp run SCENE [-o DIR]`: run a scene file and write its outputs.
 
 use crate::error::Result;
-use crate::scene::fsi::{self, Assembly, OutputSpec, TimeSpec, Transport};
+use crate::fluid::Real;
+use crate::scene::fsi::{self, Assembly, OutputSpec, Precision, TimeSpec, Transport};
 use crate::scene::{zero_d, Scene};
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -56,22 +57,26 @@ pub fn main(args: Args) -> Result<()> {
         }
         Scene::Aorta(s) => {
             let dx = s.dx(args.rung.as_deref())?;
-            let a = s.build(dx);
             let transport = if args.in_process { Transport::InProcess } else { s.circulation.transport };
-            run_3d(a, &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?;
+            match s.fluid.precision {
+                Precision::F64 => run_3d(s.build_with::<f64>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
+                Precision::F32 => run_3d(s.build_with::<f32>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
+            }
         }
         Scene::Tube(s) => {
             let dx = s.dx(args.rung.as_deref())?;
-            let a = s.build(dx);
             let transport = if args.in_process { Transport::InProcess } else { s.circulation.transport };
-            run_3d(a, &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?;
+            match s.fluid.precision {
+                Precision::F64 => run_3d(s.build_with::<f64>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
+                Precision::F32 => run_3d(s.build_with::<f32>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
+            }
         }
     }
     Ok(())
 }
 
 #[allow(clippy::too_many_arguments)]
-fn run_3d(a: Result<Assembly>, model: &std::path::Path, transport: Transport, record: bool, args: &Args, time: &TimeSpec, output: &OutputSpec, out: &std::path::Path) -> Result<()> {
+fn run_3d<T: Real>(a: Result<Assembly<T>>, model: &std::path::Path, transport: Transport, record: bool, args: &Args, time: &TimeSpec, output: &OutputSpec, out: &std::path::Path) -> Result<()> {
     let t0 = std::time::Instant::now();
     let mut a = a?;
     for line in &a.built {

@@ -55,7 +55,7 @@ pub use field::{divergence, CellField, FaceField};
 pub use momentum::Convection;
 pub use penalty::Penalties;
 pub use poisson::{Poisson, PoissonStats};
-pub use real::Real;
+pub use real::{f64_view, Real};
 
 use crate::grid::{Grid, Loc, Side};
 use lpn::PortKind;

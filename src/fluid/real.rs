@@ -36,10 +36,24 @@ pub trait Real:
     fn to_f64(self) -> f64;
     fn abs(self) -> Self;
     fn is_finite(self) -> bool;
+    /// The slice itself when `Self` is f64 (no copy), else None.
+    fn as_f64_slice(s: &[Self]) -> Option<&[f64]>;
+}
+
+/// `v` as f64: the slice itself for f64, else converted into `buf`.
+pub fn f64_view<'a, T: Real>(v: &'a [T], buf: &'a mut Vec<f64>) -> &'a [f64] {
+    match T::as_f64_slice(v) {
+        Some(s) => s,
+        None => {
+            buf.clear();
+            buf.extend(v.iter().map(|x| x.to_f64()));
+            buf
+        }
+    }
 }
 
 macro_rules! impl_real {
-    ($t:ty, $name:expr) => {
+    ($t:ty, $name:expr, |$s:ident| $as64:expr) => {
         impl Real for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -61,9 +75,13 @@ macro_rules! impl_real {
             fn is_finite(self) -> bool {
                 <$t>::is_finite(self)
             }
+            #[inline(always)]
+            fn as_f64_slice($s: &[Self]) -> Option<&[f64]> {
+                $as64
+            }
         }
     };
 }
 
-impl_real!(f64, "f64");
-impl_real!(f32, "f32");
+impl_real!(f64, "f64", |s| Some(s));
+impl_real!(f32, "f32", |_s| None);

@@ -126,6 +126,11 @@ impl AortaScene {
 
     /// Build the assembly at spacing `dx` (module doc).
     pub fn build(&self, dx: f64) -> Result<Assembly> {
+        self.build_with::<f64>(dx)
+    }
+
+    /// [`Self::build`] with grid fields stored as `T` (`[fluid] precision`).
+    pub fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
         let mut built = Vec::new();
         let (grid, vessel, placement, slices, probes) = match &self.mesh {
             None => {

@@ -31,7 +31,7 @@
 //! formed at the end (`metrics::slice`).
 
 use crate::error::{Error, Result};
-use crate::fluid::{FluidSolver, Penalties};
+use crate::fluid::{f64_view, FluidSolver, Penalties, Real};
 use crate::grid::Grid;
 use crate::ib::{IbParams, IbSystem};
 use crate::metrics::{pressure_at, BeatAccumulator, Slice, SliceSeries};
@@ -43,10 +43,11 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-/// Everything a 3D run needs, built by a scene.
-pub struct Assembly {
+/// Everything a 3D run needs, built by a scene; `T` is the storage type of the grid fields
+/// (`[fluid] precision`).
+pub struct Assembly<T: Real = f64> {
     pub name: String,
-    pub ib: IbSystem<f64>,
+    pub ib: IbSystem<T>,
     /// Probe points (name, position cm): `P_LV` and `P_Ao`.
     pub probes: Vec<(String, [f64; 3])>,
     /// Metric slices (S1…S5 in the aorta).
@@ -58,9 +59,9 @@ pub struct Assembly {
 }
 
 /// Fluid, boundary and penalties from pieces: a helper for the scenes.
-pub fn immerse(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec: &FluidSpec, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<f64>> {
+pub fn immerse<T: Real>(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec: &FluidSpec, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<T>> {
     let params = crate::fluid::FluidParams { rho: fluid_spec.rho, mu: fluid_spec.mu, upwind: fluid_spec.upwind, ..Default::default() };
-    let mut fluid: FluidSolver<f64> = FluidSolver::new(grid, params, boundary)?;
+    let mut fluid: FluidSolver<T> = FluidSolver::new(grid, params, boundary)?;
     fluid.set_penalties(penalties)?;
     if let Some(m) = interior {
         fluid.set_interior_mask(m)?;
@@ -100,6 +101,8 @@ pub struct RunOptions {
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct FsiSummary {
     pub name: String,
+    /// Storage type of the grid fields ("f64" or "f32").
+    pub precision: String,
     pub steps: u64,
     pub dt: f64,
     pub dt_ib_estimate: f64,
@@ -138,7 +141,7 @@ pub struct FsiSummary {
 
 impl std::fmt::Display for FsiSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "scene {}: {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s), {:.4} s simulated in {:.1} s wall", self.name, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.simulated, self.wall_seconds)?;
+        writeln!(f, "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s), {:.4} s simulated in {:.1} s wall", self.name, self.precision, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.simulated, self.wall_seconds)?;
         writeln!(f, "  summary over {}", self.beat_used)?;
         writeln!(f, "  cardiac output {:.3} L/min, stroke volume {:.2} ml, regurgitant volume {:.2} ml, peak flow {:.1} ml/s", self.cardiac_output_l_min, self.stroke_volume_ml, self.regurgitant_volume_ml, self.peak_flow_ml_s)?;
         writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg)?;
@@ -252,7 +255,7 @@ fn port_map(circ: &[PortInfo], fluid: &[(String, lpn::PortKind)]) -> Result<Vec<
 }
 
 /// The time step of `opts.dt` for this assembly: (dt, IB estimate, CFL limit).
-pub fn choose_dt(a: &mut Assembly, dt: DtChoice) -> Result<(f64, f64, f64)> {
+pub fn choose_dt<T: Real>(a: &mut Assembly<T>, dt: DtChoice) -> Result<(f64, f64, f64)> {
     let est = match dt {
         DtChoice::Auto { power: true, .. } => a.ib.stable_dt_power(60)?.dt,
         _ => a.ib.stable_dt()?.dt,
@@ -274,7 +277,7 @@ pub fn choose_dt(a: &mut Assembly, dt: DtChoice) -> Result<(f64, f64, f64)> {
 }
 
 /// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
-pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
+pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     let wall0 = Instant::now();
     let (dt, dt_est, dt_cfl) = choose_dt(a, opts.dt)?;
     let setup_seconds = wall0.elapsed().as_secs_f64();
@@ -346,6 +349,9 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
     let mut peak_flow_seen = (f64::NEG_INFINITY, 0i64);
     let mut peak_image: Option<crate::metrics::SliceImage> = None;
     let mut last_print = Instant::now();
+    // f64 views of the grid fields for probes and slices (copies only for f32 storage).
+    let mut ubuf: [Vec<f64>; 3] = Default::default();
+    let mut pbuf: Vec<f64> = Vec::new();
     let mut flows_c = vec![0.0; cports.len()];
     for n in 0..steps_total {
         let t_ns = n as i64 * dt_ns;
@@ -368,9 +374,10 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
             let fl = a.ib.fluid();
             let g = *fl.grid();
             let u = &fl.velocity().c;
-            let faces = [u[0].as_slice(), u[1].as_slice(), u[2].as_slice()];
+            let [b0, b1, b2] = &mut ubuf;
+            let faces = [f64_view(&u[0], b0), f64_view(&u[1], b1), f64_view(&u[2], b2)];
             if want_row {
-                let pv = &fl.pressure().v;
+                let pv = f64_view(&fl.pressure().v, &mut pbuf);
                 let mut probes = Vec::with_capacity(a.probes.len());
                 for (_, x) in &a.probes {
                     probes.push(pressure_at(&g, pv, *x)?);
@@ -511,6 +518,7 @@ pub fn run(a: &mut Assembly, circ: &mut dyn Circulation, opts: &RunOptions, out:
     }
     let summary = FsiSummary {
         name: a.name.clone(),
+        precision: T::NAME.to_string(),
         steps: steps_total,
         dt,
         dt_ib_estimate: dt_est,
@@ -734,6 +742,20 @@ pub struct FluidSpec {
     /// cell Reynolds number |u|h/ν is large (a 240 cm/s jet at Δx = 0.2: ≈ 1,200).
     #[serde(default)]
     pub upwind: f64,
+    /// Storage type of the grid fields: "f64" (default) or "f32" (half the memory traffic; the
+    /// pressure solve then stops at a relative residual of 100 ε₃₂ ≈ 1.2·10⁻⁵). Marker
+    /// positions, forces and every sum stay f64.
+    #[serde(default)]
+    pub precision: Precision,
+}
+
+/// `[fluid] precision`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F64,
+    F32,
 }
 
 fn default_rho() -> f64 {
@@ -744,7 +766,7 @@ fn default_mu() -> f64 {
 }
 impl Default for FluidSpec {
     fn default() -> Self {
-        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0 }
+        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0, precision: Precision::F64 }
     }
 }
 
@@ -838,7 +860,7 @@ pub fn patch_faces_predicate(grid: &Grid, patch: &crate::vessel::Patch) -> impl 
 /// Couple `a` to the circulation in `model` by `transport`, recording every exchange to
 /// `<out>/exchanges.mcap` when `record` (and `out`) are set. `scene_file` is attached to the
 /// recording.
-pub fn run_coupled(a: &mut Assembly, model: &Path, transport: Transport, record: bool, scene_file: Option<&Path>, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
+pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transport, record: bool, scene_file: Option<&Path>, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     use crate::coupling::recorder::{Dyn, Recorder, RecorderOptions};
     let scene_name = a.name.clone();
     let recorder_opts = move |transport: &str| -> Result<RecorderOptions> {
@@ -876,8 +898,8 @@ pub fn run_coupled(a: &mut Assembly, model: &Path, transport: Transport, record:
 }
 
 #[cfg(feature = "bus")]
-fn run_zenoh(
-    a: &mut Assembly,
+fn run_zenoh<T: Real>(
+    a: &mut Assembly<T>,
     model: &Path,
     record: bool,
     opts: &RunOptions,
@@ -941,8 +963,8 @@ fn run_zenoh(
 }
 
 #[cfg(not(feature = "bus"))]
-fn run_zenoh(
-    _a: &mut Assembly,
+fn run_zenoh<T: Real>(
+    _a: &mut Assembly<T>,
     _model: &Path,
     _record: bool,
     _opts: &RunOptions,

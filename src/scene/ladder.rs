@@ -7,8 +7,8 @@
 //! - a baseline at each listed rung; the finest listed is the *reference*;
 //! - at the coarsest listed rung, one variant per knob: `wall` (the mask-only penalised wall),
 //!   `layers` (one leaflet layer), `dt` (half the time step: `time.dt_safety`, or `time.dt` when
-//!   fixed), `wall_stiffness` (wall target stiffness × 10: the paper-indicative 1.165e5 from the shipped 1.165e4), `transport` (in process instead of
-//!   over Zenoh, or the reverse).
+//!   fixed), `wall_stiffness` (wall target stiffness × 10), `transport` (in process instead of
+//!   over Zenoh, or the reverse), `precision` (grid fields in f32 instead of f64, or the reverse).
 //!
 //! ## Errors against the reference
 //!
@@ -46,10 +46,11 @@ pub enum Knob {
     Dt,
     WallStiffness,
     Transport,
+    Precision,
 }
 
 impl Knob {
-    pub const ALL: [Knob; 5] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport];
+    pub const ALL: [Knob; 6] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport, Knob::Precision];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -58,6 +59,7 @@ impl Knob {
             Knob::Dt => "dt",
             Knob::WallStiffness => "wall_stiffness",
             Knob::Transport => "transport",
+            Knob::Precision => "precision",
         }
     }
 
@@ -133,6 +135,7 @@ struct SceneFacts {
     layers: Option<usize>,
     time: TimeSpec,
     transport: Transport,
+    precision: fsi::Precision,
 }
 
 fn facts(scene: &Scene) -> Result<SceneFacts> {
@@ -143,13 +146,14 @@ fn facts(scene: &Scene) -> Result<SceneFacts> {
                 Some(m) => ("mesh.import", m.import.wall, m.import.wall_target_stiffness),
                 None => ("aorta", s.aorta.wall, s.aorta.wall_target_stiffness),
             };
-            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport })
+            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision })
         }
         Scene::Tube(s) => Ok(SceneFacts {
             wall: Some(("tube", s.tube.wall, s.tube.wall_target_stiffness)),
             layers: s.valve.layers,
             time: s.time.clone(),
             transport: s.circulation.transport,
+            precision: s.fluid.precision,
         }),
     }
 }
@@ -225,6 +229,14 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                     false,
                 )),
             },
+            Knob::Precision => {
+                let (name, to) = match f.precision {
+                    fsi::Precision::F64 => ("precision-f32", "f32"),
+                    fsi::Precision::F32 => ("precision-f64", "f64"),
+                };
+                let set = format!("fluid.precision={to}");
+                variants.push(knob_variant(name.into(), format!("grid fields in {to} ({set})"), Some(set), false));
+            }
         }
     }
     Ok(Plan { variants, notes })
@@ -859,7 +871,7 @@ mod tests {
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-10", "transport-in-process"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-10", "transport-in-process", "precision-f32"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
@@ -870,8 +882,8 @@ mod tests {
             assert_eq!(extra, 1, "{v:?}");
         }
         let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
-        // The scene's dt_safety is 0.5; its wall stiffness 1.165e4 dyn/cm.
-        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=116500.0"]);
+        // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
+        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "fluid.precision=f32"]);
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
         for v in &p.variants {

@@ -121,6 +121,11 @@ impl TubeScene {
 
     /// Build the assembly at spacing `dx` (module doc).
     pub fn build(&self, dx: f64) -> Result<Assembly> {
+        self.build_with::<f64>(dx)
+    }
+
+    /// [`Self::build`] with grid fields stored as `T` (`[fluid] precision`).
+    pub fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
         let t = &self.tube;
         let n_valve = match self.valve.n {
             Some(n) => n,
