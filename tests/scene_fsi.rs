@@ -4,7 +4,7 @@
 //! Every run here is a few dozen steps on the coarsest rung (Δx = 0.2 cm); the whole file runs
 //! in well under a minute on 2 cores.
 
-use cusp::scene::fsi::{self, rung_dx, DtChoice, RunOptions, Transport};
+use cusp::scene::fsi::{self, rung_dx, DtChoice, RunOptions, Scene3d, Transport};
 use cusp::scene::Scene;
 use std::path::PathBuf;
 

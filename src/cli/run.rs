@@ -2,7 +2,7 @@
 
 use crate::error::Result;
 use crate::fluid::Real;
-use crate::scene::fsi::{self, Assembly, OutputSpec, Precision, TimeSpec, Transport};
+use crate::scene::fsi::{self, Precision, Scene3d, Transport};
 use crate::scene::{zero_d, Scene};
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -55,30 +55,26 @@ pub fn main(args: Args) -> Result<()> {
                 );
             }
         }
-        Scene::Aorta(s) => {
-            let dx = s.dx(args.rung.as_deref())?;
-            let transport = if args.in_process { Transport::InProcess } else { s.circulation.transport };
-            match s.fluid.precision {
-                Precision::F64 => run_3d(s.build_with::<f64>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
-                Precision::F32 => run_3d(s.build_with::<f32>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
-            }
-        }
-        Scene::Tube(s) => {
-            let dx = s.dx(args.rung.as_deref())?;
-            let transport = if args.in_process { Transport::InProcess } else { s.circulation.transport };
-            match s.fluid.precision {
-                Precision::F64 => run_3d(s.build_with::<f64>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
-                Precision::F32 => run_3d(s.build_with::<f32>(dx), &s.model_path(), transport, s.circulation.record, &args, &s.time, &s.output, &out)?,
-            }
-        }
+        Scene::Aorta(s) => run_scene_3d(s.as_ref(), &args, &out)?,
+        Scene::Tube(s) => run_scene_3d(s.as_ref(), &args, &out)?,
     }
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn run_3d<T: Real>(a: Result<Assembly<T>>, model: &std::path::Path, transport: Transport, record: bool, args: &Args, time: &TimeSpec, output: &OutputSpec, out: &std::path::Path) -> Result<()> {
+/// A 3D scene at its (or `--rung`'s) Δx, in the field type of `[fluid] precision`.
+fn run_scene_3d(s: &impl Scene3d, args: &Args, out: &std::path::Path) -> Result<()> {
+    let dx = s.dx(args.rung.as_deref())?;
+    match s.fluid().precision {
+        Precision::F64 => run_3d::<f64>(s, dx, args, out),
+        Precision::F32 => run_3d::<f32>(s, dx, args, out),
+    }
+}
+
+fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path) -> Result<()> {
+    let transport = if args.in_process { Transport::InProcess } else { s.circulation().transport };
+    let (model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
     let t0 = std::time::Instant::now();
-    let mut a = a?;
+    let mut a = s.build_with::<T>(dx)?;
     for line in &a.built {
         eprintln!("built: {line}");
     }
@@ -90,7 +86,7 @@ fn run_3d<T: Real>(a: Result<Assembly<T>>, model: &std::path::Path, transport: T
         }
         opts.beats = b;
     }
-    let summary = fsi::run_coupled(&mut a, model, transport, record, Some(&args.scene), &opts, Some(out))?;
+    let summary = fsi::run_coupled(&mut a, &model, transport, record, Some(&args.scene), &opts, Some(out))?;
     let mut so = std::io::stdout().lock();
     let _ = write!(so, "{summary}");
     for f in &summary.files {

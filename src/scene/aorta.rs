@@ -112,25 +112,13 @@ impl AortaScene {
         self.aorta.validate()?;
         Ok(self)
     }
+}
 
-    /// Δx of the scene's rung, or of `rung_override` (`--rung`).
-    pub fn dx(&self, rung_override: Option<&str>) -> Result<f64> {
-        let r = rung_override.unwrap_or(&self.grid.rung);
-        fsi::rung_dx(r).map_err(|m| Error::Scene { file: self.origin.clone(), message: format!("rung: {m}") })
-    }
-
-    /// The circulation model file.
-    pub fn model_path(&self) -> PathBuf {
-        self.base_dir.join(&self.circulation.model)
-    }
+impl fsi::Scene3d for AortaScene {
+    fsi::scene3d_sections!();
 
     /// Build the assembly at spacing `dx` (module doc).
-    pub fn build(&self, dx: f64) -> Result<Assembly> {
-        self.build_with::<f64>(dx)
-    }
-
-    /// [`Self::build`] with grid fields stored as `T` (`[fluid] precision`).
-    pub fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
+    fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
         let mut built = Vec::new();
         let (grid, vessel, placement, slices, probes) = match &self.mesh {
             None => {

@@ -58,6 +58,66 @@ pub struct Assembly<T: Real = f64> {
     pub built: Vec<String>,
 }
 
+/// What every 3D scene kind (aorta, tube) offers: its shared sections, its rung, and how to
+/// build its [`Assembly`]; the rest (Δx of a rung, the model path, the f64 build) follows.
+pub trait Scene3d {
+    /// The file the scene came from (for messages).
+    fn origin(&self) -> &str;
+    /// Folder that relative paths in the scene start from.
+    fn base_dir(&self) -> &Path;
+    fn grid(&self) -> &GridSpec;
+    fn time(&self) -> &TimeSpec;
+    fn circulation(&self) -> &CirculationSpec;
+    fn fluid(&self) -> &FluidSpec;
+    fn output(&self) -> &OutputSpec;
+    /// Build the assembly at spacing `dx` with grid fields stored as `T` (`[fluid] precision`).
+    fn build_with<T: Real>(&self, dx: f64) -> Result<Assembly<T>>;
+
+    /// [`Self::build_with`] in f64.
+    fn build(&self, dx: f64) -> Result<Assembly> {
+        self.build_with::<f64>(dx)
+    }
+
+    /// Δx of the scene's rung, or of `rung_override` (`--rung`).
+    fn dx(&self, rung_override: Option<&str>) -> Result<f64> {
+        let r = rung_override.unwrap_or(&self.grid().rung);
+        rung_dx(r).map_err(|m| Error::Scene { file: self.origin().to_string(), message: format!("rung: {m}") })
+    }
+
+    /// The circulation model file.
+    fn model_path(&self) -> PathBuf {
+        self.base_dir().join(&self.circulation().model)
+    }
+}
+
+/// The `Scene3d` accessors of a scene struct whose sections have the usual field names.
+macro_rules! scene3d_sections {
+    () => {
+        fn origin(&self) -> &str {
+            &self.origin
+        }
+        fn base_dir(&self) -> &std::path::Path {
+            &self.base_dir
+        }
+        fn grid(&self) -> &crate::scene::fsi::GridSpec {
+            &self.grid
+        }
+        fn time(&self) -> &crate::scene::fsi::TimeSpec {
+            &self.time
+        }
+        fn circulation(&self) -> &crate::scene::fsi::CirculationSpec {
+            &self.circulation
+        }
+        fn fluid(&self) -> &crate::scene::fsi::FluidSpec {
+            &self.fluid
+        }
+        fn output(&self) -> &crate::scene::fsi::OutputSpec {
+            &self.output
+        }
+    };
+}
+pub(crate) use scene3d_sections;
+
 /// Fluid, boundary and penalties from pieces: a helper for the scenes.
 pub fn immerse<T: Real>(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec: &FluidSpec, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<T>> {
     let params = crate::fluid::FluidParams { rho: fluid_spec.rho, mu: fluid_spec.mu, upwind: fluid_spec.upwind, ..Default::default() };

@@ -109,23 +109,13 @@ impl TubeScene {
         }
         Ok(self)
     }
+}
 
-    pub fn dx(&self, rung_override: Option<&str>) -> Result<f64> {
-        let r = rung_override.unwrap_or(&self.grid.rung);
-        fsi::rung_dx(r).map_err(|m| Error::Scene { file: self.origin.clone(), message: format!("rung: {m}") })
-    }
-
-    pub fn model_path(&self) -> PathBuf {
-        self.base_dir.join(&self.circulation.model)
-    }
+impl fsi::Scene3d for TubeScene {
+    fsi::scene3d_sections!();
 
     /// Build the assembly at spacing `dx` (module doc).
-    pub fn build(&self, dx: f64) -> Result<Assembly> {
-        self.build_with::<f64>(dx)
-    }
-
-    /// [`Self::build`] with grid fields stored as `T` (`[fluid] precision`).
-    pub fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
+    fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
         let t = &self.tube;
         let n_valve = match self.valve.n {
             Some(n) => n,
