@@ -138,6 +138,11 @@ fn tube_scene_short_coupled_run_in_process() {
     assert_eq!(json["steps"].as_u64(), Some(steps));
     assert!(json["cells"].as_u64().unwrap_or(0) > 0 && json["markers"].as_u64().unwrap_or(0) > 0, "{json}");
     assert!(sum.dt > 0.0 && sum.dt <= 0.5 * sum.dt_ib_estimate * (1.0 + 1e-9), "dt {} against the IB estimate {}", sum.dt, sum.dt_ib_estimate);
+    // The viscous limit ρh²/(12μ) with the defaults ρ = 1, μ = 0.04 at h = 0.2 (the box may not
+    // change h), and the summary names the limit that set Δt: the valve's stiffness here.
+    assert!((sum.dt_viscous - 0.04 / (12.0 * 0.04)).abs() < 1e-15, "{}", sum.dt_viscous);
+    assert_eq!(sum.dt_limit, "IB stiffness");
+    assert!(sum.dt_cfl > sum.dt_ib_estimate && sum.dt_viscous > sum.dt_ib_estimate);
     let csv = std::fs::read_to_string(dir.join("pressures_flows.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().filter(|l| !l.starts_with('#')).collect();
     assert_eq!(lines.len() as u64, 1 + steps, "header + one row per step");

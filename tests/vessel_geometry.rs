@@ -5,7 +5,7 @@
 
 use cusp::grid::Grid;
 use cusp::vessel::lumen::build_lumen;
-use cusp::vessel::{Aorta, AortaParams, CellKind, WallModel};
+use cusp::vessel::{Aorta, AortaParams, CellKind, Surface, WallModel};
 
 /// Coarse enough for a fast test (h = 0.2 cm: about 35 × 22 × 55 cells), fine enough that the
 /// 2-cell wall leaves a lumen (smallest radius 1.1 cm = 5.5 h).
@@ -234,4 +234,54 @@ fn plane_sections_of_the_surface_recover_the_slices() {
     }
     // A plane outside the vessel has no section around its point.
     assert!(s.section([a.grid.origin[0] + 0.1, 0.0, a.grid.origin[2] + 0.1], [0.0, 0.0, 1.0]).is_none());
+}
+
+/// An open tube of radius r along z: `m` vertices round, rings at z = 0, 1, …, `rings` − 1.
+fn prism(r: f64, m: usize, rings: usize) -> Surface {
+    let mut points = Vec::new();
+    for k in 0..rings {
+        for i in 0..m {
+            let a = 2.0 * std::f64::consts::PI * i as f64 / m as f64;
+            points.push([r * a.cos(), r * a.sin(), k as f64]);
+        }
+    }
+    let mut triangles = Vec::new();
+    for k in 0..rings - 1 {
+        for i in 0..m {
+            let (a, b) = ((k * m + i) as u32, (k * m + (i + 1) % m) as u32);
+            let (c, d) = (a + m as u32, b + m as u32);
+            triangles.push([a, b, d]);
+            triangles.push([a, d, c]);
+        }
+    }
+    Surface { points, triangles, loops: Vec::new() }
+}
+
+#[test]
+fn sections_of_a_prism_have_the_exact_area() {
+    // Every plane cut of a straight prism with an m-gon cross-section is that m-gon stretched by
+    // 1/cos θ along the tilt (the cut's vertices lie on the prism's straight, planar faces), so
+    // its area is (m/2) r² sin(2π/m) / cos θ: an identity, checked to 1e-12 (round-off of a
+    // 96-term shoelace sum of O(1) terms).
+    let (r, m) = (1.3, 48);
+    let s = prism(r, m, 6);
+    let base = 0.5 * m as f64 * r * r * (2.0 * std::f64::consts::PI / m as f64).sin();
+    for (deg, c) in [(0.0f64, [0.0, 0.0, 2.5]), (0.0, [0.2, -0.1, 0.37]), (30.0, [0.1, 0.0, 2.5]), (50.0, [0.0, 0.0, 2.6])] {
+        let th = deg.to_radians();
+        let n = [th.sin(), 0.0, th.cos()];
+        let p = s.section(c, n).unwrap_or_else(|| panic!("θ = {deg}°: no section"));
+        let (_, _, area) = cusp::vessel::polygon_plane(&p);
+        let exact = base / th.cos();
+        assert!((area / exact - 1.0).abs() < 1e-12, "θ = {deg}°: area {area} against {exact}");
+        for q in &p {
+            assert!(dot([q[0] - c[0], q[1] - c[1], q[2] - c[2]], n).abs() < 1e-12, "a section point is off the plane");
+        }
+    }
+    // Through a ring of vertices: still the m-gon.
+    let p = s.section([0.0, 0.0, 1.0], [0.0, 0.0, 1.0]).expect("section through vertices");
+    assert!((cusp::vessel::polygon_plane(&p).2 / base - 1.0).abs() < 1e-12);
+    // Along the axis the plane cuts the sides in open strips: no closed section around the axis.
+    assert!(s.section([0.0, 0.0, 2.5], [1.0, 0.0, 0.0]).is_none());
+    // A point outside the tube: no section around it.
+    assert!(s.section([3.0, 0.0, 2.5], [0.0, 0.0, 1.0]).is_none());
 }

@@ -221,3 +221,50 @@ fn simvascular_style_capped_vtp_opens_by_model_face_id() {
     let v = import_vessel(&p, &a.grid, &ImportOptions { wall_face_ids: vec![1], ..Default::default() }).unwrap();
     same(&reference, &v.lumen);
 }
+
+/// An aorta scene with `[mesh]`: the synthetic aorta written as STL and imported, its five
+/// slices given as `[[mesh.slices]]` planes. The scene builds the five slices from plane
+/// sections of the imported surface, each with the area of the synthetic slice polygon to the
+/// chord error of the h/2 surface (≈ (2π/n_θ)²/6 ≈ 1e-3 with n_θ ≈ 100; 5e-3 allows for the
+/// quadrature squares' clipping at spacing h/2); a plane that misses the lumen is refused by
+/// name.
+#[test]
+fn imported_mesh_scene_builds_slices_from_plane_sections() {
+    use cusp::scene::fsi::Scene3d;
+    use cusp::scene::Scene;
+    let a = aorta();
+    let s = a.surface(0.5 * H);
+    let path = dir().join("aorta_for_scene.stl");
+    write_stl(&path, &s.points, &s.triangles).unwrap();
+    let pl = a.placement();
+    let col = |k: usize| [pl.rotation[0][k], pl.rotation[1][k], pl.rotation[2][k]];
+    let e = a.grid.extent();
+    let v3 = |v: [f64; 3]| format!("[{:?}, {:?}, {:?}]", v[0], v[1], v[2]);
+    let mut toml = format!(
+        "kind = \"aorta\"\nname = \"imported\"\n[valve]\nvariant = \"tricuspid\"\n[grid]\nrung = \"coarsest\"\n[time]\ndt = \"auto\"\nperiod = 0.8\nbeats = 1\n\
+         [circulation]\nmodel = \"{}\"\ntransport = \"in_process\"\n[mesh]\npath = \"{}\"\nbox_origin = {}\nbox_extent = {}\n\
+         annulus_centre = {}\nvalve_axis = {}\ncommissure_direction = {}\n",
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("lpn/models/default_circulation.toml").display(),
+        path.display(),
+        v3(a.grid.origin),
+        v3(e),
+        v3(pl.translation),
+        v3(col(2)),
+        v3(col(0)),
+    );
+    for sl in a.slices() {
+        toml += &format!("[[mesh.slices]]\nname = \"{}\"\ncentre = {}\nnormal = {}\n", sl.name, v3(sl.centre), v3(sl.normal));
+    }
+    let Scene::Aorta(sc) = Scene::parse(&toml, "imported.toml", &dir()).unwrap() else { panic!() };
+    let asm = sc.build(H).unwrap();
+    assert_eq!(asm.slices.len(), 5);
+    for (got, want) in asm.slices.iter().zip(a.slices()) {
+        let (_, _, w) = cusp::vessel::polygon_plane(&want.polygon);
+        assert!((got.area() / w - 1.0).abs() < 5e-3, "{}: area {} against the synthetic {w}", want.name, got.area());
+    }
+    // A plane outside the vessel.
+    let bad = toml.replace(&format!("centre = {}", v3(a.slices()[0].centre)), &format!("centre = {}", v3([a.grid.origin[0] + 0.1, a.grid.origin[1] + 0.1, a.grid.origin[2] + 0.1])));
+    let Scene::Aorta(sc) = Scene::parse(&bad, "imported.toml", &dir()).unwrap() else { panic!() };
+    let e = sc.build(H).err().expect("refused").to_string();
+    assert!(e.contains("mesh.slices") && e.contains(&a.slices()[0].name) && e.contains("inside the lumen"), "{e}");
+}

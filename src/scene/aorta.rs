@@ -97,6 +97,20 @@ pub struct MeshSection {
     pub commissure_direction: [f64; 3],
     #[serde(default)]
     pub import: ImportOptions,
+    /// Metric slices across the lumen (the paper's S1…S5 or any others), each the section of
+    /// the surface by a plane (`vessel::Surface::section`): `{ name, centre, normal }` in box coordinates,
+    /// the centre inside the lumen, the normal downstream.
+    #[serde(default)]
+    pub slices: Vec<MeshSlice>,
+}
+
+/// One `[[mesh.slices]]` entry.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MeshSlice {
+    pub name: String,
+    pub centre: [f64; 3],
+    pub normal: [f64; 3],
 }
 
 impl AortaScene {
@@ -132,9 +146,39 @@ impl fsi::Scene3d for AortaScene {
             }
             Some(m) => {
                 let n = [0, 1, 2].map(|a| (m.box_extent[a] / dx).round().max(1.0) as usize);
-                let grid = crate::grid::Grid::new(n, dx, m.box_origin);
+                let grid0 = crate::grid::Grid::new(n, dx, m.box_origin);
                 let path = self.base_dir.join(&m.path);
-                let vessel = crate::vessel::import::import_vessel(&path, &grid, &m.import)?;
+                let vessel0 = crate::vessel::import::import_vessel(&path, &grid0, &m.import)?;
+                // The pressure multigrid wants cell counts that are multiples of 8: grow the
+                // box on the side of each axis that carries no port (the ports' faces stay
+                // where the mesh meets them), then import onto the grown box.
+                let ports = [&vessel0.lumen.inlet, &vessel0.lumen.outlet];
+                let mut origin = m.box_origin;
+                let mut n8 = n;
+                for a in 0..3 {
+                    let extra = fsi::round_up8(n[a]) - n[a];
+                    if extra == 0 {
+                        continue;
+                    }
+                    let (lo, hi) = (ports.iter().any(|p| p.axis == a && !p.high), ports.iter().any(|p| p.axis == a && p.high));
+                    if lo && hi {
+                        return Err(Error::Scene {
+                            file: self.origin.clone(),
+                            message: format!("`mesh.box_extent` gives {} cells along axis {a} at Δx = {dx} cm, with ports on both its faces; the pressure multigrid needs a multiple of 8 there, so choose that extent as a multiple of {} cm", n[a], 8.0 * dx),
+                        });
+                    }
+                    n8[a] = n[a] + extra;
+                    if hi {
+                        origin[a] -= extra as f64 * dx;
+                    }
+                }
+                let (grid, vessel) = if n8 == n {
+                    (grid0, vessel0)
+                } else {
+                    built.push(format!("box grown from {}×{}×{} to {}×{}×{} cells on the faces without ports (multigrid)", n[0], n[1], n[2], n8[0], n8[1], n8[2]));
+                    let g = crate::grid::Grid::new(n8, dx, origin);
+                    (g, crate::vessel::import::import_vessel(&path, &g, &m.import)?)
+                };
                 let placement = placement_from(m).map_err(|msg| Error::Scene { file: self.origin.clone(), message: msg })?;
                 let l = &vessel.lumen;
                 let inward = |p: &crate::vessel::Patch, d: f64| {
@@ -142,8 +186,19 @@ impl fsi::Scene3d for AortaScene {
                     [0, 1, 2].map(|k| p.centroid[k] - d * nrm[k])
                 };
                 let probes = vec![("P_LV".to_string(), inward(&l.inlet, 1.0)), ("P_Ao".to_string(), inward(&l.outlet, 0.5 * dx))];
-                built.push(format!("imported vessel {} (no S1…S5 slices for an imported mesh yet)", path.display()));
-                (grid, vessel, placement, Vec::new(), probes)
+                let mut slices = Vec::new();
+                for sl in &m.slices {
+                    let polygon = vessel.surface.section(sl.centre, sl.normal).ok_or_else(|| Error::Scene {
+                        file: self.origin.clone(),
+                        message: format!(
+                            "`mesh.slices` `{}`: the plane through {:?} with normal {:?} has no closed section of the surface around that point; put the centre inside the lumen and the plane across it",
+                            sl.name, sl.centre, sl.normal
+                        ),
+                    })?;
+                    slices.push(Slice::new(&sl.name, sl.centre, sl.normal, polygon, 0.5 * dx)?);
+                }
+                built.push(format!("imported vessel {} with {} slice(s) from plane sections", path.display(), slices.len()));
+                (grid, vessel, placement, slices, probes)
             }
         };
         built.push(grid.to_string());

@@ -18,10 +18,12 @@
 //! ```
 //!
 //! ## Time step
-//! `dt = "auto"`: Δt = safety · min(Δt_IB, Δt_CFL) with Δt_IB the a-priori estimate of
-//! `ib::stability` (Gershgorin bound on (J S/ρ) K at the initial configuration) and
-//! Δt_CFL = cfl_max · h / u_ref for a reference jet speed u_ref (default 400 cm/s, above the
-//! paper's ≈ 300 cm/s peak). Δt is rounded down to whole nanoseconds (the interface unit).
+//! `dt = "auto"`: Δt = safety · min(Δt_IB, Δt_CFL, Δt_visc) (`scene::stability`, the one
+//! implementation), with Δt_IB the a-priori estimate of `ib::stability` at the initial
+//! configuration (the Gershgorin bound on (J S/ρ) K, or with `dt_estimate = "power"` the sharper
+//! power-iteration estimate), Δt_CFL = cfl_max · h / u_ref for a reference jet speed u_ref
+//! (default 400 cm/s, above the paper's ≈ 300 cm/s peak) and Δt_visc = ρh²/(12μ). Δt is rounded
+//! down to whole nanoseconds (the interface unit); the summary says which limit set it.
 //!
 //! ## Summary (last complete beat, or the whole run if none is complete)
 //! Cardiac output and stroke volume from the net inlet (`lv`) port volume; regurgitant volume
@@ -167,6 +169,10 @@ pub struct FsiSummary {
     pub dt: f64,
     pub dt_ib_estimate: f64,
     pub dt_cfl: f64,
+    /// The explicit-viscosity limit ρh²/(12μ) (s).
+    pub dt_viscous: f64,
+    /// Which limit set Δt ("IB stiffness", "CFL", "viscous", or "fixed by the scene").
+    pub dt_limit: String,
     pub simulated: f64,
     pub wall_seconds: f64,
     pub beat_used: String,
@@ -201,7 +207,11 @@ pub struct FsiSummary {
 
 impl std::fmt::Display for FsiSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s), {:.4} s simulated in {:.1} s wall", self.name, self.precision, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.simulated, self.wall_seconds)?;
+        writeln!(
+            f,
+            "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s, viscous limit {:.3e} s; set by: {}), {:.4} s simulated in {:.1} s wall",
+            self.name, self.precision, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.dt_viscous, self.dt_limit, self.simulated, self.wall_seconds
+        )?;
         writeln!(f, "  summary over {}", self.beat_used)?;
         writeln!(f, "  cardiac output {:.3} L/min, stroke volume {:.2} ml, regurgitant volume {:.2} ml, peak flow {:.1} ml/s", self.cardiac_output_l_min, self.stroke_volume_ml, self.regurgitant_volume_ml, self.peak_flow_ml_s)?;
         writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg)?;
@@ -314,32 +324,36 @@ fn port_map(circ: &[PortInfo], fluid: &[(String, lpn::PortKind)]) -> Result<Vec<
         .collect()
 }
 
-/// The time step of `opts.dt` for this assembly: (dt, IB estimate, CFL limit).
-pub fn choose_dt<T: Real>(a: &mut Assembly<T>, dt: DtChoice) -> Result<(f64, f64, f64)> {
-    let est = match dt {
-        DtChoice::Auto { power: true, .. } => a.ib.stable_dt_power(60)?.dt,
-        _ => a.ib.stable_dt()?.dt,
-    };
-    let h = a.ib.fluid().grid().h;
-    let cfl = a.ib.fluid().params().cfl_max;
+/// The time step of `opts.dt` for this assembly, with the limits behind it when automatic
+/// (`scene::stability::auto_dt_with`, the one implementation of `dt = "auto"`).
+pub fn choose_dt<T: Real>(a: &mut Assembly<T>, dt: DtChoice) -> Result<DtChosen> {
     match dt {
-        DtChoice::Fixed(d) => Ok((d, est, f64::NAN)),
-        DtChoice::Auto { safety, u_ref, .. } => {
-            let d_cfl = cfl * h / u_ref;
-            let d = safety * est.min(d_cfl);
-            let d = (d * 1e9).floor() * 1e-9;
-            if !(d > 0.0 && d.is_finite()) {
-                return Err(Error::Ib(format!("automatic Δt = {d} s from IB estimate {est:.3e} s and CFL limit {d_cfl:.3e} s is not usable; give time.dt explicitly")));
-            }
-            Ok((d, est, d_cfl))
+        DtChoice::Fixed(d) => {
+            let est = a.ib.stable_dt()?.dt;
+            Ok(DtChosen { dt: d, ib: est, cfl: f64::NAN, viscous: a.ib.fluid().dt_viscous(), limit: "fixed by the scene".into() })
+        }
+        DtChoice::Auto { safety, u_ref, power } => {
+            let r = super::stability::auto_dt_with(&mut a.ib, safety, u_ref, power.then_some(60))?;
+            Ok(DtChosen { dt: r.dt, ib: r.ib.dt, cfl: r.cfl, viscous: r.viscous, limit: r.limit.to_string() })
         }
     }
+}
+
+/// What [`choose_dt`] chose (s) and which limit set it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DtChosen {
+    pub dt: f64,
+    pub ib: f64,
+    pub cfl: f64,
+    pub viscous: f64,
+    pub limit: String,
 }
 
 /// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
 pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     let wall0 = Instant::now();
-    let (dt, dt_est, dt_cfl) = choose_dt(a, opts.dt)?;
+    let chosen = choose_dt(a, opts.dt)?;
+    let (dt, dt_est, dt_cfl) = (chosen.dt, chosen.ib, chosen.cfl);
     let setup_seconds = wall0.elapsed().as_secs_f64();
     let mut times = crate::ib::IbTimes::default();
     let loop0 = Instant::now();
@@ -583,6 +597,8 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         dt,
         dt_ib_estimate: dt_est,
         dt_cfl,
+        dt_viscous: chosen.viscous,
+        dt_limit: chosen.limit.clone(),
         simulated: steps_total as f64 * dt,
         wall_seconds: wall0.elapsed().as_secs_f64(),
         beat_used,

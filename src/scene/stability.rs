@@ -59,9 +59,10 @@ pub struct AutoDt {
     pub safety: f64,
     /// Reference speed of the CFL limit (cm/s).
     pub u_ref: f64,
-    /// The a-priori IB bound (Gershgorin), the one used.
+    /// The IB limit used: the a-priori Gershgorin bound, or with [`auto_dt_with`]`(…, Some(n))`
+    /// the power-iteration estimate.
     pub ib: StableDt,
-    /// The power-iteration estimate of the same limit, reported only (None if it failed).
+    /// The power-iteration estimate of the same limit (None if it failed).
     pub ib_power: Option<StableDt>,
     pub cfl: f64,
     pub viscous: f64,
@@ -95,14 +96,26 @@ impl std::fmt::Display for AutoDt {
 /// out zero, negative or not finite (e.g. no stiffness and no viscosity and an infinite CFL
 /// limit) is an error that asks for an explicit Δt.
 pub fn auto_dt<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64) -> Result<AutoDt> {
+    auto_dt_with(ib, safety, u_ref, None)
+}
+
+/// [`auto_dt`], with `power = Some(n)`: the IB limit is the power-iteration estimate after n
+/// iterations (sharper: the measured limit is 1.07–1.11× it, docs/bench/stability.md) instead
+/// of the Gershgorin bound. This is `dt_estimate = "power"` of a scene.
+pub fn auto_dt_with<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64, power: Option<usize>) -> Result<AutoDt> {
     if !(safety.is_finite() && safety > 0.0 && safety <= 1.0) {
         return Err(Error::Usage(format!("time-step safety factor {safety} is not valid; give a fraction in (0, 1], e.g. 0.5")));
     }
     if !(u_ref.is_finite() && u_ref > 0.0) {
         return Err(Error::Usage(format!("reference speed {u_ref} cm/s is not valid; give a finite speed > 0 cm/s, e.g. 400")));
     }
-    let est = ib.stable_dt()?;
-    let ib_power = ib.stable_dt_power(REPORT_POWER_ITERATIONS).ok();
+    let (est, ib_power) = match power {
+        None => (ib.stable_dt()?, ib.stable_dt_power(REPORT_POWER_ITERATIONS).ok()),
+        Some(n) => {
+            let p = ib.stable_dt_power(n)?;
+            (p, Some(p))
+        }
+    };
     let fluid = ib.fluid();
     let h = fluid.grid().h;
     let cfl = fluid.params().cfl_max * h / u_ref;
@@ -190,6 +203,13 @@ mod tests {
         let ib = isolated_marker_dt(1.0, h, 1e8);
         assert!((a.ib.dt - ib).abs() < 1e-12 * ib);
         assert!(a.dt <= 0.5 * ib && a.dt > 0.5 * ib - 1e-9, "{a}");
+        // The power-iteration estimate in place of the bound (`dt_estimate = "power"`): for one
+        // marker (J S) = C³/h³ per component (the kernel's sum of squares is position-independent),
+        // so the two agree to round-off, and the used limit is the power one.
+        let p = auto_dt_with(&mut s, 0.5, 400.0, Some(60)).unwrap();
+        assert_eq!(p.limit, DtLimit::Ib, "{p}");
+        assert_eq!(Some(p.ib), p.ib_power);
+        assert!((p.ib.dt - ib).abs() < 1e-9 * ib, "power {} against {ib}", p.ib.dt);
         // Soft target: the CFL limit 0.5·0.1/400 = 1.25e-4 s.
         let a = auto_dt(&mut one_target(1.0, 0.04), 1.0, 400.0).unwrap();
         assert_eq!(a.limit, DtLimit::Cfl, "{a}");
