@@ -4,7 +4,7 @@
     svzerod_run.py MODEL.json OUT.csv [--repeat N]
 
 Used by cusp's tests (lpn/tests/svzerod_python.rs) as the peer to compare against, and by the
-benchmark (docs/bench/svzerod.md). With --repeat N the model is solved N times and the wall
+benchmark (BENCHMARKS.md, svZeroD engine). With --repeat N the model is solved N times and the wall
 time of each solve (model parsing included, Python start-up excluded) is printed, one
 `solve_ms <value>` line each.
 """

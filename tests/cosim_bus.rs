@@ -340,7 +340,7 @@ fn time_steps(circ: &mut dyn Circulation, steps: u64) -> Vec<f64> {
     out
 }
 
-// Benchmark (docs/bench/cosim.md): per-step round trip over Zenoh against in process, and the
+// Benchmark (BENCHMARKS.md, co-simulation): per-step round trip over Zenoh against in process, and the
 // MCAP cost per step. Run with
 //   cargo test --test cosim_bus bench_round_trip -- --ignored --nocapture
 #[test]

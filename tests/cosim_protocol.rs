@@ -303,7 +303,7 @@ fn explicit_stability_limit_matches_analysis_and_implicit_is_stable_beyond() {
         }
     }
     let dt_crit = lo;
-    // For the record (docs/bench/cosim.md): the 1-D estimate 2L/(R_p − R) ignores the lagged
+    // For the record (BENCHMARKS.md, co-simulation): the 1-D estimate 2L/(R_p − R) ignores the lagged
     // capacitor response and is only indicative.
     eprintln!("explicit limit: dt_crit = {dt_crit:.6e} s (1-D estimate {:.6e} s)", 2.0 * l / (83.6698 - r));
     let ns = |s: f64| (s * 1e9).round() as i64;

@@ -243,7 +243,7 @@ const DP: f64 = 10.0 * MMHG;
 
 // Δt at 0.5×, 1× and 2× the a-priori estimate (the Gershgorin bound, a guaranteed-stable limit
 // for the linearised step): 0.5× and 1× must be stable and sane over 200 steps; 2× may go
-// either way (the bound is conservative; docs/bench/stability.md measures by how much).
+// either way (the bound is conservative; BENCHMARKS.md, stability limits measures by how much).
 #[test]
 fn three_d_dt_at_half_one_and_twice_the_estimate() {
     for (factor, must_hold) in [(0.5, true), (1.0, true), (2.0, false)] {

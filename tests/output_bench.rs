@@ -3,7 +3,7 @@
 //!
 //!     cargo test --no-default-features --test output_bench -- --ignored --nocapture
 //!
-//! Figures go to docs/bench/output.md.
+//! Figures go to BENCHMARKS.md, output timings.
 
 use std::time::Instant;
 

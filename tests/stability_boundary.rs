@@ -17,7 +17,7 @@
 //! ```
 //!
 //! `CUSP_BOUNDARY_DX=0.4,0.2` and `CUSP_BOUNDARY_STIFFNESS=1,10` restrict the spacings and the
-//! stiffness factors. Results: docs/bench/stability.md.
+//! stiffness factors. Results: BENCHMARKS.md, stability limits.
 
 use cusp::fluid::{BoundaryBuilder, FluidParams, FluidSolver};
 use cusp::grid::{Grid, Side};
@@ -61,7 +61,7 @@ fn trial(v: &valve::Valve, h: f64, stiff: f64, dt: f64) -> Option<String> {
 }
 
 #[test]
-#[ignore = "minutes: the measured stability boundary (docs/bench/stability.md)"]
+#[ignore = "minutes: the measured stability boundary (BENCHMARKS.md, stability limits)"]
 fn measured_stability_boundary() {
     let dxs: Vec<f64> = std::env::var("CUSP_BOUNDARY_DX")
         .ok()

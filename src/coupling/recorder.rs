@@ -6,7 +6,7 @@
 //! simulated time. The layout is specified in docs/protocol.md §6.
 //!
 //! Crash safety: chunks are compressed (lz4 by default) and closed + flushed to the file every
-//! `flush_every` exchanges (default 1). Measured (docs/bench/cosim.md): a one-exchange chunk
+//! `flush_every` exchanges (default 1). Measured (BENCHMARKS.md, co-simulation): a one-exchange chunk
 //! costs ≈ 20 µs with lz4 but ≈ 170 µs with zstd (a fresh zstd context per chunk), so zstd
 //! pays off only with `flush_every` ≫ 1 (64: ≈ 4 µs per step, 5× smaller files). A process that dies mid-run leaves a file without
 //! summary or footer; [`read_recording`] reads such a file linearly up to the last complete

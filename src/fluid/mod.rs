@@ -80,7 +80,7 @@ pub struct FluidParams {
     /// Relative residual ‖b − Sp‖₂/‖b‖₂ of the pressure solve (floored at 100 ε of the
     /// storage type: 1.2·10⁻⁵ for f32). Default 10⁻⁷: at the paper box this leaves a relative
     /// volume change max|∇·u|·Δt of order 10⁻¹⁰ per step (10⁻¹¹ at 10⁻⁹, 6·10⁻⁸ at 1.2·10⁻⁵;
-    /// docs/bench/fluid.md), far below the IB method's own volume error.
+    /// BENCHMARKS.md, fluid solver), far below the IB method's own volume error.
     pub poisson_rtol: f64,
     pub poisson_max_iter: usize,
 }

@@ -5,7 +5,7 @@
 //! ```
 //!
 //! Everything is measured side by side in one run on rayon pools of 1 and 2 threads (the
-//! machine is shared; compare ratios). Figures go to docs/bench/ib.md.
+//! machine is shared; compare ratios). Figures go to BENCHMARKS.md, immersed boundary.
 
 use super::interp::{interpolate, spread_plane_gather, spread_slabs, spread_thread_buffers, Stencils};
 use crate::fluid::Real;

@@ -35,7 +35,7 @@
 //! - [`spread_thread_buffers`]: one full-size accumulation buffer per thread, summed afterwards;
 //!   depends on the thread count at round-off.
 //!
-//! `ib::bench` measures them side by side (docs/bench/ib.md).
+//! `ib::bench` measures them side by side (BENCHMARKS.md, immersed boundary).
 
 use super::kernel::ib5_weights;
 use crate::fluid::Real;

@@ -43,7 +43,7 @@
 //!
 //! [`stable_dt_power`] estimates ω²_max of (J S/ρ) K itself by power iteration (K v from the
 //! analytic force differential): within ×1.73 of the measured limit for the dense ring, and
-//! exact for an isolated marker (docs/bench/ib.md).
+//! exact for an isolated marker (BENCHMARKS.md, immersed boundary).
 
 use super::interp::{interpolate, spread, Stencils};
 use crate::grid::Loc;

@@ -82,7 +82,7 @@ fn mean_pressure(sys: &IbSystem<f64>, c: [f64; 2], lo: f64, hi: f64) -> f64 {
 /// r ± 2.5h, which shifts the jump by O(K h²/r²) ≈ 0.8 %; the no-slip end walls (where the
 /// kernel is clipped and the spread force is 23 % short in the first cell row) disturb the
 /// mid-plane: measured −2.2 % with 16 cells in z, −0.4 % with 32 (`laplace_sweep`, recorded in
-/// docs/bench/ib.md). 2 % allows that and fails for a wrong h³ scaling, sign or factor.
+/// BENCHMARKS.md, immersed boundary). 2 % allows that and fails for a wrong h³ scaling, sign or factor.
 /// Leakage: IB membranes leak because the interpolated velocity is not exactly divergence-free
 /// (Peskin & Printz 1993); measured area loss 5·10⁻⁵ over the run, bounded by 10⁻³.
 #[test]

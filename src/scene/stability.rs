@@ -17,7 +17,7 @@
 //! initial one for a run). The Gershgorin bound is conservative (it ignores the projection and
 //! viscosity and bounds the spectral radius by row sums); the power-iteration estimate
 //! (`ib::stability::stable_dt_power`) is reported beside it so a user can see how much room
-//! there is. The measured boundary against both is in docs/bench/stability.md
+//! there is. The measured boundary against both is in BENCHMARKS.md, stability limits
 //! (tests/stability_boundary.rs).
 //!
 //! Reference: Peskin, Acta Numerica 11 (2002) §8 for the explicit IB limit; the viscous and
@@ -100,7 +100,7 @@ pub fn auto_dt<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64) -> Result
 }
 
 /// [`auto_dt`], with `power = Some(n)`: the IB limit is the power-iteration estimate after n
-/// iterations (sharper: the measured limit is 1.07–1.11× it, docs/bench/stability.md) instead
+/// iterations (sharper: the measured limit is 1.07–1.11× it, BENCHMARKS.md, stability limits) instead
 /// of the Gershgorin bound. This is `dt_estimate = "power"` of a scene.
 pub fn auto_dt_with<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64, power: Option<usize>) -> Result<AutoDt> {
     if !(safety.is_finite() && safety > 0.0 && safety <= 1.0) {
