@@ -187,7 +187,7 @@ fn valve_placement_is_a_rotation_onto_the_root_with_commissures_between_the_sinu
         };
         assert!((a.radius(s, ang) - base).abs() < 1e-9, "commissure {m}: ρ = {} vs base {base}", a.radius(s, ang));
         // And a cusp centre (θ + 60°) is where the sinus bulges most.
-        let mid = pl.rotate([(th + 1.0472).cos(), (th + 1.0472).sin(), 0.0]);
+        let mid = pl.rotate([(th + std::f64::consts::FRAC_PI_3).cos(), (th + std::f64::consts::FRAC_PI_3).sin(), 0.0]);
         let ang = dot(mid, e2).atan2(dot(mid, e1));
         assert!(a.radius(a.s_annulus + 1.0, ang) > a.params.sinus_radius - 1e-4);
     }
