@@ -177,7 +177,9 @@ impl fsi::Scene3d for AortaScene {
                 } else {
                     built.push(format!("box grown from {}×{}×{} to {}×{}×{} cells on the faces without ports (multigrid)", n[0], n[1], n[2], n8[0], n8[1], n8[2]));
                     let g = crate::grid::Grid::new(n8, dx, origin);
-                    (g, crate::vessel::import::import_vessel(&path, &g, &m.import)?)
+                    // The surface is already read and in box coordinates: rebuild on the new grid
+                    // without reading the file again.
+                    (g, crate::vessel::import::vessel_from_surface(&vessel0.name, vessel0.surface, &g, &m.import)?)
                 };
                 let placement = placement_from(m).map_err(|msg| Error::Scene { file: self.origin.clone(), message: msg })?;
                 let l = &vessel.lumen;

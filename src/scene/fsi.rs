@@ -279,9 +279,9 @@ impl Excursions {
         Excursions { structures, targets, worst }
     }
 
-    /// Current largest excursion per structure (cm), updating the running maxima.
-    fn measure(&mut self, model: &crate::structure::ForceModel, x: &[[f64; 3]]) -> Vec<f64> {
-        let mut now = Vec::with_capacity(self.structures.len());
+    /// Appends the current largest excursion per structure (cm) to `now`, updating the running
+    /// maxima.
+    fn measure(&mut self, model: &crate::structure::ForceModel, x: &[[f64; 3]], now: &mut Vec<f64>) {
         for (k, (&s, ts)) in self.structures.iter().zip(&self.targets).enumerate() {
             let off = model.range(s).start;
             let (mut e, mut at) = (0.0f64, 0usize);
@@ -296,7 +296,6 @@ impl Excursions {
             }
             now.push(e);
         }
-        now
     }
 
     fn summary(&self, model: &crate::structure::ForceModel) -> Vec<(String, f64, usize)> {
@@ -468,7 +467,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 row.push(grad);
                 row.push(ring);
                 row.push(rep.fluid.max_velocity);
-                row.extend(excursions.measure(a.ib.model(), a.ib.positions()));
+                excursions.measure(a.ib.model(), a.ib.positions(), &mut row);
                 if let Some(c) = csv.as_mut() {
                     c.row(&row)?;
                 }
