@@ -344,7 +344,7 @@ fn time_steps(circ: &mut dyn Circulation, steps: u64) -> Vec<f64> {
 // MCAP cost per step. Run with
 //   cargo test --test cosim_bus bench_round_trip -- --ignored --nocapture
 #[test]
-#[ignore]
+#[ignore = "benchmark: cargo test --test cosim_bus bench_round_trip -- --ignored --nocapture"]
 fn bench_round_trip() {
     let steps = 20_000;
     let mut native = Model::from_file(&model_path("rcr")).unwrap();

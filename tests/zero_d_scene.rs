@@ -123,7 +123,7 @@ fn cusp_run_prints_the_summary() {
 // (8 µs), without file output, next to the circulation alone driven by the same flows, in one
 // run. `cargo test --no-default-features --test zero_d_scene -- --ignored --nocapture bench`
 #[test]
-#[ignore]
+#[ignore = "benchmark: cargo test --test zero_d_scene bench -- --ignored --nocapture"]
 fn bench_zero_d_scene_steps_per_second() {
     use lpn::Circulation;
     let text = std::fs::read_to_string(repo().join("scenes/0d.toml")).unwrap();
