@@ -241,3 +241,44 @@ fn tube_scene_in_f32_follows_f64() {
     let _ = std::fs::remove_dir_all(&d64);
     let _ = std::fs::remove_dir_all(&d32);
 }
+
+/// `[fluid] penalty_rate` holds η/ρ fixed in physical units. Set to ¼/Δt of the run's own Δt it
+/// is the paper's penalty (the per-step factor differs from ¼ by round-off only), so the flows
+/// agree to 1e-9 of their size; at ½/Δt the penalties are twice as strong and the flows move by
+/// more than 1e-4 of their size (the key acts). The summary names which strength was used.
+#[test]
+fn fixed_penalty_rate_at_the_runs_dt_is_the_papers_penalty() {
+    let path = root().join("scenes").join("valve-in-tube.toml");
+    let steps = 12;
+    let opts = tiny_opts(steps);
+    let run = |set: &[String], tag: &str| {
+        let Scene::Tube(s) = Scene::from_file_with(&path, set).unwrap() else { panic!() };
+        let mut a = s.build_with::<f64>(0.2).unwrap();
+        let d = std::env::temp_dir().join(format!("cusp-scene-rate-{tag}-{}", std::process::id()));
+        let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap();
+        let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
+        let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = header.iter().position(|h| *h == "q_lv_ml_s").unwrap();
+        let q: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
+        let _ = std::fs::remove_dir_all(&d);
+        (sum, q)
+    };
+    let (paper, q0) = run(&[], "paper");
+    assert!(paper.penalty.contains("the paper"), "{}", paper.penalty);
+    let same = format!("fluid.penalty_rate={:?}", 0.25 / paper.dt);
+    let (fixed, q1) = run(&[same], "same");
+    assert!(fixed.penalty.contains("fixed"), "{}", fixed.penalty);
+    assert_eq!(fixed.dt, paper.dt);
+    let scale = q0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(scale > 0.0 && q0.len() as u64 == steps && q1.len() == q0.len());
+    let diff = |a: &[f64], b: &[f64]| a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    assert!(diff(&q0, &q1) <= 1e-9 * scale, "fixed rate ¼/Δt differs from the paper by {:e} of {scale:e}", diff(&q0, &q1));
+    let (_, q2) = run(&[format!("fluid.penalty_rate={:?}", 0.5 / paper.dt)], "double");
+    assert!(diff(&q0, &q2) > 1e-4 * scale, "twice the penalty changed q by only {:e} of {scale:e}", diff(&q0, &q2));
+    // A rate that makes the first step unstable is refused with the penalty named.
+    let Scene::Tube(s) = Scene::from_file_with(&path, &[format!("fluid.penalty_rate={:?}", 3.0 / paper.dt)]).unwrap() else { panic!() };
+    let mut a = s.build_with::<f64>(0.2).unwrap();
+    let err = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, None).unwrap_err().to_string();
+    assert!(err.contains("penalty") && err.contains("largest stable dt"), "{err}");
+}

@@ -331,6 +331,15 @@ impl<T: Real> FluidSolver<T> {
                 valid: "must lie in [0, 2) for the explicit penalty to be stable (paper: 0.25)",
             });
         }
+        if let Some(r) = p.rate {
+            if !(r.is_finite() && r > 0.0) {
+                return Err(FluidError::BadParameter {
+                    name: "penalty rate",
+                    value: r,
+                    valid: "η/ρ ([fluid] penalty_rate) must be finite and > 0 1/s; the paper's ¼/Δt at Δt = 3.1e-5 s is 8.1e3",
+                });
+            }
+        }
         if !(p.layer_width.is_finite() && p.layer_width >= 0.0) {
             return Err(FluidError::BadParameter {
                 name: "layer_width",
@@ -492,6 +501,20 @@ impl<T: Real> FluidSolver<T> {
                 what: format!("dt exceeds the viscous limit ρh²/(12μ) = {dtv:.3e} s of the explicit step (everywhere)"),
             });
         }
+        let kappa = self.penalties.kappa(dt);
+        if kappa >= 2.0 {
+            let c = g.extent();
+            let r = self.penalties.rate.unwrap_or(f64::NAN);
+            return Err(FluidError::Unstable {
+                step: self.steps + 1,
+                t: self.time(),
+                location: [g.origin[0] + 0.5 * c[0], g.origin[1] + 0.5 * c[1], g.origin[2] + 0.5 * c[2]],
+                cfl: self.u.max_abs() * 3.0 * dt / h,
+                dt,
+                dt_stable: 2.0 / r,
+                what: format!("the explicit penalty factor η Δt/ρ = {kappa:.3} must stay below 2 (η/ρ = {r:.4e} 1/s held fixed)"),
+            });
+        }
         let mut times = PhaseTimes::default();
 
         // 1. Predictor.
@@ -512,7 +535,7 @@ impl<T: Real> FluidSolver<T> {
             dt_over_rho: T::from_f64(dt / rho),
             convection: self.params.convection,
             upwind: T::from_f64(self.params.upwind),
-            eta: T::from_f64(pen.eta_factor),
+            eta: T::from_f64(kappa),
             damp_all,
         };
         let outside = if exterior {

@@ -5,6 +5,12 @@
 //! Applied explicitly inside the predictor it changes u* by −κ_f w (u − u_goal), which is
 //! stable for any Δt (|1 − κ_f w| < 1).
 //!
+//! With η = κ_f ρ/Δt the model itself changes with Δt: halving Δt doubles every feedback force.
+//! [`Penalties::rate`] instead holds η/ρ = r fixed in physical units (1/s), so the per-step
+//! factor is κ = r Δt; the explicit update then needs κ < 2, i.e. Δt < 2/r, and a step past
+//! that stops with [`FluidError::Unstable`](super::FluidError::Unstable). r = κ_f/Δt₀ reproduces
+//! the paper's penalties at Δt₀ exactly, which makes a Δt-refinement study of one fixed model.
+//!
 //! - **Boundary layer (§2.5a)**: faces within `layer_width` of a side; weight
 //!   w(d) = ½[1 + cos(π d / layer_width)] for distance d < `layer_width` (0.1 cm in the paper).
 //!   Inside an inlet port's footprint: **flow averaging (§2.5b)**, the normal component pulled to
@@ -30,6 +36,9 @@ use lpn::PortKind;
 pub struct Penalties {
     /// κ_f in η = κ_f ρ/Δt (¼ in the paper).
     pub eta_factor: f64,
+    /// η/ρ held fixed (1/s) instead of κ_f ρ/Δt: the per-step factor becomes r Δt. None: the
+    /// paper's Δt-scaled penalties.
+    pub rate: Option<f64>,
     /// Flow averaging at inlet ports.
     pub inlet_averaging: bool,
     /// Backflow stabilisation at outlet ports.
@@ -49,6 +58,7 @@ impl Penalties {
     pub fn none() -> Self {
         Penalties {
             eta_factor: 0.25,
+            rate: None,
             inlet_averaging: false,
             outlet_backflow: false,
             boundary_layer: false,
@@ -63,12 +73,23 @@ impl Penalties {
     pub fn paper() -> Self {
         Penalties {
             eta_factor: 0.25,
+            rate: None,
             inlet_averaging: true,
             outlet_backflow: true,
             boundary_layer: true,
             layer_width: 0.1,
             startup_until: 0.1,
             exterior_damping: true,
+        }
+    }
+}
+
+impl Penalties {
+    /// The per-step factor κ (the change of u* is −κ w (u − u_goal)) at time step `dt`.
+    pub fn kappa(&self, dt: f64) -> f64 {
+        match self.rate {
+            Some(r) => r * dt,
+            None => self.eta_factor,
         }
     }
 }

@@ -881,8 +881,10 @@ fn bad_parameters_are_named() {
 /// Start-up clamp and exterior damping are exact identities on an inviscid, non-convecting,
 /// divergence-free flow (the step is then linear and the projection the identity): the clamp,
 /// and an all-outside mask, scale every velocity by 1 − κ_f = 0.75 per step; an all-inside
-/// mask leaves it unchanged. Tolerance 1e-9 of max|u|: the Poisson tolerance (1e-11) times the
-/// conditioning, with room for round-off.
+/// mask leaves it unchanged. With η/ρ = r held fixed (`Penalties::rate`) the factor is 1 − r Δt
+/// instead (Δt = 1e-3 s here: r = 100 gives 0.9, r = 1500 gives −0.5), and r Δt ≥ 2 is refused
+/// as unstable before anything moves. Tolerance 1e-9 of max|u|: the Poisson tolerance (1e-11)
+/// times the conditioning, with room for round-off.
 #[test]
 fn startup_clamp_and_exterior_damping_scale_the_flow_by_three_quarters() {
     let g = unit_grid([8, 8, 8]);
@@ -938,15 +940,38 @@ fn startup_clamp_and_exterior_damping_scale_the_flow_by_three_quarters() {
         exterior_damping: true,
         ..Penalties::none()
     };
+    let fixed = |r: f64, p: &Penalties| Penalties { rate: Some(r), ..p.clone() };
     for (name, pen, mask, expect) in [
-        ("clamp", clamp, None, 0.75),
+        ("clamp", clamp.clone(), None, 0.75),
         ("all outside", exterior.clone(), Some(false), 0.75),
-        ("all inside", exterior, Some(true), 1.0),
+        ("all inside", exterior.clone(), Some(true), 1.0),
+        ("clamp, η/ρ = 100/s", fixed(100.0, &clamp), None, 0.9),
+        ("all outside, η/ρ = 1500/s", fixed(1500.0, &exterior), Some(false), -0.5),
     ] {
         let (ratio, worst) = run(pen, mask);
         assert!(
             (ratio - expect).abs() < 1e-9 && worst < 1e-9 * umax,
             "{name}: ratio {ratio}, deviation {worst:e}"
         );
+    }
+    // Past the explicit limit Δt < 2ρ/η: refused with the limit named, the state untouched.
+    let bnd = BoundaryBuilder::walls(g).build().unwrap();
+    let mut s = FluidSolver::<f64>::new(g, FluidParams { mu: 0.0, convection: Convection::Off, ..FluidParams::default() }, bnd).unwrap();
+    s.set_penalties(fixed(2500.0, &clamp)).unwrap();
+    s.velocity_mut().c = fields.u.c.clone();
+    match s.step(1e-3, &FaceField::zeros(g)) {
+        Err(FluidError::Unstable { dt_stable, what, .. }) => {
+            assert!((dt_stable - 8e-4).abs() < 1e-15, "largest stable Δt {dt_stable}");
+            assert!(what.contains("penalty"), "{what}");
+        }
+        other => panic!("expected the penalty instability error, got {other:?}"),
+    }
+    assert_eq!(s.velocity().c, fields.u.c, "a refused step must leave the velocity as it was");
+    assert_eq!(s.step_count(), 0);
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        assert!(matches!(
+            s.set_penalties(fixed(bad, &clamp)),
+            Err(FluidError::BadParameter { name: "penalty rate", .. })
+        ));
     }
 }

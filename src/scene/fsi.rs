@@ -124,7 +124,7 @@ pub(crate) use scene3d_sections;
 pub fn immerse<T: Real>(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec: &FluidSpec, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<T>> {
     let params = crate::fluid::FluidParams { rho: fluid_spec.rho, mu: fluid_spec.mu, upwind: fluid_spec.upwind, ..Default::default() };
     let mut fluid: FluidSolver<T> = FluidSolver::new(grid, params, boundary)?;
-    fluid.set_penalties(penalties)?;
+    fluid.set_penalties(Penalties { rate: fluid_spec.penalty_rate, ..penalties })?;
     if let Some(m) = interior {
         fluid.set_interior_mask(m)?;
     }
@@ -173,6 +173,9 @@ pub struct FsiSummary {
     pub dt_viscous: f64,
     /// Which limit set Δt ("IB stiffness", "CFL", "viscous", or "fixed by the scene").
     pub dt_limit: String,
+    /// The feedback penalties' strength: "η = ρ/(4Δt)" (the paper) or "η/ρ = … 1/s fixed",
+    /// with the per-step factor κ = η Δt/ρ at the run's Δt.
+    pub penalty: String,
     pub simulated: f64,
     pub wall_seconds: f64,
     pub beat_used: String,
@@ -212,6 +215,7 @@ impl std::fmt::Display for FsiSummary {
             "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s, viscous limit {:.3e} s; set by: {}), {:.4} s simulated in {:.1} s wall",
             self.name, self.precision, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.dt_viscous, self.dt_limit, self.simulated, self.wall_seconds
         )?;
+        writeln!(f, "  feedback penalties: {}", self.penalty)?;
         writeln!(f, "  summary over {}", self.beat_used)?;
         writeln!(f, "  cardiac output {:.3} L/min, stroke volume {:.2} ml, regurgitant volume {:.2} ml, peak flow {:.1} ml/s", self.cardiac_output_l_min, self.stroke_volume_ml, self.regurgitant_volume_ml, self.peak_flow_ml_s)?;
         writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg)?;
@@ -598,6 +602,13 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         dt_cfl,
         dt_viscous: chosen.viscous,
         dt_limit: chosen.limit.clone(),
+        penalty: {
+            let pen = a.ib.fluid().penalties();
+            match pen.rate {
+                Some(r) => format!("η/ρ = {r:.5e} 1/s fixed (κ = {:.4} per step)", pen.kappa(dt)),
+                None => format!("η = {}ρ/Δt (the paper; κ = {} per step)", pen.eta_factor, pen.eta_factor),
+            }
+        },
         simulated: steps_total as f64 * dt,
         wall_seconds: wall0.elapsed().as_secs_f64(),
         beat_used,
@@ -822,6 +833,10 @@ pub struct FluidSpec {
     /// positions, forces and every sum stay f64.
     #[serde(default)]
     pub precision: Precision,
+    /// η/ρ of every feedback penalty held fixed (1/s) instead of the paper's ¼/Δt
+    /// (`fluid::penalty`): the model then no longer changes with Δt. Unset: the paper.
+    #[serde(default)]
+    pub penalty_rate: Option<f64>,
 }
 
 /// `[fluid] precision`.
@@ -841,7 +856,7 @@ fn default_mu() -> f64 {
 }
 impl Default for FluidSpec {
     fn default() -> Self {
-        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0, precision: Precision::F64 }
+        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0, precision: Precision::F64, penalty_rate: None }
     }
 }
 
