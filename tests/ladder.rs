@@ -90,11 +90,12 @@ fn dry_run_prints_one_command_per_variant_and_runs_nothing() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
     let lines: Vec<&str> = text.lines().collect();
-    // Two baselines and the six knobs.
-    assert_eq!(lines.len(), 8, "{text}");
+    // Two baselines and the seven knobs.
+    assert_eq!(lines.len(), 9, "{text}");
     assert!(lines[0].contains("--rung coarsest") && lines[1].contains("--rung coarse "), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set aorta.wall=penalty")) && lines.iter().any(|l| l.contains("--in-process")), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set fluid.precision=f32")), "{text}");
+    assert!(lines.iter().any(|l| l.contains("--set circulation.coupling=implicit")), "{text}");
     assert!(!dir.exists());
 }
 

@@ -4,6 +4,7 @@
 //! Every run here is a few dozen steps on the coarsest rung (Δx = 0.2 cm); the whole file runs
 //! in well under a minute on 2 cores.
 
+use cusp::coupling::Scheme;
 use cusp::scene::fsi::{self, rung_dx, DtChoice, RunOptions, Scene3d, Transport};
 use cusp::scene::Scene;
 use std::path::PathBuf;
@@ -20,7 +21,7 @@ fn scene(name: &str) -> Scene {
 }
 
 fn tiny_opts(steps: u64) -> RunOptions {
-    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps) }
+    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit }
 }
 
 #[test]
@@ -281,4 +282,87 @@ fn fixed_penalty_rate_at_the_runs_dt_is_the_papers_penalty() {
     let mut a = s.build_with::<f64>(0.2).unwrap();
     let err = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, None).unwrap_err().to_string();
     assert!(err.contains("penalty") && err.contains("largest stable dt"), "{err}");
+}
+
+/// A rollback of the 3D side repeats a step bitwise: save, step with one set of port
+/// pressures, restore, step with another, restore, and step with the first again. The implicit
+/// coupling relies on exactly this.
+#[test]
+fn a_restored_3d_state_repeats_its_step_bitwise() {
+    let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
+    let mut a = s.build_with::<f64>(0.2).unwrap();
+    let dt = 2e-5;
+    let ports = a.ib.fluid().ports().len();
+    let set = |a: &mut fsi::Assembly<f64>, p: f64| {
+        for i in 0..ports {
+            a.ib.fluid_mut().try_set_port_pressure(i, p * (i + 1) as f64).unwrap();
+        }
+    };
+    for _ in 0..3 {
+        set(&mut a, 500.0);
+        a.ib.step(dt).unwrap();
+    }
+    let snap = a.ib.save();
+    let state = |a: &fsi::Assembly<f64>| (a.ib.fluid().velocity().c.clone(), a.ib.fluid().pressure().v.clone(), a.ib.positions().to_vec(), a.ib.fluid().time_ns(), a.ib.fluid().step_count());
+    let run2 = |a: &mut fsi::Assembly<f64>, p: f64| {
+        for _ in 0..2 {
+            set(a, p);
+            a.ib.step(dt).unwrap();
+        }
+    };
+    run2(&mut a, 1000.0);
+    let first = state(&a);
+    a.ib.restore(&snap).unwrap();
+    run2(&mut a, 3000.0);
+    let other = state(&a);
+    assert_ne!(first.0, other.0, "different port pressures must give a different flow");
+    a.ib.restore(&snap).unwrap();
+    assert_eq!(a.ib.fluid().step_count(), 3);
+    run2(&mut a, 1000.0);
+    let again = state(&a);
+    assert!(first == again, "the repeated steps differ from the first ones");
+}
+
+/// The implicit 3D–0D coupling: within every step the pressures the 3D side used and the ones
+/// the circulation returned for its flows agree to the tolerance (0.1 dyn/cm² + 1e-9 ‖p‖),
+/// which takes more than one try per step; the explicit scheme's last pair differs by the
+/// one-step lag, far more than that. Both schemes give nearly the same flow over these few
+/// steps (within 5 % of its size: the lag is one 2e-5 s step).
+#[test]
+fn implicit_coupling_agrees_within_each_step() {
+    let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
+    let steps = 12;
+    let run = |coupling: Scheme, tag: &str| {
+        let mut a = s.build_with::<f64>(0.2).unwrap();
+        let d = std::env::temp_dir().join(format!("cusp-scene-coupling-{tag}-{}", std::process::id()));
+        let opts = RunOptions { coupling, ..tiny_opts(steps) };
+        let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap();
+        let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
+        let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
+        let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+        let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+        let _ = std::fs::remove_dir_all(&d);
+        // The circulation's last answer against what the 3D side used in the last step (dyn/cm²).
+        let used = a.ib.fluid().port_pressures();
+        let names: Vec<String> = a.ib.fluid().ports().into_iter().map(|(n, _)| n).collect();
+        let last = rows.last().unwrap();
+        let gap = names.iter().zip(&used).fold(0.0f64, |m, (n, u)| {
+            let c = header.iter().position(|h| *h == format!("p_{n}_mmHg")).unwrap();
+            m.max((last[c] * lpn::units::MMHG - u).abs())
+        });
+        let cq = header.iter().position(|h| h == "q_lv_ml_s").unwrap();
+        (sum, gap, rows.iter().map(|r| r[cq]).collect::<Vec<f64>>(), used)
+    };
+    let (se, gap_e, qe, _) = run(Scheme::Explicit, "explicit");
+    let (si, gap_i, qi, used_i) = run(Scheme::Implicit(fsi::implicit_3d()), "implicit");
+    assert_eq!((se.coupling.as_str(), si.coupling.as_str()), ("explicit", "implicit"));
+    assert_eq!(se.coupling_tries, steps);
+    assert!(si.coupling_tries > steps && si.coupling_max_tries >= 2 && si.coupling_max_tries < 50, "tries {} in {steps} steps, at most {}", si.coupling_tries, si.coupling_max_tries);
+    let tol = 0.1 + 1e-9 * used_i.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    assert!(gap_i <= tol, "implicit: the 3D side used pressures {gap_i:e} dyn/cm² away from the circulation's (tolerance {tol:e})");
+    assert!(gap_e > 100.0 * tol, "explicit: the one-step lag is only {gap_e:e} dyn/cm²");
+    let scale = qe.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let diff = qe.iter().zip(&qi).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+    assert!(scale > 0.0 && diff > 0.0 && diff < 0.05 * scale, "implicit against explicit q: {diff:e} of {scale:e}");
+    eprintln!("implicit: {} tries for {steps} steps (max {}), last gap {gap_i:e} dyn/cm²; explicit lag {gap_e:e} dyn/cm²; q differs by {diff:e} of {scale:e} ml/s", si.coupling_tries, si.coupling_max_tries);
 }

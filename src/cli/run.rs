@@ -73,13 +73,14 @@ fn run_scene_3d(s: &impl Scene3d, args: &Args, out: &std::path::Path) -> Result<
 fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path) -> Result<()> {
     let transport = if args.in_process { Transport::InProcess } else { s.circulation().transport };
     let (model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
+    let circulation = s.circulation();
     let t0 = std::time::Instant::now();
     let mut a = s.build_with::<T>(dx)?;
     for line in &a.built {
         eprintln!("built: {line}");
     }
     eprintln!("assembly built in {:.1} s", t0.elapsed().as_secs_f64());
-    let mut opts = fsi::run_options(time, output, !args.quiet);
+    let mut opts = fsi::run_options(time, circulation, output, !args.quiet);
     if let Some(b) = args.beats {
         if !(b.is_finite() && b > 0.0) {
             return Err(crate::Error::Usage(format!("--beats {b}: must be a positive number of beats")));

@@ -137,6 +137,67 @@ fn check_finite(what: &str, step: u64, ports: &[PortInfo], v: &[f64]) -> Result<
     }
 }
 
+/// The implicit scheme's fixed point within one step, shared by [`run`] and the 3D loop
+/// (`scene::fsi`): after each try with pressures `guess` gave the circulation's answer
+/// `p_new`, [`FixedPoint::converged`] says whether to accept it or relaxes `guess` for the next
+/// try (the caller rolls both sides back in between).
+#[derive(Debug, Clone)]
+pub struct FixedPoint {
+    opts: Implicit,
+    omega: f64,
+    aitken_prev: Option<(Vec<f64>, f64)>,
+    /// Tries so far in this step.
+    pub iterations: usize,
+    /// ‖p_new − guess‖∞ of the last try (dyn/cm²).
+    pub residual: f64,
+}
+
+impl FixedPoint {
+    pub fn new(opts: Implicit) -> FixedPoint {
+        let omega = match opts.relaxation {
+            Relaxation::Fixed(w) => w,
+            Relaxation::Aitken { initial, .. } => initial,
+        };
+        FixedPoint { opts, omega, aitken_prev: None, iterations: 0, residual: f64::INFINITY }
+    }
+
+    /// True when `p_new` (the circulation's pressures after a try with `guess`) is within the
+    /// tolerance of `guess`: accept it. Otherwise `guess` becomes guess + ω r for the next try;
+    /// an error after `max_iterations` tries (`step`, `t_ns` name where).
+    pub fn converged(&mut self, guess: &mut [f64], p_new: &[f64], step: u64, t_ns: i64) -> Result<bool> {
+        self.iterations += 1;
+        let r: Vec<f64> = p_new.iter().zip(guess.iter()).map(|(a, b)| a - b).collect();
+        let r_inf = r.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        let p_inf = p_new.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        self.residual = r_inf;
+        let tol = self.opts.tol_abs + self.opts.tol_rel * p_inf;
+        if r_inf <= tol {
+            return Ok(true);
+        }
+        if self.iterations >= self.opts.max_iterations {
+            return Err(Error::Coupling(format!(
+                "implicit coupling did not converge at step {step} (t = {t_ns} ns): residual {r_inf:.3e} dyn/cm² after {} iterations (tolerance {tol:.3e}); raise max_iterations or lower dt",
+                self.iterations
+            )));
+        }
+        if let Relaxation::Aitken { max, .. } = self.opts.relaxation {
+            if let Some((r_prev, w_prev)) = &self.aitken_prev {
+                let dr: Vec<f64> = r.iter().zip(r_prev).map(|(a, b)| a - b).collect();
+                let den: f64 = dr.iter().map(|x| x * x).sum();
+                if den > 0.0 {
+                    let num: f64 = r_prev.iter().zip(&dr).map(|(a, b)| a * b).sum();
+                    self.omega = (-w_prev * num / den).clamp(-max, max);
+                }
+            }
+            self.aitken_prev = Some((r.clone(), self.omega));
+        }
+        for (g, ri) in guess.iter_mut().zip(&r) {
+            *g += self.omega * ri;
+        }
+        Ok(false)
+    }
+}
+
 /// Run `schedule` with `scheme`, calling `observe` after every step.
 pub fn run<D: Domain>(
     circ: &mut dyn Circulation,
@@ -167,7 +228,6 @@ pub fn run<D: Domain>(
     let mut q_circ = vec![0.0; n];
     let mut total = 0u64;
     let mut worst = 0usize;
-    let mut aitken_prev: Option<(Vec<f64>, f64)> = None;
     for k in 1..=schedule.steps {
         let t = schedule.t0_ns + (k as i64 - 1) * schedule.dt_ns;
         let iterations = match scheme {
@@ -183,51 +243,22 @@ pub fn run<D: Domain>(
                 let snap_c = circ.save();
                 let snap_d = domain.save();
                 let mut guess = p.clone();
-                let mut omega = match opts.relaxation {
-                    Relaxation::Fixed(w) => w,
-                    Relaxation::Aitken { initial, .. } => initial,
-                };
-                aitken_prev = None;
-                let mut it = 0usize;
+                let mut fp = FixedPoint::new(opts);
                 loop {
-                    it += 1;
                     to_dom(&guess, &mut p_dom);
                     let q = domain.step(t, schedule.dt_ns, &p_dom)?;
                     to_circ(&q, &mut q_circ);
                     check_finite("flow", k, &cports, &q_circ)?;
                     let p_new = circ.advance(t, schedule.dt_ns, &q_circ)?;
                     check_finite("pressure", k, &cports, &p_new)?;
-                    let r: Vec<f64> = p_new.iter().zip(&guess).map(|(a, b)| a - b).collect();
-                    let r_inf = r.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-                    let p_inf = p_new.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-                    if r_inf <= opts.tol_abs + opts.tol_rel * p_inf {
+                    if fp.converged(&mut guess, &p_new, k, t)? {
                         p = p_new;
                         break;
                     }
-                    if it >= opts.max_iterations {
-                        return Err(Error::Coupling(format!(
-                            "implicit coupling did not converge at step {k} (t = {t} ns): residual {r_inf:.3e} dyn/cm² after {it} iterations (tolerance {:.3e}); raise max_iterations or lower dt",
-                            opts.tol_abs + opts.tol_rel * p_inf
-                        )));
-                    }
-                    if let Relaxation::Aitken { max, .. } = opts.relaxation {
-                        if let Some((r_prev, w_prev)) = &aitken_prev {
-                            let dr: Vec<f64> = r.iter().zip(r_prev).map(|(a, b)| a - b).collect();
-                            let den: f64 = dr.iter().map(|x| x * x).sum();
-                            if den > 0.0 {
-                                let num: f64 = r_prev.iter().zip(&dr).map(|(a, b)| a * b).sum();
-                                omega = (-w_prev * num / den).clamp(-max, max);
-                            }
-                        }
-                        aitken_prev = Some((r.clone(), omega));
-                    }
                     circ.restore(&snap_c)?;
                     domain.restore(&snap_d);
-                    for (g, ri) in guess.iter_mut().zip(&r) {
-                        *g += omega * ri;
-                    }
                 }
-                it
+                fp.iterations
             }
         };
         check_finite("pressure", k, &cports, &p)?;
@@ -235,7 +266,6 @@ pub fn run<D: Domain>(
         worst = worst.max(iterations);
         observe(&StepResult { step: k, t_ns: t + schedule.dt_ns, flows: &q_circ, pressures: &p, iterations })?;
     }
-    let _ = aitken_prev;
     Ok(RunSummary { steps: schedule.steps, total_iterations: total, max_iterations: worst, pressures: p })
 }
 

@@ -141,6 +141,19 @@ impl From<FluidError> for crate::Error {
     }
 }
 
+/// A copy of a [`FluidSolver`]'s time-dependent state ([`FluidSolver::save_state`]).
+#[derive(Debug, Clone)]
+pub struct FluidState<T: Real> {
+    grid: Grid,
+    u: FaceField<T>,
+    nhist: FaceField<T>,
+    p: CellField<T>,
+    patch_pressures: Vec<f64>,
+    t_ns: i64,
+    steps: u64,
+    dt_prev: f64,
+}
+
 /// Wall-clock seconds spent in each phase of a step.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PhaseTimes {
@@ -320,6 +333,47 @@ impl<T: Real> FluidSolver<T> {
 
     pub fn penalties(&self) -> &Penalties {
         &self.penalties
+    }
+
+    /// Everything a step changes or reads from the past: velocity, the AB2 history, the
+    /// pressure (it warm-starts the next solve), the port pressures and the clock. Restoring it
+    /// makes the next step repeat bitwise (the implicit 3D–0D coupling rolls back with it).
+    pub fn save_state(&self) -> FluidState<T> {
+        FluidState {
+            grid: self.grid,
+            u: self.u.clone(),
+            nhist: self.nhist.clone(),
+            p: self.p.clone(),
+            patch_pressures: self.boundary.patches.iter().map(|p| p.pressure).collect(),
+            t_ns: self.t_ns,
+            steps: self.steps,
+            dt_prev: self.dt_prev,
+        }
+    }
+
+    /// Back to a state from [`save_state`](Self::save_state) of this solver; a state of another
+    /// grid or boundary is refused. A pending setter error is dropped with the step it belonged to.
+    pub fn restore_state(&mut self, s: &FluidState<T>) -> Result<(), FluidError> {
+        if s.grid != self.grid || s.patch_pressures.len() != self.boundary.patches.len() {
+            return Err(FluidError::GridMismatch {
+                expected: format!("{} with {} patches", self.grid, self.boundary.patches.len()),
+                got: format!("{} with {} patches", s.grid, s.patch_pressures.len()),
+            });
+        }
+        for (dst, src) in [(&mut self.u, &s.u), (&mut self.nhist, &s.nhist)] {
+            for (d, c) in dst.c.iter_mut().zip(&src.c) {
+                d.copy_from_slice(c);
+            }
+        }
+        self.p.v.copy_from_slice(&s.p.v);
+        for (patch, &pr) in self.boundary.patches.iter_mut().zip(&s.patch_pressures) {
+            patch.pressure = pr;
+        }
+        self.t_ns = s.t_ns;
+        self.steps = s.steps;
+        self.dt_prev = s.dt_prev;
+        self.pending_error = None;
+        Ok(())
     }
 
     /// Switch the feedback forces (see [`penalty`]).

@@ -114,6 +114,13 @@ impl std::fmt::Display for IbStepReport {
 }
 
 /// A fluid with immersed structures, advanced by the explicit IB step.
+/// A saved [`IbSystem`] state ([`IbSystem::save`]).
+#[derive(Debug, Clone)]
+pub struct IbState<T: Real> {
+    fluid: crate::fluid::FluidState<T>,
+    x: Vec<[f64; 3]>,
+}
+
 pub struct IbSystem<T: Real = f64> {
     fluid: FluidSolver<T>,
     model: ForceModel,
@@ -167,6 +174,22 @@ impl<T: Real> IbSystem<T> {
             return Err(sys.marker_error(b, "initial position"));
         }
         Ok(sys)
+    }
+
+    /// The fluid state and the marker positions X^n: all a step depends on besides the
+    /// (time-independent) force model, for a rollback ([`IbSystem::restore`]).
+    pub fn save(&self) -> IbState<T> {
+        IbState { fluid: self.fluid.save_state(), x: self.x.clone() }
+    }
+
+    /// Back to a state from [`IbSystem::save`]; the next step then repeats bitwise.
+    pub fn restore(&mut self, s: &IbState<T>) -> Result<(), IbError> {
+        if s.x.len() != self.x.len() {
+            return Err(IbError::Config { what: "state", message: format!("a saved state of {} markers cannot restore a system of {}", s.x.len(), self.x.len()) });
+        }
+        self.fluid.restore_state(&s.fluid).map_err(|e| IbError::Config { what: "state", message: e.to_string() })?;
+        self.x.copy_from_slice(&s.x);
+        Ok(())
     }
 
     pub fn fluid(&self) -> &FluidSolver<T> {

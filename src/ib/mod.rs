@@ -15,7 +15,7 @@ mod bench;
 #[cfg(test)]
 mod tests;
 
-pub use integrator::{IbParams, IbStepReport, IbSystem, IbTimes};
+pub use integrator::{IbParams, IbState, IbStepReport, IbSystem, IbTimes};
 pub use interp::{interpolate, spread, Stencils};
 pub use kernel::Kernel;
 pub use stability::{stable_dt, StableDt};

@@ -32,6 +32,7 @@
 //! diastolic / mean pressure from the P_Ao probe. Metrics: I1, I2, IR on the slices with U_T
 //! formed at the end (`metrics::slice`).
 
+use crate::coupling::scheme::{FixedPoint, Implicit, Scheme};
 use crate::error::{Error, Result};
 use crate::fluid::{f64_view, FluidSolver, Penalties, Real};
 use crate::grid::Grid;
@@ -156,6 +157,17 @@ pub struct RunOptions {
     pub progress: bool,
     /// Stop after this many steps (tests); None: the whole run.
     pub max_steps: Option<u64>,
+    /// The 3D–0D coupling: explicit (the paper's, one exchange per step) or implicit (a
+    /// fixed point per step with rollback of both sides, `coupling::scheme`).
+    pub coupling: Scheme,
+}
+
+/// The implicit scheme's settings for the 3D loop: 0.1 dyn/cm² (7.5·10⁻⁵ mmHg) absolute and
+/// 10⁻⁹ relative. The pressure solve's tolerance leaves a jitter of about 10⁻⁸ of the flow
+/// in what the circulation sees, so the library default of 10⁻³ dyn/cm² can sit below what the
+/// 3D side can resolve.
+pub fn implicit_3d() -> Implicit {
+    Implicit { tol_abs: 0.1, tol_rel: 1e-9, ..Implicit::default() }
 }
 
 /// The run summary (module doc); also written as `summary.json` (NaN as null) for tools such as
@@ -176,6 +188,11 @@ pub struct FsiSummary {
     /// The feedback penalties' strength: "η = ρ/(4Δt)" (the paper) or "η/ρ = … 1/s fixed",
     /// with the per-step factor κ = η Δt/ρ at the run's Δt.
     pub penalty: String,
+    /// "explicit" or "implicit" 3D–0D coupling, the 3D steps taken (every implicit try
+    /// counts) and the most tries in one step.
+    pub coupling: String,
+    pub coupling_tries: u64,
+    pub coupling_max_tries: usize,
     pub simulated: f64,
     pub wall_seconds: f64,
     pub beat_used: String,
@@ -216,6 +233,9 @@ impl std::fmt::Display for FsiSummary {
             self.name, self.precision, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.dt_viscous, self.dt_limit, self.simulated, self.wall_seconds
         )?;
         writeln!(f, "  feedback penalties: {}", self.penalty)?;
+        if self.coupling == "implicit" {
+            writeln!(f, "  implicit coupling: {} tries for {} steps ({:.2} per step, at most {})", self.coupling_tries, self.steps, self.coupling_tries as f64 / self.steps.max(1) as f64, self.coupling_max_tries)?;
+        }
         writeln!(f, "  summary over {}", self.beat_used)?;
         writeln!(f, "  cardiac output {:.3} L/min, stroke volume {:.2} ml, regurgitant volume {:.2} ml, peak flow {:.1} ml/s", self.cardiac_output_l_min, self.stroke_volume_ml, self.regurgitant_volume_ml, self.peak_flow_ml_s)?;
         writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg)?;
@@ -430,19 +450,56 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
     let mut ubuf: [Vec<f64>; 3] = Default::default();
     let mut pbuf: Vec<f64> = Vec::new();
     let mut flows_c = vec![0.0; cports.len()];
+    // 3D steps taken (implicit coupling: every try counts) and the most tries in one step.
+    let (mut tries, mut max_tries) = (0u64, 1usize);
     for n in 0..steps_total {
         let t_ns = n as i64 * dt_ns;
-        for (ci, &fi) in map.iter().enumerate() {
-            a.ib.fluid_mut().try_set_port_pressure(fi, p[ci])?;
-        }
-        let rep = a.ib.step(dt)?;
-        times.add(&rep.times);
+        let set_pressures = |ib: &mut crate::ib::IbSystem<T>, p: &[f64]| -> Result<()> {
+            for (ci, &fi) in map.iter().enumerate() {
+                ib.fluid_mut().try_set_port_pressure(fi, p[ci])?;
+            }
+            Ok(())
+        };
+        let flows_of = |ib: &crate::ib::IbSystem<T>, flows: &mut [f64]| {
+            let fq = ib.fluid().port_flows();
+            for (ci, &fi) in map.iter().enumerate() {
+                flows[ci] = fq[fi];
+            }
+        };
+        let rep = match opts.coupling {
+            Scheme::Explicit => {
+                set_pressures(&mut a.ib, &p)?;
+                let rep = a.ib.step(dt)?;
+                times.add(&rep.times);
+                flows_of(&a.ib, &mut flows_c);
+                p = circ.advance(t_ns, dt_ns, &flows_c)?;
+                tries += 1;
+                rep
+            }
+            Scheme::Implicit(imp) => {
+                // Saving and rolling back both sides is counted in `other_seconds`.
+                let (snap_c, snap_d) = (circ.save(), a.ib.save());
+                let mut guess = p.clone();
+                let mut fp = FixedPoint::new(imp);
+                let rep = loop {
+                    set_pressures(&mut a.ib, &guess)?;
+                    let rep = a.ib.step(dt)?;
+                    times.add(&rep.times);
+                    flows_of(&a.ib, &mut flows_c);
+                    let p_new = circ.advance(t_ns, dt_ns, &flows_c)?;
+                    if fp.converged(&mut guess, &p_new, n + 1, t_ns)? {
+                        p = p_new;
+                        break rep;
+                    }
+                    circ.restore(&snap_c)?;
+                    a.ib.restore(&snap_d)?;
+                };
+                tries += fp.iterations as u64;
+                max_tries = max_tries.max(fp.iterations);
+                rep
+            }
+        };
         max_u = max_u.max(rep.fluid.max_velocity);
-        let fq = a.ib.fluid().port_flows();
-        for (ci, &fi) in map.iter().enumerate() {
-            flows_c[ci] = fq[fi];
-        }
-        p = circ.advance(t_ns, dt_ns, &flows_c)?;
         let t1 = t_ns + dt_ns;
         beats_in.push(t1, flows_c[i_lv])?;
         let want_row = (n + 1) % opts.every == 0 || n + 1 == steps_total;
@@ -609,6 +666,12 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 None => format!("η = {}ρ/Δt (the paper; κ = {} per step)", pen.eta_factor, pen.eta_factor),
             }
         },
+        coupling: match opts.coupling {
+            Scheme::Explicit => "explicit".into(),
+            Scheme::Implicit(_) => "implicit".into(),
+        },
+        coupling_tries: tries,
+        coupling_max_tries: max_tries,
         simulated: steps_total as f64 * dt,
         wall_seconds: wall0.elapsed().as_secs_f64(),
         beat_used,
@@ -804,6 +867,19 @@ pub struct CirculationSpec {
     /// Record every exchange to `exchanges.mcap` in the output directory.
     #[serde(default = "yes")]
     pub record: bool,
+    /// `explicit` (the paper's: the 3D step sees the pressures of the step before) or
+    /// `implicit` (pressures and flows agree within each step; 2–4 tries per step).
+    #[serde(default)]
+    pub coupling: Coupling,
+}
+
+/// `[circulation] coupling`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Coupling {
+    #[default]
+    Explicit,
+    Implicit,
 }
 
 fn default_transport() -> Transport {
@@ -917,7 +993,7 @@ impl TimeSpec {
 }
 
 /// The options of [`run`] from the shared sections.
-pub fn run_options(time: &TimeSpec, output: &OutputSpec, progress: bool) -> RunOptions {
+pub fn run_options(time: &TimeSpec, circulation: &CirculationSpec, output: &OutputSpec, progress: bool) -> RunOptions {
     RunOptions {
         dt: time.dt_choice(),
         period: time.period,
@@ -928,6 +1004,10 @@ pub fn run_options(time: &TimeSpec, output: &OutputSpec, progress: bool) -> RunO
         plots: output.plots,
         progress,
         max_steps: None,
+        coupling: match circulation.coupling {
+            Coupling::Explicit => Scheme::Explicit,
+            Coupling::Implicit => Scheme::Implicit(implicit_3d()),
+        },
     }
 }
 
@@ -953,11 +1033,15 @@ pub fn patch_faces_predicate(grid: &Grid, patch: &crate::vessel::Patch) -> impl 
 pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transport, record: bool, scene_file: Option<&Path>, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     use crate::coupling::recorder::{Dyn, Recorder, RecorderOptions};
     let scene_name = a.name.clone();
+    let scheme_name = match opts.coupling {
+        Scheme::Explicit => "explicit",
+        Scheme::Implicit(_) => "implicit",
+    };
     let recorder_opts = move |transport: &str| -> Result<RecorderOptions> {
         let mut o = RecorderOptions { flush_every: 64, ..Default::default() };
         o.metadata.insert("scene".into(), scene_name.clone());
         o.metadata.insert("transport".into(), transport.into());
-        o.metadata.insert("scheme".into(), "explicit".into());
+        o.metadata.insert("scheme".into(), scheme_name.into());
         o = o.attach_file("model", model)?;
         if let Some(s) = scene_file {
             o = o.attach_file("scene", s)?;

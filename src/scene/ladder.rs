@@ -47,10 +47,11 @@ pub enum Knob {
     WallStiffness,
     Transport,
     Precision,
+    Coupling,
 }
 
 impl Knob {
-    pub const ALL: [Knob; 6] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport, Knob::Precision];
+    pub const ALL: [Knob; 7] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport, Knob::Precision, Knob::Coupling];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -60,6 +61,7 @@ impl Knob {
             Knob::WallStiffness => "wall_stiffness",
             Knob::Transport => "transport",
             Knob::Precision => "precision",
+            Knob::Coupling => "coupling",
         }
     }
 
@@ -136,6 +138,7 @@ struct SceneFacts {
     time: TimeSpec,
     transport: Transport,
     precision: fsi::Precision,
+    coupling: fsi::Coupling,
 }
 
 fn facts(scene: &Scene) -> Result<SceneFacts> {
@@ -146,7 +149,7 @@ fn facts(scene: &Scene) -> Result<SceneFacts> {
                 Some(m) => ("mesh.import", m.import.wall, m.import.wall_target_stiffness),
                 None => ("aorta", s.aorta.wall, s.aorta.wall_target_stiffness),
             };
-            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision })
+            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision, coupling: s.circulation.coupling })
         }
         Scene::Tube(s) => Ok(SceneFacts {
             wall: Some(("tube", s.tube.wall, s.tube.wall_target_stiffness)),
@@ -154,6 +157,7 @@ fn facts(scene: &Scene) -> Result<SceneFacts> {
             time: s.time.clone(),
             transport: s.circulation.transport,
             precision: s.fluid.precision,
+            coupling: s.circulation.coupling,
         }),
     }
 }
@@ -236,6 +240,14 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 };
                 let set = format!("fluid.precision={to}");
                 variants.push(knob_variant(name.into(), format!("grid fields in {to} ({set})"), Some(set), false));
+            }
+            Knob::Coupling => {
+                let (name, to) = match f.coupling {
+                    fsi::Coupling::Explicit => ("coupling-implicit", "implicit"),
+                    fsi::Coupling::Implicit => ("coupling-explicit", "explicit"),
+                };
+                let set = format!("circulation.coupling={to}");
+                variants.push(knob_variant(name.into(), format!("{to} 3D–0D coupling ({set})"), Some(set), false));
             }
         }
     }
@@ -871,7 +883,7 @@ mod tests {
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-10", "transport-in-process", "precision-f32"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-10", "transport-in-process", "precision-f32", "coupling-implicit"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
@@ -883,7 +895,7 @@ mod tests {
         }
         let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
         // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
-        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "fluid.precision=f32"]);
+        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "fluid.precision=f32", "circulation.coupling=implicit"]);
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
         for v in &p.variants {
