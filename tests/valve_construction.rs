@@ -366,3 +366,40 @@ fn vtk_polydata_is_consistent() {
     assert_eq!(lines[5 + np], format!("POLYGONS {nq} {}", 5 * nq));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The leaflet layers may not create a fibre strain the mid-surface design does not have. The
+/// bicuspid constructions fold where the fused edge meets the axis and at the unfused
+/// commissures; offset along the jumping normals, the outer layer's free-edge fibres there
+/// started at 22 % (N = 96) and 63 % (N = 192) strain against at most 15 % on the mid-surface,
+/// and the largest fibre stiffness dT/dℓ = κλ/R·e^{λε} was 12× (N = 96) and 2·10¹¹× (N = 192)
+/// the tricuspid valve's: no usable Δt at Δx = 0.1 cm. With the cap (valve::layers), every
+/// variant's largest fibre stiffness equals the tricuspid valve's to 1 %, no outer-layer link
+/// exceeds its family's largest mid-surface strain (to 1e-12), and the tricuspid valve itself
+/// changes by less than 10⁻³ of a rest length (the paper's model, kept).
+#[test]
+fn layers_add_no_strain_beyond_the_mid_surface_design() {
+    for n in [96, 192] {
+        let mut tri_stiff = f64::NAN;
+        for v in [Variant::Tricuspid, Variant::FusedLcRc, Variant::FusedRcNc, Variant::FusedNcLc] {
+            let valve = build(&ValveSpec::new(v, n)).unwrap();
+            let (s, relaxed) = valve.structure_counted().unwrap();
+            let len = |l: &cusp::structure::Link| dist(s.points[l.a as usize], s.points[l.b as usize]);
+            let stiff = s.links.iter().map(|l| l.kappa * l.rate / l.rest_length * (l.rate * (len(l) / l.rest_length - 1.0).max(0.0)).exp()).fold(0.0, f64::max);
+            // the mid-surface strains by family, from the material and the one-layer initial state
+            let mut cap = [f64::NEG_INFINITY; 2];
+            for r in &valve.material.links {
+                let f = usize::from(r.family == Family::Radial);
+                cap[f] = cap[f].max(dist(valve.initial[r.a], valve.initial[r.b]) / r.rest - 1.0);
+            }
+            let worst = s.links.iter().map(|l| len(l) / l.rest_length - 1.0 - cap[usize::from(l.family == Family::Radial)]).fold(f64::NEG_INFINITY, f64::max);
+            println!("{v} N = {n}: largest fibre stiffness {stiff:.3e} dyn/cm; {} outer-layer links capped (rest up to {:.2e} longer); largest strain above the family's mid-surface maximum {worst:.1e}", relaxed.links, relaxed.max_lengthening);
+            assert!(worst <= 1e-12, "{v} N = {n}: a link starts {worst:e} above its family's mid-surface strain");
+            if v == Variant::Tricuspid {
+                tri_stiff = stiff;
+                assert!(relaxed.max_lengthening < 1e-3, "the tricuspid valve changed by {}", relaxed.max_lengthening);
+            } else {
+                assert!(stiff <= 1.01 * tri_stiff, "{v} N = {n}: largest fibre stiffness {stiff:e} against the tricuspid valve's {tri_stiff:e}");
+            }
+        }
+    }
+}

@@ -225,7 +225,14 @@ impl fsi::Scene3d for AortaScene {
         };
         let v = valve::build(&self.valve.spec(n))?;
         built.push(v.to_string());
-        let mut leaflets = v.structure()?;
+        let (mut leaflets, relaxed) = v.structure_counted()?;
+        if relaxed.links > 0 {
+            built.push(format!(
+                "{} outer-layer leaflet links started at their family's largest mid-surface strain (rest lengths up to {:.1} % longer)",
+                relaxed.links,
+                100.0 * relaxed.max_lengthening
+            ));
+        }
         let mut scaffold = v.scaffold();
         placement.apply_structure(&mut leaflets);
         placement.apply_structure(&mut scaffold);

@@ -223,6 +223,25 @@ pub struct FsiSummary {
     pub cells: usize,
     pub markers: usize,
     pub files: Vec<PathBuf>,
+    /// The process's command line (`cusp bench ladder --reuse` matches a finished run by it).
+    pub command: Vec<String>,
+    /// Peak resident memory of the process so far (MiB; NaN where unknown).
+    pub peak_mib: f64,
+}
+
+/// Peak resident set size of this process (MiB), from getrusage; NaN off Unix.
+pub fn peak_rss_mib() -> f64 {
+    #[cfg(unix)]
+    {
+        // SAFETY: an all-zero rusage is a valid value of this plain C struct, and getrusage only
+        // writes through the pointer to our local.
+        let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) } == 0 {
+            // ru_maxrss is in KiB on Linux.
+            return ru.ru_maxrss as f64 / 1024.0;
+        }
+    }
+    f64::NAN
 }
 
 impl std::fmt::Display for FsiSummary {
@@ -691,6 +710,8 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         times,
         other_seconds: (loop_seconds - times.total()).max(0.0),
         setup_seconds,
+        command: std::env::args().collect(),
+        peak_mib: peak_rss_mib(),
         cells: a.ib.fluid().grid().cells(),
         markers: a.ib.positions().len(),
         files,

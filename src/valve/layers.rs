@@ -4,7 +4,18 @@
 //!   spacing of h/(layers − 1) = 0.022 cm). Layer c is X − c·δ·n̂, n̂ = X_u × X_v/|X_u × X_v|
 //!   by central differences (one-sided at the annulus and free edge), pointing to the aortic
 //!   side, so the layers grow toward the ventricle. At a fused commissure tip, where X_u = 0,
-//!   n̂ = −e_r(θ_c). Every link keeps its rest length and rate, with κ divided by `layers`.
+//!   n̂ = −e_r(θ_c). Every link keeps its rest length and rate, with κ divided by `layers`,
+//!   except where the normals jump: a link of a layer c ≥ 1 that the offset stretches beyond
+//!   the largest strain ε_max of its fibre family on the mid-surface (layer 0) gets the rest
+//!   length ℓ_c/(1 + ε_max) (ℓ_c its length in layer c), so it starts at that strain and no
+//!   higher. The tricuspid valve has a few such links, barely above ε_max (12 of 30,000 at
+//!   N = 96; test `valve_construction`). The bicuspid constructions have many, at the kink of the
+//!   fused free edge at the axis and at the unfused commissures, where the leaflets meet at a
+//!   fold of ≈ 150° between their normals. There the outer layer's free-edge fibres started at
+//!   55–63 % strain at N = 192, against at most 15 % on the mid-surface: 10¹¹ times the
+//!   tricuspid valve's largest fibre stiffness, and no usable Δt at Δx = 0.1 cm. (The paper
+//!   smooths the axis kink with a spline, and makes the columns next to the commissures
+//!   target points, which this keeps.)
 //! - **Cross-layer springs**: linear, joining (j, k) of layers c and c+1, rest length δ,
 //!   k = (10⁴/256²)·tension_base/layers (8.53·10⁵ dyn/cm for 3 layers), tension_base = p/0.00477.
 //! - **Target points**: every boundary node (annulus row, commissure columns) in every layer, and
@@ -96,6 +107,20 @@ pub fn normals(lat: &Lattice, x: &[[f64; 3]], fused_commissure: Option<usize>) -
 
 /// The layered leaflet structure at positions `x` (one layer) of valve `v`.
 pub fn leaflet_structure(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> Result<Structure, ValveError> {
+    leaflet_structure_counted(v, x, p).map(|(s, _)| s)
+}
+
+/// Outer-layer links whose rest length was lengthened so they start at their family's largest
+/// mid-surface strain (module doc).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Relaxed {
+    pub links: usize,
+    /// The largest relative lengthening of a rest length.
+    pub max_lengthening: f64,
+}
+
+/// [`leaflet_structure`], with what the strain cap changed (module doc).
+pub fn leaflet_structure_counted(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> Result<(Structure, Relaxed), ValveError> {
     let lat = &v.lattice;
     let nrm = normals(lat, x, v.spec.variant.fused_commissure())?;
     let np = lat.nodes();
@@ -108,17 +133,41 @@ pub fn leaflet_structure(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> Result<S
     let ds = lat.ds();
     let mut extra: Vec<[f64; 3]> = Vec::new();
     let mut split_links = Vec::new();
+    let dist = |p: [f64; 3], q: [f64; 3]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
+    // The largest strain of each fibre family on the mid-surface (layer 0).
+    let mut strain0: Vec<(crate::structure::Family, f64)> = Vec::new();
+    for r in &v.material.links {
+        let e = dist(x[r.a], x[r.b]) / r.rest - 1.0;
+        match strain0.iter_mut().find(|(f, _)| *f == r.family) {
+            Some((_, m)) => *m = m.max(e),
+            None => strain0.push((r.family, e)),
+        }
+    }
+    let max_strain = |f: crate::structure::Family| strain0.iter().find(|(g, _)| *g == f).map_or(f64::INFINITY, |(_, m)| *m);
+    let mut relaxed = Relaxed::default();
     for c in 0..p.layers {
         let o = c * np;
         for r in &v.material.links {
             let (a, b) = (r.a + o, r.b + o);
             let (pa, pb) = (s.points[a], s.points[b]);
-            let len = ((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) + (pa[2] - pb[2]).powi(2)).sqrt();
+            let len = dist(pa, pb);
+            // Where the normals jump (a kink or a fold of the mid-surface), an offset layer can
+            // stretch a link beyond any strain of the mid-surface design: such a link starts at
+            // that largest strain instead (rest length ℓ_c/(1 + ε_max); module doc).
+            let cap = max_strain(r.family);
+            let rest = if c >= 1 && len / r.rest - 1.0 > cap {
+                let new = len / (1.0 + cap);
+                relaxed.links += 1;
+                relaxed.max_lengthening = relaxed.max_lengthening.max(new / r.rest - 1.0);
+                new
+            } else {
+                r.rest
+            };
             let pieces = if len >= 2.0 * ds { (len / ds).floor() as usize } else { 1 };
             let link = |a: usize, b: usize| Link {
                 a: a as u32,
                 b: b as u32,
-                rest_length: r.rest / pieces as f64,
+                rest_length: rest / pieces as f64,
                 kappa: r.kappa / l,
                 rate: r.rate,
                 family: r.family,
@@ -158,7 +207,7 @@ pub fn leaflet_structure(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> Result<S
     }
     s.points.extend(extra);
     s.links.extend(split_links);
-    Ok(s)
+    Ok((s, relaxed))
 }
 
 /// The scaffold structure and its ring layout.

@@ -368,7 +368,13 @@ pub fn build(spec: &ValveSpec) -> Result<Valve, ValveError> {
 impl Valve {
     /// The leaflet structure (all layers) at the FSI initial configuration.
     pub fn structure(&self) -> Result<Structure, ValveError> {
-        layers::leaflet_structure(self, &self.initial, &LayerParams::from_spec(&self.spec, &self.lattice))
+        self.structure_counted().map(|(s, _)| s)
+    }
+
+    /// [`Valve::structure`] and the outer-layer links started at their family's largest
+    /// mid-surface strain (`valve::layers`).
+    pub fn structure_counted(&self) -> Result<(Structure, layers::Relaxed), ValveError> {
+        layers::leaflet_structure_counted(self, &self.initial, &LayerParams::from_spec(&self.spec, &self.lattice))
     }
 
     /// The scaffold sealing the valve to the vessel (target points and linear springs).
