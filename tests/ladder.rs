@@ -35,26 +35,30 @@ fn num(s: &str) -> f64 {
 }
 
 #[test]
-fn tiny_ladder_writes_three_rows_with_a_finite_baseline() {
+fn tiny_ladder_writes_four_rows_with_a_finite_baseline_and_reuses_them() {
     let dir = out_dir("tiny");
-    let o = cusp()
-        .args(["bench", "ladder", "scenes/valve-in-tube.toml", "--rungs", "coarsest", "--beats", "0.0005", "--knobs", "layers,dt"])
-        .args(COMMON)
-        .arg("-o")
-        .arg(&dir)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{stderr}");
+    let ladder = |extra: &[&str]| {
+        let o = cusp()
+            .args(["bench", "ladder", "scenes/valve-in-tube.toml", "--rungs", "coarsest", "--beats", "0.0005", "--knobs", "layers,dt"])
+            .args(COMMON)
+            .args(extra)
+            .arg("-o")
+            .arg(&dir)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(o.status.success(), "{stderr}");
+        (std::fs::read_to_string(dir.join("ladder.csv")).unwrap(), stderr)
+    };
+    let (csv, _) = ladder(&[]);
     let md = std::fs::read_to_string(dir.join("ladder.md")).unwrap();
     assert!(md.contains("| baseline-coarsest |") && md.contains("nproc"), "{md}");
-    let csv = std::fs::read_to_string(dir.join("ladder.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines.len(), 4, "{csv}");
+    assert_eq!(lines.len(), 5, "{csv}");
     let header: Vec<&str> = lines[0].split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name} in {}", lines[0]));
     let rows: Vec<Vec<&str>> = lines[1..].iter().map(|l| l.split(',').collect()).collect();
-    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), ["baseline-coarsest", "layers-1", "dt-half"]);
+    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), ["baseline-coarsest", "layers-1", "dt-half", "dt-half-paper-penalty"]);
     for r in &rows {
         assert!(lines[rows.iter().position(|x| x == r).unwrap() + 1].ends_with("\"ok\""), "{r:?}");
         for c in ["dx_cm", "dt_s", "steps", "cells", "markers", "wall_s", "wall_s_per_simulated_s", "peak_MiB", "cell_steps_per_s", "cumulative_inlet_flow_err_pct", "peak_gradient_diff_mmHg"] {
@@ -77,9 +81,27 @@ fn tiny_ladder_writes_three_rows_with_a_finite_baseline() {
     // it is exact to within 1 ns.
     let (d0, d1) = (num(base[col("dt_s")]), num(rows[2][col("dt_s")]));
     assert!((d1 - 0.5 * d0).abs() <= 1.0e-9 + 1e-15, "dt {d0} → {d1}");
+    // dt-half holds η at the baseline's ρ/(4Δt): κ = ¼ · ½ per step; the paper's variant keeps ¼.
+    let penalty = |v: &str| {
+        let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join(v).join("summary.json")).unwrap()).unwrap();
+        j["penalty"].as_str().unwrap().to_string()
+    };
+    assert!(penalty("dt-half").contains("fixed (κ = 0.1250"), "{}", penalty("dt-half"));
+    assert!(penalty("dt-half-paper-penalty").contains("the paper"), "{}", penalty("dt-half-paper-penalty"));
     // One layer: fewer markers.
     assert!(num(rows[1][col("markers")]) < num(base[col("markers")]));
     assert!(Path::new(&dir.join("baseline-coarsest/summary.json")).exists());
+    // Again with --reuse: nothing runs, every row is the finished run's, the errors unchanged.
+    let (again, stderr) = ladder(&["--reuse"]);
+    assert_eq!(stderr.matches("reused the finished run").count(), 4, "{stderr}");
+    let err_cols = ["cumulative_inlet_flow_err_pct", "peak_gradient_diff_mmHg", "steps", "dt_s"];
+    for (l0, l1) in csv.lines().skip(1).zip(again.lines().skip(1)) {
+        let (r0, r1): (Vec<&str>, Vec<&str>) = (l0.split(',').collect(), l1.split(',').collect());
+        for c in err_cols {
+            assert_eq!(r0[col(c)], r1[col(c)], "{c}: {l0} / {l1}");
+        }
+        assert!(l1.ends_with("\"ok (reused)\""), "{l1}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -90,8 +112,9 @@ fn dry_run_prints_one_command_per_variant_and_runs_nothing() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
     let lines: Vec<&str> = text.lines().collect();
-    // Two baselines and the seven knobs.
-    assert_eq!(lines.len(), 9, "{text}");
+    // Two baselines and the eight knobs (dt gives two variants: η held, and the paper's η).
+    assert_eq!(lines.len(), 11, "{text}");
+    assert!(lines.iter().any(|l| l.contains("penalty-x2") && l.contains("plus --set fluid.penalty_rate=<2·¼/Δt of baseline-coarsest>")), "{text}");
     assert!(lines[0].contains("--rung coarsest") && lines[1].contains("--rung coarse "), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set aorta.wall=penalty")) && lines.iter().any(|l| l.contains("--in-process")), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set fluid.precision=f32")), "{text}");

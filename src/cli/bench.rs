@@ -32,8 +32,8 @@ pub struct LadderArgs {
     /// Beats per run (the comparison window), overriding the scene's.
     #[arg(long)]
     pub beats: Option<f64>,
-    /// Knob variants at the coarsest rung: wall, layers, dt, wall_stiffness, transport, precision, coupling (or none).
-    #[arg(long, default_value = "wall,layers,dt,wall_stiffness,transport,precision,coupling")]
+    /// Knob variants at the coarsest rung: wall, layers, dt, wall_stiffness, transport, precision, coupling, penalty (or none).
+    #[arg(long, default_value = "wall,layers,dt,wall_stiffness,transport,precision,coupling,penalty")]
     pub knobs: String,
     /// A scene override passed to every variant (repeatable), e.g. `--set output.plots=false`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -41,6 +41,11 @@ pub struct LadderArgs {
     /// Output directory (default out/ladder-<scene name>/); variant runs go to its sub-directories.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
+    /// Keep a variant whose output directory already holds a finished run of exactly its
+    /// command (its summary records the command line): extend a ladder by finer rungs or more
+    /// knobs without rerunning what is done. Its wall time is then the run's own.
+    #[arg(long)]
+    pub reuse: bool,
     /// Print the variant commands and run nothing.
     #[arg(long)]
     pub dry_run: bool,
@@ -78,8 +83,12 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
     }
     if a.dry_run {
         let mut so = std::io::stdout().lock();
-        for (args, _) in &commands {
-            let _ = writeln!(so, "{}", ladder::shell_line(&exe_name, args));
+        for (v, (args, _)) in plan.variants.iter().zip(&commands) {
+            let extra = match v.penalty_from_baseline {
+                Some(m) => format!("   # plus --set fluid.penalty_rate=<{m}·¼/Δt of {}>", plan.variants[0].name),
+                None => String::new(),
+            };
+            let _ = writeln!(so, "{}{extra}", ladder::shell_line(&exe_name, args));
         }
         return Ok(());
     }
@@ -88,6 +97,31 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
     let mut results: Vec<(Outcome, Option<RunData>, String)> = Vec::new();
     let total = plan.variants.len();
     for (k, (v, (args, out))) in plan.variants.iter().zip(&commands).enumerate() {
+        // A variant that holds η relative to the coarsest baseline gets its rate now.
+        let resolved;
+        let (v, args) = if v.penalty_from_baseline.is_some() {
+            let base_dt = results.first().and_then(|(_, d, _)| d.as_ref()).map(|d| d.dt);
+            match v.resolved(base_dt) {
+                Ok(r) => {
+                    resolved = (ladder::run_args(&a.scene, &r, a.beats, out), r);
+                    (&resolved.1, &resolved.0)
+                }
+                Err(m) => {
+                    eprintln!("[{}/{total}] {}: {m}", k + 1, v.name);
+                    results.push((ladder::Outcome { wall_seconds: f64::NAN, peak_mib: f64::NAN, result: Err(m.clone()) }, None, m));
+                    continue;
+                }
+            }
+        } else {
+            (v, args)
+        };
+        if a.reuse {
+            if let Some((o, d)) = ladder::reused(out, args) {
+                eprintln!("[{}/{total}] {}: reused the finished run in {}", k + 1, v.name, out.display());
+                results.push((o, Some(d), "ok (reused)".to_string()));
+                continue;
+            }
+        }
         eprintln!("[{}/{total}] {}: {}", k + 1, v.name, ladder::shell_line(&exe_name, args));
         let o = ladder::run_child(&exe, args, out)?;
         let (data, outcome) = match &o.result {

@@ -48,10 +48,11 @@ pub enum Knob {
     Transport,
     Precision,
     Coupling,
+    Penalty,
 }
 
 impl Knob {
-    pub const ALL: [Knob; 7] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport, Knob::Precision, Knob::Coupling];
+    pub const ALL: [Knob; 8] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport, Knob::Precision, Knob::Coupling, Knob::Penalty];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -62,6 +63,7 @@ impl Knob {
             Knob::Transport => "transport",
             Knob::Precision => "precision",
             Knob::Coupling => "coupling",
+            Knob::Penalty => "penalty",
         }
     }
 
@@ -121,6 +123,29 @@ pub struct Variant {
     pub sets: Vec<String>,
     pub in_process: bool,
     pub is_reference: bool,
+    /// Hold the feedback penalties at this multiple of the coarsest baseline's η = ρ/(4Δt)
+    /// (`fluid.penalty_rate`, set when the baseline has run: its Δt is known only then).
+    pub penalty_from_baseline: Option<f64>,
+}
+
+/// κ_f of the paper's penalties, η = κ_f ρ/Δt (`fluid::Penalties::paper`).
+const KAPPA_F: f64 = 0.25;
+
+impl Variant {
+    /// The variant with its baseline-dependent override resolved from the coarsest baseline's
+    /// Δt (`None`: that baseline has no Δt, e.g. it failed).
+    pub fn resolved(&self, baseline_dt: Option<f64>) -> std::result::Result<Variant, String> {
+        let Some(m) = self.penalty_from_baseline else { return Ok(self.clone()) };
+        match baseline_dt {
+            Some(dt) if dt.is_finite() && dt > 0.0 => {
+                let mut v = self.clone();
+                v.sets.push(format!("fluid.penalty_rate={:?}", m * KAPPA_F / dt));
+                v.penalty_from_baseline = None;
+                Ok(v)
+            }
+            _ => Err("not run: it needs the coarsest baseline's Δt, and that baseline has none".into()),
+        }
+    }
 }
 
 /// The variants to run and the knobs skipped (with why).
@@ -139,6 +164,7 @@ struct SceneFacts {
     transport: Transport,
     precision: fsi::Precision,
     coupling: fsi::Coupling,
+    penalty_rate: Option<f64>,
 }
 
 fn facts(scene: &Scene) -> Result<SceneFacts> {
@@ -149,7 +175,7 @@ fn facts(scene: &Scene) -> Result<SceneFacts> {
                 Some(m) => ("mesh.import", m.import.wall, m.import.wall_target_stiffness),
                 None => ("aorta", s.aorta.wall, s.aorta.wall_target_stiffness),
             };
-            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision, coupling: s.circulation.coupling })
+            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision, coupling: s.circulation.coupling, penalty_rate: s.fluid.penalty_rate })
         }
         Scene::Tube(s) => Ok(SceneFacts {
             wall: Some(("tube", s.tube.wall, s.tube.wall_target_stiffness)),
@@ -158,6 +184,7 @@ fn facts(scene: &Scene) -> Result<SceneFacts> {
             transport: s.circulation.transport,
             precision: s.fluid.precision,
             coupling: s.circulation.coupling,
+            penalty_rate: s.fluid.penalty_rate,
         }),
     }
 }
@@ -181,6 +208,7 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
             sets: common.to_vec(),
             in_process: false,
             is_reference: i == finest,
+            penalty_from_baseline: None,
         })
         .collect();
     let mut notes = Vec::new();
@@ -192,6 +220,7 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
         sets: common.iter().cloned().chain(set).collect(),
         in_process,
         is_reference: false,
+        penalty_from_baseline: None,
     };
     for &k in knobs {
         match k {
@@ -214,8 +243,29 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                     DtSpec::Seconds(d) => format!("time.dt={:?}", 0.5 * d),
                     DtSpec::Word(_) => format!("time.dt_safety={:?}", 0.5 * f.time.dt_safety),
                 };
-                variants.push(knob_variant("dt-half".into(), format!("half the time step ({set})"), Some(set), false));
+                // The paper's penalties scale as 1/Δt, so halving Δt also doubles them: the
+                // time-step error proper is measured with η held at the baseline's.
+                match f.penalty_rate {
+                    Some(_) => variants.push(knob_variant("dt-half".into(), format!("half the time step ({set}); η fixed by the scene"), Some(set), false)),
+                    None => {
+                        let mut v = knob_variant("dt-half".into(), format!("half the time step ({set}), η held at the baseline's ρ/(4Δt)"), Some(set.clone()), false);
+                        v.penalty_from_baseline = Some(1.0);
+                        variants.push(v);
+                        variants.push(knob_variant("dt-half-paper-penalty".into(), format!("half the time step ({set}) with the paper's η = ρ/(4Δt), i.e. twice the penalty"), Some(set), false));
+                    }
+                }
             }
+            Knob::Penalty => match f.penalty_rate {
+                Some(r) => {
+                    let set = format!("fluid.penalty_rate={:?}", 2.0 * r);
+                    variants.push(knob_variant("penalty-x2".into(), format!("feedback penalties × 2 ({set})"), Some(set), false));
+                }
+                None => {
+                    let mut v = knob_variant("penalty-x2".into(), "feedback penalties × 2 (η = ρ/(2Δt) at the baseline's Δt)".into(), None, false);
+                    v.penalty_from_baseline = Some(2.0);
+                    variants.push(v);
+                }
+            },
             Knob::WallStiffness => match f.wall {
                 None => notes.push("knob wall_stiffness skipped: this scene kind has no vessel wall".into()),
                 Some((_, WallModel::Penalty, _)) => notes.push("knob wall_stiffness skipped: the scene's wall is `penalty` (no target points)".into()),
@@ -405,6 +455,10 @@ pub struct RunData {
     pub cells: f64,
     pub markers: f64,
     pub peak_gradient_mmhg: f64,
+    /// The run's command line and peak memory, from its summary (empty / NaN for runs of
+    /// builds before they were recorded).
+    pub command: Vec<String>,
+    pub peak_mib: f64,
     /// (t, q) of the inlet port.
     pub inlet: (Vec<f64>, Vec<f64>),
     /// Per slice index: (t, I1, I2, IR).
@@ -448,6 +502,8 @@ impl RunData {
             cells: num("cells"),
             markers: num("markers"),
             peak_gradient_mmhg: num("peak_gradient_mmhg"),
+            command: j.get("command").and_then(serde_json::Value::as_array).map(|a| a.iter().filter_map(|v| v.as_str().map(String::from)).collect()).unwrap_or_default(),
+            peak_mib: num("peak_mib"),
             inlet: (t.to_vec(), q.to_vec()),
             slices,
         })
@@ -471,6 +527,17 @@ pub fn slice_error(run: &RunData, reference: &RunData, m: usize) -> f64 {
 
 // ---------------------------------------------------------------------------------------------
 // Running a variant.
+
+/// `cusp bench ladder --reuse`: a finished run in `dir` whose recorded command line is exactly
+/// `args` (everything after the executable, output directory included), with its own wall
+/// time and peak memory as the outcome. None when there is none, or it was run differently.
+pub fn reused(dir: &Path, args: &[String]) -> Option<(Outcome, RunData)> {
+    let d = RunData::read(dir).ok()?;
+    if d.command.get(1..) != Some(args) {
+        return None;
+    }
+    Some((Outcome { wall_seconds: d.run_wall_seconds, peak_mib: d.peak_mib, result: Ok(()) }, d))
+}
 
 /// How a child run went: measured around the child, and its outcome.
 #[derive(Debug, Clone)]
@@ -883,19 +950,28 @@ mod tests {
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "wall-stiffness-10", "transport-in-process", "precision-f32", "coupling-implicit"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
             assert_eq!(v.rung, "coarsest");
             assert_eq!(v.sets[0], "output.plots=false");
             // Exactly one difference from the coarsest baseline.
-            let extra = v.sets.len() - base.sets.len() + usize::from(v.in_process);
+            // (η held at the baseline's, m = 1, is the same model, not a difference)
+            let extra = v.sets.len() - base.sets.len() + usize::from(v.in_process) + usize::from(v.penalty_from_baseline.is_some_and(|m| m != 1.0));
             assert_eq!(extra, 1, "{v:?}");
         }
+        // The baseline-dependent rate: ¼/Δt (dt-half) and ½/Δt (penalty-x2) of the baseline's Δt.
+        let by = |n: &str| p.variants.iter().find(|v| v.name == n).unwrap();
+        let half = by("dt-half").resolved(Some(2.5e-5)).unwrap();
+        assert_eq!(half.sets.last().unwrap(), "fluid.penalty_rate=10000.0");
+        assert_eq!(half.penalty_from_baseline, None);
+        assert_eq!(by("penalty-x2").resolved(Some(2.5e-5)).unwrap().sets.last().unwrap(), "fluid.penalty_rate=20000.0");
+        assert!(by("penalty-x2").resolved(None).unwrap_err().contains("baseline"));
+        assert_eq!(by("layers-1").resolved(None).unwrap(), *by("layers-1"));
         let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
         // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
-        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "fluid.precision=f32", "circulation.coupling=implicit"]);
+        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "fluid.precision=f32", "circulation.coupling=implicit"]);
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
         for v in &p.variants {
@@ -929,6 +1005,7 @@ mod tests {
             sets: vec!["time.dt_safety=0.25".into()],
             in_process: true,
             is_reference: false,
+            penalty_from_baseline: None,
         };
         let a = run_args(Path::new("s.toml"), &v, Some(0.5), Path::new("out/x"));
         assert_eq!(a.join(" "), "run s.toml --quiet --rung coarsest --beats 0.5 --in-process --set time.dt_safety=0.25 -o out/x");
@@ -955,7 +1032,7 @@ mod tests {
     #[test]
     fn tables_show_missing_numbers_as_n_a() {
         let o = Outcome { wall_seconds: 2.0, peak_mib: 100.0, result: Ok(()) };
-        let v = Variant { name: "x".into(), what: "w, with comma".into(), rung: "coarsest".into(), dx: 0.2, sets: vec![], in_process: false, is_reference: false };
+        let v = Variant { name: "x".into(), what: "w, with comma".into(), rung: "coarsest".into(), dx: 0.2, sets: vec![], in_process: false, is_reference: false, penalty_from_baseline: None };
         let r = row(&v, &o, None, None, "failed: boom".into());
         let md = markdown_table(std::slice::from_ref(&r));
         assert!(md.contains("| x | 0.2 | n/a |") && md.contains("failed: boom"), "{md}");
