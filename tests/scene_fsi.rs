@@ -321,6 +321,28 @@ fn a_restored_3d_state_repeats_its_step_bitwise() {
     run2(&mut a, 1000.0);
     let again = state(&a);
     assert!(first == again, "the repeated steps differ from the first ones");
+    // A repeated step of the same Δt from the same state, with only the port pressures set
+    // (as the implicit coupling does), reuses the last step's structure half — and is still
+    // bitwise the full step.
+    a.ib.restore(&snap).unwrap();
+    for i in 0..ports {
+        a.ib.try_set_port_pressure(i, 3000.0 * (i + 1) as f64).unwrap();
+    }
+    let full = a.ib.step(dt).unwrap();
+    let one = state(&a);
+    a.ib.restore(&snap).unwrap();
+    for i in 0..ports {
+        a.ib.try_set_port_pressure(i, 1000.0 * (i + 1) as f64).unwrap();
+    }
+    a.ib.step(dt).unwrap();
+    a.ib.restore(&snap).unwrap();
+    for i in 0..ports {
+        a.ib.try_set_port_pressure(i, 3000.0 * (i + 1) as f64).unwrap();
+    }
+    let reused = a.ib.step(dt).unwrap();
+    assert!(full.times.spread > 0.0 && reused.times.spread == 0.0 && reused.times.forces == 0.0, "the repeat did not reuse the structure half: {:?}", reused.times);
+    assert_eq!(reused.max_force, full.max_force);
+    assert!(state(&a) == one, "the reused step differs from the full one");
 }
 
 /// The implicit 3D–0D coupling: within every step the pressures the 3D side used and the ones

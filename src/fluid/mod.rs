@@ -512,6 +512,21 @@ impl<T: Real> FluidSolver<T> {
         }
     }
 
+    /// A step refused before it starts, for a limit that holds everywhere (reported at the box
+    /// centre).
+    fn unstable_everywhere(&self, dt: f64, dt_stable: f64, what: String) -> FluidError {
+        let (g, c) = (self.grid, self.grid.extent());
+        FluidError::Unstable {
+            step: self.steps + 1,
+            t: self.time(),
+            location: [g.origin[0] + 0.5 * c[0], g.origin[1] + 0.5 * c[1], g.origin[2] + 0.5 * c[2]],
+            cfl: self.u.max_abs() * 3.0 * dt / g.h,
+            dt,
+            dt_stable,
+            what,
+        }
+    }
+
     fn dt_stable(&self, umax_sum: f64) -> f64 {
         let adv = if umax_sum > 0.0 {
             self.params.cfl_max * self.grid.h / umax_sum
@@ -544,30 +559,12 @@ impl<T: Real> FluidSolver<T> {
         let (rho, h) = (self.params.rho, g.h);
         let dtv = self.dt_viscous();
         if dt > dtv {
-            let c = g.extent();
-            return Err(FluidError::Unstable {
-                step: self.steps + 1,
-                t: self.time(),
-                location: [g.origin[0] + 0.5 * c[0], g.origin[1] + 0.5 * c[1], g.origin[2] + 0.5 * c[2]],
-                cfl: self.u.max_abs() * 3.0 * dt / h,
-                dt,
-                dt_stable: dtv,
-                what: format!("dt exceeds the viscous limit ρh²/(12μ) = {dtv:.3e} s of the explicit step (everywhere)"),
-            });
+            return Err(self.unstable_everywhere(dt, dtv, format!("dt exceeds the viscous limit ρh²/(12μ) = {dtv:.3e} s of the explicit step (everywhere)")));
         }
         let kappa = self.penalties.kappa(dt);
         if kappa >= 2.0 {
-            let c = g.extent();
             let r = self.penalties.rate.unwrap_or(f64::NAN);
-            return Err(FluidError::Unstable {
-                step: self.steps + 1,
-                t: self.time(),
-                location: [g.origin[0] + 0.5 * c[0], g.origin[1] + 0.5 * c[1], g.origin[2] + 0.5 * c[2]],
-                cfl: self.u.max_abs() * 3.0 * dt / h,
-                dt,
-                dt_stable: 2.0 / r,
-                what: format!("the explicit penalty factor η Δt/ρ = {kappa:.3} must stay below 2 (η/ρ = {r:.4e} 1/s held fixed)"),
-            });
+            return Err(self.unstable_everywhere(dt, 2.0 / r, format!("the explicit penalty factor η Δt/ρ = {kappa:.3} must stay below 2 (η/ρ = {r:.4e} 1/s held fixed)")));
         }
         let mut times = PhaseTimes::default();
 

@@ -117,6 +117,7 @@ impl std::fmt::Display for IbStepReport {
 /// A saved [`IbSystem`] state ([`IbSystem::save`]).
 #[derive(Debug, Clone)]
 pub struct IbState<T: Real> {
+    serial: u64,
     fluid: crate::fluid::FluidState<T>,
     x: Vec<[f64; 3]>,
 }
@@ -140,6 +141,13 @@ pub struct IbSystem<T: Real = f64> {
     force_scratch: ForceScratch,
     stab_scratch: StabilityScratch,
     body: FaceField<T>,
+    /// Serial of the last [`IbSystem::save`].
+    saves: u64,
+    /// The saved state the system is in (just saved or restored, not stepped since).
+    state_of: Option<u64>,
+    /// The saved state and Δt (bits) from which X^{n+½}, the forces, the body force and the
+    /// stencils at X^{n+½} were computed by the last [`IbSystem::step`], with its largest force.
+    prepared: Option<(u64, u64, f64)>,
 }
 
 impl<T: Real> IbSystem<T> {
@@ -169,6 +177,9 @@ impl<T: Real> IbSystem<T> {
             stencils: Stencils::new(),
             force_scratch: ForceScratch::default(),
             stab_scratch: StabilityScratch::default(),
+            saves: 0,
+            state_of: None,
+            prepared: None,
         };
         if let Err(b) = sys.stencils.update(&grid, &sys.x) {
             return Err(sys.marker_error(b, "initial position"));
@@ -178,17 +189,23 @@ impl<T: Real> IbSystem<T> {
 
     /// The fluid state and the marker positions X^n: all a step depends on besides the
     /// (time-independent) force model, for a rollback ([`IbSystem::restore`]).
-    pub fn save(&self) -> IbState<T> {
-        IbState { fluid: self.fluid.save_state(), x: self.x.clone() }
+    pub fn save(&mut self) -> IbState<T> {
+        self.saves += 1;
+        self.state_of = Some(self.saves);
+        IbState { serial: self.saves, fluid: self.fluid.save_state(), x: self.x.clone() }
     }
 
-    /// Back to a state from [`IbSystem::save`]; the next step then repeats bitwise.
+    /// Back to a state from [`IbSystem::save`]; the next step then repeats bitwise. A
+    /// [`step`](IbSystem::step) of the same Δt from the state the last step started from reuses
+    /// that step's structure half (X^{n+½}, forces, spreading), which does not depend on the
+    /// port pressures: the implicit 3D–0D coupling's retries cost only the fluid step.
     pub fn restore(&mut self, s: &IbState<T>) -> Result<(), IbError> {
         if s.x.len() != self.x.len() {
             return Err(IbError::Config { what: "state", message: format!("a saved state of {} markers cannot restore a system of {}", s.x.len(), self.x.len()) });
         }
         self.fluid.restore_state(&s.fluid).map_err(|e| IbError::Config { what: "state", message: e.to_string() })?;
         self.x.copy_from_slice(&s.x);
+        self.state_of = Some(s.serial);
         Ok(())
     }
 
@@ -196,9 +213,18 @@ impl<T: Real> IbSystem<T> {
         &self.fluid
     }
 
-    /// The fluid, for boundary pressures, penalties and initial velocity.
+    /// The fluid, for boundary pressures, penalties and initial velocity. (It may change the
+    /// state, so a following step does not reuse the last one's structure half; port
+    /// pressures alone go through [`IbSystem::try_set_port_pressure`].)
     pub fn fluid_mut(&mut self) -> &mut FluidSolver<T> {
+        self.state_of = None;
         &mut self.fluid
+    }
+
+    /// Port `port`'s pressure (dyn/cm²) for the next step (`FluidSolver::try_set_port_pressure`).
+    /// The pressures do not enter the structure half of a step, so a repeated step still reuses it.
+    pub fn try_set_port_pressure(&mut self, port: usize, p_dyn_cm2: f64) -> Result<(), crate::fluid::FluidError> {
+        self.fluid.try_set_port_pressure(port, p_dyn_cm2)
     }
 
     pub fn model(&self) -> &ForceModel {
@@ -207,6 +233,8 @@ impl<T: Real> IbSystem<T> {
 
     /// Mutable force model (e.g. to move target positions between steps).
     pub fn model_mut(&mut self) -> &mut ForceModel {
+        self.state_of = None;
+        self.prepared = None;
         &mut self.model
     }
 
@@ -241,6 +269,7 @@ impl<T: Real> IbSystem<T> {
 
     /// The a-priori stable Δt at the current configuration (see `ib::stability`).
     pub fn stable_dt(&mut self) -> Result<StableDt, IbError> {
+        self.prepared = None;
         let grid = *self.fluid.grid();
         if let Err(b) = self.stencils.update(&grid, &self.x) {
             return Err(self.marker_error(b, "position"));
@@ -251,6 +280,7 @@ impl<T: Real> IbSystem<T> {
     /// The sharper stable-Δt estimate (power iteration, see `ib::stability::stable_dt_power`)
     /// at the current configuration.
     pub fn stable_dt_power(&mut self, iterations: usize) -> Result<StableDt, IbError> {
+        self.prepared = None;
         let grid = *self.fluid.grid();
         if let Err(b) = self.stencils.update(&grid, &self.x) {
             return Err(self.marker_error(b, "position"));
@@ -291,6 +321,7 @@ impl<T: Real> IbSystem<T> {
 
     /// Both stable-Δt estimates at X^n, for error messages.
     fn estimate_at_start(&mut self) -> StableDtText {
+        self.prepared = None;
         let grid = *self.fluid.grid();
         if self.stencils.update(&grid, &self.x).is_err() {
             return StableDtText::default();
@@ -303,14 +334,31 @@ impl<T: Real> IbSystem<T> {
 
     /// One IB step of length `dt` (s), without extra body forces.
     pub fn step(&mut self, dt: f64) -> Result<IbStepReport, IbError> {
-        self.step_with(dt, |_, _, _| {})
+        let from = self.state_of;
+        let reuse = match (from, self.prepared) {
+            (Some(s), Some((p, bits, f))) if s == p && bits == dt.to_bits() => Some(f),
+            _ => None,
+        };
+        let r = self.step_impl(dt, |_, _, _| {}, reuse);
+        self.prepared = match (&r, from) {
+            (Ok(rep), Some(s)) => Some((s, dt.to_bits(), rep.max_force)),
+            _ => None,
+        };
+        r
     }
 
     /// One IB step; `extra(fluid, x_half, f)` may add body-force density (dyn/cm³) to `f` after
     /// spreading and before the fluid step (e.g. penalty forces computed from u^n).
+    pub fn step_with(&mut self, dt: f64, extra: impl FnMut(&FluidSolver<T>, &[[f64; 3]], &mut FaceField<T>)) -> Result<IbStepReport, IbError> {
+        self.prepared = None;
+        self.step_impl(dt, extra, None)
+    }
+
+    /// The step; `reuse` = Some(largest force): X^{n+½}, the forces, the body force and the
+    /// stencils at X^{n+½} are those of the last step, which started from this same state.
     // `!(a <= b)` is deliberate below: it is true for NaN as well.
     #[allow(clippy::neg_cmp_op_on_partial_ord)]
-    pub fn step_with(&mut self, dt: f64, mut extra: impl FnMut(&FluidSolver<T>, &[[f64; 3]], &mut FaceField<T>)) -> Result<IbStepReport, IbError> {
+    fn step_impl(&mut self, dt: f64, mut extra: impl FnMut(&FluidSolver<T>, &[[f64; 3]], &mut FaceField<T>), reuse: Option<f64>) -> Result<IbStepReport, IbError> {
         let grid = *self.fluid.grid();
         let step = self.fluid.step_count() + 1;
         let time = self.fluid.time();
@@ -318,47 +366,12 @@ impl<T: Real> IbSystem<T> {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(IbError::Config { what: "dt", message: format!("time step {dt} s is not valid; give a finite Δt > 0 s") });
         }
-        // 1. X^{n+½} = X^n + (Δt/2) J(X^n) u^n.
+        self.state_of = None;
         let t0 = Instant::now();
-        if let Err(b) = self.stencils.update_weights(&grid, &self.x) {
-            return Err(self.marker_error(b, "position"));
-        }
-        let t1 = Instant::now();
-        {
-            let u = &self.fluid.velocity().c;
-            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_a);
-        }
-        let t2 = Instant::now();
-        let half = 0.5 * dt;
-        for ((xh, x), u) in self.x_half.iter_mut().zip(&self.x).zip(&self.u_a) {
-            *xh = [x[0] + half * u[0], x[1] + half * u[1], x[2] + half * u[2]];
-        }
-        let t3 = Instant::now();
-        if let Err(b) = self.stencils.update(&grid, &self.x_half) {
-            let e = self.marker_error(b, "half-step position");
-            return Err(self.with_estimate(e, dt));
-        }
-        let t4 = Instant::now();
-        // 2. F^{n+½}.
-        self.model.forces(&self.x_half, &mut self.force_scratch, &mut self.force)?;
-        let mut max_force = 0.0f64;
-        for (p, f) in self.force.iter().enumerate() {
-            let m = f[0].abs().max(f[1].abs()).max(f[2].abs());
-            if !m.is_finite() {
-                let e = IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "force", position: self.x_half[p], dt, stable: StableDtText::default() };
-                return Err(self.with_estimate(e, dt));
-            }
-            max_force = max_force.max(m);
-        }
-        let t5 = Instant::now();
-        // 3. f^{n+½} = S F^{n+½} (+ extra).
-        self.body.fill_zero();
-        {
-            let [b0, b1, b2] = &mut self.body.c;
-            spread(&self.stencils, &self.force, [b0.as_mut_slice(), b1.as_mut_slice(), b2.as_mut_slice()]);
-        }
-        extra(&self.fluid, &self.x_half, &mut self.body);
-        let t6 = Instant::now();
+        let (t1, t2, t3, t4, t5, t6, max_force) = match reuse {
+            Some(f) => (t0, t0, t0, t0, t0, t0, f),
+            None => self.structure_half(dt, &mut extra, step, time)?,
+        };
         // Keep u^n; the fluid step overwrites it.
         {
             let u = &self.fluid.velocity().c;
@@ -425,6 +438,54 @@ impl<T: Real> IbSystem<T> {
         times.fluid = s(t7, t8);
         times.update = s(t2, t3) + s(t9, t10);
         Ok(IbStepReport { fluid: report, max_displacement_h: worst.1 / grid.h, max_force, times })
+    }
+
+    /// Steps 1–3 of the step (module doc): X^{n+½}, F^{n+½}, f = S F (+ extra). The instants
+    /// after each phase and the largest force component.
+    #[allow(clippy::type_complexity)]
+    fn structure_half(&mut self, dt: f64, extra: &mut impl FnMut(&FluidSolver<T>, &[[f64; 3]], &mut FaceField<T>), step: u64, time: f64) -> Result<(Instant, Instant, Instant, Instant, Instant, Instant, f64), IbError> {
+        // 1. X^{n+½} = X^n + (Δt/2) J(X^n) u^n.
+        let grid = *self.fluid.grid();
+        if let Err(b) = self.stencils.update_weights(&grid, &self.x) {
+            return Err(self.marker_error(b, "position"));
+        }
+        let t1 = Instant::now();
+        {
+            let u = &self.fluid.velocity().c;
+            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_a);
+        }
+        let t2 = Instant::now();
+        let half = 0.5 * dt;
+        for ((xh, x), u) in self.x_half.iter_mut().zip(&self.x).zip(&self.u_a) {
+            *xh = [x[0] + half * u[0], x[1] + half * u[1], x[2] + half * u[2]];
+        }
+        let t3 = Instant::now();
+        if let Err(b) = self.stencils.update(&grid, &self.x_half) {
+            let e = self.marker_error(b, "half-step position");
+            return Err(self.with_estimate(e, dt));
+        }
+        let t4 = Instant::now();
+        // 2. F^{n+½}.
+        self.model.forces(&self.x_half, &mut self.force_scratch, &mut self.force)?;
+        let mut max_force = 0.0f64;
+        for (p, f) in self.force.iter().enumerate() {
+            let m = f[0].abs().max(f[1].abs()).max(f[2].abs());
+            if !m.is_finite() {
+                let e = IbError::NonFinite { step, time, point: p, structure: self.structure_of(p), what: "force", position: self.x_half[p], dt, stable: StableDtText::default() };
+                return Err(self.with_estimate(e, dt));
+            }
+            max_force = max_force.max(m);
+        }
+        let t5 = Instant::now();
+        // 3. f^{n+½} = S F^{n+½} (+ extra).
+        self.body.fill_zero();
+        {
+            let [b0, b1, b2] = &mut self.body.c;
+            spread(&self.stencils, &self.force, [b0.as_mut_slice(), b1.as_mut_slice(), b2.as_mut_slice()]);
+        }
+        extra(&self.fluid, &self.x_half, &mut self.body);
+        let t6 = Instant::now();
+        Ok((t1, t2, t3, t4, t5, t6, max_force))
     }
 
     fn with_estimate(&mut self, mut e: IbError, dt_used: f64) -> IbError {

@@ -475,7 +475,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         let t_ns = n as i64 * dt_ns;
         let set_pressures = |ib: &mut crate::ib::IbSystem<T>, p: &[f64]| -> Result<()> {
             for (ci, &fi) in map.iter().enumerate() {
-                ib.fluid_mut().try_set_port_pressure(fi, p[ci])?;
+                ib.try_set_port_pressure(fi, p[ci])?;
             }
             Ok(())
         };
