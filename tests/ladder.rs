@@ -1,6 +1,7 @@
 //! `cusp bench ladder` end to end on a tiny window of the valve-in-tube scene (in process, no
-//! recording, a CSV row every step): three variants, the table files, finite numbers.
-//! About 20 s on a busy 2-core machine (three runs of 45–90 steps at Δx = 0.2 cm).
+//! recording, a CSV row every step): four variants, the table files, finite numbers, and the
+//! same command again with `--reuse` (nothing reruns). About 30 s on a busy 2-core machine (four
+//! runs of 45–90 steps at Δx = 0.2 cm).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
