@@ -343,6 +343,18 @@ fn a_restored_3d_state_repeats_its_step_bitwise() {
     assert!(full.times.spread > 0.0 && reused.times.spread == 0.0 && reused.times.forces == 0.0, "the repeat did not reuse the structure half: {:?}", reused.times);
     assert_eq!(reused.max_force, full.max_force);
     assert!(state(&a) == one, "the reused step differs from the full one");
+    // save_into reuses an older snapshot's buffers and then restores like a fresh save.
+    let mut reused_snap = snap;
+    a.ib.save_into(&mut reused_snap).unwrap();
+    let fresh = a.ib.save();
+    a.ib.step(dt).unwrap();
+    let next = state(&a);
+    a.ib.restore(&reused_snap).unwrap();
+    assert!(state(&a) == one, "save_into did not capture the state");
+    a.ib.step(dt).unwrap();
+    assert!(state(&a) == next, "a step from the save_into snapshot differs");
+    a.ib.restore(&fresh).unwrap();
+    assert!(state(&a) == one);
 }
 
 /// The implicit 3D–0D coupling: within every step the pressures the 3D side used and the ones

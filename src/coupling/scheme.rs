@@ -47,6 +47,16 @@ pub enum Scheme {
     Implicit(Implicit),
 }
 
+impl Scheme {
+    /// "explicit" or "implicit" (run summaries, recording metadata).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Scheme::Explicit => "explicit",
+            Scheme::Implicit(_) => "implicit",
+        }
+    }
+}
+
 /// Parameters of the implicit scheme.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Implicit {
@@ -148,8 +158,6 @@ pub struct FixedPoint {
     aitken_prev: Option<(Vec<f64>, f64)>,
     /// Tries so far in this step.
     pub iterations: usize,
-    /// ‖p_new − guess‖∞ of the last try (dyn/cm²).
-    pub residual: f64,
 }
 
 impl FixedPoint {
@@ -158,7 +166,7 @@ impl FixedPoint {
             Relaxation::Fixed(w) => w,
             Relaxation::Aitken { initial, .. } => initial,
         };
-        FixedPoint { opts, omega, aitken_prev: None, iterations: 0, residual: f64::INFINITY }
+        FixedPoint { opts, omega, aitken_prev: None, iterations: 0 }
     }
 
     /// True when `p_new` (the circulation's pressures after a try with `guess`) is within the
@@ -169,7 +177,6 @@ impl FixedPoint {
         let r: Vec<f64> = p_new.iter().zip(guess.iter()).map(|(a, b)| a - b).collect();
         let r_inf = r.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         let p_inf = p_new.iter().fold(0.0f64, |m, x| m.max(x.abs()));
-        self.residual = r_inf;
         let tol = self.opts.tol_abs + self.opts.tol_rel * p_inf;
         if r_inf <= tol {
             return Ok(true);

@@ -351,15 +351,37 @@ impl<T: Real> FluidSolver<T> {
         }
     }
 
-    /// Back to a state from [`save_state`](Self::save_state) of this solver; a state of another
-    /// grid or boundary is refused. A pending setter error is dropped with the step it belonged to.
-    pub fn restore_state(&mut self, s: &FluidState<T>) -> Result<(), FluidError> {
+    /// [`save_state`](Self::save_state) into an earlier state of this solver, reusing its
+    /// buffers; a state of another grid or boundary is refused.
+    pub fn save_state_into(&self, s: &mut FluidState<T>) -> Result<(), FluidError> {
+        self.check_state(s)?;
+        for (dst, src) in [(&mut s.u, &self.u), (&mut s.nhist, &self.nhist)] {
+            for (d, c) in dst.c.iter_mut().zip(&src.c) {
+                d.copy_from_slice(c);
+            }
+        }
+        s.p.v.copy_from_slice(&self.p.v);
+        for (sp, patch) in s.patch_pressures.iter_mut().zip(&self.boundary.patches) {
+            *sp = patch.pressure;
+        }
+        (s.t_ns, s.steps, s.dt_prev) = (self.t_ns, self.steps, self.dt_prev);
+        Ok(())
+    }
+
+    fn check_state(&self, s: &FluidState<T>) -> Result<(), FluidError> {
         if s.grid != self.grid || s.patch_pressures.len() != self.boundary.patches.len() {
             return Err(FluidError::GridMismatch {
                 expected: format!("{} with {} patches", self.grid, self.boundary.patches.len()),
                 got: format!("{} with {} patches", s.grid, s.patch_pressures.len()),
             });
         }
+        Ok(())
+    }
+
+    /// Back to a state from [`save_state`](Self::save_state) of this solver; a state of another
+    /// grid or boundary is refused. A pending setter error is dropped with the step it belonged to.
+    pub fn restore_state(&mut self, s: &FluidState<T>) -> Result<(), FluidError> {
+        self.check_state(s)?;
         for (dst, src) in [(&mut self.u, &s.u), (&mut self.nhist, &s.nhist)] {
             for (d, c) in dst.c.iter_mut().zip(&src.c) {
                 d.copy_from_slice(c);

@@ -113,7 +113,6 @@ impl std::fmt::Display for IbStepReport {
     }
 }
 
-/// A fluid with immersed structures, advanced by the explicit IB step.
 /// A saved [`IbSystem`] state ([`IbSystem::save`]).
 #[derive(Debug, Clone)]
 pub struct IbState<T: Real> {
@@ -122,6 +121,7 @@ pub struct IbState<T: Real> {
     x: Vec<[f64; 3]>,
 }
 
+/// A fluid with immersed structures, advanced by the explicit IB step.
 pub struct IbSystem<T: Real = f64> {
     fluid: FluidSolver<T>,
     model: ForceModel,
@@ -193,6 +193,20 @@ impl<T: Real> IbSystem<T> {
         self.saves += 1;
         self.state_of = Some(self.saves);
         IbState { serial: self.saves, fluid: self.fluid.save_state(), x: self.x.clone() }
+    }
+
+    /// [`IbSystem::save`] into an earlier state of this system, reusing its buffers (no
+    /// allocation per step in the implicit coupling loop).
+    pub fn save_into(&mut self, s: &mut IbState<T>) -> Result<(), IbError> {
+        if s.x.len() != self.x.len() {
+            return Err(IbError::Config { what: "state", message: format!("a saved state of {} markers cannot hold a system of {}", s.x.len(), self.x.len()) });
+        }
+        self.fluid.save_state_into(&mut s.fluid).map_err(|e| IbError::Config { what: "state", message: e.to_string() })?;
+        s.x.copy_from_slice(&self.x);
+        self.saves += 1;
+        self.state_of = Some(self.saves);
+        s.serial = self.saves;
+        Ok(())
     }
 
     /// Back to a state from [`IbSystem::save`]; the next step then repeats bitwise. A

@@ -471,6 +471,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
     let mut flows_c = vec![0.0; cports.len()];
     // 3D steps taken (implicit coupling: every try counts) and the most tries in one step.
     let (mut tries, mut max_tries) = (0u64, 1usize);
+    let mut snap_3d: Option<crate::ib::IbState<T>> = None;
     for n in 0..steps_total {
         let t_ns = n as i64 * dt_ns;
         let set_pressures = |ib: &mut crate::ib::IbSystem<T>, p: &[f64]| -> Result<()> {
@@ -496,8 +497,16 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 rep
             }
             Scheme::Implicit(imp) => {
-                // Saving and rolling back both sides is counted in `other_seconds`.
-                let (snap_c, snap_d) = (circ.save(), a.ib.save());
+                // Saving and rolling back both sides is counted in `other_seconds`; the 3D
+                // snapshot's buffers are kept from step to step.
+                let snap_c = circ.save();
+                let snap_d = match snap_3d.as_mut() {
+                    Some(s) => {
+                        a.ib.save_into(s)?;
+                        s
+                    }
+                    None => snap_3d.insert(a.ib.save()),
+                };
                 let mut guess = p.clone();
                 let mut fp = FixedPoint::new(imp);
                 let rep = loop {
@@ -511,7 +520,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                         break rep;
                     }
                     circ.restore(&snap_c)?;
-                    a.ib.restore(&snap_d)?;
+                    a.ib.restore(snap_d)?;
                 };
                 tries += fp.iterations as u64;
                 max_tries = max_tries.max(fp.iterations);
@@ -685,10 +694,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 None => format!("η = {}ρ/Δt (the paper; κ = {} per step)", pen.eta_factor, pen.eta_factor),
             }
         },
-        coupling: match opts.coupling {
-            Scheme::Explicit => "explicit".into(),
-            Scheme::Implicit(_) => "implicit".into(),
-        },
+        coupling: opts.coupling.name().into(),
         coupling_tries: tries,
         coupling_max_tries: max_tries,
         simulated: steps_total as f64 * dt,
@@ -1054,10 +1060,7 @@ pub fn patch_faces_predicate(grid: &Grid, patch: &crate::vessel::Patch) -> impl 
 pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transport, record: bool, scene_file: Option<&Path>, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     use crate::coupling::recorder::{Dyn, Recorder, RecorderOptions};
     let scene_name = a.name.clone();
-    let scheme_name = match opts.coupling {
-        Scheme::Explicit => "explicit",
-        Scheme::Implicit(_) => "implicit",
-    };
+    let scheme_name = opts.coupling.name();
     let recorder_opts = move |transport: &str| -> Result<RecorderOptions> {
         let mut o = RecorderOptions { flush_every: 64, ..Default::default() };
         o.metadata.insert("scene".into(), scene_name.clone());

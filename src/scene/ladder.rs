@@ -128,9 +128,6 @@ pub struct Variant {
     pub penalty_from_baseline: Option<f64>,
 }
 
-/// κ_f of the paper's penalties, η = κ_f ρ/Δt (`fluid::Penalties::paper`).
-const KAPPA_F: f64 = 0.25;
-
 impl Variant {
     /// The variant with its baseline-dependent override resolved from the coarsest baseline's
     /// Δt (`None`: that baseline has no Δt, e.g. it failed).
@@ -139,7 +136,7 @@ impl Variant {
         match baseline_dt {
             Some(dt) if dt.is_finite() && dt > 0.0 => {
                 let mut v = self.clone();
-                v.sets.push(format!("fluid.penalty_rate={:?}", m * KAPPA_F / dt));
+                v.sets.push(format!("fluid.penalty_rate={:?}", m * crate::fluid::Penalties::paper().eta_factor / dt));
                 v.penalty_from_baseline = None;
                 Ok(v)
             }
