@@ -122,6 +122,49 @@ fn a_hole_in_the_wall_is_reported_as_a_leak() {
     assert!(e.contains("leaks"), "{e}");
 }
 
+/// Largest distance between neighbours (along θ and along s) on the first layer.
+fn largest_neighbour_spacing(w: &cusp::structure::Structure, rings: usize, nt: usize) -> f64 {
+    let mut worst: f64 = 0.0;
+    for i in 0..rings {
+        for j in 0..nt {
+            let p = w.points[i * nt + j];
+            let q = w.points[i * nt + (j + 1) % nt];
+            worst = worst.max(d2(p, q).sqrt());
+            if i + 1 < rings {
+                worst = worst.max(d2(p, w.points[(i + 1) * nt + j]).sqrt());
+            }
+        }
+    }
+    worst
+}
+
+/// `wall_spacing` = 1: neighbours at most Δx apart, about a quarter of the points, and each
+/// point 4× as stiff, so the stiffness per wall area (Σ k over the points of a layer, divided by
+/// the same area) is the default's within the rounding of the ring counts (5 %). A spacing
+/// outside (0, 1] is refused, naming the key and the valid range.
+#[test]
+fn a_coarser_wall_spacing_keeps_the_stiffness_per_area() {
+    let a = aorta();
+    let fine = a.wall_structure();
+    let coarse_params = AortaParams { wall_spacing: 1.0, ..a.params.clone() };
+    let c = Aorta::new(&coarse_params, &a.grid).unwrap();
+    let coarse = c.wall_structure();
+    let (rings, nt) = c.sampling(H);
+    assert_eq!(coarse.points.len(), c.params.wall_layers * rings.len() * nt);
+    let worst = largest_neighbour_spacing(&coarse, rings.len(), nt);
+    assert!(worst <= H * 1.05, "largest neighbour spacing {worst} cm > h = {H}");
+    let ratio = fine.points.len() as f64 / coarse.points.len() as f64;
+    assert!((3.6..=4.4).contains(&ratio), "points {} → {} (×{ratio:.2})", fine.points.len(), coarse.points.len());
+    let total = |w: &cusp::structure::Structure| w.targets.iter().map(|t| t.stiffness).sum::<f64>();
+    let areal = total(&coarse) / total(&fine);
+    assert!((areal - 1.0).abs() < 0.05, "Σk coarse / Σk fine = {areal}");
+    assert!((coarse.targets[0].stiffness - 4.0 * fine.targets[0].stiffness).abs() < 1e-6 * fine.targets[0].stiffness);
+    for bad in [0.0, 1.5, f64::NAN] {
+        let e = Aorta::new(&AortaParams { wall_spacing: bad, ..a.params.clone() }, &a.grid).map(|_| ()).unwrap_err().to_string();
+        assert!(e.contains("wall_spacing") && e.contains("(0, 1]"), "{e}");
+    }
+}
+
 #[test]
 fn wall_points_are_at_half_cell_spacing_in_layers() {
     let a = aorta();
@@ -131,17 +174,7 @@ fn wall_points_are_at_half_cell_spacing_in_layers() {
     assert_eq!(w.points.len(), a.params.wall_layers * rings.len() * nt);
     // Neighbours on layer 0 (along θ and along s) are at most h/2 apart; the 5 % allows for the
     // chord of the 96-direction search in `sampling` missing the exact maximum.
-    let mut worst: f64 = 0.0;
-    for i in 0..rings.len() {
-        for j in 0..nt {
-            let p = w.points[i * nt + j];
-            let q = w.points[i * nt + (j + 1) % nt];
-            worst = worst.max(d2(p, q).sqrt());
-            if i + 1 < rings.len() {
-                worst = worst.max(d2(p, w.points[(i + 1) * nt + j]).sqrt());
-            }
-        }
-    }
+    let worst = largest_neighbour_spacing(&w, rings.len(), nt);
     assert!(worst <= 0.5 * H * 1.05, "largest neighbour spacing {worst} cm > h/2 = {}", 0.5 * H);
     // Stiffness scales with (h/0.05)².
     assert!((w.targets[0].stiffness - 1.165e5 * 16.0).abs() < 1e-6);

@@ -32,8 +32,8 @@ pub struct LadderArgs {
     /// Beats per run (the comparison window), overriding the scene's.
     #[arg(long)]
     pub beats: Option<f64>,
-    /// Knob variants at the coarsest rung: wall, layers, dt, wall_stiffness, transport, precision, coupling, penalty (or none).
-    #[arg(long, default_value = "wall,layers,dt,wall_stiffness,transport,precision,coupling,penalty")]
+    /// Knob variants at the coarsest rung: wall, layers, dt, wall_stiffness, wall_spacing, transport, precision, coupling, penalty (or none).
+    #[arg(long, default_value = "wall,layers,dt,wall_stiffness,wall_spacing,transport,precision,coupling,penalty")]
     pub knobs: String,
     /// A scene override passed to every variant (repeatable), e.g. `--set output.plots=false`.
     #[arg(long = "set", value_name = "KEY=VALUE")]

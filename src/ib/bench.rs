@@ -214,3 +214,55 @@ fn fsi_step_throughput() {
         });
     }
 }
+
+/// What bounds the per-marker cost of the IB operators: ns per marker for the weights
+/// (`Stencils::update`), interpolation and slab spreading, 1 thread, f64, with (a) the synthetic
+/// valve + aorta in their own order, (b) the same markers sorted along a Morton curve of their
+/// cells, (c) every tenth of (b) (a sparse cloud: poor reuse of field rows), and (d) 50,000
+/// markers packed into an 8³ grid whose fields fit in L1. If the operators were bound by the
+/// memory hierarchy, (b) and (d) would be much cheaper than (a). Figures: BENCHMARKS.md,
+/// immersed boundary, round 5.
+#[test]
+#[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::per_marker_cost -- --ignored --nocapture"]
+fn per_marker_cost() {
+    let big = paper_coarse_grid();
+    let s = synthetic_valve_and_aorta(&big);
+    let x: Vec<[f64; 3]> = s.iter().flat_map(|s| s.points.iter().cloned()).collect();
+    let morton = |grid: &Grid, p: &[f64; 3]| {
+        let c = [0, 1, 2].map(|d| ((p[d] - grid.origin[d]) / grid.h) as u64);
+        (0..10).fold(0u64, |m, b| m | (0..3).fold(0, |q, d| q | (((c[d] >> b) & 1) << (3 * b + d))))
+    };
+    let mut sorted = x.clone();
+    sorted.sort_by_key(|p| morton(&big, p));
+    let sparse: Vec<[f64; 3]> = sorted.iter().step_by(10).cloned().collect();
+    let small = Grid::new([8, 8, 8], 0.1, [0.0; 3]);
+    let packed: Vec<[f64; 3]> = (0..50_000u64)
+        .map(|i| [7919u64, 104_729, 1_299_709].map(|m| 0.3 + 0.2 * ((i * m) % 1000) as f64 / 1000.0))
+        .collect();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("thread pool");
+    pool.install(|| {
+        for (name, grid, pts) in [("valve+aorta, own order", &big, &x), ("Morton order", &big, &sorted), ("every 10th, Morton", &big, &sparse), ("8^3 grid (L1)", &small, &packed)] {
+            let force = vec![[1.0, -2.0, 0.5]; pts.len()];
+            let mut st = Stencils::new();
+            let t_w = median_time(9, || st.update_weights(grid, pts).expect("markers inside the box"));
+            let t_st = median_time(9, || st.update(grid, pts).expect("markers inside the box"));
+            let u = fields::<f64>(grid);
+            let mut out = vec![[0.0; 3]; pts.len()];
+            let t_in = median_time(9, || interpolate(&st, [&u[0], &u[1], &u[2]], &mut out));
+            let mut f = fields::<f64>(grid);
+            let t_sp = median_time(9, || {
+                let [a, b, c] = &mut f;
+                spread_slabs(&st, &force, [a.as_mut_slice(), b, c])
+            });
+            let per = |t: (f64, f64)| 1e9 * t.0 / pts.len() as f64;
+            println!(
+                "{name:24} {:6} markers | ns per marker (wall): weights {:4.0}, + sort {:4.0} | interpolation {:4.0} | spreading {:4.0}",
+                pts.len(),
+                per(t_w),
+                per(t_st) - per(t_w),
+                per(t_in),
+                per(t_sp)
+            );
+        }
+    });
+}

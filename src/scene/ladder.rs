@@ -45,6 +45,7 @@ pub enum Knob {
     Layers,
     Dt,
     WallStiffness,
+    WallSpacing,
     Transport,
     Precision,
     Coupling,
@@ -52,7 +53,7 @@ pub enum Knob {
 }
 
 impl Knob {
-    pub const ALL: [Knob; 8] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::Transport, Knob::Precision, Knob::Coupling, Knob::Penalty];
+    pub const ALL: [Knob; 9] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::WallSpacing, Knob::Transport, Knob::Precision, Knob::Coupling, Knob::Penalty];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -60,6 +61,7 @@ impl Knob {
             Knob::Layers => "layers",
             Knob::Dt => "dt",
             Knob::WallStiffness => "wall_stiffness",
+            Knob::WallSpacing => "wall_spacing",
             Knob::Transport => "transport",
             Knob::Precision => "precision",
             Knob::Coupling => "coupling",
@@ -270,6 +272,16 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                     let set = format!("{p}.wall_target_stiffness={:?}", 10.0 * k);
                     variants.push(knob_variant("wall-stiffness-10".into(), format!("wall target stiffness × 10 ({set})"), Some(set), false));
                 }
+            },
+            Knob::WallSpacing => match f.wall {
+                Some(("aorta", WallModel::Targets, _)) => variants.push(knob_variant(
+                    "wall-spacing-1".into(),
+                    "wall points 1 Δx apart instead of ½ (aorta.wall_spacing=1.0; stiffness per area kept)".into(),
+                    Some("aorta.wall_spacing=1.0".into()),
+                    false,
+                )),
+                Some(("aorta", WallModel::Penalty, _)) => notes.push("knob wall_spacing skipped: the scene's wall is `penalty` (no target points)".into()),
+                _ => notes.push("knob wall_spacing skipped: only the synthetic aorta's wall has `wall_spacing`".into()),
             },
             Knob::Transport => match f.transport {
                 Transport::Zenoh => variants.push(knob_variant("transport-in-process".into(), "circulation in process (scene: zenoh)".into(), None, true)),
@@ -947,7 +959,7 @@ mod tests {
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "wall-spacing-1", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
@@ -968,7 +980,10 @@ mod tests {
         assert_eq!(by("layers-1").resolved(None).unwrap(), *by("layers-1"));
         let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
         // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
-        assert_eq!(sets, ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "fluid.precision=f32", "circulation.coupling=implicit"]);
+        assert_eq!(
+            sets,
+            ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=1.0", "fluid.precision=f32", "circulation.coupling=implicit"]
+        );
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
         for v in &p.variants {
@@ -987,9 +1002,9 @@ mod tests {
         // A penalty wall already: the wall knobs are skipped with a note.
         let sets = vec!["tube.wall=penalty".to_string()];
         let t = Scene::from_file_with(&path, &sets).unwrap();
-        let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::Wall, Knob::WallStiffness], &sets).unwrap();
+        let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::Wall, Knob::WallStiffness, Knob::WallSpacing], &sets).unwrap();
         assert_eq!(p.variants.len(), 1);
-        assert_eq!(p.notes.len(), 2, "{:?}", p.notes);
+        assert_eq!(p.notes.len(), 3, "{:?}", p.notes);
     }
 
     #[test]

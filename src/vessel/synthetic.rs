@@ -96,6 +96,12 @@ pub struct AortaParams {
     pub wall: WallModel,
     /// Layers of wall points, Δx/2 apart outward from the lumen surface.
     pub wall_layers: usize,
+    /// Largest spacing of the wall points on each layer (in Δx). Default ½, the IB rule for a
+    /// surface the fluid must not cross. Each point's target stiffness scales with the area it
+    /// stands for, (spacing/½)², so the wall's stiffness per area does not change; a larger
+    /// spacing is fewer markers (the wall is ¾ of them at Δx = 0.2 cm), a leakier wall. Valid:
+    /// (0, 1].
+    pub wall_spacing: f64,
     /// Target stiffness per wall point at Δx = 0.05 cm (dyn/cm), scaled by (Δx/0.05)² like the
     /// valve's targets (§1.8). Default 1.165e5, the 2025 script's value (§2.4; indicative).
     pub wall_target_stiffness: f64,
@@ -142,6 +148,7 @@ impl Default for AortaParams {
             valve_rotation_deg: 240.0,
             wall: WallModel::Targets,
             wall_layers: 2,
+            wall_spacing: 0.5,
             wall_target_stiffness: 1.165e5,
             wall_face_clearance: 0.5,
             box_margin: 0.3,
@@ -195,6 +202,13 @@ impl AortaParams {
         pos("lvot_bend_radius", self.lvot_bend_radius)?;
         pos("wall_target_stiffness", self.wall_target_stiffness)?;
         check_face_clearance(self.wall_face_clearance)?;
+        if !(self.wall_spacing.is_finite() && self.wall_spacing > 0.0 && self.wall_spacing <= 1.0) {
+            return Err(VesselError::BadParameter {
+                name: "wall_spacing",
+                value: self.wall_spacing,
+                valid: "a fraction of Δx in (0, 1] (default 0.5: the IB rule for a surface the fluid must not cross)".into(),
+            });
+        }
         if !(self.annulus_wall_gap.is_finite() && self.annulus_wall_gap >= 0.0) {
             return Err(VesselError::BadParameter {
                 name: "annulus_wall_gap",
@@ -516,11 +530,13 @@ impl Aorta {
         Surface { points, triangles, loops: vec![inlet, outlet] }
     }
 
-    /// The wall as target points: `wall_layers` layers, Δx/2 apart, spacing ≤ Δx/2 on each.
+    /// The wall as target points: `wall_layers` layers, Δx/2 apart, spacing ≤ `wall_spacing`·Δx
+    /// on each, target stiffness `wall_target_stiffness`·(Δx/0.05)²·(`wall_spacing`/½)².
     pub fn wall_structure(&self) -> Structure {
         let h = self.grid.h;
-        let (rings, nt) = self.sampling(0.5 * h);
-        let k = self.params.wall_target_stiffness * (h / 0.05).powi(2);
+        let spacing = self.params.wall_spacing;
+        let (rings, nt) = self.sampling(spacing * h);
+        let k = self.params.wall_target_stiffness * (h / 0.05).powi(2) * (spacing / 0.5).powi(2);
         let mut st = Structure { name: "aorta".into(), ..Default::default() };
         for l in 0..self.params.wall_layers {
             for &s in &rings {
