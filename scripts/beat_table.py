@@ -7,7 +7,7 @@ Reads each directory's summary.json and pressures_flows.csv (standard library on
 wall time; cardiac output, stroke volume and peak flow of the summarised beat; peak and mean
 systolic ("sustained") transvalvular gradient; regurgitant volume over the beat and after
 t = 0.2 s (the start-up transient excluded); mean inlet flow while the valve should be closed
-(sealing); aortic pressure range after 0.2 s; max |u|; the wall's largest excursion; then the
+(sealing) and its mean over 0.25–0.5 s; aortic pressure range after 0.2 s; max |u|; the wall's largest excursion; then the
 I1 / I2 / IR peaks per slice.
 """
 import csv
@@ -37,7 +37,7 @@ def backflow_ml(rows, t0):
 
 def main(dirs):
     head = ("| run | wall (min) | CO (L/min) | SV (ml) | peak Q (ml/s) | peak / mean systolic gradient (mmHg) "
-            "| regurgitant (ml): beat / after 0.2 s | sealing: q while P_LV < P_Ao (ml/s) | P_Ao after 0.2 s max / min (mmHg) "
+            "| regurgitant (ml): beat / after 0.2 s | sealing: mean q while P_LV < P_Ao / over 0.25–0.5 s (ml/s) | P_Ao after 0.2 s max / min (mmHg) "
             "| max \\|u\\| (cm/s) | wall excursion (cm) | I1 / I2 / IR peaks per slice |")
     print(head)
     print("|" + " --- |" * (head.count("|") - head.count("\\|") - 1))
@@ -45,12 +45,14 @@ def main(dirs):
         s = json.loads((d / "summary.json").read_text())
         rows = rows_of(d / "pressures_flows.csv")
         pao = after(rows, 0.2, "p_aorta_mmHg") or [float("nan")]
+        dia = [r["q_lv_ml_s"] for r in rows if 0.25 <= r["t_s"] <= 0.5]
+        dia_mean = sum(dia) / len(dia) if dia else float("nan")
         wall = next((e[1] for e in s["max_target_excursion"] if e[0] == "aorta"), float("nan"))
         sl = "; ".join(f"{n.split(' ')[0]} {i1:.2f}/{i2:.2f}/{ir:.2f}" for n, _, i1, i2, ir in s["slices"])
         print(
             f"| {d.name} | {s['wall_seconds'] / 60:.0f} | {s['cardiac_output_l_min']:.2f} | {s['stroke_volume_ml']:.1f} "
             f"| {s['peak_flow_ml_s']:.0f} | {s['peak_gradient_mmhg']:.1f} / {s['mean_systolic_gradient_mmhg']:.1f} "
-            f"| {s['regurgitant_volume_ml']:.2f} / {backflow_ml(rows, 0.2):.2f} | {s['closed_leak_ml_s']:.2f} "
+            f"| {s['regurgitant_volume_ml']:.2f} / {backflow_ml(rows, 0.2):.2f} | {s['closed_leak_ml_s']:.2f} / {dia_mean:+.2f} "
             f"| {max(pao):.0f} / {min(pao):.0f} | {s['max_velocity']:.0f} | {wall:.3f} | {sl} |"
         )
 
