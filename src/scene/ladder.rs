@@ -7,8 +7,11 @@
 //! - a baseline at each listed rung; the finest listed is the *reference*;
 //! - at the coarsest listed rung, one variant per knob: `wall` (the mask-only penalised wall),
 //!   `layers` (one leaflet layer), `dt` (half the time step: `time.dt_safety`, or `time.dt` when
-//!   fixed), `wall_stiffness` (wall target stiffness × 10), `transport` (in process instead of
-//!   over Zenoh, or the reverse), `precision` (grid fields in f32 instead of f64, or the reverse).
+//!   fixed; two variants, η held and the paper's η), `wall_stiffness` (wall target stiffness
+//!   × 10), `wall_spacing` (wall points 1 Δx apart, synthetic aorta), `transport` (in process
+//!   instead of over Zenoh, or the reverse), `precision` (grid fields in f32 instead of f64, or
+//!   the reverse), `coupling` (implicit 3D–0D coupling, or the reverse), `penalty` (feedback
+//!   penalties × 2).
 //!
 //! ## Errors against the reference
 //!
