@@ -113,8 +113,9 @@ fn dry_run_prints_one_command_per_variant_and_runs_nothing() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
     let lines: Vec<&str> = text.lines().collect();
-    // Two baselines and the nine knobs (dt gives two variants: η held, and the paper's η).
-    assert_eq!(lines.len(), 12, "{text}");
+    // Two baselines and the ten knobs (dt gives two variants: η held, and the paper's η).
+    assert_eq!(lines.len(), 13, "{text}");
+    assert!(lines.iter().any(|l| l.contains("pressure-rtol-1e-5") && l.contains("--set fluid.pressure_rtol=1e-5")), "{text}");
     assert!(lines.iter().any(|l| l.contains("penalty-x2") && l.contains("plus --set fluid.penalty_rate=<2·¼/Δt of baseline-coarsest>")), "{text}");
     assert!(lines[0].contains("--rung coarsest") && lines[1].contains("--rung coarse "), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set aorta.wall=penalty")) && lines.iter().any(|l| l.contains("--in-process")), "{text}");

@@ -284,6 +284,47 @@ fn fixed_penalty_rate_at_the_runs_dt_is_the_papers_penalty() {
     assert!(err.contains("penalty") && err.contains("largest stable dt"), "{err}");
 }
 
+/// `[fluid] pressure_rtol` is the pressure solve's stopping residual, and the summary counts the
+/// solve's CG iterations: a tighter tolerance takes more of them, a looser one fewer, and the
+/// flows move by no more than the looser tolerance allows (1e-3 of their size for a relative
+/// residual of 1e-5 over 12 steps; measured: far less). Out-of-range values are refused by name.
+#[test]
+fn pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations() {
+    let path = root().join("scenes").join("valve-in-tube.toml");
+    let steps = 12;
+    let opts = tiny_opts(steps);
+    let run = |set: &[String], tag: &str| {
+        let Scene::Tube(s) = Scene::from_file_with(&path, set).unwrap() else { panic!() };
+        let mut a = s.build_with::<f64>(0.2).unwrap();
+        let d = std::env::temp_dir().join(format!("cusp-scene-rtol-{tag}-{}", std::process::id()));
+        let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap();
+        let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
+        let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
+        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+        let col = header.iter().position(|h| *h == "q_lv_ml_s").unwrap();
+        let q: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
+        let _ = std::fs::remove_dir_all(&d);
+        (sum, q)
+    };
+    let (base, q0) = run(&[], "default");
+    let (tight, _) = run(&["fluid.pressure_rtol=1e-10".to_string()], "tight");
+    let (loose, q1) = run(&["fluid.pressure_rtol=1e-5".to_string()], "loose");
+    let its = |s: &fsi::FsiSummary| s.pressure_iterations;
+    assert!(its(&base) > 0 && base.pressure_max_iterations as u64 <= its(&base), "{base:?}");
+    assert!(its(&tight) > its(&base) && its(&loose) < its(&base), "CG iterations: 1e-10 {}, 1e-7 {}, 1e-5 {}", its(&tight), its(&base), its(&loose));
+    assert!(base.pressure_seconds > 0.0 && base.pressure_seconds <= base.times.fluid);
+    assert!(base.to_string().contains("CG iterations per solve"), "{base}");
+    let scale = q0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let diff = q0.iter().zip(&q1).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+    assert!(scale > 0.0 && diff <= 1e-3 * scale, "rtol 1e-5 moved q by {diff:e} of {scale:e}");
+    eprintln!("pressure solve, {steps} steps: CG iterations 1e-10 {} / 1e-7 {} / 1e-5 {}; q moved by {:e} of its size at 1e-5", its(&tight), its(&base), its(&loose), diff / scale);
+    for bad in ["0.5", "0.0", "1e-13", "nan"] {
+        let Scene::Tube(s) = Scene::from_file_with(&path, &[format!("fluid.pressure_rtol={bad}")]).unwrap() else { panic!() };
+        let err = s.build_with::<f64>(0.2).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(err.contains("pressure_rtol") && err.contains("[1e-12, 1e-3]"), "{bad}: {err}");
+    }
+}
+
 /// A rollback of the 3D side repeats a step bitwise: save, step with one set of port
 /// pressures, restore, step with another, restore, and step with the first again. The implicit
 /// coupling relies on exactly this.

@@ -32,8 +32,10 @@ pub struct LadderArgs {
     /// Beats per run (the comparison window), overriding the scene's.
     #[arg(long)]
     pub beats: Option<f64>,
-    /// Knob variants at the coarsest rung: wall, layers, dt, wall_stiffness, wall_spacing, transport, precision, coupling, penalty (or none).
-    #[arg(long, default_value = "wall,layers,dt,wall_stiffness,wall_spacing,transport,precision,coupling,penalty")]
+    /// Knob variants at the coarsest rung, comma-separated: all (every knob cusp has, in its
+    /// order), none, or names from wall, layers, dt, wall_stiffness, wall_spacing, transport,
+    /// precision, coupling, penalty, pressure_rtol.
+    #[arg(long, default_value = "all")]
     pub knobs: String,
     /// A scene override passed to every variant (repeatable), e.g. `--set output.plots=false`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
@@ -195,4 +197,25 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
         eprintln!("note: no variant has a finite error to plot; {} not written", png_path.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::LadderArgs;
+    use crate::scene::ladder::{parse_knobs, Knob};
+    use clap::Args;
+
+    /// The `--knobs` help lists the knobs by hand; it must name every one there is, and its
+    /// default must parse to all of them.
+    #[test]
+    fn knobs_help_names_every_knob_and_the_default_is_all() {
+        let cmd = LadderArgs::augment_args(clap::Command::new("ladder"));
+        let arg = cmd.get_arguments().find(|a| a.get_id() == "knobs").expect("--knobs argument");
+        let help = arg.get_help().map(|h| h.to_string()).unwrap_or_default();
+        for k in Knob::ALL {
+            assert!(help.contains(k.name()), "--knobs help does not name `{}`: {help}", k.name());
+        }
+        let default: Vec<String> = arg.get_default_values().iter().map(|v| v.to_string_lossy().into_owned()).collect();
+        assert_eq!(parse_knobs(&default.join(",")).unwrap(), Knob::ALL.to_vec());
+    }
 }

@@ -123,7 +123,16 @@ pub(crate) use scene3d_sections;
 
 /// Fluid, boundary and penalties from pieces: a helper for the scenes.
 pub fn immerse<T: Real>(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec: &FluidSpec, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<T>> {
-    let params = crate::fluid::FluidParams { rho: fluid_spec.rho, mu: fluid_spec.mu, upwind: fluid_spec.upwind, ..Default::default() };
+    let mut params = crate::fluid::FluidParams { rho: fluid_spec.rho, mu: fluid_spec.mu, upwind: fluid_spec.upwind, ..Default::default() };
+    if let Some(r) = fluid_spec.pressure_rtol {
+        if !(r.is_finite() && (PRESSURE_RTOL_RANGE.0..=PRESSURE_RTOL_RANGE.1).contains(&r)) {
+            return Err(Error::Fluid(format!(
+                "[fluid] pressure_rtol = {r}: the pressure solve's relative residual must lie in [{:e}, {:e}] (unset: {:e})",
+                PRESSURE_RTOL_RANGE.0, PRESSURE_RTOL_RANGE.1, params.poisson_rtol
+            )));
+        }
+        params.poisson_rtol = r;
+    }
     let mut fluid: FluidSolver<T> = FluidSolver::new(grid, params, boundary)?;
     fluid.set_penalties(Penalties { rate: fluid_spec.penalty_rate, ..penalties })?;
     if let Some(m) = interior {
@@ -216,6 +225,11 @@ pub struct FsiSummary {
     /// Wall seconds of each IB phase summed over the run, and of everything else per step
     /// (circulation exchange, metrics, output): where the time went.
     pub times: crate::ib::IbTimes,
+    /// The pressure solve over the run (every implicit-coupling try counts): its seconds (part
+    /// of `times.fluid`), its CG iterations in all and the most in one solve.
+    pub pressure_seconds: f64,
+    pub pressure_iterations: u64,
+    pub pressure_max_iterations: usize,
     pub other_seconds: f64,
     /// Seconds spent before the first step (the automatic Δt estimate).
     pub setup_seconds: f64,
@@ -286,6 +300,14 @@ impl std::fmt::Display for FsiSummary {
                 pc(t.stencils),
                 pc(t.update),
                 pc(self.other_seconds)
+            )?;
+            let solves = self.coupling_tries.max(self.steps);
+            writeln!(
+                f,
+                "  pressure solve: {:.0} % of the stepping, {:.1} CG iterations per solve on average (at most {})",
+                pc(self.pressure_seconds),
+                self.pressure_iterations as f64 / solves.max(1) as f64,
+                self.pressure_max_iterations
             )?;
         }
         Ok(())
@@ -398,6 +420,12 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
     let (dt, dt_est, dt_cfl) = (chosen.dt, chosen.ib, chosen.cfl);
     let setup_seconds = wall0.elapsed().as_secs_f64();
     let mut times = crate::ib::IbTimes::default();
+    let mut pressure = (0.0f64, 0u64, 0usize);
+    let mut count_pressure = |rep: &crate::ib::IbStepReport| {
+        pressure.0 += rep.fluid.times.poisson;
+        pressure.1 += rep.fluid.poisson.iterations as u64;
+        pressure.2 = pressure.2.max(rep.fluid.poisson.iterations);
+    };
     let loop0 = Instant::now();
     let dt_ns = (dt * 1e9).round() as i64;
     let period_ns = (opts.period * 1e9).round() as i64;
@@ -491,6 +519,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 set_pressures(&mut a.ib, &p)?;
                 let rep = a.ib.step(dt)?;
                 times.add(&rep.times);
+                count_pressure(&rep);
                 flows_of(&a.ib, &mut flows_c);
                 p = circ.advance(t_ns, dt_ns, &flows_c)?;
                 tries += 1;
@@ -513,6 +542,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                     set_pressures(&mut a.ib, &guess)?;
                     let rep = a.ib.step(dt)?;
                     times.add(&rep.times);
+                    count_pressure(&rep);
                     flows_of(&a.ib, &mut flows_c);
                     let p_new = circ.advance(t_ns, dt_ns, &flows_c)?;
                     if fp.converged(&mut guess, &p_new, n + 1, t_ns)? {
@@ -714,6 +744,9 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         max_target_excursion: excursions.summary(a.ib.model()),
         slices: slices_out,
         times,
+        pressure_seconds: pressure.0,
+        pressure_iterations: pressure.1,
+        pressure_max_iterations: pressure.2,
         other_seconds: (loop_seconds - times.total()).max(0.0),
         setup_seconds,
         command: std::env::args().collect(),
@@ -940,7 +973,15 @@ pub struct FluidSpec {
     /// (`fluid::penalty`): the model then no longer changes with Δt. Unset: the paper.
     #[serde(default)]
     pub penalty_rate: Option<f64>,
+    /// Relative residual ‖b − Sp‖/‖b‖ at which the pressure solve stops (unset: the solver's
+    /// 10⁻⁷; f32 fields cannot go below 1.2·10⁻⁵ whatever is asked). Valid: [10⁻¹², 10⁻³].
+    #[serde(default)]
+    pub pressure_rtol: Option<f64>,
 }
+
+/// The `[fluid] pressure_rtol` a scene may ask for. Below 10⁻¹² the f64 recurrences stall; above
+/// 10⁻³ the velocity is no longer divergence-free to a useful degree.
+pub const PRESSURE_RTOL_RANGE: (f64, f64) = (1e-12, 1e-3);
 
 /// `[fluid] precision`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
@@ -959,7 +1000,7 @@ fn default_mu() -> f64 {
 }
 impl Default for FluidSpec {
     fn default() -> Self {
-        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0, precision: Precision::F64, penalty_rate: None }
+        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0, precision: Precision::F64, penalty_rate: None, pressure_rtol: None }
     }
 }
 

@@ -11,7 +11,8 @@
 //!   × 10), `wall_spacing` (wall points 1 Δx apart, synthetic aorta), `transport` (in process
 //!   instead of over Zenoh, or the reverse), `precision` (grid fields in f32 instead of f64, or
 //!   the reverse), `coupling` (implicit 3D–0D coupling, or the reverse), `penalty` (feedback
-//!   penalties × 2).
+//!   penalties × 2), `pressure_rtol` (the pressure solve stopped at 100× the scene's relative
+//!   residual, 10⁻⁵ for the default 10⁻⁷).
 //!
 //! ## Errors against the reference
 //!
@@ -53,10 +54,11 @@ pub enum Knob {
     Precision,
     Coupling,
     Penalty,
+    PressureRtol,
 }
 
 impl Knob {
-    pub const ALL: [Knob; 9] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::WallSpacing, Knob::Transport, Knob::Precision, Knob::Coupling, Knob::Penalty];
+    pub const ALL: [Knob; 10] = [Knob::Wall, Knob::Layers, Knob::Dt, Knob::WallStiffness, Knob::WallSpacing, Knob::Transport, Knob::Precision, Knob::Coupling, Knob::Penalty, Knob::PressureRtol];
 
     pub fn name(self) -> &'static str {
         match self {
@@ -69,6 +71,7 @@ impl Knob {
             Knob::Precision => "precision",
             Knob::Coupling => "coupling",
             Knob::Penalty => "penalty",
+            Knob::PressureRtol => "pressure_rtol",
         }
     }
 
@@ -85,13 +88,20 @@ pub fn parse_knobs(list: &str) -> Result<Vec<Knob>> {
         return Ok(out);
     }
     for part in list.split(',').map(str::trim) {
-        let k = Knob::ALL
-            .iter()
-            .copied()
-            .find(|k| k.name() == part)
-            .ok_or_else(|| Error::Usage(format!("--knobs: `{part}` is not a knob; valid knobs: {} (or none)", Knob::valid())))?;
-        if !out.contains(&k) {
-            out.push(k);
+        let picked: Vec<Knob> = if part == "all" {
+            Knob::ALL.to_vec()
+        } else {
+            let k = Knob::ALL
+                .iter()
+                .copied()
+                .find(|k| k.name() == part)
+                .ok_or_else(|| Error::Usage(format!("--knobs: `{part}` is not a knob; valid knobs: {} (or all, or none)", Knob::valid())))?;
+            vec![k]
+        };
+        for k in picked {
+            if !out.contains(&k) {
+                out.push(k);
+            }
         }
     }
     Ok(out)
@@ -158,15 +168,27 @@ pub struct Plan {
 }
 
 /// What the knobs need to know about a 3D scene.
+/// A scene's vessel wall, as the knobs see it.
+#[derive(Clone, Copy)]
+struct WallFacts {
+    /// The key table that holds the wall's settings (`aorta`, `mesh.import` or `tube`).
+    table: &'static str,
+    model: WallModel,
+    target_stiffness: f64,
+    /// Whether that table has `wall_spacing` (only the synthetic aorta samples its own wall).
+    has_spacing: bool,
+}
+
 struct SceneFacts {
-    /// (key prefix, wall model, wall target stiffness) when the scene has a vessel wall.
-    wall: Option<(&'static str, WallModel, f64)>,
+    wall: Option<WallFacts>,
     layers: Option<usize>,
     time: TimeSpec,
     transport: Transport,
     precision: fsi::Precision,
     coupling: fsi::Coupling,
     penalty_rate: Option<f64>,
+    /// The pressure solve's relative residual the scene asks for (unset: the solver's default).
+    pressure_rtol: Option<f64>,
 }
 
 fn facts(scene: &Scene) -> Result<SceneFacts> {
@@ -174,19 +196,20 @@ fn facts(scene: &Scene) -> Result<SceneFacts> {
         Scene::ZeroD(s) => Err(Error::Usage(format!("scene `{}` is a 0D scene; the ladder needs a 3D scene (kind aorta or tube)", s.name))),
         Scene::Aorta(s) => {
             let wall = match &s.mesh {
-                Some(m) => ("mesh.import", m.import.wall, m.import.wall_target_stiffness),
-                None => ("aorta", s.aorta.wall, s.aorta.wall_target_stiffness),
+                Some(m) => WallFacts { table: "mesh.import", model: m.import.wall, target_stiffness: m.import.wall_target_stiffness, has_spacing: false },
+                None => WallFacts { table: "aorta", model: s.aorta.wall, target_stiffness: s.aorta.wall_target_stiffness, has_spacing: true },
             };
-            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision, coupling: s.circulation.coupling, penalty_rate: s.fluid.penalty_rate })
+            Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision, coupling: s.circulation.coupling, penalty_rate: s.fluid.penalty_rate, pressure_rtol: s.fluid.pressure_rtol })
         }
         Scene::Tube(s) => Ok(SceneFacts {
-            wall: Some(("tube", s.tube.wall, s.tube.wall_target_stiffness)),
+            wall: Some(WallFacts { table: "tube", model: s.tube.wall, target_stiffness: s.tube.wall_target_stiffness, has_spacing: false }),
             layers: s.valve.layers,
             time: s.time.clone(),
             transport: s.circulation.transport,
             precision: s.fluid.precision,
             coupling: s.circulation.coupling,
             penalty_rate: s.fluid.penalty_rate,
+            pressure_rtol: s.fluid.pressure_rtol,
         }),
     }
 }
@@ -228,9 +251,9 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
         match k {
             Knob::Wall => match f.wall {
                 None => notes.push("knob wall skipped: this scene kind has no vessel wall".into()),
-                Some((_, WallModel::Penalty, _)) => notes.push("knob wall skipped: the scene's wall is already `penalty`".into()),
-                Some((p, WallModel::Targets, _)) => {
-                    variants.push(knob_variant("wall-penalty".into(), "mask-only penalised wall".into(), Some(format!("{p}.wall=penalty")), false))
+                Some(WallFacts { model: WallModel::Penalty, .. }) => notes.push("knob wall skipped: the scene's wall is already `penalty`".into()),
+                Some(WallFacts { table, model: WallModel::Targets, .. }) => {
+                    variants.push(knob_variant("wall-penalty".into(), "mask-only penalised wall".into(), Some(format!("{table}.wall=penalty")), false))
                 }
             },
             Knob::Layers => {
@@ -270,20 +293,20 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
             },
             Knob::WallStiffness => match f.wall {
                 None => notes.push("knob wall_stiffness skipped: this scene kind has no vessel wall".into()),
-                Some((_, WallModel::Penalty, _)) => notes.push("knob wall_stiffness skipped: the scene's wall is `penalty` (no target points)".into()),
-                Some((p, WallModel::Targets, k)) => {
-                    let set = format!("{p}.wall_target_stiffness={:?}", 10.0 * k);
+                Some(WallFacts { model: WallModel::Penalty, .. }) => notes.push("knob wall_stiffness skipped: the scene's wall is `penalty` (no target points)".into()),
+                Some(WallFacts { table, model: WallModel::Targets, target_stiffness, .. }) => {
+                    let set = format!("{table}.wall_target_stiffness={:?}", 10.0 * target_stiffness);
                     variants.push(knob_variant("wall-stiffness-10".into(), format!("wall target stiffness × 10 ({set})"), Some(set), false));
                 }
             },
             Knob::WallSpacing => match f.wall {
-                Some(("aorta", WallModel::Targets, _)) => variants.push(knob_variant(
+                Some(WallFacts { table, model: WallModel::Targets, has_spacing: true, .. }) => variants.push(knob_variant(
                     "wall-spacing-1".into(),
-                    "wall points 1 Δx apart instead of ½ (aorta.wall_spacing=1.0; stiffness per area kept)".into(),
-                    Some("aorta.wall_spacing=1.0".into()),
+                    format!("wall points 1 Δx apart instead of ½ ({table}.wall_spacing=1.0; stiffness per area kept)"),
+                    Some(format!("{table}.wall_spacing=1.0")),
                     false,
                 )),
-                Some(("aorta", WallModel::Penalty, _)) => notes.push("knob wall_spacing skipped: the scene's wall is `penalty` (no target points)".into()),
+                Some(WallFacts { model: WallModel::Penalty, has_spacing: true, .. }) => notes.push("knob wall_spacing skipped: the scene's wall is `penalty` (no target points)".into()),
                 _ => notes.push("knob wall_spacing skipped: only the synthetic aorta's wall has `wall_spacing`".into()),
             },
             Knob::Transport => match f.transport {
@@ -310,6 +333,18 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 };
                 let set = format!("circulation.coupling={to}");
                 variants.push(knob_variant(name.into(), format!("{to} 3D–0D coupling ({set})"), Some(set), false));
+            }
+            Knob::PressureRtol => {
+                let now = f.pressure_rtol.unwrap_or(crate::fluid::FluidParams::default().poisson_rtol);
+                let loose = 100.0 * now;
+                if loose > fsi::PRESSURE_RTOL_RANGE.1 {
+                    notes.push(format!("knob pressure_rtol skipped: 100 × the scene's {now:e} is above the largest valid {:e}", fsi::PRESSURE_RTOL_RANGE.1));
+                } else {
+                    // One significant digit: 100 × 1e-7 is 9.999999999999999e-6 in binary.
+                    let loose = format!("{loose:.0e}");
+                    let set = format!("fluid.pressure_rtol={loose}");
+                    variants.push(knob_variant(format!("pressure-rtol-{loose}"), format!("pressure solve stopped at ≈ 100× the relative residual ({set})"), Some(set), false));
+                }
             }
         }
     }
@@ -950,6 +985,12 @@ mod tests {
         assert!(e.contains("0.3") && e.contains("coarse (0.1)"), "{e}");
         assert_eq!(parse_knobs("dt,layers,dt").unwrap(), vec![Knob::Dt, Knob::Layers]);
         assert!(parse_knobs("none").unwrap().is_empty());
+        // `all` is every knob in its order; a name before it keeps its place.
+        assert_eq!(parse_knobs("all").unwrap(), Knob::ALL.to_vec());
+        let wa = parse_knobs("penalty,all").unwrap();
+        assert_eq!(wa.len(), Knob::ALL.len());
+        assert_eq!(wa[0], Knob::Penalty);
+        assert!(parse_knobs("al").unwrap_err().to_string().contains("or all, or none"));
         // Sorted coarsest first, numbers resolved to names.
         let r = parse_rungs("0.1,coarsest").unwrap();
         assert_eq!(r, vec![("coarsest".to_string(), 0.2), ("coarse".to_string(), 0.1)]);
@@ -962,7 +1003,7 @@ mod tests {
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "wall-spacing-1", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "wall-spacing-1", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2", "pressure-rtol-1e-5"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
@@ -985,7 +1026,7 @@ mod tests {
         // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
         assert_eq!(
             sets,
-            ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=1.0", "fluid.precision=f32", "circulation.coupling=implicit"]
+            ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=1.0", "fluid.precision=f32", "circulation.coupling=implicit", "fluid.pressure_rtol=1e-5"]
         );
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
@@ -1008,6 +1049,16 @@ mod tests {
         let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::Wall, Knob::WallStiffness, Knob::WallSpacing], &sets).unwrap();
         assert_eq!(p.variants.len(), 1);
         assert_eq!(p.notes.len(), 3, "{:?}", p.notes);
+        // The tolerance knob is relative to the scene's; one too loose to loosen is skipped.
+        let sets = vec!["fluid.pressure_rtol=2e-9".to_string()];
+        let t = Scene::from_file_with(&path, &sets).unwrap();
+        let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::PressureRtol], &sets).unwrap();
+        assert_eq!(p.variants[1].sets.last().unwrap(), "fluid.pressure_rtol=2e-7");
+        let sets = vec!["fluid.pressure_rtol=1e-4".to_string()];
+        let t = Scene::from_file_with(&path, &sets).unwrap();
+        let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::PressureRtol], &sets).unwrap();
+        assert_eq!((p.variants.len(), p.notes.len()), (1, 1), "{:?}", p.notes);
+        assert!(p.notes[0].contains("1e-3"), "{:?}", p.notes);
     }
 
     #[test]
