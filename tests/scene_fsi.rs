@@ -314,10 +314,18 @@ fn pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations() {
     assert!(its(&tight) > its(&base) && its(&loose) < its(&base), "CG iterations: 1e-10 {}, 1e-7 {}, 1e-5 {}", its(&tight), its(&base), its(&loose));
     assert!(base.pressure_seconds > 0.0 && base.pressure_seconds <= base.times.fluid);
     assert!(base.to_string().contains("CG iterations per solve"), "{base}");
+    // The divergence the solve leaves follows its tolerance. Measured here: max|∇·u|Δt ≈ 12–18 ×
+    // rtol (1.2e-9, 1.8e-6, 1.2e-4), because ‖b‖ holds the port pressures' 2P terms, so a
+    // relative residual is a pressure-scaled absolute one. Bound: 100 × rtol.
+    let div = |s: &fsi::FsiSummary| s.max_divergence_dt;
+    for (s, r) in [(&tight, 1e-10), (&base, 1e-7), (&loose, 1e-5)] {
+        assert!(div(s) > 0.0 && div(s) < 100.0 * r, "rtol {r:e}: max |div u| dt {:e}", div(s));
+    }
+    assert!(div(&tight) < div(&base) && div(&base) < div(&loose), "max |div u| dt: 1e-10 {:e}, 1e-7 {:e}, 1e-5 {:e}", div(&tight), div(&base), div(&loose));
     let scale = q0.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     let diff = q0.iter().zip(&q1).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
     assert!(scale > 0.0 && diff <= 1e-3 * scale, "rtol 1e-5 moved q by {diff:e} of {scale:e}");
-    eprintln!("pressure solve, {steps} steps: CG iterations 1e-10 {} / 1e-7 {} / 1e-5 {}; q moved by {:e} of its size at 1e-5", its(&tight), its(&base), its(&loose), diff / scale);
+    eprintln!("pressure solve, {steps} steps: CG iterations 1e-10 {} / 1e-7 {} / 1e-5 {}; max |div u| dt {:e} / {:e} / {:e}; q moved by {:e} of its size at 1e-5", its(&tight), its(&base), its(&loose), div(&tight), div(&base), div(&loose), diff / scale);
     for bad in ["0.5", "0.0", "1e-13", "nan"] {
         let Scene::Tube(s) = Scene::from_file_with(&path, &[format!("fluid.pressure_rtol={bad}")]).unwrap() else { panic!() };
         let err = s.build_with::<f64>(0.2).err().map(|e| e.to_string()).unwrap_or_default();

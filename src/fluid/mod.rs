@@ -78,9 +78,13 @@ pub struct FluidParams {
     /// Largest allowed CFL number Δt Σ_a max|u_a| / h before the step is declared unstable.
     pub cfl_max: f64,
     /// Relative residual ‖b − Sp‖₂/‖b‖₂ of the pressure solve (floored at 100 ε of the
-    /// storage type: 1.2·10⁻⁵ for f32). Default 10⁻⁷: at the paper box this leaves a relative
-    /// volume change max|∇·u|·Δt of order 10⁻¹⁰ per step (10⁻¹¹ at 10⁻⁹, 6·10⁻⁸ at 1.2·10⁻⁵;
-    /// BENCHMARKS.md, fluid solver), far below the IB method's own volume error.
+    /// storage type: 1.2·10⁻⁵ for f32). Default 10⁻⁷: at the paper box with zero-pressure faces
+    /// this leaves a relative volume change max|∇·u|·Δt of order 10⁻¹⁰ per step (10⁻¹¹ at 10⁻⁹,
+    /// 6·10⁻⁸ at 1.2·10⁻⁵; BENCHMARKS.md, fluid solver). With pressurised ports ‖b‖ holds their
+    /// 2P terms, so the same relative residual leaves more: 1.8·10⁻⁶ per step in the valve-in-tube
+    /// scene (12–18 × rtol from 10⁻¹⁰ to 10⁻⁵; test
+    /// `pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations`), still of the order
+    /// of the IB method's own volume error (≈ 4·10⁻⁶ per step, `laplace_sweep`).
     pub poisson_rtol: f64,
     pub poisson_max_iter: usize,
 }

@@ -230,6 +230,9 @@ pub struct FsiSummary {
     pub pressure_seconds: f64,
     pub pressure_iterations: u64,
     pub pressure_max_iterations: usize,
+    /// The largest max|∇·u|·Δt after a projection over the run: the relative volume a cell may
+    /// gain or lose per step through the pressure solve's residual.
+    pub max_divergence_dt: f64,
     pub other_seconds: f64,
     /// Seconds spent before the first step (the automatic Δt estimate).
     pub setup_seconds: f64,
@@ -304,10 +307,11 @@ impl std::fmt::Display for FsiSummary {
             let solves = self.coupling_tries.max(self.steps);
             writeln!(
                 f,
-                "  pressure solve: {:.0} % of the stepping, {:.1} CG iterations per solve on average (at most {})",
+                "  pressure solve: {:.0} % of the stepping, {:.1} CG iterations per solve on average (at most {}); max |∇·u|Δt {:.1e}",
                 pc(self.pressure_seconds),
                 self.pressure_iterations as f64 / solves.max(1) as f64,
-                self.pressure_max_iterations
+                self.pressure_max_iterations,
+                self.max_divergence_dt
             )?;
         }
         Ok(())
@@ -420,11 +424,12 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
     let (dt, dt_est, dt_cfl) = (chosen.dt, chosen.ib, chosen.cfl);
     let setup_seconds = wall0.elapsed().as_secs_f64();
     let mut times = crate::ib::IbTimes::default();
-    let mut pressure = (0.0f64, 0u64, 0usize);
+    let mut pressure = (0.0f64, 0u64, 0usize, 0.0f64);
     let mut count_pressure = |rep: &crate::ib::IbStepReport| {
         pressure.0 += rep.fluid.times.poisson;
         pressure.1 += rep.fluid.poisson.iterations as u64;
         pressure.2 = pressure.2.max(rep.fluid.poisson.iterations);
+        pressure.3 = pressure.3.max(rep.fluid.max_divergence);
     };
     let loop0 = Instant::now();
     let dt_ns = (dt * 1e9).round() as i64;
@@ -747,6 +752,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         pressure_seconds: pressure.0,
         pressure_iterations: pressure.1,
         pressure_max_iterations: pressure.2,
+        max_divergence_dt: pressure.3,
         other_seconds: (loop_seconds - times.total()).max(0.0),
         setup_seconds,
         command: std::env::args().collect(),
