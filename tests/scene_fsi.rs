@@ -24,6 +24,23 @@ fn tiny_opts(steps: u64) -> RunOptions {
     RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit }
 }
 
+/// The valve-in-tube scene at Δx = 0.2 with `set` applied, circulation in process: its summary
+/// and the inlet flow q_lv of every CSV row (the output directory is removed afterwards).
+fn tube_run(set: &[String], opts: &RunOptions, tag: &str) -> (fsi::FsiSummary, Vec<f64>) {
+    let path = root().join("scenes").join("valve-in-tube.toml");
+    let Scene::Tube(s) = Scene::from_file_with(&path, set).unwrap() else { panic!() };
+    let mut a = s.build_with::<f64>(0.2).unwrap();
+    let d = std::env::temp_dir().join(format!("cusp-scene-{tag}-{}", std::process::id()));
+    let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, opts, Some(&d)).unwrap();
+    let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
+    let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "q_lv_ml_s").unwrap();
+    let q: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
+    let _ = std::fs::remove_dir_all(&d);
+    (sum, q)
+}
+
 #[test]
 fn shipped_scenes_parse_with_their_kinds_and_variants() {
     use cusp::valve::Variant;
@@ -252,19 +269,7 @@ fn fixed_penalty_rate_at_the_runs_dt_is_the_papers_penalty() {
     let path = root().join("scenes").join("valve-in-tube.toml");
     let steps = 12;
     let opts = tiny_opts(steps);
-    let run = |set: &[String], tag: &str| {
-        let Scene::Tube(s) = Scene::from_file_with(&path, set).unwrap() else { panic!() };
-        let mut a = s.build_with::<f64>(0.2).unwrap();
-        let d = std::env::temp_dir().join(format!("cusp-scene-rate-{tag}-{}", std::process::id()));
-        let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap();
-        let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
-        let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
-        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        let col = header.iter().position(|h| *h == "q_lv_ml_s").unwrap();
-        let q: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
-        let _ = std::fs::remove_dir_all(&d);
-        (sum, q)
-    };
+    let run = |set: &[String], tag: &str| tube_run(set, &opts, &format!("rate-{tag}"));
     let (paper, q0) = run(&[], "paper");
     assert!(paper.penalty.contains("the paper"), "{}", paper.penalty);
     let same = format!("fluid.penalty_rate={:?}", 0.25 / paper.dt);
@@ -293,19 +298,7 @@ fn pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations() {
     let path = root().join("scenes").join("valve-in-tube.toml");
     let steps = 12;
     let opts = tiny_opts(steps);
-    let run = |set: &[String], tag: &str| {
-        let Scene::Tube(s) = Scene::from_file_with(&path, set).unwrap() else { panic!() };
-        let mut a = s.build_with::<f64>(0.2).unwrap();
-        let d = std::env::temp_dir().join(format!("cusp-scene-rtol-{tag}-{}", std::process::id()));
-        let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap();
-        let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
-        let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
-        let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-        let col = header.iter().position(|h| *h == "q_lv_ml_s").unwrap();
-        let q: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
-        let _ = std::fs::remove_dir_all(&d);
-        (sum, q)
-    };
+    let run = |set: &[String], tag: &str| tube_run(set, &opts, &format!("rtol-{tag}"));
     let (base, q0) = run(&[], "default");
     let (tight, _) = run(&["fluid.pressure_rtol=1e-10".to_string()], "tight");
     let (loose, q1) = run(&["fluid.pressure_rtol=1e-5".to_string()], "loose");
