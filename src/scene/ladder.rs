@@ -753,6 +753,16 @@ fn cell(v: f64, prec: usize) -> String {
     }
 }
 
+/// An error column: fixed to `prec` decimals, or two significant digits where that would
+/// round a nonzero error to 0 (a knob whose price is 10⁻⁵ must not read as free).
+fn err(v: f64, prec: usize) -> String {
+    if v.is_finite() && v != 0.0 && v.abs() < 0.5 * 10f64.powi(-(prec as i32)) {
+        format!("{v:.1e}")
+    } else {
+        cell(v, prec)
+    }
+}
+
 fn sci(v: f64) -> String {
     if v.is_finite() {
         format!("{v:.3e}")
@@ -803,11 +813,11 @@ pub fn markdown_table(rows: &[Row]) -> String {
             sci(r.wall_per_simulated),
             cell(r.peak_mib, 0),
             sci(r.cell_steps_per_s),
-            cell(r.flow_err_pct, 2),
-            cell(r.peak_gradient_diff_mmhg, 3),
-            cell(r.i1_err, 3),
-            cell(r.i2_err, 3),
-            cell(r.ir_err, 3),
+            err(r.flow_err_pct, 2),
+            err(r.peak_gradient_diff_mmhg, 3),
+            err(r.i1_err, 3),
+            err(r.i2_err, 3),
+            err(r.ir_err, 3),
             r.outcome.replace('|', "\\|"),
         );
     }
@@ -1106,5 +1116,7 @@ mod tests {
         let line = csv.lines().nth(1).unwrap();
         assert!(line.starts_with("x,0.2,NaN,") && line.ends_with("\"w, with comma\",\"failed: boom\""), "{line}");
         assert_eq!(csv.lines().next().unwrap().split(',').count(), COLUMNS.len());
+        // Errors too small for the column's decimals keep two significant digits; zero stays 0.
+        assert_eq!((err(8.1e-4, 2), err(-9.0e-5, 3), err(0.0, 2), err(-2.77, 2), err(0.0012, 3)), ("8.1e-4".into(), "-9.0e-5".into(), "0.00".into(), "-2.77".into(), "0.001".into()));
     }
 }
