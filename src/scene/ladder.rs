@@ -80,7 +80,8 @@ impl Knob {
     }
 }
 
-/// `--knobs wall,layers,…` (order kept, repeats dropped; `none` or empty: no knob variants).
+/// `--knobs wall,layers,…` (order kept, repeats dropped; `all`: every knob in [`Knob::ALL`]
+/// order, where it stands in the list; `none` or empty: no knob variants).
 pub fn parse_knobs(list: &str) -> Result<Vec<Knob>> {
     let mut out = Vec::new();
     let list = list.trim();
