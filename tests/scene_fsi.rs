@@ -292,7 +292,8 @@ fn fixed_penalty_rate_at_the_runs_dt_is_the_papers_penalty() {
 /// `[fluid] pressure_rtol` is the pressure solve's stopping residual, and the summary counts the
 /// solve's CG iterations: a tighter tolerance takes more of them, a looser one fewer, and the
 /// flows move by no more than the looser tolerance allows (1e-3 of their size for a relative
-/// residual of 1e-5 over 12 steps; measured: far less). Out-of-range values are refused by name.
+/// residual of 1e-5 over 12 steps from rest; measured 3.5e-4). Out-of-range values are refused
+/// by name.
 #[test]
 fn pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations() {
     let path = root().join("scenes").join("valve-in-tube.toml");
