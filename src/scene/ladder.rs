@@ -168,7 +168,6 @@ pub struct Plan {
     pub notes: Vec<String>,
 }
 
-/// What the knobs need to know about a 3D scene.
 /// A scene's vessel wall, as the knobs see it.
 #[derive(Clone, Copy)]
 struct WallFacts {
@@ -180,6 +179,7 @@ struct WallFacts {
     has_spacing: bool,
 }
 
+/// What the knobs need to know about a 3D scene.
 struct SceneFacts {
     wall: Option<WallFacts>,
     layers: Option<usize>,
