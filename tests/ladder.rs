@@ -55,11 +55,11 @@ fn tiny_ladder_writes_four_rows_with_a_finite_baseline_and_reuses_them() {
     let md = std::fs::read_to_string(dir.join("ladder.md")).unwrap();
     assert!(md.contains("| baseline-coarsest |") && md.contains("nproc"), "{md}");
     let lines: Vec<&str> = csv.lines().collect();
-    assert_eq!(lines.len(), 5, "{csv}");
+    assert_eq!(lines.len(), 6, "{csv}");
     let header: Vec<&str> = lines[0].split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name} in {}", lines[0]));
     let rows: Vec<Vec<&str>> = lines[1..].iter().map(|l| l.split(',').collect()).collect();
-    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), ["baseline-coarsest", "layers-1", "dt-half", "dt-half-paper-penalty"]);
+    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), ["baseline-coarsest", "layers-1", "layers-1-paper-penalty", "dt-half", "dt-half-paper-penalty"]);
     for r in &rows {
         assert!(lines[rows.iter().position(|x| x == r).unwrap() + 1].ends_with("\"ok\""), "{r:?}");
         for c in ["dx_cm", "dt_s", "steps", "cells", "markers", "wall_s", "wall_s_per_simulated_s", "peak_MiB", "cell_steps_per_s", "cumulative_inlet_flow_err_pct", "peak_gradient_diff_mmHg"] {
@@ -76,11 +76,11 @@ fn tiny_ladder_writes_four_rows_with_a_finite_baseline_and_reuses_them() {
     assert!(num(base[col("peak_MiB")]) > 1.0 && num(base[col("steps")]) >= 10.0);
     // Halving dt_safety halves Δt (the IB estimate is the same grid and structure): twice the
     // steps to within one step of rounding.
-    let (s0, s1) = (num(base[col("steps")]), num(rows[2][col("steps")]));
+    let (s0, s1) = (num(base[col("steps")]), num(rows[3][col("steps")]));
     assert!((s1 - 2.0 * s0).abs() <= 2.0, "steps {s0} → {s1}");
     // Δt is a whole number of nanoseconds (time across interfaces is integer ns), so half of
     // it is exact to within 1 ns.
-    let (d0, d1) = (num(base[col("dt_s")]), num(rows[2][col("dt_s")]));
+    let (d0, d1) = (num(base[col("dt_s")]), num(rows[3][col("dt_s")]));
     assert!((d1 - 0.5 * d0).abs() <= 1.0e-9 + 1e-15, "dt {d0} → {d1}");
     // dt-half holds η at the baseline's ρ/(4Δt): κ = ¼ · ½ per step; the paper's variant keeps ¼.
     let penalty = |v: &str| {
@@ -89,12 +89,15 @@ fn tiny_ladder_writes_four_rows_with_a_finite_baseline_and_reuses_them() {
     };
     assert!(penalty("dt-half").contains("fixed (κ = 0.1250"), "{}", penalty("dt-half"));
     assert!(penalty("dt-half-paper-penalty").contains("the paper"), "{}", penalty("dt-half-paper-penalty"));
+    // One layer holds η at the baseline's too (κ = ¼ Δt₁/Δt₀ per step); its twin keeps the paper's.
+    assert!(penalty("layers-1").contains("fixed (κ = "), "{}", penalty("layers-1"));
+    assert!(penalty("layers-1-paper-penalty").contains("the paper"), "{}", penalty("layers-1-paper-penalty"));
     // One layer: fewer markers.
     assert!(num(rows[1][col("markers")]) < num(base[col("markers")]));
     assert!(Path::new(&dir.join("baseline-coarsest/summary.json")).exists());
     // Again with --reuse: nothing runs, every row is the finished run's, the errors unchanged.
     let (again, stderr) = ladder(&["--reuse"]);
-    assert_eq!(stderr.matches("reused the finished run").count(), 4, "{stderr}");
+    assert_eq!(stderr.matches("reused the finished run").count(), 5, "{stderr}");
     let err_cols = ["cumulative_inlet_flow_err_pct", "peak_gradient_diff_mmHg", "steps", "dt_s"];
     for (l0, l1) in csv.lines().skip(1).zip(again.lines().skip(1)) {
         let (r0, r1): (Vec<&str>, Vec<&str>) = (l0.split(',').collect(), l1.split(',').collect());
@@ -113,8 +116,9 @@ fn dry_run_prints_one_command_per_variant_and_runs_nothing() {
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let text = String::from_utf8_lossy(&o.stdout);
     let lines: Vec<&str> = text.lines().collect();
-    // Two baselines and the ten knobs (dt gives two variants: η held, and the paper's η).
-    assert_eq!(lines.len(), 13, "{text}");
+    // Two baselines and the ten knobs; dt, layers and wall_stiffness give two variants each
+    // (η held at the baseline's, and the paper's η at the variant's own Δt).
+    assert_eq!(lines.len(), 15, "{text}");
     assert!(lines.iter().any(|l| l.contains("pressure-rtol-1e-5") && l.contains("--set fluid.pressure_rtol=1e-5")), "{text}");
     assert!(lines.iter().any(|l| l.contains("penalty-x2") && l.contains("plus --set fluid.penalty_rate=<2·¼/Δt of baseline-coarsest>")), "{text}");
     assert!(lines[0].contains("--rung coarsest") && lines[1].contains("--rung coarse "), "{text}");
@@ -122,6 +126,8 @@ fn dry_run_prints_one_command_per_variant_and_runs_nothing() {
     assert!(lines.iter().any(|l| l.contains("--set fluid.precision=f32")), "{text}");
     assert!(lines.iter().any(|l| l.contains("wall-spacing-1") && l.contains("--set aorta.wall_spacing=1.0")), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set circulation.coupling=implicit")), "{text}");
+    assert!(lines.iter().any(|l| l.contains("wall-stiffness-10 ") && l.contains("plus --set fluid.penalty_rate=<1·¼/Δt of baseline-coarsest>")), "{text}");
+    assert!(lines.iter().any(|l| l.contains("wall-stiffness-10-paper-penalty") && !l.contains("penalty_rate")), "{text}");
     assert!(!dir.exists());
 }
 

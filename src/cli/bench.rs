@@ -37,6 +37,11 @@ pub struct LadderArgs {
     /// precision, coupling, penalty, pressure_rtol.
     #[arg(long, default_value = "all")]
     pub knobs: String,
+    /// Run only these knob variants (comma-separated variant names, e.g.
+    /// `wall-stiffness-10,layers-1`; the baselines always run): a ladder extended by one
+    /// variant need not run the knob's twin.
+    #[arg(long, value_name = "VARIANTS")]
+    pub only: Option<String>,
     /// A scene override passed to every variant (repeatable), e.g. `--set output.plots=false`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
@@ -68,7 +73,10 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
     let rungs = ladder::parse_rungs(&a.rungs)?;
     let knobs = ladder::parse_knobs(&a.knobs)?;
     let scene = Scene::from_file_with(&a.scene, &a.set)?;
-    let plan = ladder::plan(&scene, &rungs, &knobs, &a.set)?;
+    let mut plan = ladder::plan(&scene, &rungs, &knobs, &a.set)?;
+    if let Some(only) = &a.only {
+        plan = ladder::select(plan, only)?;
+    }
     let dir = a.output.clone().unwrap_or_else(|| PathBuf::from("out").join(format!("ladder-{}", scene.name())));
     let exe = std::env::current_exe().map_err(|e| Error::Usage(format!("cannot find the running cusp executable: {e}")))?;
     let exe_name = exe.display().to_string();

@@ -13,6 +13,11 @@
 //!   the reverse), `coupling` (implicit 3D–0D coupling, or the reverse), `penalty` (feedback
 //!   penalties × 2), `pressure_rtol` (the pressure solve stopped at 100× the scene's relative
 //!   residual, 10⁻⁵ for the default 10⁻⁷).
+//! - The paper's penalties scale with the step (η = ρ/(4Δt)), and a structure knob can move the
+//!   IB's stable Δt. So, when the scene uses the paper's rule, the structure knobs (`wall`,
+//!   `layers`, `wall_stiffness`, `wall_spacing`) hold η at the coarsest baseline's, and
+//!   `layers` and `wall_stiffness`, which do change Δt, also run a `-paper-penalty` twin with
+//!   the paper's η at their own Δt (as `dt` does).
 //!
 //! ## Errors against the reference
 //!
@@ -248,20 +253,35 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
         is_reference: false,
         penalty_from_baseline: None,
     };
+    // A structure knob can move the IB's stable Δt, and the paper's penalties follow it
+    // (η = ρ/(4Δt)). With the scene on the paper's rule, such a variant holds η at the
+    // baseline's, so that it differs from the baseline in its structure alone; the knobs
+    // known to change Δt (layers, wall stiffness) also get a `-paper-penalty` twin.
+    let eta_held = |mut v: Variant| {
+        if f.penalty_rate.is_none() {
+            v.penalty_from_baseline = Some(1.0);
+            v.what.push_str(", η held at the baseline's ρ/(4Δt)");
+        }
+        v
+    };
     for &k in knobs {
         match k {
             Knob::Wall => match f.wall {
                 None => notes.push("knob wall skipped: this scene kind has no vessel wall".into()),
                 Some(WallFacts { model: WallModel::Penalty, .. }) => notes.push("knob wall skipped: the scene's wall is already `penalty`".into()),
                 Some(WallFacts { table, model: WallModel::Targets, .. }) => {
-                    variants.push(knob_variant("wall-penalty".into(), "mask-only penalised wall".into(), Some(format!("{table}.wall=penalty")), false))
+                    variants.push(eta_held(knob_variant("wall-penalty".into(), "mask-only penalised wall".into(), Some(format!("{table}.wall=penalty")), false)))
                 }
             },
             Knob::Layers => {
                 if f.layers == Some(1) {
                     notes.push("knob layers skipped: the scene's valve already has 1 layer".into());
                 } else {
-                    variants.push(knob_variant("layers-1".into(), "one leaflet layer".into(), Some("valve.layers=1".into()), false));
+                    let set = "valve.layers=1".to_string();
+                    variants.push(eta_held(knob_variant("layers-1".into(), "one leaflet layer".into(), Some(set.clone()), false)));
+                    if f.penalty_rate.is_none() {
+                        variants.push(knob_variant("layers-1-paper-penalty".into(), "one leaflet layer with the paper's η = ρ/(4Δt) at its own Δt".into(), Some(set), false));
+                    }
                 }
             }
             Knob::Dt => {
@@ -297,16 +317,19 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 Some(WallFacts { model: WallModel::Penalty, .. }) => notes.push("knob wall_stiffness skipped: the scene's wall is `penalty` (no target points)".into()),
                 Some(WallFacts { table, model: WallModel::Targets, target_stiffness, .. }) => {
                     let set = format!("{table}.wall_target_stiffness={:?}", 10.0 * target_stiffness);
-                    variants.push(knob_variant("wall-stiffness-10".into(), format!("wall target stiffness × 10 ({set})"), Some(set), false));
+                    variants.push(eta_held(knob_variant("wall-stiffness-10".into(), format!("wall target stiffness × 10 ({set})"), Some(set.clone()), false)));
+                    if f.penalty_rate.is_none() {
+                        variants.push(knob_variant("wall-stiffness-10-paper-penalty".into(), format!("wall target stiffness × 10 ({set}) with the paper's η = ρ/(4Δt) at its own Δt"), Some(set), false));
+                    }
                 }
             },
             Knob::WallSpacing => match f.wall {
-                Some(WallFacts { table, model: WallModel::Targets, has_spacing: true, .. }) => variants.push(knob_variant(
+                Some(WallFacts { table, model: WallModel::Targets, has_spacing: true, .. }) => variants.push(eta_held(knob_variant(
                     "wall-spacing-1".into(),
                     format!("wall points 1 Δx apart instead of ½ ({table}.wall_spacing=1.0; stiffness per area kept)"),
                     Some(format!("{table}.wall_spacing=1.0")),
                     false,
-                )),
+                ))),
                 Some(WallFacts { model: WallModel::Penalty, has_spacing: true, .. }) => notes.push("knob wall_spacing skipped: the scene's wall is `penalty` (no target points)".into()),
                 _ => notes.push("knob wall_spacing skipped: only the synthetic aorta's wall has `wall_spacing`".into()),
             },
@@ -350,6 +373,22 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
         }
     }
     Ok(Plan { variants, notes })
+}
+
+/// `--only a,b`: the plan with its baselines and the named knob variants only (in the plan's
+/// order). A name not in the plan is an error that lists the knob variants there are.
+pub fn select(mut plan: Plan, only: &str) -> Result<Plan> {
+    let names: Vec<&str> = only.split(',').map(str::trim).filter(|n| !n.is_empty()).collect();
+    let is_base = |v: &Variant| v.name.starts_with("baseline-");
+    let valid: Vec<&str> = plan.variants.iter().filter(|v| !is_base(v)).map(|v| v.name.as_str()).collect();
+    if names.is_empty() {
+        return Err(Error::Usage(format!("--only: give at least one variant name; this plan has: {}", valid.join(", "))));
+    }
+    if let Some(bad) = names.iter().find(|n| !valid.contains(n)) {
+        return Err(Error::Usage(format!("--only: `{bad}` is not a variant of this ladder (its --knobs); valid: {}", valid.join(", "))));
+    }
+    plan.variants.retain(|v| is_base(v) || names.contains(&v.name.as_str()));
+    Ok(plan)
 }
 
 /// The arguments after the executable for one variant's `cusp run`.
@@ -1008,13 +1047,28 @@ mod tests {
     }
 
     #[test]
+    fn only_keeps_the_baselines_and_the_named_variants() {
+        let s = scene("aorta-tricuspid.toml");
+        let rungs = parse_rungs("coarsest,coarse").unwrap();
+        let p = plan(&s, &rungs, &[Knob::WallStiffness, Knob::Layers], &[]).unwrap();
+        let kept = select(p.clone(), "layers-1, wall-stiffness-10").unwrap();
+        let names: Vec<&str> = kept.variants.iter().map(|v| v.name.as_str()).collect();
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-stiffness-10", "layers-1"]);
+        let e = select(p.clone(), "wall-stiffness-100").unwrap_err().to_string();
+        assert!(e.contains("`wall-stiffness-100`") && e.contains("wall-stiffness-10-paper-penalty") && e.contains("layers-1"), "{e}");
+        // Baselines are not knob variants; an empty list is refused.
+        assert!(select(p.clone(), "baseline-coarse").is_err());
+        assert!(select(p, " , ").unwrap_err().to_string().contains("at least one"));
+    }
+
+    #[test]
     fn plan_varies_one_thing_per_knob_at_the_coarsest_rung() {
         let s = scene("aorta-tricuspid.toml");
         let rungs = parse_rungs("coarsest,coarse").unwrap();
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "wall-spacing-1", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2", "pressure-rtol-1e-5"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "layers-1-paper-penalty", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "wall-stiffness-10-paper-penalty", "wall-spacing-1", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2", "pressure-rtol-1e-5"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
@@ -1032,12 +1086,19 @@ mod tests {
         assert_eq!(half.penalty_from_baseline, None);
         assert_eq!(by("penalty-x2").resolved(Some(2.5e-5)).unwrap().sets.last().unwrap(), "fluid.penalty_rate=20000.0");
         assert!(by("penalty-x2").resolved(None).unwrap_err().contains("baseline"));
-        assert_eq!(by("layers-1").resolved(None).unwrap(), *by("layers-1"));
+        // The structure knobs hold η at the baseline's; their twins and the other knobs do not.
+        for n in ["wall-penalty", "layers-1", "wall-stiffness-10", "wall-spacing-1"] {
+            assert_eq!(by(n).penalty_from_baseline, Some(1.0), "{n}");
+            assert_eq!(by(n).resolved(Some(2.5e-5)).unwrap().sets.last().unwrap(), "fluid.penalty_rate=10000.0", "{n}");
+        }
+        for n in ["layers-1-paper-penalty", "wall-stiffness-10-paper-penalty", "precision-f32", "coupling-implicit"] {
+            assert_eq!(by(n).resolved(None).unwrap(), *by(n), "{n}");
+        }
         let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
         // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
         assert_eq!(
             sets,
-            ["aorta.wall=penalty", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=1.0", "fluid.precision=f32", "circulation.coupling=implicit", "fluid.pressure_rtol=1e-5"]
+            ["aorta.wall=penalty", "valve.layers=1", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=1.0", "fluid.precision=f32", "circulation.coupling=implicit", "fluid.pressure_rtol=1e-5"]
         );
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
