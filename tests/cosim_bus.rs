@@ -285,6 +285,32 @@ fn killing_the_solver_makes_the_circulation_exit_cleanly() {
     assert!(status.success(), "the circulation exited with {status}");
 }
 
+// `cusp run` ties the circulation it starts to itself by pid (no idle timeout a starved run
+// could outlast): a peer whose parent ends before any solver connected exits, and says why.
+#[test]
+fn a_peer_tied_to_a_parent_pid_exits_when_the_parent_ends() {
+    let mut parent = Command::new("sleep").arg("30").spawn().expect("spawn sleep");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let mut peer = Command::new(env!("CARGO_BIN_EXE_cusp"))
+        .args(["lpn", "serve"])
+        .arg(model_path("rcr"))
+        .args(["--listen", &ep, "--prefix", &prefix("parent_pid"), "--parent-pid", &parent.id().to_string(), "--quiet"])
+        .stdin(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn cusp lpn serve");
+    // Alive while the parent is (well past the 50 ms poll).
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(peer.try_wait().unwrap().is_none(), "the peer exited while its parent was alive");
+    parent.kill().unwrap();
+    let _ = parent.wait();
+    let status = wait_exit(&mut peer, Duration::from_secs(5)).expect("the peer outlived its parent by 5 s");
+    assert!(!status.success(), "a peer whose parent ended before the run finished is an error exit");
+    let mut err = String::new();
+    std::io::Read::read_to_string(peer.stderr.as_mut().unwrap(), &mut err).unwrap();
+    assert!(err.contains(&format!("parent process {} ended", parent.id())) && err.contains("after 0 steps"), "{err}");
+}
+
 // Issue 5: a peer written in Python with eclipse-zenoh, following docs/protocol.md, couples
 // with the solver side (which starts connecting before the peer is up), refuses a bad port, and
 // computes what its documented model computes.

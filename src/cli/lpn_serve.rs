@@ -25,6 +25,10 @@ pub struct Args {
     /// Exit with an error when no request arrives for this many seconds (default: wait forever).
     #[arg(long)]
     pub idle_timeout: Option<f64>,
+    /// Exit when the process with this pid ends (`cusp run` passes its own: the circulation
+    /// it starts lives as long as the run, however slowly the run steps).
+    #[arg(long, value_name = "PID")]
+    pub parent_pid: Option<u32>,
     /// Print nothing but errors.
     #[arg(long, short)]
     pub quiet: bool,
@@ -40,7 +44,7 @@ pub fn main(args: Args) -> Result<()> {
         Some(s) => return Err(Error::Usage(format!("--idle-timeout {s}: must be a positive number of seconds"))),
         None => None,
     };
-    let end = bus::serve(circ, &opts, &ServeOptions { idle_timeout, verbose: !args.quiet })?;
+    let end = bus::serve(circ, &opts, &ServeOptions { idle_timeout, parent: args.parent_pid, verbose: !args.quiet })?;
     match end {
         ServeEnd::Shutdown { steps } => {
             if !args.quiet {
@@ -49,6 +53,7 @@ pub fn main(args: Args) -> Result<()> {
             Ok(())
         }
         ServeEnd::SolverGone { .. } => Ok(()),
+        ServeEnd::ParentGone { steps } => Err(Error::Coupling(format!("the parent process {} ended (after {steps} steps); exiting", args.parent_pid.unwrap_or(0)))),
         ServeEnd::Idle { steps } => Err(Error::Coupling(format!("no request for {} s (after {steps} steps); exiting", args.idle_timeout.unwrap_or(0.0)))),
     }
 }

@@ -214,6 +214,8 @@ pub enum ServeEnd {
     SolverGone { steps: u64 },
     /// No request arrived within the idle timeout.
     Idle { steps: u64 },
+    /// The process named by [`ServeOptions::parent`] ended.
+    ParentGone { steps: u64 },
 }
 
 /// Options of the serve loop.
@@ -221,6 +223,9 @@ pub enum ServeEnd {
 pub struct ServeOptions {
     /// Give up when no request arrives for this long (None: wait forever).
     pub idle_timeout: Option<Duration>,
+    /// Exit when this process (pid) no longer exists: how `cusp run` ties the circulation it
+    /// starts to itself without a timeout, which a slow or starved 3D side could outlast.
+    pub parent: Option<u32>,
     /// Print one line per lifecycle event on stderr.
     pub verbose: bool,
 }
@@ -269,6 +274,12 @@ pub fn serve(circ: Box<dyn Circulation>, opts: &BusOptions, sopts: &ServeOptions
                 }
             }
             Ok(None) => {
+                if sopts.parent.is_some_and(|pid| !process_alive(pid)) {
+                    if sopts.verbose {
+                        eprintln!("cusp lpn serve: the parent process {} ended; exiting", sopts.parent.unwrap_or(0));
+                    }
+                    break ServeEnd::ParentGone { steps: steps(&server) };
+                }
                 if let Some(idle) = sopts.idle_timeout {
                     if last_request.elapsed() > idle {
                         break ServeEnd::Idle { steps: steps(&server) };
@@ -282,6 +293,18 @@ pub fn serve(circ: Box<dyn Circulation>, opts: &BusOptions, sopts: &ServeOptions
     drop(queryable);
     let _ = session.close().wait();
     Ok(end)
+}
+
+/// Whether process `pid` exists (signal 0: no signal is sent, only the permission and
+/// existence checks; EPERM means it exists under another user).
+pub fn process_alive(pid: u32) -> bool {
+    let Ok(pid) = libc::pid_t::try_from(pid) else { return false };
+    if pid <= 0 {
+        return false;
+    }
+    // SAFETY: kill with signal 0 performs no action on the target; it only reports.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
 /// Publishes copies of requests and replies on `<prefix>/tap/*` (for `cusp replay --republish`).

@@ -1159,10 +1159,14 @@ fn run_zenoh<T: Real>(
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let prefix = format!("cusp/run{}", std::process::id());
     let exe = std::env::current_exe().map_err(|e| Error::Coupling(format!("cannot find the cusp executable to start the circulation: {e}")))?;
+    // Tied to this process by pid, not by an idle timeout: a run starved of CPU (or one whose
+    // first steps are slow) must not lose its circulation. The child also exits when this
+    // side's liveliness token goes, and is killed below if it outlives the run.
+    let parent = std::process::id().to_string();
     let mut child = std::process::Command::new(&exe)
         .args(["lpn", "serve"])
         .arg(model)
-        .args(["--listen", &endpoint, "--prefix", &prefix, "--idle-timeout", "120", "--quiet"])
+        .args(["--listen", &endpoint, "--prefix", &prefix, "--parent-pid", &parent, "--quiet"])
         .stdin(std::process::Stdio::null())
         .spawn()
         .map_err(|e| Error::Coupling(format!("starting `{} lpn serve {}`: {e}", exe.display(), model.display())))?;
