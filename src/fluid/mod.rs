@@ -88,6 +88,10 @@ pub struct FluidParams {
     /// round 6), against the IB method's own volume error of ≈ 4·10⁻⁶ per step (`laplace_sweep`).
     pub poisson_rtol: f64,
     pub poisson_max_iter: usize,
+    /// Start each pressure solve from the linear extrapolation pⁿ + (Δt/Δt_prev)(pⁿ − pⁿ⁻¹)
+    /// instead of pⁿ (default on). Only the initial guess changes: the solve still stops at
+    /// `poisson_rtol`, so the answer moves by the tolerance, not by the extrapolation.
+    pub pressure_extrapolation: bool,
 }
 
 impl Default for FluidParams {
@@ -100,6 +104,7 @@ impl Default for FluidParams {
             cfl_max: 0.5,
             poisson_rtol: 1e-7,
             poisson_max_iter: 200,
+            pressure_extrapolation: true,
         }
     }
 }
@@ -153,6 +158,7 @@ pub struct FluidState<T: Real> {
     u: FaceField<T>,
     nhist: FaceField<T>,
     p: CellField<T>,
+    p_prev: Option<Vec<T>>,
     patch_pressures: Vec<f64>,
     t_ns: i64,
     steps: u64,
@@ -210,6 +216,8 @@ pub struct FluidSolver<T: Real = f64> {
     ustar: FaceField<T>,
     nhist: FaceField<T>,
     p: CellField<T>,
+    /// pⁿ⁻¹ for the extrapolated initial guess (None before the first solve, or when off).
+    p_prev: Option<Vec<T>>,
     rhs: Vec<T>,
     poisson: Poisson<T>,
     patch_flux: Vec<f64>,
@@ -290,6 +298,7 @@ impl<T: Real> FluidSolver<T> {
             ustar: FaceField::zeros(grid),
             nhist: FaceField::zeros(grid),
             p: CellField::zeros(grid),
+            p_prev: None,
             rhs: vec![T::ZERO; grid.cells()],
             poisson,
             patch_flux: vec![0.0; np],
@@ -349,6 +358,7 @@ impl<T: Real> FluidSolver<T> {
             u: self.u.clone(),
             nhist: self.nhist.clone(),
             p: self.p.clone(),
+            p_prev: self.p_prev.clone(),
             patch_pressures: self.boundary.patches.iter().map(|p| p.pressure).collect(),
             t_ns: self.t_ns,
             steps: self.steps,
@@ -366,6 +376,7 @@ impl<T: Real> FluidSolver<T> {
             }
         }
         s.p.v.copy_from_slice(&self.p.v);
+        copy_history(&mut s.p_prev, &self.p_prev);
         for (sp, patch) in s.patch_pressures.iter_mut().zip(&self.boundary.patches) {
             *sp = patch.pressure;
         }
@@ -393,6 +404,7 @@ impl<T: Real> FluidSolver<T> {
             }
         }
         self.p.v.copy_from_slice(&s.p.v);
+        copy_history(&mut self.p_prev, &s.p_prev);
         for (patch, &pr) in self.boundary.patches.iter_mut().zip(&s.patch_pressures) {
             patch.pressure = pr;
         }
@@ -665,7 +677,24 @@ impl<T: Real> FluidSolver<T> {
         let t3 = Instant::now();
         times.rhs = (t3 - t2).as_secs_f64();
 
-        // 4. Pressure.
+        // 4. Pressure, from pⁿ or from its extrapolation in time.
+        if self.params.pressure_extrapolation {
+            let cur = &mut self.p.v;
+            match &mut self.p_prev {
+                Some(prev) if !first => {
+                    let r = T::from_f64(r);
+                    cur.par_chunks_mut(4096).zip(prev.par_chunks_mut(4096)).for_each(|(c, pv)| {
+                        for (c, pv) in c.iter_mut().zip(pv.iter_mut()) {
+                            let now = *c;
+                            *c = now + r * (now - *pv);
+                            *pv = now;
+                        }
+                    });
+                }
+                Some(prev) => prev.copy_from_slice(cur),
+                None => self.p_prev = Some(cur.clone()),
+            }
+        }
         let rtol = self.params.poisson_rtol.max(100.0 * T::EPSILON);
         let stats = match self.poisson.solve(
             &mut self.p.v,
@@ -827,6 +856,14 @@ impl<T: Real> FluidSolver<T> {
     /// Velocity at cell centres (interleaved), pressure and mask, for output.
     pub fn write_vtk(&self, path: impl AsRef<std::path::Path>) -> Result<(), FluidError> {
         vtk::write_fluid(path.as_ref(), self)
+    }
+}
+
+/// `dst` = `src` for the pressure history, reusing `dst`'s buffer when both have one.
+fn copy_history<T: Real>(dst: &mut Option<Vec<T>>, src: &Option<Vec<T>>) {
+    match (dst.as_mut(), src) {
+        (Some(d), Some(s)) => d.copy_from_slice(s),
+        _ => *dst = src.clone(),
     }
 }
 

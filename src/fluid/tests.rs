@@ -248,10 +248,6 @@ fn run_mms_upwind<T: Real>(
     fields: &MmsFields,
     upwind: f64,
 ) -> ([f64; 2], FaceField<f64>) {
-    let bnd = BoundaryBuilder::walls(g)
-        .fixed_pressure_side(Side::X_LO, "open", 0.0)
-        .build()
-        .unwrap();
     let params = FluidParams {
         rho: m.rho,
         mu: m.mu,
@@ -259,7 +255,26 @@ fn run_mms_upwind<T: Real>(
         poisson_rtol: 1e-11,
         ..FluidParams::default()
     };
+    let (e, u, _) = run_mms_with::<T>(g, t_end, nsteps, fields, params);
+    (e, u)
+}
+
+/// The manufactured problem with the given parameters (ρ, μ from `params`): the velocity errors
+/// (max, rms) at `t_end`, the velocity, and the CG iterations of all steps.
+fn run_mms_with<T: Real>(
+    g: Grid,
+    t_end: f64,
+    nsteps: usize,
+    fields: &MmsFields,
+    params: FluidParams,
+) -> ([f64; 2], FaceField<f64>, usize) {
+    let m = Mms { rho: params.rho, mu: params.mu };
+    let bnd = BoundaryBuilder::walls(g)
+        .fixed_pressure_side(Side::X_LO, "open", 0.0)
+        .build()
+        .unwrap();
     let mut s = FluidSolver::<T>::new(g, params, bnd).unwrap();
+    let mut its = 0;
     for a in 0..3 {
         for (v, e) in s.velocity_mut().c[a].iter_mut().zip(&fields.u.c[a]) {
             *v = T::from_f64(Mms::a(0.0) * e);
@@ -278,7 +293,7 @@ fn run_mms_upwind<T: Real>(
                 force.c[c][i] = T::from_f64(f);
             }
         }
-        s.step(dt, &force).unwrap();
+        its += s.step(dt, &force).unwrap().poisson.iterations;
     }
     let a_end = Mms::a(t_end);
     let mut err: f64 = 0.0;
@@ -294,7 +309,31 @@ fn run_mms_upwind<T: Real>(
             cnt += 1;
         }
     }
-    ([err, (sq / cnt as f64).sqrt()], out)
+    ([err, (sq / cnt as f64).sqrt()], out, its)
+}
+
+/// The extrapolated initial guess pⁿ + (Δt/Δt_prev)(pⁿ − pⁿ⁻¹) only changes where the pressure
+/// solve starts. On the manufactured problem (pressure ∝ b(t), smooth in time), 16³, 64 steps
+/// at rtol 10⁻⁹: fewer CG iterations than starting from pⁿ, and the two answers differ by less
+/// than 10⁻⁶ of the discretisation error, i.e. by what the tolerance allows, not by a change of
+/// method. The error against the exact solution is the same to 3 digits.
+#[test]
+fn extrapolated_pressure_guess_saves_iterations_and_keeps_the_answer() {
+    let g = unit_grid([16, 16, 16]);
+    let fields = mms_fields(g);
+    let run = |extrapolate: bool| {
+        let params = FluidParams { rho: 1.0, mu: 0.05, poisson_rtol: 1e-9, pressure_extrapolation: extrapolate, ..FluidParams::default() };
+        run_mms_with::<f64>(g, 0.2, 64, &fields, params)
+    };
+    let (e_off, u_off, its_off) = run(false);
+    let (e_on, u_on, its_on) = run(true);
+    let diff = (0..3)
+        .flat_map(|c| u_on.c[c].iter().zip(&u_off.c[c]).map(|(a, b)| (a - b).abs()).collect::<Vec<_>>())
+        .fold(0.0, f64::max);
+    eprintln!("CG iterations: from pⁿ {its_off}, extrapolated {its_on}; max |Δu| {diff:.3e}, errors {:.4e} / {:.4e}", e_off[0], e_on[0]);
+    assert!(its_on < its_off, "extrapolated {its_on} vs {its_off} CG iterations");
+    assert!(diff < 1e-6 * e_off[0], "answers differ by {diff:e}, discretisation error {:e}", e_off[0]);
+    assert!((e_on[0] / e_off[0] - 1.0).abs() < 1e-3);
 }
 
 /// Velocity converges at second order in space: errors on 8³, 16³, 32³ (Δt ∝ h² so the time

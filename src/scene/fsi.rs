@@ -123,7 +123,13 @@ pub(crate) use scene3d_sections;
 
 /// Fluid, boundary and penalties from pieces: a helper for the scenes.
 pub fn immerse<T: Real>(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec: &FluidSpec, penalties: Penalties, interior: Option<&[bool]>, structures: &[Structure]) -> Result<IbSystem<T>> {
-    let mut params = crate::fluid::FluidParams { rho: fluid_spec.rho, mu: fluid_spec.mu, upwind: fluid_spec.upwind, ..Default::default() };
+    let mut params = crate::fluid::FluidParams {
+        rho: fluid_spec.rho,
+        mu: fluid_spec.mu,
+        upwind: fluid_spec.upwind,
+        pressure_extrapolation: fluid_spec.pressure_guess == PressureGuess::Extrapolated,
+        ..Default::default()
+    };
     if let Some(r) = fluid_spec.pressure_rtol {
         if !(r.is_finite() && (PRESSURE_RTOL_RANGE.0..=PRESSURE_RTOL_RANGE.1).contains(&r)) {
             return Err(Error::Fluid(format!(
@@ -983,6 +989,20 @@ pub struct FluidSpec {
     /// 10⁻⁷; f32 fields cannot go below 1.2·10⁻⁵ whatever is asked). Valid: [10⁻¹², 10⁻³].
     #[serde(default)]
     pub pressure_rtol: Option<f64>,
+    /// Initial guess of each pressure solve: "extrapolated" (default; pⁿ + (Δt/Δt_prev)(pⁿ − pⁿ⁻¹))
+    /// or "previous" (pⁿ, as cusp did before round 7). Only the number of CG iterations
+    /// depends on it; the solve stops at the same tolerance either way.
+    #[serde(default)]
+    pub pressure_guess: PressureGuess,
+}
+
+/// `[fluid] pressure_guess`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PressureGuess {
+    #[default]
+    Extrapolated,
+    Previous,
 }
 
 /// The `[fluid] pressure_rtol` a scene may ask for. Below 10⁻¹² the f64 recurrences stall; above
@@ -1006,7 +1026,7 @@ fn default_mu() -> f64 {
 }
 impl Default for FluidSpec {
     fn default() -> Self {
-        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0, precision: Precision::F64, penalty_rate: None, pressure_rtol: None }
+        FluidSpec { rho: 1.0, mu: 0.04, upwind: 0.0, precision: Precision::F64, penalty_rate: None, pressure_rtol: None, pressure_guess: PressureGuess::Extrapolated }
     }
 }
 
