@@ -308,12 +308,13 @@ fn pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations() {
     assert!(its(&tight) > its(&base) && its(&loose) < its(&base), "CG iterations: 1e-10 {}, 1e-7 {}, 1e-5 {}", its(&tight), its(&base), its(&loose));
     assert!(base.pressure_seconds > 0.0 && base.pressure_seconds <= base.times.fluid);
     assert!(base.to_string().contains("CG iterations per solve"), "{base}");
-    // The divergence the solve leaves follows its tolerance. Measured here: max|∇·u|Δt ≈ 12–18 ×
-    // rtol (1.2e-9, 1.8e-6, 1.2e-4), because ‖b‖ holds the port pressures' 2P terms, so a
-    // relative residual is a pressure-scaled absolute one. Bound: 100 × rtol.
+    // The divergence the solve leaves follows its tolerance: ∇·u = −Δt r/(ρh²) exactly, so
+    // max|∇·u|Δt ≤ rtol·‖b‖₂·Δt²/(ρh²), and ‖b‖ holds the port pressures' 2P terms (a relative
+    // residual is a pressure-scaled absolute one). Measured here: 1.1e-14, 1.2e-11, 1.6e-9 at
+    // rtol 1e-10, 1e-7, 1e-5 (1.1–1.6·10⁻⁴ × rtol). Bound: 10⁻³ × rtol.
     let div = |s: &fsi::FsiSummary| s.max_divergence_dt;
     for (s, r) in [(&tight, 1e-10), (&base, 1e-7), (&loose, 1e-5)] {
-        assert!(div(s) > 0.0 && div(s) < 100.0 * r, "rtol {r:e}: max |div u| dt {:e}", div(s));
+        assert!(div(s) > 0.0 && div(s) < 1e-3 * r, "rtol {r:e}: max |div u| dt {:e}", div(s));
     }
     assert!(div(&tight) < div(&base) && div(&base) < div(&loose), "max |div u| dt: 1e-10 {:e}, 1e-7 {:e}, 1e-5 {:e}", div(&tight), div(&base), div(&loose));
     let scale = q0.iter().fold(0.0f64, |m, v| m.max(v.abs()));

@@ -81,11 +81,12 @@ pub struct FluidParams {
     /// storage type: 1.2·10⁻⁵ for f32). Default 10⁻⁷: at the paper box with zero-pressure faces
     /// this leaves a relative volume change max|∇·u|·Δt of order 10⁻¹⁰ per step (10⁻¹¹ at 10⁻⁹,
     /// 6·10⁻⁸ at 1.2·10⁻⁵; BENCHMARKS.md, fluid solver). With pressurised ports ‖b‖ holds their
-    /// 2P terms, so the same relative residual leaves more: 1.8·10⁻⁶ per step in the valve-in-tube
-    /// scene's first 12 steps (12–18 × rtol from 10⁻¹⁰ to 10⁻⁵; test
-    /// `pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations`), and 5.4·10⁻⁵ in
-    /// the aorta scene with its ports at 50–120 mmHg (≈ 500 × rtol; BENCHMARKS.md, ladder,
-    /// round 6), against the IB method's own volume error of ≈ 4·10⁻⁶ per step (`laplace_sweep`).
+    /// 2P terms, so max|∇·u|·Δt = max|r|Δt²/(ρh²) scales with the port pressure: 1.2·10⁻¹¹ per
+    /// step in the valve-in-tube scene's first 12 steps (1.1–1.6·10⁻⁴ × rtol from 10⁻¹⁰ to
+    /// 10⁻⁵; test `pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations`), and
+    /// ≈ 1.7·10⁻⁹ in the aorta scene at 0.2 cm with its ports at 50–120 mmHg (BENCHMARKS.md,
+    /// ladder, round 6, corrected in round 7), against the IB method's own volume error of
+    /// ≈ 4·10⁻⁶ per step (`laplace_sweep`).
     pub poisson_rtol: f64,
     pub poisson_max_iter: usize,
     /// Start each pressure solve from the linear extrapolation pⁿ + (Δt/Δt_prev)(pⁿ − pⁿ⁻¹)

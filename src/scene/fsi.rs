@@ -423,6 +423,27 @@ pub struct DtChosen {
     pub limit: String,
 }
 
+/// The pressure solves of a run, summed step by step (every implicit-coupling try counts).
+#[derive(Default)]
+struct PressureTally {
+    seconds: f64,
+    iterations: u64,
+    max_iterations: usize,
+    /// max|∇·u|·Δt (dimensionless).
+    max_divergence: f64,
+}
+
+impl PressureTally {
+    fn add(&mut self, rep: &crate::ib::IbStepReport) {
+        self.seconds += rep.fluid.times.poisson;
+        self.iterations += rep.fluid.poisson.iterations as u64;
+        self.max_iterations = self.max_iterations.max(rep.fluid.poisson.iterations);
+        // StepReport::max_divergence is max|∇·u| in 1/s; times Δt it is the relative volume a
+        // cell gains or loses in the step.
+        self.max_divergence = self.max_divergence.max(rep.fluid.max_divergence * rep.fluid.dt);
+    }
+}
+
 /// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
 pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     let wall0 = Instant::now();
@@ -430,13 +451,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
     let (dt, dt_est, dt_cfl) = (chosen.dt, chosen.ib, chosen.cfl);
     let setup_seconds = wall0.elapsed().as_secs_f64();
     let mut times = crate::ib::IbTimes::default();
-    let mut pressure = (0.0f64, 0u64, 0usize, 0.0f64);
-    let mut count_pressure = |rep: &crate::ib::IbStepReport| {
-        pressure.0 += rep.fluid.times.poisson;
-        pressure.1 += rep.fluid.poisson.iterations as u64;
-        pressure.2 = pressure.2.max(rep.fluid.poisson.iterations);
-        pressure.3 = pressure.3.max(rep.fluid.max_divergence);
-    };
+    let mut pressure = PressureTally::default();
     let loop0 = Instant::now();
     let dt_ns = (dt * 1e9).round() as i64;
     let period_ns = (opts.period * 1e9).round() as i64;
@@ -530,7 +545,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 set_pressures(&mut a.ib, &p)?;
                 let rep = a.ib.step(dt)?;
                 times.add(&rep.times);
-                count_pressure(&rep);
+                pressure.add(&rep);
                 flows_of(&a.ib, &mut flows_c);
                 p = circ.advance(t_ns, dt_ns, &flows_c)?;
                 tries += 1;
@@ -553,7 +568,7 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                     set_pressures(&mut a.ib, &guess)?;
                     let rep = a.ib.step(dt)?;
                     times.add(&rep.times);
-                    count_pressure(&rep);
+                    pressure.add(&rep);
                     flows_of(&a.ib, &mut flows_c);
                     let p_new = circ.advance(t_ns, dt_ns, &flows_c)?;
                     if fp.converged(&mut guess, &p_new, n + 1, t_ns)? {
@@ -755,10 +770,10 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         max_target_excursion: excursions.summary(a.ib.model()),
         slices: slices_out,
         times,
-        pressure_seconds: pressure.0,
-        pressure_iterations: pressure.1,
-        pressure_max_iterations: pressure.2,
-        max_divergence_dt: pressure.3,
+        pressure_seconds: pressure.seconds,
+        pressure_iterations: pressure.iterations,
+        pressure_max_iterations: pressure.max_iterations,
+        max_divergence_dt: pressure.max_divergence,
         other_seconds: (loop_seconds - times.total()).max(0.0),
         setup_seconds,
         command: std::env::args().collect(),
