@@ -36,7 +36,7 @@ fn num(s: &str) -> f64 {
 }
 
 #[test]
-fn tiny_ladder_writes_four_rows_with_a_finite_baseline_and_reuses_them() {
+fn tiny_ladder_writes_five_rows_with_a_finite_baseline_and_reuses_them() {
     let dir = out_dir("tiny");
     let ladder = |extra: &[&str]| {
         let o = cusp()
