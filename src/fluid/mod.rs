@@ -678,11 +678,12 @@ impl<T: Real> FluidSolver<T> {
         let t3 = Instant::now();
         times.rhs = (t3 - t2).as_secs_f64();
 
-        // 4. Pressure, from pⁿ or from its extrapolation in time.
+        // 4. Pressure, from pⁿ or from its extrapolation in time. pⁿ⁻¹ is a solution only from
+        // the second step on (p⁰ is the initial field, not a solve's answer).
         if self.params.pressure_extrapolation {
             let cur = &mut self.p.v;
             match &mut self.p_prev {
-                Some(prev) if !first => {
+                Some(prev) if !first && self.steps >= 2 => {
                     let r = T::from_f64(r);
                     cur.par_chunks_mut(4096).zip(prev.par_chunks_mut(4096)).for_each(|(c, pv)| {
                         for (c, pv) in c.iter_mut().zip(pv.iter_mut()) {
