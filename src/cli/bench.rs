@@ -180,6 +180,10 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
         top.push("--beats".into());
         top.push(format!("{b:?}"));
     }
+    if let Some(o) = &a.only {
+        top.push("--only".into());
+        top.push(o.clone());
+    }
     for s in &a.set {
         top.push("--set".into());
         top.push(s.clone());
