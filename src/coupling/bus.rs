@@ -274,9 +274,9 @@ pub fn serve(circ: Box<dyn Circulation>, opts: &BusOptions, sopts: &ServeOptions
                 }
             }
             Ok(None) => {
-                if sopts.parent.is_some_and(|pid| !process_alive(pid)) {
+                if let Some(pid) = sopts.parent.filter(|&p| !process_alive(p)) {
                     if sopts.verbose {
-                        eprintln!("cusp lpn serve: the parent process {} ended; exiting", sopts.parent.unwrap_or(0));
+                        eprintln!("cusp lpn serve: the parent process {pid} ended; exiting");
                     }
                     break ServeEnd::ParentGone { steps: steps(&server) };
                 }
