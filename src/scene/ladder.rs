@@ -264,6 +264,9 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
         }
         v
     };
+    let paper_twin = |name: &str, what: &str, set: String| {
+        f.penalty_rate.is_none().then(|| knob_variant(format!("{name}-paper-penalty"), format!("{what} with the paper's η = ρ/(4Δt) at its own Δt"), Some(set), false))
+    };
     for &k in knobs {
         match k {
             Knob::Wall => match f.wall {
@@ -279,9 +282,7 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 } else {
                     let set = "valve.layers=1".to_string();
                     variants.push(eta_held(knob_variant("layers-1".into(), "one leaflet layer".into(), Some(set.clone()), false)));
-                    if f.penalty_rate.is_none() {
-                        variants.push(knob_variant("layers-1-paper-penalty".into(), "one leaflet layer with the paper's η = ρ/(4Δt) at its own Δt".into(), Some(set), false));
-                    }
+                    variants.extend(paper_twin("layers-1", "one leaflet layer", set));
                 }
             }
             Knob::Dt => {
@@ -317,10 +318,9 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 Some(WallFacts { model: WallModel::Penalty, .. }) => notes.push("knob wall_stiffness skipped: the scene's wall is `penalty` (no target points)".into()),
                 Some(WallFacts { table, model: WallModel::Targets, target_stiffness, .. }) => {
                     let set = format!("{table}.wall_target_stiffness={:?}", 10.0 * target_stiffness);
-                    variants.push(eta_held(knob_variant("wall-stiffness-10".into(), format!("wall target stiffness × 10 ({set})"), Some(set.clone()), false)));
-                    if f.penalty_rate.is_none() {
-                        variants.push(knob_variant("wall-stiffness-10-paper-penalty".into(), format!("wall target stiffness × 10 ({set}) with the paper's η = ρ/(4Δt) at its own Δt"), Some(set), false));
-                    }
+                    let what = format!("wall target stiffness × 10 ({set})");
+                    variants.push(eta_held(knob_variant("wall-stiffness-10".into(), what.clone(), Some(set.clone()), false)));
+                    variants.extend(paper_twin("wall-stiffness-10", &what, set));
                 }
             },
             Knob::WallSpacing => match f.wall {
