@@ -9,6 +9,7 @@
 //! Units are CGS throughout (cm, g, s, dyn); mmHg only at the user's edge (see `lpn::units`).
 
 pub mod error;
+pub mod persist;
 pub mod grid;
 pub mod fluid;
 pub mod structure;

@@ -21,7 +21,7 @@ fn scene(name: &str) -> Scene {
 }
 
 fn tiny_opts(steps: u64) -> RunOptions {
-    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit }
+    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit, checkpoint_every: None, resume: false }
 }
 
 /// The valve-in-tube scene at Δx = 0.2 with `set` applied, circulation in process: its summary
@@ -219,6 +219,34 @@ fn cusp_run_over_zenoh_writes_a_complete_mcap() {
     assert!(rows >= steps / 10, "{rows} rows for {steps} steps");
     assert_eq!(rec.exchanges().count() as u64, 1 + steps, "initialize + one advance per step, every one recorded");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `cusp run --resume` over Zenoh: a run of 11 steps with a checkpoint after every step (the
+/// circulation in a separate `cusp lpn serve` saved each time), then resumed with `--beats`
+/// doubled, writes the same pressures_flows.csv as one uninterrupted 22-step run; the resume
+/// restores a fresh circulation process to the snapshot.
+#[cfg(feature = "bus")]
+#[test]
+fn cusp_run_resumes_over_zenoh_from_its_checkpoint() {
+    let run = |extra: &[&str], d: &std::path::Path| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_cusp")).args(["run", "scenes/valve-in-tube.toml", "--quiet", "-o"]).arg(d).args(extra).current_dir(root()).output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "cusp run {extra:?}: {stderr}");
+        stderr
+    };
+    let dir = |tag: &str| std::env::temp_dir().join(format!("cusp-scene-resume-{tag}-{}", std::process::id()));
+    let (d1, d2) = (dir("straight"), dir("resumed"));
+    run(&["--beats", "0.0004", "--checkpoint-every", "0"], &d1);
+    assert!(!d1.join("checkpoint.bin").exists());
+    run(&["--beats", "0.0002", "--checkpoint-every", "1e-9"], &d2);
+    let stderr = run(&["--beats", "0.0004", "--checkpoint-every", "1e-9", "--resume"], &d2);
+    assert!(stderr.contains("resumed from") && stderr.contains("separate process"), "{stderr}");
+    let (a, b) = (std::fs::read_to_string(d1.join("pressures_flows.csv")).unwrap(), std::fs::read_to_string(d2.join("pressures_flows.csv")).unwrap());
+    assert!(a == b, "pressures_flows.csv differs:\n{a}\n---\n{b}");
+    let rec = cusp::coupling::read_recording(d2.join("exchanges.mcap")).unwrap();
+    assert!(rec.complete && rec.metadata.get("transport").map(String::as_str) == Some("zenoh"));
+    let _ = std::fs::remove_dir_all(&d1);
+    let _ = std::fs::remove_dir_all(&d2);
 }
 
 /// `[fluid] precision = "f32"`: the same tube run with grid fields in f32 reports f32 and follows
@@ -443,4 +471,62 @@ fn implicit_coupling_agrees_within_each_step() {
     let diff = qe.iter().zip(&qi).fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
     assert!(scale > 0.0 && diff > 0.0 && diff < 0.05 * scale, "implicit against explicit q: {diff:e} of {scale:e}");
     eprintln!("implicit: {} tries for {steps} steps (max {}), last gap {gap_i:e} dyn/cm²; explicit lag {gap_e:e} dyn/cm²; q differs by {diff:e} of {scale:e} ml/s", si.coupling_tries, si.coupling_max_tries);
+}
+
+/// Checkpoints (`scene::checkpoint`): a run stopped after 11 of 23 steps and resumed from its
+/// checkpoint writes what the uninterrupted run writes — both CSV tables and the I1/I2/IR table
+/// byte for byte, the same summary numbers — and its recording, with the checkpoint's `save`
+/// and the resume's `restore` in it, replays to bitwise the same pressures. Rows are every 3
+/// steps and slices every 5, so the first segment's extra end-of-run rows (step 11) must be
+/// dropped on resume; every value is compared exactly, because the resumed run repeats the
+/// same floating-point operations on the same bits.
+#[test]
+fn a_resumed_run_writes_what_the_uninterrupted_run_writes() {
+    let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
+    let dir = |tag: &str| std::env::temp_dir().join(format!("cusp-scene-ckpt-{tag}-{}", std::process::id()));
+    let base = RunOptions { every: 3, metrics_every: 5, ..tiny_opts(23) };
+    let go = |opts: &RunOptions, d: &std::path::Path| {
+        let mut a = s.build_with::<f64>(0.2).unwrap();
+        fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, true, None, opts, Some(d))
+    };
+    let (d1, d2) = (dir("straight"), dir("resumed"));
+    let straight = go(&base, &d1).unwrap();
+    assert!(!d1.join("checkpoint.bin").exists(), "checkpoint_every = None writes none");
+    let first = go(&RunOptions { max_steps: Some(11), checkpoint_every: Some(1e9), ..base.clone() }, &d2).unwrap();
+    assert_eq!((first.steps, first.resumed), (11, 0));
+    let rows_first = std::fs::read_to_string(d2.join("pressures_flows.csv")).unwrap().lines().count();
+    assert_eq!(rows_first, 1 + 3 + 1, "header, steps 3/6/9 and the end row of step 11");
+    let resumed = go(&RunOptions { checkpoint_every: Some(1e9), resume: true, ..base.clone() }, &d2).unwrap();
+    assert_eq!((resumed.steps, resumed.resumed), (23, 1));
+    for f in ["pressures_flows.csv", "slice_integrals.csv", "slice_metrics.csv"] {
+        let (x, y) = (std::fs::read_to_string(d1.join(f)).unwrap(), std::fs::read_to_string(d2.join(f)).unwrap());
+        assert!(x == y, "{f} differs after the resume:\n--- uninterrupted\n{x}\n--- resumed\n{y}");
+    }
+    let nums = |s: &fsi::FsiSummary| {
+        (s.stroke_volume_ml, s.regurgitant_volume_ml, s.peak_flow_ml_s, s.peak_gradient_mmhg, s.max_velocity, s.coupling_tries, s.pressure_iterations, s.pressure_max_iterations, s.max_divergence_dt, s.slices.clone(), s.max_target_excursion.clone(), s.beat_used.clone())
+    };
+    assert_eq!(nums(&straight), nums(&resumed));
+    // The recording: the straight run's exchanges, plus the checkpoint's `save` (step 11) and
+    // the resume's `restore` (and the first segment's final `save`, which the resume keeps).
+    use cusp::coupling::{read_recording, replay::{replay, ReplayOptions}};
+    use lpn::protocol::Request;
+    let (r1, r2) = (read_recording(d1.join("exchanges.mcap")).unwrap(), read_recording(d2.join("exchanges.mcap")).unwrap());
+    assert!(r2.complete && r2.metadata.contains_key("resumed_at_exchange"), "{:?}", r2.metadata);
+    let steps_only = |r: &cusp::coupling::Recording| r.exchanges().filter(|(q, _)| !matches!(q.message, Request::Save {} | Request::Restore { .. })).map(|(q, p)| (q.message.clone(), p.message.clone())).collect::<Vec<_>>();
+    assert!(steps_only(&r1) == steps_only(&r2), "the resumed recording's steps differ from the uninterrupted run's");
+    let kinds: Vec<&str> = r2.exchanges().map(|(q, _)| q.message.kind()).filter(|k| *k != "step").collect();
+    assert_eq!(kinds, ["initialize", "save", "restore", "save"], "one initialize, the checkpoints' saves, the resume's restore");
+    let mut model = cusp::coupling::load_circulation(&s.model_path()).unwrap();
+    let rep = replay(&r2, model.as_mut(), &ReplayOptions { start_ns: None, stop_ns: None, rate: None, passes: 1 }, |_, _| Ok(())).unwrap();
+    assert!(rep.identical() && rep.steps == 23, "{rep:?}");
+
+    // Refusals, each naming what is wrong: a finished run not extended, another Δt, no checkpoint.
+    let e = go(&RunOptions { checkpoint_every: Some(1e9), resume: true, ..base.clone() }, &d2).unwrap_err().to_string();
+    assert!(e.contains("the checkpoint is at step 23") && e.contains("raise --beats"), "{e}");
+    let e = go(&RunOptions { dt: DtChoice::Fixed(1e-5), max_steps: Some(40), resume: true, ..base.clone() }, &d2).unwrap_err().to_string();
+    assert!(e.contains("its time step is") && e.contains("this run's is 1.000000e-5 s"), "{e}");
+    let e = go(&RunOptions { resume: true, ..base.clone() }, &d1).unwrap_err().to_string();
+    assert!(e.contains("no checkpoint at"), "{e}");
+    let _ = std::fs::remove_dir_all(&d1);
+    let _ = std::fs::remove_dir_all(&d2);
 }

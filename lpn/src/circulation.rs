@@ -120,6 +120,11 @@ pub trait Circulation: Send {
     fn save(&self) -> Snapshot;
     /// Roll back to a snapshot taken from this model.
     fn restore(&mut self, snapshot: &Snapshot) -> Result<(), LpnError>;
+    /// Make everything done so far durable: a recording wrapper closes its chunk and flushes
+    /// its file (called when the 3D side writes a checkpoint). Default: nothing to do.
+    fn flush(&mut self) -> Result<(), LpnError> {
+        Ok(())
+    }
     /// Named internal quantities at the current time (CGS), for recording and plots,
     /// e.g. `("P_c", ..)`. Default: none.
     fn observables(&self) -> Vec<(String, f64)> {

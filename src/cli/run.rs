@@ -30,6 +30,14 @@ pub struct Args {
     /// --set time.dt_safety=0.7` (repeatable; the key must exist in the scene's kind).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub set: Vec<String>,
+    /// 3D scenes: continue the run in the output directory from its checkpoint.bin (same scene
+    /// and `--set` options; `--beats` may be raised to extend a finished run).
+    #[arg(long)]
+    pub resume: bool,
+    /// 3D scenes: seconds of wall time between checkpoints (0: none), overriding
+    /// `output.checkpoint_every` (default 600). A run also writes one when it ends.
+    #[arg(long, value_name = "SECONDS")]
+    pub checkpoint_every: Option<f64>,
 }
 
 pub fn main(args: Args) -> Result<()> {
@@ -87,6 +95,13 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path
         }
         opts.beats = b;
     }
+    if let Some(c) = args.checkpoint_every {
+        if !(c.is_finite() && c >= 0.0) {
+            return Err(crate::Error::Usage(format!("--checkpoint-every {c}: give seconds of wall time (≥ 0; 0 = no checkpoints)")));
+        }
+        opts.checkpoint_every = (c > 0.0).then_some(c);
+    }
+    opts.resume = args.resume;
     let summary = fsi::run_coupled(&mut a, &model, transport, record, Some(&args.scene), &opts, Some(out))?;
     let mut so = std::io::stdout().lock();
     let _ = write!(so, "{summary}");

@@ -121,6 +121,9 @@ pub struct Recorder<C: Circulation> {
     sink: RefCell<Sink>,
     ports: Vec<PortInfo>,
     position: Option<(u64, i64)>,
+    /// A resumed recording already starts with the run's `initialize`: the fresh circulation's
+    /// own (before it is restored to the checkpoint) is not recorded again.
+    skip_initialize: bool,
 }
 
 /// What a finished recording holds.
@@ -171,7 +174,42 @@ impl<C: Circulation> Recorder<C> {
             failed: None,
             messages: 0,
         };
-        Ok(Recorder { inner, sink: RefCell::new(sink), ports, position: None })
+        Ok(Recorder { inner, sink: RefCell::new(sink), ports, position: None, skip_initialize: false })
+    }
+
+    /// Continue the recording at `path` after a checkpoint: its first `keep` exchanges (those up
+    /// to the checkpoint; later ones belong to the interrupted run) are copied, with their log
+    /// times, into a new file that then replaces `path`, and recording goes on from there. The
+    /// next `initialize` is not recorded (the copy starts with one); the `restore` to the
+    /// checkpoint's snapshot that follows is, so a replay of the whole file repeats the run.
+    /// `opts.metadata` gains `resumed_at_exchange`.
+    pub fn resume(path: impl AsRef<Path>, inner: C, mut opts: RecorderOptions, keep: u64) -> Result<Recorder<C>> {
+        let path = path.as_ref().to_path_buf();
+        let old = read_recording(&path).map_err(|e| Error::Output(format!("resuming the recording: {e}")))?;
+        let have = old.exchanges().count() as u64;
+        if have < keep {
+            return Err(Error::Output(format!(
+                "resuming the recording {}: it holds {have} complete exchanges, the checkpoint was taken after {keep}{}; move it away (or set `circulation.record = false`) to resume without it",
+                path.display(),
+                old.stopped_early.as_deref().map_or(String::new(), |e| format!(" (reading stopped early: {e})"))
+            )));
+        }
+        opts.metadata.insert("resumed_at_exchange".into(), keep.to_string());
+        let tmp = path.with_extension("mcap.resuming");
+        let mut rec = Recorder::create(&tmp, inner, opts)?;
+        {
+            let sink = rec.sink.get_mut();
+            for (req, rep) in old.exchanges().take(keep as usize) {
+                sink.write(&req.message, req.log_time as i64, &rep.message, rep.log_time as i64).map_err(Error::Output)?;
+            }
+            if let Some(w) = sink.writer.as_mut() {
+                w.flush().map_err(|e| Error::Output(format!("recording {}: {e}", tmp.display())))?;
+            }
+            std::fs::rename(&tmp, &path).map_err(|e| Error::io(&path, e))?;
+            sink.path = path;
+        }
+        rec.skip_initialize = true;
+        Ok(rec)
     }
 
     /// The wrapped circulation.
@@ -225,6 +263,11 @@ impl<C: Circulation> Circulation for Recorder<C> {
     }
 
     fn initialize(&mut self, t0_ns: i64) -> std::result::Result<Vec<f64>, LpnError> {
+        if std::mem::take(&mut self.skip_initialize) {
+            let p = self.inner.initialize(t0_ns)?;
+            self.position = Some((0, t0_ns));
+            return Ok(p);
+        }
         let req = Request::Initialize { t0_ns };
         match self.inner.initialize(t0_ns) {
             Ok(p) => {
@@ -282,6 +325,19 @@ impl<C: Circulation> Circulation for Recorder<C> {
         }
     }
 
+    fn flush(&mut self) -> std::result::Result<(), LpnError> {
+        self.inner.flush()?;
+        let sink = self.sink.get_mut();
+        if let Some(e) = sink.failed.take() {
+            return Err(LpnError::Io { path: sink.path.display().to_string(), source: std::io::Error::other(e) });
+        }
+        sink.since_flush = 0;
+        match sink.writer.as_mut() {
+            Some(w) => w.flush().map_err(|e| LpnError::Io { path: sink.path.display().to_string(), source: std::io::Error::other(e.to_string()) }),
+            None => Ok(()),
+        }
+    }
+
     fn observables(&self) -> Vec<(String, f64)> {
         self.inner.observables()
     }
@@ -308,6 +364,9 @@ impl Circulation for Dyn {
     }
     fn restore(&mut self, snapshot: &Snapshot) -> std::result::Result<(), LpnError> {
         self.0.restore(snapshot)
+    }
+    fn flush(&mut self) -> std::result::Result<(), LpnError> {
+        self.0.flush()
     }
     fn observables(&self) -> Vec<(String, f64)> {
         self.0.observables()

@@ -416,6 +416,56 @@ impl<T: Real> FluidSolver<T> {
         Ok(())
     }
 
+    /// The time-dependent state for a checkpoint file ([`crate::persist`]): every value exact.
+    pub fn encode_state(s: &FluidState<T>, e: &mut crate::persist::Enc) {
+        e.str(&s.grid.to_string());
+        for f in [&s.u, &s.nhist] {
+            for c in &f.c {
+                e.reals(c);
+            }
+        }
+        e.reals(&s.p.v);
+        e.bool(s.p_prev.is_some());
+        if let Some(pp) = &s.p_prev {
+            e.reals(pp);
+        }
+        e.f64s(&s.patch_pressures);
+        e.i64(s.t_ns);
+        e.u64(s.steps);
+        e.f64(s.dt_prev);
+    }
+
+    /// Inverse of [`encode_state`](Self::encode_state) into a state of this solver (from
+    /// [`save_state`](Self::save_state)); a state of another grid or patch count is refused.
+    pub fn decode_state(s: &mut FluidState<T>, d: &mut crate::persist::Dec) -> Result<(), String> {
+        let g = d.str("fluid grid")?;
+        if g != s.grid.to_string() {
+            return Err(format!("the checkpoint's fluid grid is {g}, this run's is {}", s.grid));
+        }
+        for (f, name) in [(&mut s.u, "velocity"), (&mut s.nhist, "advection history")] {
+            for (a, c) in f.c.iter_mut().enumerate() {
+                d.reals_into(&format!("{name} component {a}"), c)?;
+            }
+        }
+        d.reals_into("pressure", &mut s.p.v)?;
+        s.p_prev = if d.bool("previous pressure present")? {
+            let mut pp = vec![T::ZERO; s.p.v.len()];
+            d.reals_into("previous pressure", &mut pp)?;
+            Some(pp)
+        } else {
+            None
+        };
+        let pp = d.f64s("patch pressures")?;
+        if pp.len() != s.patch_pressures.len() {
+            return Err(format!("the checkpoint has {} pressure patches, this run {}", pp.len(), s.patch_pressures.len()));
+        }
+        s.patch_pressures = pp;
+        s.t_ns = d.i64("fluid time")?;
+        s.steps = d.u64("fluid steps")?;
+        s.dt_prev = d.f64("previous dt")?;
+        Ok(())
+    }
+
     /// Switch the feedback forces (see [`penalty`]).
     pub fn set_penalties(&mut self, p: Penalties) -> Result<(), FluidError> {
         if !(p.eta_factor.is_finite() && p.eta_factor >= 0.0 && p.eta_factor < 2.0) {

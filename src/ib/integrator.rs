@@ -223,6 +223,27 @@ impl<T: Real> IbSystem<T> {
         Ok(())
     }
 
+    /// A state for a checkpoint file ([`crate::persist`]): the fluid's and X^n, exact.
+    pub fn encode_state(s: &IbState<T>, e: &mut crate::persist::Enc) {
+        FluidSolver::encode_state(&s.fluid, e);
+        e.points(&s.x);
+    }
+
+    /// Inverse of [`encode_state`](Self::encode_state) into a state of this system (from
+    /// [`save`](Self::save)); another grid or marker count is refused, naming both.
+    pub fn decode_state(s: &mut IbState<T>, d: &mut crate::persist::Dec) -> Result<(), String> {
+        FluidSolver::decode_state(&mut s.fluid, d)?;
+        let x = d.points("marker positions")?;
+        if x.len() != s.x.len() {
+            return Err(format!("the checkpoint has {} markers, this run {}", x.len(), s.x.len()));
+        }
+        if let Some(i) = x.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+            return Err(format!("marker {i} of the checkpoint is not finite: {:?}", x[i]));
+        }
+        s.x = x;
+        Ok(())
+    }
+
     pub fn fluid(&self) -> &FluidSolver<T> {
         &self.fluid
     }

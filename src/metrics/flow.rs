@@ -102,6 +102,48 @@ impl BeatAccumulator {
         &mut self.beats[b as usize]
     }
 
+    /// The whole accumulator for a checkpoint file ([`crate::persist`]), exact.
+    pub fn encode(&self, e: &mut crate::persist::Enc) {
+        e.i64(self.period_ns);
+        e.bool(self.last.is_some());
+        if let Some((t, q)) = self.last {
+            e.i64(t);
+            e.f64(q);
+        }
+        e.bool(self.first_ns.is_some());
+        if let Some(t) = self.first_ns {
+            e.i64(t);
+        }
+        e.u64(self.beats.len() as u64);
+        for b in &self.beats {
+            e.u64(b.index);
+            e.f64s(&[b.net_volume, b.forward_volume, b.backward_volume, b.peak_flow]);
+            e.bool(b.complete);
+        }
+        e.f64(self.cumulative);
+    }
+
+    /// Inverse of [`encode`](Self::encode).
+    pub fn decode(d: &mut crate::persist::Dec) -> std::result::Result<BeatAccumulator, String> {
+        let period_ns = d.i64("beat period")?;
+        if period_ns <= 0 {
+            return Err(format!("beat period {period_ns} ns is not positive"));
+        }
+        let last = if d.bool("last sample present")? { Some((d.i64("last sample time")?, d.f64("last sample flow")?)) } else { None };
+        let first_ns = if d.bool("first sample present")? { Some(d.i64("first sample time")?) } else { None };
+        let n = d.len("beats", 8)?;
+        let mut beats = Vec::with_capacity(n);
+        for _ in 0..n {
+            let index = d.u64("beat index")?;
+            let v = d.f64s("beat volumes")?;
+            let [net_volume, forward_volume, backward_volume, peak_flow] = v[..] else {
+                return Err(format!("a beat holds {} values, expected 4", v.len()));
+            };
+            beats.push(Beat { index, net_volume, forward_volume, backward_volume, peak_flow, complete: d.bool("beat complete")? });
+        }
+        Ok(BeatAccumulator { period_ns, last, first_ns, beats, cumulative: d.f64("cumulative volume")? })
+    }
+
     /// Add the sample Q(t) (ml/s) at `t_ns` (strictly increasing).
     pub fn push(&mut self, t_ns: i64, q: f64) -> Result<()> {
         if !q.is_finite() {

@@ -18,6 +18,8 @@ pub struct CsvWriter {
     path: PathBuf,
     columns: Vec<String>,
     rows: u64,
+    /// Bytes written so far, header included (the file's length once flushed).
+    bytes: u64,
     line: String,
 }
 
@@ -26,6 +28,48 @@ impl CsvWriter {
     /// not contain commas, quotes or line breaks (units belong in the name: `P_LV_mmHg`).
     pub fn create(path: impl AsRef<Path>, columns: &[&str]) -> Result<CsvWriter> {
         let path = path.as_ref().to_path_buf();
+        Self::check_columns(&path, columns)?;
+        let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
+        let mut out = BufWriter::new(file);
+        let header = columns.join(",");
+        writeln!(out, "{header}").map_err(|e| Error::io(&path, e))?;
+        Ok(CsvWriter {
+            out,
+            path,
+            columns: columns.iter().map(|s| s.to_string()).collect(),
+            rows: 0,
+            bytes: header.len() as u64 + 1,
+            line: String::new(),
+        })
+    }
+
+    /// Continue a table written by [`create`](Self::create): keep its first `keep_bytes` bytes
+    /// (what [`bytes`](Self::bytes) said when a checkpoint was taken; anything after is from
+    /// the interrupted run and is dropped), check that its header is `columns`, and append.
+    pub fn resume(path: impl AsRef<Path>, columns: &[&str], keep_bytes: u64) -> Result<CsvWriter> {
+        let path = path.as_ref().to_path_buf();
+        Self::check_columns(&path, columns)?;
+        let file = std::fs::OpenOptions::new().read(true).write(true).open(&path).map_err(|e| Error::io(&path, e))?;
+        let len = file.metadata().map_err(|e| Error::io(&path, e))?.len();
+        if len < keep_bytes {
+            return Err(Error::Output(format!("CSV {}: {len} bytes, but the checkpoint was taken at {keep_bytes}; the table was cut short after the checkpoint and cannot be continued", path.display())));
+        }
+        file.set_len(keep_bytes).map_err(|e| Error::io(&path, e))?;
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+        let header = columns.join(",");
+        let first = text.lines().next().unwrap_or("");
+        if first != header || !text.ends_with('\n') {
+            return Err(Error::Output(format!("CSV {}: its header `{first}` is not this run's `{header}` (or its last row is incomplete); it cannot be continued", path.display())));
+        }
+        let rows = text.lines().count() as u64 - 1;
+        let mut file = file;
+        use std::io::Seek as _;
+        file.seek(std::io::SeekFrom::End(0)).map_err(|e| Error::io(&path, e))?;
+        Ok(CsvWriter { out: BufWriter::new(file), path, columns: columns.iter().map(|s| s.to_string()).collect(), rows, bytes: keep_bytes, line: String::new() })
+    }
+
+    fn check_columns(path: &Path, columns: &[&str]) -> Result<()> {
+        let path = path.to_path_buf();
         if columns.is_empty() {
             return Err(Error::Output(format!("CSV {}: no columns given", path.display())));
         }
@@ -40,16 +84,7 @@ impl CsvWriter {
                 return Err(Error::Output(format!("CSV {}: column name {c:?} appears twice", path.display())));
             }
         }
-        let file = File::create(&path).map_err(|e| Error::io(&path, e))?;
-        let mut out = BufWriter::new(file);
-        writeln!(out, "{}", columns.join(",")).map_err(|e| Error::io(&path, e))?;
-        Ok(CsvWriter {
-            out,
-            path,
-            columns: columns.iter().map(|s| s.to_string()).collect(),
-            rows: 0,
-            line: String::new(),
-        })
+        Ok(())
     }
 
     /// Append one row; `values.len()` must equal the number of columns and every value must be
@@ -85,6 +120,7 @@ impl CsvWriter {
         self.line.push('\n');
         self.out.write_all(self.line.as_bytes()).map_err(|e| Error::io(&self.path, e))?;
         self.rows += 1;
+        self.bytes += self.line.len() as u64;
         Ok(())
     }
 
@@ -96,6 +132,11 @@ impl CsvWriter {
     /// Rows written so far (header not counted).
     pub fn rows(&self) -> u64 {
         self.rows
+    }
+
+    /// Bytes written so far, header included: the file's length after [`flush`](Self::flush).
+    pub fn bytes(&self) -> u64 {
+        self.bytes
     }
 
     pub fn columns(&self) -> &[String] {
@@ -151,6 +192,37 @@ mod tests {
         assert_eq!(lines.next(), None);
         assert!(CsvWriter::create(dir.join("u.csv"), &["a,b"]).is_err());
         assert!(CsvWriter::create(dir.join("u.csv"), &["a", "a"]).is_err());
+        std::fs::remove_dir_all(&dir).ok();
+    }
+
+    #[test]
+    fn a_resumed_table_drops_the_rows_after_the_checkpoint_and_continues() {
+        let dir = std::env::temp_dir().join(format!("cusp-csv-resume-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("t.csv");
+        let cols = ["t_s", "q_ml_s"];
+        let keep = {
+            let mut w = CsvWriter::create(&path, &cols).unwrap();
+            w.row(&[0.1, 1.5]).unwrap();
+            w.row(&[0.2, -2.5]).unwrap();
+            w.flush().unwrap();
+            let keep = w.bytes();
+            assert_eq!(keep, std::fs::metadata(&path).unwrap().len(), "bytes() is the flushed length");
+            w.row(&[0.3, 9.0]).unwrap(); // written after the checkpoint: must go
+            keep
+        };
+        {
+            let mut w = CsvWriter::resume(&path, &cols, keep).unwrap();
+            assert_eq!(w.rows(), 2);
+            w.row(&[0.3, 3.5]).unwrap();
+            assert_eq!(w.bytes(), keep + "0.3,3.5\n".len() as u64);
+        }
+        assert_eq!(std::fs::read_to_string(&path).unwrap(), "t_s,q_ml_s\n0.1,1.5\n0.2,-2.5\n0.3,3.5\n");
+        // Another header, or a table shorter than the checkpoint says, is refused by name.
+        let e = CsvWriter::resume(&path, &["t_s", "p_mmHg"], keep).err().unwrap().to_string();
+        assert!(e.contains("is not this run's `t_s,p_mmHg`"), "{e}");
+        let e = CsvWriter::resume(&path, &cols, 10_000).err().unwrap().to_string();
+        assert!(e.contains("cut short"), "{e}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -123,6 +123,7 @@ impl AortaScene {
         }
         fsi::rung_dx(&self.grid.rung).map_err(|m| err(format!("`grid.rung`: {m}")))?;
         self.time.check(origin)?;
+        self.output.check(origin)?;
         self.aorta.validate()?;
         Ok(self)
     }

@@ -37,7 +37,8 @@ use crate::error::{Error, Result};
 use crate::fluid::{f64_view, FluidSolver, Penalties, Real};
 use crate::grid::Grid;
 use crate::ib::{IbParams, IbSystem};
-use crate::metrics::{pressure_at, BeatAccumulator, Slice, SliceSeries};
+use crate::metrics::{pressure_at, BeatAccumulator, Slice};
+use crate::scene::checkpoint::{self, Books, Checkpoint, Identity};
 use crate::output::{chart_grid, heatmap, Chart, CsvWriter, Series};
 use crate::structure::Structure;
 use lpn::units::MMHG;
@@ -175,6 +176,11 @@ pub struct RunOptions {
     /// The 3D–0D coupling: explicit (the paper's, one exchange per step) or implicit (a
     /// fixed point per step with rollback of both sides, `coupling::scheme`).
     pub coupling: Scheme,
+    /// Write `<out>/checkpoint.bin` every this many seconds of wall time and at the end of the
+    /// run (`scene::checkpoint`); None: never.
+    pub checkpoint_every: Option<f64>,
+    /// Continue from `<out>/checkpoint.bin` (`run_coupled`) instead of starting at t = 0.
+    pub resume: bool,
 }
 
 /// The implicit scheme's settings for the 3D loop: 0.1 dyn/cm² (7.5·10⁻⁵ mmHg) absolute and
@@ -209,7 +215,10 @@ pub struct FsiSummary {
     pub coupling_tries: u64,
     pub coupling_max_tries: usize,
     pub simulated: f64,
+    /// Wall seconds of the whole run, every segment of a resumed run included.
     pub wall_seconds: f64,
+    /// How many times the run was resumed from a checkpoint (0: in one go).
+    pub resumed: u64,
     pub beat_used: String,
     pub cardiac_output_l_min: f64,
     pub stroke_volume_ml: f64,
@@ -274,6 +283,9 @@ impl std::fmt::Display for FsiSummary {
             "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s, viscous limit {:.3e} s; set by: {}), {:.4} s simulated in {:.1} s wall",
             self.name, self.precision, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.dt_viscous, self.dt_limit, self.simulated, self.wall_seconds
         )?;
+        if self.resumed > 0 {
+            writeln!(f, "  resumed from a checkpoint {} time(s); wall and phase times count every segment", self.resumed)?;
+        }
         writeln!(f, "  feedback penalties: {}", self.penalty)?;
         if self.coupling == "implicit" {
             writeln!(f, "  implicit coupling: {} tries for {} steps ({:.2} per step, at most {})", self.coupling_tries, self.steps, self.coupling_tries as f64 / self.steps.max(1) as f64, self.coupling_max_tries)?;
@@ -423,36 +435,121 @@ pub struct DtChosen {
     pub limit: String,
 }
 
-/// The pressure solves of a run, summed step by step (every implicit-coupling try counts).
-#[derive(Default)]
-struct PressureTally {
-    seconds: f64,
-    iterations: u64,
-    max_iterations: usize,
-    /// max|∇·u|·Δt (dimensionless).
-    max_divergence: f64,
+/// A fingerprint of what the run's answer depends on besides the scene name, grid and Δt: the
+/// force model, the IB and fluid parameters, the penalties and the initial marker positions
+/// (`scene::checkpoint`). Taken before the first step.
+fn fingerprint<T: Real>(a: &Assembly<T>) -> u64 {
+    use crate::persist::{fnv1a, FnvWriter, FNV_OFFSET};
+    use std::fmt::Write as _;
+    let mut h = FnvWriter(FNV_OFFSET);
+    let _ = write!(h, "{:?}|{:?}|{:?}|{:?}", a.ib.model(), a.ib.params(), a.ib.fluid().params(), a.ib.fluid().penalties());
+    let mut v = h.0;
+    for x in a.ib.positions() {
+        for c in x {
+            v = fnv1a(v, &c.to_bits().to_le_bytes());
+        }
+    }
+    v
 }
 
-impl PressureTally {
-    fn add(&mut self, rep: &crate::ib::IbStepReport) {
-        self.seconds += rep.fluid.times.poisson;
-        self.iterations += rep.fluid.poisson.iterations as u64;
-        self.max_iterations = self.max_iterations.max(rep.fluid.poisson.iterations);
-        // StepReport::max_divergence is max|∇·u| in 1/s; times Δt it is the relative volume a
-        // cell gains or loses in the step.
-        self.max_divergence = self.max_divergence.max(rep.fluid.max_divergence * rep.fluid.dt);
+/// The outputs written at CSV rows and slice times: the two tables and what the books keep of
+/// them (the history behind the summary and plots, the slice series, the peak-flow image).
+struct Rows {
+    csv: Option<CsvWriter>,
+    slice_csv: Option<CsvWriter>,
+    excursions: Excursions,
+    /// f64 views of the grid fields for probes and slices (copies only for f32 storage).
+    ubuf: [Vec<f64>; 3],
+    pbuf: Vec<f64>,
+    i_lv: usize,
+    i_ao: usize,
+    plots: bool,
+}
+
+impl Rows {
+    /// The row (`row`) and the slice integrals (`metrics`) of the state at `t1`, after a step
+    /// whose largest speed was `max_u_step`; `p` and `flows` are the last exchange's.
+    #[allow(clippy::too_many_arguments)]
+    fn emit<T: Real>(&mut self, a: &Assembly<T>, books: &mut Books, p: &[f64], flows: &[f64], max_u_step: f64, t1: i64, row: bool, metrics: bool) -> Result<()> {
+        if !(row || metrics) {
+            return Ok(());
+        }
+        let fl = a.ib.fluid();
+        let g = *fl.grid();
+        let u = &fl.velocity().c;
+        let [b0, b1, b2] = &mut self.ubuf;
+        let faces = [f64_view(&u[0], b0), f64_view(&u[1], b1), f64_view(&u[2], b2)];
+        let (i_lv, i_ao) = (self.i_lv, self.i_ao);
+        if row {
+            let pv = f64_view(&fl.pressure().v, &mut self.pbuf);
+            let mut probes = Vec::with_capacity(a.probes.len());
+            for (_, x) in &a.probes {
+                probes.push(pressure_at(&g, pv, *x)?);
+            }
+            let ring = match &a.valve_ring {
+                Some(s) => s.integrate(&g, faces, t1)?.flow,
+                None => f64::NAN,
+            };
+            let mut line = vec![t1 as f64 * 1e-9];
+            line.extend(p.iter().map(|v| v / MMHG));
+            line.extend(flows.iter().copied());
+            line.extend(probes.iter().map(|v| v / MMHG));
+            let grad = if probes.len() >= 2 { (probes[0] - probes[1]) / MMHG } else { f64::NAN };
+            line.push(grad);
+            line.push(ring);
+            line.push(max_u_step);
+            self.excursions.measure(a.ib.model(), a.ib.positions(), &mut line);
+            if let Some(c) = self.csv.as_mut() {
+                c.row(&line)?;
+            }
+            let pl = probes.first().copied().unwrap_or(f64::NAN);
+            let pa = probes.get(1).copied().unwrap_or(f64::NAN);
+            books.hist.push([t1 as f64 * 1e-9, p[i_lv], p[i_ao], flows[i_lv], flows[i_ao], pl, pa, ring]);
+            if flows[i_lv] > books.peak_flow.0 {
+                books.peak_flow = (flows[i_lv], t1);
+                if self.plots {
+                    if let Some(s) = a.slices.get(1).or(a.slices.first()) {
+                        books.peak_image = s.raster(&g, faces, 96).ok();
+                    }
+                }
+            }
+        }
+        if metrics {
+            let mut line = vec![t1 as f64 * 1e-9];
+            for (s, ser) in a.slices.iter().zip(books.series.iter_mut()) {
+                let r = s.integrate(&g, faces, t1)?;
+                line.extend([r.flow, r.area, r.normal_sq, r.tangential_sq, r.reverse_area]);
+                ser.push(r);
+            }
+            if let Some(c) = self.slice_csv.as_mut() {
+                c.row(&line)?;
+            }
+        }
+        Ok(())
+    }
+
+    fn flush(&mut self) -> Result<()> {
+        for c in [self.csv.as_mut(), self.slice_csv.as_mut()].into_iter().flatten() {
+            c.flush()?;
+        }
+        Ok(())
     }
 }
 
 /// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
 pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
+    run_from(a, circ, opts, out, None)
+}
+
+/// [`run`], continuing from `resume`, a checkpoint of this same run (`scene::checkpoint`): the
+/// assembly must be freshly built and `circ` not yet initialised. Writes checkpoints to
+/// `<out>/checkpoint.bin` when `opts.checkpoint_every` is set.
+pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>, resume: Option<Checkpoint>) -> Result<FsiSummary> {
     let wall0 = Instant::now();
+    let fingerprint = fingerprint(a);
     let chosen = choose_dt(a, opts.dt)?;
     let (dt, dt_est, dt_cfl) = (chosen.dt, chosen.ib, chosen.cfl);
     let setup_seconds = wall0.elapsed().as_secs_f64();
-    let mut times = crate::ib::IbTimes::default();
-    let mut pressure = PressureTally::default();
-    let loop0 = Instant::now();
     let dt_ns = (dt * 1e9).round() as i64;
     let period_ns = (opts.period * 1e9).round() as i64;
     let t_end_ns = (opts.beats * opts.period * 1e9).round() as i64;
@@ -465,6 +562,20 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
     let cports: Vec<PortInfo> = circ.ports().to_vec();
     let i_lv = cports.iter().position(|p| p.kind == lpn::PortKind::Inlet).unwrap_or(0);
     let i_ao = cports.iter().position(|p| p.kind == lpn::PortKind::Outlet).unwrap_or(cports.len().saturating_sub(1));
+    let identity = Identity {
+        scene: a.name.clone(),
+        precision: T::NAME.to_string(),
+        grid: a.ib.fluid().grid().to_string(),
+        dt_ns,
+        period_ns,
+        markers: a.ib.positions().len() as u64,
+        coupling: opts.coupling.name().to_string(),
+        model: circ.name().to_string(),
+        ports: cports.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(","),
+        every: opts.every,
+        metrics_every: opts.metrics_every,
+        fingerprint,
+    };
 
     if let Some(o) = out {
         std::fs::create_dir_all(o).map_err(|e| out_err(o, e))?;
@@ -488,10 +599,6 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         cols.push(format!("excursion_{}_cm", a.ib.model().names()[st]));
     }
     let col_refs: Vec<&str> = cols.iter().map(String::as_str).collect();
-    let mut csv = match out {
-        Some(o) => Some(CsvWriter::create(o.join("pressures_flows.csv"), &col_refs)?),
-        None => None,
-    };
     let mut slice_cols: Vec<String> = vec!["t_s".into()];
     for s in &a.slices {
         for q in ["flow_ml_s", "area_cm2", "normal_sq", "tangential_sq", "reverse_area_cm2"] {
@@ -499,34 +606,97 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         }
     }
     let sc: Vec<&str> = slice_cols.iter().map(String::as_str).collect();
-    let mut slice_csv = match (out, a.slices.is_empty()) {
-        (Some(o), false) => Some(CsvWriter::create(o.join("slice_integrals.csv"), &sc)?),
-        _ => None,
-    };
+    let csv_path = out.map(|o| o.join("pressures_flows.csv"));
+    let slice_path = out.filter(|_| !a.slices.is_empty()).map(|o| o.join("slice_integrals.csv"));
+    let ck_path = out.map(|o| o.join(checkpoint::FILE));
 
-    let mut p = circ.initialize(0)?;
-    let mut series: Vec<SliceSeries> = a.slices.iter().map(|s| SliceSeries::new(&s.name)).collect();
-    let mut beats_in = BeatAccumulator::new(period_ns)?;
-    // The state at t = 0 opens the first beat (without it beat 1 never counts as complete).
-    let q0 = a.ib.fluid().port_flows();
-    beats_in.push(0, map.get(i_lv).map_or(0.0, |&fi| q0[fi]))?;
-    // History for the summary and plots: (t, p_lv, p_ao, q_in, q_out, probe_lv, probe_ao, q_ring).
-    let mut hist: Vec<[f64; 8]> = Vec::new();
-    let mut vtk_left: Vec<f64> = opts.vtk_times.clone();
+    let (mut p, mut flows_c, mut books, n0, csv, slice_csv) = match resume {
+        None => {
+            let csv = csv_path.as_ref().map(|f| CsvWriter::create(f, &col_refs)).transpose()?;
+            let slice_csv = slice_path.as_ref().map(|f| CsvWriter::create(f, &sc)).transpose()?;
+            let p = circ.initialize(0)?;
+            let names: Vec<String> = a.slices.iter().map(|s| s.name.clone()).collect();
+            let mut books = Books::new(BeatAccumulator::new(period_ns)?, &names, excursions.structures.len());
+            books.exchanges = 1;
+            // The state at t = 0 opens the first beat (without it beat 1 never counts as complete).
+            let q0 = a.ib.fluid().port_flows();
+            books.beats.push(0, map.get(i_lv).map_or(0.0, |&fi| q0[fi]))?;
+            (p, vec![0.0; cports.len()], books, 0, csv, slice_csv)
+        }
+        Some(ck) => {
+            let path = ck_path.clone().ok_or_else(|| Error::Usage("resuming a run needs its output directory".into()))?;
+            ck.identity.check(&identity, &path)?;
+            if ck.step >= steps_total {
+                return Err(Error::Usage(format!(
+                    "{}: the checkpoint is at step {} (t = {:.6} s), and this run ends at step {steps_total} (t = {:.6} s); raise --beats to continue it",
+                    path.display(),
+                    ck.step,
+                    ck.step as f64 * dt,
+                    steps_total as f64 * dt
+                )));
+            }
+            if ck.books.excursions.len() != excursions.worst.len() || ck.books.series.len() != a.slices.len() {
+                return Err(Error::Output(format!("{}: its excursion or slice books do not fit this run", path.display())));
+            }
+            let mut st = a.ib.save();
+            IbSystem::decode_state(&mut st, &mut crate::persist::Dec::new(&ck.state)).map_err(|m| Error::Output(format!("checkpoint {}: {m}", path.display())))?;
+            a.ib.restore(&st)?;
+            // A resumed recorder does not record this initialize; the restore it records.
+            circ.initialize(0)?;
+            circ.restore(&ck.circulation)?;
+            let mut books = ck.books;
+            books.exchanges += 1;
+            books.resumed += 1;
+            excursions.worst.clone_from(&books.excursions);
+            let csv = csv_path.as_ref().map(|f| CsvWriter::resume(f, &col_refs, ck.csv_bytes)).transpose()?;
+            let slice_csv = slice_path.as_ref().map(|f| CsvWriter::resume(f, &sc, ck.slice_csv_bytes)).transpose()?;
+            eprintln!("resumed from {} at step {} (t = {:.6} s)", path.display(), ck.step, ck.step as f64 * dt);
+            (ck.pressures, ck.flows, books, ck.step, csv, slice_csv)
+        }
+    };
+    let mut rows = Rows { csv, slice_csv, excursions, ubuf: Default::default(), pbuf: Vec::new(), i_lv, i_ao, plots: opts.plots };
+    let (wall_before, loop_before) = (books.wall_seconds, books.loop_seconds);
+    let t_resume = n0 as f64 * dt;
+    let mut vtk_left: Vec<f64> = opts.vtk_times.iter().copied().filter(|&tv| n0 == 0 || t_resume < tv - 0.5 * dt).collect();
     vtk_left.sort_by(|x, y| x.total_cmp(y));
     vtk_left.reverse();
-    let mut max_u: f64 = 0.0;
-    let mut peak_flow_seen = (f64::NEG_INFINITY, 0i64);
-    let mut peak_image: Option<crate::metrics::SliceImage> = None;
     let mut last_print = Instant::now();
-    // f64 views of the grid fields for probes and slices (copies only for f32 storage).
-    let mut ubuf: [Vec<f64>; 3] = Default::default();
-    let mut pbuf: Vec<f64> = Vec::new();
-    let mut flows_c = vec![0.0; cports.len()];
-    // 3D steps taken (implicit coupling: every try counts) and the most tries in one step.
-    let (mut tries, mut max_tries) = (0u64, 1usize);
+    let mut last_checkpoint = Instant::now();
+    let mut last_max_u = 0.0;
+    let loop0 = Instant::now();
+    // Write a checkpoint after `steps` steps: tables flushed, the recording made durable, the
+    // circulation's snapshot taken (one exchange), then the file replaced atomically.
+    let checkpoint = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &mut Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64| -> Result<()> {
+        let Some(path) = ck_path.as_ref() else { return Ok(()) };
+        rows.flush()?;
+        circ.flush()?;
+        let snap = circ.save();
+        books.exchanges += 1;
+        if snap.model.is_empty() && snap.values.is_empty() {
+            return Err(Error::Coupling(format!("the circulation gave no snapshot for the checkpoint after step {steps}")));
+        }
+        let st = a.ib.save();
+        let mut e = crate::persist::Enc::default();
+        IbSystem::encode_state(&st, &mut e);
+        let mut b = books.clone();
+        b.excursions.clone_from(&rows.excursions.worst);
+        b.wall_seconds = wall_before + wall0.elapsed().as_secs_f64();
+        b.loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
+        let ck = Checkpoint {
+            identity: identity.clone(),
+            step: steps,
+            state: e.buf,
+            circulation: snap,
+            pressures: p.to_vec(),
+            flows: flows.to_vec(),
+            books: b,
+            csv_bytes: rows.csv.as_ref().map_or(0, CsvWriter::bytes),
+            slice_csv_bytes: rows.slice_csv.as_ref().map_or(0, CsvWriter::bytes),
+        };
+        ck.write(path)
+    };
     let mut snap_3d: Option<crate::ib::IbState<T>> = None;
-    for n in 0..steps_total {
+    for n in n0..steps_total {
         let t_ns = n as i64 * dt_ns;
         let set_pressures = |ib: &mut crate::ib::IbSystem<T>, p: &[f64]| -> Result<()> {
             for (ci, &fi) in map.iter().enumerate() {
@@ -544,17 +714,19 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
             Scheme::Explicit => {
                 set_pressures(&mut a.ib, &p)?;
                 let rep = a.ib.step(dt)?;
-                times.add(&rep.times);
-                pressure.add(&rep);
+                books.times.add(&rep.times);
+                books.pressure.add(&rep);
                 flows_of(&a.ib, &mut flows_c);
                 p = circ.advance(t_ns, dt_ns, &flows_c)?;
-                tries += 1;
+                books.exchanges += 1;
+                books.tries += 1;
                 rep
             }
             Scheme::Implicit(imp) => {
                 // Saving and rolling back both sides is counted in `other_seconds`; the 3D
                 // snapshot's buffers are kept from step to step.
                 let snap_c = circ.save();
+                books.exchanges += 1;
                 let snap_d = match snap_3d.as_mut() {
                     Some(s) => {
                         a.ib.save_into(s)?;
@@ -567,79 +739,33 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 let rep = loop {
                     set_pressures(&mut a.ib, &guess)?;
                     let rep = a.ib.step(dt)?;
-                    times.add(&rep.times);
-                    pressure.add(&rep);
+                    books.times.add(&rep.times);
+                    books.pressure.add(&rep);
                     flows_of(&a.ib, &mut flows_c);
                     let p_new = circ.advance(t_ns, dt_ns, &flows_c)?;
+                    books.exchanges += 1;
                     if fp.converged(&mut guess, &p_new, n + 1, t_ns)? {
                         p = p_new;
                         break rep;
                     }
                     circ.restore(&snap_c)?;
+                    books.exchanges += 1;
                     a.ib.restore(snap_d)?;
                 };
-                tries += fp.iterations as u64;
-                max_tries = max_tries.max(fp.iterations);
+                books.tries += fp.iterations as u64;
+                books.max_tries = books.max_tries.max(fp.iterations);
                 rep
             }
         };
-        max_u = max_u.max(rep.fluid.max_velocity);
+        books.max_u = books.max_u.max(rep.fluid.max_velocity);
+        last_max_u = rep.fluid.max_velocity;
         let t1 = t_ns + dt_ns;
-        beats_in.push(t1, flows_c[i_lv])?;
-        let want_row = (n + 1) % opts.every == 0 || n + 1 == steps_total;
-        let want_metrics = !a.slices.is_empty() && ((n + 1) % opts.metrics_every == 0 || n + 1 == steps_total);
-        if want_row || want_metrics {
-            let fl = a.ib.fluid();
-            let g = *fl.grid();
-            let u = &fl.velocity().c;
-            let [b0, b1, b2] = &mut ubuf;
-            let faces = [f64_view(&u[0], b0), f64_view(&u[1], b1), f64_view(&u[2], b2)];
-            if want_row {
-                let pv = f64_view(&fl.pressure().v, &mut pbuf);
-                let mut probes = Vec::with_capacity(a.probes.len());
-                for (_, x) in &a.probes {
-                    probes.push(pressure_at(&g, pv, *x)?);
-                }
-                let ring = match &a.valve_ring {
-                    Some(s) => s.integrate(&g, faces, t1)?.flow,
-                    None => f64::NAN,
-                };
-                let mut row = vec![t1 as f64 * 1e-9];
-                row.extend(p.iter().map(|v| v / MMHG));
-                row.extend(flows_c.iter().copied());
-                row.extend(probes.iter().map(|v| v / MMHG));
-                let grad = if probes.len() >= 2 { (probes[0] - probes[1]) / MMHG } else { f64::NAN };
-                row.push(grad);
-                row.push(ring);
-                row.push(rep.fluid.max_velocity);
-                excursions.measure(a.ib.model(), a.ib.positions(), &mut row);
-                if let Some(c) = csv.as_mut() {
-                    c.row(&row)?;
-                }
-                let pl = probes.first().copied().unwrap_or(f64::NAN);
-                let pa = probes.get(1).copied().unwrap_or(f64::NAN);
-                hist.push([t1 as f64 * 1e-9, p[i_lv], p[i_ao], flows_c[i_lv], flows_c[i_ao], pl, pa, ring]);
-                if flows_c[i_lv] > peak_flow_seen.0 {
-                    peak_flow_seen = (flows_c[i_lv], t1);
-                    if opts.plots {
-                        if let Some(s) = a.slices.get(1).or(a.slices.first()) {
-                            peak_image = s.raster(&g, faces, 96).ok();
-                        }
-                    }
-                }
-            }
-            if want_metrics {
-                let mut row = vec![t1 as f64 * 1e-9];
-                for (s, ser) in a.slices.iter().zip(series.iter_mut()) {
-                    let r = s.integrate(&g, faces, t1)?;
-                    row.extend([r.flow, r.area, r.normal_sq, r.tangential_sq, r.reverse_area]);
-                    ser.push(r);
-                }
-                if let Some(c) = slice_csv.as_mut() {
-                    c.row(&row)?;
-                }
-            }
-        }
+        books.beats.push(t1, flows_c[i_lv])?;
+        // Rows on their spacing only; the run's last state gets its rows after the loop, after
+        // the final checkpoint (a resumed or extended run then continues the regular rows).
+        let want_row = (n + 1) % opts.every == 0;
+        let want_metrics = !a.slices.is_empty() && (n + 1) % opts.metrics_every == 0;
+        rows.emit(a, &mut books, &p, &flows_c, rep.fluid.max_velocity, t1, want_row, want_metrics)?;
         if let (Some(o), Some(&tv)) = (out, vtk_left.last()) {
             if t1 as f64 * 1e-9 >= tv - 0.5 * dt {
                 vtk_left.pop();
@@ -653,11 +779,19 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
                 files.push(sf);
             }
         }
+        if let Some(every) = opts.checkpoint_every {
+            if n + 1 < steps_total && last_checkpoint.elapsed().as_secs_f64() >= every {
+                checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n + 1)?;
+                last_checkpoint = Instant::now();
+            }
+        }
         if opts.progress && (last_print.elapsed().as_secs_f64() > 1.0 || n + 1 == steps_total) {
             last_print = Instant::now();
             let frac = (n + 1) as f64 / steps_total as f64;
             let el = wall0.elapsed().as_secs_f64();
-            let eta = if frac > 0.0 { el * (1.0 - frac) / frac } else { 0.0 };
+            // The ETA from this segment's rate (a resumed run started at step n0).
+            let seg = (n + 1 - n0) as f64 / (steps_total - n0) as f64;
+            let eta = if seg > 0.0 { el * (1.0 - seg) / seg } else { 0.0 };
             let w = 30usize;
             let done = (frac * w as f64) as usize;
             let bar: String = "#".repeat(done) + &"-".repeat(w - done);
@@ -681,15 +815,21 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
             }
         }
     }
-    let loop_seconds = loop0.elapsed().as_secs_f64();
-    if let Some(c) = csv.as_mut() {
-        c.flush()?;
+    if opts.checkpoint_every.is_some() {
+        checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, steps_total)?;
+        if let Some(f) = &ck_path {
+            files.push(f.clone());
+        }
+    }
+    let t_last = steps_total as i64 * dt_ns;
+    rows.emit(a, &mut books, &p, &flows_c, last_max_u, t_last, steps_total % opts.every != 0, !a.slices.is_empty() && steps_total % opts.metrics_every != 0)?;
+    let loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
+    rows.flush()?;
+    for c in [rows.csv.as_ref(), rows.slice_csv.as_ref()].into_iter().flatten() {
         files.push(c.path().to_path_buf());
     }
-    if let Some(c) = slice_csv.as_mut() {
-        c.flush()?;
-        files.push(c.path().to_path_buf());
-    }
+    let Books { beats: beats_in, hist, series, max_u, peak_flow: peak_flow_seen, peak_image, tries, max_tries, times, pressure, resumed, .. } = books;
+    let excursions = rows.excursions;
 
     // Summary over the last complete beat (or the whole run).
     let beats = beats_in.beats();
@@ -754,7 +894,8 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
         coupling_tries: tries,
         coupling_max_tries: max_tries,
         simulated: steps_total as f64 * dt,
-        wall_seconds: wall0.elapsed().as_secs_f64(),
+        wall_seconds: wall_before + wall0.elapsed().as_secs_f64(),
+        resumed,
         beat_used,
         cardiac_output_l_min: net / period_used * 60.0 / 1000.0,
         stroke_volume_ml: net,
@@ -1060,6 +1201,13 @@ pub struct OutputSpec {
     pub vtk_times: Vec<f64>,
     #[serde(default = "yes")]
     pub plots: bool,
+    /// Write `checkpoint.bin` every this many seconds of wall time and at the end (0: never);
+    /// `cusp run --resume` continues from it (`scene::checkpoint`).
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: f64,
+}
+fn default_checkpoint_every() -> f64 {
+    600.0
 }
 
 fn default_every() -> u64 {
@@ -1070,7 +1218,17 @@ fn default_metrics_every() -> u64 {
 }
 impl Default for OutputSpec {
     fn default() -> Self {
-        OutputSpec { every: 10, metrics_every: 50, vtk_times: Vec::new(), plots: true }
+        OutputSpec { every: 10, metrics_every: 50, vtk_times: Vec::new(), plots: true, checkpoint_every: default_checkpoint_every() }
+    }
+}
+
+impl OutputSpec {
+    pub fn check(&self, origin: &str) -> Result<()> {
+        let c = self.checkpoint_every;
+        if !(c.is_finite() && c >= 0.0) {
+            return Err(Error::Scene { file: origin.to_string(), message: format!("`output.checkpoint_every` = {c}: give seconds of wall time between checkpoints (≥ 0; 0 = never)") });
+        }
+        Ok(())
     }
 }
 
@@ -1117,6 +1275,8 @@ pub fn run_options(time: &TimeSpec, circulation: &CirculationSpec, output: &Outp
             Coupling::Explicit => Scheme::Explicit,
             Coupling::Implicit => Scheme::Implicit(implicit_3d()),
         },
+        checkpoint_every: (output.checkpoint_every > 0.0).then_some(output.checkpoint_every),
+        resume: false,
     }
 }
 
@@ -1140,7 +1300,7 @@ pub fn patch_faces_predicate(grid: &Grid, patch: &crate::vessel::Patch) -> impl 
 /// `<out>/exchanges.mcap` when `record` (and `out`) are set. `scene_file` is attached to the
 /// recording.
 pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transport, record: bool, scene_file: Option<&Path>, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
-    use crate::coupling::recorder::{Dyn, Recorder, RecorderOptions};
+    use crate::coupling::recorder::{Dyn, RecorderOptions};
     let scene_name = a.name.clone();
     let scheme_name = opts.coupling.name();
     let recorder_opts = move |transport: &str| -> Result<RecorderOptions> {
@@ -1154,6 +1314,11 @@ pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transp
         }
         Ok(o)
     };
+    let resume = match (opts.resume, out) {
+        (false, _) => None,
+        (true, Some(o)) => Some(Checkpoint::read(&o.join(checkpoint::FILE))?),
+        (true, None) => return Err(Error::Usage("resuming a run needs its output directory (-o DIR)".into())),
+    };
     match transport {
         Transport::InProcess => {
             let circ = crate::coupling::load_circulation(model)?;
@@ -1161,19 +1326,27 @@ pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transp
                 (true, Some(o)) => {
                     std::fs::create_dir_all(o).map_err(|e| Error::io(o, e))?;
                     let path = o.join("exchanges.mcap");
-                    let mut rec = Recorder::create(&path, Dyn(circ), recorder_opts("in_process")?)?;
-                    let mut s = run(a, &mut rec, opts, out)?;
+                    let mut rec = recorder(&path, Dyn(circ), recorder_opts("in_process")?, resume.as_ref())?;
+                    let mut s = run_from(a, &mut rec, opts, out, resume)?;
                     rec.finish()?;
                     s.files.push(path);
                     Ok(s)
                 }
                 _ => {
                     let mut circ = circ;
-                    run(a, circ.as_mut(), opts, out)
+                    run_from(a, circ.as_mut(), opts, out, resume)
                 }
             }
         }
-        Transport::Zenoh => run_zenoh(a, model, record, opts, out, recorder_opts),
+        Transport::Zenoh => run_zenoh(a, model, record, opts, out, recorder_opts, resume),
+    }
+}
+
+/// A new recording, or the continuation of the one a checkpoint was taken in.
+fn recorder<C: Circulation>(path: &Path, circ: C, ropts: crate::coupling::RecorderOptions, resume: Option<&Checkpoint>) -> Result<crate::coupling::Recorder<C>> {
+    match resume {
+        None => crate::coupling::Recorder::create(path, circ, ropts),
+        Some(ck) => crate::coupling::Recorder::resume(path, circ, ropts, ck.books.exchanges),
     }
 }
 
@@ -1185,9 +1358,9 @@ fn run_zenoh<T: Real>(
     opts: &RunOptions,
     out: Option<&Path>,
     recorder_opts: impl Fn(&str) -> Result<crate::coupling::RecorderOptions>,
+    resume: Option<Checkpoint>,
 ) -> Result<FsiSummary> {
     use crate::coupling::bus::{self, BusOptions};
-    use crate::coupling::Recorder;
     use std::time::Duration;
     // A free loopback port for the circulation to listen on.
     let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map_err(|e| Error::Coupling(format!("no free loopback port: {e}")))?.port();
@@ -1214,8 +1387,8 @@ fn run_zenoh<T: Real>(
             (true, Some(o)) => {
                 std::fs::create_dir_all(o).map_err(|e| Error::io(o, e))?;
                 let path = o.join("exchanges.mcap");
-                let mut rec = Recorder::create(&path, remote, recorder_opts("zenoh")?)?;
-                let r = run(a, &mut rec, opts, out);
+                let mut rec = recorder(&path, remote, recorder_opts("zenoh")?, resume.as_ref())?;
+                let r = run_from(a, &mut rec, opts, out, resume);
                 let (mut remote, _) = rec.finish()?;
                 let _ = remote.shutdown("run finished");
                 let mut s = r?;
@@ -1224,7 +1397,7 @@ fn run_zenoh<T: Real>(
             }
             _ => {
                 let mut remote = remote;
-                let r = run(a, &mut remote, opts, out);
+                let r = run_from(a, &mut remote, opts, out, resume);
                 let _ = remote.shutdown("run finished");
                 r
             }
@@ -1254,6 +1427,7 @@ fn run_zenoh<T: Real>(
     _opts: &RunOptions,
     _out: Option<&Path>,
     _recorder_opts: impl Fn(&str) -> Result<crate::coupling::RecorderOptions>,
+    _resume: Option<Checkpoint>,
 ) -> Result<FsiSummary> {
     Err(Error::Usage("the circulation over Zenoh needs the `bus` feature; rebuild with default features or run with --in-process".into()))
 }

@@ -95,6 +95,7 @@ impl TubeScene {
         }
         fsi::rung_dx(&self.grid.rung).map_err(|m| err(format!("`grid.rung`: {m}")))?;
         self.time.check(origin)?;
+        self.output.check(origin)?;
         let t = &self.tube;
         for (k, v) in [("tube.radius", t.radius), ("tube.upstream_length", t.upstream_length), ("tube.downstream_length", t.downstream_length), ("tube.wall_target_stiffness", t.wall_target_stiffness)] {
             if !(v.is_finite() && v > 0.0) {
