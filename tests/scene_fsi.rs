@@ -217,7 +217,9 @@ fn cusp_run_over_zenoh_writes_a_complete_mcap() {
     let summary = std::fs::read_to_string(dir.join("summary.txt")).unwrap();
     let steps: u64 = summary.split(": ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).unwrap();
     assert!(rows >= steps / 10, "{rows} rows for {steps} steps");
-    assert_eq!(rec.exchanges().count() as u64, 1 + steps, "initialize + one advance per step, every one recorded");
+    assert_eq!(rec.exchanges().count() as u64, 2 + steps, "initialize + one advance per step + the final checkpoint's save, every one recorded");
+    assert_eq!(rec.exchanges().last().map(|(q, _)| q.message.kind()), Some("save"));
+    assert!(dir.join("checkpoint.bin").exists(), "a run writes a checkpoint at its end by default");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

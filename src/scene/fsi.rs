@@ -468,9 +468,10 @@ struct Rows {
 
 impl Rows {
     /// The row (`row`) and the slice integrals (`metrics`) of the state at `t1`, after a step
-    /// whose largest speed was `max_u_step`; `p` and `flows` are the last exchange's.
+    /// whose largest speed was `step.0` and whose pressure solve took `step.1` CG iterations;
+    /// `p` and `flows` are the last exchange's.
     #[allow(clippy::too_many_arguments)]
-    fn emit<T: Real>(&mut self, a: &Assembly<T>, books: &mut Books, p: &[f64], flows: &[f64], max_u_step: f64, t1: i64, row: bool, metrics: bool) -> Result<()> {
+    fn emit<T: Real>(&mut self, a: &Assembly<T>, books: &mut Books, p: &[f64], flows: &[f64], step: (f64, usize), t1: i64, row: bool, metrics: bool) -> Result<()> {
         if !(row || metrics) {
             return Ok(());
         }
@@ -497,7 +498,8 @@ impl Rows {
             let grad = if probes.len() >= 2 { (probes[0] - probes[1]) / MMHG } else { f64::NAN };
             line.push(grad);
             line.push(ring);
-            line.push(max_u_step);
+            line.push(step.0);
+            line.push(step.1 as f64);
             self.excursions.measure(a.ib.model(), a.ib.positions(), &mut line);
             if let Some(c) = self.csv.as_mut() {
                 c.row(&line)?;
@@ -594,6 +596,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     cols.push("gradient_mmHg".into());
     cols.push("q_valve_ring_ml_s".into());
     cols.push("max_u_cm_s".into());
+    cols.push("cg_iterations".into());
     let mut excursions = Excursions::new(a.ib.model());
     for &st in &excursions.structures {
         cols.push(format!("excursion_{}_cm", a.ib.model().names()[st]));
@@ -662,7 +665,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     vtk_left.reverse();
     let mut last_print = Instant::now();
     let mut last_checkpoint = Instant::now();
-    let mut last_max_u = 0.0;
+    let mut last_step = (0.0, 0usize);
     let loop0 = Instant::now();
     // Write a checkpoint after `steps` steps: tables flushed, the recording made durable, the
     // circulation's snapshot taken (one exchange), then the file replaced atomically.
@@ -758,14 +761,14 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             }
         };
         books.max_u = books.max_u.max(rep.fluid.max_velocity);
-        last_max_u = rep.fluid.max_velocity;
+        last_step = (rep.fluid.max_velocity, rep.fluid.poisson.iterations);
         let t1 = t_ns + dt_ns;
         books.beats.push(t1, flows_c[i_lv])?;
         // Rows on their spacing only; the run's last state gets its rows after the loop, after
         // the final checkpoint (a resumed or extended run then continues the regular rows).
         let want_row = (n + 1) % opts.every == 0;
         let want_metrics = !a.slices.is_empty() && (n + 1) % opts.metrics_every == 0;
-        rows.emit(a, &mut books, &p, &flows_c, rep.fluid.max_velocity, t1, want_row, want_metrics)?;
+        rows.emit(a, &mut books, &p, &flows_c, last_step, t1, want_row, want_metrics)?;
         if let (Some(o), Some(&tv)) = (out, vtk_left.last()) {
             if t1 as f64 * 1e-9 >= tv - 0.5 * dt {
                 vtk_left.pop();
@@ -822,7 +825,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         }
     }
     let t_last = steps_total as i64 * dt_ns;
-    rows.emit(a, &mut books, &p, &flows_c, last_max_u, t_last, steps_total % opts.every != 0, !a.slices.is_empty() && steps_total % opts.metrics_every != 0)?;
+    rows.emit(a, &mut books, &p, &flows_c, last_step, t_last, steps_total % opts.every != 0, !a.slices.is_empty() && steps_total % opts.metrics_every != 0)?;
     let loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
     rows.flush()?;
     for c in [rows.csv.as_ref(), rows.slice_csv.as_ref()].into_iter().flatten() {
