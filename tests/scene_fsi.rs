@@ -529,6 +529,9 @@ fn a_resumed_run_writes_what_the_uninterrupted_run_writes() {
     assert!(e.contains("its time step is") && e.contains("this run's is 1.000000e-5 s"), "{e}");
     let e = go(&RunOptions { resume: true, ..base.clone() }, &d1).unwrap_err().to_string();
     assert!(e.contains("no checkpoint at"), "{e}");
+    // A fresh run into the directory removes the old checkpoint (its tables are overwritten).
+    go(&RunOptions { max_steps: Some(2), ..base.clone() }, &d2).unwrap();
+    assert!(!d2.join("checkpoint.bin").exists(), "a stale checkpoint survived a fresh run");
     let _ = std::fs::remove_dir_all(&d1);
     let _ = std::fs::remove_dir_all(&d2);
 }

@@ -102,7 +102,19 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path
         opts.checkpoint_every = (c > 0.0).then_some(c);
     }
     opts.resume = args.resume;
-    let summary = fsi::run_coupled(&mut a, &model, transport, record, Some(&args.scene), &opts, Some(out))?;
+    let started = std::time::SystemTime::now();
+    let summary = match fsi::run_coupled(&mut a, &model, transport, record, Some(&args.scene), &opts, Some(out)) {
+        Ok(s) => s,
+        Err(e) => {
+            // Nothing is lost past the last checkpoint: say where it is and how to continue.
+            let ck = out.join(crate::scene::checkpoint::FILE);
+            let this_run = std::fs::metadata(&ck).and_then(|m| m.modified()).is_ok_and(|t| t >= started);
+            if let (true, Ok(c)) = (this_run, crate::scene::checkpoint::Checkpoint::read(&ck)) {
+                eprintln!("note: {} holds this run at step {} (t = {:.6} s); fix the cause and run the same command with --resume to continue from there", ck.display(), c.step, c.step as f64 * c.identity.dt_ns as f64 * 1e-9);
+            }
+            return Err(e);
+        }
+    };
     let mut so = std::io::stdout().lock();
     let _ = write!(so, "{summary}");
     for f in &summary.files {

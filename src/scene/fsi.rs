@@ -615,6 +615,11 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
 
     let (mut p, mut flows_c, mut books, n0, csv, slice_csv) = match resume {
         None => {
+            // A checkpoint left by an earlier run in this directory describes outputs that are
+            // about to be overwritten: it must not be resumed into this run's tables.
+            if let Some(f) = ck_path.as_ref().filter(|f| f.exists()) {
+                std::fs::remove_file(f).map_err(|e| out_err(f, e))?;
+            }
             let csv = csv_path.as_ref().map(|f| CsvWriter::create(f, &col_refs)).transpose()?;
             let slice_csv = slice_path.as_ref().map(|f| CsvWriter::create(f, &sc)).transpose()?;
             let p = circ.initialize(0)?;
