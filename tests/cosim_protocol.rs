@@ -233,6 +233,45 @@ fn crashed_recording_is_readable_up_to_the_crash() {
     }
 }
 
+// Checkpoints: a crashed recording is continued from its first `keep` exchanges — those after
+// the checkpoint are dropped, the fresh circulation's initialize is not recorded again, the
+// restore is — and the continued file replays bitwise; a recording shorter than the checkpoint
+// says is refused, naming both counts.
+#[test]
+fn a_crashed_recording_is_continued_from_the_checkpoint() {
+    let path = tmp("resume.mcap");
+    let mut rec = Recorder::create(&path, model("rcr"), RecorderOptions::default()).unwrap();
+    rec.initialize(0).unwrap();
+    for k in 0..20 {
+        rec.advance(k * 1000, 1000, &[50.0 + k as f64]).unwrap();
+    }
+    let snap = rec.save(); // the checkpoint after step 20: exchange 22
+    for k in 20..25 {
+        rec.advance(k * 1000, 1000, &[-7.0]).unwrap(); // the interrupted run's tail
+    }
+    rec.flush().unwrap();
+    std::mem::forget(rec);
+    let err = Recorder::resume(&path, model("rcr"), RecorderOptions::default(), 99).err().unwrap().to_string();
+    assert!(err.contains("holds 27 complete exchanges, the checkpoint was taken after 99"), "{err}");
+    let mut rec = Recorder::resume(&path, model("rcr"), RecorderOptions::default(), 22).unwrap();
+    rec.initialize(0).unwrap();
+    rec.restore(&snap).unwrap();
+    for k in 20..30 {
+        rec.advance(k * 1000, 1000, &[50.0 + k as f64]).unwrap();
+    }
+    rec.finish().unwrap();
+    let r = read_recording(&path).unwrap();
+    assert!(r.complete && r.metadata.get("resumed_at_exchange").map(String::as_str) == Some("22"));
+    let kinds: Vec<&str> = r.requests.iter().map(|q| q.message.kind()).collect();
+    assert_eq!(kinds.len(), 1 + 20 + 1 + 1 + 10);
+    assert_eq!((kinds[0], kinds[21], kinds[22]), ("initialize", "save", "restore"));
+    assert!(r.requests.iter().all(|q| !matches!(&q.message, Request::Step { flows, .. } if flows.get("aorta") == Some(-7.0))), "the tail after the checkpoint survived");
+    // The same steps uninterrupted, replayed against the continued file: identical pressures.
+    let mut fresh = model("rcr");
+    let rep = replay(&r, &mut fresh, &ReplayOptions::default(), |_, _| Ok(())).unwrap();
+    assert!(rep.identical() && rep.steps == 30, "{rep:?}");
+}
+
 /// Spectral radius of the explicit scheme's amplification matrix for `Outflow` against the
 /// RCR of rcr.toml, whose capacitor lpn integrates with BDF2 (lpn/src/network.rs). State
 /// (Q_n, P_c,n, P_c,n−1); the proximal resistance R_p acts on the lagged flow. ρ(M) is
