@@ -106,6 +106,31 @@ fn tiny_ladder_writes_five_rows_with_a_finite_baseline_and_reuses_them() {
         }
         assert!(l1.ends_with("\"ok (reused)\""), "{l1}");
     }
+    // An interrupted variant: dt-half run by hand to half its beats with a checkpoint after
+    // every step, its summary then lost (as when a session ends mid-run). --reuse continues it
+    // from the checkpoint, and its row equals the uninterrupted run's (the resumed run repeats
+    // the same arithmetic, so the figures agree to the last digit).
+    let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("dt-half/summary.json")).unwrap()).unwrap();
+    let mut args: Vec<String> = j["command"].as_array().unwrap()[1..].iter().map(|v| v.as_str().unwrap().to_string()).collect();
+    let b = args.iter().position(|a| a == "--beats").unwrap() + 1;
+    args[b] = "0.00025".into();
+    args.extend(["--checkpoint-every".to_string(), "1e-9".to_string()]);
+    let o = cusp().args(&args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    std::fs::remove_file(dir.join("dt-half/summary.json")).unwrap();
+    let (resumed, stderr) = ladder(&["--reuse"]);
+    assert_eq!(stderr.matches("continues the interrupted run from its checkpoint").count(), 1, "{stderr}");
+    assert_eq!(stderr.matches("reused the finished run").count(), 4, "{stderr}");
+    let row_of = |text: &str, name: &str| text.lines().find(|l| l.starts_with(&format!("{name},"))).unwrap().to_string();
+    let (r0, r1) = (row_of(&csv, "dt-half"), row_of(&resumed, "dt-half"));
+    let (v0, v1): (Vec<&str>, Vec<&str>) = (r0.split(',').collect(), r1.split(',').collect());
+    for c in err_cols.iter().chain(&["I1_rel_L2_max", "IR_rel_L2_max"]) {
+        assert_eq!(v0[col(c)], v1[col(c)], "{c}: {r0} / {r1}");
+    }
+    assert!(r1.ends_with("\"ok (resumed)\""), "{r1}");
+    // And once more: the continued run is now a finished one, reused as such.
+    let (_, stderr) = ladder(&["--reuse"]);
+    assert_eq!(stderr.matches("reused the finished run").count(), 5, "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -522,9 +522,14 @@ fn a_resumed_run_writes_what_the_uninterrupted_run_writes() {
     let rep = replay(&r2, model.as_mut(), &ReplayOptions { start_ns: None, stop_ns: None, rate: None, passes: 1 }, |_, _| Ok(())).unwrap();
     assert!(rep.identical() && rep.steps == 23, "{rep:?}");
 
-    // Refusals, each naming what is wrong: a finished run not extended, another Δt, no checkpoint.
-    let e = go(&RunOptions { checkpoint_every: Some(1e9), resume: true, ..base.clone() }, &d2).unwrap_err().to_string();
-    assert!(e.contains("the checkpoint is at step 23") && e.contains("raise --beats"), "{e}");
+    // Resuming the finished run (its last checkpoint is at its end) takes no step and rewrites
+    // the same tables and summary numbers.
+    let again = go(&RunOptions { checkpoint_every: Some(1e9), resume: true, ..base.clone() }, &d2).unwrap();
+    assert_eq!(nums(&again), nums(&straight));
+    assert!(std::fs::read_to_string(d1.join("pressures_flows.csv")).unwrap() == std::fs::read_to_string(d2.join("pressures_flows.csv")).unwrap());
+    // Refusals, each naming what is wrong: fewer steps than the checkpoint, another Δt, no checkpoint.
+    let e = go(&RunOptions { max_steps: Some(20), resume: true, ..base.clone() }, &d2).unwrap_err().to_string();
+    assert!(e.contains("the checkpoint is at step 23") && e.contains("past this run's end at step 20"), "{e}");
     let e = go(&RunOptions { dt: DtChoice::Fixed(1e-5), max_steps: Some(40), resume: true, ..base.clone() }, &d2).unwrap_err().to_string();
     assert!(e.contains("its time step is") && e.contains("this run's is 1.000000e-5 s"), "{e}");
     let e = go(&RunOptions { resume: true, ..base.clone() }, &d1).unwrap_err().to_string();

@@ -132,11 +132,20 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
                 continue;
             }
         }
-        eprintln!("[{}/{total}] {}: {}", k + 1, v.name, ladder::shell_line(&exe_name, args));
-        let o = ladder::run_child(&exe, args, out)?;
+        // --reuse continues an interrupted run (a checkpoint, no summary) instead of starting over.
+        let resuming = a.reuse && ladder::resumable(out);
+        let run_args: Vec<String> = args.iter().cloned().chain(resuming.then(|| "--resume".to_string())).collect();
+        eprintln!("[{}/{total}] {}: {}{}", k + 1, v.name, ladder::shell_line(&exe_name, &run_args), if resuming { "  (continues the interrupted run from its checkpoint)" } else { "" });
+        let mut o = ladder::run_child(&exe, &run_args, out, resuming)?;
         let (data, outcome) = match &o.result {
             Ok(()) => match RunData::read(out) {
-                Ok(d) => (Some(d), "ok".to_string()),
+                Ok(d) => {
+                    if resuming {
+                        // The run's own total over its segments, not just this one.
+                        o.wall_seconds = d.run_wall_seconds;
+                    }
+                    (Some(d), if resuming { "ok (resumed)" } else { "ok" }.to_string())
+                }
                 Err(e) => (None, format!("ran but its outputs are unreadable: {e}")),
             },
             Err(m) => (None, format!("failed ({m})")),

@@ -157,6 +157,8 @@ pub struct Books {
     /// Raw slice integrals per slice.
     pub series: Vec<SliceSeries>,
     pub max_u: f64,
+    /// The last step's largest speed and CG iterations (for the run's end-of-run row).
+    pub last_step: (f64, usize),
     /// Largest inlet flow at a CSV row, and when (ns).
     pub peak_flow: (f64, i64),
     /// The velocity slice at that time (for the plot).
@@ -184,6 +186,7 @@ impl Books {
             hist: Vec::new(),
             series: slices.iter().map(|s| SliceSeries::new(s)).collect(),
             max_u: 0.0,
+            last_step: (0.0, 0),
             peak_flow: (f64::NEG_INFINITY, 0),
             peak_image: None,
             excursions: vec![(0.0, 0); structures_with_targets],
@@ -216,6 +219,8 @@ impl Books {
             }
         }
         e.f64(self.max_u);
+        e.f64(self.last_step.0);
+        e.u64(self.last_step.1 as u64);
         e.f64(self.peak_flow.0);
         e.i64(self.peak_flow.1);
         e.bool(self.peak_image.is_some());
@@ -270,6 +275,7 @@ impl Books {
             series.push(SliceSeries { name, records });
         }
         let max_u = d.f64("max |u|")?;
+        let last_step = (d.f64("last step's max |u|")?, d.u64("last step's CG iterations")? as usize);
         let peak_flow = (d.f64("peak flow")?, d.i64("peak flow time")?);
         let peak_image = if d.bool("peak image present")? {
             let (nx, ny) = (d.u64("image nx")? as usize, d.u64("image ny")? as usize);
@@ -301,6 +307,7 @@ impl Books {
             hist,
             series,
             max_u,
+            last_step,
             peak_flow,
             peak_image,
             excursions,
@@ -413,6 +420,7 @@ mod tests {
         books.series[0].records.push(SliceIntegrals { t_ns: 10, area: 1.5, flow: -0.25, normal_sq: 3.0, tangential_sq: 0.5, reverse_area: 0.125 });
         books.peak_image = Some(SliceImage { nx: 2, ny: 1, values: vec![0.5, -0.5], extent: [0.0, 1.0, 0.0, 2.0] });
         books.excursions[1] = (1e-3, 17);
+        books.last_step = (250.0, 4);
         (books.tries, books.max_tries, books.exchanges, books.resumed) = (9, 3, 12, 1);
         books.times.fluid = 0.75;
         books.pressure = PressureTally { seconds: 0.5, iterations: 40, max_iterations: 6, max_divergence: 1e-9 };

@@ -634,9 +634,10 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         Some(ck) => {
             let path = ck_path.clone().ok_or_else(|| Error::Usage("resuming a run needs its output directory".into()))?;
             ck.identity.check(&identity, &path)?;
-            if ck.step >= steps_total {
+            // A checkpoint at the run's end (its last) just rewrites the summary and plots.
+            if ck.step > steps_total {
                 return Err(Error::Usage(format!(
-                    "{}: the checkpoint is at step {} (t = {:.6} s), and this run ends at step {steps_total} (t = {:.6} s); raise --beats to continue it",
+                    "{}: the checkpoint is at step {} (t = {:.6} s), past this run's end at step {steps_total} (t = {:.6} s); give --beats at least as large as the interrupted run's",
                     path.display(),
                     ck.step,
                     ck.step as f64 * dt,
@@ -670,7 +671,6 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     vtk_left.reverse();
     let mut last_print = Instant::now();
     let mut last_checkpoint = Instant::now();
-    let mut last_step = (0.0, 0usize);
     let loop0 = Instant::now();
     // Write a checkpoint after `steps` steps: tables flushed, the recording made durable, the
     // circulation's snapshot taken (one exchange), then the file replaced atomically.
@@ -766,14 +766,15 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             }
         };
         books.max_u = books.max_u.max(rep.fluid.max_velocity);
-        last_step = (rep.fluid.max_velocity, rep.fluid.poisson.iterations);
+        books.last_step = (rep.fluid.max_velocity, rep.fluid.poisson.iterations);
         let t1 = t_ns + dt_ns;
         books.beats.push(t1, flows_c[i_lv])?;
         // Rows on their spacing only; the run's last state gets its rows after the loop, after
         // the final checkpoint (a resumed or extended run then continues the regular rows).
         let want_row = (n + 1) % opts.every == 0;
         let want_metrics = !a.slices.is_empty() && (n + 1) % opts.metrics_every == 0;
-        rows.emit(a, &mut books, &p, &flows_c, last_step, t1, want_row, want_metrics)?;
+        let step = books.last_step;
+        rows.emit(a, &mut books, &p, &flows_c, step, t1, want_row, want_metrics)?;
         if let (Some(o), Some(&tv)) = (out, vtk_left.last()) {
             if t1 as f64 * 1e-9 >= tv - 0.5 * dt {
                 vtk_left.pop();
@@ -830,7 +831,8 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         }
     }
     let t_last = steps_total as i64 * dt_ns;
-    rows.emit(a, &mut books, &p, &flows_c, last_step, t_last, steps_total % opts.every != 0, !a.slices.is_empty() && steps_total % opts.metrics_every != 0)?;
+    let step = books.last_step;
+    rows.emit(a, &mut books, &p, &flows_c, step, t_last, steps_total % opts.every != 0, !a.slices.is_empty() && steps_total % opts.metrics_every != 0)?;
     let loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
     rows.flush()?;
     for c in [rows.csv.as_ref(), rows.slice_csv.as_ref()].into_iter().flatten() {

@@ -616,11 +616,14 @@ pub fn slice_error(run: &RunData, reference: &RunData, m: usize) -> f64 {
 // Running a variant.
 
 /// `cusp bench ladder --reuse`: a finished run in `dir` whose recorded command line is exactly
-/// `args` (everything after the executable, output directory included), with its own wall
-/// time and peak memory as the outcome. None when there is none, or it was run differently.
+/// `args` (everything after the executable, output directory included; or `args` and
+/// `--resume`, a run the ladder continued from its checkpoint), with its own wall time and
+/// peak memory as the outcome. None when there is none, or it was run differently.
 pub fn reused(dir: &Path, args: &[String]) -> Option<(Outcome, RunData)> {
     let d = RunData::read(dir).ok()?;
-    if d.command.get(1..) != Some(args) {
+    let recorded = d.command.get(1..)?;
+    let resumed = recorded.split_last().is_some_and(|(last, head)| last == "--resume" && head == args);
+    if recorded != args && !resumed {
         return None;
     }
     Some((Outcome { wall_seconds: d.run_wall_seconds, peak_mib: d.peak_mib, result: Ok(()) }, d))
@@ -636,12 +639,19 @@ pub struct Outcome {
     pub result: std::result::Result<(), String>,
 }
 
+/// An interrupted run in `dir` that `--reuse` continues: a checkpoint and no summary.
+pub fn resumable(dir: &Path) -> bool {
+    dir.join(crate::scene::checkpoint::FILE).exists() && !dir.join("summary.json").exists()
+}
+
 /// Run `exe args…` with stdout/stderr to `dir/stdout.txt` / `dir/stderr.txt`; wait for it,
-/// measuring its wall time and peak memory.
-pub fn run_child(exe: &Path, args: &[String], dir: &Path) -> Result<Outcome> {
+/// measuring its wall time and peak memory. `resuming`: the child continues the tables in
+/// `dir` (`cusp run --resume`), so only the summary is cleared first.
+pub fn run_child(exe: &Path, args: &[String], dir: &Path, resuming: bool) -> Result<Outcome> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     // Stale outputs of an earlier ladder must not pass for this run's.
-    for f in ["summary.json", "pressures_flows.csv", "slice_metrics.csv"] {
+    let stale: &[&str] = if resuming { &["summary.json"] } else { &["summary.json", "pressures_flows.csv", "slice_metrics.csv"] };
+    for f in stale {
         let p = dir.join(f);
         if p.exists() {
             std::fs::remove_file(&p).map_err(|e| Error::io(&p, e))?;
@@ -1155,12 +1165,12 @@ mod tests {
     fn a_failing_child_is_an_outcome_with_its_error_not_an_abort() {
         let dir = std::env::temp_dir().join(format!("cusp-ladder-child-{}", std::process::id()));
         let args = vec!["-c".to_string(), "echo built: x >&2; echo 'error: boom 42' >&2; exit 3".to_string()];
-        let o = run_child(Path::new("/bin/sh"), &args, &dir).unwrap();
+        let o = run_child(Path::new("/bin/sh"), &args, &dir, false).unwrap();
         let e = o.result.unwrap_err();
         assert!(e.contains("exit status 3") && e.contains("boom 42") && !e.contains("built"), "{e}");
         // The shell's own resident set: some MiB, surely between 0.1 and 1000.
         assert!(o.peak_mib > 0.1 && o.peak_mib < 1000.0, "{}", o.peak_mib);
-        let ok = run_child(Path::new("/bin/sh"), &["-c".to_string(), "exit 0".to_string()], &dir).unwrap();
+        let ok = run_child(Path::new("/bin/sh"), &["-c".to_string(), "exit 0".to_string()], &dir, false).unwrap();
         assert!(ok.result.is_ok() && ok.wall_seconds >= 0.0);
         let _ = std::fs::remove_dir_all(&dir);
         assert_eq!(stderr_tail(&["a", "b", "c", "d"]), "b | c | d");
