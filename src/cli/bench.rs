@@ -50,7 +50,9 @@ pub struct LadderArgs {
     pub output: Option<PathBuf>,
     /// Keep a variant whose output directory already holds a finished run of exactly its
     /// command (its summary records the command line): extend a ladder by finer rungs or more
-    /// knobs without rerunning what is done. Its wall time is then the run's own.
+    /// knobs without rerunning what is done. Its wall time is then the run's own. A variant
+    /// whose directory holds a checkpoint but no summary (the run was interrupted) continues
+    /// from the checkpoint (`cusp run --resume`).
     #[arg(long)]
     pub reuse: bool,
     /// Print the variant commands and run nothing.
