@@ -223,6 +223,28 @@ fn cusp_run_over_zenoh_writes_a_complete_mcap() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A step far past the stability limit (10× the tube's IB estimate, fixed) stops the run with
+/// the instability error, and the state that tripped it is written next to the outputs for
+/// ParaView; the error names both files.
+#[test]
+fn a_run_that_blows_up_leaves_the_state_that_did_it() {
+    let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
+    let mut a = s.build_with::<f64>(0.2).unwrap();
+    let est = a.ib.stable_dt().unwrap().dt;
+    let d = std::env::temp_dir().join(format!("cusp-scene-blowup-{}", std::process::id()));
+    let opts = RunOptions { dt: DtChoice::Fixed(10.0 * est), ..tiny_opts(400) };
+    let e = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap_err().to_string();
+    assert!(e.contains("unstable") || e.contains("marker"), "{e}");
+    // Legacy VTK for the fluid (named .vtk so that ParaView picks the legacy reader), XML
+    // PolyData for the markers.
+    for (f, magic) in [("failure_fluid.vtk", &b"# vtk DataFile Version 3.0"[..]), ("failure_structures.vtp", &b"<VTKFile type=\"PolyData\""[..])] {
+        assert!(e.contains(f), "the error does not name {f}: {e}");
+        let bytes = std::fs::read(d.join(f)).unwrap();
+        assert!(bytes.windows(magic.len()).any(|w| w == magic), "{f} is not the VTK file it should be");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// `cusp run --resume` over Zenoh: a run of 11 steps with a checkpoint after every step (the
 /// circulation in a separate `cusp lpn serve` saved each time), then resumed with `--beats`
 /// doubled, writes the same pressures_flows.csv as one uninterrupted 22-step run; the resume

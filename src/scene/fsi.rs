@@ -538,6 +538,34 @@ impl Rows {
     }
 }
 
+/// The fluid (`<stem>_fluid.vtk`, legacy VTK: the extension tells ParaView which reader) and the
+/// marker positions (`<stem>_structures.vtp`, XML PolyData).
+fn write_snapshot<T: Real>(a: &Assembly<T>, stem: &Path) -> Result<[PathBuf; 2]> {
+    let name = stem.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let (f, sf) = (stem.with_file_name(format!("{name}_fluid.vtk")), stem.with_file_name(format!("{name}_structures.vtp")));
+    a.ib.fluid().write_vtk(&f)?;
+    let st = Structure { name: "markers".into(), points: a.ib.positions().to_vec(), ..Default::default() };
+    crate::output::vtk::write_structure(&sf, &st)?;
+    Ok([f, sf])
+}
+
+/// One IB step. When it fails (the instability check, a marker leaving the grid), the state it
+/// left — the velocity that tripped the check, the markers — is written next to the outputs as
+/// `failure_fluid.vtk` / `failure_structures.vtp`, and the error names them: where and how a
+/// run blew up can be looked at, not just read.
+fn step_or_dump<T: Real>(a: &mut Assembly<T>, dt: f64, out: Option<&Path>) -> Result<crate::ib::IbStepReport> {
+    let e = match a.ib.step(dt) {
+        Ok(r) => return Ok(r),
+        Err(e) => e,
+    };
+    let Some(o) = out else { return Err(e.into()) };
+    let note = match write_snapshot(a, &o.join("failure")) {
+        Ok([f, s]) => format!("; the state it left is in {} and {}", f.display(), s.display()),
+        Err(w) => format!("; writing the state it left failed too: {w}"),
+    };
+    Err(Error::Ib(format!("{e}{note}")))
+}
+
 /// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
 pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     run_from(a, circ, opts, out, None)
@@ -721,7 +749,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         let rep = match opts.coupling {
             Scheme::Explicit => {
                 set_pressures(&mut a.ib, &p)?;
-                let rep = a.ib.step(dt)?;
+                let rep = step_or_dump(a, dt, out)?;
                 books.times.add(&rep.times);
                 books.pressure.add(&rep);
                 flows_of(&a.ib, &mut flows_c);
@@ -746,7 +774,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
                 let mut fp = FixedPoint::new(imp);
                 let rep = loop {
                     set_pressures(&mut a.ib, &guess)?;
-                    let rep = a.ib.step(dt)?;
+                    let rep = step_or_dump(a, dt, out)?;
                     books.times.add(&rep.times);
                     books.pressure.add(&rep);
                     flows_of(&a.ib, &mut flows_c);
@@ -778,14 +806,8 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         if let (Some(o), Some(&tv)) = (out, vtk_left.last()) {
             if t1 as f64 * 1e-9 >= tv - 0.5 * dt {
                 vtk_left.pop();
-                let stem = format!("snapshot_t{:.4}", tv);
-                let f = o.join(format!("{stem}_fluid.vti"));
-                a.ib.fluid().write_vtk(&f)?;
-                files.push(f);
-                let sf = o.join(format!("{stem}_structures.vtp"));
-                let st = Structure { name: "markers".into(), points: a.ib.positions().to_vec(), ..Default::default() };
-                crate::output::vtk::write_structure(&sf, &st)?;
-                files.push(sf);
+                let stem = o.join(format!("snapshot_t{:.4}", tv));
+                files.extend(write_snapshot(a, &stem)?);
             }
         }
         if let Some(every) = opts.checkpoint_every {
