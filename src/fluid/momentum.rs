@@ -25,7 +25,17 @@
 //!
 //! Boundary closure (all six sides: tangential velocity 0, see `boundary`):
 //! - a tangential neighbour beyond a side is the ghost −u (u_t = 0 on the side, second order
-//!   in the global error); convective edge fluxes on a side are exactly 0 (u_a = 0 there);
+//!   in the global error);
+//! - the convective edge flux of a tangential component u_a through a side is 0 where the
+//!   normal velocity there points in (walls: u_n = 0; inflow brings u_t = 0), and u_n·u_a of
+//!   the face next to the side where it points out. With u_t = 0 imposed on an outflow patch,
+//!   the tangential momentum the flow carries there leaves through a boundary layer of
+//!   thickness ν/u_n (4·10⁻⁴ cm for blood at 100 cm/s), far below h, whose wall stress removes
+//!   u_n·u_t per unit area. A zero edge flux would leave only the resolved viscous flux
+//!   2νu_t/h, three orders smaller at Δx = 0.1 cm: tangential momentum would pile up in the
+//!   last cell row and blow up at peak systole, which is what the 0.1 cm beats did before
+//!   this closure (BENCHMARKS.md, round 9). The upwind flux is that boundary layer's drag, first
+//!   order in the one row it touches;
 //! - a wall face has u_n = 0 and is not advanced;
 //! - a pressure-patch face advances u_n with ∂u_n/∂n = 0 (ghost = mirror), which also makes
 //!   its convective term vanish identically (u_n ∂u_n/∂n = 0 and u_t = 0 along the side).
@@ -245,17 +255,24 @@ pub(crate) fn predict<T: Real>(
                                 let ib = Grid::index(db[oi], i, j, k);
                                 let sa = stb[oi][a];
                                 let sb = stb[oi][b];
-                                let fup = if has_p {
+                                // On a side (no neighbour) the edge lies on the boundary, where
+                                // v is the boundary's normal velocity: outflow carries the
+                                // interior u_a out (upwind), inflow brings u_t = 0 (module doc).
+                                let fup = {
                                     let v = half * (ubv[ib + sb] + ubv[ib + sb - sa]);
-                                    v * half * (uc + p) - co.upwind * half * v.abs() * (p - uc)
-                                } else {
-                                    T::ZERO
+                                    if has_p {
+                                        v * half * (uc + p) - co.upwind * half * v.abs() * (p - uc)
+                                    } else {
+                                        if v > T::ZERO { v * uc } else { T::ZERO }
+                                    }
                                 };
-                                let flo = if has_m {
+                                let flo = {
                                     let v = half * (ubv[ib] + ubv[ib - sa]);
-                                    v * half * (uc + m) - co.upwind * half * v.abs() * (uc - m)
-                                } else {
-                                    T::ZERO
+                                    if has_m {
+                                        v * half * (uc + m) - co.upwind * half * v.abs() * (uc - m)
+                                    } else {
+                                        if v < T::ZERO { v * uc } else { T::ZERO }
+                                    }
                                 };
                                 conv += fup - flo;
                             }

@@ -1014,3 +1014,115 @@ fn startup_clamp_and_exterior_damping_scale_the_flow_by_three_quarters() {
         ));
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Outflow closure: tangential momentum leaves through an outlet patch
+
+/// A duct (walls on x±, y±; pressure ports at z− and z+, both 0) with a plug flow W = 100 cm/s
+/// and a swirl blob near the inlet, blood-like ν = 0.035 cm²/s, h = 0.1 cm (the paper's
+/// resolution: cell Reynolds number Wh/ν ≈ 290). The swirl is the discrete curl of a
+/// streamfunction on the z-edges, so it is exactly divergence-free. Returns, over a run of
+/// three transit times: the largest tangential speed seen (relative to the initial one), the
+/// largest tangential speed in the last cell row under the outlet (relative), and the
+/// tangential kinetic energy left at the end (relative to the initial).
+fn swirl_through_outlet() -> Result<(f64, f64, f64), FluidError> {
+    let (m, nz, h) = (16usize, 32usize, 0.1);
+    let g = Grid::new([m, m, nz], h, [0.0; 3]);
+    let bnd = BoundaryBuilder::walls(g)
+        .port_side(Side::Z_LO, "inlet", PortKind::Inlet)
+        .port_side(Side::Z_HI, "outlet", PortKind::Outlet)
+        .build()
+        .unwrap();
+    let mut s = FluidSolver::<f64>::new(
+        g,
+        FluidParams {
+            rho: 1.06,
+            mu: 0.035 * 1.06,
+            poisson_rtol: 1e-10,
+            ..FluidParams::default()
+        },
+        bnd,
+    )
+    .unwrap();
+    s.set_port_pressure(0, 0.0);
+    s.set_port_pressure(1, 0.0);
+    let w0 = 100.0;
+    let side = m as f64 * h;
+    let (z0, len) = (0.3, 1.2);
+    // ψ at the z-edge (i h, j h, (k + ½) h): zero on the walls, a bump of length `len` in z.
+    let psi = |i: usize, j: usize, k: usize| {
+        let (x, y, z) = (i as f64 * h, j as f64 * h, (k as f64 + 0.5) * h);
+        let bz = if z > z0 && z < z0 + len { (PI * (z - z0) / len).sin().powi(2) } else { 0.0 };
+        30.0 * (PI * x / side).sin().powi(2) * (PI * y / side).sin().powi(2) * bz
+    };
+    let dx = g.dims(Loc::Face(0));
+    let dy = g.dims(Loc::Face(1));
+    let dz = g.dims(Loc::Face(2));
+    {
+        let u = s.velocity_mut();
+        for k in 0..nz {
+            for j in 0..m {
+                for i in 0..=m {
+                    u.c[0][Grid::index(dx, i, j, k)] = (psi(i, j + 1, k) - psi(i, j, k)) / h;
+                }
+            }
+            for j in 0..=m {
+                for i in 0..m {
+                    u.c[1][Grid::index(dy, i, j, k)] = -(psi(i + 1, j, k) - psi(i, j, k)) / h;
+                }
+            }
+        }
+        for v in u.c[2].iter_mut() {
+            *v = w0;
+        }
+    }
+    let tangential = |s: &FluidSolver<f64>, top_only: bool| {
+        let u = s.velocity();
+        let (mut umax, mut e): (f64, f64) = (0.0, 0.0);
+        for (c, d) in [(0, dx), (1, dy)] {
+            for k in 0..nz {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let v = u.c[c][Grid::index(d, i, j, k)];
+                        e += v * v;
+                        if !top_only || k == nz - 1 {
+                            umax = umax.max(v.abs());
+                        }
+                    }
+                }
+            }
+        }
+        (umax, e)
+    };
+    let (ut0, e0) = tangential(&s, false);
+    let f = FaceField::zeros(g);
+    let dt = 1e-4; // CFL 0.1 for the plug, far below the viscous limit
+    let t_end = 3.0 * nz as f64 * h / w0;
+    let (mut ut_max, mut ut_top): (f64, f64) = (0.0, 0.0);
+    for _ in 0..(t_end / dt).round() as usize {
+        s.step(dt, &f)?;
+        ut_max = ut_max.max(tangential(&s, false).0);
+        ut_top = ut_top.max(tangential(&s, true).0);
+    }
+    let e_end = tangential(&s, false).1;
+    Ok((ut_max / ut0, ut_top / ut0, e_end / e0))
+}
+
+/// The swirl is carried out of the outlet: over three transit times no tangential speed grows
+/// beyond the initial one by more than the centred scheme's dispersive overshoot (measured
+/// 1.017; 5 % allowed), the last row under the outlet never exceeds the initial maximum
+/// (measured 0.68), and less than 1 % of the tangential energy is left (measured 0.24 %).
+/// With a zero edge flux at the outlet (the closure before round 9) the same run piles the
+/// swirl up in the last row, |u_y| = 186 cm/s = 3.2× the initial maximum at z = 3.15 cm, and
+/// stops with the CFL error at step 217 — the failure of the 0.1 cm beats at peak systole.
+#[test]
+fn tangential_momentum_leaves_through_an_outflow_patch() {
+    let (all, top, left) = match swirl_through_outlet() {
+        Ok(r) => r,
+        Err(e) => panic!("the swirl did not get out: {e}"),
+    };
+    eprintln!("swirl through the outlet: max |u_t| {all:.3} (all), {top:.3} (last row) of the initial; energy left {left:.3e}");
+    assert!(all < 1.05, "tangential speed grew to {all} of the initial");
+    assert!(top < 1.0, "the last row under the outlet reached {top} of the initial speed");
+    assert!(left < 1e-2, "{left} of the tangential energy is left after three transits");
+}
