@@ -48,9 +48,11 @@ pub struct LadderArgs {
     /// Output directory (default out/ladder-<scene name>/); variant runs go to its sub-directories.
     #[arg(short, long)]
     pub output: Option<PathBuf>,
-    /// Keep a variant whose output directory already holds a finished run of exactly its
-    /// command (its summary records the command line): extend a ladder by finer rungs or more
-    /// knobs without rerunning what is done. Its wall time is then the run's own. A variant
+    /// Keep a variant whose output directory already holds a finished run of the same scene,
+    /// rung, --beats, transport and --set list (its summary records the command line; the
+    /// argument order, -o, --quiet, --resume and --checkpoint-every do not matter, so a
+    /// `cusp run` copied into the variant's directory counts): extend a ladder by finer rungs or
+    /// more knobs without rerunning what is done. Its wall time is then the run's own. A variant
     /// whose directory holds a checkpoint but no summary (the run was interrupted) continues
     /// from the checkpoint (`cusp run --resume`).
     #[arg(long)]

@@ -1057,7 +1057,6 @@ fn swirl_through_outlet() -> Result<(f64, f64, f64), FluidError> {
     };
     let dx = g.dims(Loc::Face(0));
     let dy = g.dims(Loc::Face(1));
-    let dz = g.dims(Loc::Face(2));
     {
         let u = s.velocity_mut();
         for k in 0..nz {

@@ -615,18 +615,40 @@ pub fn slice_error(run: &RunData, reference: &RunData, m: usize) -> f64 {
 // ---------------------------------------------------------------------------------------------
 // Running a variant.
 
-/// `cusp bench ladder --reuse`: a finished run in `dir` whose recorded command line is exactly
-/// `args` (everything after the executable, output directory included; or `args` and
-/// `--resume`, a run the ladder continued from its checkpoint), with its own wall time and
-/// peak memory as the outcome. None when there is none, or it was run differently.
+/// `cusp bench ladder --reuse`: a finished run in `dir` that is the same run as `args`
+/// (everything after the executable), with its own wall time and peak memory as the outcome.
+/// None when there is none, or it was run differently. See [`same_run`].
 pub fn reused(dir: &Path, args: &[String]) -> Option<(Outcome, RunData)> {
     let d = RunData::read(dir).ok()?;
-    let recorded = d.command.get(1..)?;
-    let resumed = recorded.split_last().is_some_and(|(last, head)| last == "--resume" && head == args);
-    if recorded != args && !resumed {
+    if !same_run(d.command.get(1..)?, args) {
         return None;
     }
     Some((Outcome { wall_seconds: d.run_wall_seconds, peak_mib: d.peak_mib, result: Ok(()) }, d))
+}
+
+/// Whether two `cusp run` argument lists make the same run: the same scene file, rung (by name
+/// or Δx), `--beats`, transport and `--set` list in order. What does not change the numbers is
+/// ignored: the argument order, the output directory (a run moved or copied into a ladder's
+/// directory is reused there), `--quiet`, `--resume` (a run continued from its checkpoint) and
+/// `--checkpoint-every`. Anything that does not parse as `cusp run` is not the same run.
+pub fn same_run(a: &[String], b: &[String]) -> bool {
+    #[derive(clap::Parser)]
+    struct Run {
+        #[command(flatten)]
+        args: crate::cli::run::Args,
+    }
+    use clap::Parser as _;
+    let key = |v: &[String]| {
+        let (first, rest) = v.split_first()?;
+        if first != "run" {
+            return None;
+        }
+        let r = Run::try_parse_from(std::iter::once("run").chain(rest.iter().map(String::as_str))).ok()?.args;
+        let scene = std::fs::canonicalize(&r.scene).unwrap_or(r.scene);
+        let rung = r.rung.map(|g| crate::scene::fsi::rung_dx(&g).map(|dx| format!("{dx:e}")).unwrap_or(g));
+        Some((scene, rung, r.beats.map(f64::to_bits), r.in_process, r.set))
+    };
+    matches!((key(a), key(b)), (Some(x), Some(y)) if x == y)
 }
 
 /// How a child run went: measured around the child, and its outcome.
@@ -954,6 +976,32 @@ mod tests {
     fn scene(name: &str) -> Scene {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes");
         Scene::from_file(&dir.join(name)).unwrap()
+    }
+
+    /// `--reuse` recognises a run by what it computes, not by how its command was spelled.
+    #[test]
+    fn the_same_run_is_recognised_whatever_the_spelling() {
+        let v = |s: &str| s.split_whitespace().map(String::from).collect::<Vec<_>>();
+        let base = v("run scenes/aorta-tricuspid.toml --quiet --rung coarse --set aorta.wall_spacing=1.0 -o L/baseline-coarse");
+        for same in [
+            "run scenes/aorta-tricuspid.toml --quiet --rung coarse --set aorta.wall_spacing=1.0 -o L/baseline-coarse",
+            "run scenes/aorta-tricuspid.toml --rung coarse --set aorta.wall_spacing=1.0 -o /elsewhere/tav --resume",
+            "run scenes/aorta-tricuspid.toml --rung 0.1 --checkpoint-every 60 --set aorta.wall_spacing=1.0",
+        ] {
+            assert!(same_run(&base, &v(same)), "{same}");
+        }
+        for other in [
+            "run scenes/aorta-lc-rc.toml --quiet --rung coarse --set aorta.wall_spacing=1.0",
+            "run scenes/aorta-tricuspid.toml --quiet --rung coarsest --set aorta.wall_spacing=1.0",
+            "run scenes/aorta-tricuspid.toml --quiet --rung coarse --set aorta.wall_spacing=0.5",
+            "run scenes/aorta-tricuspid.toml --quiet --rung coarse --set aorta.wall_spacing=1.0 --set fluid.precision=f32",
+            "run scenes/aorta-tricuspid.toml --quiet --rung coarse --set aorta.wall_spacing=1.0 --in-process",
+            "run scenes/aorta-tricuspid.toml --quiet --rung coarse --set aorta.wall_spacing=1.0 --beats 0.5",
+            "run scenes/aorta-tricuspid.toml --quiet --rung coarse --set aorta.wall_spacing=1.0 --no-such-flag",
+            "lpn run scenes/aorta-tricuspid.toml",
+        ] {
+            assert!(!same_run(&base, &v(other)), "{other}");
+        }
     }
 
     #[test]
