@@ -341,13 +341,12 @@ fn out_err(path: &Path, e: std::io::Error) -> Error {
 }
 
 /// Target excursions per structure: for each structure that has target points, its index and
-/// the targets' (global point, position) — built once, evaluated every output row.
+/// the targets' (global point, position) — built once, evaluated every output row. The running
+/// maxima live in the run's books (`Books::excursions`), so checkpoints carry them.
 struct Excursions {
     structures: Vec<usize>,
     /// Per entry of `structures`: (global point index, X_target).
     targets: Vec<Vec<(usize, [f64; 3])>>,
-    /// Largest excursion so far and the structure-local point that had it.
-    worst: Vec<(f64, usize)>,
 }
 
 impl Excursions {
@@ -362,13 +361,12 @@ impl Excursions {
         }
         let structures: Vec<usize> = (0..ns).filter(|&s| !per[s].is_empty()).collect();
         let targets: Vec<Vec<(usize, [f64; 3])>> = structures.iter().map(|&s| std::mem::take(&mut per[s])).collect();
-        let worst = vec![(0.0, 0); structures.len()];
-        Excursions { structures, targets, worst }
+        Excursions { structures, targets }
     }
 
     /// Appends the current largest excursion per structure (cm) to `now`, updating the running
-    /// maxima.
-    fn measure(&mut self, model: &crate::structure::ForceModel, x: &[[f64; 3]], now: &mut Vec<f64>) {
+    /// maxima `worst` (per structure: the excursion and the structure-local point that had it).
+    fn measure(&self, model: &crate::structure::ForceModel, x: &[[f64; 3]], worst: &mut [(f64, usize)], now: &mut Vec<f64>) {
         for (k, (&s, ts)) in self.structures.iter().zip(&self.targets).enumerate() {
             let off = model.range(s).start;
             let (mut e, mut at) = (0.0f64, 0usize);
@@ -378,15 +376,15 @@ impl Excursions {
                     (e, at) = (d, p - off);
                 }
             }
-            if e > self.worst[k].0 {
-                self.worst[k] = (e, at);
+            if e > worst[k].0 {
+                worst[k] = (e, at);
             }
             now.push(e);
         }
     }
 
-    fn summary(&self, model: &crate::structure::ForceModel) -> Vec<(String, f64, usize)> {
-        self.structures.iter().zip(&self.worst).map(|(&s, &(e, p))| (model.names()[s].clone(), e, p)).collect()
+    fn summary(&self, model: &crate::structure::ForceModel, worst: &[(f64, usize)]) -> Vec<(String, f64, usize)> {
+        self.structures.iter().zip(worst).map(|(&s, &(e, p))| (model.names()[s].clone(), e, p)).collect()
     }
 }
 
@@ -500,7 +498,7 @@ impl Rows {
             line.push(ring);
             line.push(step.0);
             line.push(step.1 as f64);
-            self.excursions.measure(a.ib.model(), a.ib.positions(), &mut line);
+            self.excursions.measure(a.ib.model(), a.ib.positions(), &mut books.excursions, &mut line);
             if let Some(c) = self.csv.as_mut() {
                 c.row(&line)?;
             }
@@ -625,7 +623,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     cols.push("q_valve_ring_ml_s".into());
     cols.push("max_u_cm_s".into());
     cols.push("cg_iterations".into());
-    let mut excursions = Excursions::new(a.ib.model());
+    let excursions = Excursions::new(a.ib.model());
     for &st in &excursions.structures {
         cols.push(format!("excursion_{}_cm", a.ib.model().names()[st]));
     }
@@ -672,7 +670,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
                     steps_total as f64 * dt
                 )));
             }
-            if ck.books.excursions.len() != excursions.worst.len() || ck.books.series.len() != a.slices.len() {
+            if ck.books.excursions.len() != excursions.structures.len() || ck.books.series.len() != a.slices.len() {
                 return Err(Error::Output(format!("{}: its excursion or slice books do not fit this run", path.display())));
             }
             let mut st = a.ib.save();
@@ -684,7 +682,6 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             let mut books = ck.books;
             books.exchanges += 1;
             books.resumed += 1;
-            excursions.worst.clone_from(&books.excursions);
             let csv = csv_path.as_ref().map(|f| CsvWriter::resume(f, &col_refs, ck.csv_bytes)).transpose()?;
             let slice_csv = slice_path.as_ref().map(|f| CsvWriter::resume(f, &sc, ck.slice_csv_bytes)).transpose()?;
             eprintln!("resumed from {} at step {} (t = {:.6} s)", path.display(), ck.step, ck.step as f64 * dt);
@@ -715,7 +712,6 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         let mut e = crate::persist::Enc::default();
         IbSystem::encode_state(&st, &mut e);
         let mut b = books.clone();
-        b.excursions.clone_from(&rows.excursions.worst);
         b.wall_seconds = wall_before + wall0.elapsed().as_secs_f64();
         b.loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
         let ck = Checkpoint {
@@ -860,7 +856,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     for c in [rows.csv.as_ref(), rows.slice_csv.as_ref()].into_iter().flatten() {
         files.push(c.path().to_path_buf());
     }
-    let Books { beats: beats_in, hist, series, max_u, peak_flow: peak_flow_seen, peak_image, tries, max_tries, times, pressure, resumed, .. } = books;
+    let Books { beats: beats_in, hist, series, max_u, peak_flow: peak_flow_seen, peak_image, tries, max_tries, times, pressure, resumed, excursions: worst, .. } = books;
     let excursions = rows.excursions;
 
     // Summary over the last complete beat (or the whole run).
@@ -940,7 +936,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         aortic_mean_mmhg: if pao.is_empty() { f64::NAN } else { pao.iter().sum::<f64>() / pao.len() as f64 },
         closed_leak_ml_s: if closed.is_empty() { f64::NAN } else { closed.iter().sum::<f64>() / closed.len() as f64 },
         max_velocity: max_u,
-        max_target_excursion: excursions.summary(a.ib.model()),
+        max_target_excursion: excursions.summary(a.ib.model(), &worst),
         slices: slices_out,
         times,
         pressure_seconds: pressure.seconds,
