@@ -94,6 +94,19 @@ fn tiny_ladder_writes_five_rows_with_a_finite_baseline_and_reuses_them() {
     assert!(penalty("layers-1-paper-penalty").contains("the paper"), "{}", penalty("layers-1-paper-penalty"));
     // One layer: fewer markers.
     assert!(num(rows[1][col("markers")]) < num(base[col("markers")]));
+    // One rung: the reference is the rung's baseline, so each knob's own price (against the
+    // baseline at its rung) is its error against the reference, digit for digit, and its time
+    // ratio is its wall time per simulated second over the baseline's. The baseline has none.
+    assert!(md.contains("Each knob against `baseline-coarsest`") && md.contains("| layers-1 |"), "{md}");
+    for r in &rows[1..] {
+        for c in ["cumulative_inlet_flow_err_pct", "peak_gradient_diff_mmHg", "I1_rel_L2_max", "I2_rel_L2_max", "IR_rel_L2_max"] {
+            assert_eq!(r[col(c)], r[col(&format!("{c}_vs_rung_baseline"))], "{} {c}", r[0]);
+        }
+        let ratio = num(r[col("time_ratio_vs_rung_baseline")]);
+        let expect = num(r[col("wall_s_per_simulated_s")]) / num(base[col("wall_s_per_simulated_s")]);
+        assert!((ratio - expect).abs() <= 1e-12 * expect, "{} time ratio {ratio} vs {expect}", r[0]);
+    }
+    assert!(num(base[col("time_ratio_vs_rung_baseline")]).is_nan());
     assert!(Path::new(&dir.join("baseline-coarsest/summary.json")).exists());
     // Again with --reuse: nothing runs, every row is the finished run's, the errors unchanged.
     let (again, stderr) = ladder(&["--reuse"]);

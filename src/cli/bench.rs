@@ -159,12 +159,21 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
     }
     let ref_index = plan.variants.iter().position(|v| v.is_reference);
     let reference = ref_index.and_then(|i| results[i].1.clone());
-    let rows: Vec<ladder::Row> = plan
+    let mut rows: Vec<ladder::Row> = plan
         .variants
         .iter()
         .zip(&results)
         .map(|(v, (o, d, outcome))| ladder::row(v, o, d.as_ref(), reference.as_ref(), outcome.clone()))
         .collect();
+    // The knob variants run at the coarsest rung, whose baseline is the plan's first variant.
+    if let Some(base_data) = results.first().and_then(|(_, d, _)| d.clone()) {
+        let base_row = rows[0].clone();
+        for (r, (v, (_, d, _))) in rows.iter_mut().zip(plan.variants.iter().zip(&results)).skip(1) {
+            if let (Some(d), false) = (d, v.name.starts_with("baseline-")) {
+                ladder::compare_with_rung_baseline(r, d, &base_row, &base_data);
+            }
+        }
+    }
 
     let [md_path, csv_path, png_path] = ladder::output_paths(&dir);
     let table = ladder::markdown_table(&rows);
@@ -177,6 +186,11 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
         if reference.is_none() { " (failed: no errors computed)" } else { "" }
     ));
     md.push_str(&table);
+    let knobs_md = ladder::knob_table(&rows, &plan.variants[0].name);
+    if !knobs_md.is_empty() {
+        md.push('\n');
+        md.push_str(&knobs_md);
+    }
     md.push_str("\n| variant | what differs |\n|---|---|\n");
     for v in &plan.variants {
         md.push_str(&format!("| {} | {} |\n", v.name, v.what));

@@ -180,8 +180,9 @@ struct WallFacts {
     table: &'static str,
     model: WallModel,
     target_stiffness: f64,
-    /// Whether that table has `wall_spacing` (only the synthetic aorta samples its own wall).
-    has_spacing: bool,
+    /// The wall-point spacing (Δx) where the table has `wall_spacing` (only the synthetic aorta
+    /// samples its own wall).
+    spacing: Option<f64>,
 }
 
 /// What the knobs need to know about a 3D scene.
@@ -202,13 +203,13 @@ fn facts(scene: &Scene) -> Result<SceneFacts> {
         Scene::ZeroD(s) => Err(Error::Usage(format!("scene `{}` is a 0D scene; the ladder needs a 3D scene (kind aorta or tube)", s.name))),
         Scene::Aorta(s) => {
             let wall = match &s.mesh {
-                Some(m) => WallFacts { table: "mesh.import", model: m.import.wall, target_stiffness: m.import.wall_target_stiffness, has_spacing: false },
-                None => WallFacts { table: "aorta", model: s.aorta.wall, target_stiffness: s.aorta.wall_target_stiffness, has_spacing: true },
+                Some(m) => WallFacts { table: "mesh.import", model: m.import.wall, target_stiffness: m.import.wall_target_stiffness, spacing: None },
+                None => WallFacts { table: "aorta", model: s.aorta.wall, target_stiffness: s.aorta.wall_target_stiffness, spacing: Some(s.aorta.wall_spacing) },
             };
             Ok(SceneFacts { wall: Some(wall), layers: s.valve.layers, time: s.time.clone(), transport: s.circulation.transport, precision: s.fluid.precision, coupling: s.circulation.coupling, penalty_rate: s.fluid.penalty_rate, pressure_rtol: s.fluid.pressure_rtol })
         }
         Scene::Tube(s) => Ok(SceneFacts {
-            wall: Some(WallFacts { table: "tube", model: s.tube.wall, target_stiffness: s.tube.wall_target_stiffness, has_spacing: false }),
+            wall: Some(WallFacts { table: "tube", model: s.tube.wall, target_stiffness: s.tube.wall_target_stiffness, spacing: None }),
             layers: s.valve.layers,
             time: s.time.clone(),
             transport: s.circulation.transport,
@@ -324,13 +325,18 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 }
             },
             Knob::WallSpacing => match f.wall {
-                Some(WallFacts { table, model: WallModel::Targets, has_spacing: true, .. }) => variants.push(eta_held(knob_variant(
+                // The variant would repeat the baseline (e.g. `--set aorta.wall_spacing=1.0` for
+                // the whole ladder): skipped, not run twice.
+                Some(WallFacts { model: WallModel::Targets, spacing: Some(w), .. }) if w >= 1.0 => {
+                    notes.push(format!("knob wall_spacing skipped: the scene's wall points are already {w} Δx apart (the variant would be the baseline)"))
+                }
+                Some(WallFacts { table, model: WallModel::Targets, spacing: Some(_), .. }) => variants.push(eta_held(knob_variant(
                     "wall-spacing-1".into(),
                     format!("wall points 1 Δx apart instead of ½ ({table}.wall_spacing=1.0; stiffness per area kept)"),
                     Some(format!("{table}.wall_spacing=1.0")),
                     false,
                 ))),
-                Some(WallFacts { model: WallModel::Penalty, has_spacing: true, .. }) => notes.push("knob wall_spacing skipped: the scene's wall is `penalty` (no target points)".into()),
+                Some(WallFacts { model: WallModel::Penalty, spacing: Some(_), .. }) => notes.push("knob wall_spacing skipped: the scene's wall is `penalty` (no target points)".into()),
                 _ => notes.push("knob wall_spacing skipped: only the synthetic aorta's wall has `wall_spacing`".into()),
             },
             Knob::Transport => match f.transport {
@@ -772,6 +778,11 @@ pub struct Row {
     pub i1_err: f64,
     pub i2_err: f64,
     pub ir_err: f64,
+    /// A knob variant against the baseline at its own rung (the coarsest): its wall seconds per
+    /// simulated second over the baseline's, then the five errors as above (flow %, gradient
+    /// mmHg, I1, I2, IR). NaN for the baselines. This is the knob's own price; the errors
+    /// against the reference add the rung's.
+    pub vs_rung_baseline: [f64; 6],
     /// "ok" or the failure.
     pub outcome: String,
 }
@@ -797,6 +808,7 @@ pub fn row(v: &Variant, o: &Outcome, data: Option<&RunData>, reference: Option<&
         i1_err: nan,
         i2_err: nan,
         ir_err: nan,
+        vs_rung_baseline: [nan; 6],
         outcome,
     };
     if let Some(d) = data {
@@ -807,14 +819,58 @@ pub fn row(v: &Variant, o: &Outcome, data: Option<&RunData>, reference: Option<&
         r.wall_per_simulated = if d.simulated > 0.0 { o.wall_seconds / d.simulated } else { nan };
         r.cell_steps_per_s = if d.run_wall_seconds > 0.0 { d.cells * d.steps / d.run_wall_seconds } else { nan };
         if let Some(rf) = reference {
-            r.flow_err_pct = cumulative_flow_error_pct(&d.inlet.0, &d.inlet.1, &rf.inlet.0, &rf.inlet.1);
-            r.peak_gradient_diff_mmhg = d.peak_gradient_mmhg - rf.peak_gradient_mmhg;
-            r.i1_err = slice_error(d, rf, 0);
-            r.i2_err = slice_error(d, rf, 1);
-            r.ir_err = slice_error(d, rf, 2);
+            [r.flow_err_pct, r.peak_gradient_diff_mmhg, r.i1_err, r.i2_err, r.ir_err] = errors(d, rf);
         }
     }
     r
+}
+
+/// Cumulative inlet flow error (%), peak gradient difference (mmHg) and the I1, I2, IR
+/// relative L2 errors (max over slices) of `d` against `rf` (module doc).
+pub fn errors(d: &RunData, rf: &RunData) -> [f64; 5] {
+    [
+        cumulative_flow_error_pct(&d.inlet.0, &d.inlet.1, &rf.inlet.0, &rf.inlet.1),
+        d.peak_gradient_mmhg - rf.peak_gradient_mmhg,
+        slice_error(d, rf, 0),
+        slice_error(d, rf, 1),
+        slice_error(d, rf, 2),
+    ]
+}
+
+/// Fills `r.vs_rung_baseline` of a knob variant with data `d` against the baseline `base` at
+/// its rung (row `base_row`, data `base_data`).
+pub fn compare_with_rung_baseline(r: &mut Row, d: &RunData, base_row: &Row, base_data: &RunData) {
+    let e = errors(d, base_data);
+    r.vs_rung_baseline = [r.wall_per_simulated / base_row.wall_per_simulated, e[0], e[1], e[2], e[3], e[4]];
+}
+
+/// The second Markdown table: each knob variant against the baseline at its rung. Empty when
+/// no row has such a comparison.
+pub fn knob_table(rows: &[Row], baseline: &str) -> String {
+    let knob_rows: Vec<&Row> = rows.iter().filter(|r| !r.variant.starts_with("baseline-")).collect();
+    if knob_rows.is_empty() {
+        return String::new();
+    }
+    let mut s = String::new();
+    let _ = writeln!(s, "Each knob against `{baseline}`, the baseline at its rung (the knob's own price; n/a where either run failed):\n");
+    let _ = writeln!(s, "| variant | time × baseline | ∫q_lv Δ % | peak grad Δ mmHg | I1 rel L2 | I2 rel L2 | IR rel L2 | outcome |");
+    let _ = writeln!(s, "|{}", "---|".repeat(8));
+    for r in knob_rows {
+        let b = &r.vs_rung_baseline;
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            r.variant,
+            cell(b[0], 2),
+            err(b[1], 2),
+            err(b[2], 3),
+            err(b[3], 3),
+            err(b[4], 3),
+            err(b[5], 3),
+            r.outcome.replace('|', "\\|"),
+        );
+    }
+    s
 }
 
 fn cell(v: f64, prec: usize) -> String {
@@ -843,7 +899,7 @@ fn sci(v: f64) -> String {
     }
 }
 
-const COLUMNS: [&str; 17] = [
+const COLUMNS: [&str; 23] = [
     "variant",
     "dx_cm",
     "dt_s",
@@ -859,6 +915,12 @@ const COLUMNS: [&str; 17] = [
     "I1_rel_L2_max",
     "I2_rel_L2_max",
     "IR_rel_L2_max",
+    "time_ratio_vs_rung_baseline",
+    "cumulative_inlet_flow_err_pct_vs_rung_baseline",
+    "peak_gradient_diff_mmHg_vs_rung_baseline",
+    "I1_rel_L2_max_vs_rung_baseline",
+    "I2_rel_L2_max_vs_rung_baseline",
+    "IR_rel_L2_max_vs_rung_baseline",
     "what",
     "outcome",
 ];
@@ -919,7 +981,8 @@ pub fn csv_table(rows: &[Row]) -> String {
             r.i2_err,
             r.ir_err,
         ];
-        let _ = writeln!(s, "{},{},{},{}", r.variant, nums.iter().map(|v| n(*v)).collect::<Vec<_>>().join(","), q(&r.what), q(&r.outcome));
+        let nums = nums.iter().chain(&r.vs_rung_baseline).map(|v| n(*v)).collect::<Vec<_>>().join(",");
+        let _ = writeln!(s, "{},{},{},{}", r.variant, nums, q(&r.what), q(&r.outcome));
     }
     s
 }
@@ -1179,6 +1242,14 @@ mod tests {
         let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::Wall, Knob::WallStiffness, Knob::WallSpacing], &sets).unwrap();
         assert_eq!(p.variants.len(), 1);
         assert_eq!(p.notes.len(), 3, "{:?}", p.notes);
+        // Wall points already 1 Δx apart for the whole ladder: the spacing knob would repeat
+        // the baseline, so it is skipped with a note saying so.
+        let path_a = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
+        let sets = vec!["aorta.wall_spacing=1.0".to_string()];
+        let t = Scene::from_file_with(&path_a, &sets).unwrap();
+        let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::WallSpacing], &sets).unwrap();
+        assert_eq!((p.variants.len(), p.notes.len()), (1, 1), "{:?}", p.notes);
+        assert!(p.notes[0].contains("already 1 Δx apart"), "{:?}", p.notes);
         // The tolerance knob is relative to the scene's; one too loose to loosen is skipped.
         let sets = vec!["fluid.pressure_rtol=2e-9".to_string()];
         let t = Scene::from_file_with(&path, &sets).unwrap();
