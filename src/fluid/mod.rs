@@ -629,6 +629,23 @@ impl<T: Real> FluidSolver<T> {
     /// u^n → u^{n+1}, with the body force density `body_force` (dyn/cm³ on the faces) held over
     /// the step. Patch pressures are those set before the call.
     pub fn step(&mut self, dt: f64, body_force: &FaceField<T>) -> Result<StepReport, FluidError> {
+        self.step_impl(dt, body_force, None)
+    }
+
+    /// [`FluidSolver::step`], also writing the mean ½(u^n + u^{n+1}) into `average`, in the
+    /// projection's pass over the faces (the IB integrator's full step interpolates it): no
+    /// copy of u^n and no second pass. On an error `average` holds nothing meaningful.
+    pub fn step_averaging(&mut self, dt: f64, body_force: &FaceField<T>, average: &mut FaceField<T>) -> Result<StepReport, FluidError> {
+        if average.grid != self.grid {
+            return Err(FluidError::GridMismatch {
+                expected: self.grid.to_string(),
+                got: average.grid.to_string(),
+            });
+        }
+        self.step_impl(dt, body_force, Some(average))
+    }
+
+    fn step_impl(&mut self, dt: f64, body_force: &FaceField<T>, average: Option<&mut FaceField<T>>) -> Result<StepReport, FluidError> {
         if let Some(e) = self.pending_error.take() {
             return Err(e);
         }
@@ -768,6 +785,7 @@ impl<T: Real> FluidSolver<T> {
             &self.p,
             T::from_f64(dt / rho),
             &mut self.u,
+            average,
         );
         times.projection = t4.elapsed().as_secs_f64();
 
@@ -1020,6 +1038,7 @@ fn project<T: Real>(
     p: &CellField<T>,
     dt_rho: T,
     u: &mut FaceField<T>,
+    mut average: Option<&mut FaceField<T>>,
 ) -> [Scan; 3] {
     let n = g.n;
     let coef = dt_rho * T::from_f64(1.0 / g.h);
@@ -1033,10 +1052,9 @@ fn project<T: Real>(
         let faces_hi = &b.faces[2 * a + 1];
         let usa = &us.c[a];
         let pv = &p.v;
-        let res = u.c[a]
-            .par_chunks_mut(pl)
-            .enumerate()
-            .map(|(k, plane)| {
+        let half = T::from_f64(0.5);
+        // One plane k of component a; `mean`, when given, gets ½(u^n + u^{n+1}) there.
+        let plane_pass = |k: usize, plane: &mut [T], mut mean: Option<&mut [T]>| {
                 let mut best = (0.0f64, 0usize, None::<usize>);
                 for j in 0..d[1] {
                     for i in 0..d[0] {
@@ -1069,6 +1087,9 @@ fn project<T: Real>(
                             let c = Grid::index(n, i, j, k);
                             usa[idx] - coef * (pv[c] - pv[c - st])
                         };
+                        if let Some(m) = mean.as_deref_mut() {
+                            m[li] = half * (plane[li] + v);
+                        }
                         plane[li] = v;
                         let av = v.to_f64().abs();
                         if av > best.0 {
@@ -1081,14 +1102,21 @@ fn project<T: Real>(
                     }
                 }
                 best
-            })
-            .reduce(
-                || (0.0, 0, None),
-                |x, y| {
-                    let m = if y.0 > x.0 { (y.0, y.1) } else { (x.0, x.1) };
-                    (m.0, m.1, x.2.or(y.2))
-                },
-            );
+        };
+        let id = || (0.0, 0, None);
+        let join = |x: (f64, usize, Option<usize>), y: (f64, usize, Option<usize>)| {
+            let m = if y.0 > x.0 { (y.0, y.1) } else { (x.0, x.1) };
+            (m.0, m.1, x.2.or(y.2))
+        };
+        let res = match average.as_deref_mut() {
+            Some(avg) => u.c[a]
+                .par_chunks_mut(pl)
+                .zip(avg.c[a].par_chunks_mut(pl))
+                .enumerate()
+                .map(|(k, (plane, mean))| plane_pass(k, plane, Some(mean)))
+                .reduce(id, join),
+            None => u.c[a].par_chunks_mut(pl).enumerate().map(|(k, plane)| plane_pass(k, plane, None)).reduce(id, join),
+        };
         Scan {
             axis: a,
             max: res.0,

@@ -611,6 +611,54 @@ fn divergence_after_projection_is_at_solver_tolerance() {
     );
 }
 
+/// `step_averaging` is `step` plus ½(uⁿ + uⁿ⁺¹) written in the projection's pass: the same
+/// uⁿ⁺¹ and report, and the mean equal bitwise to the one formed from copies (the same
+/// arithmetic, half·(uⁿ + uⁿ⁺¹), on every face, patch and wall faces included). A mean field on
+/// another grid is refused and nothing is advanced.
+#[test]
+fn step_averaging_is_step_plus_the_mean_of_both_velocities() {
+    let g = unit_grid([10, 12, 14]);
+    let bnd = || {
+        BoundaryBuilder::paper(g)
+            .port(Side::Z_LO, "inlet", PortKind::Inlet, |x| x[0] > 0.3 && x[1] > 0.3)
+            .port(Side::Z_HI, "outlet", PortKind::Outlet, |x| x[0] < 0.7)
+            .build()
+            .unwrap()
+    };
+    let mk = || {
+        let mut s = FluidSolver::<f64>::new(g, FluidParams::default(), bnd()).unwrap();
+        s.set_port_pressure(0, 300.0);
+        s.set_port_pressure(1, 100.0);
+        for a in 0..3 {
+            let r = noise(20 + a as u64, s.velocity().c[a].len());
+            for (v, x) in s.velocity_mut().c[a].iter_mut().zip(r) {
+                *v = x;
+            }
+        }
+        s
+    };
+    let (mut plain, mut fused) = (mk(), mk());
+    let body = FaceField::zeros(g);
+    let mut mean = FaceField::zeros(g);
+    for step in 0..3 {
+        let before = plain.velocity().clone();
+        let r0 = plain.step(1e-3, &body).unwrap();
+        let r1 = fused.step_averaging(1e-3, &body, &mut mean).unwrap();
+        assert_eq!(r0.max_velocity, r1.max_velocity, "step {step}");
+        for a in 0..3 {
+            assert_eq!(plain.velocity().c[a], fused.velocity().c[a], "step {step} component {a}");
+            for (i, ((m, u0), u1)) in mean.c[a].iter().zip(&before.c[a]).zip(&plain.velocity().c[a]).enumerate() {
+                assert_eq!(m.to_bits(), (0.5 * (u0 + u1)).to_bits(), "step {step} component {a} face {i}");
+            }
+        }
+    }
+    let mut other = FaceField::zeros(unit_grid([10, 12, 16]));
+    let steps = fused.step_count();
+    let e = fused.step_averaging(1e-3, &body, &mut other).unwrap_err();
+    assert!(matches!(e, FluidError::GridMismatch { .. }), "{e}");
+    assert_eq!(fused.step_count(), steps);
+}
+
 /// A time step above the viscous limit is refused with the instability error, naming the
 /// largest stable Δt; nothing is advanced.
 #[test]

@@ -17,10 +17,11 @@
 //! fixed over the step at the midpoint configuration, so the coupled step is second order in
 //! time for smooth problems (Peskin 2002 §8; Griffith & Luo 2017).
 //!
-//! Step 5 keeps a copy of u^n across the fluid step, averages it with u^{n+1} on the grid and
-//! interpolates once: J is linear, so this equals averaging J(X^{n+½})u^n and
-//! J(X^{n+½})u^{n+1} to round-off, and saves one of three interpolations per step (a grid pass
-//! is far cheaper than 125 kernel weights per marker and component).
+//! Step 5 interpolates the grid average ½(u^n + u^{n+1}) once, which the fluid's projection
+//! writes in the same pass as u^{n+1} (`FluidSolver::step_averaging`): J is linear, so this
+//! equals averaging J(X^{n+½})u^n and J(X^{n+½})u^{n+1} to round-off, and saves one of three
+//! interpolations per step (a grid pass is far cheaper than 125 kernel weights per marker and
+//! component).
 //!
 //! ## Instability detection
 //! After every step the new positions must be finite, inside the box, and no marker may move
@@ -47,7 +48,6 @@ use super::{IbError, StableDtText};
 use crate::fluid::{FaceField, FluidSolver, Real, StepReport};
 use crate::structure::{ForceModel, ForceScratch, Structure};
 use std::time::Instant;
-use rayon::prelude::*;
 
 /// Power iterations spent on the stable-Δt estimate reported with an instability error.
 const ERROR_POWER_ITERATIONS: usize = 40;
@@ -407,24 +407,12 @@ impl<T: Real> IbSystem<T> {
             Some(f) => (t0, t0, t0, t0, t0, t0, f),
             None => self.structure_half(dt, &mut extra, step, time)?,
         };
-        // Keep u^n; the fluid step overwrites it.
-        {
-            let u = &self.fluid.velocity().c;
-            for (m, c) in self.u_mid.c.iter_mut().zip(u) {
-                m.copy_from_slice(c);
-            }
-        }
         let t7 = Instant::now();
-        // 4. Fluid step.
-        let report = self.fluid.step(dt, &self.body).map_err(|e| IbError::Fluid { step, time, message: e.to_string() })?;
+        // 4. Fluid step, which also leaves (u^n + u^{n+1})/2 in u_mid (written in its projection).
+        let report = self.fluid.step_averaging(dt, &self.body, &mut self.u_mid).map_err(|e| IbError::Fluid { step, time, message: e.to_string() })?;
         let t8 = Instant::now();
         // 5. X^{n+1} = X^n + Δt J(X^{n+½}) (u^n + u^{n+1})/2, one interpolation of the average.
         {
-            let u = &self.fluid.velocity().c;
-            let half = T::from_f64(0.5);
-            for (m, c) in self.u_mid.c.iter_mut().zip(u) {
-                m.par_iter_mut().zip(c.par_iter()).with_min_len(4096).for_each(|(a, &b)| *a = half * (*a + b));
-            }
             let [m0, m1, m2] = &self.u_mid.c;
             interpolate(&self.stencils, [m0, m1, m2], &mut self.u_b);
         }

@@ -90,8 +90,8 @@ pub struct Stencils {
     order: [Vec<u32>; 3],
     /// Bucket starts into `order`, length planes + 5 + 1.
     start: [Vec<u32>; 3],
-    /// Counting-sort cursor (scratch).
-    next: Vec<u32>,
+    /// Counting-sort cursors (scratch), per component.
+    next: [Vec<u32>; 3],
     /// Whether `order`/`start` belong to the current weights ([`Stencils::update`]); false
     /// after [`Stencils::update_weights`], which is enough for interpolation only.
     sorted: bool,
@@ -129,7 +129,8 @@ impl Stencils {
         Ok(())
     }
 
-    /// The weights only, without the (serial) bucketing that spreading needs: enough for
+    /// The weights only, without the bucketing that spreading needs (three counting sorts, one
+    /// task per component): enough for
     /// [`interpolate`]. The spreading functions panic on stencils left unsorted by this call.
     pub fn update_weights(&mut self, grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {
         let lo = grid.origin;
@@ -169,33 +170,37 @@ impl Stencils {
     }
 
     fn sort(&mut self, grid: &Grid) {
-        for a in 0..3 {
-            let st = &mut self.st[a];
-            // Counting sort by first z-plane of the support, bucket = base_z + 4 clamped into
-            // [0, planes + 4]: a marker inside the box has base_z ∈ [−3, planes − 2].
-            let planes = grid.dims(Loc::Face(a))[2];
-            let nb = planes + 5;
-            let start = &mut self.start[a];
-            start.clear();
-            start.resize(nb + 1, 0);
-            let bucket = |s: &Stencil| (s.base[2] + 4).clamp(0, nb as i64 - 1) as usize;
-            for s in st.iter() {
-                start[bucket(s) + 1] += 1;
-            }
-            for b in 0..nb {
-                start[b + 1] += start[b];
-            }
-            let next = &mut self.next;
-            next.clear();
-            next.extend_from_slice(start);
-            let order = &mut self.order[a];
-            order.resize(self.n, 0);
-            for (l, s) in st.iter().enumerate() {
-                let b = bucket(s);
-                order[next[b] as usize] = l as u32;
-                next[b] += 1;
-            }
-        }
+        // The three components are independent counting sorts: one task each.
+        let n = self.n;
+        let Stencils { st, order, start, next, .. } = self;
+        st.par_iter()
+            .zip(order.par_iter_mut())
+            .zip(start.par_iter_mut())
+            .zip(next.par_iter_mut())
+            .enumerate()
+            .for_each(|(a, (((st, order), start), next))| {
+                // Counting sort by first z-plane of the support, bucket = base_z + 4 clamped
+                // into [0, planes + 4]: a marker inside the box has base_z ∈ [−3, planes − 2].
+                let planes = grid.dims(Loc::Face(a))[2];
+                let nb = planes + 5;
+                start.clear();
+                start.resize(nb + 1, 0);
+                let bucket = |s: &Stencil| (s.base[2] + 4).clamp(0, nb as i64 - 1) as usize;
+                for s in &st[..n] {
+                    start[bucket(s) + 1] += 1;
+                }
+                for b in 0..nb {
+                    start[b + 1] += start[b];
+                }
+                next.clear();
+                next.extend_from_slice(start);
+                order.resize(n, 0);
+                for (l, s) in st[..n].iter().enumerate() {
+                    let b = bucket(s);
+                    order[next[b] as usize] = l as u32;
+                    next[b] += 1;
+                }
+            });
         self.sorted = true;
     }
 }
