@@ -168,8 +168,8 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
     // The knob variants run at the coarsest rung, whose baseline is the plan's first variant.
     if let Some(base_data) = results.first().and_then(|(_, d, _)| d.clone()) {
         let base_row = rows[0].clone();
-        for (r, (v, (_, d, _))) in rows.iter_mut().zip(plan.variants.iter().zip(&results)).skip(1) {
-            if let (Some(d), false) = (d, v.name.starts_with("baseline-")) {
+        for (r, (_, d, _)) in rows.iter_mut().zip(&results).skip(1) {
+            if let (Some(d), false) = (d, r.is_baseline) {
                 ladder::compare_with_rung_baseline(r, d, &base_row, &base_data);
             }
         }

@@ -1055,53 +1055,53 @@ fn project<T: Real>(
         let half = T::from_f64(0.5);
         // One plane k of component a; `mean`, when given, gets ½(u^n + u^{n+1}) there.
         let plane_pass = |k: usize, plane: &mut [T], mut mean: Option<&mut [T]>| {
-                let mut best = (0.0f64, 0usize, None::<usize>);
-                for j in 0..d[1] {
-                    for i in 0..d[0] {
-                        let q = [i, j, k];
-                        let li = i + d[0] * j;
-                        let idx = li + pl * k;
-                        let qa = q[a];
-                        let v = if qa == 0 || qa == n[a] {
-                            let t = match a {
-                                0 => j + n[1] * k,
-                                1 => i + n[0] * k,
-                                _ => i + n[0] * j,
-                            };
-                            let f = if qa == 0 { faces_lo[t] } else { faces_hi[t] };
-                            if f == boundary::WALL {
-                                T::ZERO
-                            } else {
-                                let pb = T::from_f64(patches[f as usize].pressure);
-                                if qa == 0 {
-                                    let pc = pv[Grid::index(n, i, j, k)];
-                                    usa[idx] - coef * two * (pc - pb)
-                                } else {
-                                    let mut c = q;
-                                    c[a] -= 1;
-                                    let pc = pv[Grid::index(n, c[0], c[1], c[2])];
-                                    usa[idx] - coef * two * (pb - pc)
-                                }
-                            }
-                        } else {
-                            let c = Grid::index(n, i, j, k);
-                            usa[idx] - coef * (pv[c] - pv[c - st])
+            let mut best = (0.0f64, 0usize, None::<usize>);
+            for j in 0..d[1] {
+                for i in 0..d[0] {
+                    let q = [i, j, k];
+                    let li = i + d[0] * j;
+                    let idx = li + pl * k;
+                    let qa = q[a];
+                    let v = if qa == 0 || qa == n[a] {
+                        let t = match a {
+                            0 => j + n[1] * k,
+                            1 => i + n[0] * k,
+                            _ => i + n[0] * j,
                         };
-                        if let Some(m) = mean.as_deref_mut() {
-                            m[li] = half * (plane[li] + v);
+                        let f = if qa == 0 { faces_lo[t] } else { faces_hi[t] };
+                        if f == boundary::WALL {
+                            T::ZERO
+                        } else {
+                            let pb = T::from_f64(patches[f as usize].pressure);
+                            if qa == 0 {
+                                let pc = pv[Grid::index(n, i, j, k)];
+                                usa[idx] - coef * two * (pc - pb)
+                            } else {
+                                let mut c = q;
+                                c[a] -= 1;
+                                let pc = pv[Grid::index(n, c[0], c[1], c[2])];
+                                usa[idx] - coef * two * (pb - pc)
+                            }
                         }
-                        plane[li] = v;
-                        let av = v.to_f64().abs();
-                        if av > best.0 {
-                            best.0 = av;
-                            best.1 = idx;
-                        }
-                        if !v.is_finite() && best.2.is_none() {
-                            best.2 = Some(idx);
-                        }
+                    } else {
+                        let c = Grid::index(n, i, j, k);
+                        usa[idx] - coef * (pv[c] - pv[c - st])
+                    };
+                    if let Some(m) = mean.as_deref_mut() {
+                        m[li] = half * (plane[li] + v);
+                    }
+                    plane[li] = v;
+                    let av = v.to_f64().abs();
+                    if av > best.0 {
+                        best.0 = av;
+                        best.1 = idx;
+                    }
+                    if !v.is_finite() && best.2.is_none() {
+                        best.2 = Some(idx);
                     }
                 }
-                best
+            }
+            best
         };
         let id = || (0.0, 0, None);
         let join = |x: (f64, usize, Option<usize>), y: (f64, usize, Option<usize>)| {

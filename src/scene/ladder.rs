@@ -150,6 +150,12 @@ pub struct Variant {
 }
 
 impl Variant {
+    /// Whether this is a rung's baseline (named `baseline-<rung>` by [`plan`]) rather than a
+    /// knob variant.
+    pub fn is_baseline(&self) -> bool {
+        self.name.starts_with("baseline-")
+    }
+
     /// The variant with its baseline-dependent override resolved from the coarsest baseline's
     /// Δt (`None`: that baseline has no Δt, e.g. it failed).
     pub fn resolved(&self, baseline_dt: Option<f64>) -> std::result::Result<Variant, String> {
@@ -330,9 +336,9 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 Some(WallFacts { model: WallModel::Targets, spacing: Some(w), .. }) if w >= 1.0 => {
                     notes.push(format!("knob wall_spacing skipped: the scene's wall points are already {w} Δx apart (the variant would be the baseline)"))
                 }
-                Some(WallFacts { table, model: WallModel::Targets, spacing: Some(_), .. }) => variants.push(eta_held(knob_variant(
+                Some(WallFacts { table, model: WallModel::Targets, spacing: Some(w), .. }) => variants.push(eta_held(knob_variant(
                     "wall-spacing-1".into(),
-                    format!("wall points 1 Δx apart instead of ½ ({table}.wall_spacing=1.0; stiffness per area kept)"),
+                    format!("wall points 1 Δx apart instead of {w} ({table}.wall_spacing=1.0; stiffness per area kept)"),
                     Some(format!("{table}.wall_spacing=1.0")),
                     false,
                 ))),
@@ -783,6 +789,8 @@ pub struct Row {
     /// mmHg, I1, I2, IR). NaN for the baselines. This is the knob's own price; the errors
     /// against the reference add the rung's.
     pub vs_rung_baseline: [f64; 6],
+    /// A rung's baseline ([`Variant::is_baseline`]), not a knob variant.
+    pub is_baseline: bool,
     /// "ok" or the failure.
     pub outcome: String,
 }
@@ -809,6 +817,7 @@ pub fn row(v: &Variant, o: &Outcome, data: Option<&RunData>, reference: Option<&
         i2_err: nan,
         ir_err: nan,
         vs_rung_baseline: [nan; 6],
+        is_baseline: v.is_baseline(),
         outcome,
     };
     if let Some(d) = data {
@@ -837,8 +846,8 @@ pub fn errors(d: &RunData, rf: &RunData) -> [f64; 5] {
     ]
 }
 
-/// Fills `r.vs_rung_baseline` of a knob variant with data `d` against the baseline `base` at
-/// its rung (row `base_row`, data `base_data`).
+/// Fills `r.vs_rung_baseline` of a knob variant with data `d` against the baseline at its rung
+/// (its row `base_row` and data `base_data`).
 pub fn compare_with_rung_baseline(r: &mut Row, d: &RunData, base_row: &Row, base_data: &RunData) {
     let e = errors(d, base_data);
     r.vs_rung_baseline = [r.wall_per_simulated / base_row.wall_per_simulated, e[0], e[1], e[2], e[3], e[4]];
@@ -847,7 +856,7 @@ pub fn compare_with_rung_baseline(r: &mut Row, d: &RunData, base_row: &Row, base
 /// The second Markdown table: each knob variant against the baseline at its rung. Empty when
 /// no row has such a comparison.
 pub fn knob_table(rows: &[Row], baseline: &str) -> String {
-    let knob_rows: Vec<&Row> = rows.iter().filter(|r| !r.variant.starts_with("baseline-")).collect();
+    let knob_rows: Vec<&Row> = rows.iter().filter(|r| !r.is_baseline).collect();
     if knob_rows.is_empty() {
         return String::new();
     }
