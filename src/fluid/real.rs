@@ -38,6 +38,12 @@ pub trait Real:
     fn is_finite(self) -> bool;
     /// The slice itself when `Self` is f64 (no copy), else None.
     fn as_f64_slice(s: &[Self]) -> Option<&[f64]>;
+    /// The slice itself when `Self` is f32 (no copy), else None.
+    fn as_f32_slice(s: &[Self]) -> Option<&[f32]>;
+    /// The mutable slice itself when `Self` is f64, else None.
+    fn as_f64_slice_mut(s: &mut [Self]) -> Option<&mut [f64]>;
+    /// The mutable slice itself when `Self` is f32, else None.
+    fn as_f32_slice_mut(s: &mut [Self]) -> Option<&mut [f32]>;
 }
 
 /// `v` as f64: the slice itself for f64, else converted into `buf`.
@@ -53,7 +59,10 @@ pub fn f64_view<'a, T: Real>(v: &'a [T], buf: &'a mut Vec<f64>) -> &'a [f64] {
 }
 
 macro_rules! impl_real {
-    ($t:ty, $name:expr, |$s:ident| $as64:expr) => {
+    ($t:ty, $name:expr, |$s:ident| $as64:expr, $as32:expr, $as64m:expr, $as32m:expr) => {
+        // Each type answers `Some` for itself and `None` for the other: one of the two argument
+        // names goes unused.
+        #[allow(unused_variables)]
         impl Real for $t {
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
@@ -79,9 +88,21 @@ macro_rules! impl_real {
             fn as_f64_slice($s: &[Self]) -> Option<&[f64]> {
                 $as64
             }
+            #[inline(always)]
+            fn as_f32_slice($s: &[Self]) -> Option<&[f32]> {
+                $as32
+            }
+            #[inline(always)]
+            fn as_f64_slice_mut($s: &mut [Self]) -> Option<&mut [f64]> {
+                $as64m
+            }
+            #[inline(always)]
+            fn as_f32_slice_mut($s: &mut [Self]) -> Option<&mut [f32]> {
+                $as32m
+            }
         }
     };
 }
 
-impl_real!(f64, "f64", |s| Some(s));
-impl_real!(f32, "f32", |_s| None);
+impl_real!(f64, "f64", |s| Some(s), None, Some(s), None);
+impl_real!(f32, "f32", |s| None, Some(s), None, Some(s));

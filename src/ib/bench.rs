@@ -7,7 +7,7 @@
 //! Everything is measured side by side in one run on rayon pools of 1 and 2 threads (the
 //! machine is shared; compare ratios). Figures go to BENCHMARKS.md, immersed boundary.
 
-use super::interp::{interpolate, spread_plane_gather, spread_slabs, spread_thread_buffers, Stencils};
+use super::interp::{fma_available, interpolate, interpolate_portable, spread_plane_gather, spread_slabs, spread_slabs_portable, spread_thread_buffers, Stencils};
 use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
 use crate::structure::{Family, ForceModel, ForceScratch, Link, Spring, Structure, Target};
@@ -198,7 +198,7 @@ fn fsi_step_throughput() {
             let cpu = (cpu_time() - c0) / steps as f64;
             let per = |t: f64| 1e3 * t / steps as f64;
             println!(
-                "FSI {threads} thr: {:.1} ms/step wall = {:.2e} cell-steps/s ({:.1} ms/step on-CPU = {:.2e} cell-steps per CPU-second) | phases (wall): stencils {:.1} interp(3×) {:.1} forces {:.1} spread {:.1} fluid {:.1} update {:.1} ms | {:.1} CG its/step | {sys}",
+                "FSI {threads} thr: {:.1} ms/step wall = {:.2e} cell-steps/s ({:.1} ms/step on-CPU = {:.2e} cell-steps per CPU-second) | phases (wall): stencils {:.1} interp {:.1} forces {:.1} spread {:.1} fluid {:.1} update {:.1} ms | {:.1} CG its/step | {sys}",
                 1e3 * wall,
                 grid.cells() as f64 / wall,
                 1e3 * cpu,
@@ -249,19 +249,27 @@ fn per_marker_cost() {
             let u = fields::<f64>(grid);
             let mut out = vec![[0.0; 3]; pts.len()];
             let t_in = median_time(9, || interpolate(&st, [&u[0], &u[1], &u[2]], &mut out));
+            let t_inp = median_time(9, || interpolate_portable(&st, [&u[0], &u[1], &u[2]], &mut out));
             let mut f = fields::<f64>(grid);
             let t_sp = median_time(9, || {
                 let [a, b, c] = &mut f;
                 spread_slabs(&st, &force, [a.as_mut_slice(), b, c])
             });
+            let t_spp = median_time(9, || {
+                let [a, b, c] = &mut f;
+                spread_slabs_portable(&st, &force, [a.as_mut_slice(), b, c])
+            });
             let per = |t: (f64, f64)| 1e9 * t.0 / pts.len() as f64;
             println!(
-                "{name:24} {:6} markers | ns per marker (wall): weights {:4.0}, + sort {:4.0} | interpolation {:4.0} | spreading {:4.0}",
+                "{name:24} {:6} markers | ns per marker (wall): weights {:4.0}, + sort {:4.0} | interpolation {:4.0} (portable {:4.0}) | spreading {:4.0} (portable {:4.0}) | AVX2+FMA: {}",
                 pts.len(),
                 per(t_w),
                 per(t_st) - per(t_w),
                 per(t_in),
-                per(t_sp)
+                per(t_inp),
+                per(t_sp),
+                per(t_spp),
+                fma_available()
             );
         }
     });

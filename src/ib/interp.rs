@@ -38,6 +38,8 @@
 //! `ib::bench` measures them side by side (BENCHMARKS.md, immersed boundary).
 
 use super::kernel::ib5_weights;
+#[cfg(target_arch = "x86_64")]
+use super::simd;
 use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
 use rayon::prelude::*;
@@ -206,24 +208,83 @@ impl Stencils {
 }
 
 /// Interpolates the face-centred field `u` (component a at Face(a), dims `grid.dims`) to the
-/// markers: `out[l] = (J u)(X_l)` in the units of `u`. Parallel over markers.
+/// markers: `out[l] = (J u)(X_l)` in the units of `u`. Parallel over markers. On an x86-64 CPU
+/// with AVX2 and FMA (detected at run time) the same arithmetic runs with fused multiply–adds
+/// and 4-lane vectors; elsewhere the portable build of it ([`interpolate_portable`]). The two
+/// differ by round-off only.
 pub fn interpolate<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
+    interpolate_with(st, u, out, fma_available())
+}
+
+/// [`interpolate`] without the AVX2/FMA path (for comparison and for the tests that pin it).
+pub fn interpolate_portable<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
+    interpolate_with(st, u, out, false)
+}
+
+/// Whether this CPU runs the AVX2 + FMA builds of the marker operators.
+pub fn fma_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// Markers per rayon task of the interpolation.
+const INTERP_CHUNK: usize = 256;
+
+fn interpolate_with<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]], fma: bool) {
     let Some(grid) = st.grid else { return };
     let n = st.n.min(out.len());
     let dims = [grid.dims(Loc::Face(0)), grid.dims(Loc::Face(1)), grid.dims(Loc::Face(2))];
-    out[..n].par_iter_mut().enumerate().with_min_len(256).for_each(|(l, o)| {
-        for a in 0..3 {
-            o[a] = interp_one(&st.st[a][l], u[a], dims[a]);
+    out[..n].par_chunks_mut(INTERP_CHUNK).enumerate().for_each(|(c, chunk)| {
+        let l0 = c * INTERP_CHUNK;
+        #[cfg(target_arch = "x86_64")]
+        if fma {
+            // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
+            unsafe { interp_chunk_fma(st, u, dims, l0, chunk) };
+            return;
         }
+        let _ = fma;
+        interp_chunk::<T, false>(st, u, dims, l0, chunk);
     });
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn interp_chunk_fma<T: Real>(st: &Stencils, u: [&[T]; 3], dims: [[usize; 3]; 3], l0: usize, out: &mut [[f64; 3]]) {
+    interp_chunk::<T, true>(st, u, dims, l0, out)
+}
+
 #[inline(always)]
-fn interp_one<T: Real>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
+fn interp_chunk<T: Real, const FMA: bool>(st: &Stencils, u: [&[T]; 3], dims: [[usize; 3]; 3], l0: usize, out: &mut [[f64; 3]]) {
+    for (i, o) in out.iter_mut().enumerate() {
+        for a in 0..3 {
+            o[a] = interp_one::<T, FMA>(&st.st[a][l0 + i], u[a], dims[a]);
+        }
+    }
+}
+
+#[inline(always)]
+fn interp_one<T: Real, const FMA: bool>(s: &Stencil, u: &[T], d: [usize; 3]) -> f64 {
     let (sx, sxy) = (d[0], d[0] * d[1]);
     if s.interior(d) {
-        // Fast path: the whole 5×5×5 support is inside; one bounds check per row of five.
         let o0 = s.base[0] as usize + sx * s.base[1] as usize + sxy * s.base[2] as usize;
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: FMA is true only inside `interp_chunk_fma`, which runs only on a CPU with
+            // AVX2 and FMA.
+            if let Some(v) = T::as_f64_slice(u) {
+                return unsafe { simd::interp_interior_f64(v, o0, sx, sxy, &s.w) };
+            }
+            if let Some(v) = T::as_f32_slice(u) {
+                return unsafe { simd::interp_interior_f32(v, o0, sx, sxy, &s.w) };
+            }
+        }
+        // Fast path: the whole 5×5×5 support is inside; one bounds check per row of five.
         let [wx, wy, wz] = &s.w;
         let mut sum = 0.0;
         for (mk, wzk) in wz.iter().enumerate() {
@@ -274,6 +335,15 @@ const SLAB: usize = 5;
 /// scatter is race-free in safe Rust; each marker is visited once. The summation order is fixed
 /// (pass, then marker number), so the result is bitwise independent of the thread count.
 pub fn spread_slabs<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+    spread_slabs_with(st, force, f, fma_available())
+}
+
+/// [`spread_slabs`] without the AVX2/FMA path (for comparison).
+pub fn spread_slabs_portable<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
+    spread_slabs_with(st, force, f, false)
+}
+
+fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
     assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
     let Some(grid) = st.grid else { return };
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
@@ -284,42 +354,15 @@ pub fn spread_slabs<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]
         // Index into `order` of the first marker with first support plane ≥ z.
         let first = |z: i64| start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize;
         let chunk = 2 * SLAB * plane;
+        let job = Scatter { stc, force, a, d, inv_h3 };
         let scatter = |out: &mut [T], p0: usize, markers: &[u32]| {
-            let planes = out.len() / plane;
-            for &l in markers {
-                let l = l as usize;
-                let s = &stc[l];
-                let r = s.clip(d);
-                let fl = force[l][a] * inv_h3;
-                for mk in r[2].0..r[2].1 {
-                    let k = (s.base[2] + mk as i64) as usize;
-                    if k < p0 || k >= p0 + planes {
-                        continue;
-                    }
-                    let fz = fl * s.w[2][mk];
-                    let o_plane = (k - p0) * plane;
-                    if r[0] == (0, 5) && r[1] == (0, 5) {
-                        let o0 = o_plane + s.base[0] as usize + d[0] * s.base[1] as usize;
-                        for (mj, wyj) in s.w[1].iter().enumerate() {
-                            let fzy = fz * wyj;
-                            let o = o0 + mj * d[0];
-                            for (v, w) in out[o..o + 5].iter_mut().zip(&s.w[0]) {
-                                *v = T::from_f64(v.to_f64() + fzy * w);
-                            }
-                        }
-                    } else {
-                        for mj in r[1].0..r[1].1 {
-                            let j = (s.base[1] + mj as i64) as usize;
-                            let fzy = fz * s.w[1][mj];
-                            let row = o_plane as i64 + s.base[0] + (d[0] * j) as i64;
-                            for mi in r[0].0..r[0].1 {
-                                let v = &mut out[(row + mi as i64) as usize];
-                                *v = T::from_f64(v.to_f64() + fzy * s.w[0][mi]);
-                            }
-                        }
-                    }
-                }
+            #[cfg(target_arch = "x86_64")]
+            if fma {
+                // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
+                unsafe { job.run_fma(out, p0, markers) };
+                return;
             }
+            job.run::<T, false>(out, p0, markers);
         };
         // Pass 1: chunks at planes 2cW; markers with first plane in [2cW, 2cW + 2W − 4)
         // (chunk 0 also takes first planes < 0).
@@ -338,6 +381,78 @@ pub fn spread_slabs<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]
             let hi = (p0 + SLAB) as i64;
             scatter(out, p0, &order[first(lo)..first(hi)]);
         });
+    }
+}
+
+/// One component's markers scattered into one chunk of z-planes (starting at plane `p0`) by
+/// [`spread_slabs`].
+struct Scatter<'a> {
+    stc: &'a [Stencil],
+    force: &'a [[f64; 3]],
+    a: usize,
+    d: [usize; 3],
+    inv_h3: f64,
+}
+
+impl Scatter<'_> {
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn run_fma<T: Real>(&self, out: &mut [T], p0: usize, markers: &[u32]) {
+        self.run::<T, true>(out, p0, markers)
+    }
+
+    #[inline(always)]
+    fn run<T: Real, const FMA: bool>(&self, out: &mut [T], p0: usize, markers: &[u32]) {
+        let Scatter { stc, force, a, d, inv_h3 } = *self;
+        let plane = d[0] * d[1];
+        let planes = out.len() / plane;
+        for &l in markers {
+            let l = l as usize;
+            let s = &stc[l];
+            let r = s.clip(d);
+            let fl = force[l][a] * inv_h3;
+            for mk in r[2].0..r[2].1 {
+                let k = (s.base[2] + mk as i64) as usize;
+                if k < p0 || k >= p0 + planes {
+                    continue;
+                }
+                let fz = fl * s.w[2][mk];
+                let o_plane = (k - p0) * plane;
+                if r[0] == (0, 5) && r[1] == (0, 5) {
+                    let o0 = o_plane + s.base[0] as usize + d[0] * s.base[1] as usize;
+                    #[cfg(target_arch = "x86_64")]
+                    if FMA {
+                        // SAFETY: FMA is true only inside `run_fma`, which runs only on a CPU
+                        // with AVX2 and FMA.
+                        if let Some(v) = T::as_f64_slice_mut(out) {
+                            unsafe { simd::spread_plane_f64(v, o0, d[0], &s.w[0], &s.w[1], fz) };
+                            continue;
+                        }
+                        if let Some(v) = T::as_f32_slice_mut(out) {
+                            unsafe { simd::spread_plane_f32(v, o0, d[0], &s.w[0], &s.w[1], fz) };
+                            continue;
+                        }
+                    }
+                    for (mj, wyj) in s.w[1].iter().enumerate() {
+                        let fzy = fz * wyj;
+                        let o = o0 + mj * d[0];
+                        for (v, w) in out[o..o + 5].iter_mut().zip(&s.w[0]) {
+                            *v = T::from_f64(v.to_f64() + fzy * w);
+                        }
+                    }
+                } else {
+                    for mj in r[1].0..r[1].1 {
+                        let j = (s.base[1] + mj as i64) as usize;
+                        let fzy = fz * s.w[1][mj];
+                        let row = o_plane as i64 + s.base[0] + (d[0] * j) as i64;
+                        for mi in r[0].0..r[0].1 {
+                            let v = &mut out[(row + mi as i64) as usize];
+                            *v = T::from_f64(v.to_f64() + fzy * s.w[0][mi]);
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -580,6 +695,65 @@ mod tests {
         for (p, o) in x.iter().zip(&out) {
             for a in 0..3 {
                 assert!((o[a] - lin(a, *p)).abs() < 1e-12, "component {a} at {p:?}: {} vs {}", o[a], lin(a, *p));
+            }
+        }
+    }
+
+    /// The AVX2 + FMA kernels (`ib::simd`, used when the CPU has them) give the portable
+    /// kernels' answer to round-off, for f64 and f32 fields, with markers over the whole box
+    /// (interior supports take the vector path, clipped ones the scalar path in both). Each
+    /// value is a sum of 125 products of O(1) terms, so f64 agrees to 1e-14 of the largest
+    /// value; f32 fields, rounded once from the same f64 sums, to 2 ulp of f32 (2.4e-7).
+    #[test]
+    fn simd_kernels_match_the_portable_ones() {
+        if !fma_available() {
+            eprintln!("this CPU has no AVX2 + FMA: the portable kernels are the only ones in use");
+            return;
+        }
+        let grid = test_grid();
+        let x = random_markers(&grid, 400, 21, 0.0);
+        let force: Vec<[f64; 3]> = offsets(1200, 8).chunks(3).map(|c| [c[0] - 0.5, c[1], -c[2]]).collect();
+        let mut st = Stencils::new();
+        st.update(&grid, &x).unwrap();
+        let u = random_field(&grid, 31);
+        let u32s: Vec<Vec<f32>> = u.iter().map(|v| v.iter().map(|&x| x as f32).collect()).collect();
+        let (mut fast, mut slow) = (vec![[0.0; 3]; x.len()], vec![[0.0; 3]; x.len()]);
+        interpolate(&st, [&u[0], &u[1], &u[2]], &mut fast);
+        interpolate_portable(&st, [&u[0], &u[1], &u[2]], &mut slow);
+        let (mut fast32, mut slow32) = (vec![[0.0; 3]; x.len()], vec![[0.0; 3]; x.len()]);
+        interpolate(&st, [&u32s[0], &u32s[1], &u32s[2]], &mut fast32);
+        interpolate_portable(&st, [&u32s[0], &u32s[1], &u32s[2]], &mut slow32);
+        let mut differ = 0;
+        for l in 0..x.len() {
+            for a in 0..3 {
+                assert!((fast[l][a] - slow[l][a]).abs() <= 1e-14, "marker {l} component {a}: {} vs {}", fast[l][a], slow[l][a]);
+                assert!((fast32[l][a] - slow32[l][a]).abs() <= 1e-14, "f32 marker {l} component {a}: {} vs {}", fast32[l][a], slow32[l][a]);
+                differ += (fast[l][a] != slow[l][a]) as usize;
+            }
+        }
+        // The vector path did run: fused sums in another order differ in the last bits.
+        assert!(differ > 0, "the AVX2 interpolation gave bitwise the portable answer everywhere");
+        fn spread_both<T: Real>(st: &Stencils, grid: &Grid, force: &[[f64; 3]]) -> [[Vec<T>; 3]; 2] {
+            let z = || [0, 1, 2].map(|a| vec![T::ZERO; grid.len(Loc::Face(a))]);
+            let (mut f, mut p) = (z(), z());
+            let [a, b, c] = &mut f;
+            spread_slabs(st, force, [a.as_mut_slice(), b, c]);
+            let [a, b, c] = &mut p;
+            spread_slabs_portable(st, force, [a.as_mut_slice(), b, c]);
+            [f, p]
+        }
+        let [f, p] = spread_both::<f64>(&st, &grid, &force);
+        let max = p.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs()));
+        assert!(max > 0.0);
+        for a in 0..3 {
+            for (x, y) in f[a].iter().zip(&p[a]) {
+                assert!((x - y).abs() <= 1e-14 * max, "f64 spreading: {x} vs {y}");
+            }
+        }
+        let [f, p] = spread_both::<f32>(&st, &grid, &force);
+        for a in 0..3 {
+            for (x, y) in f[a].iter().zip(&p[a]) {
+                assert!(((x - y).abs() as f64) <= 2.0 * f32::EPSILON as f64 * max, "f32 spreading: {x} vs {y}");
             }
         }
     }

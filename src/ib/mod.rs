@@ -1,12 +1,15 @@
 //! # Immersed-boundary coupling
 //!
-//! Kernels ([`kernel`]), interpolation and spreading on the MAC grid ([`interp`]), the explicit
+//! Kernels ([`kernel`]), interpolation and spreading on the MAC grid ([`interp`], with AVX2 + FMA
+//! builds of their interior loops in `simd`), the explicit
 //! stability estimate ([`stability`]), the IB time integrator ([`integrator`]) and structure
 //! output for ParaView ([`vtk`]).
 
 pub mod integrator;
 pub mod interp;
 pub mod kernel;
+#[cfg(target_arch = "x86_64")]
+mod simd;
 pub mod stability;
 pub mod vtk;
 

@@ -1,0 +1,168 @@
+//! # AVX2 + FMA builds of the interior interpolation and spreading kernels
+//!
+//! The portable kernels in `interp` sum one 5 × 5 × 5 support row by row; the compiler keeps
+//! their accumulators on the stack and checks bounds per row. These are the same sums written
+//! with 4-lane f64 vectors: each row of five samples along x is one 4-lane load plus one scalar,
+//!
+//! ```text
+//! interpolation  acc_k(i) = Σ_j wy_j u(i, j, k)        (4 + 1 lanes, one chain of five per plane k)
+//!                col(i)   = Σ_k wz_k acc_k(i)
+//!                J u      = Σ_i wx_i col(i)             (one horizontal sum per component)
+//! spreading      f(i, j, k) += (F wz_k wy_j) wx_i       (one 4-lane load–FMA–store plus one scalar)
+//! ```
+//!
+//! Both are called only for a support wholly inside the array (one bounds check for all 125
+//! samples, done here), and only when the CPU has AVX2 and FMA
+//! ([`super::interp::fma_available`]). Fields stored as f32 are widened to f64 on load and
+//! narrowed on store, as in the portable kernels; every sum is in f64. Results differ from the
+//! portable kernels by round-off (fused multiply–adds, another summation order): test
+//! `simd_kernels_match_the_portable_ones`.
+
+#![cfg(target_arch = "x86_64")]
+
+use std::arch::x86_64::*;
+
+/// Offset of the last sample of the support, plus one, past `o0`.
+#[inline(always)]
+fn support_end(o0: usize, sx: usize, sxy: usize) -> usize {
+    o0 + 4 * sxy + 4 * sx + 5
+}
+
+/// Loads and stores of four consecutive samples as f64 lanes.
+trait Lanes: Copy {
+    unsafe fn load4(p: *const Self) -> __m256d;
+    unsafe fn load1(p: *const Self) -> f64;
+    unsafe fn store4(p: *mut Self, v: __m256d);
+    unsafe fn store1(p: *mut Self, v: f64);
+}
+
+impl Lanes for f64 {
+    #[inline(always)]
+    unsafe fn load4(p: *const f64) -> __m256d {
+        unsafe { _mm256_loadu_pd(p) }
+    }
+    #[inline(always)]
+    unsafe fn load1(p: *const f64) -> f64 {
+        unsafe { *p }
+    }
+    #[inline(always)]
+    unsafe fn store4(p: *mut f64, v: __m256d) {
+        unsafe { _mm256_storeu_pd(p, v) }
+    }
+    #[inline(always)]
+    unsafe fn store1(p: *mut f64, v: f64) {
+        unsafe { *p = v }
+    }
+}
+
+impl Lanes for f32 {
+    #[inline(always)]
+    unsafe fn load4(p: *const f32) -> __m256d {
+        unsafe { _mm256_cvtps_pd(_mm_loadu_ps(p)) }
+    }
+    #[inline(always)]
+    unsafe fn load1(p: *const f32) -> f64 {
+        unsafe { *p as f64 }
+    }
+    #[inline(always)]
+    unsafe fn store4(p: *mut f32, v: __m256d) {
+        unsafe { _mm_storeu_ps(p, _mm256_cvtpd_ps(v)) }
+    }
+    #[inline(always)]
+    unsafe fn store1(p: *mut f32, v: f64) {
+        unsafe { *p = v as f32 }
+    }
+}
+
+#[inline(always)]
+fn hsum(v: __m256d) -> f64 {
+    // SAFETY: plain lane arithmetic on a value; the caller's target features include AVX.
+    unsafe {
+        let lo = _mm256_castpd256_pd128(v);
+        let hi = _mm256_extractf128_pd(v, 1);
+        let s = _mm_add_pd(lo, hi);
+        _mm_cvtsd_f64(_mm_add_sd(s, _mm_unpackhi_pd(s, s)))
+    }
+}
+
+#[inline(always)]
+unsafe fn interp_rows<T: Lanes>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
+    assert!(support_end(o0, sx, sxy) <= u.len(), "interpolation support outside the field");
+    let [wx, wy, wz] = w;
+    // SAFETY: every sample read lies in [o0, support_end) ⊂ u (asserted above); AVX2 and FMA
+    // are enabled in the callers.
+    unsafe {
+        let p = u.as_ptr().add(o0);
+        let mut col4 = _mm256_setzero_pd();
+        let mut col1 = 0.0f64;
+        for (mk, &wzk) in wz.iter().enumerate() {
+            let pk = p.add(mk * sxy);
+            let mut acc4 = _mm256_mul_pd(_mm256_set1_pd(wy[0]), T::load4(pk));
+            let mut acc1 = wy[0] * T::load1(pk.add(4));
+            for (mj, &wyj) in wy.iter().enumerate().skip(1) {
+                let pr = pk.add(mj * sx);
+                acc4 = _mm256_fmadd_pd(_mm256_set1_pd(wyj), T::load4(pr), acc4);
+                acc1 = wyj.mul_add(T::load1(pr.add(4)), acc1);
+            }
+            col4 = _mm256_fmadd_pd(_mm256_set1_pd(wzk), acc4, col4);
+            col1 = wzk.mul_add(acc1, col1);
+        }
+        let wx4 = _mm256_loadu_pd(wx.as_ptr());
+        wx[4].mul_add(col1, hsum(_mm256_mul_pd(wx4, col4)))
+    }
+}
+
+#[inline(always)]
+unsafe fn spread_plane_rows<T: Lanes>(out: &mut [T], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
+    assert!(o0 + 4 * sx + 5 <= out.len(), "spreading support outside the field");
+    // SAFETY: every sample written lies in [o0, o0 + 4 sx + 5) ⊂ out (asserted above); AVX2
+    // and FMA are enabled in the callers.
+    unsafe {
+        let p = out.as_mut_ptr().add(o0);
+        let wx4 = _mm256_loadu_pd(wx.as_ptr());
+        for (mj, &wyj) in wy.iter().enumerate() {
+            let pr = p.add(mj * sx);
+            let fzy = fz * wyj;
+            T::store4(pr, _mm256_fmadd_pd(_mm256_set1_pd(fzy), wx4, T::load4(pr)));
+            T::store1(pr.add(4), fzy.mul_add(wx[4], T::load1(pr.add(4))));
+        }
+    }
+}
+
+/// (J u)(X) for one component of a marker whose whole support is inside `u`: the sum of
+/// w_x(i) w_y(j) w_z(k) u(o0 + i + j sx + k sxy) over i, j, k < 5.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn interp_interior_f64(u: &[f64], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
+    unsafe { interp_rows(u, o0, sx, sxy, w) }
+}
+
+/// [`interp_interior_f64`] for f32 fields.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn interp_interior_f32(u: &[f32], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
+    unsafe { interp_rows(u, o0, sx, sxy, w) }
+}
+
+/// Adds fz·w_y(j)·w_x(i) to out(o0 + i + j sx) for i, j < 5: one z-plane of a marker's
+/// spreading, the whole plane of the support inside `out`.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn spread_plane_f64(out: &mut [f64], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
+    unsafe { spread_plane_rows(out, o0, sx, wx, wy, fz) }
+}
+
+/// [`spread_plane_f64`] for f32 fields.
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn spread_plane_f32(out: &mut [f32], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
+    unsafe { spread_plane_rows(out, o0, sx, wx, wy, fz) }
+}
