@@ -12,7 +12,8 @@
 //! ```
 //!
 //! Both are called only for a support wholly inside the array (one bounds check for all 125
-//! samples, done here), and only when the CPU has AVX2 and FMA
+//! samples, done here; the pointer offsets are then `wrapping_add`, which the dev and test
+//! profiles do not re-check per sample as they do `add`), and only when the CPU has AVX2 and FMA
 //! ([`super::interp::fma_available`]). Fields stored as f32 are widened to f64 on load and
 //! narrowed on store, as in the portable kernels; every sum is in f64. Results differ from the
 //! portable kernels by round-off (fused multiply–adds, another summation order): test
@@ -92,17 +93,21 @@ unsafe fn interp_rows<T: Lanes>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[
     // SAFETY: every sample read lies in [o0, support_end) ⊂ u (asserted above); AVX2 and FMA
     // are enabled in the callers.
     unsafe {
-        let p = u.as_ptr().add(o0);
+        let p = u.as_ptr().wrapping_add(o0);
         let mut col4 = _mm256_setzero_pd();
         let mut col1 = 0.0f64;
-        for (mk, &wzk) in wz.iter().enumerate() {
-            let pk = p.add(mk * sxy);
+        // Index loops, not iterator adapters: the test profile (many codegen units) left
+        // `Skip::next` as a call here.
+        for mk in 0..5 {
+            let wzk = wz[mk];
+            let pk = p.wrapping_add(mk * sxy);
             let mut acc4 = _mm256_mul_pd(_mm256_set1_pd(wy[0]), T::load4(pk));
-            let mut acc1 = wy[0] * T::load1(pk.add(4));
-            for (mj, &wyj) in wy.iter().enumerate().skip(1) {
-                let pr = pk.add(mj * sx);
+            let mut acc1 = wy[0] * T::load1(pk.wrapping_add(4));
+            for mj in 1..5 {
+                let wyj = wy[mj];
+                let pr = pk.wrapping_add(mj * sx);
                 acc4 = _mm256_fmadd_pd(_mm256_set1_pd(wyj), T::load4(pr), acc4);
-                acc1 = wyj.mul_add(T::load1(pr.add(4)), acc1);
+                acc1 = wyj.mul_add(T::load1(pr.wrapping_add(4)), acc1);
             }
             col4 = _mm256_fmadd_pd(_mm256_set1_pd(wzk), acc4, col4);
             col1 = wzk.mul_add(acc1, col1);
@@ -118,13 +123,13 @@ unsafe fn spread_plane_rows<T: Lanes>(out: &mut [T], o0: usize, sx: usize, wx: &
     // SAFETY: every sample written lies in [o0, o0 + 4 sx + 5) ⊂ out (asserted above); AVX2
     // and FMA are enabled in the callers.
     unsafe {
-        let p = out.as_mut_ptr().add(o0);
+        let p = out.as_mut_ptr().wrapping_add(o0);
         let wx4 = _mm256_loadu_pd(wx.as_ptr());
-        for (mj, &wyj) in wy.iter().enumerate() {
-            let pr = p.add(mj * sx);
-            let fzy = fz * wyj;
+        for mj in 0..5 {
+            let pr = p.wrapping_add(mj * sx);
+            let fzy = fz * wy[mj];
             T::store4(pr, _mm256_fmadd_pd(_mm256_set1_pd(fzy), wx4, T::load4(pr)));
-            T::store1(pr.add(4), fzy.mul_add(wx[4], T::load1(pr.add(4))));
+            T::store1(pr.wrapping_add(4), fzy.mul_add(wx[4], T::load1(pr.wrapping_add(4))));
         }
     }
 }
