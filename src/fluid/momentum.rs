@@ -180,16 +180,15 @@ pub(crate) fn predict<T: Real>(
                         usr[i] = v;
                     }
                     if let (Some(mask), false) = (outside, co.damp_all) {
-                        // Exterior damping on this row: cells q − e_a and q.
-                        for i in 0..len {
-                            let q = [lo + i, j, k];
-                            let mut ql = q;
-                            ql[a] -= 1;
-                            let cell =
-                                |qq: [usize; 3]| mask[qq[0] + cn[1] * qq[1] + cn[0] * qq[2]] != 0;
-                            if cell(ql) && cell(q) {
-                                usr[i] -= co.eta * c[i];
-                            }
+                        // Exterior damping on this row: cells q − e_a and q, both rows of
+                        // the mask contiguous along x (a select per face, no index
+                        // arithmetic).
+                        let cq = lo + cn[1] * j + cn[0] * k;
+                        let shift = [1, cn[1], cn[0]][a];
+                        let (m_lo, m_hi) = (&mask[cq - shift..cq - shift + len], &mask[cq..cq + len]);
+                        for (((v, &uc), &l), &h) in usr.iter_mut().zip(c).zip(m_lo).zip(m_hi) {
+                            let damped = *v - co.eta * uc;
+                            *v = if l != 0 && h != 0 { damped } else { *v };
                         }
                     }
                 }
