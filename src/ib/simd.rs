@@ -86,6 +86,8 @@ fn hsum(v: __m256d) -> f64 {
     }
 }
 
+// Index loops on purpose: the iterator adapters stayed calls in the test profile.
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 unsafe fn interp_rows<T: Lanes>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
     assert!(support_end(o0, sx, sxy) <= u.len(), "interpolation support outside the field");
@@ -117,6 +119,7 @@ unsafe fn interp_rows<T: Lanes>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[
     }
 }
 
+#[allow(clippy::needless_range_loop)]
 #[inline(always)]
 unsafe fn spread_plane_rows<T: Lanes>(out: &mut [T], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
     assert!(o0 + 4 * sx + 5 <= out.len(), "spreading support outside the field");
