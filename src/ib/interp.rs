@@ -277,11 +277,8 @@ fn interp_one<T: Real, const FMA: bool>(s: &Stencil, u: &[T], d: [usize; 3]) -> 
         if FMA {
             // SAFETY: FMA is true only inside `interp_chunk_fma`, which runs only on a CPU with
             // AVX2 and FMA.
-            if let Some(v) = T::as_f64_slice(u) {
-                return unsafe { simd::interp_interior_f64(v, o0, sx, sxy, &s.w) };
-            }
-            if let Some(v) = T::as_f32_slice(u) {
-                return unsafe { simd::interp_interior_f32(v, o0, sx, sxy, &s.w) };
+            if let Some(v) = unsafe { simd::interp_interior(u, o0, sx, sxy, &s.w) } {
+                return v;
             }
         }
         // Fast path: the whole 5×5×5 support is inside; one bounds check per row of five.
@@ -424,12 +421,7 @@ impl Scatter<'_> {
                     if FMA {
                         // SAFETY: FMA is true only inside `run_fma`, which runs only on a CPU
                         // with AVX2 and FMA.
-                        if let Some(v) = T::as_f64_slice_mut(out) {
-                            unsafe { simd::spread_plane_f64(v, o0, d[0], &s.w[0], &s.w[1], fz) };
-                            continue;
-                        }
-                        if let Some(v) = T::as_f32_slice_mut(out) {
-                            unsafe { simd::spread_plane_f32(v, o0, d[0], &s.w[0], &s.w[1], fz) };
+                        if unsafe { simd::spread_plane(out, o0, d[0], &s.w[0], &s.w[1], fz) } {
                             continue;
                         }
                     }

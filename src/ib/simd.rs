@@ -21,6 +21,7 @@
 
 #![cfg(target_arch = "x86_64")]
 
+use crate::fluid::Real;
 use std::arch::x86_64::*;
 
 /// Offset of the last sample of the support, plus one, past `o0`.
@@ -86,30 +87,63 @@ fn hsum(v: __m256d) -> f64 {
     }
 }
 
-// Index loops on purpose: the iterator adapters stayed calls in the test profile.
-#[allow(clippy::needless_range_loop)]
+/// (J u)(X) for one component of a marker whose whole support is inside `u`: the sum of
+/// w_x(i) w_y(j) w_z(k) u(o0 + i + j sx + k sxy) over i, j, k < 5, for f64 or f32 fields
+/// (`None` for any other storage type, which this crate does not have).
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
 #[inline(always)]
-unsafe fn interp_rows<T: Lanes>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
+pub unsafe fn interp_interior<T: Real>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> Option<f64> {
+    // SAFETY: the caller's promise is passed on.
+    if let Some(v) = T::as_f64_slice(u) {
+        return Some(unsafe { interp_rows(v, o0, sx, sxy, w) });
+    }
+    T::as_f32_slice(u).map(|v| unsafe { interp_rows(v, o0, sx, sxy, w) })
+}
+
+/// Adds fz·w_y(j)·w_x(i) to out(o0 + i + j sx) for i, j < 5: one z-plane of a marker's
+/// spreading, the whole plane of the support inside `out`, for f64 or f32 fields (false, and
+/// nothing added, for any other storage type).
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA.
+#[inline(always)]
+pub unsafe fn spread_plane<T: Real>(out: &mut [T], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) -> bool {
+    // SAFETY: the caller's promise is passed on.
+    if let Some(v) = T::as_f64_slice_mut(out) {
+        unsafe { spread_plane_rows(v, o0, sx, wx, wy, fz) };
+        return true;
+    }
+    if let Some(v) = T::as_f32_slice_mut(out) {
+        unsafe { spread_plane_rows(v, o0, sx, wx, wy, fz) };
+        return true;
+    }
+    false
+}
+
+// Index loops on purpose, not iterator adapters: the test profile (many codegen units) left
+// `Skip::next` as a call in these loops.
+#[allow(clippy::needless_range_loop)]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn interp_rows<L: Lanes>(u: &[L], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
     assert!(support_end(o0, sx, sxy) <= u.len(), "interpolation support outside the field");
     let [wx, wy, wz] = w;
-    // SAFETY: every sample read lies in [o0, support_end) ⊂ u (asserted above); AVX2 and FMA
-    // are enabled in the callers.
+    // SAFETY: every sample read lies in [o0, support_end) ⊂ u (asserted above).
     unsafe {
         let p = u.as_ptr().wrapping_add(o0);
         let mut col4 = _mm256_setzero_pd();
         let mut col1 = 0.0f64;
-        // Index loops, not iterator adapters: the test profile (many codegen units) left
-        // `Skip::next` as a call here.
         for mk in 0..5 {
             let wzk = wz[mk];
             let pk = p.wrapping_add(mk * sxy);
-            let mut acc4 = _mm256_mul_pd(_mm256_set1_pd(wy[0]), T::load4(pk));
-            let mut acc1 = wy[0] * T::load1(pk.wrapping_add(4));
+            let mut acc4 = _mm256_mul_pd(_mm256_set1_pd(wy[0]), L::load4(pk));
+            let mut acc1 = wy[0] * L::load1(pk.wrapping_add(4));
             for mj in 1..5 {
                 let wyj = wy[mj];
                 let pr = pk.wrapping_add(mj * sx);
-                acc4 = _mm256_fmadd_pd(_mm256_set1_pd(wyj), T::load4(pr), acc4);
-                acc1 = wyj.mul_add(T::load1(pr.wrapping_add(4)), acc1);
+                acc4 = _mm256_fmadd_pd(_mm256_set1_pd(wyj), L::load4(pr), acc4);
+                acc1 = wyj.mul_add(L::load1(pr.wrapping_add(4)), acc1);
             }
             col4 = _mm256_fmadd_pd(_mm256_set1_pd(wzk), acc4, col4);
             col1 = wzk.mul_add(acc1, col1);
@@ -120,57 +154,19 @@ unsafe fn interp_rows<T: Lanes>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[
 }
 
 #[allow(clippy::needless_range_loop)]
-#[inline(always)]
-unsafe fn spread_plane_rows<T: Lanes>(out: &mut [T], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn spread_plane_rows<L: Lanes>(out: &mut [L], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
     assert!(o0 + 4 * sx + 5 <= out.len(), "spreading support outside the field");
-    // SAFETY: every sample written lies in [o0, o0 + 4 sx + 5) ⊂ out (asserted above); AVX2
-    // and FMA are enabled in the callers.
+    // SAFETY: every sample written lies in [o0, o0 + 4 sx + 5) ⊂ out (asserted above).
     unsafe {
         let p = out.as_mut_ptr().wrapping_add(o0);
         let wx4 = _mm256_loadu_pd(wx.as_ptr());
         for mj in 0..5 {
             let pr = p.wrapping_add(mj * sx);
             let fzy = fz * wy[mj];
-            T::store4(pr, _mm256_fmadd_pd(_mm256_set1_pd(fzy), wx4, T::load4(pr)));
-            T::store1(pr.wrapping_add(4), fzy.mul_add(wx[4], T::load1(pr.wrapping_add(4))));
+            L::store4(pr, _mm256_fmadd_pd(_mm256_set1_pd(fzy), wx4, L::load4(pr)));
+            L::store1(pr.wrapping_add(4), fzy.mul_add(wx[4], L::load1(pr.wrapping_add(4))));
         }
     }
-}
-
-/// (J u)(X) for one component of a marker whose whole support is inside `u`: the sum of
-/// w_x(i) w_y(j) w_z(k) u(o0 + i + j sx + k sxy) over i, j, k < 5.
-///
-/// # Safety
-/// The CPU must have AVX2 and FMA.
-#[target_feature(enable = "avx2,fma")]
-pub unsafe fn interp_interior_f64(u: &[f64], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
-    unsafe { interp_rows(u, o0, sx, sxy, w) }
-}
-
-/// [`interp_interior_f64`] for f32 fields.
-///
-/// # Safety
-/// The CPU must have AVX2 and FMA.
-#[target_feature(enable = "avx2,fma")]
-pub unsafe fn interp_interior_f32(u: &[f32], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
-    unsafe { interp_rows(u, o0, sx, sxy, w) }
-}
-
-/// Adds fz·w_y(j)·w_x(i) to out(o0 + i + j sx) for i, j < 5: one z-plane of a marker's
-/// spreading, the whole plane of the support inside `out`.
-///
-/// # Safety
-/// The CPU must have AVX2 and FMA.
-#[target_feature(enable = "avx2,fma")]
-pub unsafe fn spread_plane_f64(out: &mut [f64], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
-    unsafe { spread_plane_rows(out, o0, sx, wx, wy, fz) }
-}
-
-/// [`spread_plane_f64`] for f32 fields.
-///
-/// # Safety
-/// The CPU must have AVX2 and FMA.
-#[target_feature(enable = "avx2,fma")]
-pub unsafe fn spread_plane_f32(out: &mut [f32], o0: usize, sx: usize, wx: &[f64; 5], wy: &[f64; 5], fz: f64) {
-    unsafe { spread_plane_rows(out, o0, sx, wx, wy, fz) }
 }
