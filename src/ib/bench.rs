@@ -220,7 +220,8 @@ fn fsi_step_throughput() {
 /// valve + aorta in their own order, (b) the same markers sorted along a Morton curve of their
 /// cells, (c) every tenth of (b) (a sparse cloud: poor reuse of field rows), and (d) 50,000
 /// markers packed into an 8³ grid whose fields fit in L1. If the operators were bound by the
-/// memory hierarchy, (b) and (d) would be much cheaper than (a). Figures: BENCHMARKS.md,
+/// memory hierarchy, (b) and (d) would be much cheaper than (a). Interpolation and spreading are
+/// timed twice, with the AVX2 + FMA kernels where the CPU has them and with the portable ones. Figures: BENCHMARKS.md,
 /// immersed boundary, round 5.
 #[test]
 #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::per_marker_cost -- --ignored --nocapture"]
