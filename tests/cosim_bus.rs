@@ -25,10 +25,8 @@ fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cusp-cosim-bus-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+fn tmp(name: &str) -> lpn::scratch::ScratchFile {
+    lpn::scratch::ScratchDir::new("cosim-bus").file(name)
 }
 
 fn prefix(test: &str) -> String {
@@ -373,18 +371,19 @@ fn time_steps(circ: &mut dyn Circulation, steps: u64) -> Vec<f64> {
 #[ignore = "benchmark: cargo test --test cosim_bus bench_round_trip -- --ignored --nocapture"]
 fn bench_round_trip() {
     let steps = 20_000;
+    let dir = lpn::scratch::ScratchDir::new("cosim-bench");
     let mut native = Model::from_file(&model_path("rcr")).unwrap();
     let (n_med, n_p99) = percentiles(time_steps(&mut native, steps));
-    let mut rec = Recorder::create(tmp("bench_native.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions::default()).unwrap();
+    let mut rec = Recorder::create(dir.join("bench_native.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions::default()).unwrap();
     let (r_med, r_p99) = percentiles(time_steps(&mut rec, steps));
     rec.finish().unwrap();
-    let mut rec = Recorder::create(tmp("bench_native64.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { flush_every: 64, ..Default::default() }).unwrap();
+    let mut rec = Recorder::create(dir.join("bench_native64.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { flush_every: 64, ..Default::default() }).unwrap();
     let (r64_med, r64_p99) = percentiles(time_steps(&mut rec, steps));
     let (_, st) = rec.finish().unwrap();
-    let mut rec = Recorder::create(tmp("bench_lz4.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { compression: Some(mcap::Compression::Zstd), ..Default::default() }).unwrap();
+    let mut rec = Recorder::create(dir.join("bench_lz4.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { compression: Some(mcap::Compression::Zstd), ..Default::default() }).unwrap();
     let (lz_med, lz_p99) = percentiles(time_steps(&mut rec, steps));
     let (_, st_lz) = rec.finish().unwrap();
-    let mut rec = Recorder::create(tmp("bench_none.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { compression: None, ..Default::default() }).unwrap();
+    let mut rec = Recorder::create(dir.join("bench_none.mcap"), Model::from_file(&model_path("rcr")).unwrap(), RecorderOptions { compression: None, ..Default::default() }).unwrap();
     let (nc_med, nc_p99) = percentiles(time_steps(&mut rec, steps));
     let (_, st_nc) = rec.finish().unwrap();
     let mut loopback = cusp::coupling::Remote::hello(cusp::coupling::Loopback::new(Box::new(Model::from_file(&model_path("rcr")).unwrap())), "bench").unwrap();
@@ -392,7 +391,7 @@ fn bench_round_trip() {
     let mut served = serve(&model_path("rcr"), "bench");
     let mut remote = connect(&served.opts, "bench", Duration::from_secs(20), Duration::from_secs(10)).unwrap();
     let (z_med, z_p99) = percentiles(time_steps(&mut remote, steps));
-    let mut rec = Recorder::create(tmp("bench_remote.mcap"), remote, RecorderOptions::default()).unwrap();
+    let mut rec = Recorder::create(dir.join("bench_remote.mcap"), remote, RecorderOptions::default()).unwrap();
     let (zr_med, zr_p99) = percentiles(time_steps(&mut rec, steps));
     let (mut remote, _) = rec.finish().unwrap();
     remote.shutdown("bench done").unwrap();

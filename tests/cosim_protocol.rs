@@ -19,10 +19,8 @@ fn model(name: &str) -> Model {
     Model::from_file(&models().join(format!("{name}.toml"))).unwrap()
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cusp-cosim-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+fn tmp(name: &str) -> lpn::scratch::ScratchFile {
+    lpn::scratch::ScratchDir::new("cosim").file(name)
 }
 
 /// The 3D stand-in: tube with a valve between the ventricle table and the aorta.
@@ -410,7 +408,8 @@ fn golden_recording_replays_bitwise() {
 
 /// Package `lpn/models/<name>.toml` as an FMI 2.0 co-simulation FMU with `cusp fmu`, or None
 /// (with a printed reason) when the FMU binary has not been built (`cargo build -p fmu`).
-fn package_fmu(name: &str) -> Option<PathBuf> {
+/// The packaged FMU, in a scratch folder that lives as long as the first value.
+fn package_fmu(name: &str) -> Option<(lpn::scratch::ScratchFile, PathBuf)> {
     let exe = PathBuf::from(env!("CARGO_BIN_EXE_cusp"));
     let so = exe.parent().unwrap().join("libcusp_fmu.so");
     if !so.exists() {
@@ -432,14 +431,15 @@ fn package_fmu(name: &str) -> Option<PathBuf> {
         .status()
         .unwrap();
     assert!(st.success(), "cusp fmu failed");
-    std::fs::read_dir(&out).unwrap().filter_map(|e| e.ok().map(|e| e.path())).find(|p| p.extension().is_some_and(|x| x == "fmu"))
+    let fmu = std::fs::read_dir(&out).unwrap().filter_map(|e| e.ok().map(|e| e.path())).find(|p| p.extension().is_some_and(|x| x == "fmu"))?;
+    Some((out, fmu))
 }
 
 // Issue 5: the RCR as an FMU loaded in process gives bitwise the native model's pressures under
 // the same solver code, explicit and implicit (the latter exercises FMU state get/set rollback).
 #[test]
 fn fmu_circulation_matches_native_bitwise() {
-    let Some(fmu) = package_fmu("rcr") else { return };
+    let Some((_dir, fmu)) = package_fmu("rcr") else { return };
     let mut f = cusp::coupling::load_circulation(&fmu).unwrap();
     assert_eq!(f.ports().len(), 1);
     assert_eq!(f.ports()[0].name, "aorta");

@@ -36,7 +36,7 @@ fn fmu_steps_per_second() {
     let exe = PathBuf::from(env!("CARGO_BIN_EXE_cusp"));
     let dir = exe.parent().unwrap();
     let binary = [dir.join("libcusp_fmu.so"), dir.join("deps/libcusp_fmu.so")].into_iter().find(|p| p.is_file()).expect("libcusp_fmu.so");
-    let out_dir = std::env::temp_dir().join(format!("cusp-fmu-bench-{}", std::process::id()));
+    let out_dir = lpn::scratch::ScratchDir::new("fmu-bench");
     let st = Command::new(&exe).args(["fmu", "--all", "-o"]).arg(&out_dir).arg("--binary").arg(&binary).output().unwrap();
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stderr));
     let n = 1600;
@@ -61,5 +61,4 @@ fn fmu_steps_per_second() {
             println!("| {m} | {native:.0} | {ver} | {lp:.0} | {cs:.0} | {me:.0} | {:.0} |", native / lp);
         }
     }
-    let _ = std::fs::remove_dir_all(&out_dir);
 }

@@ -43,8 +43,7 @@ fn shipped_fmus_pass_fmpy_and_fmuloader() {
         return;
     };
     let binary = fmu_binary().expect("libcusp_fmu.so not built next to the cusp binary; run `cargo build -p fmu` (cargo test --workspace builds it)");
-    let root = std::env::temp_dir().join(format!("cusp-fmu-test-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
+    let root = lpn::scratch::ScratchDir::new("fmu-test");
     let (coarse, fine) = (root.join("coarse"), root.join("fine"));
     cusp(&["--all", "-o", coarse.to_str().unwrap()], &binary);
     cusp(&["--all", "-o", fine.to_str().unwrap(), "--substeps", "100", "--me-reference", "--constant-flow", "90"], &binary);
@@ -52,7 +51,6 @@ fn shipped_fmus_pass_fmpy_and_fmuloader() {
     let out = Command::new(&py).arg(&script).arg(&coarse).arg(&fine).output().expect("run python");
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     println!("{text}");
-    let _ = std::fs::remove_dir_all(&root);
     assert!(out.status.success(), "FMU checks failed:\n{text}");
     assert!(text.contains("all passed"));
 }

@@ -3,7 +3,7 @@
 //! same command again with `--reuse` (nothing reruns). About 30 s on a busy 2-core machine (four
 //! runs of 45–90 steps at Δx = 0.2 cm).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 fn cusp() -> Command {
@@ -12,9 +12,10 @@ fn cusp() -> Command {
     c
 }
 
-fn out_dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cusp-ladder-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+/// A fresh scratch folder for the ladder to make (the ladder refuses an existing output folder).
+fn out_dir(name: &str) -> lpn::scratch::ScratchDir {
+    let d = lpn::scratch::ScratchDir::new(&format!("ladder-{name}"));
+    std::fs::remove_dir(&d).unwrap();
     d
 }
 
@@ -144,7 +145,6 @@ fn tiny_ladder_writes_five_rows_with_a_finite_baseline_and_reuses_them() {
     // And once more: the continued run is now a finished one, reused as such.
     let (_, stderr) = ladder(&["--reuse"]);
     assert_eq!(stderr.matches("reused the finished run").count(), 5, "{stderr}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

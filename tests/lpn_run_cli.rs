@@ -7,10 +7,8 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cusp-lpn-run-{}", std::process::id()));
-    std::fs::create_dir_all(&d).expect("temp dir");
-    d.join(name)
+fn tmp(name: &str) -> lpn::scratch::ScratchFile {
+    lpn::scratch::ScratchDir::new("lpn-run").file(name)
 }
 
 fn cusp(args: &[&std::ffi::OsStr]) -> std::process::Output {

@@ -30,14 +30,13 @@ fn tube_run(set: &[String], opts: &RunOptions, tag: &str) -> (fsi::FsiSummary, V
     let path = root().join("scenes").join("valve-in-tube.toml");
     let Scene::Tube(s) = Scene::from_file_with(&path, set).unwrap() else { panic!() };
     let mut a = s.build_with::<f64>(0.2).unwrap();
-    let d = std::env::temp_dir().join(format!("cusp-scene-{tag}-{}", std::process::id()));
+    let d = lpn::scratch::ScratchDir::new(&format!("scene-{tag}"));
     let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, opts, Some(&d)).unwrap();
     let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
     let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = header.iter().position(|h| *h == "q_lv_ml_s").unwrap();
     let q: Vec<f64> = lines.map(|l| l.split(',').nth(col).unwrap().parse().unwrap()).collect();
-    let _ = std::fs::remove_dir_all(&d);
     (sum, q)
 }
 
@@ -144,7 +143,7 @@ fn tube_scene_short_coupled_run_in_process() {
     let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
     let mut a = s.build(0.2).unwrap();
     assert_eq!(a.ib.model().names().len(), 3);
-    let dir = std::env::temp_dir().join(format!("cusp-scene-tube-{}", std::process::id()));
+    let dir = lpn::scratch::ScratchDir::new("scene-tube");
     let steps = 12;
     // A summary period of 4e-5 s (about 4.5 steps): beats 1 and 2 are complete, and the
     // summary must say it uses the last complete one (the t = 0 state opens beat 1).
@@ -193,13 +192,12 @@ fn tube_scene_short_coupled_run_in_process() {
     assert!(rec.complete);
     // hello-free in process: initialize + one advance per step.
     assert_eq!(rec.exchanges().count() as u64, 1 + steps);
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[cfg(feature = "bus")]
 #[test]
 fn cusp_run_over_zenoh_writes_a_complete_mcap() {
-    let dir = std::env::temp_dir().join(format!("cusp-scene-zenoh-{}", std::process::id()));
+    let dir = lpn::scratch::ScratchDir::new("scene-zenoh");
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_cusp"))
         .args(["run", "scenes/valve-in-tube.toml", "--beats", "0.0002", "--quiet", "-o"])
         .arg(&dir)
@@ -220,7 +218,6 @@ fn cusp_run_over_zenoh_writes_a_complete_mcap() {
     assert_eq!(rec.exchanges().count() as u64, 2 + steps, "initialize + one advance per step + the final checkpoint's save, every one recorded");
     assert_eq!(rec.exchanges().last().map(|(q, _)| q.message.kind()), Some("save"));
     assert!(dir.join("checkpoint.bin").exists(), "a run writes a checkpoint at its end by default");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A step far past the stability limit (10× the tube's IB estimate, fixed) stops the run with
@@ -231,7 +228,7 @@ fn a_run_that_blows_up_leaves_the_state_that_did_it() {
     let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
     let mut a = s.build_with::<f64>(0.2).unwrap();
     let est = a.ib.stable_dt().unwrap().dt;
-    let d = std::env::temp_dir().join(format!("cusp-scene-blowup-{}", std::process::id()));
+    let d = lpn::scratch::ScratchDir::new("scene-blowup");
     let opts = RunOptions { dt: DtChoice::Fixed(10.0 * est), ..tiny_opts(400) };
     let e = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap_err().to_string();
     assert!(e.contains("unstable") || e.contains("marker"), "{e}");
@@ -242,7 +239,6 @@ fn a_run_that_blows_up_leaves_the_state_that_did_it() {
         let bytes = std::fs::read(d.join(f)).unwrap();
         assert!(bytes.windows(magic.len()).any(|w| w == magic), "{f} is not the VTK file it should be");
     }
-    let _ = std::fs::remove_dir_all(&d);
 }
 
 /// `cusp run --resume` over Zenoh: a run of 11 steps with a checkpoint after every step (the
@@ -258,7 +254,7 @@ fn cusp_run_resumes_over_zenoh_from_its_checkpoint() {
         assert!(out.status.success(), "cusp run {extra:?}: {stderr}");
         stderr
     };
-    let dir = |tag: &str| std::env::temp_dir().join(format!("cusp-scene-resume-{tag}-{}", std::process::id()));
+    let dir = |tag: &str| lpn::scratch::ScratchDir::new(&format!("scene-resume-{tag}"));
     let (d1, d2) = (dir("straight"), dir("resumed"));
     run(&["--beats", "0.0004", "--checkpoint-every", "0"], &d1);
     assert!(!d1.join("checkpoint.bin").exists());
@@ -269,8 +265,6 @@ fn cusp_run_resumes_over_zenoh_from_its_checkpoint() {
     assert!(a == b, "pressures_flows.csv differs:\n{a}\n---\n{b}");
     let rec = cusp::coupling::read_recording(d2.join("exchanges.mcap")).unwrap();
     assert!(rec.complete && rec.metadata.get("transport").map(String::as_str) == Some("zenoh"));
-    let _ = std::fs::remove_dir_all(&d1);
-    let _ = std::fs::remove_dir_all(&d2);
 }
 
 /// `[fluid] precision = "f32"`: the same tube run with grid fields in f32 reports f32 and follows
@@ -286,8 +280,8 @@ fn tube_scene_in_f32_follows_f64() {
     let opts = tiny_opts(steps);
     let mut a64 = s.build_with::<f64>(0.2).unwrap();
     let mut a32 = s.build_with::<f32>(0.2).unwrap();
-    let d64 = std::env::temp_dir().join(format!("cusp-scene-f64-{}", std::process::id()));
-    let d32 = std::env::temp_dir().join(format!("cusp-scene-f32-{}", std::process::id()));
+    let d64 = lpn::scratch::ScratchDir::new("scene-f64");
+    let d32 = lpn::scratch::ScratchDir::new("scene-f32");
     let s64 = fsi::run_coupled(&mut a64, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d64)).unwrap();
     let s32 = fsi::run_coupled(&mut a32, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d32)).unwrap();
     assert_eq!((s64.precision.as_str(), s32.precision.as_str()), ("f64", "f32"));
@@ -308,8 +302,6 @@ fn tube_scene_in_f32_follows_f64() {
     let dx = a64.ib.positions().iter().zip(a32.ib.positions()).fold(0.0f64, |m, (p, r)| m.max((0..3).map(|k| (p[k] - r[k]).abs()).fold(0.0, f64::max)));
     assert!(dx < 1e-7, "markers differ by {dx:e} cm");
     eprintln!("f32 against f64 over {steps} steps: q_lv differs by {diff:e} of max |q| {scale:e} ml/s; markers by {dx:e} cm");
-    let _ = std::fs::remove_dir_all(&d64);
-    let _ = std::fs::remove_dir_all(&d32);
 }
 
 /// `[fluid] penalty_rate` holds η/ρ fixed in physical units. Set to ¼/Δt of the run's own Δt it
@@ -464,14 +456,13 @@ fn implicit_coupling_agrees_within_each_step() {
     let steps = 12;
     let run = |coupling: Scheme, tag: &str| {
         let mut a = s.build_with::<f64>(0.2).unwrap();
-        let d = std::env::temp_dir().join(format!("cusp-scene-coupling-{tag}-{}", std::process::id()));
+        let d = lpn::scratch::ScratchDir::new(&format!("scene-coupling-{tag}"));
         let opts = RunOptions { coupling, ..tiny_opts(steps) };
         let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap();
         let csv = std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap();
         let mut lines = csv.lines().filter(|l| !l.starts_with('#'));
         let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
         let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
-        let _ = std::fs::remove_dir_all(&d);
         // The circulation's last answer against what the 3D side used in the last step (dyn/cm²).
         let used = a.ib.fluid().port_pressures();
         let names: Vec<String> = a.ib.fluid().ports().into_iter().map(|(n, _)| n).collect();
@@ -507,7 +498,7 @@ fn implicit_coupling_agrees_within_each_step() {
 #[test]
 fn a_resumed_run_writes_what_the_uninterrupted_run_writes() {
     let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
-    let dir = |tag: &str| std::env::temp_dir().join(format!("cusp-scene-ckpt-{tag}-{}", std::process::id()));
+    let dir = |tag: &str| lpn::scratch::ScratchDir::new(&format!("scene-ckpt-{tag}"));
     let base = RunOptions { every: 3, metrics_every: 5, ..tiny_opts(23) };
     let go = |opts: &RunOptions, d: &std::path::Path| {
         let mut a = s.build_with::<f64>(0.2).unwrap();
@@ -559,6 +550,4 @@ fn a_resumed_run_writes_what_the_uninterrupted_run_writes() {
     // A fresh run into the directory removes the old checkpoint (its tables are overwritten).
     go(&RunOptions { max_steps: Some(2), ..base.clone() }, &d2).unwrap();
     assert!(!d2.join("checkpoint.bin").exists(), "a stale checkpoint survived a fresh run");
-    let _ = std::fs::remove_dir_all(&d1);
-    let _ = std::fs::remove_dir_all(&d2);
 }

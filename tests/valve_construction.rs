@@ -353,8 +353,7 @@ fn bad_parameters_are_clear_errors() {
 #[test]
 fn vtk_polydata_is_consistent() {
     let v = build(&ValveSpec::new(Variant::FusedNcLc, 24)).unwrap();
-    let dir = std::env::temp_dir().join(format!("cusp_valve_vtk_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = lpn::scratch::ScratchDir::new("valve-vtk");
     let path = dir.join("v.vtk");
     pictures::write_vtk(&path, &v.lattice, &v.initial, "fused NC/LC").unwrap();
     let text = std::fs::read_to_string(&path).unwrap();
@@ -364,7 +363,6 @@ fn vtk_polydata_is_consistent() {
     assert_eq!(lines[4], format!("POINTS {np} double"));
     let nq = v.lattice.n * (v.lattice.kmax - 1);
     assert_eq!(lines[5 + np], format!("POLYGONS {nq} {}", 5 * nq));
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// The leaflet layers may not create a fibre strain the mid-surface design does not have. The

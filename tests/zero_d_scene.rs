@@ -9,11 +9,8 @@ fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cusp-zero-d-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn scratch(name: &str) -> lpn::scratch::ScratchDir {
+    lpn::scratch::ScratchDir::new(&format!("zero-d-{name}"))
 }
 
 // Periodic: consecutive beats agree to the scene's 0.01 mmHg. Physiological bands as filed:

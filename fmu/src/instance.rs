@@ -825,10 +825,8 @@ mod tests {
     }
 
     /// A resources folder holding `<name>.toml` as model.toml (and the LV table).
-    fn resources(name: &str) -> (PathBuf, String) {
-        let dir = std::env::temp_dir().join(format!("cusp-fmu-unit-{name}-{}-{:?}", std::process::id(), std::thread::current().id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
+    fn resources(name: &str) -> (lpn::scratch::ScratchDir, String) {
+        let dir = lpn::scratch::ScratchDir::new(&format!("fmu-unit-{name}"));
         std::fs::copy(models_dir().join(format!("{name}.toml")), dir.join(MODEL_FILE)).unwrap();
         let _ = std::fs::copy(models_dir().join("lv_pressure.csv"), dir.join("lv_pressure.csv"));
         let m = Model::from_file(&dir.join(MODEL_FILE)).unwrap();
@@ -836,9 +834,29 @@ mod tests {
         (dir, token)
     }
 
-    fn instance(name: &str, kind: Kind) -> Instance {
+    /// An instance with its resources folder, which `reset` reads again (removed on drop).
+    struct TestInstance {
+        inst: Instance,
+        _dir: lpn::scratch::ScratchDir,
+    }
+
+    impl std::ops::Deref for TestInstance {
+        type Target = Instance;
+        fn deref(&self) -> &Instance {
+            &self.inst
+        }
+    }
+
+    impl std::ops::DerefMut for TestInstance {
+        fn deref_mut(&mut self) -> &mut Instance {
+            &mut self.inst
+        }
+    }
+
+    fn instance(name: &str, kind: Kind) -> TestInstance {
         let (dir, token) = resources(name);
-        Instance::new("t", FmiVersion::V2, kind, dir.to_str().unwrap(), &token, Logger::None, false).unwrap()
+        let inst = Instance::new("t", FmiVersion::V2, kind, dir.to_str().unwrap(), &token, Logger::None, false).unwrap();
+        TestInstance { inst, _dir: dir }
     }
 
     fn flow_vrs(i: &Instance) -> Vec<u32> {
@@ -992,7 +1010,8 @@ mod tests {
         let want = (90.0 - 1.1e5 / r_d) / c;
         assert!((d[0] - want).abs() <= 1e-12 * want.abs().max(1.0), "{} vs {want}", d[0]);
         let mut p = [0.0];
-        inst.get_real(&pressure_vrs(&inst), &mut p).unwrap();
+        let vrs = pressure_vrs(&inst);
+        inst.get_real(&vrs, &mut p).unwrap();
         let want_p = 1.1e5 + 83.6698 * 90.0;
         assert!((p[0] - want_p).abs() <= 1e-12 * want_p, "{} vs {want_p}", p[0]);
         assert!(matches!(inst.set_continuous_states(&[1.0, 2.0]), Err(FmuError::BadArgument { .. })));

@@ -275,9 +275,7 @@ mod tests {
     #[test]
     fn writes_fmu_layout_and_companions() {
         let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("../lpn/models");
-        let out = std::env::temp_dir().join(format!("cusp-fmu-pkg-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&out);
-        std::fs::create_dir_all(&out).unwrap();
+        let out = lpn::scratch::ScratchDir::new("fmu-pkg");
         let fake_so = out.join("libfake.so");
         std::fs::write(&fake_so, b"\x7fELF not really").unwrap();
         let e = Experiment { stop_s: 0.2, ..DEFAULT_EXPERIMENT };

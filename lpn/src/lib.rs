@@ -33,6 +33,8 @@ pub mod error;
 pub mod model;
 pub mod network;
 pub mod protocol;
+#[doc(hidden)]
+pub mod scratch;
 pub mod svzerod;
 pub mod table;
 pub mod units;

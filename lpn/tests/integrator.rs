@@ -290,8 +290,7 @@ inlet = "b"
 outlet = "ground"
 r = 90.0
 "#;
-    let dir = std::env::temp_dir().join(format!("lpn-diode-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = lpn::scratch::ScratchDir::new("lpn-diode");
     // A triangle wave in mmHg: linear interpolation reproduces it exactly.
     std::fs::write(dir.join("sine.csv"), "t_s,p_mmHg\n0,-50\n0.5,50\n1.0,-50\n").unwrap();
     let mut m = Model::from_toml_str(m_text, "diode.toml", &dir).unwrap();

@@ -2,12 +2,10 @@
 //! table not increasing in time or not periodic) give an error naming file, key and value.
 
 use lpn::{LpnError, Model};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-fn scratch(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("lpn-model-files-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn scratch(name: &str) -> lpn::scratch::ScratchDir {
+    lpn::scratch::ScratchDir::new(&format!("lpn-model-files-{name}"))
 }
 
 const GOOD: &str = r#"

@@ -68,8 +68,7 @@ fn own_models_match_svzerodsolver() {
         "expected the project's svZeroD test models in {}",
         dir.display()
     );
-    let tmp = std::env::temp_dir().join(format!("cusp-svzerod-py-{}", std::process::id()));
-    std::fs::create_dir_all(&tmp).expect("temp dir");
+    let tmp = lpn::scratch::ScratchDir::new("svzerod-py");
     // Start every Python run at once (each spends most of its time importing), then check.
     let runs: Vec<_> = models
         .iter()
@@ -161,6 +160,5 @@ fn own_models_match_svzerodsolver() {
             rows.len()
         );
     }
-    let _ = std::fs::remove_dir_all(&tmp);
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -164,55 +164,67 @@ fn interpolation_and_spreading_throughput() {
 }
 
 /// The full FSI step at the paper's Δx = 0.1 box with ~50k markers: cell-steps per second on 1
-/// and 2 threads, and where the time goes.
+/// and 2 threads, f64 and f32 grid fields alternating (two rounds, so that the ratio is read
+/// side by side on this shared machine), and where the time goes.
 #[test]
 #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench -- --ignored --nocapture --test-threads=1"]
 fn fsi_step_throughput() {
-    use crate::fluid::{BoundaryBuilder, FluidParams, FluidSolver};
-    use crate::ib::{IbParams, IbSystem, IbTimes};
     let grid = paper_coarse_grid();
     let s = synthetic_valve_and_aorta(&grid);
     for threads in [1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
-        pool.install(|| {
-            let bnd = BoundaryBuilder::paper(grid).build().expect("paper boundary");
-            let fluid = FluidSolver::<f64>::new(grid, FluidParams::default(), bnd).expect("fluid");
-            let mut sys = IbSystem::new(fluid, &s, IbParams::default()).expect("IB system");
-            let est = sys.stable_dt().expect("estimate");
-            let dt = 2.0e-5f64.min(0.5 * est.dt);
-            println!("{est}; Δt = {dt:.2e} s");
-            for _ in 0..3 {
-                sys.step(dt).expect("stable warm-up step");
-            }
-            let steps = 10;
-            let mut times = IbTimes::default();
-            let t0 = Instant::now();
-            let c0 = cpu_time();
-            let mut cg = 0;
-            for _ in 0..steps {
-                let r = sys.step(dt).expect("stable step");
-                times.add(&r.times);
-                cg += r.fluid.poisson.iterations;
-            }
-            let wall = t0.elapsed().as_secs_f64() / steps as f64;
-            let cpu = (cpu_time() - c0) / steps as f64;
-            let per = |t: f64| 1e3 * t / steps as f64;
-            println!(
-                "FSI {threads} thr: {:.1} ms/step wall = {:.2e} cell-steps/s ({:.1} ms/step on-CPU = {:.2e} cell-steps per CPU-second) | phases (wall): stencils {:.1} interp {:.1} forces {:.1} spread {:.1} fluid {:.1} update {:.1} ms | {:.1} CG its/step | {sys}",
-                1e3 * wall,
-                grid.cells() as f64 / wall,
-                1e3 * cpu,
-                grid.cells() as f64 / cpu,
-                per(times.stencils),
-                per(times.interpolate),
-                per(times.forces),
-                per(times.spread),
-                per(times.fluid),
-                per(times.update),
-                cg as f64 / steps as f64
-            );
-        });
+        for round in 1..=2 {
+            let a = pool.install(|| fsi_steps::<f64>(&grid, &s, threads, round));
+            let b = pool.install(|| fsi_steps::<f32>(&grid, &s, threads, round));
+            println!("FSI {threads} thr round {round}: f64 / f32 wall per step = {:.2}", a / b);
+        }
     }
+}
+
+/// Ten timed FSI steps after three warm-up steps (one line of phases); returns wall s per step.
+fn fsi_steps<T: Real>(grid: &Grid, s: &[Structure], threads: usize, round: usize) -> f64 {
+    use crate::fluid::{BoundaryBuilder, FluidParams, FluidSolver};
+    use crate::ib::{IbParams, IbSystem, IbTimes};
+    let bnd = BoundaryBuilder::paper(*grid).build().expect("paper boundary");
+    let fluid = FluidSolver::<T>::new(*grid, FluidParams::default(), bnd).expect("fluid");
+    let mut sys = IbSystem::new(fluid, s, IbParams::default()).expect("IB system");
+    let est = sys.stable_dt().expect("estimate");
+    let dt = 2.0e-5f64.min(0.5 * est.dt);
+    if round == 1 {
+        println!("{est}; Δt = {dt:.2e} s");
+    }
+    for _ in 0..3 {
+        sys.step(dt).expect("stable warm-up step");
+    }
+    let steps = 10;
+    let mut times = IbTimes::default();
+    let t0 = Instant::now();
+    let c0 = cpu_time();
+    let mut cg = 0;
+    for _ in 0..steps {
+        let r = sys.step(dt).expect("stable step");
+        times.add(&r.times);
+        cg += r.fluid.poisson.iterations;
+    }
+    let wall = t0.elapsed().as_secs_f64() / steps as f64;
+    let cpu = (cpu_time() - c0) / steps as f64;
+    let per = |t: f64| 1e3 * t / steps as f64;
+    println!(
+        "FSI {} {threads} thr: {:.1} ms/step wall = {:.2e} cell-steps/s ({:.1} ms/step on-CPU = {:.2e} cell-steps per CPU-second) | phases (wall): stencils {:.1} interp {:.1} forces {:.1} spread {:.1} fluid {:.1} update {:.1} ms | {:.1} CG its/step | {sys}",
+        T::NAME,
+        1e3 * wall,
+        grid.cells() as f64 / wall,
+        1e3 * cpu,
+        grid.cells() as f64 / cpu,
+        per(times.stencils),
+        per(times.interpolate),
+        per(times.forces),
+        per(times.spread),
+        per(times.fluid),
+        per(times.update),
+        cg as f64 / steps as f64
+    );
+    wall
 }
 
 /// What bounds the per-marker cost of the IB operators: ns per marker for the weights

@@ -118,8 +118,7 @@ mod tests {
         };
         let m = ForceModel::new(std::slice::from_ref(&s)).unwrap();
         let f = vec![[1.0, 2.0, 3.0], [0.5, -0.25, 0.0], [0.0, 0.0, 1e-300]];
-        let dir = std::env::temp_dir().join(format!("cusp-ib-vtk-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = lpn::scratch::ScratchDir::new("ib-vtk");
         let path = dir.join("tri.vtk");
         write_structures(&path, "test", &m, &s.points, &f, None).unwrap();
         let text = std::fs::read_to_string(&path).unwrap();
@@ -144,6 +143,5 @@ mod tests {
         assert_eq!(lines[at("SCALARS target") + 4], "1");
         let e = write_structures(&path, "bad", &m, &s.points[..2], &f, None).unwrap_err();
         assert!(e.to_string().contains("3 points"), "{e}");
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

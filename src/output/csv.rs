@@ -167,8 +167,7 @@ mod tests {
 
     #[test]
     fn round_trip_is_bit_exact_and_rejects_bad_rows() {
-        let dir = std::env::temp_dir().join(format!("cusp-csv-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = lpn::scratch::ScratchDir::new("csv");
         let path = dir.join("t.csv");
         let vals = [[0.0, 1e-7, -3.25], [0.1 + 0.2, 1e300, f64::MIN_POSITIVE]];
         {
@@ -192,13 +191,11 @@ mod tests {
         assert_eq!(lines.next(), None);
         assert!(CsvWriter::create(dir.join("u.csv"), &["a,b"]).is_err());
         assert!(CsvWriter::create(dir.join("u.csv"), &["a", "a"]).is_err());
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
     fn a_resumed_table_drops_the_rows_after_the_checkpoint_and_continues() {
-        let dir = std::env::temp_dir().join(format!("cusp-csv-resume-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let dir = lpn::scratch::ScratchDir::new("csv-resume");
         let path = dir.join("t.csv");
         let cols = ["t_s", "q_ml_s"];
         let keep = {
@@ -223,6 +220,5 @@ mod tests {
         assert!(e.contains("is not this run's `t_s,p_mmHg`"), "{e}");
         let e = CsvWriter::resume(&path, &cols, 10_000).err().unwrap().to_string();
         assert!(e.contains("cut short"), "{e}");
-        std::fs::remove_dir_all(&dir).ok();
     }
 }

@@ -1291,7 +1291,7 @@ mod tests {
     #[cfg(unix)]
     #[test]
     fn a_failing_child_is_an_outcome_with_its_error_not_an_abort() {
-        let dir = std::env::temp_dir().join(format!("cusp-ladder-child-{}", std::process::id()));
+        let dir = lpn::scratch::ScratchDir::new("ladder-child");
         let args = vec!["-c".to_string(), "echo built: x >&2; echo 'error: boom 42' >&2; exit 3".to_string()];
         let o = run_child(Path::new("/bin/sh"), &args, &dir, false).unwrap();
         let e = o.result.unwrap_err();
