@@ -1268,6 +1268,10 @@ impl Transfer {
         });
     }
 
+    /// x_h += P x_H. Per fine row, the y–z interpolation of the four coarse rows it reads is
+    /// done once per coarse cell into a scratch row (one unit-stride loop), then the x
+    /// interpolation per fine cell reads it: the same expressions as interpolating per fine
+    /// cell, so the same bits, at about half the arithmetic.
     fn prolong_add<T: Real>(&self, coarse: &Level<T>, fine: &mut Level<T>) {
         let [f0, f1, _] = fine.op.n;
         let [c0, c1, _] = coarse.op.n;
@@ -1279,25 +1283,49 @@ impl Transfer {
             .enumerate()
             .for_each(|(k, plane)| {
                 let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
+                let wk1 = one - wk;
+                let mut yz = vec![T::ZERO; c0];
                 for j in 0..f1 {
                     let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
-                    // Interpolate in y and z first (per coarse row), then in x per fine cell.
+                    let wj1 = one - wj;
                     let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
                     let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
                     let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
                     let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
+                    for m in 0..c0 {
+                        yz[m] = wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
+                    }
                     let row = &mut plane[f0 * j..f0 * (j + 1)];
-                    let (wj1, wk1) = (one - wj, one - wk);
-                    for i in 0..f0 {
-                        let (ic, inb, wi) = (ax[0].pc[i], ax[0].pn[i], T::from_f64(ax[0].pw[i]));
-                        let yz = |m: usize| {
-                            wk * (wj * r_cc[m] + wj1 * r_nc[m])
-                                + wk1 * (wj * r_cn[m] + wj1 * r_nn[m])
-                        };
-                        row[i] += wi * yz(ic) + (one - wi) * yz(inb);
+                    for (i, v) in row.iter_mut().enumerate() {
+                        let wi = T::from_f64(ax[0].pw[i]);
+                        *v += wi * yz[ax[0].pc[i]] + (one - wi) * yz[ax[0].pn[i]];
                     }
                 }
             });
+    }
+
+    /// The per-fine-cell form of [`Transfer::prolong_add`] it replaced (reference for the
+    /// bitwise test).
+    #[cfg(test)]
+    fn prolong_add_per_cell<T: Real>(&self, coarse: &Level<T>, fine: &mut Level<T>) {
+        let [f0, f1, _] = fine.op.n;
+        let [c0, c1, _] = coarse.op.n;
+        let xc = &coarse.x;
+        let ax = &self.ax;
+        let one = T::ONE;
+        for (k, plane) in fine.x.chunks_mut(f0 * f1).enumerate() {
+            let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
+            for j in 0..f1 {
+                let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
+                let at = |jj: usize, kk: usize, m: usize| xc[c0 * (jj + c1 * kk) + m];
+                let (wj1, wk1) = (one - wj, one - wk);
+                for i in 0..f0 {
+                    let (ic, inb, wi) = (ax[0].pc[i], ax[0].pn[i], T::from_f64(ax[0].pw[i]));
+                    let yz = |m: usize| wk * (wj * at(jc, kc, m) + wj1 * at(jn, kc, m)) + wk1 * (wj * at(jc, kn, m) + wj1 * at(jn, kn, m));
+                    plane[f0 * j + i] += wi * yz(ic) + (one - wi) * yz(inb);
+                }
+            }
+        }
     }
 }
 
@@ -1308,6 +1336,31 @@ mod tests {
     /// The vectorised half sweep must reproduce the strided scalar one bit for bit (same
     /// updates, same summation order), on a grid with Dirichlet patches on several sides, odd
     /// and even row lengths, a row longer than the block `TB`, both colours, and 1 / 2 threads.
+    /// The row-wise prolongation reproduces the per-cell one bit for bit (the same expression
+    /// per value), f64 and f32, on coarse grids with sides of 1, 2 and odd lengths.
+    #[test]
+    fn prolongation_matches_the_per_cell_form() {
+        fn check<T: Real>(nc: [usize; 3]) {
+            let level = |n: [usize; 3], seed: usize| {
+                let op = Op::<T> { n, adj: std::array::from_fn(|_| Vec::new()), zero_row: vec![T::ZERO; n[0]] };
+                let mut l = Level::new(op);
+                l.x.iter_mut().enumerate().for_each(|(i, v)| *v = T::from_f64(((i * seed) % 1013) as f64 * 1e-3 - 0.4));
+                l
+            };
+            let coarse = level(nc, 7919);
+            let (mut a, mut b) = (level(nc.map(|c| 2 * c), 104_729), level(nc.map(|c| 2 * c), 104_729));
+            let tr = Transfer::new(nc);
+            tr.prolong_add(&coarse, &mut a);
+            tr.prolong_add_per_cell(&coarse, &mut b);
+            assert!(a.x.iter().zip(&b.x).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits()), "{} coarse {nc:?}", T::NAME);
+            assert!(a.x.iter().zip(&level(nc.map(|c| 2 * c), 104_729).x).any(|(p, q)| p != q), "the correction was added");
+        }
+        for nc in [[3, 2, 4], [5, 3, 2], [1, 2, 3], [36, 24, 56]] {
+            check::<f64>(nc);
+            check::<f32>(nc);
+        }
+    }
+
     #[test]
     fn poisson_vector_sweep_matches_scalar() {
         for n in [[7usize, 5, 6], [8, 4, 5], [TB + 9, 3, 4], [3, 3, 3]] {
