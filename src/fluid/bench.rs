@@ -315,3 +315,50 @@ fn bench_smoother() {
         }
     });
 }
+
+/// The f64 CG with z left in the f32 V-cycle's iterate (and r rounded into its right-hand side
+/// by the update) against the one that widens z into its own array: the same solve (bitwise,
+/// test `lazy_z_is_bitwise_the_materialised_z`) at 72×48×112 with the paper's boundary, timed
+/// alternately in one process, 1 and 2 threads; prints the median of 9 pairs.
+#[test]
+#[ignore = "benchmark: cargo test --release --no-default-features --lib fluid::bench::bench_cg_lazy_z -- --ignored --nocapture --test-threads 1"]
+fn bench_cg_lazy_z() {
+    let s = setup::<f64>(0.1, 1e-9);
+    let n = s.grid().n;
+    let dir: [Vec<bool>; 6] = std::array::from_fn(|k| s.boundary().faces[k].iter().map(|&v| v != super::boundary::WALL).collect());
+    let len = n[0] * n[1] * n[2];
+    let b0: Vec<f64> = (0..len).map(|i| ((i * 7919) % 1013) as f64 * 1e-3 - 0.5).collect();
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| {
+            let mut ps = Poisson::<f64>::new(n, &dir).expect("poisson");
+            let mut run = |eager: bool| {
+                ps.eager_z = eager;
+                let (mut p, mut b) = (vec![0.0; len], b0.clone());
+                let t = Instant::now();
+                let st = ps.solve(&mut p, &mut b, 1e-8, 100).expect("converges");
+                (t.elapsed().as_secs_f64() / st.iterations as f64, st.iterations)
+            };
+            let mut ratios = Vec::new();
+            let (mut te, mut tl) = (Vec::new(), Vec::new());
+            for _ in 0..9 {
+                let (e, ie) = run(true);
+                let (l, il) = run(false);
+                assert_eq!(ie, il);
+                ratios.push(e / l);
+                te.push(e);
+                tl.push(l);
+            }
+            let med = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            println!(
+                "CG {threads} thr: ms per iteration, z widened {:.3} / z lazy {:.3}; median ratio of pairs {:.3}",
+                1e3 * med(&mut te),
+                1e3 * med(&mut tl),
+                med(&mut ratios)
+            );
+        });
+    }
+}

@@ -736,6 +736,8 @@ pub struct Poisson<T: Real> {
     transfer: Vec<Transfer>,
     /// Red–black sweep pairs before and after the coarse correction (default [`SWEEPS`]).
     sweeps: usize,
+    /// Always materialise z in the storage precision (the reference path of a test).
+    pub(super) eager_z: bool,
 }
 
 impl<T: Real> Poisson<T> {
@@ -803,6 +805,7 @@ impl<T: Real> Poisson<T> {
             plane_partial: vec![0.0; n[2]],
             transfer,
             sweeps: SWEEPS,
+            eager_z: false,
         })
     }
 
@@ -826,7 +829,7 @@ impl<T: Real> Poisson<T> {
     }
 
     /// Deterministic f64 dot product (fixed chunks, summed in order).
-    fn dot(partial: &mut [f64], a: &[T], b: &[T]) -> f64 {
+    fn dot<A: Real, B: Real>(partial: &mut [f64], a: &[A], b: &[B]) -> f64 {
         partial
             .par_iter_mut()
             .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
@@ -837,7 +840,7 @@ impl<T: Real> Poisson<T> {
     }
 
     /// (a·b, a·c), deterministic as [`Self::dot`], in one pass over a.
-    fn dot2(p1: &mut [f64], p2: &mut [f64], a: &[T], b: &[T], c: &[T]) -> (f64, f64) {
+    fn dot2<A: Real, B: Real>(p1: &mut [f64], p2: &mut [f64], a: &[A], b: &[B], c: &[B]) -> (f64, f64) {
         p1.par_iter_mut()
             .zip(p2.par_iter_mut())
             .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK).zip(c.par_chunks(CHUNK))))
@@ -1013,27 +1016,58 @@ impl<T: Real> Poisson<T> {
     }
 
     /// z = M⁻¹ r: one f32 V-cycle. f32 storage swaps its buffers in and out of level 0;
-    /// other storage is rounded to f32 on the way in and widened on the way out.
+    /// other storage is rounded to f32 on the way in and widened on the way out (benchmark).
+    #[cfg(test)]
     fn precondition(&mut self) {
+        if !self.precondition_lazy(false) {
+            self.widen_z();
+        }
+    }
+
+    /// Whether z may stay in level 0's f32 iterate during a solve: f64 storage of a
+    /// non-singular problem (a singular one makes z mean-free in the storage precision).
+    fn lazy_z(&self) -> bool {
+        T::NAME != "f32" && !self.singular && !self.eager_z
+    }
+
+    /// The V-cycle of [`Self::precondition`]. With `b_ready`, level 0's right-hand side already
+    /// holds r rounded to f32 (written by the CG update). Returns true when z was left in
+    /// level 0's f32 iterate ([`Self::lazy_z`]), to be widened where it is read (exactly, so
+    /// that the CG sees the same bits as from a widened copy); false when z is in `self.z`.
+    fn precondition_lazy(&mut self, b_ready: bool) -> bool {
         if self.swap_f32() {
             self.vcycle();
             self.swap_f32();
-        } else {
+            if self.singular {
+                Self::mean_free(&mut self.partial, &mut self.z);
+            }
+            return false;
+        }
+        if !b_ready {
             let lev0 = &mut self.levels[0];
             lev0.b
                 .par_chunks_mut(CHUNK)
                 .zip(self.r.par_chunks(CHUNK))
                 .for_each(|(o, i)| o.iter_mut().zip(i).for_each(|(o, i)| *o = i.to_f64() as f32));
-            self.vcycle();
-            let lev0 = &self.levels[0];
-            self.z
-                .par_chunks_mut(CHUNK)
-                .zip(lev0.x.par_chunks(CHUNK))
-                .for_each(|(o, i)| o.iter_mut().zip(i).for_each(|(o, &i)| *o = T::from_f64(i as f64)));
         }
+        self.vcycle();
+        if self.lazy_z() {
+            return true;
+        }
+        self.widen_z();
         if self.singular {
             Self::mean_free(&mut self.partial, &mut self.z);
         }
+        false
+    }
+
+    /// z = level 0's f32 iterate, widened to the storage precision.
+    fn widen_z(&mut self) {
+        let lev0 = &self.levels[0];
+        self.z
+            .par_chunks_mut(CHUNK)
+            .zip(lev0.x.par_chunks(CHUNK))
+            .for_each(|(o, i)| o.iter_mut().zip(i).for_each(|(o, &i)| *o = T::from_f64(i as f64)));
     }
 
     /// Solve S p = b to ‖b − S p‖₂ ≤ rtol·‖b‖₂ from the given `p` (warm start), at most
@@ -1065,9 +1099,18 @@ impl<T: Real> Poisson<T> {
         let mut res = Self::dot(&mut self.partial, &self.r, &self.r).sqrt();
         let mut it = 0;
         if res > tol {
-            self.precondition();
-            self.d.copy_from_slice(&self.z);
-            let mut rz = Self::dot(&mut self.partial, &self.r, &self.z);
+            // With f64 storage z stays in level 0's f32 iterate (`lazy`): it is widened where
+            // it is read, and the update below also writes r rounded to f32 into level 0's
+            // right-hand side, so neither conversion pass is needed.
+            let lazy = self.precondition_lazy(false);
+            let mut rz = if lazy {
+                let x32 = &self.levels[0].x;
+                self.d.par_iter_mut().zip(x32.par_iter()).for_each(|(d, &z)| *d = T::from_f64(z as f64));
+                Self::dot(&mut self.partial, &self.r, x32)
+            } else {
+                self.d.copy_from_slice(&self.z);
+                Self::dot(&mut self.partial, &self.r, &self.z)
+            };
             loop {
                 it += 1;
                 let dq = self.fine.apply_dot(
@@ -1082,22 +1125,29 @@ impl<T: Real> Poisson<T> {
                     )));
                 }
                 let alpha = T::from_f64(rz / dq);
-                // Fused: p += α d, r −= α q, and ‖r‖² per chunk.
+                // Fused: p += α d, r −= α q, and ‖r‖² per chunk (and, lazy, r in f32 for the
+                // next V-cycle).
                 let (d, q) = (&self.d, &self.q);
-                self.partial
-                    .par_iter_mut()
-                    .zip(p.par_chunks_mut(CHUNK).zip(self.r.par_chunks_mut(CHUNK)))
-                    .zip(d.par_chunks(CHUNK).zip(q.par_chunks(CHUNK)))
-                    .for_each(|((acc, (pc, rc)), (dc, qc))| {
-                        let mut s2 = 0.0f64;
-                        for i in 0..pc.len() {
-                            pc[i] += alpha * dc[i];
-                            let r = rc[i] - alpha * qc[i];
-                            rc[i] = r;
-                            s2 += r.to_f64() * r.to_f64();
-                        }
-                        *acc = s2;
-                    });
+                let b32: &mut [f32] = if lazy { &mut self.levels[0].b } else { &mut [] };
+                let update = |pc: &mut [T], rc: &mut [T], dc: &[T], qc: &[T], bc: &mut [f32]| {
+                    let mut s2 = 0.0f64;
+                    for i in 0..pc.len() {
+                        pc[i] += alpha * dc[i];
+                        let r = rc[i] - alpha * qc[i];
+                        rc[i] = r;
+                        s2 += r.to_f64() * r.to_f64();
+                    }
+                    for (b, r) in bc.iter_mut().zip(rc.iter()) {
+                        *b = r.to_f64() as f32;
+                    }
+                    s2
+                };
+                let parts = self.partial.par_iter_mut().zip(p.par_chunks_mut(CHUNK).zip(self.r.par_chunks_mut(CHUNK))).zip(d.par_chunks(CHUNK).zip(q.par_chunks(CHUNK)));
+                if lazy {
+                    parts.zip(b32.par_chunks_mut(CHUNK)).for_each(|(((acc, (pc, rc)), (dc, qc)), bc)| *acc = update(pc, rc, dc, qc, bc));
+                } else {
+                    parts.for_each(|((acc, (pc, rc)), (dc, qc))| *acc = update(pc, rc, dc, qc, &mut []));
+                }
                 res = self.partial.iter().sum::<f64>().sqrt();
                 if res <= tol {
                     break;
@@ -1108,25 +1158,25 @@ impl<T: Real> Poisson<T> {
                         res / bnorm
                     )));
                 }
-                self.precondition();
+                self.precondition_lazy(lazy);
                 // Flexible (Polak–Ribière) β = z⁺·(r⁺ − r)/(z·r) = −α z⁺·q/(z·r): equal to
                 // the Fletcher–Reeves z⁺·r⁺/(z·r) for an exactly symmetric preconditioner, and
                 // robust to the rounding of the f32 V-cycle (Notay 2000, "Flexible conjugate
                 // gradients"). Both dots in one pass.
-                let (rz_new, zq) = Self::dot2(
-                    &mut self.partial,
-                    &mut self.partial2,
-                    &self.z,
-                    &self.r,
-                    &self.q,
-                );
+                let (rz_new, zq) = if lazy {
+                    Self::dot2(&mut self.partial, &mut self.partial2, &self.levels[0].x, &self.r, &self.q)
+                } else {
+                    Self::dot2(&mut self.partial, &mut self.partial2, &self.z, &self.r, &self.q)
+                };
                 let beta = T::from_f64(-(rz / dq) * zq / rz);
                 rz = rz_new;
-                let z = &self.z;
-                self.d
-                    .par_iter_mut()
-                    .zip(z.par_iter())
-                    .for_each(|(d, &zv)| *d = zv + beta * *d);
+                if lazy {
+                    let x32 = &self.levels[0].x;
+                    self.d.par_iter_mut().zip(x32.par_iter()).for_each(|(d, &zv)| *d = T::from_f64(zv as f64) + beta * *d);
+                } else {
+                    let z = &self.z;
+                    self.d.par_iter_mut().zip(z.par_iter()).for_each(|(d, &zv)| *d = zv + beta * *d);
+                }
             }
         }
         if self.singular {
@@ -1336,6 +1386,40 @@ mod tests {
     /// The vectorised half sweep must reproduce the strided scalar one bit for bit (same
     /// updates, same summation order), on a grid with Dirichlet patches on several sides, odd
     /// and even row lengths, a row longer than the block `TB`, both colours, and 1 / 2 threads.
+    /// The CG that leaves z in the f32 V-cycle's iterate (f64 storage) gives bitwise the
+    /// solution, residual and iteration count of the one that widens z into its own array,
+    /// with a patch of Dirichlet faces and with none (singular: z is materialised there).
+    #[test]
+    fn lazy_z_is_bitwise_the_materialised_z() {
+        let n = [16usize, 8, 12];
+        for with_patch in [true, false] {
+            let dir: [Vec<bool>; 6] = std::array::from_fn(|s| {
+                let m = match s / 2 {
+                    0 => n[1] * n[2],
+                    1 => n[0] * n[2],
+                    _ => n[0] * n[1],
+                };
+                (0..m).map(|q| with_patch && s == 4 && q % 5 < 2).collect()
+            });
+            let len = n[0] * n[1] * n[2];
+            let b0: Vec<f64> = (0..len).map(|i| ((i * 7919) % 1013) as f64 * 1e-3 - 0.5).collect();
+            let solve = |eager: bool| {
+                let mut ps = Poisson::<f64>::new(n, &dir).unwrap();
+                assert_eq!(ps.is_singular(), !with_patch);
+                ps.eager_z = eager;
+                assert_eq!(ps.lazy_z(), with_patch && !eager);
+                let (mut p, mut b) = (vec![0.0; len], b0.clone());
+                let st = ps.solve(&mut p, &mut b, 1e-10, 200).unwrap();
+                (p, ps.r.clone(), st.iterations)
+            };
+            let (lazy, eager) = (solve(false), solve(true));
+            assert!(lazy.2 > 3, "{} iterations", lazy.2);
+            assert_eq!(lazy.2, eager.2, "iterations");
+            let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same(&lazy.0, &eager.0) && same(&lazy.1, &eager.1), "patch {with_patch}: p or r differ");
+        }
+    }
+
     /// The row-wise prolongation reproduces the per-cell one bit for bit (the same expression
     /// per value), f64 and f32, on coarse grids with sides of 1, 2 and odd lengths.
     #[test]
