@@ -234,8 +234,9 @@ fn bench_poisson_kernels() {
 /// Smoother and cycle, side by side in one run on 1 thread, timed by on-CPU time of the
 /// thread (the machine is shared; wall time is printed alongside): (a) the fine-level
 /// red–black half sweep, strided scalar vs vectorised; (b) the whole fluid step at
-/// 72×48×112, rtol 10⁻⁷, with 2 vs 1 sweep pairs per smoothing step, the two solvers stepped
-/// alternately so that both see the same machine state.
+/// 72×48×112, rtol 10⁻⁷, with several numbers of sweep pairs per smoothing step on the finest
+/// and on the coarser levels, the solvers stepped alternately so that all see the same
+/// machine state.
 #[test]
 #[ignore = "benchmark: cargo test --no-default-features --lib fluid::bench::bench_smoother -- --ignored --nocapture --test-threads 1"]
 fn bench_smoother() {
@@ -282,15 +283,24 @@ fn bench_smoother() {
             }
         });
         let dt = 2e-5;
-        let mut solvers = [setup::<f64>(0.1, 1e-7), setup::<f64>(0.1, 1e-7)];
-        solvers[1].poisson.set_sweeps(1);
+        // Sweep pairs (finest level, coarser levels) per smoothing step; the first is the default.
+        let configs = [(2, 2), (1, 1), (2, 3), (2, 4), (1, 3), (3, 3)];
+        let mut solvers: Vec<FluidSolver<f64>> = configs
+            .iter()
+            .map(|&(fs, cs)| {
+                let mut s = setup::<f64>(0.1, 1e-7);
+                s.poisson.set_sweeps(fs, cs);
+                s
+            })
+            .collect();
         for s in solvers.iter_mut() {
             for _ in 0..3 {
                 s.step(dt, &f).expect("warm-up step");
             }
         }
         let steps = 8;
-        let (mut cpu, mut wall, mut its) = ([0.0f64; 2], [0.0f64; 2], [0usize; 2]);
+        let m = configs.len();
+        let (mut cpu, mut wall, mut its) = (vec![0.0f64; m], vec![0.0f64; m], vec![0usize; m]);
         for _ in 0..steps {
             for (w, s) in solvers.iter_mut().enumerate() {
                 let (c0, t0) = (Poisson::<f64>::thread_cpu_ns().unwrap_or(0), Instant::now());
@@ -301,12 +311,13 @@ fn bench_smoother() {
             }
         }
         println!();
-        println!("| fluid step 72×48×112 f64 rtol 1e-7, 1 thread | CG its/step | CPU ms/step | cell-steps/s (CPU) | wall ms/step |");
+        println!("| fluid step 72×48×112 f64 rtol 1e-7, 1 thread: sweep pairs (finest, coarser) | CG its/step | CPU ms/step | cell-steps/s (CPU) | wall ms/step |");
         println!("|---|---|---|---|---|");
-        for (w, name) in ["2 sweep pairs (before)", "1 sweep pair"].iter().enumerate() {
+        for (w, (fs, cs)) in configs.iter().enumerate() {
             let ms = 1e3 * cpu[w] / steps as f64;
             println!(
-                "| {name} | {:.1} | {:.1} | {:.3e} | {:.1} |",
+                "| ({fs}, {cs}){} | {:.2} | {:.1} | {:.3e} | {:.1} |",
+                if w == 0 { " (default)" } else { "" },
                 its[w] as f64 / steps as f64,
                 ms,
                 cells / (ms * 1e-3),

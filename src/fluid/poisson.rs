@@ -734,8 +734,10 @@ pub struct Poisson<T: Real> {
     plane_partial: Vec<f64>,
     /// Grid transfers between level l and l + 1.
     transfer: Vec<Transfer>,
-    /// Red–black sweep pairs before and after the coarse correction (default [`SWEEPS`]).
+    /// Red–black sweep pairs before and after the coarse correction on the finest level and
+    /// on the coarser ones (default [`SWEEPS`] both).
     sweeps: usize,
+    coarse_sweeps: usize,
     /// Always materialise z in the storage precision (the reference path of a test).
     pub(super) eager_z: bool,
 }
@@ -805,6 +807,7 @@ impl<T: Real> Poisson<T> {
             plane_partial: vec![0.0; n[2]],
             transfer,
             sweeps: SWEEPS,
+            coarse_sweeps: SWEEPS,
             eager_z: false,
         })
     }
@@ -870,10 +873,11 @@ impl<T: Real> Poisson<T> {
     fn vcycle(&mut self) {
         let nl = self.levels.len();
         for l in 0..nl - 1 {
+            let sweeps = if l == 0 { self.sweeps } else { self.coarse_sweeps };
             let lev = &mut self.levels[l];
             lev.op.sweep(&mut lev.x, &lev.b, 0, true);
             lev.op.sweep(&mut lev.x, &lev.b, 1, false);
-            for _ in 1..self.sweeps {
+            for _ in 1..sweeps {
                 lev.op.sweep(&mut lev.x, &lev.b, 0, false);
                 lev.op.sweep(&mut lev.x, &lev.b, 1, false);
             }
@@ -886,20 +890,23 @@ impl<T: Real> Poisson<T> {
             self.coarse.solve(&lev.b, &mut lev.x);
         }
         for l in (0..nl - 1).rev() {
+            let sweeps = if l == 0 { self.sweeps } else { self.coarse_sweeps };
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
             self.transfer[l].prolong_add(&coarse[0], &mut fine[l]);
             let lev = &mut fine[l];
-            for _ in 0..self.sweeps {
+            for _ in 0..sweeps {
                 lev.op.sweep(&mut lev.x, &lev.b, 1, false);
                 lev.op.sweep(&mut lev.x, &lev.b, 0, false);
             }
         }
     }
 
-    /// Set the number of sweep pairs per smoothing step (benchmark of cycle cost × iterations).
+    /// Set the number of sweep pairs per smoothing step on the finest level and on the coarser
+    /// ones (benchmark of cycle cost × iterations).
     #[cfg(test)]
-    pub(crate) fn set_sweeps(&mut self, sweeps: usize) {
-        self.sweeps = sweeps.max(1);
+    pub(crate) fn set_sweeps(&mut self, fine: usize, coarse: usize) {
+        self.sweeps = fine.max(1);
+        self.coarse_sweeps = coarse.max(1);
     }
 
     /// On-CPU nanoseconds of the calling thread (Linux `/proc/thread-self/schedstat`, first
@@ -1346,9 +1353,25 @@ impl Transfer {
                         yz[m] = wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
                     }
                     let row = &mut plane[f0 * j..f0 * (j + 1)];
-                    for (i, v) in row.iter_mut().enumerate() {
+                    let general = |i: usize, v: &mut T| {
                         let wi = T::from_f64(ax[0].pw[i]);
                         *v += wi * yz[ax[0].pc[i]] + (one - wi) * yz[ax[0].pn[i]];
+                    };
+                    if c0 < 2 {
+                        row.iter_mut().enumerate().for_each(|(i, v)| general(i, v));
+                        continue;
+                    }
+                    // Away from the two end cells every fine pair (2I, 2I + 1) reads coarse
+                    // I − 1, I, I + 1 with weights ¾ and ¼ ([`Interp1`]): the same products
+                    // as `general`, in a loop over pairs without index tables.
+                    general(0, &mut row[0]);
+                    general(f0 - 1, &mut row[f0 - 1]);
+                    let (w, w1) = (T::from_f64(0.75), one - T::from_f64(0.75));
+                    row[1] += w * yz[0] + w1 * yz[1];
+                    row[f0 - 2] += w * yz[c0 - 1] + w1 * yz[c0 - 2];
+                    for (pair, y) in row[2..f0 - 2].chunks_exact_mut(2).zip(yz.windows(3)) {
+                        pair[0] += w * y[1] + w1 * y[0];
+                        pair[1] += w * y[1] + w1 * y[2];
                     }
                 }
             });
@@ -1439,7 +1462,7 @@ mod tests {
             assert!(a.x.iter().zip(&b.x).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits()), "{} coarse {nc:?}", T::NAME);
             assert!(a.x.iter().zip(&level(nc.map(|c| 2 * c), 104_729).x).any(|(p, q)| p != q), "the correction was added");
         }
-        for nc in [[3, 2, 4], [5, 3, 2], [1, 2, 3], [36, 24, 56]] {
+        for nc in [[3, 2, 4], [5, 3, 2], [1, 2, 3], [2, 3, 2], [36, 24, 56]] {
             check::<f64>(nc);
             check::<f32>(nc);
         }
