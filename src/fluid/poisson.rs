@@ -1277,6 +1277,12 @@ impl Transfer {
     /// b_H = ½ Pᵀ r_h, applied one axis at a time (x, then y, then z) through the coarse
     /// level's scratch arrays: ≈ 3.5 multiply-adds per fine cell instead of 8.
     fn restrict<T: Real>(&self, fine: &Level<T>, coarse: &mut Level<T>) {
+        self.restrict_impl::<T, false>(fine, coarse)
+    }
+
+    /// [`Transfer::restrict`]; with `TABLES`, every coarse cell of the x pass through the
+    /// index tables (the reference of the bitwise test).
+    fn restrict_impl<T: Real, const TABLES: bool>(&self, fine: &Level<T>, coarse: &mut Level<T>) {
         let [f0, f1, _] = fine.op.n;
         let [c0, c1, _] = coarse.op.n;
         let r = &fine.r;
@@ -1284,14 +1290,29 @@ impl Transfer {
         let Level { b, t1, t2, .. } = coarse;
         // x: t1(ic, j, k)
         t1.par_chunks_mut(c0 * f1).enumerate().for_each(|(k, pl)| {
+            let general = |row: &[T], ic: usize| {
+                let mut s = T::ZERO;
+                for c in 0..ax[0].rn[ic] {
+                    s += T::from_f64(ax[0].rw[ic][c]) * row[ax[0].rf[ic][c]];
+                }
+                s
+            };
+            let (w, w1) = (T::from_f64(0.75), T::from_f64(0.25));
             for j in 0..f1 {
                 let row = &r[f0 * (j + f1 * k)..f0 * (j + f1 * k) + f0];
-                for ic in 0..c0 {
-                    let mut s = T::ZERO;
-                    for c in 0..ax[0].rn[ic] {
-                        s += T::from_f64(ax[0].rw[ic][c]) * row[ax[0].rf[ic][c]];
-                    }
-                    pl[ic + c0 * j] = s;
+                let out = &mut pl[c0 * j..c0 * (j + 1)];
+                if c0 < 3 || TABLES {
+                    out.iter_mut().enumerate().for_each(|(ic, o)| *o = general(row, ic));
+                    continue;
+                }
+                // Away from the two end cells coarse I gathers fine 2I − 1 … 2I + 2 with
+                // weights ¼, ¾, ¾, ¼, added in that order from zero as in `general` (the
+                // order [`Interp1`] lists them): the same bits without index tables.
+                out[0] = general(row, 0);
+                out[c0 - 1] = general(row, c0 - 1);
+                for (o, f) in out[1..c0 - 1].iter_mut().zip(row[1..f0 - 1].chunks_exact(2).zip(row[3..f0 - 1].chunks_exact(2))) {
+                    let (a, b) = f;
+                    *o = T::ZERO + w1 * a[0] + w * a[1] + w * b[0] + w1 * b[1];
                 }
             }
         });
@@ -1440,6 +1461,33 @@ mod tests {
             assert_eq!(lazy.2, eager.2, "iterations");
             let same = |a: &[f64], b: &[f64]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
             assert!(same(&lazy.0, &eager.0) && same(&lazy.1, &eager.1), "patch {with_patch}: p or r differ");
+        }
+    }
+
+    /// The restriction's pair loop gives bitwise the restriction through the index tables,
+    /// f64 and f32, on coarse rows of 1 to 5 and 36 cells.
+    #[test]
+    fn restriction_matches_the_table_form() {
+        fn check<T: Real>(nc: [usize; 3]) {
+            let n = nc.map(|c| 2 * c);
+            let mut fine = Level::new(Op::<T> { n, adj: std::array::from_fn(|_| Vec::new()), zero_row: vec![T::ZERO; n[0]] });
+            fine.r.iter_mut().enumerate().for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1013) as f64 * 1e-3 - 0.4));
+            let coarse = || {
+                let mut c = Level::new(Op::<T> { n: nc, adj: std::array::from_fn(|_| Vec::new()), zero_row: vec![T::ZERO; nc[0]] });
+                c.t1 = vec![T::ZERO; nc[0] * n[1] * n[2]];
+                c.t2 = vec![T::ZERO; nc[0] * nc[1] * n[2]];
+                c
+            };
+            let (mut a, mut b) = (coarse(), coarse());
+            let tr = Transfer::new(nc);
+            tr.restrict(&fine, &mut a);
+            tr.restrict_impl::<T, true>(&fine, &mut b);
+            assert!(a.b.iter().any(|v| *v != T::ZERO));
+            assert!(a.b.iter().zip(&b.b).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits()), "{} coarse {nc:?}", T::NAME);
+        }
+        for nc in [[1, 2, 3], [2, 3, 2], [3, 2, 4], [4, 1, 2], [5, 3, 2], [36, 24, 56]] {
+            check::<f64>(nc);
+            check::<f32>(nc);
         }
     }
 
