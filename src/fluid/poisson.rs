@@ -246,8 +246,11 @@ impl<T: Real> Op<T> {
         let [n0, n1, n2] = self.n;
         assert_eq!(x.len(), self.len());
         assert_eq!(b.len(), self.len());
-        if first || n0 < 3 {
-            return self.sweep_planes(x, b, colour, first);
+        if first {
+            return self.first_sweep(x, b, colour);
+        }
+        if n0 < 3 {
+            return self.sweep_planes(x, b, colour, false);
         }
         let pl = n0 * n1;
         let six = T::from_f64(6.0);
@@ -347,6 +350,49 @@ impl<T: Real> Op<T> {
                     }
                 });
         }
+    }
+
+    /// The first half sweep from x = 0: cells of colour `colour` get b/diag, the others 0.
+    /// No cell reads another, so each plane is one task writing its own slice; in the interior
+    /// of a row diag is 6 and the row is one branch-free loop. Bitwise the `first` pass of
+    /// [`Op::sweep_planes`] (the same quotient b/diag), tested.
+    fn first_sweep(&self, x: &mut [T], b: &[T], colour: usize) {
+        let [n0, n1, _] = self.n;
+        assert_eq!(x.len(), self.len());
+        assert_eq!(b.len(), self.len());
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        x.par_chunks_mut(pl).zip(b.par_chunks(pl)).enumerate().for_each(|(k, (xpl, bpl))| {
+            for j in 0..n1 {
+                let (ad, xl, xh) = self.adj_rows(j, k);
+                let i0 = (colour + j + k) & 1;
+                let (xr, br) = (&mut xpl[n0 * j..n0 * (j + 1)], &bpl[n0 * j..n0 * (j + 1)]);
+                let diag = |i: usize| {
+                    let mut d = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                    if i == 0 {
+                        d += xl;
+                    }
+                    if i + 1 == n0 {
+                        d += xh;
+                    }
+                    d
+                };
+                let on = |i: usize| (i & 1) == i0;
+                let interior_row = ad.iter().all(|r| std::ptr::eq(r.as_ptr(), self.zero_row.as_ptr()));
+                if !interior_row || n0 < 3 {
+                    for i in 0..n0 {
+                        xr[i] = if on(i) { br[i] / diag(i) } else { T::ZERO };
+                    }
+                    continue;
+                }
+                xr[0] = if on(0) { br[0] / diag(0) } else { T::ZERO };
+                xr[n0 - 1] = if on(n0 - 1) { br[n0 - 1] / diag(n0 - 1) } else { T::ZERO };
+                for i in 1..n0 - 1 {
+                    let v = br[i] / six;
+                    xr[i] = if on(i) { v } else { T::ZERO };
+                }
+            }
+        });
     }
 
     /// Cell-by-cell half sweep, one task per plane (the `first` pass, and rows too short for
@@ -985,6 +1031,10 @@ impl<T: Real> Poisson<T> {
             time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, false)),
         ));
         out.push((
+            "f32 first half sweep from x = 0 (preconditioner)",
+            time(&mut || lev.op.sweep(&mut lev.x, &lev.b, 0, true)),
+        ));
+        out.push((
             "residual b − S x",
             time(&mut || lev.op.apply(&lev.x, Some(&lev.b), &mut lev.r)),
         ));
@@ -1488,6 +1538,32 @@ mod tests {
         for nc in [[1, 2, 3], [2, 3, 2], [3, 2, 4], [4, 1, 2], [5, 3, 2], [36, 24, 56]] {
             check::<f64>(nc);
             check::<f32>(nc);
+        }
+    }
+
+    /// The first half sweep from x = 0 gives bitwise the cell-by-cell `first` pass (b/diag on
+    /// one colour, 0 on the other, whatever x held), with Dirichlet patches on several sides.
+    #[test]
+    fn first_sweep_matches_the_cell_by_cell_pass() {
+        for n in [[7usize, 5, 6], [8, 4, 5], [2, 3, 4], [3, 3, 3]] {
+            let adj: [Vec<f32>; 6] = std::array::from_fn(|s| {
+                let m = match s / 2 {
+                    0 => n[1] * n[2],
+                    1 => n[0] * n[2],
+                    _ => n[0] * n[1],
+                };
+                (0..m).map(|q| if (q * 7 + s) % 3 == 0 { 1.0 } else { -1.0 }).collect()
+            });
+            let op = Op { n, adj, zero_row: vec![0.0f32; n[0]] };
+            let len = op.len();
+            let b: Vec<f32> = (0..len).map(|i| ((i * 7919) % 1013) as f32 * 1e-3 - 0.4).collect();
+            for colour in [0, 1] {
+                let (mut xa, mut xb) = (vec![9.0f32; len], vec![-3.0f32; len]);
+                op.sweep(&mut xa, &b, colour, true);
+                op.sweep_planes(&mut xb, &b, colour, true);
+                assert!(xa.iter().zip(&xb).all(|(p, q)| p.to_bits() == q.to_bits()), "grid {n:?}, colour {colour}");
+                assert!(xa.iter().any(|&v| v == 0.0) && xa.iter().any(|&v| v != 0.0));
+            }
         }
     }
 
