@@ -48,6 +48,18 @@ const TB: usize = 256;
 /// Red–black sweep pairs before and after the coarse correction.
 const SWEEPS: usize = 2;
 
+/// Whether this CPU has AVX2 (asked once at run time; the answer is cached by std).
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// The operator of one level: dims and boundary corrections. Side order: x−, x+, y−, y+, z−, z+
 /// (as `grid::Side::ALL`).
 struct Op<T: Real> {
@@ -243,7 +255,7 @@ impl<T: Real> Op<T> {
     /// is bitwise that of the strided cell-by-cell sweep (same summation order), checked by
     /// test `poisson_vector_sweep_matches_scalar`.
     fn sweep(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
-        let [n0, n1, n2] = self.n;
+        let [n0, _, n2] = self.n;
         assert_eq!(x.len(), self.len());
         assert_eq!(b.len(), self.len());
         if first {
@@ -252,104 +264,128 @@ impl<T: Real> Op<T> {
         if n0 < 3 {
             return self.sweep_planes(x, b, colour, false);
         }
-        let pl = n0 * n1;
-        let six = T::from_f64(6.0);
-        let sixth = T::from_f64(1.0 / 6.0);
         let xp = SharedMut(x.as_mut_ptr());
+        #[cfg(target_arch = "x86_64")]
+        let avx2 = avx2_available();
         for parity in 0..2 {
             (0..n2.div_ceil(2))
                 .into_par_iter()
                 .map(|h| 2 * h + parity)
                 .filter(|&k| k < n2)
                 .for_each(|k| {
-                    let xp = xp;
-                    let mut t = [T::ZERO; TB];
-                    for j in 0..n1 {
-                        let o = pl * k + n0 * j;
-                        let (ad, xl, xh) = self.adj_rows(j, k);
-                        let i0 = (colour + j + k) & 1;
-                        let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
-                        // SAFETY: all offsets are inside x (len n0·n1·n2, asserted above;
-                        // the neighbour offsets are guarded by the range tests). In this pass
-                        // only planes of parity `parity` are written, each by one task, so the
-                        // planes k ± 1 read here are not written concurrently; within plane k
-                        // this task works row by row, and the row slices below are dropped
-                        // before the row is written.
-                        let general = |i: usize| -> T {
-                            let rd = |idx: usize| unsafe { *xp.0.add(idx) };
-                            let mut off = T::ZERO;
-                            if j > 0 {
-                                off += rd(o + i - n0);
-                            }
-                            if j + 1 < n1 {
-                                off += rd(o + i + n0);
-                            }
-                            if k > 0 {
-                                off += rd(o + i - pl);
-                            }
-                            if k + 1 < n2 {
-                                off += rd(o + i + pl);
-                            }
-                            let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                            if i > 0 {
-                                off += rd(o + i - 1);
-                            } else {
-                                diag += xl;
-                            }
-                            if i + 1 < n0 {
-                                off += rd(o + i + 1);
-                            } else {
-                                diag += xh;
-                            }
-                            (b[o + i] + off) / diag
-                        };
-                        let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
-                        if !interior {
-                            let mut i = i0;
-                            while i < n0 {
-                                wr(o + i, general(i));
-                                i += 2;
-                            }
-                            continue;
-                        }
-                        // Ends of the row (x− / x+ boundary cells) first: their values are
-                        // of colour `colour` and not read by the interior cells of that colour.
-                        if i0 == 0 {
-                            wr(o, general(0));
-                        }
-                        if (n0 - 1) & 1 == i0 {
-                            wr(o + n0 - 1, general(n0 - 1));
-                        }
-                        let row = |off: usize| unsafe {
-                            std::slice::from_raw_parts(xp.0.add(off) as *const T, n0)
-                        };
-                        let mut s = 1;
-                        while s + 1 < n0 {
-                            let e = (s + TB).min(n0 - 1);
-                            let m = e - s;
-                            {
-                                let (c, jm, jp) = (row(o), row(o - n0), row(o + n0));
-                                let (km, kp) = (row(o - pl), row(o + pl));
-                                let (cm, cp) = (&c[s - 1..e - 1], &c[s + 1..e + 1]);
-                                let (jm, jp, km, kp) =
-                                    (&jm[s..e], &jp[s..e], &km[s..e], &kp[s..e]);
-                                let bb = &b[o + s..o + e];
-                                let t = &mut t[..m];
-                                for i in 0..m {
-                                    let off = cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i];
-                                    t[i] = (bb[i] + off) * sixth;
-                                }
-                            }
-                            let mut i = s + ((s + i0) & 1);
-                            while i < e {
-                                wr(o + i, t[i - s]);
-                                i += 2;
-                            }
-                            s = e;
-                        }
+                    // SAFETY (AVX2): the CPU was asked at run time.
+                    #[cfg(target_arch = "x86_64")]
+                    if avx2 {
+                        return unsafe { self.sweep_plane_avx2(xp, b, k, colour) };
                     }
+                    self.sweep_plane(xp, b, k, colour)
                 });
         }
+    }
+
+    /// Plane k of [`Op::sweep`] (its safety argument holds for the caller's pass).
+    #[inline(always)]
+    fn sweep_plane(&self, xp: SharedMut<T>, b: &[T], k: usize, colour: usize) {
+        let [n0, n1, n2] = self.n;
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        let sixth = T::from_f64(1.0 / 6.0);
+        let mut t = [T::ZERO; TB];
+        for j in 0..n1 {
+            let o = pl * k + n0 * j;
+            let (ad, xl, xh) = self.adj_rows(j, k);
+            let i0 = (colour + j + k) & 1;
+            let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
+            // SAFETY: all offsets are inside x (len n0·n1·n2, asserted above;
+            // the neighbour offsets are guarded by the range tests). In this pass
+            // only planes of parity `parity` are written, each by one task, so the
+            // planes k ± 1 read here are not written concurrently; within plane k
+            // this task works row by row, and the row slices below are dropped
+            // before the row is written.
+            let general = |i: usize| -> T {
+                let rd = |idx: usize| unsafe { *xp.0.add(idx) };
+                let mut off = T::ZERO;
+                if j > 0 {
+                    off += rd(o + i - n0);
+                }
+                if j + 1 < n1 {
+                    off += rd(o + i + n0);
+                }
+                if k > 0 {
+                    off += rd(o + i - pl);
+                }
+                if k + 1 < n2 {
+                    off += rd(o + i + pl);
+                }
+                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                if i > 0 {
+                    off += rd(o + i - 1);
+                } else {
+                    diag += xl;
+                }
+                if i + 1 < n0 {
+                    off += rd(o + i + 1);
+                } else {
+                    diag += xh;
+                }
+                (b[o + i] + off) / diag
+            };
+            let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
+            if !interior {
+                let mut i = i0;
+                while i < n0 {
+                    wr(o + i, general(i));
+                    i += 2;
+                }
+                continue;
+            }
+            // Ends of the row (x− / x+ boundary cells) first: their values are
+            // of colour `colour` and not read by the interior cells of that colour.
+            if i0 == 0 {
+                wr(o, general(0));
+            }
+            if (n0 - 1) & 1 == i0 {
+                wr(o + n0 - 1, general(n0 - 1));
+            }
+            let row = |off: usize| unsafe {
+                std::slice::from_raw_parts(xp.0.add(off) as *const T, n0)
+            };
+            let mut s = 1;
+            while s + 1 < n0 {
+                let e = (s + TB).min(n0 - 1);
+                let m = e - s;
+                {
+                    let (c, jm, jp) = (row(o), row(o - n0), row(o + n0));
+                    let (km, kp) = (row(o - pl), row(o + pl));
+                    let (cm, cp) = (&c[s - 1..e - 1], &c[s + 1..e + 1]);
+                    let (jm, jp, km, kp) =
+                        (&jm[s..e], &jp[s..e], &km[s..e], &kp[s..e]);
+                    let bb = &b[o + s..o + e];
+                    let t = &mut t[..m];
+                    for i in 0..m {
+                        let off = cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i];
+                        t[i] = (bb[i] + off) * sixth;
+                    }
+                }
+                let mut i = s + ((s + i0) & 1);
+                while i < e {
+                    wr(o + i, t[i - s]);
+                    i += 2;
+                }
+                s = e;
+            }
+        }
+    }
+
+    /// [`Op::sweep_plane`] compiled for AVX2 (8 f32 lanes instead of SSE2's 4). No FMA: the
+    /// same IEEE operations in the same order, so the same bits.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 ([`avx2_available`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn sweep_plane_avx2(&self, xp: SharedMut<T>, b: &[T], k: usize, colour: usize) {
+        self.sweep_plane(xp, b, k, colour)
     }
 
     /// The first half sweep from x = 0: cells of colour `colour` get b/diag, the others 0.
