@@ -143,87 +143,21 @@ impl<T: Real> Op<T> {
     }
 
     fn apply_dot(&self, x: &[T], b: Option<&[T]>, out: &mut [T], dots: Option<&mut [f64]>) -> f64 {
-        let [n0, n1, n2] = self.n;
-        let pl = n0 * n1;
-        let six = T::from_f64(6.0);
+        self.apply_dot_with(x, b, out, dots, avx2_available())
+    }
+
+    /// [`Op::apply_dot`], its planes compiled for AVX2 when `avx2` (which the CPU must have).
+    fn apply_dot_with(&self, x: &[T], b: Option<&[T]>, out: &mut [T], dots: Option<&mut [f64]>, avx2: bool) -> f64 {
+        let pl = self.n[0] * self.n[1];
         let want_dot = dots.is_some();
         let plane = |k: usize, oplane: &mut [T]| -> f64 {
-            let mut acc = 0.0f64;
-            for j in 0..n1 {
-                let o = pl * k + n0 * j;
-                let c = &x[o..o + n0];
-                let jm = if j > 0 {
-                    &x[o - n0..o]
-                } else {
-                    &self.zero_row[..]
-                };
-                let jp = if j + 1 < n1 {
-                    &x[o + n0..o + 2 * n0]
-                } else {
-                    &self.zero_row[..]
-                };
-                let km = if k > 0 {
-                    &x[o - pl..o - pl + n0]
-                } else {
-                    &self.zero_row[..]
-                };
-                let kp = if k + 1 < n2 {
-                    &x[o + pl..o + pl + n0]
-                } else {
-                    &self.zero_row[..]
-                };
-                let (ad, xl, xh) = self.adj_rows(j, k);
-                let orow = &mut oplane[n0 * j..n0 * (j + 1)];
-                let brow = b.map(|b| &b[o..o + n0]);
-                let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2 && n0 >= 3;
-                let general = |i: usize| -> T {
-                    let mut off = jm[i] + jp[i] + km[i] + kp[i];
-                    let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                    if i > 0 {
-                        off += c[i - 1];
-                    } else {
-                        diag += xl;
-                    }
-                    if i + 1 < n0 {
-                        off += c[i + 1];
-                    } else {
-                        diag += xh;
-                    }
-                    diag * c[i] - off
-                };
-                if interior {
-                    orow[0] = general(0);
-                    orow[n0 - 1] = general(n0 - 1);
-                    let (o1, c1) = (&mut orow[1..n0 - 1], &c[1..n0 - 1]);
-                    let (cm, cp) = (&c[0..n0 - 2], &c[2..n0]);
-                    let (jm, jp, km, kp) = (
-                        &jm[1..n0 - 1],
-                        &jp[1..n0 - 1],
-                        &km[1..n0 - 1],
-                        &kp[1..n0 - 1],
-                    );
-                    for i in 0..n0 - 2 {
-                        o1[i] = six * c1[i] - (cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i]);
-                    }
-                } else {
-                    for (i, o) in orow.iter_mut().enumerate() {
-                        *o = general(i);
-                    }
-                }
-                if let Some(br) = brow {
-                    for (o, &bv) in orow.iter_mut().zip(br) {
-                        *o = bv - *o;
-                    }
-                }
-                if want_dot {
-                    acc += c
-                        .iter()
-                        .zip(orow.iter())
-                        .map(|(a, b)| a.to_f64() * b.to_f64())
-                        .sum::<f64>();
-                }
+            // SAFETY (AVX2): the caller asked the CPU.
+            #[cfg(target_arch = "x86_64")]
+            if avx2 {
+                return unsafe { self.apply_plane_avx2(x, b, k, oplane, want_dot) };
             }
-            acc
+            let _ = avx2;
+            self.apply_plane(x, b, k, oplane, want_dot)
         };
         match dots {
             Some(dv) => {
@@ -242,6 +176,101 @@ impl<T: Real> Op<T> {
         }
     }
 
+    /// Plane k of [`Op::apply_dot`] into `oplane`; returns Σ x·out over the plane (in order)
+    /// when `want_dot`, else 0.
+    #[inline(always)]
+    fn apply_plane(&self, x: &[T], b: Option<&[T]>, k: usize, oplane: &mut [T], want_dot: bool) -> f64 {
+        let [n0, n1, n2] = self.n;
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        let mut acc = 0.0f64;
+        for j in 0..n1 {
+            let o = pl * k + n0 * j;
+            let c = &x[o..o + n0];
+            let jm = if j > 0 {
+                &x[o - n0..o]
+            } else {
+                &self.zero_row[..]
+            };
+            let jp = if j + 1 < n1 {
+                &x[o + n0..o + 2 * n0]
+            } else {
+                &self.zero_row[..]
+            };
+            let km = if k > 0 {
+                &x[o - pl..o - pl + n0]
+            } else {
+                &self.zero_row[..]
+            };
+            let kp = if k + 1 < n2 {
+                &x[o + pl..o + pl + n0]
+            } else {
+                &self.zero_row[..]
+            };
+            let (ad, xl, xh) = self.adj_rows(j, k);
+            let orow = &mut oplane[n0 * j..n0 * (j + 1)];
+            let brow = b.map(|b| &b[o..o + n0]);
+            let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2 && n0 >= 3;
+            let general = |i: usize| -> T {
+                let mut off = jm[i] + jp[i] + km[i] + kp[i];
+                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+                if i > 0 {
+                    off += c[i - 1];
+                } else {
+                    diag += xl;
+                }
+                if i + 1 < n0 {
+                    off += c[i + 1];
+                } else {
+                    diag += xh;
+                }
+                diag * c[i] - off
+            };
+            if interior {
+                orow[0] = general(0);
+                orow[n0 - 1] = general(n0 - 1);
+                let (o1, c1) = (&mut orow[1..n0 - 1], &c[1..n0 - 1]);
+                let (cm, cp) = (&c[0..n0 - 2], &c[2..n0]);
+                let (jm, jp, km, kp) = (
+                    &jm[1..n0 - 1],
+                    &jp[1..n0 - 1],
+                    &km[1..n0 - 1],
+                    &kp[1..n0 - 1],
+                );
+                for i in 0..n0 - 2 {
+                    o1[i] = six * c1[i] - (cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i]);
+                }
+            } else {
+                for (i, o) in orow.iter_mut().enumerate() {
+                    *o = general(i);
+                }
+            }
+            if let Some(br) = brow {
+                for (o, &bv) in orow.iter_mut().zip(br) {
+                    *o = bv - *o;
+                }
+            }
+            if want_dot {
+                acc += c
+                    .iter()
+                    .zip(orow.iter())
+                    .map(|(a, b)| a.to_f64() * b.to_f64())
+                    .sum::<f64>();
+            }
+        }
+        acc
+    }
+
+    /// [`Op::apply_plane`] compiled for AVX2; no FMA, so the same bits.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 ([`avx2_available`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn apply_plane_avx2(&self, x: &[T], b: Option<&[T]>, k: usize, oplane: &mut [T], want_dot: bool) -> f64 {
+        self.apply_plane(x, b, k, oplane, want_dot)
+    }
+
     /// One red–black Gauss–Seidel half sweep over colour `colour` (0 = red: i+j+k even),
     /// in place on x. With `first`, x is taken as zero on entry: red cells get b/diag and the
     /// black cells are zeroed in the same pass (saves clearing x).
@@ -255,6 +284,11 @@ impl<T: Real> Op<T> {
     /// is bitwise that of the strided cell-by-cell sweep (same summation order), checked by
     /// test `poisson_vector_sweep_matches_scalar`.
     fn sweep(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
+        self.sweep_with(x, b, colour, first, avx2_available())
+    }
+
+    /// [`Op::sweep`], its planes compiled for AVX2 when `avx2` (which the CPU must have).
+    fn sweep_with(&self, x: &mut [T], b: &[T], colour: usize, first: bool, avx2: bool) {
         let [n0, _, n2] = self.n;
         assert_eq!(x.len(), self.len());
         assert_eq!(b.len(), self.len());
@@ -265,19 +299,18 @@ impl<T: Real> Op<T> {
             return self.sweep_planes(x, b, colour, false);
         }
         let xp = SharedMut(x.as_mut_ptr());
-        #[cfg(target_arch = "x86_64")]
-        let avx2 = avx2_available();
         for parity in 0..2 {
             (0..n2.div_ceil(2))
                 .into_par_iter()
                 .map(|h| 2 * h + parity)
                 .filter(|&k| k < n2)
                 .for_each(|k| {
-                    // SAFETY (AVX2): the CPU was asked at run time.
+                    // SAFETY (AVX2): the caller asked the CPU.
                     #[cfg(target_arch = "x86_64")]
                     if avx2 {
                         return unsafe { self.sweep_plane_avx2(xp, b, k, colour) };
                     }
+                    let _ = avx2;
                     self.sweep_plane(xp, b, k, colour)
                 });
         }
@@ -1575,6 +1608,49 @@ mod tests {
             check::<f64>(nc);
             check::<f32>(nc);
         }
+    }
+
+    /// The AVX2 builds of the sweep and of the operator (with its dot) give bitwise the
+    /// baseline builds, f64 and f32, with Dirichlet patches (checked only where the CPU has
+    /// AVX2; the assertion that it ran says so).
+    #[test]
+    fn avx2_planes_are_bitwise_the_baseline_ones() {
+        fn check<T: Real>(n: [usize; 3]) -> bool {
+            if !avx2_available() {
+                return false;
+            }
+            let adj: [Vec<T>; 6] = std::array::from_fn(|s| {
+                let m = match s / 2 {
+                    0 => n[1] * n[2],
+                    1 => n[0] * n[2],
+                    _ => n[0] * n[1],
+                };
+                (0..m).map(|q| if (q * 7 + s) % 3 == 0 { T::ONE } else { -T::ONE }).collect()
+            });
+            let op = Op { n, adj, zero_row: vec![T::ZERO; n[0]] };
+            let len = op.len();
+            let b: Vec<T> = (0..len).map(|i| T::from_f64(((i * 7919) % 1013) as f64 * 1e-3 - 0.4)).collect();
+            let x0: Vec<T> = (0..len).map(|i| T::from_f64(((i * 104_729) % 997) as f64 * 1e-3)).collect();
+            let same = |a: &[T], c: &[T]| a.iter().zip(c).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits());
+            let (mut xa, mut xb) = (x0.clone(), x0.clone());
+            for colour in [0, 1, 1, 0] {
+                op.sweep_with(&mut xa, &b, colour, false, true);
+                op.sweep_with(&mut xb, &b, colour, false, false);
+                assert!(same(&xa, &xb), "{} sweep, grid {n:?}", T::NAME);
+            }
+            let (mut oa, mut ob) = (vec![T::ZERO; len], vec![T::ZERO; len]);
+            let (mut da, mut db) = (vec![0.0; n[2]], vec![0.0; n[2]]);
+            let sa = op.apply_dot_with(&x0, Some(&b), &mut oa, Some(&mut da), true);
+            let sb = op.apply_dot_with(&x0, Some(&b), &mut ob, Some(&mut db), false);
+            assert!(same(&oa, &ob) && sa.to_bits() == sb.to_bits(), "{} operator, grid {n:?}", T::NAME);
+            true
+        }
+        let mut ran = false;
+        for n in [[7usize, 5, 6], [TB + 9, 3, 4], [72, 6, 5]] {
+            ran |= check::<f64>(n);
+            ran |= check::<f32>(n);
+        }
+        assert_eq!(ran, avx2_available(), "the AVX2 builds ran wherever the CPU has AVX2");
     }
 
     /// The first half sweep from x = 0 gives bitwise the cell-by-cell `first` pass (b/diag on
