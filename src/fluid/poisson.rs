@@ -60,6 +60,27 @@ fn avx2_available() -> bool {
     }
 }
 
+/// Σ aᵢ·bᵢ in f64 with four interleaved partial sums (lane i mod 4) combined as
+/// (s₀ + s₁) + (s₂ + s₃), then the tail: a fixed order, so the result does not depend on the
+/// thread count, and four independent add chains instead of one (a plain sequential sum, which
+/// the compiler may not reorder, is bound by the latency of one add per element).
+#[inline(always)]
+fn dot_lanes<A: Real, B: Real>(a: &[A], b: &[B]) -> f64 {
+    let n = a.len().min(b.len());
+    let m = n - n % 4;
+    let mut s = [0.0f64; 4];
+    for (x, y) in a[..m].chunks_exact(4).zip(b[..m].chunks_exact(4)) {
+        for l in 0..4 {
+            s[l] += x[l].to_f64() * y[l].to_f64();
+        }
+    }
+    let mut tail = 0.0f64;
+    for (x, y) in a[m..n].iter().zip(&b[m..n]) {
+        tail += x.to_f64() * y.to_f64();
+    }
+    (s[0] + s[1]) + (s[2] + s[3]) + tail
+}
+
 /// The operator of one level: dims and boundary corrections. Side order: x−, x+, y−, y+, z−, z+
 /// (as `grid::Side::ALL`).
 struct Op<T: Real> {
@@ -251,11 +272,7 @@ impl<T: Real> Op<T> {
                 }
             }
             if want_dot {
-                acc += c
-                    .iter()
-                    .zip(orow.iter())
-                    .map(|(a, b)| a.to_f64() * b.to_f64())
-                    .sum::<f64>();
+                acc += dot_lanes(c, orow);
             }
         }
         acc
@@ -316,12 +333,52 @@ impl<T: Real> Op<T> {
         }
     }
 
+    /// The Gauss–Seidel value (b + Σ neighbours) / diag of cell c = (i, j, k), any cell (the
+    /// missing neighbours of a boundary cell are its diagonal corrections `ad`, `xl`, `xh`,
+    /// from [`Op::adj_rows`] for row (j, k)).
+    ///
+    /// # Safety
+    /// `xp` points at an array of [`Op::len`] values, and none of the six neighbours of c is
+    /// being written concurrently.
+    #[inline(always)]
+    unsafe fn gs_cell(&self, xp: SharedMut<T>, b: &[T], c: [usize; 3], ad: &[&[T]; 4], xl: T, xh: T) -> T {
+        let [n0, n1, n2] = self.n;
+        let pl = n0 * n1;
+        let [i, j, k] = c;
+        let o = pl * k + n0 * j;
+        let rd = |idx: usize| unsafe { *xp.0.add(idx) };
+        let mut off = T::ZERO;
+        if j > 0 {
+            off += rd(o + i - n0);
+        }
+        if j + 1 < n1 {
+            off += rd(o + i + n0);
+        }
+        if k > 0 {
+            off += rd(o + i - pl);
+        }
+        if k + 1 < n2 {
+            off += rd(o + i + pl);
+        }
+        let mut diag = T::from_f64(6.0) + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+        if i > 0 {
+            off += rd(o + i - 1);
+        } else {
+            diag += xl;
+        }
+        if i + 1 < n0 {
+            off += rd(o + i + 1);
+        } else {
+            diag += xh;
+        }
+        (b[o + i] + off) / diag
+    }
+
     /// Plane k of [`Op::sweep`] (its safety argument holds for the caller's pass).
     #[inline(always)]
     fn sweep_plane(&self, xp: SharedMut<T>, b: &[T], k: usize, colour: usize) {
         let [n0, n1, n2] = self.n;
         let pl = n0 * n1;
-        let six = T::from_f64(6.0);
         let sixth = T::from_f64(1.0 / 6.0);
         let mut t = [T::ZERO; TB];
         for j in 0..n1 {
@@ -335,34 +392,7 @@ impl<T: Real> Op<T> {
             // planes k ± 1 read here are not written concurrently; within plane k
             // this task works row by row, and the row slices below are dropped
             // before the row is written.
-            let general = |i: usize| -> T {
-                let rd = |idx: usize| unsafe { *xp.0.add(idx) };
-                let mut off = T::ZERO;
-                if j > 0 {
-                    off += rd(o + i - n0);
-                }
-                if j + 1 < n1 {
-                    off += rd(o + i + n0);
-                }
-                if k > 0 {
-                    off += rd(o + i - pl);
-                }
-                if k + 1 < n2 {
-                    off += rd(o + i + pl);
-                }
-                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                if i > 0 {
-                    off += rd(o + i - 1);
-                } else {
-                    diag += xl;
-                }
-                if i + 1 < n0 {
-                    off += rd(o + i + 1);
-                } else {
-                    diag += xh;
-                }
-                (b[o + i] + off) / diag
-            };
+            let general = |i: usize| -> T { unsafe { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) } };
             let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
             if !interior {
                 let mut i = i0;
@@ -490,33 +520,7 @@ impl<T: Real> Op<T> {
                 unsafe {
                     let rd = |idx: usize| *xp.0.add(idx);
                     let wr = |idx: usize, v: T| *xp.0.add(idx) = v;
-                    let general = |i: usize| -> T {
-                        let mut off = T::ZERO;
-                        if j > 0 {
-                            off += rd(o + i - n0);
-                        }
-                        if j + 1 < n1 {
-                            off += rd(o + i + n0);
-                        }
-                        if k > 0 {
-                            off += rd(o + i - pl);
-                        }
-                        if k + 1 < n2 {
-                            off += rd(o + i + pl);
-                        }
-                        let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                        if i > 0 {
-                            off += rd(o + i - 1);
-                        } else {
-                            diag += xl;
-                        }
-                        if i + 1 < n0 {
-                            off += rd(o + i + 1);
-                        } else {
-                            diag += xh;
-                        }
-                        (b[o + i] + off) / diag
-                    };
+                    let general = |i: usize| -> T { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) };
                     if first {
                         for i in 0..n0 {
                             if (i & 1) == i0 {
@@ -595,33 +599,7 @@ impl<T: Real> Op<T> {
                 unsafe {
                     let rd = |idx: usize| *xp.0.add(idx);
                     let wr = |idx: usize, v: T| *xp.0.add(idx) = v;
-                    let general = |i: usize| -> T {
-                        let mut off = T::ZERO;
-                        if j > 0 {
-                            off += rd(o + i - n0);
-                        }
-                        if j + 1 < n1 {
-                            off += rd(o + i + n0);
-                        }
-                        if k > 0 {
-                            off += rd(o + i - pl);
-                        }
-                        if k + 1 < n2 {
-                            off += rd(o + i + pl);
-                        }
-                        let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                        if i > 0 {
-                            off += rd(o + i - 1);
-                        } else {
-                            diag += xl;
-                        }
-                        if i + 1 < n0 {
-                            off += rd(o + i + 1);
-                        } else {
-                            diag += xh;
-                        }
-                        (b[o + i] + off) / diag
-                    };
+                    let general = |i: usize| -> T { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) };
                     if first {
                         for i in 0..n0 {
                             if (i & 1) == i0 {
@@ -946,31 +924,27 @@ impl<T: Real> Poisson<T> {
         &self.r
     }
 
-    /// Deterministic f64 dot product (fixed chunks, summed in order).
+    /// Deterministic f64 dot product (fixed chunks, each summed by [`dot_lanes`], the chunks
+    /// summed in order).
     fn dot<A: Real, B: Real>(partial: &mut [f64], a: &[A], b: &[B]) -> f64 {
         partial
             .par_iter_mut()
             .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK)))
             .for_each(|(p, (a, b))| {
-                *p = a.iter().zip(b).map(|(x, y)| x.to_f64() * y.to_f64()).sum();
+                *p = dot_lanes(a, b);
             });
         partial.iter().sum()
     }
 
-    /// (a·b, a·c), deterministic as [`Self::dot`], in one pass over a.
+    /// (a·b, a·c), deterministic as [`Self::dot`], chunk by chunk (the second dot reads the
+    /// chunk of a from cache).
     fn dot2<A: Real, B: Real>(p1: &mut [f64], p2: &mut [f64], a: &[A], b: &[B], c: &[B]) -> (f64, f64) {
         p1.par_iter_mut()
             .zip(p2.par_iter_mut())
             .zip(a.par_chunks(CHUNK).zip(b.par_chunks(CHUNK).zip(c.par_chunks(CHUNK))))
             .for_each(|((s1, s2), (a, (b, c)))| {
-                let (mut x, mut y) = (0.0f64, 0.0f64);
-                for i in 0..a.len() {
-                    let av = a[i].to_f64();
-                    x += av * b[i].to_f64();
-                    y += av * c[i].to_f64();
-                }
-                *s1 = x;
-                *s2 = y;
+                *s1 = dot_lanes(a, b);
+                *s2 = dot_lanes(a, c);
             });
         (p1.iter().sum(), p2.iter().sum())
     }
@@ -1256,17 +1230,14 @@ impl<T: Real> Poisson<T> {
                 let (d, q) = (&self.d, &self.q);
                 let b32: &mut [f32] = if lazy { &mut self.levels[0].b } else { &mut [] };
                 let update = |pc: &mut [T], rc: &mut [T], dc: &[T], qc: &[T], bc: &mut [f32]| {
-                    let mut s2 = 0.0f64;
                     for i in 0..pc.len() {
                         pc[i] += alpha * dc[i];
-                        let r = rc[i] - alpha * qc[i];
-                        rc[i] = r;
-                        s2 += r.to_f64() * r.to_f64();
+                        rc[i] -= alpha * qc[i];
                     }
                     for (b, r) in bc.iter_mut().zip(rc.iter()) {
                         *b = r.to_f64() as f32;
                     }
-                    s2
+                    dot_lanes(rc, rc)
                 };
                 let parts = self.partial.par_iter_mut().zip(p.par_chunks_mut(CHUNK).zip(self.r.par_chunks_mut(CHUNK))).zip(d.par_chunks(CHUNK).zip(q.par_chunks(CHUNK)));
                 if lazy {
@@ -1549,6 +1520,19 @@ mod tests {
     /// The vectorised half sweep must reproduce the strided scalar one bit for bit (same
     /// updates, same summation order), on a grid with Dirichlet patches on several sides, odd
     /// and even row lengths, a row longer than the block `TB`, both colours, and 1 / 2 threads.
+    /// The four-lane dot covers every element, tail included (integer data: exact sums), and
+    /// reads f32 against f64 as the widened values.
+    #[test]
+    fn dot_lanes_sums_every_element() {
+        for n in 0..12usize {
+            let a: Vec<f64> = (1..=n).map(|i| i as f64).collect();
+            let b = vec![1.0f32; n];
+            assert_eq!(dot_lanes(&a, &b), (n * (n + 1) / 2) as f64, "n = {n}");
+            let sq: f64 = (1..=n).map(|i| (i * i) as f64).sum();
+            assert_eq!(dot_lanes(&a, &a), sq, "n = {n}");
+        }
+    }
+
     /// The CG that leaves z in the f32 V-cycle's iterate (f64 storage) gives bitwise the
     /// solution, residual and iteration count of the one that widens z into its own array,
     /// with a patch of Dirichlet faces and with none (singular: z is materialised there).
