@@ -1517,6 +1517,23 @@ impl Transfer {
 mod tests {
     use super::*;
 
+    /// Per side s of an n grid, one flag per boundary face sample q: `flag(s, q)`.
+    fn side_flags(n: [usize; 3], flag: impl Fn(usize, usize) -> bool) -> [Vec<bool>; 6] {
+        std::array::from_fn(|s| {
+            let m = match s / 2 {
+                0 => n[1] * n[2],
+                1 => n[0] * n[2],
+                _ => n[0] * n[1],
+            };
+            (0..m).map(|q| flag(s, q)).collect()
+        })
+    }
+
+    /// The diagonal corrections of Dirichlet flags: +1 for a Dirichlet face, −1 for a wall.
+    fn adj_of<T: Real>(dir: &[Vec<bool>; 6]) -> [Vec<T>; 6] {
+        std::array::from_fn(|s| dir[s].iter().map(|&d| if d { T::ONE } else { -T::ONE }).collect())
+    }
+
     /// The vectorised half sweep must reproduce the strided scalar one bit for bit (same
     /// updates, same summation order), on a grid with Dirichlet patches on several sides, odd
     /// and even row lengths, a row longer than the block `TB`, both colours, and 1 / 2 threads.
@@ -1540,14 +1557,7 @@ mod tests {
     fn lazy_z_is_bitwise_the_materialised_z() {
         let n = [16usize, 8, 12];
         for with_patch in [true, false] {
-            let dir: [Vec<bool>; 6] = std::array::from_fn(|s| {
-                let m = match s / 2 {
-                    0 => n[1] * n[2],
-                    1 => n[0] * n[2],
-                    _ => n[0] * n[1],
-                };
-                (0..m).map(|q| with_patch && s == 4 && q % 5 < 2).collect()
-            });
+            let dir: [Vec<bool>; 6] = side_flags(n, |s, q| with_patch && s == 4 && q % 5 < 2);
             let len = n[0] * n[1] * n[2];
             let b0: Vec<f64> = (0..len).map(|i| ((i * 7919) % 1013) as f64 * 1e-3 - 0.5).collect();
             let solve = |eager: bool| {
@@ -1603,14 +1613,7 @@ mod tests {
             if !avx2_available() {
                 return false;
             }
-            let adj: [Vec<T>; 6] = std::array::from_fn(|s| {
-                let m = match s / 2 {
-                    0 => n[1] * n[2],
-                    1 => n[0] * n[2],
-                    _ => n[0] * n[1],
-                };
-                (0..m).map(|q| if (q * 7 + s) % 3 == 0 { T::ONE } else { -T::ONE }).collect()
-            });
+            let adj: [Vec<T>; 6] = adj_of(&side_flags(n, |s, q| (q * 7 + s) % 3 == 0));
             let op = Op { n, adj, zero_row: vec![T::ZERO; n[0]] };
             let len = op.len();
             let b: Vec<T> = (0..len).map(|i| T::from_f64(((i * 7919) % 1013) as f64 * 1e-3 - 0.4)).collect();
@@ -1642,14 +1645,7 @@ mod tests {
     #[test]
     fn first_sweep_matches_the_cell_by_cell_pass() {
         for n in [[7usize, 5, 6], [8, 4, 5], [2, 3, 4], [3, 3, 3]] {
-            let adj: [Vec<f32>; 6] = std::array::from_fn(|s| {
-                let m = match s / 2 {
-                    0 => n[1] * n[2],
-                    1 => n[0] * n[2],
-                    _ => n[0] * n[1],
-                };
-                (0..m).map(|q| if (q * 7 + s) % 3 == 0 { 1.0 } else { -1.0 }).collect()
-            });
+            let adj: [Vec<f32>; 6] = adj_of(&side_flags(n, |s, q| (q * 7 + s) % 3 == 0));
             let op = Op { n, adj, zero_row: vec![0.0f32; n[0]] };
             let len = op.len();
             let b: Vec<f32> = (0..len).map(|i| ((i * 7919) % 1013) as f32 * 1e-3 - 0.4).collect();
@@ -1658,7 +1654,7 @@ mod tests {
                 op.sweep(&mut xa, &b, colour, true);
                 op.sweep_planes(&mut xb, &b, colour, true);
                 assert!(xa.iter().zip(&xb).all(|(p, q)| p.to_bits() == q.to_bits()), "grid {n:?}, colour {colour}");
-                assert!(xa.iter().any(|&v| v == 0.0) && xa.iter().any(|&v| v != 0.0));
+                assert!(xa.contains(&0.0) && xa.iter().any(|&v| v != 0.0));
             }
         }
     }
@@ -1691,17 +1687,8 @@ mod tests {
     #[test]
     fn poisson_vector_sweep_matches_scalar() {
         for n in [[7usize, 5, 6], [8, 4, 5], [TB + 9, 3, 4], [3, 3, 3]] {
-            let dir: [Vec<bool>; 6] = std::array::from_fn(|s| {
-                let m = match s / 2 {
-                    0 => n[1] * n[2],
-                    1 => n[0] * n[2],
-                    _ => n[0] * n[1],
-                };
-                (0..m).map(|q| (q * 7 + s) % 3 == 0).collect()
-            });
-            let adj: [Vec<f64>; 6] = std::array::from_fn(|s| {
-                dir[s].iter().map(|&d| if d { 1.0 } else { -1.0 }).collect()
-            });
+            let dir: [Vec<bool>; 6] = side_flags(n, |s, q| (q * 7 + s) % 3 == 0);
+            let adj: [Vec<f64>; 6] = adj_of(&dir);
             let op = Op {
                 n,
                 adj,
