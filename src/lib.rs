@@ -8,6 +8,7 @@
 //!
 //! Units are CGS throughout (cm, g, s, dyn); mmHg only at the user's edge (see `lpn::units`).
 
+pub mod cpu;
 pub mod error;
 pub mod persist;
 pub mod grid;

@@ -48,43 +48,32 @@ pub struct ScratchFile {
     _dir: ScratchDir,
 }
 
-impl std::ops::Deref for ScratchFile {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.path
-    }
+/// Both types stand for their `path` wherever a path is expected (`&Path` by deref,
+/// `AsRef<Path>` for `std::fs`, `AsRef<OsStr>` for `Command::arg`).
+macro_rules! path_like {
+    ($($t:ty),*) => {$(
+        impl std::ops::Deref for $t {
+            type Target = Path;
+            fn deref(&self) -> &Path {
+                &self.path
+            }
+        }
+
+        impl AsRef<Path> for $t {
+            fn as_ref(&self) -> &Path {
+                &self.path
+            }
+        }
+
+        impl AsRef<std::ffi::OsStr> for $t {
+            fn as_ref(&self) -> &std::ffi::OsStr {
+                self.path.as_os_str()
+            }
+        }
+    )*};
 }
 
-impl AsRef<Path> for ScratchFile {
-    fn as_ref(&self) -> &Path {
-        &self.path
-    }
-}
-
-impl AsRef<std::ffi::OsStr> for ScratchFile {
-    fn as_ref(&self) -> &std::ffi::OsStr {
-        self.path.as_os_str()
-    }
-}
-
-impl std::ops::Deref for ScratchDir {
-    type Target = Path;
-    fn deref(&self) -> &Path {
-        &self.path
-    }
-}
-
-impl AsRef<Path> for ScratchDir {
-    fn as_ref(&self) -> &Path {
-        &self.path
-    }
-}
-
-impl AsRef<std::ffi::OsStr> for ScratchDir {
-    fn as_ref(&self) -> &std::ffi::OsStr {
-        self.path.as_os_str()
-    }
-}
+path_like!(ScratchDir, ScratchFile);
 
 impl Drop for ScratchDir {
     fn drop(&mut self) {

@@ -205,12 +205,7 @@ fn bench_poisson_kernels() {
         pool.install(|| {
             let s = setup::<T>(0.1, 1e-9);
             let n = s.grid().n;
-            let dir: [Vec<bool>; 6] = std::array::from_fn(|k| {
-                s.boundary().faces[k]
-                    .iter()
-                    .map(|&v| v != super::boundary::WALL)
-                    .collect()
-            });
+            let dir = s.boundary().dirichlet_flags();
             let mut p = Poisson::<T>::new(n, &dir).expect("poisson");
             p.kernel_timings(10)
         })
@@ -243,12 +238,7 @@ fn bench_smoother() {
     fn sweeps<T: Real>() -> Option<[f64; 4]> {
         let s = setup::<T>(0.1, 1e-7);
         let n = s.grid().n;
-        let dir: [Vec<bool>; 6] = std::array::from_fn(|k| {
-            s.boundary().faces[k]
-                .iter()
-                .map(|&v| v != super::boundary::WALL)
-                .collect()
-        });
+        let dir = s.boundary().dirichlet_flags();
         let mut p = Poisson::<T>::new(n, &dir).expect("poisson");
         p.sweep_timings(20)
     }
@@ -336,7 +326,7 @@ fn bench_smoother() {
 fn bench_cg_lazy_z() {
     let s = setup::<f64>(0.1, 1e-9);
     let n = s.grid().n;
-    let dir: [Vec<bool>; 6] = std::array::from_fn(|k| s.boundary().faces[k].iter().map(|&v| v != super::boundary::WALL).collect());
+    let dir = s.boundary().dirichlet_flags();
     let len = n[0] * n[1] * n[2];
     let b0: Vec<f64> = (0..len).map(|i| ((i * 7919) % 1013) as f64 * 1e-3 - 0.5).collect();
     for threads in [1, 2] {

@@ -71,6 +71,12 @@ impl Boundary {
         (v != WALL).then_some(v as usize)
     }
 
+    /// Per side, one flag per boundary face sample: true where a pressure patch prescribes
+    /// the pressure (the pressure solve's Dirichlet faces), false on a wall.
+    pub fn dirichlet_flags(&self) -> [Vec<bool>; 6] {
+        std::array::from_fn(|s| self.faces[s].iter().map(|&v| v != WALL).collect())
+    }
+
     /// The per-side array of patch indices (`WALL` for walls).
     pub fn side_faces(&self, side: Side) -> &[u16] {
         &self.faces[side.id()]

@@ -279,13 +279,7 @@ impl<T: Real> FluidSolver<T> {
                 got: boundary.grid().to_string(),
             });
         }
-        let dirichlet: [Vec<bool>; 6] = std::array::from_fn(|s| {
-            boundary.faces[s]
-                .iter()
-                .map(|&v| v != boundary::WALL)
-                .collect()
-        });
-        let poisson = Poisson::new(grid.n, &dirichlet)?;
+        let poisson = Poisson::new(grid.n, &boundary.dirichlet_flags())?;
         let np = boundary.patches().len();
         let penalties = Penalties::none();
         Ok(FluidSolver {

@@ -37,6 +37,7 @@
 
 use super::real::Real;
 use super::FluidError;
+use crate::cpu::avx2_available;
 use rayon::prelude::*;
 
 /// Chunk length for deterministic parallel reductions.
@@ -47,18 +48,6 @@ const TB: usize = 256;
 
 /// Red–black sweep pairs before and after the coarse correction.
 const SWEEPS: usize = 2;
-
-/// Whether this CPU has AVX2 (asked once at run time; the answer is cached by std).
-fn avx2_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
 
 /// Σ aᵢ·bᵢ in f64 with four interleaved partial sums (lane i mod 4) combined as
 /// (s₀ + s₁) + (s₂ + s₃), then the tail: a fixed order, so the result does not depend on the
@@ -234,18 +223,13 @@ impl<T: Real> Op<T> {
             let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2 && n0 >= 3;
             let general = |i: usize| -> T {
                 let mut off = jm[i] + jp[i] + km[i] + kp[i];
-                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
                 if i > 0 {
                     off += c[i - 1];
-                } else {
-                    diag += xl;
                 }
                 if i + 1 < n0 {
                     off += c[i + 1];
-                } else {
-                    diag += xh;
                 }
-                diag * c[i] - off
+                self.cell_diag(&ad, xl, xh, i) * c[i] - off
             };
             if interior {
                 orow[0] = general(0);
@@ -313,7 +297,7 @@ impl<T: Real> Op<T> {
             return self.first_sweep(x, b, colour);
         }
         if n0 < 3 {
-            return self.sweep_planes(x, b, colour, false);
+            return self.sweep_planes(x, b, colour);
         }
         let xp = SharedMut(x.as_mut_ptr());
         for parity in 0..2 {
@@ -331,6 +315,20 @@ impl<T: Real> Op<T> {
                     self.sweep_plane(xp, b, k, colour)
                 });
         }
+    }
+
+    /// The diagonal of cell i of a row with the corrections `ad`, `xl`, `xh` of
+    /// [`Op::adj_rows`]: 6, plus one correction per boundary face, in a fixed order.
+    #[inline(always)]
+    fn cell_diag(&self, ad: &[&[T]; 4], xl: T, xh: T, i: usize) -> T {
+        let mut d = T::from_f64(6.0) + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
+        if i == 0 {
+            d += xl;
+        }
+        if i + 1 == self.n[0] {
+            d += xh;
+        }
+        d
     }
 
     /// The Gauss–Seidel value (b + Σ neighbours) / diag of cell c = (i, j, k), any cell (the
@@ -360,18 +358,13 @@ impl<T: Real> Op<T> {
         if k + 1 < n2 {
             off += rd(o + i + pl);
         }
-        let mut diag = T::from_f64(6.0) + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
         if i > 0 {
             off += rd(o + i - 1);
-        } else {
-            diag += xl;
         }
         if i + 1 < n0 {
             off += rd(o + i + 1);
-        } else {
-            diag += xh;
         }
-        (b[o + i] + off) / diag
+        (b[o + i] + off) / self.cell_diag(ad, xl, xh, i)
     }
 
     /// Plane k of [`Op::sweep`] (its safety argument holds for the caller's pass).
@@ -453,8 +446,8 @@ impl<T: Real> Op<T> {
 
     /// The first half sweep from x = 0: cells of colour `colour` get b/diag, the others 0.
     /// No cell reads another, so each plane is one task writing its own slice; in the interior
-    /// of a row diag is 6 and the row is one branch-free loop. Bitwise the `first` pass of
-    /// [`Op::sweep_planes`] (the same quotient b/diag), tested.
+    /// of a row diag is 6 and the row is one branch-free loop. Bitwise
+    /// [`Op::first_sweep_per_cell`] (the same quotient b/diag), tested.
     fn first_sweep(&self, x: &mut [T], b: &[T], colour: usize) {
         let [n0, n1, _] = self.n;
         assert_eq!(x.len(), self.len());
@@ -466,16 +459,7 @@ impl<T: Real> Op<T> {
                 let (ad, xl, xh) = self.adj_rows(j, k);
                 let i0 = (colour + j + k) & 1;
                 let (xr, br) = (&mut xpl[n0 * j..n0 * (j + 1)], &bpl[n0 * j..n0 * (j + 1)]);
-                let diag = |i: usize| {
-                    let mut d = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                    if i == 0 {
-                        d += xl;
-                    }
-                    if i + 1 == n0 {
-                        d += xh;
-                    }
-                    d
-                };
+                let diag = |i: usize| self.cell_diag(&ad, xl, xh, i);
                 let on = |i: usize| (i & 1) == i0;
                 let interior_row = ad.iter().all(|r| std::ptr::eq(r.as_ptr(), self.zero_row.as_ptr()));
                 if !interior_row || n0 < 3 {
@@ -494,94 +478,29 @@ impl<T: Real> Op<T> {
         });
     }
 
-    /// Cell-by-cell half sweep, one task per plane (the `first` pass, and rows too short for
-    /// the vector form). With `first`, x is taken as zero on entry: red cells get b/diag and the
-    /// black cells are zeroed in the same pass (saves clearing x).
-    fn sweep_planes(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
+    /// [`Op::first_sweep`] cell by cell: b/diag on colour `colour`, 0 elsewhere (the reference
+    /// of its test).
+    #[cfg(test)]
+    fn first_sweep_per_cell(&self, x: &mut [T], b: &[T], colour: usize) {
         let [n0, n1, n2] = self.n;
-        assert_eq!(x.len(), self.len());
-        assert_eq!(b.len(), self.len());
-        let pl = n0 * n1;
-        let six = T::from_f64(6.0);
-        let sixth = T::from_f64(1.0 / 6.0);
-        let xp = SharedMut(x.as_mut_ptr());
-        (0..n2).into_par_iter().for_each(|k| {
-            let xp = xp;
+        for k in 0..n2 {
             for j in 0..n1 {
-                let o = pl * k + n0 * j;
                 let (ad, xl, xh) = self.adj_rows(j, k);
-                let i0 = (colour + j + k) & 1;
-                let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
-                // SAFETY: every index is inside x (x.len() = n0·n1·n2, asserted above; the
-                // neighbour reads are guarded by the range tests); this task writes only
-                // colour-`colour` cells of plane k (and, with `first`, the other colour of
-                // plane k, which no task reads in that pass), and reads only other-colour
-                // cells, which no task writes during this half sweep.
-                unsafe {
-                    let rd = |idx: usize| *xp.0.add(idx);
-                    let wr = |idx: usize, v: T| *xp.0.add(idx) = v;
-                    let general = |i: usize| -> T { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) };
-                    if first {
-                        for i in 0..n0 {
-                            if (i & 1) == i0 {
-                                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                                if i == 0 {
-                                    diag += xl;
-                                }
-                                if i + 1 == n0 {
-                                    diag += xh;
-                                }
-                                wr(o + i, b[o + i] / diag);
-                            } else {
-                                wr(o + i, T::ZERO);
-                            }
-                        }
-                        continue;
-                    }
-                    if interior {
-                        let mut i = i0;
-                        if i == 0 {
-                            wr(o, general(0));
-                            i += 2;
-                        }
-                        while i + 1 < n0 {
-                            let c = o + i;
-                            let off = rd(c - 1)
-                                + rd(c + 1)
-                                + rd(c - n0)
-                                + rd(c + n0)
-                                + rd(c - pl)
-                                + rd(c + pl);
-                            wr(c, (b[c] + off) * sixth);
-                            i += 2;
-                        }
-                        if i + 1 == n0 {
-                            wr(o + i, general(i));
-                        }
-                    } else {
-                        let mut i = i0;
-                        while i < n0 {
-                            wr(o + i, general(i));
-                            i += 2;
-                        }
-                    }
+                for i in 0..n0 {
+                    let c = i + n0 * (j + n1 * k);
+                    x[c] = if (i + j + k + colour) & 1 == 0 { b[c] / self.cell_diag(&ad, xl, xh, i) } else { T::ZERO };
                 }
             }
-        });
+        }
     }
 
-    /// The original strided scalar half sweep, kept as the reference for
-    /// [`Op::sweep`] (bitwise-equality test and the side-by-side kernel benchmark).
-    /// One red–black Gauss–Seidel half sweep over colour `colour` (0 = red: i+j+k even),
-    /// in place on x. With `first`, x is taken as zero on entry: red cells get b/diag and the
-    /// black cells are zeroed in the same pass (saves clearing x).
-    #[cfg(test)]
-    pub(super) fn sweep_scalar(&self, x: &mut [T], b: &[T], colour: usize, first: bool) {
+    /// Cell-by-cell (strided) half sweep, one task per plane: rows too short for the vector
+    /// form, and the reference of [`Op::sweep`] (bitwise test, side-by-side benchmark).
+    fn sweep_planes(&self, x: &mut [T], b: &[T], colour: usize) {
         let [n0, n1, n2] = self.n;
         assert_eq!(x.len(), self.len());
         assert_eq!(b.len(), self.len());
         let pl = n0 * n1;
-        let six = T::from_f64(6.0);
         let sixth = T::from_f64(1.0 / 6.0);
         let xp = SharedMut(x.as_mut_ptr());
         (0..n2).into_par_iter().for_each(|k| {
@@ -593,30 +512,12 @@ impl<T: Real> Op<T> {
                 let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
                 // SAFETY: every index is inside x (x.len() = n0·n1·n2, asserted above; the
                 // neighbour reads are guarded by the range tests); this task writes only
-                // colour-`colour` cells of plane k (and, with `first`, the other colour of
-                // plane k, which no task reads in that pass), and reads only other-colour
-                // cells, which no task writes during this half sweep.
+                // colour-`colour` cells of plane k, and reads only other-colour cells, which no
+                // task writes during this half sweep.
                 unsafe {
                     let rd = |idx: usize| *xp.0.add(idx);
                     let wr = |idx: usize, v: T| *xp.0.add(idx) = v;
                     let general = |i: usize| -> T { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) };
-                    if first {
-                        for i in 0..n0 {
-                            if (i & 1) == i0 {
-                                let mut diag = six + ad[0][i] + ad[1][i] + ad[2][i] + ad[3][i];
-                                if i == 0 {
-                                    diag += xl;
-                                }
-                                if i + 1 == n0 {
-                                    diag += xh;
-                                }
-                                wr(o + i, b[o + i] / diag);
-                            } else {
-                                wr(o + i, T::ZERO);
-                            }
-                        }
-                        continue;
-                    }
                     if interior {
                         let mut i = i0;
                         if i == 0 {
@@ -1023,7 +924,7 @@ impl<T: Real> Poisson<T> {
             for which in 0..2 {
                 let (c0, t0) = (Self::thread_cpu_ns()?, Instant::now());
                 if which == 0 {
-                    op.sweep_scalar(&mut x, &b, r & 1, false);
+                    op.sweep_planes(&mut x, &b, r & 1);
                 } else {
                     op.sweep(&mut x, &b, r & 1, false);
                 }
@@ -1063,7 +964,7 @@ impl<T: Real> Poisson<T> {
         ));
         out.push((
             "red–black half sweep, scalar (before)",
-            time(&mut || op.sweep_scalar(&mut x, d, 0, false)),
+            time(&mut || op.sweep_planes(&mut x, d, 0)),
         ));
         let lev = &mut self.levels[0];
         for (o, i) in lev.b.iter_mut().zip(&self.r) {
@@ -1119,7 +1020,7 @@ impl<T: Real> Poisson<T> {
     /// other storage is rounded to f32 on the way in and widened on the way out (benchmark).
     #[cfg(test)]
     fn precondition(&mut self) {
-        if !self.precondition_lazy(false) {
+        if self.precondition_lazy(false) {
             self.widen_z();
         }
     }
@@ -1452,7 +1353,15 @@ impl Transfer {
             .for_each(|(k, plane)| {
                 let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
                 let wk1 = one - wk;
-                let mut yz = vec![T::ZERO; c0];
+                // Scratch row on the stack (no allocation per plane and V-cycle) unless the
+                // coarse rows are longer than TB.
+                let (mut stack, mut heap) = ([T::ZERO; TB], Vec::new());
+                let yz: &mut [T] = if c0 <= TB {
+                    &mut stack[..c0]
+                } else {
+                    heap.resize(c0, T::ZERO);
+                    &mut heap
+                };
                 for j in 0..f1 {
                     let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
                     let wj1 = one - wj;
@@ -1652,7 +1561,7 @@ mod tests {
             for colour in [0, 1] {
                 let (mut xa, mut xb) = (vec![9.0f32; len], vec![-3.0f32; len]);
                 op.sweep(&mut xa, &b, colour, true);
-                op.sweep_planes(&mut xb, &b, colour, true);
+                op.first_sweep_per_cell(&mut xb, &b, colour);
                 assert!(xa.iter().zip(&xb).all(|(p, q)| p.to_bits() == q.to_bits()), "grid {n:?}, colour {colour}");
                 assert!(xa.contains(&0.0) && xa.iter().any(|&v| v != 0.0));
             }
@@ -1660,7 +1569,8 @@ mod tests {
     }
 
     /// The row-wise prolongation reproduces the per-cell one bit for bit (the same expression
-    /// per value), f64 and f32, on coarse grids with sides of 1, 2 and odd lengths.
+    /// per value), f64 and f32, on coarse grids with sides of 1, 2 and odd lengths, and rows
+    /// longer than the stack scratch.
     #[test]
     fn prolongation_matches_the_per_cell_form() {
         fn check<T: Real>(nc: [usize; 3]) {
@@ -1678,7 +1588,7 @@ mod tests {
             assert!(a.x.iter().zip(&b.x).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits()), "{} coarse {nc:?}", T::NAME);
             assert!(a.x.iter().zip(&level(nc.map(|c| 2 * c), 104_729).x).any(|(p, q)| p != q), "the correction was added");
         }
-        for nc in [[3, 2, 4], [5, 3, 2], [1, 2, 3], [2, 3, 2], [36, 24, 56]] {
+        for nc in [[3, 2, 4], [5, 3, 2], [1, 2, 3], [2, 3, 2], [36, 24, 56], [TB + 3, 2, 2]] {
             check::<f64>(nc);
             check::<f32>(nc);
         }
@@ -1705,7 +1615,7 @@ mod tests {
                 pool.install(|| {
                     let (mut xs, mut xv) = (x0.clone(), x0.clone());
                     for colour in [0, 1, 1, 0, 0, 1] {
-                        op.sweep_scalar(&mut xs, &b, colour, false);
+                        op.sweep_planes(&mut xs, &b, colour);
                         op.sweep(&mut xv, &b, colour, false);
                         // Exact: identical arithmetic in identical order.
                         assert!(

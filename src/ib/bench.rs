@@ -7,7 +7,8 @@
 //! Everything is measured side by side in one run on rayon pools of 1 and 2 threads (the
 //! machine is shared; compare ratios). Figures go to BENCHMARKS.md, immersed boundary.
 
-use super::interp::{fma_available, interpolate, interpolate_portable, spread_plane_gather, spread_slabs, spread_slabs_portable, spread_thread_buffers, Stencils};
+use super::interp::{interpolate, interpolate_portable, spread_plane_gather, spread_slabs, spread_slabs_portable, spread_thread_buffers, Stencils};
+use crate::cpu::fma_available;
 use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
 use crate::structure::{Family, ForceModel, ForceScratch, Link, Spring, Structure, Target};

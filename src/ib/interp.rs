@@ -40,6 +40,7 @@
 use super::kernel::ib5_weights;
 #[cfg(target_arch = "x86_64")]
 use super::simd;
+use crate::cpu::fma_available;
 use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
 use rayon::prelude::*;
@@ -219,18 +220,6 @@ pub fn interpolate<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
 /// [`interpolate`] without the AVX2/FMA path (for comparison and for the tests that pin it).
 pub fn interpolate_portable<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]]) {
     interpolate_with(st, u, out, false)
-}
-
-/// Whether this CPU runs the AVX2 + FMA builds of the marker operators.
-pub fn fma_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
 }
 
 /// Markers per rayon task of the interpolation.

@@ -14,7 +14,7 @@
 //! Both are called only for a support wholly inside the array (one bounds check for all 125
 //! samples, done here; the pointer offsets are then `wrapping_add`, which the dev and test
 //! profiles do not re-check per sample as they do `add`), and only when the CPU has AVX2 and FMA
-//! ([`super::interp::fma_available`]). Fields stored as f32 are widened to f64 on load and
+//! ([`crate::cpu::fma_available`]). Fields stored as f32 are widened to f64 on load and
 //! narrowed on store, as in the portable kernels; every sum is in f64. Results differ from the
 //! portable kernels by round-off (fused multiply–adds, another summation order): test
 //! `simd_kernels_match_the_portable_ones`.
