@@ -47,6 +47,7 @@
 //! time (measured in the tests).
 
 use super::boundary::WALL;
+use crate::cpu::avx2_available;
 use super::real::Real;
 use crate::grid::{Grid, Loc};
 use rayon::prelude::*;
@@ -91,6 +92,23 @@ pub(crate) fn predict<T: Real>(
     co: &MomentumCoeffs<T>,
     nhist: &mut [T],
     ustar: &mut [T],
+) {
+    predict_with(a, grid, u, force, faces, outside, co, nhist, ustar, avx2_available())
+}
+
+/// [`predict`], its interior rows compiled for AVX2 when `avx2` (which the CPU must have).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn predict_with<T: Real>(
+    a: usize,
+    grid: &Grid,
+    u: &[Vec<T>; 3],
+    force: &[T],
+    faces: &[Vec<u16>; 6],
+    outside: Option<&[u8]>,
+    co: &MomentumCoeffs<T>,
+    nhist: &mut [T],
+    ustar: &mut [T],
+    avx2: bool,
 ) {
     let n = grid.n;
     let d = grid.dims(Loc::Face(a));
@@ -148,37 +166,21 @@ pub(crate) fn predict<T: Real>(
                     };
                     let (u10, u10m, u11, u11m) = ubs(0);
                     let (u20, u20m, u21, u21m) = ubs(1);
-                    let fr = &force[base..base + len];
+                    let rows = FastRow {
+                        c,
+                        am,
+                        ap,
+                        b1m,
+                        b1p,
+                        b2m,
+                        b2p,
+                        v1: [u10, u10m, u11, u11m],
+                        v2: [u20, u20m, u21, u21m],
+                        force: &force[base..base + len],
+                    };
                     let nhr = &mut nh[li0..li0 + len];
                     let usr = &mut us[li0..li0 + len];
-                    let six = T::from_f64(6.0);
-                    let cs = if conv_on { T::ONE } else { T::ZERO };
-                    let quarter = T::from_f64(0.25);
-                    let beta = co.upwind;
-                    for i in 0..len {
-                        let uc = c[i];
-                        let lap = am[i] + ap[i] + b1m[i] + b1p[i] + b2m[i] + b2p[i] - six * uc;
-                        let fp = uc + ap[i];
-                        let fm = am[i] + uc;
-                        // Four times each flux: (2U)(2φ̄) − β|2U|(φ_R − φ_L).
-                        let (v1p, v1m, v2p, v2m) = (u11[i] + u11m[i], u10[i] + u10m[i], u21[i] + u21m[i], u20[i] + u20m[i]);
-                        let mut conv = fp * fp - fm * fm + v1p * (uc + b1p[i]) - v1m * (uc + b1m[i]) + v2p * (uc + b2p[i]) - v2m * (uc + b2m[i]);
-                        if beta != T::ZERO {
-                            conv -= beta
-                                * (fp.abs() * (ap[i] - uc) - fm.abs() * (uc - am[i]) + v1p.abs() * (b1p[i] - uc) - v1m.abs() * (uc - b1m[i])
-                                    + v2p.abs() * (b2p[i] - uc)
-                                    - v2m.abs() * (uc - b2m[i]));
-                        }
-                        let nval = co.nu * lap * co.inv_h2 - cs * quarter * conv * co.inv_h;
-                        let mut v = uc
-                            + co.dt * (co.c_new * nval - co.c_old * nhr[i])
-                            + co.dt_over_rho * fr[i];
-                        if co.damp_all {
-                            v -= co.eta * uc;
-                        }
-                        nhr[i] = nval;
-                        usr[i] = v;
-                    }
+                    fast_row_with(&rows, co, conv_on, nhr, usr, avx2);
                     if let (Some(mask), false) = (outside, co.damp_all) {
                         // Exterior damping on this row: cells q − e_a and q, both rows of
                         // the mask contiguous along x (a select per face, no index
@@ -308,4 +310,153 @@ pub(crate) fn predict<T: Real>(
                 }
             }
         });
+}
+
+/// The neighbours of one interior row of u_a (the fast path of [`predict`], every slice as long
+/// as the row): u_a at the row and one step down and up each axis (a, then the two others), and
+/// for each other component b the four u_b samples whose pairs average to the advecting
+/// velocity on the row's lower and upper b-edges: [at, at − e_a, at + e_b, at + e_b − e_a].
+struct FastRow<'a, T> {
+    c: &'a [T],
+    am: &'a [T],
+    ap: &'a [T],
+    b1m: &'a [T],
+    b1p: &'a [T],
+    b2m: &'a [T],
+    b2p: &'a [T],
+    v1: [&'a [T]; 4],
+    v2: [&'a [T]; 4],
+    force: &'a [T],
+}
+
+/// One interior row, with the upwind branch hoisted out of the loop, and for AVX2 where `avx2`.
+/// The vector build runs the same IEEE operations in the same order (no FMA): bitwise equal
+/// (test `avx2_rows_are_bitwise_the_baseline_ones`).
+#[inline(always)]
+fn fast_row_with<T: Real>(r: &FastRow<T>, co: &MomentumCoeffs<T>, conv_on: bool, nh: &mut [T], us: &mut [T], avx2: bool) {
+    let upwind = co.upwind != T::ZERO;
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is true only where the CPU has AVX2 (`avx2_available`).
+        unsafe {
+            if upwind {
+                fast_row_avx2::<T, true>(r, co, conv_on, nh, us)
+            } else {
+                fast_row_avx2::<T, false>(r, co, conv_on, nh, us)
+            }
+        }
+        return;
+    }
+    let _ = avx2;
+    if upwind {
+        fast_row::<T, true>(r, co, conv_on, nh, us)
+    } else {
+        fast_row::<T, false>(r, co, conv_on, nh, us)
+    }
+}
+
+/// # Safety
+/// The CPU must have AVX2 ([`avx2_available`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn fast_row_avx2<T: Real, const UPWIND: bool>(r: &FastRow<T>, co: &MomentumCoeffs<T>, conv_on: bool, nh: &mut [T], us: &mut [T]) {
+    fast_row::<T, UPWIND>(r, co, conv_on, nh, us)
+}
+
+#[inline(always)]
+fn fast_row<T: Real, const UPWIND: bool>(r: &FastRow<T>, co: &MomentumCoeffs<T>, conv_on: bool, nh: &mut [T], us: &mut [T]) {
+    let len = nh.len().min(us.len());
+    // Every slice cut to the row's length up front: no bounds checks in the loop.
+    let (c, am, ap) = (&r.c[..len], &r.am[..len], &r.ap[..len]);
+    let (b1m, b1p, b2m, b2p) = (&r.b1m[..len], &r.b1p[..len], &r.b2m[..len], &r.b2p[..len]);
+    let [u10, u10m, u11, u11m] = r.v1.map(|v| &v[..len]);
+    let [u20, u20m, u21, u21m] = r.v2.map(|v| &v[..len]);
+    let (fr, nh, us) = (&r.force[..len], &mut nh[..len], &mut us[..len]);
+    let six = T::from_f64(6.0);
+    let cs = if conv_on { T::ONE } else { T::ZERO };
+    let quarter = T::from_f64(0.25);
+    let beta = co.upwind;
+    for i in 0..len {
+        let uc = c[i];
+        let lap = am[i] + ap[i] + b1m[i] + b1p[i] + b2m[i] + b2p[i] - six * uc;
+        let fp = uc + ap[i];
+        let fm = am[i] + uc;
+        // Four times each flux: (2U)(2φ̄) − β|2U|(φ_R − φ_L).
+        let (v1p, v1m, v2p, v2m) = (u11[i] + u11m[i], u10[i] + u10m[i], u21[i] + u21m[i], u20[i] + u20m[i]);
+        let mut conv = fp * fp - fm * fm + v1p * (uc + b1p[i]) - v1m * (uc + b1m[i]) + v2p * (uc + b2p[i]) - v2m * (uc + b2m[i]);
+        if UPWIND {
+            conv -= beta
+                * (fp.abs() * (ap[i] - uc) - fm.abs() * (uc - am[i]) + v1p.abs() * (b1p[i] - uc) - v1m.abs() * (uc - b1m[i]) + v2p.abs() * (b2p[i] - uc)
+                    - v2m.abs() * (uc - b2m[i]));
+        }
+        let nval = co.nu * lap * co.inv_h2 - cs * quarter * conv * co.inv_h;
+        let mut v = uc + co.dt * (co.c_new * nval - co.c_old * nh[i]) + co.dt_over_rho * fr[i];
+        if co.damp_all {
+            v -= co.eta * uc;
+        }
+        nh[i] = nval;
+        us[i] = v;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The predictor with its interior rows compiled for AVX2 gives bitwise the baseline build,
+    /// f64 and f32, centred and upwind-biased, with and without the damping, exterior mask,
+    /// walls and a pressure patch (checked only where the CPU has AVX2; the assertion that it
+    /// ran says so).
+    #[test]
+    fn avx2_rows_are_bitwise_the_baseline_ones() {
+        fn check<T: Real>(n: [usize; 3], beta: f64, damp_all: bool, masked: bool) -> bool {
+            if !avx2_available() {
+                return false;
+            }
+            let g = Grid::new(n, 0.1, [0.0; 3]);
+            let val = |i: usize, m: usize| T::from_f64(((i * m) % 1009) as f64 * 2e-3 - 1.0);
+            let u: [Vec<T>; 3] = [0, 1, 2].map(|a| (0..g.dims(Loc::Face(a)).iter().product()).map(|i| val(i + 31 * a, 7919)).collect());
+            // Walls everywhere but a patch (index 0) on every third face of each side.
+            let faces: [Vec<u16>; 6] = std::array::from_fn(|s| {
+                let m = g.side_dims(crate::grid::Side::ALL[s]);
+                (0..m[0] * m[1]).map(|q| if (q + s) % 3 == 0 { 0 } else { WALL }).collect()
+            });
+            let mask: Vec<u8> = (0..g.cells()).map(|c| (c % 5 < 2) as u8).collect();
+            let co = MomentumCoeffs {
+                nu: T::from_f64(0.035),
+                inv_h: T::from_f64(10.0),
+                inv_h2: T::from_f64(100.0),
+                dt: T::from_f64(1e-4),
+                c_new: T::from_f64(1.5),
+                c_old: T::from_f64(0.5),
+                dt_over_rho: T::from_f64(1e-4 / 1.06),
+                convection: Convection::Centred,
+                upwind: T::from_f64(beta),
+                eta: T::from_f64(0.25),
+                damp_all,
+            };
+            for a in 0..3 {
+                let len = g.dims(Loc::Face(a)).iter().product();
+                let force: Vec<T> = (0..len).map(|i| val(i, 104_729)).collect();
+                let hist: Vec<T> = (0..len).map(|i| val(i, 1_299_709)).collect();
+                let (mut ha, mut hb) = (hist.clone(), hist);
+                let (mut sa, mut sb) = (vec![T::ZERO; len], vec![T::ZERO; len]);
+                let outside = masked.then_some(mask.as_slice());
+                predict_with(a, &g, &u, &force, &faces, outside, &co, &mut ha, &mut sa, true);
+                predict_with(a, &g, &u, &force, &faces, outside, &co, &mut hb, &mut sb, false);
+                let same = |x: &[T], y: &[T]| x.iter().zip(y).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits());
+                assert!(same(&ha, &hb) && same(&sa, &sb), "{} component {a}, grid {n:?}, β {beta}, damp_all {damp_all}, mask {masked}", T::NAME);
+                assert!(sa.iter().any(|v| *v != T::ZERO), "the predictor wrote u*");
+            }
+            true
+        }
+        let mut ran = false;
+        for n in [[7usize, 5, 6], [19, 4, 3]] {
+            for (beta, damp_all, masked) in [(0.0, false, false), (0.3, false, true), (0.1, true, false)] {
+                ran |= check::<f64>(n, beta, damp_all, masked);
+                ran |= check::<f32>(n, beta, damp_all, masked);
+            }
+        }
+        assert_eq!(ran, avx2_available(), "the AVX2 builds ran wherever the CPU has AVX2");
+    }
 }

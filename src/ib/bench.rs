@@ -202,16 +202,21 @@ fn fsi_steps<T: Real>(grid: &Grid, s: &[Structure], threads: usize, round: usize
     let t0 = Instant::now();
     let c0 = cpu_time();
     let mut cg = 0;
+    let mut ft = [0.0f64; 5];
     for _ in 0..steps {
         let r = sys.step(dt).expect("stable step");
         times.add(&r.times);
         cg += r.fluid.poisson.iterations;
+        let p = &r.fluid.times;
+        for (a, b) in ft.iter_mut().zip([p.momentum, p.penalties, p.rhs, p.poisson, p.projection]) {
+            *a += b;
+        }
     }
     let wall = t0.elapsed().as_secs_f64() / steps as f64;
     let cpu = (cpu_time() - c0) / steps as f64;
     let per = |t: f64| 1e3 * t / steps as f64;
     println!(
-        "FSI {} {threads} thr: {:.1} ms/step wall = {:.2e} cell-steps/s ({:.1} ms/step on-CPU = {:.2e} cell-steps per CPU-second) | phases (wall): stencils {:.1} interp {:.1} forces {:.1} spread {:.1} fluid {:.1} update {:.1} ms | {:.1} CG its/step | {sys}",
+        "FSI {} {threads} thr: {:.1} ms/step wall = {:.2e} cell-steps/s ({:.1} ms/step on-CPU = {:.2e} cell-steps per CPU-second) | phases (wall): stencils {:.1} interp {:.1} forces {:.1} spread {:.1} fluid {:.1} (momentum {:.1} penalties {:.1} rhs {:.1} pressure {:.1} projection {:.1}) update {:.1} ms | {:.1} CG its/step | {sys}",
         T::NAME,
         1e3 * wall,
         grid.cells() as f64 / wall,
@@ -222,6 +227,11 @@ fn fsi_steps<T: Real>(grid: &Grid, s: &[Structure], threads: usize, round: usize
         per(times.forces),
         per(times.spread),
         per(times.fluid),
+        per(ft[0]),
+        per(ft[1]),
+        per(ft[2]),
+        per(ft[3]),
+        per(ft[4]),
         per(times.update),
         cg as f64 / steps as f64
     );
