@@ -40,7 +40,7 @@
 use super::kernel::ib5_weights;
 #[cfg(target_arch = "x86_64")]
 use super::simd;
-use crate::cpu::fma_available;
+use crate::cpu::{avx2_available, fma_available};
 use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
 use rayon::prelude::*;
@@ -72,6 +72,70 @@ impl Stencil {
         }
         r
     }
+}
+
+/// Markers per rayon task of the weights.
+const WEIGHTS_CHUNK: usize = 1024;
+
+/// The weights of markers `x` into their three components' stencils: per axis d the face
+/// weights (component d) and the cell-centred ones (the two others), six sets per marker, not
+/// nine. Four markers at a time in AVX2 where `avx2` (bitwise the scalar weights), the rest one
+/// by one.
+fn weights_chunk(st: [&mut [Stencil]; 3], x: &[[f64; 3]], lo: [f64; 3], inv_h: f64, avx2: bool) {
+    let [a0, a1, a2] = st;
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is true only where the CPU has AVX2 (`avx2_available`).
+        done = unsafe { weights_avx2([&mut *a0, &mut *a1, &mut *a2], x, lo, inv_h) };
+    }
+    let _ = avx2;
+    for (((s0, s1), s2), p) in a0.iter_mut().zip(a1.iter_mut()).zip(a2.iter_mut()).zip(x).skip(done) {
+        for d in 0..3 {
+            let g = (p[d] - lo[d]) * inv_h;
+            let face = ib5_weights(g);
+            let cell = ib5_weights(g - 0.5);
+            for (a, s) in [&mut *s0, &mut *s1, &mut *s2].into_iter().enumerate() {
+                (s.base[d], s.w[d]) = if a == d { face } else { cell };
+            }
+        }
+    }
+}
+
+/// [`weights_chunk`] four markers at a time ([`simd::ib5_weights4`]); returns how many markers
+/// it did (a multiple of four).
+///
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn weights_avx2(st: [&mut [Stencil]; 3], x: &[[f64; 3]], lo: [f64; 3], inv_h: f64) -> usize {
+    use std::arch::x86_64::*;
+    let n = x.len().min(st[0].len()).min(st[1].len()).min(st[2].len()) / 4 * 4;
+    let [a0, a1, a2] = st;
+    for l in (0..n).step_by(4) {
+        let p = &x[l..l + 4];
+        for d in 0..3 {
+            let g = _mm256_mul_pd(_mm256_sub_pd(_mm256_set_pd(p[3][d], p[2][d], p[1][d], p[0][d]), _mm256_set1_pd(lo[d])), _mm256_set1_pd(inv_h));
+            // SAFETY: the caller's promise (AVX2) is passed on.
+            let (face, cell) = unsafe { (simd::ib5_weights4(g), simd::ib5_weights4(_mm256_sub_pd(g, _mm256_set1_pd(0.5)))) };
+            let mut w = [[[0.0f64; 4]; 5]; 2];
+            for (wk, (_, v)) in w.iter_mut().zip([&face, &cell]) {
+                for (m, lanes) in wk.iter_mut().enumerate() {
+                    // SAFETY: `lanes` has room for four values.
+                    unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), v[m]) };
+                }
+            }
+            for (a, sa) in [&mut *a0, &mut *a1, &mut *a2].into_iter().enumerate() {
+                let (k, base) = if a == d { (0, &face.0) } else { (1, &cell.0) };
+                for (q, s) in sa[l..l + 4].iter_mut().enumerate() {
+                    s.base[d] = base[q];
+                    s.w[d] = [w[k][0][q], w[k][1][q], w[k][2][q], w[k][3][q], w[k][4][q]];
+                }
+            }
+        }
+    }
+    n
 }
 
 /// Where a marker lies relative to the grid, when it cannot be given a stencil.
@@ -155,18 +219,12 @@ impl Stencils {
             for st in [&mut *s0, &mut *s1, &mut *s2] {
                 st.resize(x.len(), Stencil::default());
             }
-            s0.par_iter_mut().zip(s1.par_iter_mut()).zip(s2.par_iter_mut()).zip(x.par_iter()).with_min_len(1024).for_each(|(((a0, a1), a2), p)| {
-                for d in 0..3 {
-                    let g = (p[d] - lo[d]) * inv_h;
-                    let face = ib5_weights(g);
-                    let cell = ib5_weights(g - 0.5);
-                    for (a, st) in [&mut *a0, &mut *a1, &mut *a2].into_iter().enumerate() {
-                        let (b, w) = if a == d { face } else { cell };
-                        st.base[d] = b;
-                        st.w[d] = w;
-                    }
-                }
-            });
+            let avx2 = avx2_available();
+            s0.par_chunks_mut(WEIGHTS_CHUNK)
+                .zip(s1.par_chunks_mut(WEIGHTS_CHUNK))
+                .zip(s2.par_chunks_mut(WEIGHTS_CHUNK))
+                .zip(x.par_chunks(WEIGHTS_CHUNK))
+                .for_each(|(((a0, a1), a2), p)| weights_chunk([a0, a1, a2], p, lo, inv_h, avx2));
         }
         self.sorted = false;
         Ok(())
@@ -566,6 +624,45 @@ mod tests {
 
     fn test_grid() -> Grid {
         Grid::new([12, 10, 14], 0.1, [-0.3, 0.2, -1.0])
+    }
+
+    /// The AVX2 weights (four markers at a time) are bitwise the scalar ones, for markers
+    /// anywhere in the box including its faces, half-integer offsets and a remainder of
+    /// fewer than four (checked only where the CPU has AVX2; the assertion that it ran says so).
+    #[test]
+    fn vector_weights_are_bitwise_the_scalar_ones() {
+        let grid = test_grid();
+        let mut x = random_markers(&grid, 1001, 41, 0.0);
+        let e = grid.extent();
+        // Markers on the box's faces and at exact half- and whole-cell offsets.
+        for (q, f) in [0.0, 1.0, 0.5, 0.25, 0.75, 0.05].into_iter().enumerate() {
+            x[q] = [0, 1, 2].map(|d| grid.origin[d] + f * e[d]);
+        }
+        x[7] = [0, 1, 2].map(|d| grid.origin[d] + 3.5 * grid.h);
+        x[8] = [0, 1, 2].map(|d| grid.origin[d] + 4.0 * grid.h);
+        let bits = |s: &[Stencil]| s.iter().map(|s| (s.base, s.w.map(|w| w.map(f64::to_bits)))).collect::<Vec<_>>();
+        let run = |avx2: bool| {
+            let mut st: [Vec<Stencil>; 3] = std::array::from_fn(|_| vec![Stencil::default(); x.len()]);
+            let [a, b, c] = &mut st;
+            let inv_h = 1.0 / grid.h;
+            weights_chunk([a, b, c], &x, grid.origin, inv_h, avx2);
+            st.map(|s| bits(&s))
+        };
+        let scalar = run(false);
+        // The scalar chunk is the per-marker weights of the kernel.
+        let one = ib5_weights((x[500][1] - grid.origin[1]) * (1.0 / grid.h) - 0.5);
+        assert_eq!(scalar[0][500].0[1], one.0);
+        assert_eq!(scalar[0][500].1[1], one.1.map(f64::to_bits));
+        if !avx2_available() {
+            eprintln!("this CPU has no AVX2: the scalar weights are the only ones in use");
+            return;
+        }
+        let vector = run(true);
+        for a in 0..3 {
+            for l in 0..x.len() {
+                assert_eq!(vector[a][l], scalar[a][l], "component {a}, marker {l} at {:?}", x[l]);
+            }
+        }
     }
 
     /// Issue 6: ⟨J u, F⟩ = ⟨u, S F⟩_h with the h³ weight, to round-off, including markers whose

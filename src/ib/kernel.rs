@@ -35,6 +35,9 @@
 //! w₀  = δ(t)   = φ
 //! ```
 
+/// K = (38 − √69)/60 as a constant (asserted against [`ib5_k`] in the tests).
+pub(crate) const K5: f64 = 0.494_889_602_284_698_9;
+
 /// K = (38 − √69)/60: the kernel's (constant) second moment.
 pub fn ib5_k() -> f64 {
     (38.0 - 69f64.sqrt()) / 60.0
@@ -92,7 +95,7 @@ impl std::fmt::Display for Kernel {
 /// φ₀(r) for |r| ≤ ½ (the central branch). Uses only r², so it is even in r.
 #[inline(always)]
 fn phi0(r: f64) -> f64 {
-    const K: f64 = 0.494_889_602_284_698_9; // (38 − √69)/60, asserted against ib5_k() in tests
+    const K: f64 = K5;
     let r2 = r * r;
     let r4 = r2 * r2;
     let r6 = r4 * r2;
@@ -106,7 +109,7 @@ fn phi0(r: f64) -> f64 {
 
 /// The 5-point kernel δ(r) (r in units of h), piecewise as in the module header.
 pub fn ib5(r: f64) -> f64 {
-    const K: f64 = 0.494_889_602_284_698_9;
+    const K: f64 = K5;
     let x = r.abs();
     if x >= 2.5 {
         return 0.0;
@@ -126,7 +129,7 @@ pub fn ib5(r: f64) -> f64 {
 /// with `w[m] = δ(s − (i0 − 2 + m))`, i0 = round(s). One square root.
 #[inline(always)]
 pub fn ib5_weights(s: f64) -> (i64, [f64; 5]) {
-    const K: f64 = 0.494_889_602_284_698_9;
+    const K: f64 = K5;
     // round half up, without f64::round (a libm call on baseline x86-64): truncate s + ½ and
     // correct towards −∞ for negative values.
     let shifted = s + 0.5;
@@ -193,6 +196,7 @@ pub(crate) mod tests {
     fn moments_hold_for_random_offsets() {
         let k = ib5_k();
         assert!((k - 0.494889602284699).abs() < 1e-14, "K = {k}");
+        assert!((K5 - k).abs() <= f64::EPSILON * k, "the constant K5 = {K5} is K = {k} to the last bit or two");
         let mut rs = offsets(10_000, 7);
         rs.extend([0.0, 0.5, 0.25, 1.0 - 1e-15, 1e-15]);
         for r in rs {

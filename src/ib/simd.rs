@@ -170,3 +170,50 @@ unsafe fn spread_plane_rows<L: Lanes>(out: &mut [L], o0: usize, sx: usize, wx: &
         }
     }
 }
+
+/// The 5-point kernel's weights ([`ib5_weights`]) at four offsets at once: the first sample
+/// index of each support and the five weights, lane by lane. The same IEEE operations in the
+/// same order as the scalar function (floor instead of its truncate-and-correct, which gives
+/// the same integer for every finite offset; no FMA), so the weights are bitwise equal to it:
+/// test `vector_weights_are_bitwise_the_scalar_ones`.
+///
+/// # Safety
+/// The CPU must have AVX2.
+///
+/// [`ib5_weights`]: super::kernel::ib5_weights
+#[target_feature(enable = "avx2")]
+#[inline]
+pub unsafe fn ib5_weights4(s: __m256d) -> ([i64; 4], [__m256d; 5]) {
+    use super::kernel::K5 as K;
+    let set = |v: f64| _mm256_set1_pd(v);
+    let (add, sub, mul) = (_mm256_add_pd, _mm256_sub_pd, _mm256_mul_pd);
+    let f = _mm256_floor_pd(add(s, set(0.5)));
+    let t = sub(s, f);
+    // φ(t), as `kernel::phi0` writes it.
+    let r2 = mul(t, t);
+    let r4 = mul(r2, r2);
+    let r6 = mul(r4, r2);
+    let mut disc = set(3123.0 - 6840.0 * K + 3600.0 * K * K);
+    disc = sub(disc, mul(set(12440.0), r2));
+    disc = add(disc, mul(set(25680.0 * K), r2));
+    disc = sub(disc, mul(set(12600.0 * K * K), r2));
+    disc = add(disc, mul(set(8080.0), r4));
+    disc = sub(disc, mul(set(8400.0 * K), r4));
+    disc = sub(disc, mul(set(1400.0), r6));
+    let root = _mm256_sqrt_pd(_mm256_max_pd(disc, _mm256_setzero_pd()));
+    let phi = mul(add(sub(set(136.0 - 40.0 * K), mul(set(40.0), r2)), mul(set(std::f64::consts::SQRT_2), root)), set(1.0 / 280.0));
+    let t2 = mul(t, t);
+    let t3 = mul(t2, t);
+    let (i12, i6) = (set(1.0 / 12.0), set(1.0 / 6.0));
+    let outer_even = mul(add(add(add(set(-2.0), mul(set(2.0), phi)), set(2.0 * K)), mul(set(2.0), t2)), i12);
+    let outer_odd = mul(sub(sub(t, mul(set(3.0 * K), t)), t3), i12);
+    let inner_even = mul(sub(sub(sub(set(4.0), mul(set(4.0), phi)), set(K)), t2), i6);
+    let inner_odd = mul(add(add(mul(set(-4.0), t), mul(set(3.0 * K), t)), t3), i6);
+    let mut fl = [0.0f64; 4];
+    // SAFETY: `fl` has room for four lanes.
+    unsafe { _mm256_storeu_pd(fl.as_mut_ptr(), f) };
+    (
+        fl.map(|v| v as i64 - 2),
+        [add(outer_even, outer_odd), add(inner_even, inner_odd), phi, sub(inner_even, inner_odd), sub(outer_even, outer_odd)],
+    )
+}
