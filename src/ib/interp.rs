@@ -46,14 +46,47 @@ use crate::grid::{Grid, Loc};
 use rayon::prelude::*;
 
 /// One marker's kernel weights for one velocity component: the first sample index of its
-/// support per axis and the five weights per axis.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct Stencil {
+/// support per axis and the five weights per axis (a view into [`MarkerWeights`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stencil<'a> {
     pub base: [i64; 3],
-    pub w: [[f64; 5]; 3],
+    pub w: [&'a [f64; 5]; 3],
 }
 
-impl Stencil {
+/// One marker's weights as stored: per axis d the face-centred set (`FACE`, used by component
+/// d) and the cell-centred set (`CELL`, shared by the two other components), six sets instead
+/// of nine, and each set's first sample index. 264 bytes per marker instead of 432 for three
+/// separate stencils: the weights are written once per configuration and read by every
+/// interpolation and spreading that follows.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MarkerWeights {
+    pub w: [[[f64; 5]; 3]; 2],
+    pub base: [[i32; 3]; 2],
+}
+
+impl MarkerWeights {
+    pub const FACE: usize = 0;
+    pub const CELL: usize = 1;
+
+    /// The set (FACE or CELL) that component `a` uses along axis `d`.
+    #[inline(always)]
+    const fn set(a: usize, d: usize) -> usize {
+        if a == d {
+            Self::FACE
+        } else {
+            Self::CELL
+        }
+    }
+
+    /// The stencil of component `a`.
+    #[inline(always)]
+    pub fn stencil(&self, a: usize) -> Stencil<'_> {
+        let k = [0, 1, 2].map(|d| Self::set(a, d));
+        Stencil { base: [0, 1, 2].map(|d| self.base[k[d]][d] as i64), w: [0, 1, 2].map(|d| &self.w[k[d]][d]) }
+    }
+}
+
+impl Stencil<'_> {
     /// Whether the whole support lies inside an array of dims `d`.
     #[inline(always)]
     fn interior(&self, d: [usize; 3]) -> bool {
@@ -77,26 +110,24 @@ impl Stencil {
 /// Markers per rayon task of the weights.
 const WEIGHTS_CHUNK: usize = 1024;
 
-/// The weights of markers `x` into their three components' stencils: per axis d the face
-/// weights (component d) and the cell-centred ones (the two others), six sets per marker, not
-/// nine. Four markers at a time in AVX2 where `avx2` (bitwise the scalar weights), the rest one
-/// by one.
-fn weights_chunk(st: [&mut [Stencil]; 3], x: &[[f64; 3]], lo: [f64; 3], inv_h: f64, avx2: bool) {
-    let [a0, a1, a2] = st;
+/// The weights of markers `x`: per axis d the face weights and the cell-centred ones.
+/// Four markers at a time in AVX2 where `avx2` (bitwise the scalar weights), the rest one by
+/// one.
+fn weights_chunk(out: &mut [MarkerWeights], x: &[[f64; 3]], lo: [f64; 3], inv_h: f64, avx2: bool) {
     let mut done = 0;
     #[cfg(target_arch = "x86_64")]
     if avx2 {
         // SAFETY: `avx2` is true only where the CPU has AVX2 (`avx2_available`).
-        done = unsafe { weights_avx2([&mut *a0, &mut *a1, &mut *a2], x, lo, inv_h) };
+        done = unsafe { weights_avx2(out, x, lo, inv_h) };
     }
     let _ = avx2;
-    for (((s0, s1), s2), p) in a0.iter_mut().zip(a1.iter_mut()).zip(a2.iter_mut()).zip(x).skip(done) {
+    for (m, p) in out.iter_mut().zip(x).skip(done) {
         for d in 0..3 {
             let g = (p[d] - lo[d]) * inv_h;
-            let face = ib5_weights(g);
-            let cell = ib5_weights(g - 0.5);
-            for (a, s) in [&mut *s0, &mut *s1, &mut *s2].into_iter().enumerate() {
-                (s.base[d], s.w[d]) = if a == d { face } else { cell };
+            for (k, s) in [g, g - 0.5].into_iter().enumerate() {
+                let (b, w) = ib5_weights(s);
+                m.base[k][d] = b as i32;
+                m.w[k][d] = w;
             }
         }
     }
@@ -109,28 +140,23 @@ fn weights_chunk(st: [&mut [Stencil]; 3], x: &[[f64; 3]], lo: [f64; 3], inv_h: f
 /// The CPU must have AVX2.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn weights_avx2(st: [&mut [Stencil]; 3], x: &[[f64; 3]], lo: [f64; 3], inv_h: f64) -> usize {
+unsafe fn weights_avx2(out: &mut [MarkerWeights], x: &[[f64; 3]], lo: [f64; 3], inv_h: f64) -> usize {
     use std::arch::x86_64::*;
-    let n = x.len().min(st[0].len()).min(st[1].len()).min(st[2].len()) / 4 * 4;
-    let [a0, a1, a2] = st;
-    for l in (0..n).step_by(4) {
-        let p = &x[l..l + 4];
+    let n = x.len().min(out.len()) / 4 * 4;
+    for (m4, p) in out[..n].chunks_exact_mut(4).zip(x[..n].chunks_exact(4)) {
         for d in 0..3 {
             let g = _mm256_mul_pd(_mm256_sub_pd(_mm256_set_pd(p[3][d], p[2][d], p[1][d], p[0][d]), _mm256_set1_pd(lo[d])), _mm256_set1_pd(inv_h));
-            // SAFETY: the caller's promise (AVX2) is passed on.
-            let (face, cell) = unsafe { (simd::ib5_weights4(g), simd::ib5_weights4(_mm256_sub_pd(g, _mm256_set1_pd(0.5)))) };
-            let mut w = [[[0.0f64; 4]; 5]; 2];
-            for (wk, (_, v)) in w.iter_mut().zip([&face, &cell]) {
-                for (m, lanes) in wk.iter_mut().enumerate() {
+            for (k, s) in [g, _mm256_sub_pd(g, _mm256_set1_pd(0.5))].into_iter().enumerate() {
+                // SAFETY: the caller's promise (AVX2) is passed on.
+                let (b, v) = unsafe { simd::ib5_weights4(s) };
+                let mut w = [[0.0f64; 4]; 5];
+                for (lanes, v) in w.iter_mut().zip(v) {
                     // SAFETY: `lanes` has room for four values.
-                    unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), v[m]) };
+                    unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), v) };
                 }
-            }
-            for (a, sa) in [&mut *a0, &mut *a1, &mut *a2].into_iter().enumerate() {
-                let (k, base) = if a == d { (0, &face.0) } else { (1, &cell.0) };
-                for (q, s) in sa[l..l + 4].iter_mut().enumerate() {
-                    s.base[d] = base[q];
-                    s.w[d] = [w[k][0][q], w[k][1][q], w[k][2][q], w[k][3][q], w[k][4][q]];
+                for (q, m) in m4.iter_mut().enumerate() {
+                    m.base[k][d] = b[q] as i32;
+                    m.w[k][d] = [w[0][q], w[1][q], w[2][q], w[3][q], w[4][q]];
                 }
             }
         }
@@ -152,13 +178,14 @@ pub enum BadMarker {
 pub struct Stencils {
     grid: Option<Grid>,
     n: usize,
-    st: [Vec<Stencil>; 3],
-    /// Markers ordered by bucket (first z-plane of the support + 4), per component.
-    order: [Vec<u32>; 3],
+    w: Vec<MarkerWeights>,
+    /// Markers ordered by bucket (first z-plane of the support + 4), per z weight set
+    /// ([`MarkerWeights::FACE`] for component 2, `CELL` for 0 and 1).
+    order: [Vec<u32>; 2],
     /// Bucket starts into `order`, length planes + 5 + 1.
-    start: [Vec<u32>; 3],
-    /// Counting-sort cursors (scratch), per component.
-    next: [Vec<u32>; 3],
+    start: [Vec<u32>; 2],
+    /// Counting-sort cursors (scratch).
+    next: [Vec<u32>; 2],
     /// Whether `order`/`start` belong to the current weights ([`Stencils::update`]); false
     /// after [`Stencils::update_weights`], which is enough for interpolation only.
     sorted: bool,
@@ -183,9 +210,9 @@ impl Stencils {
         self.grid.as_ref()
     }
 
-    /// Stencils of component `a` (one per marker).
-    pub fn component(&self, a: usize) -> &[Stencil] {
-        &self.st[a]
+    /// The weights of marker `l`.
+    pub fn marker(&self, l: usize) -> &MarkerWeights {
+        &self.w[l]
     }
 
     /// Computes the weights of markers at `x` (cm) on `grid` and buckets them for spreading. A
@@ -212,43 +239,34 @@ impl Stencils {
         self.grid = Some(*grid);
         self.n = x.len();
         let inv_h = 1.0 / grid.h;
-        // Per axis d, components a ≠ d share the cell-centred weights: six weight sets per
-        // marker, not nine.
-        {
-            let [s0, s1, s2] = &mut self.st;
-            for st in [&mut *s0, &mut *s1, &mut *s2] {
-                st.resize(x.len(), Stencil::default());
-            }
-            let avx2 = avx2_available();
-            s0.par_chunks_mut(WEIGHTS_CHUNK)
-                .zip(s1.par_chunks_mut(WEIGHTS_CHUNK))
-                .zip(s2.par_chunks_mut(WEIGHTS_CHUNK))
-                .zip(x.par_chunks(WEIGHTS_CHUNK))
-                .for_each(|(((a0, a1), a2), p)| weights_chunk([a0, a1, a2], p, lo, inv_h, avx2));
-        }
+        self.w.resize(x.len(), MarkerWeights::default());
+        let avx2 = avx2_available();
+        self.w.par_chunks_mut(WEIGHTS_CHUNK).zip(x.par_chunks(WEIGHTS_CHUNK)).for_each(|(w, p)| weights_chunk(w, p, lo, inv_h, avx2));
         self.sorted = false;
         Ok(())
     }
 
     fn sort(&mut self, grid: &Grid) {
-        // The three components are independent counting sorts: one task each.
+        // Components 0 and 1 share the cell-centred weights along z, so their buckets: two
+        // independent counting sorts (z face set, z cell set), one task each.
         let n = self.n;
-        let Stencils { st, order, start, next, .. } = self;
-        st.par_iter()
-            .zip(order.par_iter_mut())
+        let Stencils { w, order, start, next, .. } = self;
+        order
+            .par_iter_mut()
             .zip(start.par_iter_mut())
             .zip(next.par_iter_mut())
             .enumerate()
-            .for_each(|(a, (((st, order), start), next))| {
+            .for_each(|(k, ((order, start), next))| {
                 // Counting sort by first z-plane of the support, bucket = base_z + 4 clamped
                 // into [0, planes + 4]: a marker inside the box has base_z ∈ [−3, planes − 2].
+                let a = if k == MarkerWeights::FACE { 2 } else { 0 };
                 let planes = grid.dims(Loc::Face(a))[2];
                 let nb = planes + 5;
                 start.clear();
                 start.resize(nb + 1, 0);
-                let bucket = |s: &Stencil| (s.base[2] + 4).clamp(0, nb as i64 - 1) as usize;
-                for s in &st[..n] {
-                    start[bucket(s) + 1] += 1;
+                let bucket = |m: &MarkerWeights| (m.base[k][2] as i64 + 4).clamp(0, nb as i64 - 1) as usize;
+                for m in &w[..n] {
+                    start[bucket(m) + 1] += 1;
                 }
                 for b in 0..nb {
                     start[b + 1] += start[b];
@@ -256,13 +274,19 @@ impl Stencils {
                 next.clear();
                 next.extend_from_slice(start);
                 order.resize(n, 0);
-                for (l, s) in st[..n].iter().enumerate() {
-                    let b = bucket(s);
+                for (l, m) in w[..n].iter().enumerate() {
+                    let b = bucket(m);
                     order[next[b] as usize] = l as u32;
                     next[b] += 1;
                 }
             });
         self.sorted = true;
+    }
+
+    /// Component `a`'s markers in bucket order and the bucket starts (see the fields).
+    fn buckets(&self, a: usize) -> (&[u32], &[u32]) {
+        let k = MarkerWeights::set(a, 2);
+        (&self.order[k], &self.start[k])
     }
 }
 
@@ -310,7 +334,7 @@ unsafe fn interp_chunk_fma<T: Real>(st: &Stencils, u: [&[T]; 3], dims: [[usize; 
 fn interp_chunk<T: Real, const FMA: bool>(st: &Stencils, u: [&[T]; 3], dims: [[usize; 3]; 3], l0: usize, out: &mut [[f64; 3]]) {
     for (i, o) in out.iter_mut().enumerate() {
         for a in 0..3 {
-            o[a] = interp_one::<T, FMA>(&st.st[a][l0 + i], u[a], dims[a]);
+            o[a] = interp_one::<T, FMA>(&st.w[l0 + i].stencil(a), u[a], dims[a]);
         }
     }
 }
@@ -324,7 +348,7 @@ fn interp_one<T: Real, const FMA: bool>(s: &Stencil, u: &[T], d: [usize; 3]) -> 
         if FMA {
             // SAFETY: FMA is true only inside `interp_chunk_fma`, which runs only on a CPU with
             // AVX2 and FMA.
-            if let Some(v) = unsafe { simd::interp_interior(u, o0, sx, sxy, &s.w) } {
+            if let Some(v) = unsafe { simd::interp_interior(u, o0, sx, sxy, s.w) } {
                 return v;
             }
         }
@@ -391,103 +415,123 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
     assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
     let Some(grid) = st.grid else { return };
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
-    for (a, fa) in f.into_iter().enumerate() {
-        let d = grid.dims(Loc::Face(a));
-        let plane = d[0] * d[1];
-        let (stc, order, start) = (&st.st[a], &st.order[a], &st.start[a]);
+    let dims = [0, 1, 2].map(|a| grid.dims(Loc::Face(a)));
+    let job = Scatter { stc: &st.w, force, dims, inv_h3 };
+    let scatter = |outs: &mut [(usize, &mut [T])], p0: usize, markers: &[u32]| {
+        #[cfg(target_arch = "x86_64")]
+        if fma {
+            // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
+            unsafe { job.run_fma(outs, p0, markers) };
+            return;
+        }
+        job.run::<T, false>(outs, p0, markers);
+    };
+    // Markers of chunk c of a pass, from the buckets of component `a`. Pass 1: chunks at
+    // planes 2cW, markers with first plane in [2cW, 2cW + 2W − 4) (chunk 0 also takes first
+    // planes < 0). Pass 2: chunks at planes 2cW + W, first plane in [2cW + 2W − 4, 2cW + 2W).
+    let markers = |a: usize, pass: usize, c: usize| -> (usize, &[u32]) {
+        let (order, start) = st.buckets(a);
         // Index into `order` of the first marker with first support plane ≥ z.
         let first = |z: i64| start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize;
-        let chunk = 2 * SLAB * plane;
-        let job = Scatter { stc, force, a, d, inv_h3 };
-        let scatter = |out: &mut [T], p0: usize, markers: &[u32]| {
-            #[cfg(target_arch = "x86_64")]
-            if fma {
-                // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
-                unsafe { job.run_fma(out, p0, markers) };
-                return;
-            }
-            job.run::<T, false>(out, p0, markers);
-        };
-        // Pass 1: chunks at planes 2cW; markers with first plane in [2cW, 2cW + 2W − 4)
-        // (chunk 0 also takes first planes < 0).
-        fa.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
+        let (p0, lo, hi) = if pass == 1 {
             let p0 = 2 * SLAB * c;
-            let lo = if c == 0 { -4 } else { p0 as i64 };
-            let hi = (p0 + 2 * SLAB - 4) as i64;
-            scatter(out, p0, &order[first(lo)..first(hi)]);
-        });
-        // Pass 2: chunks at planes 2cW + W; first plane in [2cW + 2W − 4, 2cW + 2W).
-        let split = (SLAB * plane).min(fa.len());
-        let (_, rest) = fa.split_at_mut(split);
-        rest.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
+            (p0, if c == 0 { -4 } else { p0 as i64 }, (p0 + 2 * SLAB - 4) as i64)
+        } else {
             let p0 = 2 * SLAB * c + SLAB;
-            let lo = (p0 + SLAB - 4) as i64;
-            let hi = (p0 + SLAB) as i64;
-            scatter(out, p0, &order[first(lo)..first(hi)]);
+            (p0, (p0 + SLAB - 4) as i64, (p0 + SLAB) as i64)
+        };
+        (p0, &order[first(lo)..first(hi)])
+    };
+    let chunk = |a: usize| 2 * SLAB * dims[a][0] * dims[a][1];
+    let split = |a: usize, fa: &mut [T]| -> usize { (SLAB * dims[a][0] * dims[a][1]).min(fa.len()) };
+    let [f0, f1, f2] = f;
+    // Components 0 and 1 share their z buckets (the cell-centred z weights): one pass over
+    // their markers scatters both, reading each marker's weights once.
+    let (s0, s1) = (split(0, f0), split(1, f1));
+    for pass in [1, 2] {
+        let (o0, o1) = if pass == 1 { (&mut f0[..], &mut f1[..]) } else { (&mut f0[s0..], &mut f1[s1..]) };
+        o0.par_chunks_mut(chunk(0)).zip(o1.par_chunks_mut(chunk(1))).enumerate().for_each(|(c, (o0, o1))| {
+            let (p0, m) = markers(0, pass, c);
+            scatter(&mut [(0, o0), (1, o1)], p0, m);
+        });
+    }
+    let s2 = split(2, f2);
+    for pass in [1, 2] {
+        let o2 = if pass == 1 { &mut f2[..] } else { &mut f2[s2..] };
+        o2.par_chunks_mut(chunk(2)).enumerate().for_each(|(c, o2)| {
+            let (p0, m) = markers(2, pass, c);
+            scatter(&mut [(2, o2)], p0, m);
         });
     }
 }
 
-/// One component's markers scattered into one chunk of z-planes (starting at plane `p0`) by
-/// [`spread_slabs`].
+/// Markers scattered into one chunk of z-planes (starting at plane `p0`) of one or more
+/// components by [`spread_slabs`].
 struct Scatter<'a> {
-    stc: &'a [Stencil],
+    stc: &'a [MarkerWeights],
     force: &'a [[f64; 3]],
-    a: usize,
-    d: [usize; 3],
+    dims: [[usize; 3]; 3],
     inv_h3: f64,
 }
 
 impl Scatter<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn run_fma<T: Real>(&self, out: &mut [T], p0: usize, markers: &[u32]) {
-        self.run::<T, true>(out, p0, markers)
+    unsafe fn run_fma<T: Real>(&self, outs: &mut [(usize, &mut [T])], p0: usize, markers: &[u32]) {
+        self.run::<T, true>(outs, p0, markers)
+    }
+
+    /// Each marker in turn into every (component, chunk) of `outs`: per component the
+    /// additions run in marker order.
+    #[inline(always)]
+    fn run<T: Real, const FMA: bool>(&self, outs: &mut [(usize, &mut [T])], p0: usize, markers: &[u32]) {
+        for &l in markers {
+            for (a, out) in outs.iter_mut() {
+                self.one::<T, FMA>(*a, out, p0, l as usize);
+            }
+        }
     }
 
     #[inline(always)]
-    fn run<T: Real, const FMA: bool>(&self, out: &mut [T], p0: usize, markers: &[u32]) {
-        let Scatter { stc, force, a, d, inv_h3 } = *self;
+    fn one<T: Real, const FMA: bool>(&self, a: usize, out: &mut [T], p0: usize, l: usize) {
+        let d = self.dims[a];
         let plane = d[0] * d[1];
         let planes = out.len() / plane;
-        for &l in markers {
-            let l = l as usize;
-            let s = &stc[l];
-            let r = s.clip(d);
-            let fl = force[l][a] * inv_h3;
-            for mk in r[2].0..r[2].1 {
-                let k = (s.base[2] + mk as i64) as usize;
-                if k < p0 || k >= p0 + planes {
-                    continue;
+        let s = &self.stc[l].stencil(a);
+        let r = s.clip(d);
+        let fl = self.force[l][a] * self.inv_h3;
+        for mk in r[2].0..r[2].1 {
+            let k = (s.base[2] + mk as i64) as usize;
+            if k < p0 || k >= p0 + planes {
+                continue;
+            }
+            let fz = fl * s.w[2][mk];
+            let o_plane = (k - p0) * plane;
+            if r[0] == (0, 5) && r[1] == (0, 5) {
+                let o0 = o_plane + s.base[0] as usize + d[0] * s.base[1] as usize;
+                #[cfg(target_arch = "x86_64")]
+                if FMA {
+                    // SAFETY: FMA is true only inside `run_fma`, which runs only on a CPU
+                    // with AVX2 and FMA.
+                    if unsafe { simd::spread_plane(out, o0, d[0], s.w[0], s.w[1], fz) } {
+                        continue;
+                    }
                 }
-                let fz = fl * s.w[2][mk];
-                let o_plane = (k - p0) * plane;
-                if r[0] == (0, 5) && r[1] == (0, 5) {
-                    let o0 = o_plane + s.base[0] as usize + d[0] * s.base[1] as usize;
-                    #[cfg(target_arch = "x86_64")]
-                    if FMA {
-                        // SAFETY: FMA is true only inside `run_fma`, which runs only on a CPU
-                        // with AVX2 and FMA.
-                        if unsafe { simd::spread_plane(out, o0, d[0], &s.w[0], &s.w[1], fz) } {
-                            continue;
-                        }
+                for (mj, wyj) in s.w[1].iter().enumerate() {
+                    let fzy = fz * wyj;
+                    let o = o0 + mj * d[0];
+                    for (v, w) in out[o..o + 5].iter_mut().zip(s.w[0]) {
+                        *v = T::from_f64(v.to_f64() + fzy * w);
                     }
-                    for (mj, wyj) in s.w[1].iter().enumerate() {
-                        let fzy = fz * wyj;
-                        let o = o0 + mj * d[0];
-                        for (v, w) in out[o..o + 5].iter_mut().zip(&s.w[0]) {
-                            *v = T::from_f64(v.to_f64() + fzy * w);
-                        }
-                    }
-                } else {
-                    for mj in r[1].0..r[1].1 {
-                        let j = (s.base[1] + mj as i64) as usize;
-                        let fzy = fz * s.w[1][mj];
-                        let row = o_plane as i64 + s.base[0] + (d[0] * j) as i64;
-                        for mi in r[0].0..r[0].1 {
-                            let v = &mut out[(row + mi as i64) as usize];
-                            *v = T::from_f64(v.to_f64() + fzy * s.w[0][mi]);
-                        }
+                }
+            } else {
+                for mj in r[1].0..r[1].1 {
+                    let j = (s.base[1] + mj as i64) as usize;
+                    let fzy = fz * s.w[1][mj];
+                    let row = o_plane as i64 + s.base[0] + (d[0] * j) as i64;
+                    for mi in r[0].0..r[0].1 {
+                        let v = &mut out[(row + mi as i64) as usize];
+                        *v = T::from_f64(v.to_f64() + fzy * s.w[0][mi]);
                     }
                 }
             }
@@ -505,14 +549,14 @@ pub fn spread_plane_gather<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut 
     for (a, fa) in f.into_iter().enumerate() {
         let d = grid.dims(Loc::Face(a));
         let plane = d[0] * d[1];
-        let (stc, order, start) = (&st.st[a], &st.order[a], &st.start[a]);
+        let (stc, (order, start)) = (&st.w, st.buckets(a));
         fa.par_chunks_mut(plane).enumerate().for_each(|(k, out)| {
             // Markers whose support [base_z, base_z + 4] contains k: buckets base_z + 4 = k..k+4.
             let b_lo = start[k] as usize;
             let b_hi = start[(k + 5).min(start.len() - 1)] as usize;
             for &l in &order[b_lo..b_hi] {
                 let l = l as usize;
-                let s = &stc[l];
+                let s = &stc[l].stencil(a);
                 let mk = k as i64 - s.base[2];
                 if !(0..5).contains(&mk) {
                     continue;
@@ -520,7 +564,7 @@ pub fn spread_plane_gather<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut 
                 let fz = force[l][a] * inv_h3 * s.w[2][mk as usize];
                 if s.interior(d) {
                     let o0 = s.base[0] as usize + d[0] * s.base[1] as usize;
-                    let wx = &s.w[0];
+                    let wx = s.w[0];
                     for (mj, wyj) in s.w[1].iter().enumerate() {
                         let fzy = fz * wyj;
                         let o = o0 + mj * d[0];
@@ -561,13 +605,13 @@ pub fn spread_thread_buffers<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mu
     for (a, fa) in f.into_iter().enumerate() {
         let d = grid.dims(Loc::Face(a));
         let len = d[0] * d[1] * d[2];
-        let stc = &st.st[a];
+        let stc = &st.w;
         buffers.par_iter_mut().enumerate().for_each(|(t, buf)| {
             buf.clear();
             buf.resize(len, 0.0);
             let (l0, l1) = (n * t / tasks, n * (t + 1) / tasks);
             for l in l0..l1 {
-                let s = &stc[l];
+                let s = &stc[l].stencil(a);
                 let r = s.clip(d);
                 let fa_l = force[l][a] * inv_h3;
                 for mk in r[2].0..r[2].1 {
@@ -640,27 +684,50 @@ mod tests {
         }
         x[7] = [0, 1, 2].map(|d| grid.origin[d] + 3.5 * grid.h);
         x[8] = [0, 1, 2].map(|d| grid.origin[d] + 4.0 * grid.h);
-        let bits = |s: &[Stencil]| s.iter().map(|s| (s.base, s.w.map(|w| w.map(f64::to_bits)))).collect::<Vec<_>>();
         let run = |avx2: bool| {
-            let mut st: [Vec<Stencil>; 3] = std::array::from_fn(|_| vec![Stencil::default(); x.len()]);
-            let [a, b, c] = &mut st;
-            let inv_h = 1.0 / grid.h;
-            weights_chunk([a, b, c], &x, grid.origin, inv_h, avx2);
-            st.map(|s| bits(&s))
+            let mut w = vec![MarkerWeights::default(); x.len()];
+            weights_chunk(&mut w, &x, grid.origin, 1.0 / grid.h, avx2);
+            w.iter().map(|m| (m.base, m.w.map(|s| s.map(|w| w.map(f64::to_bits))))).collect::<Vec<_>>()
         };
         let scalar = run(false);
-        // The scalar chunk is the per-marker weights of the kernel.
-        let one = ib5_weights((x[500][1] - grid.origin[1]) * (1.0 / grid.h) - 0.5);
-        assert_eq!(scalar[0][500].0[1], one.0);
-        assert_eq!(scalar[0][500].1[1], one.1.map(f64::to_bits));
+        // The scalar chunk is the per-marker weights of the kernel: component 0's y stencil
+        // is the cell-centred one, component 1's the face one.
+        let g = (x[500][1] - grid.origin[1]) * (1.0 / grid.h);
+        for (a, s) in [(0, g - 0.5), (1, g)] {
+            let (b, w) = ib5_weights(s);
+            assert_eq!(scalar[500].0[MarkerWeights::set(a, 1)][1] as i64, b);
+            assert_eq!(scalar[500].1[MarkerWeights::set(a, 1)][1], w.map(f64::to_bits));
+        }
         if !avx2_available() {
             eprintln!("this CPU has no AVX2: the scalar weights are the only ones in use");
             return;
         }
         let vector = run(true);
-        for a in 0..3 {
-            for l in 0..x.len() {
-                assert_eq!(vector[a][l], scalar[a][l], "component {a}, marker {l} at {:?}", x[l]);
+        for l in 0..x.len() {
+            assert_eq!(vector[l], scalar[l], "marker {l} at {:?}", x[l]);
+        }
+    }
+
+    /// A marker's stencil for component a takes the face weights along axis a and the
+    /// cell-centred ones along the two others, and buckets by that z set.
+    #[test]
+    fn stencils_take_the_face_set_along_their_own_axis() {
+        let grid = test_grid();
+        let x = random_markers(&grid, 9, 5, 0.0);
+        let mut st = Stencils::new();
+        st.update(&grid, &x).unwrap();
+        for (l, p) in x.iter().enumerate() {
+            for a in 0..3 {
+                let s = st.marker(l).stencil(a);
+                for d in 0..3 {
+                    let g = (p[d] - grid.origin[d]) * (1.0 / grid.h);
+                    let (b, w) = ib5_weights(if a == d { g } else { g - 0.5 });
+                    assert_eq!((s.base[d], *s.w[d]), (b, w), "marker {l}, component {a}, axis {d}");
+                }
+                let (order, start) = st.buckets(a);
+                let bucket = (s.base[2] + 4) as usize;
+                let pos = order.iter().position(|&q| q as usize == l).unwrap();
+                assert!(start[bucket] as usize <= pos && pos < start[bucket + 1] as usize, "marker {l} in its bucket for component {a}");
             }
         }
     }

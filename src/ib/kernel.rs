@@ -196,7 +196,8 @@ pub(crate) mod tests {
     fn moments_hold_for_random_offsets() {
         let k = ib5_k();
         assert!((k - 0.494889602284699).abs() < 1e-14, "K = {k}");
-        assert!((K5 - k).abs() <= f64::EPSILON * k, "the constant K5 = {K5} is K = {k} to the last bit or two");
+        // ib5_k() rounds three times (√, −, ÷): the written constant agrees to a few ulps.
+        assert!((K5 - k).abs() <= 4.0 * f64::EPSILON * k, "the constant K5 = {K5} is K = {k} to a few ulps");
         let mut rs = offsets(10_000, 7);
         rs.extend([0.0, 0.5, 0.25, 1.0 - 1e-15, 1e-15]);
         for r in rs {

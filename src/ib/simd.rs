@@ -94,7 +94,7 @@ fn hsum(v: __m256d) -> f64 {
 /// # Safety
 /// The CPU must have AVX2 and FMA.
 #[inline(always)]
-pub unsafe fn interp_interior<T: Real>(u: &[T], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> Option<f64> {
+pub unsafe fn interp_interior<T: Real>(u: &[T], o0: usize, sx: usize, sxy: usize, w: [&[f64; 5]; 3]) -> Option<f64> {
     // SAFETY: the caller's promise is passed on.
     if let Some(v) = T::as_f64_slice(u) {
         return Some(unsafe { interp_rows(v, o0, sx, sxy, w) });
@@ -126,7 +126,7 @@ pub unsafe fn spread_plane<T: Real>(out: &mut [T], o0: usize, sx: usize, wx: &[f
 // `Skip::next` as a call in these loops.
 #[allow(clippy::needless_range_loop)]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn interp_rows<L: Lanes>(u: &[L], o0: usize, sx: usize, sxy: usize, w: &[[f64; 5]; 3]) -> f64 {
+unsafe fn interp_rows<L: Lanes>(u: &[L], o0: usize, sx: usize, sxy: usize, w: [&[f64; 5]; 3]) -> f64 {
     assert!(support_end(o0, sx, sxy) <= u.len(), "interpolation support outside the field");
     let [wx, wy, wz] = w;
     // SAFETY: every sample read lies in [o0, support_end) ⊂ u (asserted above).
