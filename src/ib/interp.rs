@@ -445,14 +445,17 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
     let chunk = |a: usize| 2 * SLAB * dims[a][0] * dims[a][1];
     let split = |a: usize, fa: &mut [T]| -> usize { (SLAB * dims[a][0] * dims[a][1]).min(fa.len()) };
     let [f0, f1, f2] = f;
-    // Components 0 and 1 share their z buckets (the cell-centred z weights): one pass over
-    // their markers scatters both, reading each marker's weights once.
+    // Components 0 and 1 share their z buckets (the cell-centred z weights): each task
+    // scatters its chunk of both, one component after the other. (Both components marker by
+    // marker, reading each marker's weights once, was 1.3× slower in the aorta scene: the two
+    // chunks' output no longer stayed in cache. BENCHMARKS.md, round 13.)
     let (s0, s1) = (split(0, f0), split(1, f1));
     for pass in [1, 2] {
         let (o0, o1) = if pass == 1 { (&mut f0[..], &mut f1[..]) } else { (&mut f0[s0..], &mut f1[s1..]) };
         o0.par_chunks_mut(chunk(0)).zip(o1.par_chunks_mut(chunk(1))).enumerate().for_each(|(c, (o0, o1))| {
             let (p0, m) = markers(0, pass, c);
-            scatter(&mut [(0, o0), (1, o1)], p0, m);
+            scatter(&mut [(0, o0)], p0, m);
+            scatter(&mut [(1, o1)], p0, m);
         });
     }
     let s2 = split(2, f2);
