@@ -57,6 +57,7 @@ pub use penalty::Penalties;
 pub use poisson::{Poisson, PoissonStats};
 pub use real::{f64_view, Real};
 
+use crate::cpu::avx2_available;
 use crate::grid::{Grid, Loc, Side};
 use lpn::PortKind;
 use momentum::MomentumCoeffs;
@@ -1014,6 +1015,72 @@ fn assemble_rhs<T: Real>(g: &Grid, u: &FaceField<T>, scale: T, rhs: &mut [T]) {
         });
 }
 
+/// One row of interior faces of component a for [`project`]: u*, and p in the cells above
+/// and below each face along a.
+struct ProjectRow<'a, T> {
+    us: &'a [T],
+    p_hi: &'a [T],
+    p_lo: &'a [T],
+    /// Δt/(ρh).
+    coef: T,
+}
+
+/// u = u* − coef (p_hi − p_lo) along one row (and `mean` = ½(u_old + u) where given), compiled
+/// for AVX2 where `avx2` (bitwise the baseline build: the same operations, no FMA); returns
+/// the row's largest |u| and whether every value is finite.
+fn project_row_with<T: Real>(r: &ProjectRow<T>, u: &mut [T], mean: Option<&mut [T]>, avx2: bool) -> (T, bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is true only where the CPU has AVX2 (`avx2_available`).
+        return unsafe { project_row_avx2(r, u, mean) };
+    }
+    let _ = avx2;
+    project_row(r, u, mean)
+}
+
+/// # Safety
+/// The CPU must have AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn project_row_avx2<T: Real>(r: &ProjectRow<T>, u: &mut [T], mean: Option<&mut [T]>) -> (T, bool) {
+    project_row(r, u, mean)
+}
+
+#[inline(always)]
+fn project_row<T: Real>(r: &ProjectRow<T>, u: &mut [T], mean: Option<&mut [T]>) -> (T, bool) {
+    let len = u.len();
+    let (us, hi, lo) = (&r.us[..len], &r.p_hi[..len], &r.p_lo[..len]);
+    let (coef, half) = (r.coef, T::from_f64(0.5));
+    // Four lanes of the running max and of Σ 0·u (NaN exactly when some u is not finite).
+    let mut mx = [T::ZERO; 4];
+    let mut nan = [T::ZERO; 4];
+    let mut lane = |q: usize, v: T| {
+        let av = v.abs();
+        mx[q % 4] = if av > mx[q % 4] { av } else { mx[q % 4] };
+        nan[q % 4] = nan[q % 4] + v * T::ZERO;
+    };
+    match mean {
+        Some(m) => {
+            let m = &mut m[..len];
+            for q in 0..len {
+                let v = us[q] - coef * (hi[q] - lo[q]);
+                m[q] = half * (u[q] + v);
+                u[q] = v;
+                lane(q, v);
+            }
+        }
+        None => {
+            for q in 0..len {
+                let v = us[q] - coef * (hi[q] - lo[q]);
+                u[q] = v;
+                lane(q, v);
+            }
+        }
+    }
+    let m = mx.iter().fold(T::ZERO, |a, &b| if b > a { b } else { a });
+    (m, nan.iter().all(|v| *v == T::ZERO))
+}
+
 /// Result of the fused stability scan for one component.
 #[derive(Debug, Clone, Copy, Default)]
 struct Scan {
@@ -1038,6 +1105,7 @@ fn project<T: Real>(
     let coef = dt_rho * T::from_f64(1.0 / g.h);
     let two = T::from_f64(2.0);
     let patches = b.patches();
+    let avx2 = avx2_available();
     std::array::from_fn(|a| {
         let d = g.dims(Loc::Face(a));
         let pl = d[0] * d[1];
@@ -1047,11 +1115,51 @@ fn project<T: Real>(
         let usa = &us.c[a];
         let pv = &p.v;
         let half = T::from_f64(0.5);
+        // The scan's rule, face by face in index order: the first largest |u|, the first
+        // non-finite value.
+        let note = |best: &mut (f64, usize, Option<usize>), v: T, idx: usize| {
+            let av = v.to_f64().abs();
+            if av > best.0 {
+                best.0 = av;
+                best.1 = idx;
+            }
+            if !v.is_finite() && best.2.is_none() {
+                best.2 = Some(idx);
+            }
+        };
         // One plane k of component a; `mean`, when given, gets ½(u^n + u^{n+1}) there.
         let plane_pass = |k: usize, plane: &mut [T], mut mean: Option<&mut [T]>| {
             let mut best = (0.0f64, 0usize, None::<usize>);
             for j in 0..d[1] {
-                for i in 0..d[0] {
+                // The faces of this row between two cells (no side face): [ilo, ihi).
+                let inner_row = match a {
+                    0 => true,
+                    1 => j >= 1 && j < n[1],
+                    _ => k >= 1 && k < n[2],
+                };
+                let (ilo, ihi) = match (inner_row, a) {
+                    (false, _) => (0, 0),
+                    (true, 0) => (1, n[0]),
+                    (true, _) => (0, n[0]),
+                };
+                let mut i = 0;
+                while i < d[0] {
+                    if i == ilo && ihi > ilo {
+                        let (li0, len) = (ilo + d[0] * j, ihi - ilo);
+                        let (idx0, c0) = (li0 + pl * k, Grid::index(n, ilo, j, k));
+                        let row = ProjectRow { us: &usa[idx0..idx0 + len], p_hi: &pv[c0..c0 + len], p_lo: &pv[c0 - st..c0 - st + len], coef };
+                        let u_row = &mut plane[li0..li0 + len];
+                        let (row_max, finite) = project_row_with(&row, u_row, mean.as_deref_mut().map(|m| &mut m[li0..li0 + len]), avx2);
+                        // The row can change the scan only if it holds a larger |u| or a
+                        // non-finite value: then its faces are noted one by one, in order.
+                        if row_max.to_f64() > best.0 || !finite {
+                            for (q, &v) in u_row.iter().enumerate() {
+                                note(&mut best, v, idx0 + q);
+                            }
+                        }
+                        i = ihi;
+                        continue;
+                    }
                     let q = [i, j, k];
                     let li = i + d[0] * j;
                     let idx = li + pl * k;
@@ -1085,14 +1193,8 @@ fn project<T: Real>(
                         m[li] = half * (plane[li] + v);
                     }
                     plane[li] = v;
-                    let av = v.to_f64().abs();
-                    if av > best.0 {
-                        best.0 = av;
-                        best.1 = idx;
-                    }
-                    if !v.is_finite() && best.2.is_none() {
-                        best.2 = Some(idx);
-                    }
+                    note(&mut best, v, idx);
+                    i += 1;
                 }
             }
             best

@@ -1173,3 +1173,101 @@ fn tangential_momentum_leaves_through_an_outflow_patch() {
     assert!(top < 1.0, "the last row under the outlet reached {top} of the initial speed");
     assert!(left < 1e-2, "{left} of the tangential energy is left after three transits");
 }
+
+/// The projection (interior rows as vector loops, the scan re-run face by face only in rows
+/// that can change it) gives bitwise the face-by-face form: u, the mean, and the scan's
+/// largest |u|, its face and the first non-finite face, f64 and f32, with pressure patches,
+/// walls, a spike and non-finite values placed in interior rows and on a side.
+#[test]
+fn projection_rows_are_bitwise_the_face_by_face_form() {
+    fn check<T: Real>(spike: Option<(usize, usize, f64)>, bad: Option<(usize, usize, f64)>) {
+        let g = unit_grid([11, 6, 7]);
+        let bnd = BoundaryBuilder::paper(g)
+            .port(Side::Z_LO, "inlet", PortKind::Inlet, |x| x[0] > 0.3)
+            .port(Side::X_HI, "outlet", PortKind::Outlet, |x| x[1] < 0.5)
+            .build()
+            .unwrap();
+        let mut us: FaceField<T> = FaceField::zeros(g);
+        let mut u: FaceField<T> = FaceField::zeros(g);
+        for a in 0..3 {
+            for (v, x) in us.c[a].iter_mut().zip(noise(3 + a as u64, g.len(Loc::Face(a)))) {
+                *v = T::from_f64(x);
+            }
+            for (v, x) in u.c[a].iter_mut().zip(noise(9 + a as u64, g.len(Loc::Face(a)))) {
+                *v = T::from_f64(x);
+            }
+        }
+        for (a, idx, v) in spike.into_iter().chain(bad) {
+            us.c[a][idx] = T::from_f64(v);
+        }
+        let mut p: CellField<T> = CellField::zeros(g);
+        for (v, x) in p.v.iter_mut().zip(noise(17, g.cells())) {
+            *v = T::from_f64(50.0 * x);
+        }
+        let dt_rho = T::from_f64(1e-3 / 1.06);
+        let (mut mean, u0) = (FaceField::zeros(g), u.clone());
+        let scan = project(&g, &bnd, &us, &p, dt_rho, &mut u, Some(&mut mean));
+        // The face-by-face form.
+        let n = g.n;
+        let coef = dt_rho * T::from_f64(1.0 / g.h);
+        for a in 0..3 {
+            let d = g.dims(Loc::Face(a));
+            let st = [1, n[0], n[0] * n[1]][a];
+            let mut best = (0.0f64, 0usize, None::<usize>);
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let q = [i, j, k];
+                        let idx = Grid::index(d, i, j, k);
+                        let v = if q[a] == 0 || q[a] == n[a] {
+                            let side = Side::ALL[2 * a + (q[a] == n[a]) as usize];
+                            let [t0, t1] = side.tangential();
+                            let f = bnd.faces[side.id()][q[t0] + g.side_dims(side)[0] * q[t1]];
+                            if f == boundary::WALL {
+                                T::ZERO
+                            } else {
+                                let pb = T::from_f64(bnd.patches()[f as usize].pressure);
+                                let two = T::from_f64(2.0);
+                                if q[a] == 0 {
+                                    us.c[a][idx] - coef * two * (p.v[Grid::index(n, i, j, k)] - pb)
+                                } else {
+                                    let mut c = q;
+                                    c[a] -= 1;
+                                    us.c[a][idx] - coef * two * (pb - p.v[Grid::index(n, c[0], c[1], c[2])])
+                                }
+                            }
+                        } else {
+                            let c = Grid::index(n, i, j, k);
+                            us.c[a][idx] - coef * (p.v[c] - p.v[c - st])
+                        };
+                        let m = T::from_f64(0.5) * (u0.c[a][idx] + v);
+                        assert_eq!((u.c[a][idx].to_f64().to_bits(), mean.c[a][idx].to_f64().to_bits()), (v.to_f64().to_bits(), m.to_f64().to_bits()), "{} face {q:?} of component {a}", T::NAME);
+                        let av = v.to_f64().abs();
+                        if av > best.0 {
+                            best = (av, idx, best.2);
+                        }
+                        if !v.is_finite() && best.2.is_none() {
+                            best.2 = Some(idx);
+                        }
+                    }
+                }
+            }
+            let s = &scan[a];
+            assert_eq!((s.max.to_bits(), s.argmax, s.nonfinite), (best.0.to_bits(), best.1, best.2), "{} scan of component {a}", T::NAME);
+        }
+    }
+    // Interior faces of component 0 (i = 5, j = 2, k = 3, and the same face one plane up,
+    // after the spike: its row holds no larger finite |u|), and component 2 on its z = 0 side.
+    let interior = Grid::index([12, 6, 7], 5, 2, 3);
+    let later = Grid::index([12, 6, 7], 5, 2, 4);
+    for (spike, bad) in [
+        (None, None),
+        (Some((0, interior, 40.0)), None),
+        (Some((0, interior, 40.0)), Some((0, later, f64::NAN))),
+        (Some((2, 3, 7.0)), Some((0, interior + 1, f64::NAN))),
+        (None, Some((1, 40, f64::INFINITY))),
+    ] {
+        check::<f64>(spike, bad);
+        check::<f32>(spike, bad);
+    }
+}
