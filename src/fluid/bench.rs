@@ -363,3 +363,61 @@ fn bench_cg_lazy_z() {
         });
     }
 }
+
+/// The predictor's interior rows compiled for AVX2 against the baseline build of the same
+/// code (bitwise the same output), at the paper box, f64 and f32, β = 0 and 0.1, 1 and 2
+/// threads: ms for the three components, median of 9 alternated pairs.
+#[test]
+#[ignore = "benchmark: cargo test --release --no-default-features --lib fluid::bench::bench_predictor -- --ignored --nocapture --test-threads 1"]
+fn bench_predictor() {
+    fn one<T: Real>(threads: usize, beta: f64) {
+        let mut s = setup::<T>(0.1, 1e-7);
+        let g = *s.grid();
+        for a in 0..3 {
+            for (i, v) in s.u.c[a].iter_mut().enumerate() {
+                *v = T::from_f64(((i * 7919) % 1013) as f64 * 0.1 - 50.0);
+            }
+        }
+        let co = momentum::MomentumCoeffs {
+            nu: T::from_f64(0.035 / 1.06),
+            inv_h: T::from_f64(1.0 / g.h),
+            inv_h2: T::from_f64(1.0 / (g.h * g.h)),
+            dt: T::from_f64(2e-5),
+            c_new: T::from_f64(1.5),
+            c_old: T::from_f64(0.5),
+            dt_over_rho: T::from_f64(2e-5 / 1.06),
+            convection: momentum::Convection::Centred,
+            upwind: T::from_f64(beta),
+            eta: T::from_f64(0.25),
+            damp_all: false,
+        };
+        let force: FaceField<T> = FaceField::zeros(g);
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| {
+            let mut run = |avx2: bool| {
+                let t = Instant::now();
+                for a in 0..3 {
+                    momentum::predict_with(a, &g, &s.u.c, &force.c[a], &s.boundary.faces, s.outside.as_deref(), &co, &mut s.nhist.c[a], &mut s.ustar.c[a], avx2);
+                }
+                t.elapsed().as_secs_f64()
+            };
+            let (mut tv, mut tb) = (Vec::new(), Vec::new());
+            for _ in 0..9 {
+                tv.push(run(true));
+                tb.push(run(false));
+            }
+            let med = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                1e3 * v[v.len() / 2]
+            };
+            let (v, b) = (med(&mut tv), med(&mut tb));
+            println!("predictor {} β = {beta}, {threads} thr: AVX2 {v:.2} ms / baseline build {b:.2} ms ({:.2}×)", T::NAME, b / v);
+        });
+    }
+    for threads in [1, 2] {
+        for beta in [0.0, 0.1] {
+            one::<f64>(threads, beta);
+            one::<f32>(threads, beta);
+        }
+    }
+}

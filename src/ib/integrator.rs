@@ -42,7 +42,7 @@
 // most once per run, never on a hot path, so its size does not matter.
 #![allow(clippy::result_large_err)]
 
-use super::interp::{interpolate, spread, BadMarker, Stencils};
+use super::interp::{interpolate, interpolate_at, spread, BadMarker, Stencils};
 use super::stability::{stable_dt, stable_dt_power, StabilityScratch, StableDt};
 use super::{IbError, StableDtText};
 use crate::fluid::{FaceField, FluidSolver, Real, StepReport};
@@ -469,13 +469,14 @@ impl<T: Real> IbSystem<T> {
     fn structure_half(&mut self, dt: f64, extra: &mut impl FnMut(&FluidSolver<T>, &[[f64; 3]], &mut FaceField<T>), step: u64, time: f64) -> Result<(Instant, Instant, Instant, Instant, Instant, Instant, f64), IbError> {
         // 1. X^{n+½} = X^n + (Δt/2) J(X^n) u^n.
         let grid = *self.fluid.grid();
-        if let Err(b) = self.stencils.update_weights(&grid, &self.x) {
-            return Err(self.marker_error(b, "position"));
-        }
         let t1 = Instant::now();
         {
+            // The weights at X^n serve this interpolation only: computed and used marker by
+            // marker, not stored.
             let u = &self.fluid.velocity().c;
-            interpolate(&self.stencils, [&u[0], &u[1], &u[2]], &mut self.u_a);
+            if let Err(b) = interpolate_at(&grid, &self.x, [&u[0], &u[1], &u[2]], &mut self.u_a) {
+                return Err(self.marker_error(b, "position"));
+            }
         }
         let t2 = Instant::now();
         let half = 0.5 * dt;

@@ -23,8 +23,9 @@
 //! ## Parallel spreading without races
 //! [`Stencils`] computes each marker's weights once per configuration (used by spreading and by
 //! the interpolation that follows at the same positions) and buckets the markers by the first
-//! z-plane of their support (a counting sort). Three race-free spreadings are provided, all in
-//! safe Rust:
+//! z-plane of their support (a counting sort). Where the weights serve one interpolation
+//! only (the IB step's X^n), [`interpolate_at`] computes them block by block into scratch and
+//! uses them at once instead. Three race-free spreadings are provided, all in safe Rust:
 //!
 //! - [`spread_slabs`] (the default, [`spread`]): two passes over disjoint chunks of 2·5
 //!   z-planes, offset by 5 planes between the passes; each chunk scatters the markers whose
@@ -105,6 +106,20 @@ impl Stencil<'_> {
         }
         r
     }
+}
+
+/// Every marker finite and inside the box [origin, origin + n·h], or the first that is not.
+fn check_markers(grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {
+    let lo = grid.origin;
+    let e = grid.extent();
+    let hi = [lo[0] + e[0], lo[1] + e[1], lo[2] + e[2]];
+    if let Some((point, p)) = x.iter().enumerate().find(|(_, p)| !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite())) {
+        return Err(BadMarker::NonFinite { point, position: *p });
+    }
+    if let Some((point, p)) = x.iter().enumerate().find(|(_, p)| (0..3).any(|d| p[d] < lo[d] || p[d] > hi[d])) {
+        return Err(BadMarker::OutsideGrid { point, position: *p, lo, hi });
+    }
+    Ok(())
 }
 
 /// Markers per rayon task of the weights.
@@ -227,15 +242,8 @@ impl Stencils {
     /// task per component): enough for
     /// [`interpolate`]. The spreading functions panic on stencils left unsorted by this call.
     pub fn update_weights(&mut self, grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {
+        check_markers(grid, x)?;
         let lo = grid.origin;
-        let e = grid.extent();
-        let hi = [lo[0] + e[0], lo[1] + e[1], lo[2] + e[2]];
-        if let Some((point, p)) = x.iter().enumerate().find(|(_, p)| !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite())) {
-            return Err(BadMarker::NonFinite { point, position: *p });
-        }
-        if let Some((point, p)) = x.iter().enumerate().find(|(_, p)| (0..3).any(|d| p[d] < lo[d] || p[d] > hi[d])) {
-            return Err(BadMarker::OutsideGrid { point, position: *p, lo, hi });
-        }
         self.grid = Some(*grid);
         self.n = x.len();
         let inv_h = 1.0 / grid.h;
@@ -311,30 +319,59 @@ fn interpolate_with<T: Real>(st: &Stencils, u: [&[T]; 3], out: &mut [[f64; 3]], 
     let Some(grid) = st.grid else { return };
     let n = st.n.min(out.len());
     let dims = [grid.dims(Loc::Face(0)), grid.dims(Loc::Face(1)), grid.dims(Loc::Face(2))];
-    out[..n].par_chunks_mut(INTERP_CHUNK).enumerate().for_each(|(c, chunk)| {
-        let l0 = c * INTERP_CHUNK;
-        #[cfg(target_arch = "x86_64")]
-        if fma {
-            // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
-            unsafe { interp_chunk_fma(st, u, dims, l0, chunk) };
-            return;
+    out[..n].par_chunks_mut(INTERP_CHUNK).zip(st.w[..n].par_chunks(INTERP_CHUNK)).for_each(|(o, w)| interp_block(w, u, dims, o, fma));
+}
+
+/// Markers whose weights [`interpolate_at`] holds at a time (4.2 kB of scratch).
+const AT_BLOCK: usize = 16;
+
+/// Interpolation at positions whose weights are not needed again: `out[l] = (J u)(x_l)`,
+/// each marker's weights computed into a small scratch block and used at once, instead of
+/// stored for the whole structure ([`Stencils::update_weights`]) and read back. The same
+/// weights and sums as [`Stencils::update_weights`] + [`interpolate`], so the same bits (test
+/// `interpolation_at_positions_is_bitwise_the_stored_form`); the same error for a marker that
+/// is not finite or lies outside the box.
+pub fn interpolate_at<T: Real>(grid: &Grid, x: &[[f64; 3]], u: [&[T]; 3], out: &mut [[f64; 3]]) -> Result<(), BadMarker> {
+    check_markers(grid, x)?;
+    let (lo, inv_h) = (grid.origin, 1.0 / grid.h);
+    let dims = [grid.dims(Loc::Face(0)), grid.dims(Loc::Face(1)), grid.dims(Loc::Face(2))];
+    let (avx2, fma) = (avx2_available(), fma_available());
+    let n = x.len().min(out.len());
+    out[..n].par_chunks_mut(INTERP_CHUNK).zip(x[..n].par_chunks(INTERP_CHUNK)).for_each(|(o, p)| {
+        let mut buf = [MarkerWeights::default(); AT_BLOCK];
+        for (ob, pb) in o.chunks_mut(AT_BLOCK).zip(p.chunks(AT_BLOCK)) {
+            let w = &mut buf[..pb.len()];
+            weights_chunk(w, pb, lo, inv_h, avx2);
+            interp_block(w, u, dims, ob, fma);
         }
-        let _ = fma;
-        interp_chunk::<T, false>(st, u, dims, l0, chunk);
     });
+    Ok(())
+}
+
+/// `out[i] = (J u)` with the weights `w[i]`, in AVX2 + FMA where `fma`.
+#[inline(always)]
+fn interp_block<T: Real>(w: &[MarkerWeights], u: [&[T]; 3], dims: [[usize; 3]; 3], out: &mut [[f64; 3]], fma: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if fma {
+        // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
+        unsafe { interp_chunk_fma(w, u, dims, out) };
+        return;
+    }
+    let _ = fma;
+    interp_chunk::<T, false>(w, u, dims, out);
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn interp_chunk_fma<T: Real>(st: &Stencils, u: [&[T]; 3], dims: [[usize; 3]; 3], l0: usize, out: &mut [[f64; 3]]) {
-    interp_chunk::<T, true>(st, u, dims, l0, out)
+unsafe fn interp_chunk_fma<T: Real>(w: &[MarkerWeights], u: [&[T]; 3], dims: [[usize; 3]; 3], out: &mut [[f64; 3]]) {
+    interp_chunk::<T, true>(w, u, dims, out)
 }
 
 #[inline(always)]
-fn interp_chunk<T: Real, const FMA: bool>(st: &Stencils, u: [&[T]; 3], dims: [[usize; 3]; 3], l0: usize, out: &mut [[f64; 3]]) {
-    for (i, o) in out.iter_mut().enumerate() {
+fn interp_chunk<T: Real, const FMA: bool>(w: &[MarkerWeights], u: [&[T]; 3], dims: [[usize; 3]; 3], out: &mut [[f64; 3]]) {
+    for (o, m) in out.iter_mut().zip(w) {
         for a in 0..3 {
-            o[a] = interp_one::<T, FMA>(&st.w[l0 + i].stencil(a), u[a], dims[a]);
+            o[a] = interp_one::<T, FMA>(&m.stencil(a), u[a], dims[a]);
         }
     }
 }
@@ -733,6 +770,31 @@ mod tests {
                 assert!(start[bucket] as usize <= pos && pos < start[bucket + 1] as usize, "marker {l} in its bucket for component {a}");
             }
         }
+    }
+
+    /// Interpolation at positions (weights in scratch) gives bitwise stored weights +
+    /// `interpolate`, f64 and f32, markers near the sides included, and the same error for a
+    /// bad marker.
+    #[test]
+    fn interpolation_at_positions_is_bitwise_the_stored_form() {
+        let grid = test_grid();
+        let x = random_markers(&grid, 1003, 77, 0.0);
+        let u = random_field(&grid, 5);
+        let u32s: Vec<Vec<f32>> = u.iter().map(|v| v.iter().map(|&x| x as f32).collect()).collect();
+        let mut st = Stencils::new();
+        st.update_weights(&grid, &x).unwrap();
+        let bits = |v: &[[f64; 3]]| v.iter().map(|p| p.map(f64::to_bits)).collect::<Vec<_>>();
+        let (mut a, mut b) = (vec![[0.0; 3]; x.len()], vec![[0.0; 3]; x.len()]);
+        interpolate(&st, [&u[0], &u[1], &u[2]], &mut a);
+        interpolate_at(&grid, &x, [&u[0], &u[1], &u[2]], &mut b).unwrap();
+        assert_eq!(bits(&a), bits(&b), "f64 fields");
+        interpolate(&st, [&u32s[0], &u32s[1], &u32s[2]], &mut a);
+        interpolate_at(&grid, &x, [&u32s[0], &u32s[1], &u32s[2]], &mut b).unwrap();
+        assert_eq!(bits(&a), bits(&b), "f32 fields");
+        assert!(a.iter().any(|p| p[0] != 0.0));
+        let mut bad = x.clone();
+        bad[600][2] = grid.origin[2] - 0.01;
+        assert_eq!(interpolate_at(&grid, &bad, [&u[0], &u[1], &u[2]], &mut b).unwrap_err(), st.update_weights(&grid, &bad).unwrap_err());
     }
 
     /// Issue 6: ⟨J u, F⟩ = ⟨u, S F⟩_h with the h³ weight, to round-off, including markers whose
