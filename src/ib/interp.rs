@@ -82,8 +82,13 @@ impl MarkerWeights {
     /// The stencil of component `a`.
     #[inline(always)]
     pub fn stencil(&self, a: usize) -> Stencil<'_> {
-        let k = [0, 1, 2].map(|d| Self::set(a, d));
-        Stencil { base: [0, 1, 2].map(|d| self.base[k[d]][d] as i64), w: [0, 1, 2].map(|d| &self.w[k[d]][d]) }
+        // Written out, not `[0, 1, 2].map(..)`: the array map was left as a call in the
+        // spreading loop (a profile showed it at 10 % of the operators' time).
+        let (k0, k1, k2) = (Self::set(a, 0), Self::set(a, 1), Self::set(a, 2));
+        Stencil {
+            base: [self.base[k0][0] as i64, self.base[k1][1] as i64, self.base[k2][2] as i64],
+            w: [&self.w[k0][0], &self.w[k1][1], &self.w[k2][2]],
+        }
     }
 }
 
