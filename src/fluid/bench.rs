@@ -397,7 +397,7 @@ fn bench_predictor() {
             let mut run = |avx2: bool| {
                 let t = Instant::now();
                 for a in 0..3 {
-                    momentum::predict_with(a, &g, &s.u.c, &force.c[a], &s.boundary.faces, s.outside.as_deref(), &co, &mut s.nhist.c[a], &mut s.ustar.c[a], avx2);
+                    momentum::predict(a, &g, &s.u.c, &force.c[a], &s.boundary.faces, s.outside.as_deref(), &co, &mut s.nhist.c[a], &mut s.ustar.c[a], avx2);
                 }
                 t.elapsed().as_secs_f64()
             };

@@ -707,6 +707,7 @@ impl<T: Real> FluidSolver<T> {
                 &co,
                 &mut self.nhist.c[a],
                 &mut self.ustar.c[a],
+                avx2_available(),
             );
         }
         let t1 = Instant::now();

@@ -47,7 +47,6 @@
 //! time (measured in the tests).
 
 use super::boundary::WALL;
-use crate::cpu::avx2_available;
 use super::real::Real;
 use crate::grid::{Grid, Loc};
 use rayon::prelude::*;
@@ -80,25 +79,11 @@ pub(crate) struct MomentumCoeffs<T> {
     pub damp_all: bool,
 }
 
-/// Predictor for component `a`: writes u*_a, and N_a^n into `nhist` (replacing N^{n−1}).
+/// Predictor for component `a`: writes u*_a, and N_a^n into `nhist` (replacing N^{n−1}); its
+/// interior rows compiled for AVX2 when `avx2` (which the CPU must have: pass
+/// [`crate::cpu::avx2_available`]).
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn predict<T: Real>(
-    a: usize,
-    grid: &Grid,
-    u: &[Vec<T>; 3],
-    force: &[T],
-    faces: &[Vec<u16>; 6],
-    outside: Option<&[u8]>,
-    co: &MomentumCoeffs<T>,
-    nhist: &mut [T],
-    ustar: &mut [T],
-) {
-    predict_with(a, grid, u, force, faces, outside, co, nhist, ustar, avx2_available())
-}
-
-/// [`predict`], its interior rows compiled for AVX2 when `avx2` (which the CPU must have).
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn predict_with<T: Real>(
     a: usize,
     grid: &Grid,
     u: &[Vec<T>; 3],
@@ -356,7 +341,7 @@ fn fast_row_with<T: Real>(r: &FastRow<T>, co: &MomentumCoeffs<T>, conv_on: bool,
 }
 
 /// # Safety
-/// The CPU must have AVX2 ([`avx2_available`]).
+/// The CPU must have AVX2 ([`crate::cpu::avx2_available`]).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn fast_row_avx2<T: Real, const UPWIND: bool>(r: &FastRow<T>, co: &MomentumCoeffs<T>, conv_on: bool, nh: &mut [T], us: &mut [T]) {
@@ -402,6 +387,7 @@ fn fast_row<T: Real, const UPWIND: bool>(r: &FastRow<T>, co: &MomentumCoeffs<T>,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cpu::avx2_available;
 
     /// The predictor with its interior rows compiled for AVX2 gives bitwise the baseline build,
     /// f64 and f32, centred and upwind-biased, with and without the damping, exterior mask,
@@ -442,8 +428,8 @@ mod tests {
                 let (mut ha, mut hb) = (hist.clone(), hist);
                 let (mut sa, mut sb) = (vec![T::ZERO; len], vec![T::ZERO; len]);
                 let outside = masked.then_some(mask.as_slice());
-                predict_with(a, &g, &u, &force, &faces, outside, &co, &mut ha, &mut sa, true);
-                predict_with(a, &g, &u, &force, &faces, outside, &co, &mut hb, &mut sb, false);
+                predict(a, &g, &u, &force, &faces, outside, &co, &mut ha, &mut sa, true);
+                predict(a, &g, &u, &force, &faces, outside, &co, &mut hb, &mut sb, false);
                 let same = |x: &[T], y: &[T]| x.iter().zip(y).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits());
                 assert!(same(&ha, &hb) && same(&sa, &sb), "{} component {a}, grid {n:?}, β {beta}, damp_all {damp_all}, mask {masked}", T::NAME);
                 assert!(sa.iter().any(|v| *v != T::ZERO), "the predictor wrote u*");

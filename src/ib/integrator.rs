@@ -69,9 +69,10 @@ impl Default for IbParams {
 /// Wall-clock seconds of each phase of one IB step.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct IbTimes {
-    /// Kernel weights (twice per step).
+    /// Kernel weights and buckets at X^{n+½} (those at Xⁿ are computed inside their
+    /// interpolation and counted there).
     pub stencils: f64,
-    /// Three interpolations.
+    /// The interpolations (two per step: at Xⁿ, with its weights, and at X^{n+½}).
     pub interpolate: f64,
     pub forces: f64,
     /// Zeroing the body force and spreading (and the extra-force hook).
