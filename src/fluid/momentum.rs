@@ -45,6 +45,11 @@
 //! one projection. Because every term is explicit, the projected scheme is exactly AB2 applied
 //! to the semi-discrete system on divergence-free fields: no splitting error, second order in
 //! time (measured in the tests).
+//!
+//! Implementation: the faces whose whole stencil is interior run row by row through one loop
+//! without bounds checks or branches (the upwind term is a const parameter), compiled for AVX2
+//! where the CPU has it (asked at run time; no FMA, so bitwise the baseline build); the faces
+//! next to the sides take the general per-face path above.
 
 use super::boundary::WALL;
 use super::real::Real;
