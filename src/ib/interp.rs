@@ -489,8 +489,8 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
     let [f0, f1, f2] = f;
     // Components 0 and 1 share their z buckets (the cell-centred z weights): each task
     // scatters its chunk of both, one component after the other. (Both components marker by
-    // marker, reading each marker's weights once, was 1.3× slower in the aorta scene: the two
-    // chunks' output no longer stayed in cache. BENCHMARKS.md, round 13.)
+    // marker, reading each marker's weights once, was 1.3× slower in the aorta scene;
+    // BENCHMARKS.md, immersed boundary, round 13.)
     let (s0, s1) = (split(0, f0), split(1, f1));
     for pass in [1, 2] {
         let (o0, o1) = if pass == 1 { (&mut f0[..], &mut f1[..]) } else { (&mut f0[s0..], &mut f1[s1..]) };
