@@ -1058,7 +1058,7 @@ fn project_row<T: Real>(r: &ProjectRow<T>, u: &mut [T], mean: Option<&mut [T]>) 
     let mut lane = |q: usize, v: T| {
         let av = v.abs();
         mx[q % 4] = if av > mx[q % 4] { av } else { mx[q % 4] };
-        nan[q % 4] = nan[q % 4] + v * T::ZERO;
+        nan[q % 4] += v * T::ZERO;
     };
     match mean {
         Some(m) => {

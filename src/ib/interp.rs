@@ -243,9 +243,10 @@ impl Stencils {
         Ok(())
     }
 
-    /// The weights only, without the bucketing that spreading needs (three counting sorts, one
-    /// task per component): enough for
-    /// [`interpolate`]. The spreading functions panic on stencils left unsorted by this call.
+    /// The weights only, without the bucketing that spreading needs (two counting sorts, one
+    /// task per z weight set): enough for [`interpolate`]. The spreading functions panic on
+    /// stencils left unsorted by this call. (The IB step's interpolation at Xⁿ uses
+    /// [`interpolate_at`] instead, which stores no weights.)
     pub fn update_weights(&mut self, grid: &Grid, x: &[[f64; 3]]) -> Result<(), BadMarker> {
         check_markers(grid, x)?;
         let lo = grid.origin;
@@ -459,59 +460,47 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
     let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
     let dims = [0, 1, 2].map(|a| grid.dims(Loc::Face(a)));
     let job = Scatter { stc: &st.w, force, dims, inv_h3 };
-    let scatter = |outs: &mut [(usize, &mut [T])], p0: usize, markers: &[u32]| {
+    let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| {
         #[cfg(target_arch = "x86_64")]
         if fma {
             // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
-            unsafe { job.run_fma(outs, p0, markers) };
+            unsafe { job.run_fma(a, out, p0, markers) };
             return;
         }
-        job.run::<T, false>(outs, p0, markers);
+        job.run::<T, false>(a, out, p0, markers);
     };
-    // Markers of chunk c of a pass, from the buckets of component `a`. Pass 1: chunks at
-    // planes 2cW, markers with first plane in [2cW, 2cW + 2W − 4) (chunk 0 also takes first
-    // planes < 0). Pass 2: chunks at planes 2cW + W, first plane in [2cW + 2W − 4, 2cW + 2W).
-    let markers = |a: usize, pass: usize, c: usize| -> (usize, &[u32]) {
+    // Component by component (0 and 1 share their z buckets, the cell-centred z weights;
+    // scattering both marker by marker in one pass was 1.3× slower in the aorta scene, and
+    // both in one task the same as this: BENCHMARKS.md, immersed boundary, round 13).
+    for (a, fa) in f.into_iter().enumerate() {
+        let d = dims[a];
+        let plane = d[0] * d[1];
         let (order, start) = st.buckets(a);
         // Index into `order` of the first marker with first support plane ≥ z.
         let first = |z: i64| start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize;
-        let (p0, lo, hi) = if pass == 1 {
+        let chunk = 2 * SLAB * plane;
+        // Pass 1: chunks at planes 2cW; markers with first plane in [2cW, 2cW + 2W − 4)
+        // (chunk 0 also takes first planes < 0).
+        fa.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
             let p0 = 2 * SLAB * c;
-            (p0, if c == 0 { -4 } else { p0 as i64 }, (p0 + 2 * SLAB - 4) as i64)
-        } else {
-            let p0 = 2 * SLAB * c + SLAB;
-            (p0, (p0 + SLAB - 4) as i64, (p0 + SLAB) as i64)
-        };
-        (p0, &order[first(lo)..first(hi)])
-    };
-    let chunk = |a: usize| 2 * SLAB * dims[a][0] * dims[a][1];
-    let split = |a: usize, fa: &mut [T]| -> usize { (SLAB * dims[a][0] * dims[a][1]).min(fa.len()) };
-    let [f0, f1, f2] = f;
-    // Components 0 and 1 share their z buckets (the cell-centred z weights): each task
-    // scatters its chunk of both, one component after the other. (Both components marker by
-    // marker, reading each marker's weights once, was 1.3× slower in the aorta scene;
-    // BENCHMARKS.md, immersed boundary, round 13.)
-    let (s0, s1) = (split(0, f0), split(1, f1));
-    for pass in [1, 2] {
-        let (o0, o1) = if pass == 1 { (&mut f0[..], &mut f1[..]) } else { (&mut f0[s0..], &mut f1[s1..]) };
-        o0.par_chunks_mut(chunk(0)).zip(o1.par_chunks_mut(chunk(1))).enumerate().for_each(|(c, (o0, o1))| {
-            let (p0, m) = markers(0, pass, c);
-            scatter(&mut [(0, o0)], p0, m);
-            scatter(&mut [(1, o1)], p0, m);
+            let lo = if c == 0 { -4 } else { p0 as i64 };
+            let hi = (p0 + 2 * SLAB - 4) as i64;
+            scatter(a, out, p0, &order[first(lo)..first(hi)]);
         });
-    }
-    let s2 = split(2, f2);
-    for pass in [1, 2] {
-        let o2 = if pass == 1 { &mut f2[..] } else { &mut f2[s2..] };
-        o2.par_chunks_mut(chunk(2)).enumerate().for_each(|(c, o2)| {
-            let (p0, m) = markers(2, pass, c);
-            scatter(&mut [(2, o2)], p0, m);
+        // Pass 2: chunks at planes 2cW + W; first plane in [2cW + 2W − 4, 2cW + 2W).
+        let split = (SLAB * plane).min(fa.len());
+        let (_, rest) = fa.split_at_mut(split);
+        rest.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
+            let p0 = 2 * SLAB * c + SLAB;
+            let lo = (p0 + SLAB - 4) as i64;
+            let hi = (p0 + SLAB) as i64;
+            scatter(a, out, p0, &order[first(lo)..first(hi)]);
         });
     }
 }
 
-/// Markers scattered into one chunk of z-planes (starting at plane `p0`) of one or more
-/// components by [`spread_slabs`].
+/// One component's markers scattered into one chunk of z-planes (starting at plane `p0`) by
+/// [`spread_slabs`].
 struct Scatter<'a> {
     stc: &'a [MarkerWeights],
     force: &'a [[f64; 3]],
@@ -522,18 +511,15 @@ struct Scatter<'a> {
 impl Scatter<'_> {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn run_fma<T: Real>(&self, outs: &mut [(usize, &mut [T])], p0: usize, markers: &[u32]) {
-        self.run::<T, true>(outs, p0, markers)
+    unsafe fn run_fma<T: Real>(&self, a: usize, out: &mut [T], p0: usize, markers: &[u32]) {
+        self.run::<T, true>(a, out, p0, markers)
     }
 
-    /// Each marker in turn into every (component, chunk) of `outs`: per component the
-    /// additions run in marker order.
+    /// Component `a` of `markers` in turn into `out`.
     #[inline(always)]
-    fn run<T: Real, const FMA: bool>(&self, outs: &mut [(usize, &mut [T])], p0: usize, markers: &[u32]) {
+    fn run<T: Real, const FMA: bool>(&self, a: usize, out: &mut [T], p0: usize, markers: &[u32]) {
         for &l in markers {
-            for (a, out) in outs.iter_mut() {
-                self.one::<T, FMA>(*a, out, p0, l as usize);
-            }
+            self.one::<T, FMA>(a, out, p0, l as usize);
         }
     }
 
