@@ -46,6 +46,50 @@ const CHUNK: usize = 4096;
 /// Row block of the vectorised sweep (stack scratch; longer rows are done in blocks).
 const TB: usize = 256;
 
+/// `COLOUR_MASK64[q]` (and `COLOUR_MASK32[q]`) = all ones for q even, zero for q odd: from
+/// offset (s + i0) & 1, the cells s, s + 1, … of a row whose first cell of the colour is i0
+/// (the blend of [`Op::sweep_row`]).
+const COLOUR_MASK64: [u64; TB + 1] = {
+    let mut a = [0u64; TB + 1];
+    let mut q = 0;
+    while q <= TB {
+        a[q] = if q % 2 == 0 { u64::MAX } else { 0 };
+        q += 1;
+    }
+    a
+};
+const COLOUR_MASK32: [u32; TB + 1] = {
+    let mut a = [0u32; TB + 1];
+    let mut q = 0;
+    while q <= TB {
+        a[q] = if q % 2 == 0 { u32::MAX } else { 0 };
+        q += 1;
+    }
+    a
+};
+
+/// dst[q] = t[q] where the mask is all ones, else dst[q] unchanged (`m64` is read for f64
+/// values, `m32` for f32): the cells of one colour of a block, as bit operations on the values
+/// (t & m) | (dst & !m), which the compiler turns into vector loops (a select on a bool array
+/// stays a branch per cell).
+#[inline(always)]
+fn blend_colour<T: Real>(dst: &mut [T], t: &[T], m64: &[u64], m32: &[u32]) {
+    let m = dst.len();
+    if let Some(d) = T::as_f64_slice(t).map(|s| &s[..m]) {
+        let dd = T::as_f64_slice_mut(dst).expect("same type");
+        let mk = &m64[..m];
+        for q in 0..m {
+            dd[q] = f64::from_bits((d[q].to_bits() & mk[q]) | (dd[q].to_bits() & !mk[q]));
+        }
+    } else if let Some(d) = T::as_f32_slice(t).map(|s| &s[..m]) {
+        let dd = T::as_f32_slice_mut(dst).expect("same type");
+        let mk = &m32[..m];
+        for q in 0..m {
+            dd[q] = f32::from_bits((d[q].to_bits() & mk[q]) | (dd[q].to_bits() & !mk[q]));
+        }
+    }
+}
+
 /// Red–black sweep pairs before and after the coarse correction.
 const SWEEPS: usize = 2;
 
@@ -78,6 +122,11 @@ struct Op<T: Real> {
     /// −1 for a wall (the missing neighbour), +1 for a Dirichlet face.
     adj: [Vec<T>; 6],
     zero_row: Vec<T>,
+    /// Per phase p (0, 1): over the cells q = i + n0·j of a plane, all ones where i + j + p is
+    /// even, else zero; in f64 and f32 bit widths. The cells of colour c in plane k are those
+    /// of phase (c + k) mod 2 (the blend of the flat sweep, [`Op::sweep_plane`]).
+    mask64: [Vec<u64>; 2],
+    mask32: [Vec<u32>; 2],
 }
 
 /// One multigrid level: its operator and its iterate, right-hand side and residual.
@@ -100,6 +149,18 @@ unsafe impl<T> Send for SharedMut<T> {}
 unsafe impl<T> Sync for SharedMut<T> {}
 
 impl<T: Real> Op<T> {
+    fn new(n: [usize; 3], adj: [Vec<T>; 6]) -> Self {
+        let on = |p: usize, q: usize| (q % n[0] + q / n[0] + p) % 2 == 0;
+        let pl = n[0] * n[1];
+        Op {
+            n,
+            adj,
+            zero_row: vec![T::ZERO; n[0]],
+            mask64: std::array::from_fn(|p| (0..pl).map(|q| if on(p, q) { u64::MAX } else { 0 }).collect()),
+            mask32: std::array::from_fn(|p| (0..pl).map(|q| if on(p, q) { u32::MAX } else { 0 }).collect()),
+        }
+    }
+
     fn len(&self) -> usize {
         self.n[0] * self.n[1] * self.n[2]
     }
@@ -186,41 +247,40 @@ impl<T: Real> Op<T> {
         }
     }
 
-    /// Plane k of [`Op::apply_dot`] into `oplane`; returns Σ x·out over the plane (in order)
-    /// when `want_dot`, else 0.
+    /// Plane k of [`Op::apply_dot`] into `oplane`; returns Σ x·out over the plane (row by row,
+    /// each row by [`dot_lanes`], in order) when `want_dot`, else 0.
+    ///
+    /// In an interior plane the interior rows are one flat loop over the plane,
+    /// 6 x − (x− + x+ + y− + y+ + z− + z+); the end cells of those rows (whose x∓ neighbour
+    /// there is the end of the next row) are then recomputed by the general form. The other
+    /// rows take 6 + corrections as the diagonal and missing neighbours from the zero row, in
+    /// the general form's sum order, and their end cells from the general form: bitwise the
+    /// cell-by-cell operator (tested against it, `apply_matches_the_cell_by_cell_operator`).
     #[inline(always)]
     fn apply_plane(&self, x: &[T], b: Option<&[T]>, k: usize, oplane: &mut [T], want_dot: bool) -> f64 {
         let [n0, n1, n2] = self.n;
         let pl = n0 * n1;
         let six = T::from_f64(6.0);
-        let mut acc = 0.0f64;
+        let flat = k > 0 && k + 1 < n2 && n1 >= 3 && n0 >= 3;
+        if flat {
+            let (p0, p1) = (pl * k + n0, pl * k + pl - n0);
+            let o = &mut oplane[n0..pl - n0];
+            let (c, cm, cp) = (&x[p0..p1], &x[p0 - 1..p1 - 1], &x[p0 + 1..p1 + 1]);
+            let (jm, jp, km, kp) = (&x[p0 - n0..p1 - n0], &x[p0 + n0..p1 + n0], &x[p0 - pl..p1 - pl], &x[p0 + pl..p1 + pl]);
+            for i in 0..o.len() {
+                o[i] = six * c[i] - (cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i]);
+            }
+        }
         for j in 0..n1 {
             let o = pl * k + n0 * j;
             let c = &x[o..o + n0];
-            let jm = if j > 0 {
-                &x[o - n0..o]
-            } else {
-                &self.zero_row[..]
-            };
-            let jp = if j + 1 < n1 {
-                &x[o + n0..o + 2 * n0]
-            } else {
-                &self.zero_row[..]
-            };
-            let km = if k > 0 {
-                &x[o - pl..o - pl + n0]
-            } else {
-                &self.zero_row[..]
-            };
-            let kp = if k + 1 < n2 {
-                &x[o + pl..o + pl + n0]
-            } else {
-                &self.zero_row[..]
-            };
+            let row = |off: Option<usize>| off.map_or(&self.zero_row[..], |q| &x[q..q + n0]);
+            let jm = row((j > 0).then(|| o - n0));
+            let jp = row((j + 1 < n1).then(|| o + n0));
+            let km = row((k > 0).then(|| o - pl));
+            let kp = row((k + 1 < n2).then(|| o + pl));
             let (ad, xl, xh) = self.adj_rows(j, k);
             let orow = &mut oplane[n0 * j..n0 * (j + 1)];
-            let brow = b.map(|b| &b[o..o + n0]);
-            let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2 && n0 >= 3;
             let general = |i: usize| -> T {
                 let mut off = jm[i] + jp[i] + km[i] + kp[i];
                 if i > 0 {
@@ -231,35 +291,68 @@ impl<T: Real> Op<T> {
                 }
                 self.cell_diag(&ad, xl, xh, i) * c[i] - off
             };
-            if interior {
-                orow[0] = general(0);
-                orow[n0 - 1] = general(n0 - 1);
-                let (o1, c1) = (&mut orow[1..n0 - 1], &c[1..n0 - 1]);
-                let (cm, cp) = (&c[0..n0 - 2], &c[2..n0]);
-                let (jm, jp, km, kp) = (
-                    &jm[1..n0 - 1],
-                    &jp[1..n0 - 1],
-                    &km[1..n0 - 1],
-                    &kp[1..n0 - 1],
-                );
-                for i in 0..n0 - 2 {
-                    o1[i] = six * c1[i] - (cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i]);
-                }
-            } else {
-                for (i, o) in orow.iter_mut().enumerate() {
-                    *o = general(i);
+            orow[0] = general(0);
+            orow[n0 - 1] = general(n0 - 1);
+            if !(flat && j > 0 && j + 1 < n1) && n0 > 2 {
+                let m = n0 - 1;
+                let (o1, c1, cm, cp) = (&mut orow[1..m], &c[1..m], &c[..m - 1], &c[2..]);
+                let (jm, jp, km, kp) = (&jm[1..m], &jp[1..m], &km[1..m], &kp[1..m]);
+                let (a0, a1, a2, a3) = (&ad[0][1..m], &ad[1][1..m], &ad[2][1..m], &ad[3][1..m]);
+                for i in 0..m - 1 {
+                    let diag = six + a0[i] + a1[i] + a2[i] + a3[i];
+                    o1[i] = diag * c1[i] - (jm[i] + jp[i] + km[i] + kp[i] + cm[i] + cp[i]);
                 }
             }
-            if let Some(br) = brow {
+        }
+        let mut acc = 0.0f64;
+        for j in 0..n1 {
+            let orow = &mut oplane[n0 * j..n0 * (j + 1)];
+            if let Some(b) = b {
+                let br = &b[pl * k + n0 * j..pl * k + n0 * (j + 1)];
                 for (o, &bv) in orow.iter_mut().zip(br) {
                     *o = bv - *o;
                 }
             }
             if want_dot {
-                acc += dot_lanes(c, orow);
+                acc += dot_lanes(&x[pl * k + n0 * j..pl * k + n0 * (j + 1)], orow);
             }
         }
         acc
+    }
+
+    /// S x cell by cell, the reference of [`Op::apply_plane`]'s test. A cell with all six
+    /// neighbours: 6 x − (x− + x+ + y− + y+ + z− + z+). Any other cell: diag·x −
+    /// (y− + y+ + z− + z+ + x− + x+), a missing neighbour read as 0 in the y / z terms and
+    /// left out in x.
+    #[cfg(test)]
+    fn apply_per_cell(&self, x: &[T], out: &mut [T]) {
+        let [n0, n1, n2] = self.n;
+        let at = |i: usize, j: usize, k: usize| x[i + n0 * (j + n1 * k)];
+        let six = T::from_f64(6.0);
+        for k in 0..n2 {
+            for j in 0..n1 {
+                let (ad, xl, xh) = self.adj_rows(j, k);
+                for i in 0..n0 {
+                    let c = at(i, j, k);
+                    let inner = i > 0 && i + 1 < n0 && j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
+                    out[i + n0 * (j + n1 * k)] = if inner {
+                        let s = at(i - 1, j, k) + at(i + 1, j, k) + at(i, j - 1, k) + at(i, j + 1, k);
+                        six * c - (s + at(i, j, k - 1) + at(i, j, k + 1))
+                    } else {
+                        let nb = |ok: bool, f: &dyn Fn() -> T| if ok { f() } else { T::ZERO };
+                        let mut off = nb(j > 0, &|| at(i, j - 1, k)) + nb(j + 1 < n1, &|| at(i, j + 1, k));
+                        off = off + nb(k > 0, &|| at(i, j, k - 1)) + nb(k + 1 < n2, &|| at(i, j, k + 1));
+                        if i > 0 {
+                            off += at(i - 1, j, k);
+                        }
+                        if i + 1 < n0 {
+                            off += at(i + 1, j, k);
+                        }
+                        self.cell_diag(&ad, xl, xh, i) * c - off
+                    };
+                }
+            }
+        }
     }
 
     /// [`Op::apply_plane`] compiled for AVX2; no FMA, so the same bits.
@@ -368,68 +461,129 @@ impl<T: Real> Op<T> {
     }
 
     /// Plane k of [`Op::sweep`] (its safety argument holds for the caller's pass).
+    ///
+    /// In an interior plane the interior rows (0 < j < n1 − 1) are one flat range of the plane,
+    /// done in blocks of up to [`TB`] cells: the Jacobi value (b + Σ nbrs)/6, in the sum order
+    /// of [`Op::sweep_planes`], of *every* cell of the block goes into a stack scratch in one
+    /// branch-free loop, and [`blend_colour`] writes it into the cells of the colour (the
+    /// plane's mask), keeping the others. The end cells of those rows (i = 0, n0 − 1) get a
+    /// wrong value there (their x∓ neighbour is the end of the next row), which is not read by
+    /// any cell of the colour and is then overwritten with their own value from
+    /// [`Op::gs_cell`]. A per-row loop cost about 150 cycles a row, 60 % of the sweep at
+    /// n0 = 72 (BENCHMARKS, fluid solver, round 14). The other rows go through
+    /// [`Op::sweep_row`].
     #[inline(always)]
     fn sweep_plane(&self, xp: SharedMut<T>, b: &[T], k: usize, colour: usize) {
         let [n0, n1, n2] = self.n;
         let pl = n0 * n1;
-        let sixth = T::from_f64(1.0 / 6.0);
         let mut t = [T::ZERO; TB];
+        let flat = k > 0 && k + 1 < n2 && n1 >= 3;
         for j in 0..n1 {
+            if !(flat && j > 0 && j + 1 < n1) {
+                self.sweep_row(xp, b, j, k, colour, &mut t);
+            }
+        }
+        if !flat {
+            return;
+        }
+        let sixth = T::from_f64(1.0 / 6.0);
+        let ph = (colour + k) & 1;
+        let (p0, p1) = (pl * k + n0, pl * k + pl - n0);
+        let mut s = p0;
+        while s < p1 {
+            let e = (s + TB).min(p1);
+            let m = e - s;
+            // SAFETY: s − pl − 1 ≥ 0 and e + pl ≤ pl·(k + 2) ≤ len (0 < k < n2 − 1, rows
+            // 1 … n1 − 2); plane k is written only by this task and planes k ± 1 by nobody in
+            // this pass (see `sweep_row`); the slices are dropped before the block is written.
+            {
+                let at = |off: usize| unsafe { std::slice::from_raw_parts(xp.0.add(off) as *const T, m) };
+                let (cm, cp, jm, jp, km, kp) = (at(s - 1), at(s + 1), at(s - n0), at(s + n0), at(s - pl), at(s + pl));
+                let bb = &b[s..e];
+                let t = &mut t[..m];
+                for i in 0..m {
+                    let off = cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i];
+                    t[i] = (bb[i] + off) * sixth;
+                }
+            }
+            let dst = unsafe { std::slice::from_raw_parts_mut(xp.0.add(s), m) };
+            let q = s - pl * k;
+            blend_colour(dst, &t[..m], &self.mask64[ph][q..q + m], &self.mask32[ph][q..q + m]);
+            s = e;
+        }
+        for j in 1..n1 - 1 {
             let o = pl * k + n0 * j;
             let (ad, xl, xh) = self.adj_rows(j, k);
             let i0 = (colour + j + k) & 1;
-            let interior = j > 0 && j + 1 < n1 && k > 0 && k + 1 < n2;
-            // SAFETY: all offsets are inside x (len n0·n1·n2, asserted above;
-            // the neighbour offsets are guarded by the range tests). In this pass
-            // only planes of parity `parity` are written, each by one task, so the
-            // planes k ± 1 read here are not written concurrently; within plane k
-            // this task works row by row, and the row slices below are dropped
-            // before the row is written.
+            // SAFETY: as above; (i, j, k) is a cell of plane k.
             let general = |i: usize| -> T { unsafe { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) } };
             let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
-            if !interior {
-                let mut i = i0;
-                while i < n0 {
-                    wr(o + i, general(i));
-                    i += 2;
-                }
-                continue;
-            }
-            // Ends of the row (x− / x+ boundary cells) first: their values are
-            // of colour `colour` and not read by the interior cells of that colour.
             if i0 == 0 {
                 wr(o, general(0));
             }
             if (n0 - 1) & 1 == i0 {
                 wr(o + n0 - 1, general(n0 - 1));
             }
-            let row = |off: usize| unsafe {
-                std::slice::from_raw_parts(xp.0.add(off) as *const T, n0)
-            };
-            let mut s = 1;
-            while s + 1 < n0 {
-                let e = (s + TB).min(n0 - 1);
-                let m = e - s;
-                {
-                    let (c, jm, jp) = (row(o), row(o - n0), row(o + n0));
-                    let (km, kp) = (row(o - pl), row(o + pl));
-                    let (cm, cp) = (&c[s - 1..e - 1], &c[s + 1..e + 1]);
-                    let (jm, jp, km, kp) =
-                        (&jm[s..e], &jp[s..e], &km[s..e], &kp[s..e]);
-                    let bb = &b[o + s..o + e];
-                    let t = &mut t[..m];
-                    for i in 0..m {
-                        let off = cm[i] + cp[i] + jm[i] + jp[i] + km[i] + kp[i];
-                        t[i] = (bb[i] + off) * sixth;
-                    }
+        }
+    }
+
+    /// Row j of plane k of [`Op::sweep`], a row with a side in y or z (or any row of a plane
+    /// too thin for the flat form): in blocks of up to [`TB`] cells between its two end cells,
+    /// (b + off)/diag with off = ((((0 + y−) + y+) + z−) + z+) + x− + x+ and a missing
+    /// neighbour read as +0 from the zero row, which is the exact sum of [`Op::gs_cell`] (off
+    /// never becomes −0 from +0, so adding +0 changes nothing), and diag the [`Op::cell_diag`]
+    /// sum in its order: bitwise the cell-by-cell value, tested. The end cells (x− / x+
+    /// corrections) go through [`Op::gs_cell`]. Blended into the row as the flat form.
+    #[inline(always)]
+    fn sweep_row(&self, xp: SharedMut<T>, b: &[T], j: usize, k: usize, colour: usize, t: &mut [T; TB]) {
+        let [n0, n1, n2] = self.n;
+        let pl = n0 * n1;
+        let six = T::from_f64(6.0);
+        let o = pl * k + n0 * j;
+        let (ad, xl, xh) = self.adj_rows(j, k);
+        let i0 = (colour + j + k) & 1;
+        // SAFETY: all offsets are inside x (len n0·n1·n2, asserted by the caller; the
+        // neighbour rows are taken only where they exist). In this pass only planes of parity
+        // `parity` are written, each by one task, so the planes k ± 1 read here are not
+        // written concurrently; within plane k this task works row by row and block by
+        // block, and the row slices below are dropped before the block is written.
+        let general = |i: usize| -> T { unsafe { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) } };
+        let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
+        // The end cells first: they are not read by the colour cells of the blocks.
+        if i0 == 0 {
+            wr(o, general(0));
+        }
+        if (n0 - 1) & 1 == i0 {
+            wr(o + n0 - 1, general(n0 - 1));
+        }
+        let row = |off: usize| unsafe { std::slice::from_raw_parts(xp.0.add(off) as *const T, n0) };
+        let zr = &self.zero_row[..];
+        let mut s = 1;
+        while s + 1 < n0 {
+            let e = (s + TB).min(n0 - 1);
+            let m = e - s;
+            {
+                let c = row(o);
+                let jm = if j > 0 { row(o - n0) } else { zr };
+                let jp = if j + 1 < n1 { row(o + n0) } else { zr };
+                let km = if k > 0 { row(o - pl) } else { zr };
+                let kp = if k + 1 < n2 { row(o + pl) } else { zr };
+                let (cm, cp) = (&c[s - 1..e - 1], &c[s + 1..e + 1]);
+                let (jm, jp, km, kp) = (&jm[s..e], &jp[s..e], &km[s..e], &kp[s..e]);
+                let (a0, a1, a2, a3) = (&ad[0][s..e], &ad[1][s..e], &ad[2][s..e], &ad[3][s..e]);
+                let bb = &b[o + s..o + e];
+                let t = &mut t[..m];
+                for i in 0..m {
+                    let off = T::ZERO + jm[i] + jp[i] + km[i] + kp[i] + cm[i] + cp[i];
+                    let diag = six + a0[i] + a1[i] + a2[i] + a3[i];
+                    t[i] = (bb[i] + off) / diag;
                 }
-                let mut i = s + ((s + i0) & 1);
-                while i < e {
-                    wr(o + i, t[i - s]);
-                    i += 2;
-                }
-                s = e;
             }
+            // SAFETY: as above; the block [o + s, o + e) lies inside row j of plane k.
+            let dst = unsafe { std::slice::from_raw_parts_mut(xp.0.add(o + s), m) };
+            let ph = (s + i0) & 1;
+            blend_colour(dst, &t[..m], &COLOUR_MASK64[ph..ph + m], &COLOUR_MASK32[ph..ph + m]);
+            s = e;
         }
     }
 
@@ -569,11 +723,7 @@ impl<T: Real> Op<T> {
             }
             a
         });
-        Op {
-            n,
-            adj,
-            zero_row: vec![T::ZERO; n[0]],
-        }
+        Op::new(n, adj)
     }
 }
 
@@ -754,16 +904,11 @@ impl<T: Real> Poisson<T> {
         });
         let singular = !dirichlet.iter().any(|s| s.iter().any(|&d| d));
         let len = n[0] * n[1] * n[2];
-        let fine = Op {
+        let fine = Op::new(n, adj);
+        let mut levels = vec![Level::new(Op::new(
             n,
-            adj,
-            zero_row: vec![T::ZERO; n[0]],
-        };
-        let mut levels = vec![Level::new(Op {
-            n,
-            adj: std::array::from_fn(|s| fine.adj[s].iter().map(|v| v.to_f64() as f32).collect()),
-            zero_row: vec![0.0f32; n[0]],
-        })];
+            std::array::from_fn(|s| fine.adj[s].iter().map(|v| v.to_f64() as f32).collect()),
+        ))];
         loop {
             let l = levels[levels.len() - 1].op.n;
             let even = l.iter().all(|&m| m % 2 == 0 && m >= 4);
@@ -1492,10 +1637,10 @@ mod tests {
     fn restriction_matches_the_table_form() {
         fn check<T: Real>(nc: [usize; 3]) {
             let n = nc.map(|c| 2 * c);
-            let mut fine = Level::new(Op::<T> { n, adj: std::array::from_fn(|_| Vec::new()), zero_row: vec![T::ZERO; n[0]] });
+            let mut fine = Level::new(Op::<T>::new(n, std::array::from_fn(|_| Vec::new())));
             fine.r.iter_mut().enumerate().for_each(|(i, v)| *v = T::from_f64(((i * 7919) % 1013) as f64 * 1e-3 - 0.4));
             let coarse = || {
-                let mut c = Level::new(Op::<T> { n: nc, adj: std::array::from_fn(|_| Vec::new()), zero_row: vec![T::ZERO; nc[0]] });
+                let mut c = Level::new(Op::<T>::new(nc, std::array::from_fn(|_| Vec::new())));
                 c.t1 = vec![T::ZERO; nc[0] * n[1] * n[2]];
                 c.t2 = vec![T::ZERO; nc[0] * nc[1] * n[2]];
                 c
@@ -1523,7 +1668,7 @@ mod tests {
                 return false;
             }
             let adj: [Vec<T>; 6] = adj_of(&side_flags(n, |s, q| (q * 7 + s) % 3 == 0));
-            let op = Op { n, adj, zero_row: vec![T::ZERO; n[0]] };
+            let op = Op::new(n, adj);
             let len = op.len();
             let b: Vec<T> = (0..len).map(|i| T::from_f64(((i * 7919) % 1013) as f64 * 1e-3 - 0.4)).collect();
             let x0: Vec<T> = (0..len).map(|i| T::from_f64(((i * 104_729) % 997) as f64 * 1e-3)).collect();
@@ -1549,13 +1694,54 @@ mod tests {
         assert_eq!(ran, avx2_available(), "the AVX2 builds ran wherever the CPU has AVX2");
     }
 
+    /// The operator, with and without b and its plane dots, gives bitwise the cell-by-cell
+    /// form (b − S x, Σ x·out row by row), f64 and f32, 1 and 2 threads, Dirichlet patches on
+    /// every side, thin grids (rows and planes that are all boundary).
+    #[test]
+    fn apply_matches_the_cell_by_cell_operator() {
+        fn check<T: Real>(n: [usize; 3]) {
+            let adj: [Vec<T>; 6] = adj_of(&side_flags(n, |s, q| (q * 5 + s) % 3 == 0));
+            let op = Op::new(n, adj);
+            let len = op.len();
+            let b: Vec<T> = (0..len).map(|i| T::from_f64(((i * 7919) % 1013) as f64 * 1e-3 - 0.4)).collect();
+            let x: Vec<T> = (0..len).map(|i| T::from_f64(((i * 104_729) % 997) as f64 * 1e-3 - 0.3)).collect();
+            let mut want = vec![T::ZERO; len];
+            op.apply_per_cell(&x, &mut want);
+            let bits = |v: &[T]| v.iter().map(|a| a.to_f64().to_bits()).collect::<Vec<_>>();
+            let res: Vec<T> = b.iter().zip(&want).map(|(&bv, &w)| bv - w).collect();
+            let pl = n[0] * n[1];
+            let dot_want: f64 = (0..n[2])
+                .map(|k| (0..n[1]).map(|j| {
+                    let o = pl * k + n[0] * j;
+                    dot_lanes(&x[o..o + n[0]], &res[o..o + n[0]])
+                }).fold(0.0, |a, d| a + d))
+                .sum();
+            for threads in [1, 2] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+                pool.install(|| {
+                    let mut out = vec![T::ZERO; len];
+                    op.apply(&x, None, &mut out);
+                    assert_eq!(bits(&out), bits(&want), "{} S x, grid {n:?}, {threads} threads", T::NAME);
+                    let mut dots = vec![0.0; n[2]];
+                    let d = op.apply_dot(&x, Some(&b), &mut out, Some(&mut dots));
+                    assert_eq!(bits(&out), bits(&res), "{} b − S x, grid {n:?}", T::NAME);
+                    assert_eq!(d.to_bits(), dot_want.to_bits(), "{} Σ x·(b − S x), grid {n:?}", T::NAME);
+                });
+            }
+        }
+        for n in [[7usize, 5, 6], [8, 4, 5], [72, 6, 5], [3, 3, 3], [4, 2, 2], [2, 3, 4], [9, 1, 3]] {
+            check::<f64>(n);
+            check::<f32>(n);
+        }
+    }
+
     /// The first half sweep from x = 0 gives bitwise the cell-by-cell `first` pass (b/diag on
     /// one colour, 0 on the other, whatever x held), with Dirichlet patches on several sides.
     #[test]
     fn first_sweep_matches_the_cell_by_cell_pass() {
         for n in [[7usize, 5, 6], [8, 4, 5], [2, 3, 4], [3, 3, 3]] {
             let adj: [Vec<f32>; 6] = adj_of(&side_flags(n, |s, q| (q * 7 + s) % 3 == 0));
-            let op = Op { n, adj, zero_row: vec![0.0f32; n[0]] };
+            let op = Op::new(n, adj);
             let len = op.len();
             let b: Vec<f32> = (0..len).map(|i| ((i * 7919) % 1013) as f32 * 1e-3 - 0.4).collect();
             for colour in [0, 1] {
@@ -1575,7 +1761,7 @@ mod tests {
     fn prolongation_matches_the_per_cell_form() {
         fn check<T: Real>(nc: [usize; 3]) {
             let level = |n: [usize; 3], seed: usize| {
-                let op = Op::<T> { n, adj: std::array::from_fn(|_| Vec::new()), zero_row: vec![T::ZERO; n[0]] };
+                let op = Op::<T>::new(n, std::array::from_fn(|_| Vec::new()));
                 let mut l = Level::new(op);
                 l.x.iter_mut().enumerate().for_each(|(i, v)| *v = T::from_f64(((i * seed) % 1013) as f64 * 1e-3 - 0.4));
                 l
@@ -1594,24 +1780,20 @@ mod tests {
         }
     }
 
+    /// The blocked, blended sweep gives bitwise the strided cell-by-cell one, f64 and f32, with
+    /// Dirichlet patches on every side (boundary rows through the zero-row form), rows longer
+    /// than the block scratch, and 1 and 2 threads.
     #[test]
     fn poisson_vector_sweep_matches_scalar() {
-        for n in [[7usize, 5, 6], [8, 4, 5], [TB + 9, 3, 4], [3, 3, 3]] {
+        fn check<T: Real>(n: [usize; 3]) {
             let dir: [Vec<bool>; 6] = side_flags(n, |s, q| (q * 7 + s) % 3 == 0);
-            let adj: [Vec<f64>; 6] = adj_of(&dir);
-            let op = Op {
-                n,
-                adj,
-                zero_row: vec![0.0; n[0]],
-            };
+            let adj: [Vec<T>; 6] = adj_of(&dir);
+            let op = Op::new(n, adj);
             let len = op.len();
-            let b: Vec<f64> = (0..len).map(|i| ((i * 7919) % 1013) as f64 * 1e-3 - 0.4).collect();
-            let x0: Vec<f64> = (0..len).map(|i| ((i * 104729) % 997) as f64 * 1e-3).collect();
+            let b: Vec<T> = (0..len).map(|i| T::from_f64(((i * 7919) % 1013) as f64 * 1e-3 - 0.4)).collect();
+            let x0: Vec<T> = (0..len).map(|i| T::from_f64(((i * 104729) % 997) as f64 * 1e-3)).collect();
             for threads in [1, 2] {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .expect("pool");
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
                 pool.install(|| {
                     let (mut xs, mut xv) = (x0.clone(), x0.clone());
                     for colour in [0, 1, 1, 0, 0, 1] {
@@ -1619,12 +1801,41 @@ mod tests {
                         op.sweep(&mut xv, &b, colour, false);
                         // Exact: identical arithmetic in identical order.
                         assert!(
-                            xs.iter().zip(&xv).all(|(a, c)| a.to_bits() == c.to_bits()),
-                            "grid {n:?}, colour {colour}, {threads} threads: vector sweep differs"
+                            xs.iter().zip(&xv).all(|(a, c)| a.to_f64().to_bits() == c.to_f64().to_bits()),
+                            "{} grid {n:?}, colour {colour}, {threads} threads: vector sweep differs",
+                            T::NAME
                         );
                     }
                 });
             }
         }
+        for n in [[7usize, 5, 6], [8, 4, 5], [TB + 9, 3, 4], [3, 3, 3], [4, 2, 2], [72, 6, 5], [9, 6, 5]] {
+            check::<f64>(n);
+            check::<f32>(n);
+        }
+    }
+}
+#[cfg(test)]
+mod tmp_probe {
+    use super::*;
+    #[test]
+    #[ignore]
+    fn probe_sweep_sizes() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        pool.install(|| {
+        for n in [[72usize, 48, 112], [250, 48, 32], [24, 48, 112], [72, 48, 112]] {
+            let adj: [Vec<f32>; 6] = std::array::from_fn(|s| { let m = match s/2 {0=>n[1]*n[2],1=>n[0]*n[2],_=>n[0]*n[1]}; vec![-1.0f32; m] });
+            let op = Op::new(n, adj);
+            let len = op.len();
+            let b: Vec<f32> = (0..len).map(|i| ((i * 7919) % 1013) as f32 * 1e-3 - 0.4).collect();
+            let mut x = vec![0.0f32; len];
+            let reps = (40_000_000 / len).max(10);
+            for _ in 0..3 { op.sweep(&mut x, &b, 0, false); }
+            let t = std::time::Instant::now();
+            for r in 0..reps { op.sweep(&mut x, &b, r & 1, false); }
+            let ns = t.elapsed().as_secs_f64() * 1e9 / (reps * len) as f64;
+            println!("{n:?}: {ns:.3} ns/cell");
+        }
+        });
     }
 }
