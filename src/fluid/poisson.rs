@@ -1814,28 +1814,33 @@ mod tests {
             check::<f32>(n);
         }
     }
-}
-#[cfg(test)]
-mod tmp_probe {
-    use super::*;
+
+    /// Time of the f32 half sweep per cell against the row length (1 thread, a cube-ish box of
+    /// Neumann sides): a fixed cost per row shows as time per cell falling with n0. Round 14
+    /// found ≈ 52 ns a row before the flat form (0.77–1.15 ns/cell at n0 = 72, 2.2–2.6 at 24,
+    /// 0.67 at 250).
     #[test]
-    #[ignore]
-    fn probe_sweep_sizes() {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    #[ignore = "benchmark: cargo test --release --no-default-features --lib fluid::poisson::tests::bench_sweep_row_length -- --ignored --nocapture"]
+    fn bench_sweep_row_length() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
         pool.install(|| {
-        for n in [[72usize, 48, 112], [250, 48, 32], [24, 48, 112], [72, 48, 112]] {
-            let adj: [Vec<f32>; 6] = std::array::from_fn(|s| { let m = match s/2 {0=>n[1]*n[2],1=>n[0]*n[2],_=>n[0]*n[1]}; vec![-1.0f32; m] });
-            let op = Op::new(n, adj);
-            let len = op.len();
-            let b: Vec<f32> = (0..len).map(|i| ((i * 7919) % 1013) as f32 * 1e-3 - 0.4).collect();
-            let mut x = vec![0.0f32; len];
-            let reps = (40_000_000 / len).max(10);
-            for _ in 0..3 { op.sweep(&mut x, &b, 0, false); }
-            let t = std::time::Instant::now();
-            for r in 0..reps { op.sweep(&mut x, &b, r & 1, false); }
-            let ns = t.elapsed().as_secs_f64() * 1e9 / (reps * len) as f64;
-            println!("{n:?}: {ns:.3} ns/cell");
-        }
+            for n in [[72usize, 48, 112], [250, 48, 32], [24, 48, 112], [36, 24, 56], [18, 12, 28]] {
+                let adj: [Vec<f32>; 6] = adj_of(&side_flags(n, |_, _| false));
+                let op = Op::new(n, adj);
+                let len = op.len();
+                let b: Vec<f32> = (0..len).map(|i| ((i * 7919) % 1013) as f32 * 1e-3 - 0.4).collect();
+                let mut x = vec![0.0f32; len];
+                let reps = (40_000_000 / len).max(10);
+                for _ in 0..3 {
+                    op.sweep(&mut x, &b, 0, false);
+                }
+                let t = std::time::Instant::now();
+                for r in 0..reps {
+                    op.sweep(&mut x, &b, r & 1, false);
+                }
+                let ns = t.elapsed().as_secs_f64() * 1e9 / (reps * len) as f64;
+                println!("f32 half sweep {n:?}: {ns:.3} ns/cell");
+            }
         });
     }
 }
