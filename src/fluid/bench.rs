@@ -274,7 +274,7 @@ fn bench_smoother() {
         });
         let dt = 2e-5;
         // Sweep pairs (finest level, coarser levels) per smoothing step; the first is the default.
-        let configs = [(2, 2), (1, 1), (2, 3), (2, 4), (1, 3), (3, 3)];
+        let configs = [(2, 2), (1, 1), (2, 3), (3, 2), (3, 3), (3, 4), (4, 4)];
         let mut solvers: Vec<FluidSolver<f64>> = configs
             .iter()
             .map(|&(fs, cs)| {

@@ -281,18 +281,9 @@ impl<T: Real> Op<T> {
             let kp = row((k + 1 < n2).then(|| o + pl));
             let (ad, xl, xh) = self.adj_rows(j, k);
             let orow = &mut oplane[n0 * j..n0 * (j + 1)];
-            let general = |i: usize| -> T {
-                let mut off = jm[i] + jp[i] + km[i] + kp[i];
-                if i > 0 {
-                    off += c[i - 1];
-                }
-                if i + 1 < n0 {
-                    off += c[i + 1];
-                }
-                self.cell_diag(&ad, xl, xh, i) * c[i] - off
-            };
-            orow[0] = general(0);
-            orow[n0 - 1] = general(n0 - 1);
+            let nb = [jm, jp, km, kp];
+            orow[0] = self.apply_cell(c, &nb, &ad, xl, xh, 0);
+            orow[n0 - 1] = self.apply_cell(c, &nb, &ad, xl, xh, n0 - 1);
             if !(flat && j > 0 && j + 1 < n1) && n0 > 2 {
                 let m = n0 - 1;
                 let (o1, c1, cm, cp) = (&mut orow[1..m], &c[1..m], &c[..m - 1], &c[2..]);
@@ -318,6 +309,21 @@ impl<T: Real> Op<T> {
             }
         }
         acc
+    }
+
+    /// (S x)ᵢ of cell i of a row `c` with the neighbour rows `nb` (y−, y+, z−, z+; the zero
+    /// row where missing) and the corrections of [`Op::adj_rows`]: the general form, for any
+    /// cell, diag·x − (((y− + y+) + z−) + z+ + x− + x+), x∓ left out at the ends.
+    #[inline(always)]
+    fn apply_cell(&self, c: &[T], nb: &[&[T]; 4], ad: &[&[T]; 4], xl: T, xh: T, i: usize) -> T {
+        let mut off = nb[0][i] + nb[1][i] + nb[2][i] + nb[3][i];
+        if i > 0 {
+            off += c[i - 1];
+        }
+        if i + 1 < c.len() {
+            off += c[i + 1];
+        }
+        self.cell_diag(ad, xl, xh, i) * c[i] - off
     }
 
     /// S x cell by cell, the reference of [`Op::apply_plane`]'s test. A cell with all six
