@@ -469,32 +469,36 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
         }
         job.run::<T, false>(a, out, p0, markers);
     };
-    // Component by component (0 and 1 share their z buckets, the cell-centred z weights;
-    // scattering both marker by marker in one pass was 1.3× slower in the aorta scene, and
-    // both in one task the same as this: BENCHMARKS.md, immersed boundary, round 13).
-    for (a, fa) in f.into_iter().enumerate() {
-        let d = dims[a];
-        let plane = d[0] * d[1];
-        let (order, start) = st.buckets(a);
-        // Index into `order` of the first marker with first support plane ≥ z.
-        let first = |z: i64| start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize;
-        let chunk = 2 * SLAB * plane;
-        // Pass 1: chunks at planes 2cW; markers with first plane in [2cW, 2cW + 2W − 4)
-        // (chunk 0 also takes first planes < 0).
-        fa.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
-            let p0 = 2 * SLAB * c;
-            let lo = if c == 0 { -4 } else { p0 as i64 };
-            let hi = (p0 + 2 * SLAB - 4) as i64;
-            scatter(a, out, p0, &order[first(lo)..first(hi)]);
-        });
-        // Pass 2: chunks at planes 2cW + W; first plane in [2cW + 2W − 4, 2cW + 2W).
-        let split = (SLAB * plane).min(fa.len());
-        let (_, rest) = fa.split_at_mut(split);
-        rest.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
-            let p0 = 2 * SLAB * c + SLAB;
-            let lo = (p0 + SLAB - 4) as i64;
-            let hi = (p0 + SLAB) as i64;
-            scatter(a, out, p0, &order[first(lo)..first(hi)]);
+    // Each pass is one parallel loop over the chunks of all three components (disjoint
+    // slices of three arrays), so that rayon balances the few chunks that hold the valve's
+    // markers across the components instead of waiting for them component by component.
+    let mut f = f;
+    let first = |a: usize, z: i64| {
+        let start = st.buckets(a).1;
+        start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize
+    };
+    for pass in 0..2 {
+        let mut tasks: Vec<(usize, usize, &mut [T])> = Vec::with_capacity(64);
+        for (a, fa) in f.iter_mut().enumerate() {
+            let plane = dims[a][0] * dims[a][1];
+            // Pass 1: chunks of 2W planes from plane 0; pass 2: shifted by W.
+            let skip = if pass == 0 { 0 } else { (SLAB * plane).min(fa.len()) };
+            let body: &mut [T] = &mut fa[skip..];
+            tasks.extend(body.chunks_mut(2 * SLAB * plane).enumerate().map(|(c, out)| (a, c, out)));
+        }
+        tasks.into_par_iter().with_max_len(1).for_each(|(a, c, out)| {
+            let order = st.buckets(a).0;
+            let (p0, lo, hi) = if pass == 0 {
+                // Markers with first plane in [2cW, 2cW + 2W − 4) (chunk 0 also takes first
+                // planes < 0).
+                let p0 = 2 * SLAB * c;
+                (p0, if c == 0 { -4 } else { p0 as i64 }, (p0 + 2 * SLAB - 4) as i64)
+            } else {
+                // First plane in [2cW + 2W − 4, 2cW + 2W).
+                let p0 = 2 * SLAB * c + SLAB;
+                (p0, (p0 + SLAB - 4) as i64, (p0 + SLAB) as i64)
+            };
+            scatter(a, out, p0, &order[first(a, lo)..first(a, hi)]);
         });
     }
 }
@@ -1017,5 +1021,104 @@ mod tests {
         assert!(matches!(e, BadMarker::NonFinite { point: 1, .. }), "{e:?}");
         let e = st.update(&grid, &[[0.0, 0.5, 0.0], [0.0, 0.5, 0.5]]).unwrap_err();
         assert!(matches!(e, BadMarker::OutsideGrid { point: 1, .. }), "{e:?}");
+    }
+}
+
+/// The slab spreading as it was before round 14, component by component (three parallel
+/// loops per pass), against the default (one parallel loop over the chunks of all three
+/// components per pass): the same sums in the same order, timed alternately in one process.
+#[cfg(test)]
+mod spread_order_bench {
+    use super::*;
+
+    /// Round 14's slab spreading before the joint task list (the benchmark's baseline).
+    fn spread_slabs_by_component<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
+        assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
+        let Some(grid) = st.grid else { return };
+        let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
+        let dims = [0, 1, 2].map(|a| grid.dims(Loc::Face(a)));
+        let job = Scatter { stc: &st.w, force, dims, inv_h3 };
+        let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| {
+            #[cfg(target_arch = "x86_64")]
+            if fma {
+                // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
+                unsafe { job.run_fma(a, out, p0, markers) };
+                return;
+            }
+            job.run::<T, false>(a, out, p0, markers);
+        };
+        // Component by component (0 and 1 share their z buckets, the cell-centred z weights;
+        // scattering both marker by marker in one pass was 1.3× slower in the aorta scene, and
+        // both in one task the same as this: BENCHMARKS.md, immersed boundary, round 13).
+        for (a, fa) in f.into_iter().enumerate() {
+            let d = dims[a];
+            let plane = d[0] * d[1];
+            let (order, start) = st.buckets(a);
+            // Index into `order` of the first marker with first support plane ≥ z.
+            let first = |z: i64| start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize;
+            let chunk = 2 * SLAB * plane;
+            // Pass 1: chunks at planes 2cW; markers with first plane in [2cW, 2cW + 2W − 4)
+            // (chunk 0 also takes first planes < 0).
+            fa.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
+                let p0 = 2 * SLAB * c;
+                let lo = if c == 0 { -4 } else { p0 as i64 };
+                let hi = (p0 + 2 * SLAB - 4) as i64;
+                scatter(a, out, p0, &order[first(lo)..first(hi)]);
+            });
+            // Pass 2: chunks at planes 2cW + W; first plane in [2cW + 2W − 4, 2cW + 2W).
+            let split = (SLAB * plane).min(fa.len());
+            let (_, rest) = fa.split_at_mut(split);
+            rest.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
+                let p0 = 2 * SLAB * c + SLAB;
+                let lo = (p0 + SLAB - 4) as i64;
+                let hi = (p0 + SLAB) as i64;
+                scatter(a, out, p0, &order[first(lo)..first(hi)]);
+            });
+        }
+    }
+
+    #[test]
+    #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::interp::spread_order_bench -- --ignored --nocapture"]
+    fn spreading_tasks_joint_vs_by_component() {
+        let grid = crate::ib::bench::paper_coarse_grid();
+        let structures = crate::ib::bench::synthetic_valve_and_aorta(&grid);
+        let x: Vec<[f64; 3]> = structures.iter().flat_map(|s| s.points.iter().copied()).collect();
+        let force: Vec<[f64; 3]> = (0..x.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0, 1.0]).collect();
+        let mut st = Stencils::new();
+        st.update(&grid, &x).expect("markers inside the box");
+        let fma = fma_available();
+        for threads in [1, 2] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+            pool.install(|| {
+                let mut f = [vec![0.0f64; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
+                let mut out = [[vec![0.0f64; 0], vec![], vec![]], [vec![], vec![], vec![]]];
+                let mut t = [Vec::new(), Vec::new()];
+                for r in 0..40 {
+                    for (v, tv) in t.iter_mut().enumerate() {
+                        f.iter_mut().for_each(|c| c.iter_mut().for_each(|x| *x = 0.0));
+                        let [a, b, c] = &mut f;
+                        let t0 = std::time::Instant::now();
+                        if v == 0 {
+                            spread_slabs_by_component(&st, &force, [a.as_mut_slice(), b, c], fma);
+                        } else {
+                            spread_slabs_with(&st, &force, [a.as_mut_slice(), b, c], fma);
+                        }
+                        if r >= 4 {
+                            tv.push(t0.elapsed().as_secs_f64() * 1e3);
+                        }
+                        out[v] = f.clone();
+                    }
+                }
+                assert_eq!(out[0], out[1], "the two task orders give the same bits");
+                for v in &mut t {
+                    v.sort_by(f64::total_cmp);
+                }
+                let m = t[0].len() / 2;
+                println!(
+                    "spreading 72×48×112, {} markers, f64, {threads} thr: by component min {:.2} / median {:.2} ms; joint min {:.2} / median {:.2} ms; median ratio {:.2}",
+                    x.len(), t[0][0], t[0][m], t[1][0], t[1][m], t[0][m] / t[1][m]
+                );
+            });
+        }
     }
 }
