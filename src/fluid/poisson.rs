@@ -1440,22 +1440,29 @@ impl Transfer {
                 s
             };
             let (w, w1) = (T::from_f64(0.75), T::from_f64(0.25));
+            let fine = &r[f0 * f1 * k..f0 * f1 * (k + 1)];
+            if c0 < 3 || TABLES {
+                for j in 0..f1 {
+                    let row = &fine[f0 * j..f0 * (j + 1)];
+                    pl[c0 * j..c0 * (j + 1)].iter_mut().enumerate().for_each(|(ic, o)| *o = general(row, ic));
+                }
+                return;
+            }
+            // Away from the two end cells of a row coarse I gathers fine 2I − 1 … 2I + 2 with
+            // weights ¼, ¾, ¾, ¼, added in that order from zero as in `general` (the order
+            // [`Interp1`] lists them): the same bits without index tables. As f0 = 2 c0, the
+            // coarse cell q of the plane (row-major) reads fine 2q − 1 … 2q + 2 of the plane,
+            // so the whole plane is one loop; its row ends (which read across a row boundary
+            // there) are then overwritten by `general`.
+            let m = pl.len();
+            for (o, f) in pl[1..m - 1].iter_mut().zip(fine[1..2 * m - 1].chunks_exact(2).zip(fine[3..2 * m - 1].chunks_exact(2))) {
+                let (a, b) = f;
+                *o = T::ZERO + w1 * a[0] + w * a[1] + w * b[0] + w1 * b[1];
+            }
             for j in 0..f1 {
-                let row = &r[f0 * (j + f1 * k)..f0 * (j + f1 * k) + f0];
-                let out = &mut pl[c0 * j..c0 * (j + 1)];
-                if c0 < 3 || TABLES {
-                    out.iter_mut().enumerate().for_each(|(ic, o)| *o = general(row, ic));
-                    continue;
-                }
-                // Away from the two end cells coarse I gathers fine 2I − 1 … 2I + 2 with
-                // weights ¼, ¾, ¾, ¼, added in that order from zero as in `general` (the
-                // order [`Interp1`] lists them): the same bits without index tables.
-                out[0] = general(row, 0);
-                out[c0 - 1] = general(row, c0 - 1);
-                for (o, f) in out[1..c0 - 1].iter_mut().zip(row[1..f0 - 1].chunks_exact(2).zip(row[3..f0 - 1].chunks_exact(2))) {
-                    let (a, b) = f;
-                    *o = T::ZERO + w1 * a[0] + w * a[1] + w * b[0] + w1 * b[1];
-                }
+                let row = &fine[f0 * j..f0 * (j + 1)];
+                pl[c0 * j] = general(row, 0);
+                pl[c0 * j + c0 - 1] = general(row, c0 - 1);
             }
         });
         // y: t2(ic, jc, k)
