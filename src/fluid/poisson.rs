@@ -62,7 +62,7 @@ const COLOUR_MASK32: [u32; TB + 1] = {
     let mut a = [0u32; TB + 1];
     let mut q = 0;
     while q <= TB {
-        a[q] = if q % 2 == 0 { u32::MAX } else { 0 };
+        a[q] = COLOUR_MASK64[q] as u32;
         q += 1;
     }
     a
@@ -519,18 +519,27 @@ impl<T: Real> Op<T> {
             s = e;
         }
         for j in 1..n1 - 1 {
-            let o = pl * k + n0 * j;
-            let (ad, xl, xh) = self.adj_rows(j, k);
-            let i0 = (colour + j + k) & 1;
-            // SAFETY: as above; (i, j, k) is a cell of plane k.
-            let general = |i: usize| -> T { unsafe { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) } };
-            let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
-            if i0 == 0 {
-                wr(o, general(0));
-            }
-            if (n0 - 1) & 1 == i0 {
-                wr(o + n0 - 1, general(n0 - 1));
-            }
+            self.sweep_row_ends(xp, b, j, k, colour);
+        }
+    }
+
+    /// The end cells (i = 0, n0 − 1) of row j of plane k that have colour `colour`, by
+    /// [`Op::gs_cell`] (the x− / x+ corrections); under [`Op::sweep_plane`]'s safety argument.
+    #[inline(always)]
+    fn sweep_row_ends(&self, xp: SharedMut<T>, b: &[T], j: usize, k: usize, colour: usize) {
+        let n0 = self.n[0];
+        let o = self.n[0] * self.n[1] * k + n0 * j;
+        let (ad, xl, xh) = self.adj_rows(j, k);
+        let i0 = (colour + j + k) & 1;
+        // SAFETY: (i, j, k) is a cell of plane k, which only the calling task writes in this
+        // pass; its neighbours are of the other colour, not written in this half sweep.
+        let general = |i: usize| -> T { unsafe { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) } };
+        let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
+        if i0 == 0 {
+            wr(o, general(0));
+        }
+        if (n0 - 1) & 1 == i0 {
+            wr(o + n0 - 1, general(n0 - 1));
         }
     }
 
@@ -547,22 +556,15 @@ impl<T: Real> Op<T> {
         let pl = n0 * n1;
         let six = T::from_f64(6.0);
         let o = pl * k + n0 * j;
-        let (ad, xl, xh) = self.adj_rows(j, k);
+        let (ad, _, _) = self.adj_rows(j, k);
         let i0 = (colour + j + k) & 1;
+        // The end cells first: they are not read by the colour cells of the blocks.
+        self.sweep_row_ends(xp, b, j, k, colour);
         // SAFETY: all offsets are inside x (len n0·n1·n2, asserted by the caller; the
         // neighbour rows are taken only where they exist). In this pass only planes of parity
         // `parity` are written, each by one task, so the planes k ± 1 read here are not
         // written concurrently; within plane k this task works row by row and block by
         // block, and the row slices below are dropped before the block is written.
-        let general = |i: usize| -> T { unsafe { self.gs_cell(xp, b, [i, j, k], &ad, xl, xh) } };
-        let wr = |idx: usize, v: T| unsafe { *xp.0.add(idx) = v };
-        // The end cells first: they are not read by the colour cells of the blocks.
-        if i0 == 0 {
-            wr(o, general(0));
-        }
-        if (n0 - 1) & 1 == i0 {
-            wr(o + n0 - 1, general(n0 - 1));
-        }
         let row = |off: usize| unsafe { std::slice::from_raw_parts(xp.0.add(off) as *const T, n0) };
         let zr = &self.zero_row[..];
         let mut s = 1;

@@ -455,20 +455,9 @@ pub fn spread_slabs_portable<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mu
 }
 
 fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
-    assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
-    let Some(grid) = st.grid else { return };
-    let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
-    let dims = [0, 1, 2].map(|a| grid.dims(Loc::Face(a)));
-    let job = Scatter { stc: &st.w, force, dims, inv_h3 };
-    let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| {
-        #[cfg(target_arch = "x86_64")]
-        if fma {
-            // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
-            unsafe { job.run_fma(a, out, p0, markers) };
-            return;
-        }
-        job.run::<T, false>(a, out, p0, markers);
-    };
+    let Some(job) = Scatter::new(st, force) else { return };
+    let dims = job.dims;
+    let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| job.scatter(a, out, p0, markers, fma);
     // Each pass is one parallel loop over the chunks of all three components (disjoint
     // slices of three arrays), so that rayon balances the few chunks that hold the valve's
     // markers across the components instead of waiting for them component by component.
@@ -512,7 +501,29 @@ struct Scatter<'a> {
     inv_h3: f64,
 }
 
-impl Scatter<'_> {
+impl<'a> Scatter<'a> {
+    /// The spreading of `force` with the stencils `st`; None when they were never updated.
+    fn new(st: &'a Stencils, force: &'a [[f64; 3]]) -> Option<Self> {
+        assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
+        let grid = st.grid?;
+        let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
+        let dims = [0, 1, 2].map(|a| grid.dims(Loc::Face(a)));
+        Some(Scatter { stc: &st.w, force, dims, inv_h3 })
+    }
+
+    /// Component `a` of `markers` into the chunk `out` starting at plane `p0`, in AVX2 + FMA
+    /// where `fma` (which the CPU must have: `fma_available`).
+    fn scatter<T: Real>(&self, a: usize, out: &mut [T], p0: usize, markers: &[u32], fma: bool) {
+        #[cfg(target_arch = "x86_64")]
+        if fma {
+            // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
+            unsafe { self.run_fma(a, out, p0, markers) };
+            return;
+        }
+        let _ = fma;
+        self.run::<T, false>(a, out, p0, markers);
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn run_fma<T: Real>(&self, a: usize, out: &mut [T], p0: usize, markers: &[u32]) {
@@ -1033,20 +1044,9 @@ mod spread_order_bench {
 
     /// Round 14's slab spreading before the joint task list (the benchmark's baseline).
     fn spread_slabs_by_component<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
-        assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
-        let Some(grid) = st.grid else { return };
-        let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
-        let dims = [0, 1, 2].map(|a| grid.dims(Loc::Face(a)));
-        let job = Scatter { stc: &st.w, force, dims, inv_h3 };
-        let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| {
-            #[cfg(target_arch = "x86_64")]
-            if fma {
-                // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
-                unsafe { job.run_fma(a, out, p0, markers) };
-                return;
-            }
-            job.run::<T, false>(a, out, p0, markers);
-        };
+        let Some(job) = Scatter::new(st, force) else { return };
+        let dims = job.dims;
+        let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| job.scatter(a, out, p0, markers, fma);
         // Component by component (0 and 1 share their z buckets, the cell-centred z weights;
         // scattering both marker by marker in one pass was 1.3× slower in the aorta scene, and
         // both in one task the same as this: BENCHMARKS.md, immersed boundary, round 13).
