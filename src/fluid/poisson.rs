@@ -90,6 +90,7 @@ fn blend_colour<T: Real>(dst: &mut [T], t: &[T], m64: &[u64], m32: &[u32]) {
     }
 }
 
+
 /// Red–black sweep pairs before and after the coarse correction.
 const SWEEPS: usize = 2;
 
@@ -1499,9 +1500,13 @@ impl Transfer {
     }
 
     /// x_h += P x_H. Per fine row, the y–z interpolation of the four coarse rows it reads is
-    /// done once per coarse cell into a scratch row (one unit-stride loop), then the x
-    /// interpolation per fine cell reads it: the same expressions as interpolating per fine
-    /// cell, so the same bits, at about half the arithmetic.
+    /// done once per coarse cell into a plane scratch (one unit-stride loop a row), then the
+    /// x interpolation per fine cell reads it: the same expressions as interpolating per fine
+    /// cell, so the same bits, at about half the arithmetic. The x interpolation of a whole
+    /// plane is one loop into a second scratch (fine pair q reads scratch q − 1, q, q + 1 of
+    /// the plane, as f0 = 2 c0), whose row ends, which read across a row boundary there, are
+    /// then overwritten, and the scratch is added to the plane in one loop (x + (a + b), the
+    /// per-cell form's sum).
     fn prolong_add<T: Real>(&self, coarse: &Level<T>, fine: &mut Level<T>) {
         let [f0, f1, _] = fine.op.n;
         let [c0, c1, _] = coarse.op.n;
@@ -1511,51 +1516,58 @@ impl Transfer {
         fine.x
             .par_chunks_mut(f0 * f1)
             .enumerate()
-            .for_each(|(k, plane)| {
-                let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
-                let wk1 = one - wk;
-                // Scratch row on the stack (no allocation per plane and V-cycle) unless the
-                // coarse rows are longer than TB.
-                let (mut stack, mut heap) = ([T::ZERO; TB], Vec::new());
-                let yz: &mut [T] = if c0 <= TB {
-                    &mut stack[..c0]
-                } else {
-                    heap.resize(c0, T::ZERO);
-                    &mut heap
-                };
-                for j in 0..f1 {
-                    let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
-                    let wj1 = one - wj;
-                    let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
-                    let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
-                    let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
-                    let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
-                    for m in 0..c0 {
-                        yz[m] = wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
+            .for_each_init(
+                || (Vec::new(), Vec::new()),
+                |(yzp, t): &mut (Vec<T>, Vec<T>), (k, plane)| {
+                    let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
+                    let wk1 = one - wk;
+                    yzp.resize(c0 * f1, T::ZERO);
+                    for j in 0..f1 {
+                        let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
+                        let wj1 = one - wj;
+                        let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
+                        let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
+                        let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
+                        let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
+                        let yz = &mut yzp[c0 * j..c0 * (j + 1)];
+                        for m in 0..c0 {
+                            yz[m] = wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
+                        }
                     }
-                    let row = &mut plane[f0 * j..f0 * (j + 1)];
-                    let general = |i: usize, v: &mut T| {
+                    // The contribution to fine i of a row from its y–z row (the per-cell form).
+                    let general = |yz: &[T], i: usize| {
                         let wi = T::from_f64(ax[0].pw[i]);
-                        *v += wi * yz[ax[0].pc[i]] + (one - wi) * yz[ax[0].pn[i]];
+                        wi * yz[ax[0].pc[i]] + (one - wi) * yz[ax[0].pn[i]]
                     };
                     if c0 < 2 {
-                        row.iter_mut().enumerate().for_each(|(i, v)| general(i, v));
-                        continue;
+                        for (j, row) in plane.chunks_mut(f0).enumerate() {
+                            let yz = &yzp[c0 * j..c0 * (j + 1)];
+                            row.iter_mut().enumerate().for_each(|(i, v)| *v += general(yz, i));
+                        }
+                        return;
                     }
-                    // Away from the two end cells every fine pair (2I, 2I + 1) reads coarse
-                    // I − 1, I, I + 1 with weights ¾ and ¼ ([`Interp1`]): the same products
-                    // as `general`, in a loop over pairs without index tables.
-                    general(0, &mut row[0]);
-                    general(f0 - 1, &mut row[f0 - 1]);
+                    // Away from the two end cells of a row every fine pair (2I, 2I + 1) reads
+                    // coarse I − 1, I, I + 1 with weights ¾ and ¼ ([`Interp1`]).
                     let (w, w1) = (T::from_f64(0.75), one - T::from_f64(0.75));
-                    row[1] += w * yz[0] + w1 * yz[1];
-                    row[f0 - 2] += w * yz[c0 - 1] + w1 * yz[c0 - 2];
-                    for (pair, y) in row[2..f0 - 2].chunks_exact_mut(2).zip(yz.windows(3)) {
-                        pair[0] += w * y[1] + w1 * y[0];
-                        pair[1] += w * y[1] + w1 * y[2];
+                    let m = c0 * f1;
+                    t.resize(f0 * f1, T::ZERO);
+                    for (pair, y) in t[2..2 * m - 2].chunks_exact_mut(2).zip(yzp.windows(3)) {
+                        pair[0] = w * y[1] + w1 * y[0];
+                        pair[1] = w * y[1] + w1 * y[2];
                     }
-                }
-            });
+                    for j in 0..f1 {
+                        let yz = &yzp[c0 * j..c0 * (j + 1)];
+                        let tr = &mut t[f0 * j..f0 * (j + 1)];
+                        tr[0] = general(yz, 0);
+                        tr[1] = w * yz[0] + w1 * yz[1];
+                        tr[f0 - 2] = w * yz[c0 - 1] + w1 * yz[c0 - 2];
+                        tr[f0 - 1] = general(yz, f0 - 1);
+                    }
+                    for (v, &tv) in plane.iter_mut().zip(t.iter()) {
+                        *v += tv;
+                    }
+                },
+            );
     }
 
     /// The per-fine-cell form of [`Transfer::prolong_add`] it replaced (reference for the
@@ -1755,7 +1767,7 @@ mod tests {
     /// one colour, 0 on the other, whatever x held), with Dirichlet patches on several sides.
     #[test]
     fn first_sweep_matches_the_cell_by_cell_pass() {
-        for n in [[7usize, 5, 6], [8, 4, 5], [2, 3, 4], [3, 3, 3]] {
+        for n in [[7usize, 5, 6], [8, 4, 5], [2, 3, 4], [3, 3, 3], [72, 6, 5], [9, 4, 4]] {
             let adj: [Vec<f32>; 6] = adj_of(&side_flags(n, |s, q| (q * 7 + s) % 3 == 0));
             let op = Op::new(n, adj);
             let len = op.len();
