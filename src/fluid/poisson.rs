@@ -46,28 +46,6 @@ const CHUNK: usize = 4096;
 /// Row block of the vectorised sweep (stack scratch; longer rows are done in blocks).
 const TB: usize = 256;
 
-/// `COLOUR_MASK64[q]` (and `COLOUR_MASK32[q]`) = all ones for q even, zero for q odd: from
-/// offset (s + i0) & 1, the cells s, s + 1, … of a row whose first cell of the colour is i0
-/// (the blend of [`Op::sweep_row`]).
-const COLOUR_MASK64: [u64; TB + 1] = {
-    let mut a = [0u64; TB + 1];
-    let mut q = 0;
-    while q <= TB {
-        a[q] = if q % 2 == 0 { u64::MAX } else { 0 };
-        q += 1;
-    }
-    a
-};
-const COLOUR_MASK32: [u32; TB + 1] = {
-    let mut a = [0u32; TB + 1];
-    let mut q = 0;
-    while q <= TB {
-        a[q] = COLOUR_MASK64[q] as u32;
-        q += 1;
-    }
-    a
-};
-
 /// dst[q] = t[q] where the mask is all ones, else dst[q] unchanged (`m64` is read for f64
 /// values, `m32` for f32): the cells of one colour of a block, as bit operations on the values
 /// (t & m) | (dst & !m), which the compiler turns into vector loops (a select on a bool array
@@ -125,7 +103,7 @@ struct Op<T: Real> {
     zero_row: Vec<T>,
     /// Per phase p (0, 1): over the cells q = i + n0·j of a plane, all ones where i + j + p is
     /// even, else zero; in f64 and f32 bit widths. The cells of colour c in plane k are those
-    /// of phase (c + k) mod 2 (the blend of the flat sweep, [`Op::sweep_plane`]).
+    /// of phase (c + k) mod 2 (the blends of [`Op::sweep_plane`] and [`Op::sweep_row`]).
     mask64: [Vec<u64>; 2],
     mask32: [Vec<u32>; 2],
 }
@@ -550,7 +528,8 @@ impl<T: Real> Op<T> {
     /// neighbour read as +0 from the zero row, which is the exact sum of [`Op::gs_cell`] (off
     /// never becomes −0 from +0, so adding +0 changes nothing), and diag the [`Op::cell_diag`]
     /// sum in its order: bitwise the cell-by-cell value, tested. The end cells (x− / x+
-    /// corrections) go through [`Op::gs_cell`]. Blended into the row as the flat form.
+    /// corrections) go through [`Op::gs_cell`]. Blended into the row with the plane's mask, as
+    /// the flat form.
     #[inline(always)]
     fn sweep_row(&self, xp: SharedMut<T>, b: &[T], j: usize, k: usize, colour: usize, t: &mut [T; TB]) {
         let [n0, n1, n2] = self.n;
@@ -558,7 +537,6 @@ impl<T: Real> Op<T> {
         let six = T::from_f64(6.0);
         let o = pl * k + n0 * j;
         let (ad, _, _) = self.adj_rows(j, k);
-        let i0 = (colour + j + k) & 1;
         // The end cells first: they are not read by the colour cells of the blocks.
         self.sweep_row_ends(xp, b, j, k, colour);
         // SAFETY: all offsets are inside x (len n0·n1·n2, asserted by the caller; the
@@ -591,8 +569,8 @@ impl<T: Real> Op<T> {
             }
             // SAFETY: as above; the block [o + s, o + e) lies inside row j of plane k.
             let dst = unsafe { std::slice::from_raw_parts_mut(xp.0.add(o + s), m) };
-            let ph = (s + i0) & 1;
-            blend_colour(dst, &t[..m], &COLOUR_MASK64[ph..ph + m], &COLOUR_MASK32[ph..ph + m]);
+            let (p, q) = ((colour + k) & 1, n0 * j + s);
+            blend_colour(dst, &t[..m], &self.mask64[p][q..q + m], &self.mask32[p][q..q + m]);
             s = e;
         }
     }
