@@ -113,8 +113,11 @@ struct Level<T: Real> {
     op: Op<T>,
     x: Vec<T>,
     b: Vec<T>,
+    /// The residual b − S x on the way down; on the way up, once restricted, the
+    /// prolongation's scratch ([`Transfer::prolong_add`]).
     r: Vec<T>,
-    /// Restriction scratch (coarse levels): fine residual reduced along x, then along x and y.
+    /// Restriction scratch (coarse levels): fine residual reduced along x, then along x and y;
+    /// the prolongation's y–z scratch on the way up.
     t1: Vec<T>,
     t2: Vec<T>,
 }
@@ -1015,7 +1018,7 @@ impl<T: Real> Poisson<T> {
         for l in (0..nl - 1).rev() {
             let sweeps = if l == 0 { self.sweeps } else { self.coarse_sweeps };
             let (fine, coarse) = self.levels.split_at_mut(l + 1);
-            self.transfer[l].prolong_add(&coarse[0], &mut fine[l]);
+            self.transfer[l].prolong_add(&mut coarse[0], &mut fine[l]);
             let lev = &mut fine[l];
             for _ in 0..sweeps {
                 lev.op.sweep(&mut lev.x, &lev.b, 1, false);
@@ -1124,7 +1127,7 @@ impl<T: Real> Poisson<T> {
             ));
             out.push((
                 "prolongation",
-                time(&mut || tr.prolong_add(&coarse[0], &mut fine[0])),
+                time(&mut || tr.prolong_add(&mut coarse[0], &mut fine[0])),
             ));
         }
         out.push(("whole V-cycle", time(&mut || self.precondition())));
@@ -1478,74 +1481,76 @@ impl Transfer {
     }
 
     /// x_h += P x_H. Per fine row, the y–z interpolation of the four coarse rows it reads is
-    /// done once per coarse cell into a plane scratch (one unit-stride loop a row), then the
-    /// x interpolation per fine cell reads it: the same expressions as interpolating per fine
-    /// cell, so the same bits, at about half the arithmetic. The x interpolation of a whole
-    /// plane is one loop into a second scratch (fine pair q reads scratch q − 1, q, q + 1 of
-    /// the plane, as f0 = 2 c0), whose row ends, which read across a row boundary there, are
-    /// then overwritten, and the scratch is added to the plane in one loop (x + (a + b), the
-    /// per-cell form's sum).
-    fn prolong_add<T: Real>(&self, coarse: &Level<T>, fine: &mut Level<T>) {
-        let [f0, f1, _] = fine.op.n;
+    /// done once per coarse cell into a plane of the coarse level's scratch `t1` (one
+    /// unit-stride loop a row), then the x interpolation per fine cell reads it: the same
+    /// expressions as interpolating per fine cell, so the same bits, at about half the
+    /// arithmetic. The x interpolation of a whole plane is one loop into the fine level's `r`
+    /// (free once restricted; fine pair q reads scratch q − 1, q, q + 1 of the plane, as
+    /// f0 = 2 c0), whose row ends, which read across a row boundary there, are then
+    /// overwritten, and that is added to the plane in one loop (x + (a + b), the per-cell
+    /// form's sum). No allocation.
+    fn prolong_add<T: Real>(&self, coarse: &mut Level<T>, fine: &mut Level<T>) {
+        let [f0, f1, f2] = fine.op.n;
         let [c0, c1, _] = coarse.op.n;
-        let xc = &coarse.x;
         let ax = &self.ax;
         let one = T::ONE;
-        fine.x
-            .par_chunks_mut(f0 * f1)
+        let Level { x: xc, t1, .. } = coarse;
+        if t1.len() < c0 * f1 * f2 {
+            t1.resize(c0 * f1 * f2, T::ZERO);
+        }
+        let xc = &*xc;
+        let Level { x, r, .. } = fine;
+        x.par_chunks_mut(f0 * f1)
+            .zip(r.par_chunks_mut(f0 * f1))
+            .zip(t1.par_chunks_mut(c0 * f1))
             .enumerate()
-            .for_each_init(
-                || (Vec::new(), Vec::new()),
-                |(yzp, t): &mut (Vec<T>, Vec<T>), (k, plane)| {
-                    let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
-                    let wk1 = one - wk;
-                    yzp.resize(c0 * f1, T::ZERO);
-                    for j in 0..f1 {
-                        let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
-                        let wj1 = one - wj;
-                        let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
-                        let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
-                        let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
-                        let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
-                        let yz = &mut yzp[c0 * j..c0 * (j + 1)];
-                        for m in 0..c0 {
-                            yz[m] = wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
-                        }
+            .for_each(|(k, ((plane, t), yzp))| {
+                let (kc, kn, wk) = (ax[2].pc[k], ax[2].pn[k], T::from_f64(ax[2].pw[k]));
+                let wk1 = one - wk;
+                for j in 0..f1 {
+                    let (jc, jn, wj) = (ax[1].pc[j], ax[1].pn[j], T::from_f64(ax[1].pw[j]));
+                    let wj1 = one - wj;
+                    let r_cc = &xc[c0 * (jc + c1 * kc)..c0 * (jc + c1 * kc) + c0];
+                    let r_nc = &xc[c0 * (jn + c1 * kc)..c0 * (jn + c1 * kc) + c0];
+                    let r_cn = &xc[c0 * (jc + c1 * kn)..c0 * (jc + c1 * kn) + c0];
+                    let r_nn = &xc[c0 * (jn + c1 * kn)..c0 * (jn + c1 * kn) + c0];
+                    let yz = &mut yzp[c0 * j..c0 * (j + 1)];
+                    for m in 0..c0 {
+                        yz[m] = wk * (wj * r_cc[m] + wj1 * r_nc[m]) + wk1 * (wj * r_cn[m] + wj1 * r_nn[m]);
                     }
-                    // The contribution to fine i of a row from its y–z row (the per-cell form).
-                    let general = |yz: &[T], i: usize| {
-                        let wi = T::from_f64(ax[0].pw[i]);
-                        wi * yz[ax[0].pc[i]] + (one - wi) * yz[ax[0].pn[i]]
-                    };
-                    if c0 < 2 {
-                        for (j, row) in plane.chunks_mut(f0).enumerate() {
-                            let yz = &yzp[c0 * j..c0 * (j + 1)];
-                            row.iter_mut().enumerate().for_each(|(i, v)| *v += general(yz, i));
-                        }
-                        return;
-                    }
-                    // Away from the two end cells of a row every fine pair (2I, 2I + 1) reads
-                    // coarse I − 1, I, I + 1 with weights ¾ and ¼ ([`Interp1`]).
-                    let (w, w1) = (T::from_f64(0.75), one - T::from_f64(0.75));
-                    let m = c0 * f1;
-                    t.resize(f0 * f1, T::ZERO);
-                    for (pair, y) in t[2..2 * m - 2].chunks_exact_mut(2).zip(yzp.windows(3)) {
-                        pair[0] = w * y[1] + w1 * y[0];
-                        pair[1] = w * y[1] + w1 * y[2];
-                    }
-                    for j in 0..f1 {
+                }
+                // The contribution to fine i of a row from its y–z row (the per-cell form).
+                let general = |yz: &[T], i: usize| {
+                    let wi = T::from_f64(ax[0].pw[i]);
+                    wi * yz[ax[0].pc[i]] + (one - wi) * yz[ax[0].pn[i]]
+                };
+                if c0 < 2 {
+                    for (j, row) in plane.chunks_mut(f0).enumerate() {
                         let yz = &yzp[c0 * j..c0 * (j + 1)];
-                        let tr = &mut t[f0 * j..f0 * (j + 1)];
-                        tr[0] = general(yz, 0);
-                        tr[1] = w * yz[0] + w1 * yz[1];
-                        tr[f0 - 2] = w * yz[c0 - 1] + w1 * yz[c0 - 2];
-                        tr[f0 - 1] = general(yz, f0 - 1);
+                        row.iter_mut().enumerate().for_each(|(i, v)| *v += general(yz, i));
                     }
-                    for (v, &tv) in plane.iter_mut().zip(t.iter()) {
-                        *v += tv;
-                    }
-                },
-            );
+                    return;
+                }
+                // Away from the two end cells of a row every fine pair (2I, 2I + 1) reads
+                // coarse I − 1, I, I + 1 with weights ¾ and ¼ ([`Interp1`]).
+                let (w, w1) = (T::from_f64(0.75), one - T::from_f64(0.75));
+                let m = c0 * f1;
+                for (pair, y) in t[2..2 * m - 2].chunks_exact_mut(2).zip(yzp.windows(3)) {
+                    pair[0] = w * y[1] + w1 * y[0];
+                    pair[1] = w * y[1] + w1 * y[2];
+                }
+                for j in 0..f1 {
+                    let yz = &yzp[c0 * j..c0 * (j + 1)];
+                    let tr = &mut t[f0 * j..f0 * (j + 1)];
+                    tr[0] = general(yz, 0);
+                    tr[1] = w * yz[0] + w1 * yz[1];
+                    tr[f0 - 2] = w * yz[c0 - 1] + w1 * yz[c0 - 2];
+                    tr[f0 - 1] = general(yz, f0 - 1);
+                }
+                for (v, &tv) in plane.iter_mut().zip(t.iter()) {
+                    *v += tv;
+                }
+            });
     }
 
     /// The per-fine-cell form of [`Transfer::prolong_add`] it replaced (reference for the
@@ -1772,10 +1777,10 @@ mod tests {
                 l.x.iter_mut().enumerate().for_each(|(i, v)| *v = T::from_f64(((i * seed) % 1013) as f64 * 1e-3 - 0.4));
                 l
             };
-            let coarse = level(nc, 7919);
+            let mut coarse = level(nc, 7919);
             let (mut a, mut b) = (level(nc.map(|c| 2 * c), 104_729), level(nc.map(|c| 2 * c), 104_729));
             let tr = Transfer::new(nc);
-            tr.prolong_add(&coarse, &mut a);
+            tr.prolong_add(&mut coarse, &mut a);
             tr.prolong_add_per_cell(&coarse, &mut b);
             assert!(a.x.iter().zip(&b.x).all(|(p, q)| p.to_f64().to_bits() == q.to_f64().to_bits()), "{} coarse {nc:?}", T::NAME);
             assert!(a.x.iter().zip(&level(nc.map(|c| 2 * c), 104_729).x).any(|(p, q)| p != q), "the correction was added");
