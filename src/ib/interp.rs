@@ -458,7 +458,7 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
     let Some(job) = Scatter::new(st, force) else { return };
     let dims = job.dims;
     let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| job.scatter(a, out, p0, markers, fma);
-    // Each pass is one parallel loop over the chunks of all three components (disjoint
+    // Each pass is one parallel iterator over the chunks of all three components (disjoint
     // slices of three arrays), so that rayon balances the few chunks that hold the valve's
     // markers across the components instead of waiting for them component by component.
     let mut f = f;
@@ -467,15 +467,13 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
         start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize
     };
     for pass in 0..2 {
-        let mut tasks: Vec<(usize, usize, &mut [T])> = Vec::with_capacity(64);
-        for (a, fa) in f.iter_mut().enumerate() {
+        let tasks = f.par_iter_mut().enumerate().flat_map(|(a, fa)| {
             let plane = dims[a][0] * dims[a][1];
             // Pass 1: chunks of 2W planes from plane 0; pass 2: shifted by W.
             let skip = if pass == 0 { 0 } else { (SLAB * plane).min(fa.len()) };
-            let body: &mut [T] = &mut fa[skip..];
-            tasks.extend(body.chunks_mut(2 * SLAB * plane).enumerate().map(|(c, out)| (a, c, out)));
-        }
-        tasks.into_par_iter().with_max_len(1).for_each(|(a, c, out)| {
+            fa[skip..].par_chunks_mut(2 * SLAB * plane).enumerate().map(move |(c, out)| (a, c, out))
+        });
+        tasks.for_each(|(a, c, out)| {
             let order = st.buckets(a).0;
             let (p0, lo, hi) = if pass == 0 {
                 // Markers with first plane in [2cW, 2cW + 2W − 4) (chunk 0 also takes first
@@ -1106,7 +1104,9 @@ mod spread_order_bench {
                         if r >= 4 {
                             tv.push(t0.elapsed().as_secs_f64() * 1e3);
                         }
-                        out[v] = f.clone();
+                        if r == 39 {
+                            out[v] = f.clone();
+                        }
                     }
                 }
                 assert_eq!(out[0], out[1], "the two task orders give the same bits");
