@@ -11,10 +11,14 @@
 //! spreading      (S F)_a(x)   = Σ_l F_{l,a} w_a(x, X_l) / h³       (dyn/cm³ on the grid)
 //! ```
 //!
-//! with F_l the force on marker l in dyn. Grid fields are `T: Real` (f32 or f64); positions,
-//! weights and every sum stay in f64 and are converted once at the grid. They are adjoint in the inner products the physics
-//! uses, ⟨J u, F⟩ = Σ_l U_l·F_l = Σ_x u(x)·(S F)(x) h³ = ⟨u, S F⟩_h, to round-off, because
-//! both use the same weights.
+//! with F_l the force on marker l in dyn. Grid fields are `T: Real` (f32 or f64); positions
+//! and weights are f64. With f64 fields every sum is in f64. With f32 fields the portable
+//! kernels also sum in f64 and round once at the grid, while the AVX2 kernels (`ib::simd`, the
+//! ones in use on a CPU that has them) multiply and add in 8 f32 lanes for interior supports:
+//! a few f32 roundings of each value, the precision the field is stored in, for 1.4–1.6× the
+//! speed (BENCHMARKS.md, immersed boundary, round 15). They are adjoint in the inner products
+//! the physics uses, ⟨J u, F⟩ = Σ_l U_l·F_l = Σ_x u(x)·(S F)(x) h³ = ⟨u, S F⟩_h, to the
+//! round-off of the arithmetic they use, because both use the same weights.
 //!
 //! Samples outside the stored array (a marker within 2.5 h of the box) are dropped by both
 //! operators alike, so adjointness holds everywhere; force and torque are conserved exactly only
@@ -544,6 +548,15 @@ impl<'a> Scatter<'a> {
         let s = &self.stc[l].stencil(a);
         let r = s.clip(d);
         let fl = self.force[l][a] * self.inv_h3;
+        #[cfg(target_arch = "x86_64")]
+        if FMA && r == [(0, 5); 3] && s.base[2] >= p0 as i64 && s.base[2] as usize + 5 <= p0 + planes && s.base[0] as usize + 8 <= d[0] {
+            let o0 = (s.base[2] as usize - p0) * plane + s.base[0] as usize + d[0] * s.base[1] as usize;
+            // SAFETY: FMA is true only inside `run_fma` (a CPU with AVX2 and FMA); the whole
+            // support lies in this chunk and the eight samples of each row in its grid row.
+            if unsafe { simd::spread_support(out, o0, d[0], plane, s.w, fl) } {
+                return;
+            }
+        }
         for mk in r[2].0..r[2].1 {
             let k = (s.base[2] + mk as i64) as usize;
             if k < p0 || k >= p0 + planes {
@@ -803,7 +816,8 @@ mod tests {
 
     /// Issue 6: ⟨J u, F⟩ = ⟨u, S F⟩_h with the h³ weight, to round-off, including markers whose
     /// support leaves the array (both operators drop the same samples). Relative tolerance 1e-13:
-    /// both sides are sums of ~10⁵ products of O(1) terms in f64 (relative error ~1e-14).
+    /// both sides are sums of ~10⁵ products of O(1) terms in f64 (relative error ~1e-14). And
+    /// for f32 fields to 1e-6 of the sums of magnitudes (measured: ≤ 7e-9).
     #[test]
     fn interpolation_and_spreading_are_adjoint() {
         let grid = test_grid();
@@ -822,6 +836,20 @@ mod tests {
             let h3 = grid.h.powi(3);
             let rhs: f64 = (0..3).map(|a| u[a].iter().zip(&sf[a]).map(|(p, q)| p * q).sum::<f64>()).sum::<f64>() * h3;
             assert!((lhs - rhs).abs() <= 1e-13 * lhs.abs().max(1.0), "⟨Ju,F⟩ = {lhs}, ⟨u,SF⟩ = {rhs}");
+            // f32 fields (the AVX2 kernels sum in f32 lanes): each value of J u and of S F is
+            // off by at most ~12 f32 roundings (2⁻²⁴ each) of the magnitudes it sums (see
+            // `simd_kernels_match_the_portable_ones`), so both sides agree to 12 · 2⁻²⁴ < 1e-6
+            // of Σ_x |u||S F| h³ + Σ_l |J u||F|.
+            let u32s: [Vec<f32>; 3] = [0, 1, 2].map(|a| u[a].iter().map(|&v| v as f32).collect());
+            interpolate(&st, [&u32s[0], &u32s[1], &u32s[2]], &mut ju);
+            let lhs: f64 = ju.iter().zip(&force).map(|(a, b)| a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).sum();
+            let mut sf32 = [0, 1, 2].map(|a| vec![0.0f32; u[a].len()]);
+            let [s0, s1, s2] = &mut sf32;
+            spread(&st, &force, [s0.as_mut_slice(), s1, s2]);
+            let dot = |abs: bool| (0..3).map(|a| u32s[a].iter().zip(&sf32[a]).map(|(&p, &q)| if abs { (p as f64 * q as f64).abs() } else { p as f64 * q as f64 }).sum::<f64>()).sum::<f64>() * h3;
+            let scale = dot(true) + ju.iter().zip(&force).map(|(a, b)| (0..3).map(|c| (a[c] * b[c]).abs()).sum::<f64>()).sum::<f64>();
+            let rhs = dot(false);
+            assert!((lhs - rhs).abs() <= 1e-6 * scale, "f32: ⟨Ju,F⟩ = {lhs}, ⟨u,SF⟩ = {rhs}, scale {scale}");
         }
     }
 
@@ -917,7 +945,8 @@ mod tests {
     /// kernels' answer to round-off, for f64 and f32 fields, with markers over the whole box
     /// (interior supports take the vector path, clipped ones the scalar path in both). Each
     /// value is a sum of 125 products of O(1) terms, so f64 agrees to 1e-14 of the largest
-    /// value; f32 fields, rounded once from the same f64 sums, to 2 ulp of f32 (2.4e-7).
+    /// value; f32 fields, which the vector kernels sum in f32 lanes, to a few f32 roundings
+    /// (bounds derived below).
     #[test]
     fn simd_kernels_match_the_portable_ones() {
         if !fma_available() {
@@ -937,16 +966,25 @@ mod tests {
         let (mut fast32, mut slow32) = (vec![[0.0; 3]; x.len()], vec![[0.0; 3]; x.len()]);
         interpolate(&st, [&u32s[0], &u32s[1], &u32s[2]], &mut fast32);
         interpolate_portable(&st, [&u32s[0], &u32s[1], &u32s[2]], &mut slow32);
-        let mut differ = 0;
+        // f32 fields sum in f32 lanes (`simd::interp_rows_f32x8`): the weights w_y, w_z are
+        // rounded to f32 (2 roundings) and each value passes 10 f32 sums (5 along y, 5 along
+        // z), each off by at most 2⁻²⁴ of Σ|w||u| ≤ (Σ|w|)³ max|u| ≤ 1.1 here (|u| ≤ 1):
+        // 12 · 2⁻²⁴ · 1.1 = 7.9e-7. (Measured: 4.1e-8.)
+        const F32_LANES_TOL: f64 = 7.9e-7;
+        let (mut differ, mut differ32) = (0, 0);
         for l in 0..x.len() {
             for a in 0..3 {
                 assert!((fast[l][a] - slow[l][a]).abs() <= 1e-14, "marker {l} component {a}: {} vs {}", fast[l][a], slow[l][a]);
-                assert!((fast32[l][a] - slow32[l][a]).abs() <= 1e-14, "f32 marker {l} component {a}: {} vs {}", fast32[l][a], slow32[l][a]);
+                let d32 = (fast32[l][a] - slow32[l][a]).abs();
+                assert!(d32 <= F32_LANES_TOL, "f32 marker {l} component {a}: {} vs {}", fast32[l][a], slow32[l][a]);
                 differ += (fast[l][a] != slow[l][a]) as usize;
+                differ32 += (d32 > 1e-12) as usize;
             }
         }
         // The vector path did run: fused sums in another order differ in the last bits.
         assert!(differ > 0, "the AVX2 interpolation gave bitwise the portable answer everywhere");
+        // And the f32 lanes did: f64 sums agree to 1e-14, f32 ones do not.
+        assert!(differ32 > 0, "the f32 interpolation agreed with the f64 sums to 1e-12 everywhere");
         fn spread_both<T: Real>(st: &Stencils, grid: &Grid, force: &[[f64; 3]]) -> [[Vec<T>; 3]; 2] {
             let z = || [0, 1, 2].map(|a| vec![T::ZERO; grid.len(Loc::Face(a))]);
             let (mut f, mut p) = (z(), z());
@@ -967,7 +1005,11 @@ mod tests {
         let [f, p] = spread_both::<f32>(&st, &grid, &force);
         for a in 0..3 {
             for (x, y) in f[a].iter().zip(&p[a]) {
-                assert!(((x - y).abs() as f64) <= 2.0 * f32::EPSILON as f64 * max, "f32 spreading: {x} vs {y}");
+                // Interior supports spread in f32 lanes (`simd::spread_support_f32x8`): each
+                // term F·w_z·w_y·w_x takes four f32 roundings (F·w_z, w_y, w_x, w_y·w_x) the
+                // f64 path does not, ≤ 4 · 2⁻²⁴ of its size, and each sum's rounding may then
+                // fall the other way (≤ 1 ulp): 4 ε₃₂ of the largest value. (Measured: 1.2 ε₃₂.)
+                assert!(((x - y).abs() as f64) <= 4.0 * f32::EPSILON as f64 * max, "f32 spreading: {x} vs {y}");
             }
         }
     }

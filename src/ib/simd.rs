@@ -14,10 +14,21 @@
 //! Both are called only for a support wholly inside the array (one bounds check for all 125
 //! samples, done here; the pointer offsets are then `wrapping_add`, which the dev and test
 //! profiles do not re-check per sample as they do `add`), and only when the CPU has AVX2 and FMA
-//! ([`crate::cpu::fma_available`]). Fields stored as f32 are widened to f64 on load and
-//! narrowed on store, as in the portable kernels; every sum is in f64. Results differ from the
-//! portable kernels by round-off (fused multiply–adds, another summation order): test
-//! `simd_kernels_match_the_portable_ones`.
+//! ([`crate::cpu::fma_available`]). For f64 fields every sum is in f64 and the results differ
+//! from the portable kernels by round-off (fused multiply–adds, another summation order). For
+//! f32 fields the interior kernels work in 8 f32 lanes, a row of five samples per load:
+//!
+//! ```text
+//! interpolation  acc_k = Σ_j wy_j row(j, k)   col = Σ_k wz_k acc_k   (f32 lanes; lanes 5–7 dropped)
+//!                J u   = Σ_i wx_i col(i)                            (f64)
+//! spreading      row(j, k) += (F wz_k) (wy_j wx_0..4, 0, 0, 0)       (f32; lanes 5–7 add ±0)
+//! ```
+//!
+//! a few f32 roundings of each value (weights rounded to f32, f32 partial sums), which the f32
+//! field has anyway, for 1.4× (interpolation) and 1.6× (spreading) the speed of widening every
+//! sample to f64; a support whose 8-lane rows would leave the array (interpolation) or its grid
+//! row (spreading) takes the f64 form. Test `simd_kernels_match_the_portable_ones` bounds the
+//! difference for both.
 
 #![cfg(target_arch = "x86_64")]
 
@@ -99,7 +110,27 @@ pub unsafe fn interp_interior<T: Real>(u: &[T], o0: usize, sx: usize, sxy: usize
     if let Some(v) = T::as_f64_slice(u) {
         return Some(unsafe { interp_rows(v, o0, sx, sxy, w) });
     }
-    T::as_f32_slice(u).map(|v| unsafe { interp_rows(v, o0, sx, sxy, w) })
+    T::as_f32_slice(u).map(|v| unsafe {
+        if support_end(o0, sx, sxy) + 3 <= v.len() {
+            interp_rows_f32x8(v, o0, sx, sxy, w)
+        } else {
+            interp_rows(v, o0, sx, sxy, w)
+        }
+    })
+}
+
+/// Adds F·w_z(k)·w_y(j)·w_x(i) to out(o0 + i + j sx + k sxy) for i, j, k < 5 (F = `fl`): a
+/// marker's whole support, for f32 fields, in f32 lanes ([`spread_support_f32x8`]); false, and
+/// nothing added, for f64 fields (which take [`spread_plane`] plane by plane).
+///
+/// # Safety
+/// The CPU must have AVX2 and FMA. The eight samples i = 0..8 of every row of the support
+/// must lie in the same grid row (the first sample's x index + 8 ≤ the row length): the three
+/// past the support are rewritten with their own value, so they must belong to the caller.
+#[inline(always)]
+pub unsafe fn spread_support<T: Real>(out: &mut [T], o0: usize, sx: usize, sxy: usize, w: [&[f64; 5]; 3], fl: f64) -> bool {
+    // SAFETY: the caller's promise is passed on.
+    T::as_f32_slice_mut(out).map(|v| unsafe { spread_support_f32x8(v, o0, sx, sxy, w, fl) }).is_some()
 }
 
 /// Adds fz·w_y(j)·w_x(i) to out(o0 + i + j sx) for i, j < 5: one z-plane of a marker's
@@ -167,6 +198,75 @@ unsafe fn spread_plane_rows<L: Lanes>(out: &mut [L], o0: usize, sx: usize, wx: &
             let fzy = fz * wy[mj];
             L::store4(pr, _mm256_fmadd_pd(_mm256_set1_pd(fzy), wx4, L::load4(pr)));
             L::store1(pr.wrapping_add(4), fzy.mul_add(wx[4], L::load1(pr.wrapping_add(4))));
+        }
+    }
+}
+
+/// Five f32 weights in lanes 0–4 of an 8-lane vector, lanes 5–7 zero.
+#[inline(always)]
+unsafe fn weights8(w: &[f64; 5]) -> __m256 {
+    // SAFETY: plain lane arithmetic; the caller's target features include AVX.
+    unsafe {
+        let lo = _mm256_cvtpd_ps(_mm256_loadu_pd(w.as_ptr()));
+        _mm256_insertf128_ps(_mm256_castps128_ps256(lo), _mm_set_ss(w[4] as f32), 1)
+    }
+}
+
+/// [`interp_rows`] for f32 fields in f32 lanes: each row of five samples is one 8-lane load
+/// (lanes 5–7, the next samples of the array, are carried along and dropped), the sums along
+/// y and z are f32 multiply–adds, the last one along x is in f64. 25 loads and 30 fused
+/// multiply–adds per component instead of 50 loads with conversions and 55 multiply–adds.
+/// The weights are rounded to f32 and every partial sum is an f32, so the result differs
+/// from the f64 sums by a few f32 roundings of the support's |w|·|u| (test
+/// `simd_kernels_match_the_portable_ones`), the precision the f32 field already has.
+#[allow(clippy::needless_range_loop)]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn interp_rows_f32x8(u: &[f32], o0: usize, sx: usize, sxy: usize, w: [&[f64; 5]; 3]) -> f64 {
+    assert!(support_end(o0, sx, sxy) + 3 <= u.len(), "interpolation support outside the field");
+    let [wx, wy, wz] = w;
+    // SAFETY: every sample read lies in [o0, support_end + 3) ⊂ u (asserted above).
+    unsafe {
+        let p = u.as_ptr().wrapping_add(o0);
+        let by = [0, 1, 2, 3, 4].map(|j| _mm256_set1_ps(wy[j] as f32));
+        let mut col = _mm256_setzero_ps();
+        for mk in 0..5 {
+            let pk = p.wrapping_add(mk * sxy);
+            let mut acc = _mm256_mul_ps(by[0], _mm256_loadu_ps(pk));
+            for mj in 1..5 {
+                acc = _mm256_fmadd_ps(by[mj], _mm256_loadu_ps(pk.wrapping_add(mj * sx)), acc);
+            }
+            col = _mm256_fmadd_ps(_mm256_set1_ps(wz[mk] as f32), acc, col);
+        }
+        let c4 = _mm256_cvtps_pd(_mm256_castps256_ps128(col));
+        let c1 = _mm_cvtss_f32(_mm256_extractf128_ps(col, 1)) as f64;
+        wx[4].mul_add(c1, hsum(_mm256_mul_pd(_mm256_loadu_pd(wx.as_ptr()), c4)))
+    }
+}
+
+/// A marker's whole support spread into an f32 field in f32 lanes: the 5 × 5 tensor
+/// t_j = w_y(j) (w_x(0..5), 0, 0, 0) is formed once (f32), then every row of every plane is
+/// one 8-lane load, a fused multiply–add by F·w_z(k) and a store. Lanes 5–7 add F·w_z·0 = ±0,
+/// which leaves a finite value's bits unchanged (a −0 may become +0); they must be the
+/// caller's samples (see [`spread_support`]). The product F·w_z·w_y·w_x is rounded three
+/// times more than in the f64 path, a few f32 ulps of each term (test
+/// `simd_kernels_match_the_portable_ones`).
+#[allow(clippy::needless_range_loop)]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn spread_support_f32x8(out: &mut [f32], o0: usize, sx: usize, sxy: usize, w: [&[f64; 5]; 3], fl: f64) {
+    assert!(support_end(o0, sx, sxy) + 3 <= out.len(), "spreading support outside the field");
+    let [wx, wy, wz] = w;
+    // SAFETY: every sample written lies in [o0, support_end + 3) ⊂ out (asserted above).
+    unsafe {
+        let p = out.as_mut_ptr().wrapping_add(o0);
+        let x8 = weights8(wx);
+        let t = [0, 1, 2, 3, 4].map(|j| _mm256_mul_ps(_mm256_set1_ps(wy[j] as f32), x8));
+        for mk in 0..5 {
+            let fz = _mm256_set1_ps((fl * wz[mk]) as f32);
+            let pk = p.wrapping_add(mk * sxy);
+            for mj in 0..5 {
+                let pr = pk.wrapping_add(mj * sx);
+                _mm256_storeu_ps(pr, _mm256_fmadd_ps(fz, t[mj], _mm256_loadu_ps(pr)));
+            }
         }
     }
 }
