@@ -1161,8 +1161,9 @@ pub struct FluidSpec {
     #[serde(default)]
     pub upwind: f64,
     /// Storage type of the grid fields: "f64" (default) or "f32" (half the memory traffic; the
-    /// pressure solve then stops at a relative residual of 100 ε₃₂ ≈ 1.2·10⁻⁵). Marker
-    /// positions, forces and every sum stay f64.
+    /// pressure solve then stops at a relative residual of 100 ε₃₂ ≈ 1.2·10⁻⁵; the fluid's
+    /// arithmetic is f32). Marker positions, weights and forces stay f64; the IB's AVX2
+    /// interpolation and spreading sum in f32 lanes (`ib::interp`).
     #[serde(default)]
     pub precision: Precision,
     /// η/ρ of every feedback penalty held fixed (1/s) instead of the paper's ¼/Δt
