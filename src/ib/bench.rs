@@ -298,3 +298,20 @@ fn per_marker_cost() {
         }
     });
 }
+
+#[test]
+#[ignore = "scratch"]
+fn scratch_stencils() {
+    let grid = paper_coarse_grid();
+    let s = synthetic_valve_and_aorta(&grid);
+    let x: Vec<[f64; 3]> = s.iter().flat_map(|s| s.points.iter().cloned()).collect();
+    for threads in [1, 2, 1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let mut st = Stencils::new();
+            let w = median_time(15, || st.update_weights(&grid, &x).unwrap());
+            let u = median_time(15, || st.update(&grid, &x).unwrap());
+            println!("{threads} thr: weights {:.2} ms (cpu {:.2}) | update {:.2} ms (cpu {:.2})", 1e3 * w.0, 1e3 * w.1, 1e3 * u.0, 1e3 * u.1);
+        });
+    }
+}

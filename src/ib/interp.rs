@@ -203,6 +203,10 @@ pub struct Stencils {
     grid: Option<Grid>,
     n: usize,
     w: Vec<MarkerWeights>,
+    /// Each marker's first z-plane of support per z weight set (`base[FACE][2]`,
+    /// `base[CELL][2]`), copied out of `w` while its chunk is in cache, so that the bucketing
+    /// reads 8 bytes per marker instead of one cache line of `w` per marker and pass.
+    zbase: Vec<[i32; 2]>,
     /// Markers ordered by bucket (first z-plane of the support + 4), per z weight set
     /// ([`MarkerWeights::FACE`] for component 2, `CELL` for 0 and 1).
     order: [Vec<u32>; 2],
@@ -258,8 +262,14 @@ impl Stencils {
         self.n = x.len();
         let inv_h = 1.0 / grid.h;
         self.w.resize(x.len(), MarkerWeights::default());
+        self.zbase.resize(x.len(), [0; 2]);
         let avx2 = avx2_available();
-        self.w.par_chunks_mut(WEIGHTS_CHUNK).zip(x.par_chunks(WEIGHTS_CHUNK)).for_each(|(w, p)| weights_chunk(w, p, lo, inv_h, avx2));
+        self.w.par_chunks_mut(WEIGHTS_CHUNK).zip(self.zbase.par_chunks_mut(WEIGHTS_CHUNK)).zip(x.par_chunks(WEIGHTS_CHUNK)).for_each(|((w, zb), p)| {
+            weights_chunk(w, p, lo, inv_h, avx2);
+            for (z, m) in zb.iter_mut().zip(w.iter()) {
+                *z = [m.base[MarkerWeights::FACE][2], m.base[MarkerWeights::CELL][2]];
+            }
+        });
         self.sorted = false;
         Ok(())
     }
@@ -268,7 +278,7 @@ impl Stencils {
         // Components 0 and 1 share the cell-centred weights along z, so their buckets: two
         // independent counting sorts (z face set, z cell set), one task each.
         let n = self.n;
-        let Stencils { w, order, start, next, .. } = self;
+        let Stencils { zbase, order, start, next, .. } = self;
         order
             .par_iter_mut()
             .zip(start.par_iter_mut())
@@ -282,9 +292,9 @@ impl Stencils {
                 let nb = planes + 5;
                 start.clear();
                 start.resize(nb + 1, 0);
-                let bucket = |m: &MarkerWeights| (m.base[k][2] as i64 + 4).clamp(0, nb as i64 - 1) as usize;
-                for m in &w[..n] {
-                    start[bucket(m) + 1] += 1;
+                let bucket = |z: &[i32; 2]| (z[k] as i64 + 4).clamp(0, nb as i64 - 1) as usize;
+                for z in &zbase[..n] {
+                    start[bucket(z) + 1] += 1;
                 }
                 for b in 0..nb {
                     start[b + 1] += start[b];
@@ -292,8 +302,8 @@ impl Stencils {
                 next.clear();
                 next.extend_from_slice(start);
                 order.resize(n, 0);
-                for (l, m) in w[..n].iter().enumerate() {
-                    let b = bucket(m);
+                for (l, z) in zbase[..n].iter().enumerate() {
+                    let b = bucket(z);
                     order[next[b] as usize] = l as u32;
                     next[b] += 1;
                 }
