@@ -178,10 +178,7 @@ pub(crate) fn predict<T: Real>(
                         let cq = lo + cn[1] * j + cn[0] * k;
                         let shift = [1, cn[1], cn[0]][a];
                         let (m_lo, m_hi) = (&mask[cq - shift..cq - shift + len], &mask[cq..cq + len]);
-                        for (((v, &uc), &l), &h) in usr.iter_mut().zip(c).zip(m_lo).zip(m_hi) {
-                            let damped = *v - co.eta * uc;
-                            *v = if l != 0 && h != 0 { damped } else { *v };
-                        }
+                        damp_row_with(usr, c, m_lo, m_hi, co.eta, avx2);
                     }
                 }
                 for i in 0..d[0] {
@@ -342,6 +339,37 @@ fn fast_row_with<T: Real>(r: &FastRow<T>, co: &MomentumCoeffs<T>, conv_on: bool,
         fast_row::<T, true>(r, co, conv_on, nh, us)
     } else {
         fast_row::<T, false>(r, co, conv_on, nh, us)
+    }
+}
+
+/// The exterior damping of one interior row: u* −= η u where both cells beside the face are
+/// outside (`m_lo`, `m_hi` nonzero), a select per face; compiled for AVX2 where `avx2` (the
+/// same operations: bitwise equal).
+#[inline(always)]
+fn damp_row_with<T: Real>(us: &mut [T], c: &[T], m_lo: &[u8], m_hi: &[u8], eta: T, avx2: bool) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: `avx2` is true only where the CPU has AVX2 (`avx2_available`).
+        unsafe { damp_row_avx2(us, c, m_lo, m_hi, eta) };
+        return;
+    }
+    let _ = avx2;
+    damp_row(us, c, m_lo, m_hi, eta)
+}
+
+/// # Safety
+/// The CPU must have AVX2 ([`crate::cpu::avx2_available`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn damp_row_avx2<T: Real>(us: &mut [T], c: &[T], m_lo: &[u8], m_hi: &[u8], eta: T) {
+    damp_row(us, c, m_lo, m_hi, eta)
+}
+
+#[inline(always)]
+fn damp_row<T: Real>(us: &mut [T], c: &[T], m_lo: &[u8], m_hi: &[u8], eta: T) {
+    for (((v, &uc), &l), &h) in us.iter_mut().zip(c).zip(m_lo).zip(m_hi) {
+        let damped = *v - eta * uc;
+        *v = if l != 0 && h != 0 { damped } else { *v };
     }
 }
 
