@@ -299,9 +299,13 @@ fn per_marker_cost() {
     });
 }
 
+/// The stencil phase's two parts at the paper box (50k markers), 1 and 2 threads, twice each:
+/// the weights alone (`Stencils::update_weights`) and with the bucketing for spreading
+/// (`Stencils::update`); the difference is the two counting sorts. Figures: BENCHMARKS.md,
+/// immersed boundary, round 15.
 #[test]
-#[ignore = "scratch"]
-fn scratch_stencils() {
+#[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::stencil_phases -- --ignored --nocapture"]
+fn stencil_phases() {
     let grid = paper_coarse_grid();
     let s = synthetic_valve_and_aorta(&grid);
     let x: Vec<[f64; 3]> = s.iter().flat_map(|s| s.points.iter().cloned()).collect();
