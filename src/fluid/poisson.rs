@@ -68,7 +68,6 @@ fn blend_colour<T: Real>(dst: &mut [T], t: &[T], m64: &[u64], m32: &[u32]) {
     }
 }
 
-
 /// Red–black sweep pairs before and after the coarse correction.
 const SWEEPS: usize = 2;
 
@@ -495,6 +494,8 @@ impl<T: Real> Op<T> {
                     t[i] = (bb[i] + off) * sixth;
                 }
             }
+            // SAFETY: the block [s, e) lies in plane k, written only by this task; no slice
+            // of it is alive (the reads above are dropped).
             let dst = unsafe { std::slice::from_raw_parts_mut(xp.0.add(s), m) };
             let q = s - pl * k;
             blend_colour(dst, &t[..m], &self.mask64[ph][q..q + m], &self.mask32[ph][q..q + m]);

@@ -67,6 +67,11 @@ pub fn synthetic_valve_and_aorta(grid: &Grid) -> Vec<Structure> {
     vec![valve, aorta]
 }
 
+/// The positions of [`synthetic_valve_and_aorta`] on `grid`, structure after structure.
+pub fn synthetic_markers(grid: &Grid) -> Vec<[f64; 3]> {
+    synthetic_valve_and_aorta(grid).iter().flat_map(|s| s.points.iter().copied()).collect()
+}
+
 /// CPU time (s) this process's threads have spent on a CPU, from /proc/self/task/*/schedstat
 /// (Linux; first field, ns). The machine these benchmarks run on is shared by several agents,
 /// so wall time measures the load as much as the code; on-CPU time does not.
@@ -250,8 +255,7 @@ fn fsi_steps<T: Real>(grid: &Grid, s: &[Structure], threads: usize, round: usize
 #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::per_marker_cost -- --ignored --nocapture"]
 fn per_marker_cost() {
     let big = paper_coarse_grid();
-    let s = synthetic_valve_and_aorta(&big);
-    let x: Vec<[f64; 3]> = s.iter().flat_map(|s| s.points.iter().cloned()).collect();
+    let x = synthetic_markers(&big);
     let morton = |grid: &Grid, p: &[f64; 3]| {
         let c = [0, 1, 2].map(|d| ((p[d] - grid.origin[d]) / grid.h) as u64);
         (0..10).fold(0u64, |m, b| m | (0..3).fold(0, |q, d| q | (((c[d] >> b) & 1) << (3 * b + d))))
@@ -307,8 +311,7 @@ fn per_marker_cost() {
 #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::stencil_phases -- --ignored --nocapture"]
 fn stencil_phases() {
     let grid = paper_coarse_grid();
-    let s = synthetic_valve_and_aorta(&grid);
-    let x: Vec<[f64; 3]> = s.iter().flat_map(|s| s.points.iter().cloned()).collect();
+    let x = synthetic_markers(&grid);
     for threads in [1, 2, 1, 2] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {

@@ -1131,8 +1131,7 @@ mod spread_order_bench {
     #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::interp::spread_order_bench -- --ignored --nocapture"]
     fn spreading_tasks_joint_vs_by_component() {
         let grid = crate::ib::bench::paper_coarse_grid();
-        let structures = crate::ib::bench::synthetic_valve_and_aorta(&grid);
-        let x: Vec<[f64; 3]> = structures.iter().flat_map(|s| s.points.iter().copied()).collect();
+        let x = crate::ib::bench::synthetic_markers(&grid);
         let force: Vec<[f64; 3]> = (0..x.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0, 1.0]).collect();
         let mut st = Stencils::new();
         st.update(&grid, &x).expect("markers inside the box");
