@@ -36,13 +36,9 @@ impl<T: Real> FaceField<T> {
     /// Sample `f(axis, position)` at every face centre (`f` returns component `axis`).
     pub fn from_fn(grid: Grid, f: impl Fn(usize, [f64; 3]) -> f64 + Sync) -> Self {
         let c = [0, 1, 2].map(|a| {
-            let d = grid.dims(Loc::Face(a));
             (0..grid.len(Loc::Face(a)))
                 .into_par_iter()
-                .map(|idx| {
-                    let (i, j, k) = (idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1]));
-                    T::from_f64(f(a, grid.position(Loc::Face(a), i, j, k)))
-                })
+                .map(|idx| T::from_f64(f(a, grid.position_at(Loc::Face(a), idx))))
                 .collect()
         });
         FaceField { grid, c }
@@ -126,12 +122,16 @@ pub fn max_abs<T: Real>(x: &[T]) -> f64 {
 
 /// (D u)_c = Σ_a (u_a(c + e_a) − u_a(c)) / h into `out` (1/s), every cell.
 pub fn divergence<T: Real>(u: &FaceField<T>, out: &mut CellField<T>) {
+    scaled_face_sums(u, T::from_f64(1.0 / u.grid.h), &mut out.v);
+}
+
+/// out_c = (Σ_a (u_a(c + e_a) − u_a(c))) · scale, every cell of u's grid (x fastest): h·(D u)
+/// times `scale`; the divergence and the projection's right-hand side.
+pub(crate) fn scaled_face_sums<T: Real>(u: &FaceField<T>, scale: T, out: &mut [T]) {
     let g = u.grid;
     let n = g.n;
-    let inv_h = T::from_f64(1.0 / g.h);
     let d = [0, 1, 2].map(|a| g.dims(Loc::Face(a)));
-    out.v
-        .par_chunks_mut(n[0] * n[1])
+    out.par_chunks_mut(n[0] * n[1])
         .enumerate()
         .for_each(|(k, plane)| {
             for j in 0..n[1] {
@@ -142,7 +142,7 @@ pub fn divergence<T: Real>(u: &FaceField<T>, out: &mut CellField<T>) {
                 let wz1 = &u.c[2][Grid::index(d[2], 0, j, k + 1)..];
                 let row = &mut plane[n[0] * j..n[0] * (j + 1)];
                 for i in 0..n[0] {
-                    row[i] = (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]) * inv_h;
+                    row[i] = (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]) * scale;
                 }
             }
         });

@@ -719,7 +719,8 @@ impl<T: Real> FluidSolver<T> {
         times.penalties = (t2 - t1).as_secs_f64();
 
         // 3. Right-hand side b = −(ρh/Δt) Σ_a (u*_a(c+e_a) − u*_a(c)) + Σ_patch faces 2P.
-        assemble_rhs(&g, &self.ustar, T::from_f64(-rho * h / dt), &mut self.rhs);
+        // (Σ_a …)·scale equals scale·(Σ_a …) bitwise: IEEE multiplication commutes.
+        field::scaled_face_sums(&self.ustar, T::from_f64(-rho * h / dt), &mut self.rhs);
         for side in Side::ALL {
             let m = g.side_dims(side);
             let faces = &self.boundary.faces[side.id()];
@@ -792,13 +793,7 @@ impl<T: Real> FluidSolver<T> {
             .iter()
             .find_map(|s| s.nonfinite.map(|loc| (s.axis, loc)));
         if let Some((a, idx)) = bad {
-            let d = g.dims(Loc::Face(a));
-            let loc = g.position(
-                Loc::Face(a),
-                idx % d[0],
-                (idx / d[0]) % d[1],
-                idx / (d[0] * d[1]),
-            );
+            let loc = g.position_at(Loc::Face(a), idx);
             return Err(FluidError::Unstable {
                 step: self.steps + 1,
                 t: t_new_ns as f64 * 1e-9,
@@ -815,14 +810,7 @@ impl<T: Real> FluidSolver<T> {
                 .max_by(|x, y| x.max.total_cmp(&y.max))
                 .copied()
                 .unwrap_or_default();
-            let d = g.dims(Loc::Face(worst.axis));
-            let idx = worst.argmax;
-            let loc = g.position(
-                Loc::Face(worst.axis),
-                idx % d[0],
-                (idx / d[0]) % d[1],
-                idx / (d[0] * d[1]),
-            );
+            let loc = g.position_at(Loc::Face(worst.axis), worst.argmax);
             return Err(FluidError::Unstable {
                 step: self.steps + 1,
                 t: t_new_ns as f64 * 1e-9,
@@ -857,12 +845,12 @@ impl<T: Real> FluidSolver<T> {
         let g = self.grid;
         for a in 0..3 {
             if let Some(idx) = self.ustar.c[a].iter().position(|v| !v.is_finite()) {
-                let d = g.dims(Loc::Face(a));
                 return Some(FluidError::Unstable {
                     step: self.steps + 1,
                     t: self.time() + dt,
-                    location: g.position(Loc::Face(a), idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])),
-                    cfl: f64::NAN,
+                    location: g.position_at(Loc::Face(a), idx),
+                    // uⁿ is finite (it passed last step's scan): its CFL number.
+                    cfl: dt * (0..3).map(|b| field::max_abs(&self.u.c[b])).sum::<f64>() / g.h,
                     dt,
                     dt_stable: self.dt_stable(self.u.max_abs() * 3.0),
                     what: format!("non-finite predicted velocity component {a} (from the velocity, the body force or a penalty)"),
@@ -956,7 +944,7 @@ impl<T: Real> std::fmt::Display for FluidSolver<T> {
 
 /// Whether face `idx` of component `a` lies outside the mask (both neighbouring cells outside).
 fn face_outside(g: &Grid, a: usize, d: [usize; 3], idx: usize, outside: &[u8]) -> bool {
-    let mut q = [idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])];
+    let mut q = Grid::unindex(d, idx);
     let hi = q[a] < g.n[a] && outside[Grid::index(g.n, q[0], q[1], q[2])] != 0 || q[a] == g.n[a];
     if !hi {
         return false;
@@ -995,26 +983,6 @@ fn patch_outflow<T: Real>(g: &Grid, b: &Boundary, u: &FaceField<T>, out: &mut [f
     }
 }
 
-/// rhs_c = scale · Σ_a (u_a(c + e_a) − u_a(c)).
-fn assemble_rhs<T: Real>(g: &Grid, u: &FaceField<T>, scale: T, rhs: &mut [T]) {
-    let n = g.n;
-    let d = [0, 1, 2].map(|a| g.dims(Loc::Face(a)));
-    rhs.par_chunks_mut(n[0] * n[1])
-        .enumerate()
-        .for_each(|(k, plane)| {
-            for j in 0..n[1] {
-                let ux = &u.c[0][Grid::index(d[0], 0, j, k)..];
-                let vy0 = &u.c[1][Grid::index(d[1], 0, j, k)..];
-                let vy1 = &u.c[1][Grid::index(d[1], 0, j + 1, k)..];
-                let wz0 = &u.c[2][Grid::index(d[2], 0, j, k)..];
-                let wz1 = &u.c[2][Grid::index(d[2], 0, j, k + 1)..];
-                let row = &mut plane[n[0] * j..n[0] * (j + 1)];
-                for i in 0..n[0] {
-                    row[i] = scale * (ux[i + 1] - ux[i] + vy1[i] - vy0[i] + wz1[i] - wz0[i]);
-                }
-            }
-        });
-}
 
 /// One row of interior faces of component a for [`project`]: u*, and p in the cells above
 /// and below each face along a.

@@ -757,9 +757,14 @@ fn non_finite_force_is_located() {
     let d = g.dims(Loc::Face(1));
     f.c[1][Grid::index(d, 3, 4, 5)] = f64::NAN;
     match s.step(1e-4, &f) {
-        Err(FluidError::Unstable { location, what, .. }) => {
+        Err(e @ FluidError::Unstable { .. }) => {
+            let FluidError::Unstable { location, cfl, dt_stable, ref what, .. } = e else { unreachable!() };
             let x = g.position(Loc::Face(1), 3, 4, 5);
             assert_eq!(location, x, "{what}");
+            // uⁿ = 0 here: its CFL number is 0, and the message carries no NaN.
+            assert_eq!(cfl, 0.0, "{e}");
+            assert!(dt_stable.is_finite() && dt_stable > 0.0, "{e}");
+            assert!(!e.to_string().contains("NaN"), "{e}");
         }
         other => panic!("expected Unstable, got {other:?}"),
     }

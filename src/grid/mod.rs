@@ -79,6 +79,19 @@ impl Grid {
         i + d[0] * (j + d[1] * k)
     }
 
+    /// (i, j, k) of the linear index `idx` in an array with dims `d` (the inverse of
+    /// [`Grid::index`]).
+    #[inline]
+    pub fn unindex(d: [usize; 3], idx: usize) -> [usize; 3] {
+        [idx % d[0], (idx / d[0]) % d[1], idx / (d[0] * d[1])]
+    }
+
+    /// Physical position (cm) of the sample with linear index `idx` in the array at `loc`.
+    pub fn position_at(&self, loc: Loc, idx: usize) -> [f64; 3] {
+        let [i, j, k] = Self::unindex(self.dims(loc), idx);
+        self.position(loc, i, j, k)
+    }
+
     /// Physical position (cm) of the sample (i, j, k) at `loc`.
     pub fn position(&self, loc: Loc, i: usize, j: usize, k: usize) -> [f64; 3] {
         let mut off = [0.5, 0.5, 0.5];

@@ -280,8 +280,19 @@ impl std::fmt::Display for FsiSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {:.3e} s, viscous limit {:.3e} s; set by: {}), {:.4} s simulated in {:.1} s wall",
-            self.name, self.precision, self.steps, self.dt, self.dt_ib_estimate, self.dt_cfl, self.dt_viscous, self.dt_limit, self.simulated, self.wall_seconds
+            "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {}, viscous limit {:.3e} s; set by: {}), {:.4} s simulated in {:.1} s wall",
+            self.name,
+            self.precision,
+            self.steps,
+            self.dt,
+            self.dt_ib_estimate,
+            // A fixed Δt has no reference speed, so no a-priori CFL limit (the CFL number
+            // itself is still checked every step).
+            if self.dt_cfl.is_finite() { format!("{:.3e} s", self.dt_cfl) } else { "not set (fixed Δt)".into() },
+            self.dt_viscous,
+            self.dt_limit,
+            self.simulated,
+            self.wall_seconds
         )?;
         if self.resumed > 0 {
             writeln!(f, "  resumed from a checkpoint {} time(s); wall and phase times count every segment", self.resumed)?;
