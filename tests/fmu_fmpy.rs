@@ -11,16 +11,10 @@
 //! `$CUSP_PYTHON`, else target/venv/bin/python. Without it the test prints why and passes,
 //! except under CI (env `CI` set), where it fails.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn python() -> Option<PathBuf> {
-    let p = std::env::var_os("CUSP_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("target/venv/bin/python"));
-    let ok = Command::new(&p).args(["-c", "import fmpy, fmuloader"]).output().is_ok_and(|o| o.status.success());
-    ok.then_some(p)
-}
 
 /// The cdylib next to the test binaries (target/<profile>/libcusp_fmu.so).
 fn fmu_binary() -> Option<PathBuf> {
@@ -36,12 +30,7 @@ fn cusp(args: &[&str], binary: &Path) {
 
 #[test]
 fn shipped_fmus_pass_fmpy_and_fmuloader() {
-    let Some(py) = python() else {
-        let msg = "SKIP fmu_fmpy: no Python with fmpy and fmuloader (set CUSP_PYTHON or run scripts/test)";
-        assert!(std::env::var_os("CI").is_none(), "{msg}");
-        eprintln!("{msg}");
-        return;
-    };
+    let Some(py) = common::python_with("fmu_fmpy", "fmpy, fmuloader") else { return };
     let binary = fmu_binary().expect("libcusp_fmu.so not built next to the cusp binary; run `cargo build -p fmu` (cargo test --workspace builds it)");
     let root = lpn::scratch::ScratchDir::new("fmu-test");
     let (coarse, fine) = (root.join("coarse"), root.join("fine"));

@@ -232,9 +232,9 @@ fn a_run_that_blows_up_leaves_the_state_that_did_it() {
     let opts = RunOptions { dt: DtChoice::Fixed(10.0 * est), ..tiny_opts(400) };
     let e = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts, Some(&d)).unwrap_err().to_string();
     assert!(e.contains("unstable") || e.contains("marker"), "{e}");
-    // Legacy VTK for the fluid (named .vtk so that ParaView picks the legacy reader), XML
-    // PolyData for the markers.
-    for (f, magic) in [("failure_fluid.vtk", &b"# vtk DataFile Version 3.0"[..]), ("failure_structures.vtp", &b"<VTKFile type=\"PolyData\""[..])] {
+    // Legacy VTK for both (named .vtk so that ParaView picks the legacy reader); the
+    // structures with their links as lines.
+    for (f, magic) in [("failure_fluid.vtk", &b"DATASET STRUCTURED_POINTS"[..]), ("failure_structures.vtk", &b"DATASET POLYDATA\nPOINTS"[..]), ("failure_structures.vtk", &b"\nLINES "[..])] {
         assert!(e.contains(f), "the error does not name {f}: {e}");
         let bytes = std::fs::read(d.join(f)).unwrap();
         assert!(bytes.windows(magic.len()).any(|w| w == magic), "{f} is not the VTK file it should be");

@@ -5,7 +5,8 @@
 //! spring as a line cell, and
 //!
 //! - point data: `force` (dyn, 3 components), `velocity` (cm/s) when given, `target` (1 where
-//!   the point is tethered);
+//!   the point is tethered), `structure` (the structure's index; the header line lists the
+//!   names, e.g. `0 valve, 1 aorta`);
 //! - cell data: `element` (0 vertex, 1 link, 2 spring), `tension` (dyn; 0 on vertices).
 //!
 //! This writer lives here rather than in `output` because `ib` sits below `output` in the
@@ -31,7 +32,11 @@ pub fn write_structures(path: impl AsRef<Path>, title: &str, model: &ForceModel,
         return Err(IbError::Output { path: path.display().to_string(), message: format!("{n} points in the model, {} positions, {} forces given", x.len(), force.len()) });
     }
     let mut s = String::with_capacity(64 * n + 64 * (model.links().len() + model.springs().len()));
-    let title: String = title.chars().filter(|c| *c != '\n').take(250).collect();
+    // The legacy header line holds at most 256 characters: the title, then the structures'
+    // names in the order of the `structure` scalar.
+    let names: Vec<String> = model.names().iter().enumerate().map(|(k, n)| format!("{k} {n}")).collect();
+    let title = format!("{title}; structure: {}", names.join(", "));
+    let title: String = title.chars().filter(|c| *c != '\n' && *c != '\r').take(255).collect();
     let _ = writeln!(s, "# vtk DataFile Version 3.0\n{title}\nASCII\nDATASET POLYDATA");
     let _ = writeln!(s, "POINTS {n} double");
     for p in x {
@@ -93,6 +98,12 @@ pub fn write_structures(path: impl AsRef<Path>, title: &str, model: &ForceModel,
     s.push_str("SCALARS target int 1\nLOOKUP_TABLE default\n");
     for t in tethered {
         s.push_str(if t == 1 { "1\n" } else { "0\n" });
+    }
+    s.push_str("SCALARS structure int 1\nLOOKUP_TABLE default\n");
+    for k in 0..model.names().len() {
+        for _ in model.range(k) {
+            let _ = writeln!(s, "{k}");
+        }
     }
     let io = |e: std::io::Error| IbError::Output { path: path.display().to_string(), message: e.to_string() };
     let mut f = std::fs::File::create(path).map_err(io)?;

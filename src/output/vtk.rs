@@ -6,7 +6,8 @@
 //!   draws each cell as the voxel it is. Velocity must be averaged from the faces to the centres
 //!   by the caller and passed with 3 components.
 //! - [`write_polydata`]: a `.vtp` `PolyData` file with points, line cells, polygon cells and
-//!   point fields.
+//!   point fields; every point that no line or polygon uses is a vertex cell (so ParaView,
+//!   which draws cells, shows it).
 //! - [`write_stl`] / [`write_stl_ascii`]: triangle meshes.
 //!
 //! Layout follows the VTK XML file format ("VTK File Formats", Kitware, VTK 9 user guide §19):
@@ -74,7 +75,8 @@ pub fn write_image_data_with(
     w.finish()
 }
 
-/// Write points, line cells, polygon cells and point fields as a `.vtp` file (base64 binary).
+/// Write points, line cells, polygon cells and point fields as a `.vtp` file (base64 binary);
+/// the points no line or polygon uses become vertex cells.
 pub fn write_polydata(
     path: impl AsRef<Path>,
     points: &[[f64; 3]],
@@ -117,13 +119,19 @@ pub fn write_polydata_with(
         }
     }
     check_fields(path, "point", np, point_fields)?;
+    // A point that no line or polygon uses gets a vertex cell: ParaView draws cells, so a bare
+    // point (a wall target, a marker without links) would otherwise be invisible.
+    let mut used = vec![false; np];
+    lines.iter().flatten().chain(polys.iter().flatten()).for_each(|&v| used[v as usize] = true);
+    let verts: Vec<i64> = (0..np as i64).filter(|&i| !used[i as usize]).collect();
 
     let mut w = XmlOut::create(path)?;
     w.line("<?xml version=\"1.0\"?>")?;
     w.line("<VTKFile type=\"PolyData\" version=\"1.0\" byte_order=\"LittleEndian\" header_type=\"UInt64\">")?;
     w.line("  <PolyData>")?;
     w.line(&format!(
-        "    <Piece NumberOfPoints=\"{np}\" NumberOfVerts=\"0\" NumberOfLines=\"{}\" NumberOfStrips=\"0\" NumberOfPolys=\"{}\">",
+        "    <Piece NumberOfPoints=\"{np}\" NumberOfVerts=\"{}\" NumberOfLines=\"{}\" NumberOfStrips=\"0\" NumberOfPolys=\"{}\">",
+        verts.len(),
         lines.len(),
         polys.len()
     ))?;
@@ -136,6 +144,11 @@ pub fn write_polydata_with(
     let flat: Vec<f64> = points.iter().flatten().copied().collect();
     w.f64_array("Points", 3, &flat, encoding)?;
     w.line("      </Points>")?;
+    w.line("      <Verts>")?;
+    let offs: Vec<i64> = (1..=verts.len() as i64).collect();
+    w.i64_array("connectivity", &verts, encoding)?;
+    w.i64_array("offsets", &offs, encoding)?;
+    w.line("      </Verts>")?;
     w.line("      <Lines>")?;
     let conn: Vec<i64> = lines.iter().flatten().map(|&v| v as i64).collect();
     let offs: Vec<i64> = (1..=lines.len() as i64).map(|c| 2 * c).collect();

@@ -547,20 +547,21 @@ impl Rows {
     }
 }
 
-/// The fluid (`<stem>_fluid.vtk`, legacy VTK: the extension tells ParaView which reader) and the
-/// marker positions (`<stem>_structures.vtp`, XML PolyData).
+/// The fluid (`<stem>_fluid.vtk`) and the structures (`<stem>_structures.vtk`: every marker a
+/// vertex, every link and spring a line with its tension, the last step's forces and marker
+/// velocities, target and structure flags; `ib::vtk`), both legacy VTK, which ParaView opens
+/// by the extension.
 fn write_snapshot<T: Real>(a: &Assembly<T>, stem: &Path) -> Result<[PathBuf; 2]> {
     let name = stem.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
-    let (f, sf) = (stem.with_file_name(format!("{name}_fluid.vtk")), stem.with_file_name(format!("{name}_structures.vtp")));
+    let (f, sf) = (stem.with_file_name(format!("{name}_fluid.vtk")), stem.with_file_name(format!("{name}_structures.vtk")));
     a.ib.fluid().write_vtk(&f)?;
-    let st = Structure { name: "markers".into(), points: a.ib.positions().to_vec(), ..Default::default() };
-    crate::output::vtk::write_structure(&sf, &st)?;
+    a.ib.write_vtk(&sf)?;
     Ok([f, sf])
 }
 
 /// One IB step. When it fails (the instability check, a marker leaving the grid), the state it
 /// left — the velocity that tripped the check, the markers — is written next to the outputs as
-/// `failure_fluid.vtk` / `failure_structures.vtp`, and the error names them: where and how a
+/// `failure_fluid.vtk` / `failure_structures.vtk`, and the error names them: where and how a
 /// run blew up can be looked at, not just read.
 fn step_or_dump<T: Real>(a: &mut Assembly<T>, dt: f64, out: Option<&Path>) -> Result<crate::ib::IbStepReport> {
     let e = match a.ib.step(dt) {
