@@ -241,6 +241,29 @@ fn a_run_that_blows_up_leaves_the_state_that_did_it() {
     }
 }
 
+/// A fixed `time.dt` above the a-priori IB bound is allowed (the bound is conservative) but
+/// warned about before the run starts, with the ratio; at or below it, no warning.
+#[test]
+fn a_fixed_dt_above_the_ib_bound_is_warned_about() {
+    let Scene::Tube(s) = scene("valve-in-tube.toml") else { panic!() };
+    let mut a = s.build_with::<f64>(0.2).unwrap();
+    let bound = a.ib.stable_dt().unwrap().dt;
+    assert!(fsi::fixed_dt_warning(DtChoice::Fixed(bound), bound).is_none());
+    assert!(fsi::fixed_dt_warning(DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, bound).is_none());
+    let w = fsi::fixed_dt_warning(DtChoice::Fixed(1.5 * bound), bound).unwrap();
+    assert!(w.starts_with("warning:") && w.contains("1.50×") && w.contains("instability error"), "{w}");
+    let d = lpn::scratch::ScratchDir::new("scene-fixed-dt");
+    let dt = format!("time.dt={:e}", 1.2 * bound);
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cusp"))
+        .args(["run", "scenes/valve-in-tube.toml", "--quiet", "--in-process", "--rung", "0.2", "--beats", "0.0002", "--set", &dt, "-o"])
+        .arg(&*d)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("warning: the fixed time.dt") && stderr.contains("1.20×"), "{stderr}");
+}
+
 /// `cusp run --resume` over Zenoh: a run of 11 steps with a checkpoint after every step (the
 /// circulation in a separate `cusp lpn serve` saved each time), then resumed with `--beats`
 /// doubled, writes the same pressures_flows.csv as one uninterrupted 22-step run; the resume

@@ -434,6 +434,18 @@ pub fn choose_dt<T: Real>(a: &mut Assembly<T>, dt: DtChoice) -> Result<DtChosen>
     }
 }
 
+/// A fixed Δt above the a-priori IB bound may still be stable (the bound is conservative), so
+/// the run goes ahead; this says so before it starts, with what happens if it is not.
+pub fn fixed_dt_warning(dt: DtChoice, ib_bound: f64) -> Option<String> {
+    match dt {
+        DtChoice::Fixed(d) if d > ib_bound => Some(format!(
+            "warning: the fixed time.dt = {d:.3e} s is {:.2}× the a-priori IB stable-Δt bound {ib_bound:.3e} s. The bound is conservative (measured limits are 1.7–2.2× it), so the run goes ahead; an unstable step stops it with an instability error naming the step, the place and a stable Δt, and the state it left is written for ParaView. time.dt = \"auto\" picks Δt from the limits.",
+            d / ib_bound
+        )),
+        _ => None,
+    }
+}
+
 /// What [`choose_dt`] chose (s) and which limit set it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DtChosen {
@@ -589,6 +601,9 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     let fingerprint = fingerprint(a);
     let chosen = choose_dt(a, opts.dt)?;
     let (dt, dt_est, dt_cfl) = (chosen.dt, chosen.ib, chosen.cfl);
+    if let Some(w) = fixed_dt_warning(opts.dt, dt_est) {
+        eprintln!("{w}");
+    }
     let setup_seconds = wall0.elapsed().as_secs_f64();
     let dt_ns = (dt * 1e9).round() as i64;
     let period_ns = (opts.period * 1e9).round() as i64;
