@@ -1496,9 +1496,8 @@ impl Transfer {
         let ax = &self.ax;
         let one = T::ONE;
         let Level { x: xc, t1, .. } = coarse;
-        if t1.len() < c0 * f1 * f2 {
-            t1.resize(c0 * f1 * f2, T::ZERO);
-        }
+        // Every coarse level's t1 holds c0 × f1 × f2 (the restriction's x pass).
+        let t1 = &mut t1[..c0 * f1 * f2];
         let xc = &*xc;
         let Level { x, r, .. } = fine;
         x.par_chunks_mut(f0 * f1)
@@ -1779,6 +1778,7 @@ mod tests {
                 l
             };
             let mut coarse = level(nc, 7919);
+            coarse.t1 = vec![T::ZERO; nc[0] * 2 * nc[1] * 2 * nc[2]];
             let (mut a, mut b) = (level(nc.map(|c| 2 * c), 104_729), level(nc.map(|c| 2 * c), 104_729));
             let tr = Transfer::new(nc);
             tr.prolong_add(&mut coarse, &mut a);
