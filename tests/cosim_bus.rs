@@ -1,4 +1,4 @@
-//! Issue 5 (co-simulation over Zenoh): two real processes in lockstep, recorded to MCAP and
+//! Co-simulation over Zenoh: two real processes in lockstep, recorded to MCAP and
 //! read back by cusp and by Python's `mcap`; a Python peer written from docs/protocol.md;
 //! killing either side. Every session stays on tcp/127.0.0.1 with a fresh port per test.
 #![cfg(feature = "bus")]
@@ -90,7 +90,7 @@ fn tube() -> TubeStandIn {
 
 const DT_NS: i64 = 100_000; // 0.1 ms
 
-// Issue 5: two real processes coupled for 10 000 steps; the MCAP holds exactly one request and
+// Two real processes coupled for 10 000 steps; the MCAP holds exactly one request and
 // one reply per step, in order, reads the same in cusp and in Python's `mcap`, and the remote
 // circulation gives bitwise the pressures of the same model in process.
 #[test]
@@ -166,7 +166,7 @@ fn two_processes_10000_steps_recorded_and_read_by_cusp_and_python() {
     }
 }
 
-// Issue 5: swapping the circulation (native RCR, the RCR as an FMU, a 4-element Windkessel)
+// Swapping the circulation (native RCR, the RCR as an FMU, a 4-element Windkessel)
 // needs no change on the solver side: one function couples them all.
 #[test]
 fn swapping_the_served_circulation_needs_no_solver_change() {
@@ -229,7 +229,7 @@ impl Domain for OutletOnly {
     }
 }
 
-// Issue 5: kill the circulation mid-run: the solver side stops with a clear error within 2 s
+// Kill the circulation mid-run: the solver side stops with a clear error within 2 s
 // and the MCAP holds every exchange before the kill.
 #[test]
 fn killing_the_circulation_stops_the_solver_within_2_s_and_keeps_the_recording() {
@@ -258,7 +258,7 @@ fn killing_the_circulation_stops_the_solver_within_2_s_and_keeps_the_recording()
     eprintln!("noticed the kill after {waited:?}: {err}");
 }
 
-// Issue 5: kill the solver side: the circulation notices and exits cleanly.
+// Kill the solver side: the circulation notices and exits cleanly.
 #[test]
 fn killing_the_solver_makes_the_circulation_exit_cleanly() {
     // Make a short recording to drive a solver-side process (`cusp replay --remote`, paced).
@@ -309,7 +309,7 @@ fn a_peer_tied_to_a_parent_pid_exits_when_the_parent_ends() {
     assert!(err.contains(&format!("parent process {} ended", parent.id())) && err.contains("after 0 steps"), "{err}");
 }
 
-// Issue 5: a peer written in Python with eclipse-zenoh, following docs/protocol.md, couples
+// A peer written in Python with eclipse-zenoh, following docs/protocol.md, couples
 // with the solver side (which starts connecting before the peer is up), refuses a bad port, and
 // computes what its documented model computes.
 #[test]

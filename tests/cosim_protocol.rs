@@ -1,4 +1,4 @@
-//! Issue 5 (co-simulation): the protocol, the recorder, replay and the coupling schemes,
+//! Co-simulation: the protocol, the recorder, replay and the coupling schemes,
 //! without a network. Transports are swapped under one `&mut dyn Circulation`; the loopback
 //! transport runs the full encode → serve → decode path of docs/protocol.md in process.
 
@@ -74,7 +74,7 @@ fn run_pressures(circ: &mut dyn Circulation, scheme: Scheme, steps: u64) -> Vec<
     out
 }
 
-// Issue 5: swapping the transport needs no change on the solver side, and the protocol path
+// Swapping the transport needs no change on the solver side, and the protocol path
 // gives bitwise the same pressures as the model in process.
 #[test]
 fn loopback_transport_matches_in_process_bitwise() {
@@ -103,7 +103,7 @@ fn error_code(server: &mut Server, bytes: &[u8]) -> (ErrorCode, String) {
     }
 }
 
-// Issue 5: malformed messages, a wrong step number, an unknown port: clear errors, and the
+// Malformed messages, a wrong step number, an unknown port: clear errors, and the
 // circulation keeps serving with its state untouched.
 #[test]
 fn server_refuses_bad_requests_clearly_and_keeps_its_state() {
@@ -143,7 +143,7 @@ fn server_refuses_bad_requests_clearly_and_keeps_its_state() {
     assert!(matches!(decode_reply(&bytes).unwrap(), Reply::Error(_)));
 }
 
-// Issue 5: the solver side reports a refused step as an error naming the step.
+// The solver side reports a refused step as an error naming the step.
 #[test]
 fn remote_surfaces_error_replies() {
     let mut r = Remote::hello(Loopback::new(Box::new(model("rcr"))), "test").unwrap();
@@ -156,7 +156,7 @@ fn remote_surfaces_error_replies() {
     assert_eq!(PROTOCOL_VERSION, "cusp-cosim/1");
 }
 
-// Issue 5: the recording holds exactly one request and one reply per step, in order, with
+// The recording holds exactly one request and one reply per step, in order, with
 // log time = simulated time; replaying it against the same model is bitwise identical and
 // against another model reports a nonzero difference.
 #[test]
@@ -203,7 +203,7 @@ fn record_then_replay_bitwise_and_against_another_model() {
     assert!(w.identical());
 }
 
-// Issue 5: a writer that dies leaves a file whose every exchange up to the crash is readable.
+// A writer that dies leaves a file whose every exchange up to the crash is readable.
 #[test]
 fn crashed_recording_is_readable_up_to_the_crash() {
     let path = tmp("crash.mcap");
@@ -324,7 +324,7 @@ fn grows(scheme: Scheme, dt_ns: i64, l: f64, r: f64) -> bool {
     }
 }
 
-// Issue 5: "measure where explicit stops being stable". The observed limit of the explicit
+// Where explicit coupling stops being stable. The observed limit of the explicit
 // scheme matches the exact linear analysis (bisection on ρ(M) = 1), and the implicit scheme
 // stays stable well beyond it.
 #[test]
@@ -353,7 +353,7 @@ fn explicit_stability_limit_matches_analysis_and_implicit_is_stable_beyond() {
     assert!(!grows(implicit, ns(3.0 * dt_crit), l, r));
 }
 
-// Issue 5: the implicit scheme converges to the monolithic solution: with the tube + RCR the
+// The implicit scheme converges to the monolithic solution: with the tube + RCR the
 // converged partitioned step equals solving the coupled backward-Euler system directly.
 #[test]
 fn implicit_scheme_converges_to_the_monolithic_step() {
@@ -387,7 +387,7 @@ fn implicit_scheme_converges_to_the_monolithic_step() {
     }
 }
 
-// Issue 5: golden recording. recordings/rcr_explicit.mcap was made by this test with
+// Golden recording. recordings/rcr_explicit.mcap was made by this test with
 // `CUSP_REGENERATE=1 cargo test --test cosim_protocol golden`; replaying it against the shipped
 // rcr.toml must reproduce every recorded pressure bitwise (a change in lpn's numbers, the
 // protocol's float encoding or the recorder's layout fails here).
@@ -435,7 +435,7 @@ fn package_fmu(name: &str) -> Option<(lpn::scratch::ScratchFile, PathBuf)> {
     Some((out, fmu))
 }
 
-// Issue 5: the RCR as an FMU loaded in process gives bitwise the native model's pressures under
+// The RCR as an FMU loaded in process gives bitwise the native model's pressures under
 // the same solver code, explicit and implicit (the latter exercises FMU state get/set rollback).
 #[test]
 fn fmu_circulation_matches_native_bitwise() {

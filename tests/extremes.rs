@@ -1,4 +1,4 @@
-//! Issue 9: the extremes matrix. Every case either stays stable with finite, physically sane
+//! The extremes matrix. Every case either stays stable with finite, physically sane
 //! numbers (bounds stated per case) or stops with the typed instability error whose message
 //! names the step, the time, the place and the stable-Δt estimate: never a NaN, never a panic.
 //!

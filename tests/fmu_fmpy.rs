@@ -1,4 +1,4 @@
-//! Issue 4 (FMU export): every shipped lpn model exported by `cusp fmu --all`, FMI 2 and 3,
+//! FMU export: every shipped lpn model exported by `cusp fmu --all`, FMI 2 and 3,
 //! checked by importers nobody here wrote — fmpy (validate_fmu, simulate_fmu co-simulation
 //! and model exchange, FMU state) and fmuloader (ctypes) — in tests/python/fmu_fmpy.py.
 //!

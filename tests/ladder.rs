@@ -121,7 +121,7 @@ fn tiny_ladder_writes_five_rows_with_a_finite_baseline_and_reuses_them() {
         assert!(l1.ends_with("\"ok (reused)\""), "{l1}");
     }
     // An interrupted variant: dt-half run by hand to half its beats with a checkpoint after
-    // every step, its summary then lost (as when a session ends mid-run). --reuse continues it
+    // every step, its summary then lost (as when a job is killed mid-run). --reuse continues it
     // from the checkpoint, and its row equals the uninterrupted run's (the resumed run repeats
     // the same arithmetic, so the figures agree to the last digit).
     let j: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(dir.join("dt-half/summary.json")).unwrap()).unwrap();

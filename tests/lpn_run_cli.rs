@@ -1,4 +1,4 @@
-//! Issue 3: `cusp lpn run` — svZeroD JSON with svZeroD's columns, native TOML with port flows.
+//! `cusp lpn run` — svZeroD JSON with svZeroD's columns, native TOML with port flows.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,4 +1,4 @@
-//! Output writers (issue 8, part A): the VTK XML files parse as well-formed XML with the
+//! Output writers: the VTK XML files parse as well-formed XML with the
 //! structure ParaView expects and their arrays decode to the exact values written; STL
 //! round-trips; charts, heat maps and 3D renders produce PNGs of the requested size.
 //!

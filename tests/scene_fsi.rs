@@ -1,5 +1,5 @@
 //! The 3D scenes on tiny grids: strict files, what a scene builds, a short coupled run, and a
-//! short run over Zenoh with its MCAP recording (issue 8).
+//! short run over Zenoh with its MCAP recording.
 //!
 //! Every run here is a few dozen steps on the coarsest rung (Δx = 0.2 cm); the whole file runs
 //! in well under a minute on 2 cores.

@@ -1,4 +1,4 @@
-//! Issue 9: the measured stability boundary of the explicit IB step against Δx and against the
+//! The measured stability boundary of the explicit IB step against Δx and against the
 //! structure's stiffness, beside the a-priori estimates (`scene::stability::auto_dt`: the
 //! Gershgorin bound of `ib::stability::stable_dt`, the power-iteration estimate, CFL, viscous).
 //!

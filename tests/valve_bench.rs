@@ -1,4 +1,4 @@
-//! Benchmark (issue 7): time to build each valve at the resolutions of Δx = 0.1 and 0.05 cm
+//! Benchmark: time to build each valve at the resolutions of Δx = 0.1 and 0.05 cm
 //! (N = 192, 384), all in one run so the ratios are comparable on a shared machine.
 //!
 //! ```text

@@ -1,4 +1,4 @@
-//! Issue 7: the design-based valve models — loaded solve, material, open state, bicuspid fusion,
+//! The design-based valve models — loaded solve, material, open state, bicuspid fusion,
 //! layers. Each test names the invariant it protects and why its tolerance is what it is.
 //!
 //! Run: `cargo test --no-default-features --test valve_construction -- --nocapture`
@@ -242,7 +242,7 @@ fn open_valve_under_load_closes_onto_the_design() {
     assert!(d > 0.05);
 }
 
-/// Three layers 0.022 cm apart, κ split over the layers, targets and cross springs as §1.8;
+/// Three layers 0.022 cm apart, κ split over the layers, targets and cross springs as in the authors' export;
 /// links of 2·ds or longer split into pieces that each keep the original strain (so the chain
 /// carries the original force); the scaffold is all targets.
 #[test]

@@ -1,4 +1,4 @@
-//! Issue 7: pictures of the four valves, each open (the FSI initial state) and closed under
+//! Pictures of the four valves, each open (the FSI initial state) and closed under
 //! 60 mmHg (the tricuspid design, and each bicuspid valve loaded through its material).
 //!
 //! `pictures_render` (default run) draws a coarse valve and checks the image shows it.

@@ -1,4 +1,4 @@
-//! The synthetic aorta (issue 8, part B): the surface is a watertight tube open at exactly the
+//! The synthetic aorta: the surface is a watertight tube open at exactly the
 //! inlet and outlet loops, which lie on the x+ and z+ box faces; the flood fill finds the lumen
 //! without leaking to the box; the interior agrees with the analytic shape; the valve placement
 //! puts the commissures where the sinus bulges vanish.

@@ -1,4 +1,4 @@
-//! Import of a user's vessel surface (issue 8, part B): the synthetic aorta written as STL
+//! Import of a user's vessel surface: the synthetic aorta written as STL
 //! (binary and ASCII) and VTP (base64 and ASCII) and read back gives the same interior mask and
 //! patches as the original surface; bad meshes are refused with a message that says why.
 

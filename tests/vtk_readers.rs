@@ -1,4 +1,4 @@
-//! Issue 6 (VTK output that ParaView opens): the files cusp writes for ParaView, read back with
+//! VTK output that ParaView opens: the files cusp writes for ParaView, read back with
 //! VTK's own readers (the `vtk` wheel: the library ParaView is built on) in
 //! tests/python/read_vtk.py, and every value compared with what cusp wrote.
 //!

@@ -1,4 +1,4 @@
-//! Issue 2: the 0D scene (default circulation closed by a 0D aortic valve) reaches a periodic
+//! The 0D scene (default circulation closed by a 0D aortic valve) reaches a periodic
 //! state with physiological aortic pressures, writes its CSV / PNG / summary, and its scene
 //! file is strict.
 

@@ -815,7 +815,7 @@ impl Instance {
 
 #[cfg(test)]
 mod tests {
-    //! Issue 4: the instance state machine, CS stepping, FMU state and resource handling,
+    //! The instance state machine, CS stepping, FMU state and resource handling,
     //! on the shipped lpn models (no importer involved; tests/fmu_fmpy.rs covers those).
     use super::*;
     use lpn::{Circulation, Model};

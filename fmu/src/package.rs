@@ -268,7 +268,7 @@ fn row(s: &mut String, t: f64, v: &[f64]) {
 
 #[cfg(test)]
 mod tests {
-    //! Issue 4: the .fmu layout and the cross-check companions (no importer needed).
+    //! The .fmu layout and the cross-check companions (no importer needed).
     use super::*;
     use std::io::Read;
 

@@ -296,7 +296,7 @@ fn fmi3(h: &Header, t: &VariableTable) -> String {
 
 #[cfg(test)]
 mod tests {
-    //! Issue 4: modelDescription.xml comes from the variable table alone.
+    //! `modelDescription.xml` comes from the variable table alone.
     use super::*;
     use crate::vars::VariableTable;
 

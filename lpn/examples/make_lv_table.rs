@@ -1,5 +1,5 @@
 //! Writes lpn/models/lv_pressure.csv, the project's ventricular pressure table, from the
-//! published control points and smoothing (reference-model.md §6; lpn::waveform).
+//! published control points and smoothing (docs/method.md, "The circulation"; lpn::waveform).
 //!
 //! Run: `cargo run -p lpn --example make_lv_table` (optionally give an output path).
 

@@ -20,7 +20,7 @@
 //! r_d = 1287.646
 //! p0_mmHg = 94                          # a pressure may be given in dyn/cm² (`p0`) or mmHg (`p0_mmHg`)
 //!
-//! [startup_ramp]                        # optional (reference-model.md §2.6)
+//! [startup_ramp]                        # optional (docs/method.md, "The circulation")
 //! port = "aorta"                        # whose pressure is ramped
 //! duration = 0.1                        # s; the network's states are held until then
 //! from_port = "lv"                      # start value: that port's pressure at t0 (or `from` / `from_mmHg`)

@@ -455,7 +455,7 @@ mod tests {
         ]
     }
 
-    // Issue 5: floats cross the wire bit-exactly (replay must reproduce pressures bitwise).
+    // Floats cross the wire bit-exactly (replay must reproduce pressures bitwise).
     #[test]
     fn step_request_round_trips_bitwise() {
         let values = [0.1 + 0.2, -1.0e-300, 93.33333333333333, f64::MIN_POSITIVE, 1.0 / 3.0];

@@ -1,7 +1,7 @@
 //! The project's ventricular pressure waveform, built from published control points.
 //!
-//! Reference: reference-model.md §6 (control points hand-traced from Yellin 1989, with the
-//! systolic plateau raised by 15 mmHg as in the TAV/BAV runs of Kaiser et al.).
+//! Reference: docs/method.md, "The circulation" (control points hand-traced from Yellin 1989,
+//! with the systolic plateau raised by 15 mmHg as in the TAV/BAV runs of Kaiser et al.).
 //!
 //! Construction:
 //! 1. `P_pl(t)`: the periodic piecewise-linear interpolant of the control points over one
@@ -164,7 +164,7 @@ mod tests {
         }
     }
 
-    // The mean over a period is exactly the piecewise-linear mean (42.41 mmHg per §6).
+    // The mean over a period is exactly the piecewise-linear mean (42.41 mmHg, docs/method.md).
     // Trapezoid on 1 ms rows of a C¹ periodic function is spectrally accurate: 1e-9.
     #[test]
     fn lv_summary_numbers() {
@@ -173,7 +173,7 @@ mod tests {
         let mean = rows[..rows.len() - 1].iter().map(|r| r.1).sum::<f64>() / (rows.len() - 1) as f64;
         let pl_mean = piecewise_linear_mean(&LV_CONTROL_POINTS_MMHG);
         assert!((mean - pl_mean).abs() < 1e-9, "{mean} vs {pl_mean}");
-        // §6 quotes two decimals: 23.30 at 0, max 142.71 at 0.715 s, mean 42.41.
+        // docs/method.md quotes two decimals: 23.30 at 0, max 142.71 at 0.715 s, mean 42.41.
         assert!((w.eval(0.0) - 23.30).abs() < 0.005, "P(0) = {}", w.eval(0.0));
         assert!((mean - 42.41).abs() < 0.005, "mean {mean}");
         let (tmax, pmax) = rows.iter().cloned().fold((0.0, f64::MIN), |a, r| if r.1 > a.1 { r } else { a });

@@ -1,4 +1,4 @@
-//! Issue 2: the remaining blocks against exact solutions — prescribed flow, the RC
+//! The remaining blocks against exact solutions — prescribed flow, the RC
 //! Windkessel, the isovolumic elastance chamber — and BDF2's variable-step form.
 
 use lpn::units::MMHG;

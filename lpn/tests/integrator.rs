@@ -1,4 +1,4 @@
-//! Issue 2: the network integrator (BDF2 with a backward-Euler start) against exact solutions,
+//! The network integrator (BDF2 with a backward-Euler start) against exact solutions,
 //! its observed order, A-/L-stability at extreme parameters, volume conservation, valves, and
 //! exact save/restore.
 
@@ -439,7 +439,7 @@ fn save_restore_is_bitwise_exact() {
     assert!(other.restore(&snap).is_err());
 }
 
-// The start-up ramp (reference-model.md §2.6): for t < 0.1 s the aortic pressure is
+// The start-up ramp (docs/method.md, "The circulation"): for t < 0.1 s the aortic pressure is
 // (1 − t/0.1)·P_LV(0) + (t/0.1)·94 mmHg whatever flows arrive, the Windkessel is held at
 // 94 mmHg, and from 0.1 s it evolves from 94 mmHg (P = P_c + R_p·Q).
 #[test]

@@ -1,5 +1,5 @@
-//! Issue 2: the project's ventricular pressure table, built from the published control points
-//! and smoothing (reference-model.md §6), against the shared reference table.
+//! The project's ventricular pressure table, built from the published control points
+//! and smoothing (docs/method.md, "The circulation"), against the shared reference table.
 
 use lpn::waveform::SmoothedPiecewiseLinear;
 use std::path::PathBuf;

@@ -1,4 +1,4 @@
-//! Issue 2: model files are strict. Bad files (unknown key, missing or negative parameter, a
+//! Model files are strict. Bad files (unknown key, missing or negative parameter, a
 //! table not increasing in time or not periodic) give an error naming file, key and value.
 
 use lpn::{LpnError, Model};

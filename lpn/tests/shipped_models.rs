@@ -1,4 +1,4 @@
-//! Issue 2: the shipped model files load, expose the documented ports, and run.
+//! The shipped model files load, expose the documented ports, and run.
 
 use lpn::{Circulation, Model, PortKind};
 use std::path::Path;

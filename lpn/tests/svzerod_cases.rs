@@ -1,4 +1,4 @@
-//! Issue 3: lpn runs svZeroDSolver models and matches svZeroDSolver's answers.
+//! `lpn` runs svZeroDSolver models and matches svZeroDSolver's answers.
 //!
 //! Runs every case listed in the shared `svzerod/cases/cases.tsv` (svZeroDSolver's own test
 //! inputs and reference results, commit c7b0ca09) and checks it with upstream's rule

@@ -1,4 +1,4 @@
-//! Issue 3: the svZeroD engine on its own — exact solutions, observed order, strict input,
+//! The svZeroD engine on its own — exact solutions, observed order, strict input,
 //! and the coupled `Circulation` view of a model.
 
 use lpn::svzerod::{Model, SvZeroDCirculation, SvZeroDError};

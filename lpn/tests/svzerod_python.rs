@@ -1,4 +1,4 @@
-//! Issue 3: cusp's svZeroD engine against the real svZeroDSolver, on the project's own models.
+//! cusp's svZeroD engine against the real svZeroDSolver, on the project's own models.
 //!
 //! Every `lpn/tests/svzerod_models/*.json` runs through `lpn::svzerod` and through the Python
 //! package `svzerod` (3.2, `svzerod.simulate`) via `scripts/svzerod_run.py`, with the

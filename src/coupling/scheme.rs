@@ -4,7 +4,7 @@
 //! recorded, the scheme cannot tell — and the 3D side as a [`Domain`]: something that, given
 //! the pressures on its ports, advances one step and returns the port flows over that step.
 //!
-//! **Explicit** (the paper's, Kaiser et al. §2; reference-model.md §2.6): step n+1 of the 3D
+//! **Explicit** (the paper's, Kaiser et al. §2; docs/method.md, "Coupling"): step n+1 of the 3D
 //! side sees the pressures the circulation returned at the end of step n, and the circulation
 //! is then advanced with the flows of step n+1:
 //!

@@ -121,7 +121,7 @@ fn run<T: Real>(h: f64, rtol: f64, threads: usize, warm: usize, steps: usize) ->
         // 15, rhs 4, initial residual and norm 5, projection 7; per CG iteration ≈ 47: matvec
         // 2, fused update 6, r·z 2, direction update 3, V-cycle ≈ 34 (8 half sweeps ≈ 23,
         // residual 3, transfers 3.5, coarse levels 1/7 of the fine work). Bandwidth: STREAM
-        // triad 25 GB/s on 1 core, 40 GB/s on 2 (the brief's figures for this machine).
+        // triad 25 GB/s on 1 core, 40 GB/s on 2 (assumed for the 2-core benchmark machine).
         let bytes = std::mem::size_of::<T>() as f64 * (31.0 + 47.0 * iters);
         let bw = if threads == 1 { 25e9 } else { 40e9 };
         Row {

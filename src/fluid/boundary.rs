@@ -7,8 +7,8 @@
 //! - pressure patch with value P (dyn/cm²): tangential velocity 0 and normal traction
 //!   −p + 2μ ∂u_n/∂n = −P. Because u_t = 0 along the patch, ∂u_t/∂t = 0 there and ∇·u = 0
 //!   gives ∂u_n/∂n = 0, so the traction condition reduces to the Dirichlet condition p = P with
-//!   ∂u_n/∂n = 0 for the (free) normal velocity. This is the condition of reference-model.md
-//!   §2.4 (IBAMR's `VelocityBcCoefs_aorta`).
+//!   ∂u_n/∂n = 0 for the (free) normal velocity. This is the condition of the authors'
+//!   set-up (IBAMR's `VelocityBcCoefs_aorta`; docs/method.md, "Boundary conditions").
 //!
 //! A patch is either *fixed* (a constant pressure, e.g. the paper's zero-pressure lower faces)
 //! or a *port* (its pressure is set by the circulation every step and its flow is reported,
@@ -144,8 +144,8 @@ impl BoundaryBuilder {
         }
     }
 
-    /// The paper's layout before the ports are cut in (reference-model.md §2.4): the three
-    /// lower sides x−, y−, z− are zero-pressure patches, the upper three walls.
+    /// The paper's layout before the ports are cut in (docs/method.md, "Boundary conditions"):
+    /// the three lower sides x−, y−, z− are zero-pressure patches, the upper three walls.
     pub fn paper(grid: Grid) -> Self {
         BoundaryBuilder::walls(grid)
             .fixed_pressure_side(Side::X_LO, "open x-", 0.0)

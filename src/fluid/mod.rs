@@ -86,7 +86,7 @@ pub struct FluidParams {
     /// step in the valve-in-tube scene's first 12 steps (1.1–1.6·10⁻⁴ × rtol from 10⁻¹⁰ to
     /// 10⁻⁵; test `pressure_rtol_sets_the_solve_and_the_summary_counts_its_iterations`), and
     /// ≈ 1.7·10⁻⁹ in the aorta scene at 0.2 cm with its ports at 50–120 mmHg (BENCHMARKS.md,
-    /// ladder, round 6, corrected in round 7), against the IB method's own volume error of
+    /// ladder), against the IB method's own volume error of
     /// ≈ 4·10⁻⁶ per step (`laplace_sweep`).
     pub poisson_rtol: f64,
     pub poisson_max_iter: usize,

@@ -34,7 +34,7 @@
 //!   u_n·u_t per unit area. A zero edge flux would leave only the resolved viscous flux
 //!   2νu_t/h, three orders smaller at Δx = 0.1 cm: tangential momentum would pile up in the
 //!   last cell row and blow up at peak systole, which is what the 0.1 cm beats did before
-//!   this closure (BENCHMARKS.md, round 9). The upwind flux is that boundary layer's drag, first
+//!   this closure (BENCHMARKS.md, scenes). The upwind flux is that boundary layer's drag, first
 //!   order in the one row it touches;
 //! - a wall face has u_n = 0 and is not advanced;
 //! - a pressure-patch face advances u_n with ∂u_n/∂n = 0 (ghost = mirror), which also makes

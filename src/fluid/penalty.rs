@@ -1,4 +1,4 @@
-//! # Feedback (penalty) forces of the paper (reference-model.md §2.5)
+//! # Feedback (penalty) forces of the paper (docs/method.md, "Feedback forces")
 //!
 //! Every penalty is a body force f = −η w (u − u_goal) with η = κ_f ρ/Δt, κ_f = ¼ in the
 //! paper, w ∈ [0, 1] a weight, and u taken at the current time level (one cycle per step).
@@ -11,16 +11,16 @@
 //! that stops with [`FluidError::Unstable`](super::FluidError::Unstable). r = κ_f/Δt₀ reproduces
 //! the paper's penalties at Δt₀ exactly, which makes a Δt-refinement study of one fixed model.
 //!
-//! - **Boundary layer (§2.5a)**: faces within `layer_width` of a side; weight
+//! - **Boundary layer**: faces within `layer_width` of a side; weight
 //!   w(d) = ½[1 + cos(π d / layer_width)] for distance d < `layer_width` (0.1 cm in the paper).
-//!   Inside an inlet port's footprint: **flow averaging (§2.5b)**, the normal component pulled to
+//!   Inside an inlet port's footprint: **flow averaging**, the normal component pulled to
 //!   U = Q_in/A_in (Q_in the net flux through the patch), the tangential components to 0. Inside
-//!   an outlet port's footprint: **backflow stabilisation (§2.5c, Bertoglio et al. 2018,
+//!   an outlet port's footprint: **backflow stabilisation (Bertoglio et al. 2018,
 //!   doi:10.1002/cnm.2918)**: the normal component damped to 0 only where it opposes the net
 //!   outlet flux, Q_out·(u·n) < 0, tangential components untouched. Elsewhere on the six sides
 //!   (when `boundary_layer` is on): every component damped to 0.
-//! - **Start-up clamp (§2.5d)**: for t < `startup_until` every other face is damped to 0.
-//! - **Outside the vessel (§2.5e)**: faces both of whose cells lie outside the interior mask
+//! - **Start-up clamp**: for t < `startup_until` every other face is damped to 0.
+//! - **Outside the vessel**: faces both of whose cells lie outside the interior mask
 //!   (a cell bitmap supplied by the caller) are damped to 0.
 //!
 //! A face in a boundary layer is governed by the layer's rule only ("where a force has not
@@ -68,8 +68,8 @@ impl Penalties {
         }
     }
 
-    /// The paper's set (reference-model.md §2.5): all on, η = ρ/(4Δt), 0.1 cm layers, clamp
-    /// for t < 0.1 s.
+    /// The paper's set (docs/method.md, "Feedback forces"): all on, η = ρ/(4Δt), 0.1 cm
+    /// layers, clamp for t < 0.1 s.
     pub fn paper() -> Self {
         Penalties {
             eta_factor: 0.25,

@@ -456,9 +456,9 @@ impl<T: Real> Op<T> {
     /// plane's mask), keeping the others. The end cells of those rows (i = 0, n0 − 1) get a
     /// wrong value there (their x∓ neighbour is the end of the next row), which is not read by
     /// any cell of the colour and is then overwritten with their own value from
-    /// [`Op::gs_cell`]. Against the row-by-row form with strided scalar stores of round 13:
+    /// [`Op::gs_cell`]. Against the earlier row-by-row form with strided scalar stores:
     /// 0.88 → 0.53 ns per cell at n0 = 72, 1.28 → 0.67 at n0 = 24, one thread
-    /// (`bench_sweep_row_length`; BENCHMARKS, fluid solver, round 14). The other rows go through
+    /// (`bench_sweep_row_length`; BENCHMARKS.md, fluid solver). The other rows go through
     /// [`Op::sweep_row`].
     #[inline(always)]
     fn sweep_plane(&self, xp: SharedMut<T>, b: &[T], k: usize, colour: usize) {
@@ -1828,8 +1828,8 @@ mod tests {
     }
 
     /// Time of the f32 half sweep per cell against the row length (1 thread, a cube-ish box of
-    /// Neumann sides): a fixed cost per row shows as time per cell falling with n0. Round 14,
-    /// the same benchmark built on round 13's code, alternated: 0.88 / 0.76 / 1.28 / 1.06 /
+    /// Neumann sides): a fixed cost per row shows as time per cell falling with n0. The same
+    /// benchmark built on the earlier row-by-row sweep, alternated: 0.88 / 0.76 / 1.28 / 1.06 /
     /// 1.88 ns per cell for the five boxes, this code 0.53 / 0.44 / 0.67 / 0.65 / 1.05 (a fit
     /// a + c/n0: about 14 ns a row before, 5 now, and 0.68 → 0.46 ns per cell).
     #[test]

@@ -1164,7 +1164,7 @@ fn swirl_through_outlet() -> Result<(f64, f64, f64), FluidError> {
 /// beyond the initial one by more than the centred scheme's dispersive overshoot (measured
 /// 1.017; 5 % allowed), the last row under the outlet never exceeds the initial maximum
 /// (measured 0.68), and less than 1 % of the tangential energy is left (measured 0.24 %).
-/// With a zero edge flux at the outlet (the closure before round 9) the same run piles the
+/// With a zero edge flux at the outlet (the earlier closure) the same run piles the
 /// swirl up in the last row, |u_y| = 186 cm/s = 3.2× the initial maximum at z = 3.15 cm, and
 /// stops with the CFL error at step 217 — the failure of the 0.1 cm beats at peak systole.
 #[test]

@@ -73,8 +73,8 @@ pub fn synthetic_markers(grid: &Grid) -> Vec<[f64; 3]> {
 }
 
 /// CPU time (s) this process's threads have spent on a CPU, from /proc/self/task/*/schedstat
-/// (Linux; first field, ns). The machine these benchmarks run on is shared by several agents,
-/// so wall time measures the load as much as the code; on-CPU time does not.
+/// (Linux; first field, ns). On a shared machine wall time measures the load as much as the
+/// code; on-CPU time does not.
 pub fn cpu_time() -> f64 {
     let Ok(dir) = std::fs::read_dir("/proc/self/task") else { return f64::NAN };
     dir.filter_map(|e| e.ok())
@@ -250,7 +250,7 @@ fn fsi_steps<T: Real>(grid: &Grid, s: &[Structure], threads: usize, round: usize
 /// markers packed into an 8³ grid whose fields fit in L1. If the operators were bound by the
 /// memory hierarchy, (b) and (d) would be much cheaper than (a). Interpolation and spreading are
 /// timed twice, with the AVX2 + FMA kernels where the CPU has them and with the portable ones. Figures: BENCHMARKS.md,
-/// immersed boundary, round 5.
+/// immersed boundary.
 #[test]
 #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::per_marker_cost -- --ignored --nocapture"]
 fn per_marker_cost() {
@@ -306,7 +306,7 @@ fn per_marker_cost() {
 /// The stencil phase's two parts at the paper box (50k markers), 1 and 2 threads, twice each:
 /// the weights alone (`Stencils::update_weights`) and with the bucketing for spreading
 /// (`Stencils::update`); the difference is the two counting sorts. Figures: BENCHMARKS.md,
-/// immersed boundary, round 15.
+/// immersed boundary.
 #[test]
 #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::stencil_phases -- --ignored --nocapture"]
 fn stencil_phases() {

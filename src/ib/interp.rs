@@ -16,7 +16,7 @@
 //! kernels also sum in f64 and round once at the grid, while the AVX2 kernels (`ib::simd`, the
 //! ones in use on a CPU that has them) multiply and add in 8 f32 lanes for interior supports:
 //! a few f32 roundings of each value, the precision the field is stored in, for 1.4–1.6× the
-//! speed (BENCHMARKS.md, immersed boundary, round 15). They are adjoint in the inner products
+//! speed (BENCHMARKS.md, immersed boundary). They are adjoint in the inner products
 //! the physics uses, ⟨J u, F⟩ = Σ_l U_l·F_l = Σ_x u(x)·(S F)(x) h³ = ⟨u, S F⟩_h, to the
 //! round-off of the arithmetic they use, because both use the same weights.
 //!
@@ -824,7 +824,7 @@ mod tests {
         assert_eq!(interpolate_at(&grid, &bad, [&u[0], &u[1], &u[2]], &mut b).unwrap_err(), st.update_weights(&grid, &bad).unwrap_err());
     }
 
-    /// Issue 6: ⟨J u, F⟩ = ⟨u, S F⟩_h with the h³ weight, to round-off, including markers whose
+    /// ⟨J u, F⟩ = ⟨u, S F⟩_h with the h³ weight, to round-off, including markers whose
     /// support leaves the array (both operators drop the same samples). Relative tolerance 1e-13:
     /// both sides are sums of ~10⁵ products of O(1) terms in f64 (relative error ~1e-14). And
     /// for f32 fields to 1e-6 of the sums of magnitudes (measured: ≤ 7e-9).
@@ -1085,21 +1085,21 @@ mod tests {
     }
 }
 
-/// The slab spreading as it was before round 14, component by component (three parallel
+/// The earlier slab spreading, component by component (three parallel
 /// loops per pass), against the default (one parallel loop over the chunks of all three
 /// components per pass): the same sums in the same order, timed alternately in one process.
 #[cfg(test)]
 mod spread_order_bench {
     use super::*;
 
-    /// Round 14's slab spreading before the joint task list (the benchmark's baseline).
+    /// The slab spreading before the joint task list (the benchmark's baseline).
     fn spread_slabs_by_component<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
         let Some(job) = Scatter::new(st, force) else { return };
         let dims = job.dims;
         let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| job.scatter(a, out, p0, markers, fma);
         // Component by component (0 and 1 share their z buckets, the cell-centred z weights;
         // scattering both marker by marker in one pass was 1.3× slower in the aorta scene, and
-        // both in one task the same as this: BENCHMARKS.md, immersed boundary, round 13).
+        // both in one task the same as this: BENCHMARKS.md, immersed boundary).
         for (a, fa) in f.into_iter().enumerate() {
             let d = dims[a];
             let plane = d[0] * d[1];

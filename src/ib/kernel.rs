@@ -189,7 +189,7 @@ pub(crate) mod tests {
         m
     }
 
-    /// Issue 6: the moment identities of IB_5 hold for every offset. Tolerance 1e-12: each sum
+    /// The moment identities of IB_5 hold for every offset. Tolerance 1e-12: each sum
     /// has ≤ 5 terms of size ≤ 1 evaluated in f64 (errors ~1e-15); 1e-12 leaves room for the
     /// cancellation inside φ₀ without hiding a wrong coefficient (those give errors ≥ 1e-4).
     #[test]
@@ -210,7 +210,7 @@ pub(crate) mod tests {
         }
     }
 
-    /// Sample values from reference-model.md §3 (given there to 6 decimals, hence 5e-7), and
+    /// Sample values of docs/method.md, "The kernel" (given there to 6 decimals, hence 5e-7), and
     /// compact support.
     #[test]
     fn sample_values_and_support() {

@@ -67,7 +67,7 @@ fn mean_pressure(sys: &IbSystem<f64>, c: [f64; 2], lo: f64, hi: f64) -> f64 {
     s / m as f64
 }
 
-/// Issue 6: a pressurised elastic cylinder settles with Laplace's pressure jump Δp = T/r
+/// A pressurised elastic cylinder settles with Laplace's pressure jump Δp = T/r
 /// (T = t/Δz, tension per unit length; for the discrete ring of N points exactly
 /// Δp = N·2t·sin(π/N)/(2π r Δz), the radial force per unit area), and keeps its volume within
 /// the method's leakage.
@@ -181,7 +181,7 @@ fn laplace_sweep() {
     }
 }
 
-/// Issue 6: a time step far above the stable limit stops with the typed instability error
+/// A time step far above the stable limit stops with the typed instability error
 /// (naming step, time, marker, and the stable-Δt estimate), never with a NaN in the state.
 #[test]
 fn too_large_dt_stops_with_an_instability_error() {

@@ -1,4 +1,4 @@
-//! # What a run measures (physics.md, "What is measured")
+//! # What a run measures (docs/method.md, "What is measured")
 //!
 //! - [`interp`]: trilinear interpolation of MAC face velocities and cell-centred pressure to
 //!   any point; pressure probes (P_LV 1 cm inside the inlet, P_Ao at the outlet) and the

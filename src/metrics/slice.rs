@@ -1,4 +1,4 @@
-//! # Planar slices: flow, I1, I2, IR (physics.md, "What is measured")
+//! # Planar slices: flow, I1, I2, IR (docs/method.md, "What is measured")
 //!
 //! A slice is a polygon P (the lumen's cross-section) in a plane with unit normal n. With
 //! A = |P| and u the velocity interpolated from the MAC faces ([`super::interp`]):
@@ -190,7 +190,7 @@ impl Slice {
         Slice::new(name, centre, n, poly, spacing)
     }
 
-    /// The valve ring (the flow meter of reference-model §1.8): the disk of `radius` at the
+    /// The valve ring (the authors' flow meter at the annulus): the disk of `radius` at the
     /// valve frame's z = 0, mapped by the valve placement, normal along the valve axis.
     pub fn valve_ring(placement: &crate::vessel::Placement, radius: f64, spacing: f64) -> Result<Slice> {
         let n = 256;

@@ -1,4 +1,4 @@
-//! Slice metrics against analytic fields (issue 8, part C). Plug, reversed and swirl fields are
+//! Slice metrics against analytic fields. Plug, reversed and swirl fields are
 //! affine, so trilinear interpolation reproduces them and the quadrature (exact for quadratics)
 //! integrates them exactly: those checks hold to round-off. Poiseuille is quadratic in space:
 //! its interpolation error is O(h²), asserted as an observed order.

@@ -5,16 +5,19 @@
 //! surface in `[mesh]`), the fluid and the outputs. It builds exactly what it names:
 //!
 //! - the box of `Aorta::suggest_grid` at the rung's Δx, inlet on x+, outlet on z+;
-//! - boundary (reference-model §2.4): x−, y−, z− zero-pressure faces, x+ and z+ walls except the
-//!   `lv` inlet port and the `aorta` outlet port, cut from the vessel's inlet/outlet polygons;
-//! - the paper's penalties (§2.5) with the vessel's interior mask driving the exterior damping;
+//! - boundary (docs/method.md, "Boundary conditions"): x−, y−, z− zero-pressure faces, x+ and
+//!   z+ walls except the `lv` inlet port and the `aorta` outlet port, cut from the vessel's
+//!   inlet/outlet polygons;
+//! - the paper's feedback forces with the vessel's interior mask driving the exterior damping;
 //! - structures: the wall (target points in layers, or none for `wall = "penalty"`), the valve
 //!   leaflets (N from `valve::n_for_dx` unless given) and the scaffold, both placed by
 //!   `Aorta::placement` (valve axis = annulus normal, commissures where the sinus bulges vanish);
-//! - probes P_LV / P_Ao and the five slices S1…S5 (physics.md), the valve-ring flow meter.
+//! - probes P_LV / P_Ao and the five slices S1…S5 (docs/method.md, "What is measured"), the
+//!   valve-ring flow meter.
 //!
 //! Target stiffnesses follow the resolution: the valve's κ_t = (8/N)(192/N)·(p/0.00477)/layers
-//! (reference-model §1.8, in `valve::layers`), the wall's k·(Δx/0.05)² (in `vessel::synthetic`).
+//! (docs/method.md, "The valve"; in `valve::layers`), the wall's k·(Δx/0.05)² (in
+//! `vessel::synthetic`).
 
 use super::fsi::{self, Assembly, CirculationSpec, FluidSpec, GridSpec, OutputSpec, TimeSpec};
 use crate::error::{Error, Result};

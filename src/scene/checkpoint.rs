@@ -2,8 +2,8 @@
 //!
 //! A run at Δx = 0.1 cm takes hours. `cusp run` writes `<out>/checkpoint.bin` every
 //! `--checkpoint-every` seconds of wall time (default 600) and once more when the run ends, and
-//! `cusp run … --resume` continues from it: after a crash, a killed job or the end of a session,
-//! or to add beats to a finished run (`--resume --beats 2`). The resumed run writes exactly
+//! `cusp run … --resume` continues from it: after a crash, a killed job or a batch job's time
+//! limit, or to add beats to a finished run (`--resume --beats 2`). The resumed run writes exactly
 //! what the uninterrupted run would have written (tests/scene_fsi.rs checks this byte for byte
 //! on the CSV tables and by replay on the recording).
 //!

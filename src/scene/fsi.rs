@@ -3,8 +3,8 @@
 //! A 3D scene (the valve in the aorta, [`super::aorta`]; the valve in a tube, [`super::tube`])
 //! builds an [`Assembly`]: a MAC grid whose box faces carry the two ports `lv` (inlet) and
 //! `aorta` (outlet) and the paper's fixed zero-pressure faces, the feedback penalties and the
-//! interior mask (reference-model.md §2.4–2.5), the immersed structures (vessel wall targets,
-//! valve leaflets, scaffold), the pressure probes and the metric slices. [`run`] then couples it
+//! interior mask (docs/method.md, "Boundary conditions"), the immersed structures (vessel wall
+//! targets, valve leaflets, scaffold), the pressure probes and the metric slices. [`run`] then couples it
 //! to any [`lpn::Circulation`] with the paper's explicit scheme (Kaiser et al. §2):
 //!
 //! ```text
@@ -56,7 +56,7 @@ pub struct Assembly<T: Real = f64> {
     pub probes: Vec<(String, [f64; 3])>,
     /// Metric slices (S1…S5 in the aorta).
     pub slices: Vec<Slice>,
-    /// The flow meter at the valve ring (reference-model §1.8), if any.
+    /// The flow meter at the valve ring (the authors' annulus meter), if any.
     pub valve_ring: Option<Slice>,
     /// Human-readable lines of what was built.
     pub built: Vec<String>,
@@ -1202,7 +1202,7 @@ pub struct FluidSpec {
     #[serde(default)]
     pub pressure_rtol: Option<f64>,
     /// Initial guess of each pressure solve: "extrapolated" (default; pⁿ + (Δt/Δt_prev)(pⁿ − pⁿ⁻¹))
-    /// or "previous" (pⁿ, as cusp did before round 7). Only the number of CG iterations
+    /// or "previous" (pⁿ, the older start). Only the number of CG iterations
     /// depends on it; the solve stops at the same tolerance either way.
     #[serde(default)]
     pub pressure_guess: PressureGuess,

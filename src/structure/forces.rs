@@ -479,7 +479,7 @@ mod tests {
         Structure { name: "sample".into(), points, links, springs, targets }
     }
 
-    /// Issue 6: forces are the negative energy gradient (checks every law's force against its
+    /// Forces are the negative energy gradient (checks every law's force against its
     /// energy, and the assembly's signs). Central differences with step ε = 1e-7 cm have
     /// truncation error ~ε²·W‴ and round-off ~1e-16·W/ε; relative tolerance 1e-5 of the largest
     /// force separates a correct force from a sign or factor error (which is O(1)).

@@ -8,7 +8,7 @@
 //! - [`Target`]: a point tethered to a fixed position, F = −k(X − X_target), k in dyn/cm.
 //!
 //! The force on each point is the sum over its elements; structures are neutrally buoyant.
-//! Forces are computed in the `forces` code beside this module (owned by the IB work).
+//! Forces are computed in the `forces` code beside this module.
 
 use serde::{Deserialize, Serialize};
 

@@ -1,4 +1,4 @@
-//! # Bicuspid valves by commissure fusion (reference-model §1.7)
+//! # Bicuspid valves by commissure fusion (docs/method.md, "The valve": fusion)
 //!
 //! Same material and reference state as the tricuspid valve (the [`Material`] of the loaded
 //! tricuspid solve is used unchanged); only the initial (FSI) configuration differs. Fusing
@@ -214,7 +214,7 @@ mod tests {
     use crate::valve::loaded::solve_loaded;
     use crate::valve::{ValveSpec, Variant};
 
-    // Issue 7: the fused free edge starts slack (f < rest radius), reaches the axis, and every
+    // The fused free edge starts slack (f < rest radius), reaches the axis, and every
     // fused node lies on the three-sphere intersection (exact) with its pair bit-identical.
     #[test]
     fn fused_edge_geometry() {

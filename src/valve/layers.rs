@@ -1,4 +1,6 @@
-//! # Export to the FSI model: layers, target points, scaffold (reference-model §1.8)
+//! # Export to the FSI model: layers, target points, scaffold
+//!
+//! (docs/method.md, "The valve": layers and scaffold.)
 //!
 //! - **Thickening.** The one-layer membrane becomes `layers` copies (3 over h = 0.044 cm, so a
 //!   spacing of h/(layers − 1) = 0.022 cm). Layer c is X − c·δ·n̂, n̂ = X_u × X_v/|X_u × X_v|

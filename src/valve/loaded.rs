@@ -1,7 +1,7 @@
 //! # Membrane equilibrium: the discrete equations, their analytic Jacobian, Newton
 //!
-//! Continuum statement (Kaiser et al. 2021 §2.2; reference-model §1.3), u circumferential,
-//! v radial, both dimensionless:
+//! Continuum statement (Kaiser et al. 2021 §2.2; docs/method.md, "The valve": closed
+//! equilibrium), u circumferential, v radial, both dimensionless:
 //!
 //! ```text
 //!   0 = p₀ (X_u × X_v) + ∂_u( S X_u/|X_u| ) + ∂_v( T X_v/|X_v| ),      p₀ = −p
@@ -25,7 +25,7 @@
 //! ∂(A×B)/∂A = −[B]×, ∂(A×B)/∂B = [A]×. Assembled once into a fixed sparsity pattern whose
 //! symbolic LU (faer, column approximate-minimum-degree ordering) is reused by every Newton step.
 //!
-//! Newton with backtracking (reference-model §1.4): step 1, halved up to 20 times until ‖F‖₂
+//! Newton with backtracking (as the authors' solver): step 1, halved up to 20 times until ‖F‖₂
 //! decreases; converged when ‖F‖₂ < tol (1e‑3 dyn by default), then up to 2 more steps while
 //! ‖F‖₂ keeps falling. Pressure continuation: try the target; on failure divide the increment
 //! by 4 and retry from the last converged pressure.
@@ -602,7 +602,7 @@ pub struct Loaded {
     pub stats: SolveStats,
 }
 
-/// Decreasing-tension constants (reference-model §1.3) for load pressure p (dyn/cm²):
+/// Decreasing-tension constants (docs/method.md, "The valve") for load pressure p (dyn/cm²):
 /// tension_base = p/0.00477, α = 1.6·base, β = 0.055·base, a = 20·c_circ with c_circ linear in k
 /// from 1.8 (annulus) to 4.58 (free edge), b = 20·1.2.
 pub fn decreasing_laws(lat: &Lattice, p: f64) -> Vec<MLink> {
@@ -663,7 +663,7 @@ mod tests {
     use super::*;
     use crate::valve::skeleton::{initial_guess, Lattice};
 
-    // Issue 7: the analytic Jacobian must be the derivative of the residual. Central finite
+    // The analytic Jacobian must be the derivative of the residual. Central finite
     // differences with h = 1e-6 cm have truncation error O(h²·F''') ≈ 1e-12 relative and
     // round-off ≈ ε|F|/h ≈ 1e-10·|F|; we accept 1e-6 relative to the largest entry.
     #[test]

@@ -1,17 +1,19 @@
-//! # The design-based aortic valve (Kaiser, Shad, Hiesinger, Marsden, BMMB 2021; reference-model §1)
+//! # The design-based aortic valve
+//!
+//! (Kaiser, Shad, Hiesinger, Marsden, BMMB 2021; docs/method.md, "The valve".)
 //!
 //! Pipeline, each step a module:
 //!
-//! 1. [`skeleton`] — the (j, k) lattice, annulus, commissure posts, initial guess (§1.1–1.2);
+//! 1. [`skeleton`] — the (j, k) lattice, annulus, commissure posts, initial guess;
 //! 2. [`loaded`] — the closed equilibrium under p = 60 mmHg with the decreasing-tension law,
-//!    Newton with an analytic sparse Jacobian (faer LU), pressure continuation (§1.3–1.4);
-//! 3. [`reference`] — rest length R = L/(1 + ε*) and κ = t/(e^{λε*} − 1) per link (§1.5);
-//! 4. [`open`] — the open (FSI initial) configuration with the exponential law (§1.6);
-//! 5. [`fusion`] — the bicuspid variants: half of two leaflets' free edges fused (§1.7); and
+//!    Newton with an analytic sparse Jacobian (faer LU), pressure continuation;
+//! 3. [`reference`] — rest length R = L/(1 + ε*) and κ = t/(e^{λε*} − 1) per link;
+//! 4. [`open`] — the open (FSI initial) configuration with the exponential law;
+//! 5. [`fusion`] — the bicuspid variants: half of two leaflets' free edges fused; and
 //!    [`fusion::solve_closed`], any valve's closed state under the load through its material
 //!    (for the tricuspid valve it returns the designed loaded shape — the end-to-end check);
 //! 6. [`layers`] — three layers over 0.044 cm, cross-layer springs, target points, the scaffold
-//!    (§1.8); [`pictures`] — VTK polydata and PNG pictures.
+//!    (docs/method.md, "The valve"); [`pictures`] — VTK polydata and PNG pictures.
 //!
 //! ## Cusp naming convention (valve frame)
 //!
@@ -34,7 +36,7 @@
 //! cusps: `FusedLcRc` → θ = 0, `FusedNcLc` → θ = 2π/3, `FusedRcNc` → θ = 4π/3. The cusp labels
 //! never move in the valve frame, so one placement rotation serves all four valves. (The
 //! authors instead fused one commissure and rotated the whole valve by c·2π/3; which c was
-//! which pair is not recorded, reference-model §7.3.)
+//! which pair is not recorded; docs/method.md, "The valve": fusion.)
 
 pub mod fusion;
 pub mod layers;
@@ -152,7 +154,7 @@ impl Cusp {
     }
 }
 
-/// What to build. Defaults are the paper's (reference-model §1).
+/// What to build. Defaults are the paper's (docs/method.md, "The valve").
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ValveSpec {
@@ -407,7 +409,7 @@ impl TryFrom<&Valve> for Structure {
 mod tests {
     use super::*;
 
-    // Issue 7: each variant fuses the commissure between exactly the two cusps it names
+    // Each variant fuses the commissure between exactly the two cusps it names
     // (commissure c lies between leaflets c−1 and c), and the cusp order is LC → NC → RC
     // counter-clockwise seen from the aorta (the module-doc convention the vessel relies on).
     #[test]

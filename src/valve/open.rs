@@ -1,4 +1,6 @@
-//! # The open configuration: the tricuspid FSI initial condition (reference-model §1.6)
+//! # The open configuration: the tricuspid FSI initial condition
+//!
+//! (docs/method.md, "The valve": open state.)
 //!
 //! Same membrane equations as [`super::loaded`], now with the exponential law and the reference
 //! state of [`super::reference`] (F = κ(e^{λ(L/R−1)} − 1), no compression), and the free edge
@@ -120,7 +122,7 @@ mod tests {
     use crate::valve::loaded::{solve_loaded, Membrane, NewtonSolver};
     use crate::valve::{ValveSpec, Variant};
 
-    // Issue 7: the direct p = 0 solve and the authors' continuation from p₀/10 reach the same
+    // The direct p = 0 solve and the authors' continuation from p₀/10 reach the same
     // equilibrium. Both stop at ‖F‖₂ < 1e-3 dyn; with link stiffnesses κλ/R ≳ 1e3 dyn/cm that
     // bounds the position difference by ~1e-6 cm, the tolerance used.
     #[test]

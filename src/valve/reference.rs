@@ -1,4 +1,6 @@
-//! # Reference configuration and constitutive law (Kaiser et al. 2021 §2.3; reference-model §1.5)
+//! # Reference configuration and constitutive law
+//!
+//! (Kaiser et al. 2021 §2.3; docs/method.md, "The valve": material.)
 //!
 //! The loaded strains are prescribed, ε*_circ = 0.15 and ε*_rad = 0.54. For each link with
 //! loaded length L and loaded tension t (dyn) from the closed equilibrium:

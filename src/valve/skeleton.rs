@@ -1,4 +1,6 @@
-//! # The valve lattice and its skeleton (design-based model, Kaiser et al. 2021 §2; reference-model §1.1–1.2)
+//! # The valve lattice and its skeleton
+//!
+//! (Design-based model, Kaiser et al. 2021 §2; docs/method.md, "The valve".)
 //!
 //! One periodic (j, k) lattice carries all three leaflets: j = 0…N−1 runs around the annulus
 //! (θ_j = 2πj/N, counter-clockwise seen from +z, the downstream/aortic side), k = 0…k_max−1 runs
@@ -21,7 +23,7 @@
 //! - initial free edge: two straight segments per leaflet from each commissure tip to the
 //!   centre (0, 0, z_c), z_c = ℓ + ½(h₁ + h_c − ℓ), ℓ = 2πr/6; interior rows linear in k.
 //!
-//! r = 1.25 cm, h₁ = 0.9 r, h_c = 0.5 r (reference-model §1.1).
+//! r = 1.25 cm, h₁ = 0.9 r, h_c = 0.5 r (docs/method.md, "The valve": skeleton).
 
 use super::ValveError;
 
@@ -236,7 +238,7 @@ pub(crate) fn lerp(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
 mod tests {
     use super::*;
 
-    // Issue 7: the resolution rule of §1.2 (N = 192 at Δx = 0.1, 384 at 0.05).
+    // The resolution rule (N = 192 at Δx = 0.1, 384 at 0.05).
     #[test]
     fn n_from_dx_matches_the_paper() {
         assert_eq!(n_for_dx(0.1).unwrap(), 192);

@@ -1,6 +1,6 @@
 //! # The lumen on the grid: interior cell mask and the inlet/outlet patches
 //!
-//! Following the authors' feedback forcer (reference-model §2.5e):
+//! Following the authors' feedback forcer (docs/method.md, "Feedback forces"):
 //!
 //! 1. the surface is sampled at spacing ≤ h/2 (each triangle on a barycentric lattice of
 //!    n = ⌈longest edge / (h/2)⌉ steps, so no two neighbouring samples are more than h/2 apart);

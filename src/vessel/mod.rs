@@ -5,17 +5,17 @@
 //! 1. a triangulated lumen surface, open at exactly two boundary loops (inlet, outlet)
 //!    ([`Surface`]);
 //! 2. wall points at spacing ≈ Δx/2 in layers, each a target point F = −k(X − X_target)
-//!    ([`crate::structure::Structure`]; reference-model §2.4);
+//!    ([`crate::structure::Structure`]; docs/method.md, "The aorta");
 //! 3. the interior cell mask ([`lumen::CellMask`]): cells holding a wall vertex and their +1
 //!    neighbours are wall, the interior is flood-filled with 26-connectivity from the cell of
-//!    the outlet polygon's centroid, everything else is exterior and damped (reference-model
-//!    §2.5e);
+//!    the outlet polygon's centroid, everything else is exterior and damped (docs/method.md,
+//!    "Feedback forces");
 //! 4. the inlet and outlet patches: the box-face cells inside the vessel's cross-sections on
 //!    the box faces, where the fluid applies the circulation's pressures ([`lumen::Patch`]).
 //!
 //! Sources: [`synthetic`] builds a parametric aorta (LVOT inflow, annulus, three sinuses of
-//! Valsalva, sinotubular junction, curved ascending aorta, flow extenders; reference-model §4);
-//! [`import`] reads a patient's surface from STL (ASCII or binary) or VTP. The valve is placed
+//! Valsalva, sinotubular junction, curved ascending aorta, flow extenders; docs/method.md,
+//! "The aorta"); [`import`] reads a patient's surface from STL (ASCII or binary) or VTP. The valve is placed
 //! in the root by a rigid [`Placement`] from the valve frame (axis +z, nadirs at z = 0,
 //! commissures at θ = 0, 2π/3, 4π/3; see `valve`) to the box.
 

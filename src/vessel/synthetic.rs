@@ -6,7 +6,7 @@
 //!     P(s, θ) = c(s) + ρ(s, θ)·(cos θ e₁(s) + sin θ e₂),
 //!
 //! Centreline pieces, from the inlet face (x+) to the outlet face (z+), heading φ measured from
-//! +z toward −x (reference-model §2.3, §4):
+//! +z toward −x (docs/method.md, "The aorta"):
 //!
 //! | piece | default | note |
 //! | --- | --- | --- |
@@ -23,7 +23,7 @@
 //!
 //! - LVOT: r_lvot = 1.1 cm (diameter 2.2; literature 2.0–2.4), blending to the annulus wall
 //!   radius r_w = 1.25 + 0.1 cm over the last 0.8 cm: the 0.1 cm gap between the valve ring
-//!   (r = 1.25 cm, the valve's) and the wall is where the valve's scaffold sits (§1.8);
+//!   (r = 1.25 cm, the valve's) and the wall is where the valve's scaffold sits;
 //! - root, 0 ≤ z ≤ h_stj = 2.0 cm (literature 1.8–2.1, above the 1.75 cm commissure tips):
 //!   base r_w → r_stj = 1.4 cm (STJ diameter 2.8 ≈ 1.1 × annulus) by S(z/h_stj), plus three
 //!   sinus bulges A·sin²(πz/h_stj)·|sin(3(θ − ψ)/2)|, zero at the commissures θ = ψ + 2πm/3 and
@@ -34,7 +34,7 @@
 //! ψ (`valve_rotation_deg`) turns the valve about its axis. The default 240° puts the right
 //! coronary cusp (valve θ = 300°, see `valve`) on the greater curvature (−e₁), the usual
 //! anatomy (RC anterior-right); it is a parameter because the authors' orientation is not
-//! recorded (reference-model §7).
+//! recorded (docs/method.md, "The aorta").
 //!
 //! Sampling: rings are placed at equal steps of the *largest* wall arc length
 //! W(s) = ∫ max_θ |∂P/∂s| ds, and every ring has the same number of points, chosen from
@@ -52,10 +52,10 @@ use crate::structure::{Structure, Target};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AortaParams {
-    /// Valve annulus radius (cm): the valve's r = 1.25 (reference-model §1.1).
+    /// Valve annulus radius (cm): the valve's r = 1.25 (docs/method.md, "The valve").
     pub annulus_radius: f64,
     /// Radial gap between the valve ring and the vessel wall at the annulus (cm), for the
-    /// valve's scaffold (≈ 0.12 cm there, §1.8).
+    /// valve's scaffold (≈ 0.12 cm there).
     pub annulus_wall_gap: f64,
     /// LVOT (inflow) radius (cm), literature diameter 2.0–2.4.
     pub lvot_radius: f64,
@@ -103,7 +103,8 @@ pub struct AortaParams {
     /// (0, 1].
     pub wall_spacing: f64,
     /// Target stiffness per wall point at Δx = 0.05 cm (dyn/cm), scaled by (Δx/0.05)² like the
-    /// valve's targets (§1.8). Default 1.165e5, the 2025 script's value (§2.4; indicative).
+    /// valve's targets. Default 1.165e5, the value of the authors' later scripts (indicative only;
+    /// docs/method.md, "The aorta").
     pub wall_target_stiffness: f64,
     /// Wall points closer than this to a box face are dropped (in Δx): the face (a no-slip wall
     /// or a port) is there. Default ½: the outlet flow carries the rim of the wall along the
@@ -579,8 +580,9 @@ impl Aorta {
         Placement { rotation, translation: self.centre(self.s_annulus) }
     }
 
-    /// Pressure probe points (physics.md): P_LV on the centreline 1 cm inside the inlet
-    /// (downstream of the inlet extender), P_Ao on the centreline half a cell inside the outlet.
+    /// Pressure probe points (docs/method.md, "What is measured"): P_LV on the centreline 1 cm
+    /// inside the inlet (downstream of the inlet extender), P_Ao on the centreline half a cell
+    /// inside the outlet.
     pub fn probes(&self) -> [(&'static str, [f64; 3]); 2] {
         let len = self.centreline.length();
         [("P_LV", self.centre(1.0f64.min(len))), ("P_Ao", self.centre(len - 0.5 * self.grid.h))]

@@ -1,7 +1,7 @@
 """A circulation peer written from docs/protocol.md alone, with eclipse-zenoh.
 
 Serves an RCR Windkessel (backward Euler for the capacitor, P = P_c + R_p Q; the paper's
-update, reference-model.md 2.6) on one outlet port.
+update, docs/method.md "The circulation") on one outlet port.
 
     python peer.py --listen tcp/127.0.0.1:7447 [--prefix cusp/circulation] [--port aorta]
 """

@@ -6,8 +6,8 @@
 //! The equations, their scaling and their linearisation follow svZeroDSolver's
 //! `src/model/*.cpp` (commit c7b0ca09) term by term, so that Newton stops at the same iterate;
 //! where upstream leaves a term out of the Jacobian (the closed-loop coronary's dependence on
-//! the ventricular pressure) we leave it out too. The equations themselves are listed in
-//! `/work/shared/data/svzerod/cases/README.md` and, per block, in the docs of [`Kind`].
+//! the ventricular pressure) we leave it out too. The equations themselves are listed per
+//! block in the docs of [`Kind`].
 
 use super::activation::{fourier_raw, wrapping_cosine, Activation};
 
