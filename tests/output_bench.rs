@@ -3,7 +3,7 @@
 //!
 //!     cargo test --no-default-features --test output_bench -- --ignored --nocapture
 //!
-//! Figures go to BENCHMARKS.md, output timings.
+//! Figures go to BENCHMARKS.md, output, vessel and metrics.
 
 use std::time::Instant;
 
