@@ -144,7 +144,7 @@ fn benchmarks_is_a_reference_not_a_log() {
 
 #[test]
 fn the_matcher_finds_what_it_should_and_nothing_else() {
-    let [rnd, iss, path, vm, lead, agent] = [0, 1, 2, 3, 4, 5].map(|i| &NEEDLES[i]);
+    let [rnd, iss, path, vm, lead, worker] = [0, 1, 2, 3, 4, 5].map(|i| &NEEDLES[i]);
     let r = concat!("Rou", "nd");
     assert!(matches(&format!("as measured in {r} 12, then"), rnd));
     assert!(matches(&format!("({r} 3)"), rnd));
@@ -165,8 +165,8 @@ fn the_matcher_finds_what_it_should_and_nothing_else() {
     assert!(matches(concat!("for The L", "ead to run"), lead));
     assert!(!matches(concat!("the l", "eading term"), lead));
     let a = concat!("Age", "nt");
-    assert!(matches(&format!("{a}s compiling"), agent));
-    assert!(matches(&format!("one {a}"), agent));
-    assert!(!matches(&format!("re{a}s"), agent));
-    assert!(!matches(&format!("{a}ic"), agent));
+    assert!(matches(&format!("{a}s compiling"), worker));
+    assert!(matches(&format!("one {a}"), worker));
+    assert!(!matches(&format!("re{a}s"), worker));
+    assert!(!matches(&format!("{a}ic"), worker));
 }
