@@ -9,6 +9,8 @@
 //! Units are CGS throughout (cm, g, s, dyn); mmHg only at the user's edge (see `lpn::units`).
 
 pub mod cpu;
+pub mod memory;
+pub mod interrupt;
 pub mod error;
 pub mod persist;
 pub mod grid;

@@ -28,10 +28,10 @@ pub struct Args {
     #[arg(long)]
     pub flows: Option<PathBuf>,
     /// (TOML models) time step, s.
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = 1e-3, allow_negative_numbers = true)]
     pub dt: f64,
     /// (TOML models) simulated time, s.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, allow_negative_numbers = true)]
     pub duration: f64,
 }
 
@@ -199,38 +199,81 @@ fn run_native(args: &Args) -> Result<()> {
     };
     let mut p = model.initialize(0)?;
     let obs_names: Vec<String> = model.observables().into_iter().map(|(n, _)| n).collect();
-    let mut out = String::from("time_s");
+    let mut header = String::from("time_s");
     for name in &ports {
-        out.push_str(&format!(",flow:{name},pressure:{name}"));
+        header.push_str(&format!(",flow:{name},pressure:{name}"));
     }
     for n in &obs_names {
-        out.push_str(&format!(",{n}"));
+        header.push_str(&format!(",{n}"));
     }
-    out.push('\n');
-    let mut write_row = |t_s: f64, q: &[f64], p: &[f64], obs: Vec<(String, f64)>| {
-        out.push_str(&c_exp(t_s));
+    header.push('\n');
+    let mut line = String::new();
+    let fill_row = |line: &mut String, t_s: f64, q: &[f64], p: &[f64], obs: Vec<(String, f64)>| {
+        line.clear();
+        line.push_str(&c_exp(t_s));
         for (qi, pi) in q.iter().zip(p) {
-            out.push_str(&format!(",{},{}", c_exp(*qi), c_exp(*pi)));
+            line.push_str(&format!(",{},{}", c_exp(*qi), c_exp(*pi)));
         }
         for (_, v) in obs {
-            out.push_str(&format!(",{}", c_exp(v)));
+            line.push_str(&format!(",{}", c_exp(v)));
         }
-        out.push('\n');
+        line.push('\n');
     };
-    write_row(0.0, &flows_at(0.0), &p, model.observables());
+    fill_row(&mut line, 0.0, &flows_at(0.0), &p, model.observables());
+    // The rows go to the file as they are made; refuse up front an output the disk cannot take.
+    let bytes = line.len() as f64 * (steps as f64 + 1.0) + header.len() as f64;
+    let dir = args.output.parent().unwrap_or(Path::new("."));
+    if let Some(free) = crate::memory::disk_free(dir) {
+        if bytes > free as f64 {
+            return Err(Error::Usage(format!(
+                "--duration {} s at --dt {} s is {steps} steps, a CSV of about {} ({} B a row), but {} is free for {}; raise --dt or shorten --duration",
+                args.duration,
+                args.dt,
+                crate::memory::Bytes(bytes),
+                line.len(),
+                crate::memory::Bytes(free as f64),
+                args.output.display()
+            )));
+        }
+    }
+    let file = std::fs::File::create(&args.output).map_err(|e| Error::io(&args.output, e))?;
+    let mut out = std::io::BufWriter::new(file);
+    let werr = |e| Error::io(&args.output, e);
+    use std::io::Write as _;
+    out.write_all(header.as_bytes()).and_then(|_| out.write_all(line.as_bytes())).map_err(werr)?;
+    crate::interrupt::install();
+    let t0 = std::time::Instant::now();
+    let mut last_note = t0;
+    let mut done = 0i64;
     for n in 0..steps {
         let t_ns = n * dt_ns;
         // Flows held over the step: the table's value at the step's midpoint.
         let q = flows_at((t_ns as f64 + 0.5 * dt_ns as f64) / NS_PER_S as f64);
         p = model.advance(t_ns, dt_ns, &q)?;
-        write_row(
-            (t_ns + dt_ns) as f64 / NS_PER_S as f64,
-            &q,
-            &p,
-            model.observables(),
-        );
+        fill_row(&mut line, (t_ns + dt_ns) as f64 / NS_PER_S as f64, &q, &p, model.observables());
+        out.write_all(line.as_bytes()).map_err(werr)?;
+        done = n + 1;
+        if done % 4096 == 0 {
+            if crate::interrupt::requested() {
+                break;
+            }
+            if last_note.elapsed().as_secs_f64() >= 2.0 {
+                last_note = std::time::Instant::now();
+                let rate = done as f64 / t0.elapsed().as_secs_f64();
+                eprintln!("  step {done} of {steps} (t = {} s), {:.0} steps/s, about {:.0} s to go", (t_ns + dt_ns) as f64 / NS_PER_S as f64, rate, (steps - done) as f64 / rate);
+            }
+        }
     }
-    std::fs::write(&args.output, out).map_err(|e| Error::io(&args.output, e))?;
+    out.flush().map_err(werr)?;
+    if done < steps {
+        eprintln!(
+            "{}: interrupted after {done} of {steps} steps (t = {} s); {} holds the rows up to there",
+            args.model.display(),
+            done as f64 * args.dt,
+            args.output.display()
+        );
+        std::process::exit(130);
+    }
     eprintln!(
         "{}: {steps} steps of {} s to {}",
         args.model.display(),

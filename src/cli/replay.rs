@@ -94,7 +94,32 @@ pub fn main(args: Args) -> Result<()> {
             return Err(Error::Usage(format!("--rate {r}: must be a positive number")));
         }
     }
-    let opts = ReplayOptions { start_ns: seconds("start", args.start)?, stop_ns: seconds("stop", args.stop)?, rate: args.rate, passes: if args.passes == 0 { u32::MAX } else { args.passes } };
+    if args.passes == 0 && !(args.republish && args.rate.is_some()) {
+        // Endless passes only make sense as a paced feed for subscribers; otherwise they would
+        // spin with nothing to show.
+        return Err(Error::Usage("--passes 0 (repeat forever) needs --republish and --rate: it is a paced feed onto the bus; give a number of passes ≥ 1 to compare".into()));
+    }
+    let (start_ns, stop_ns) = (seconds("start", args.start)?, seconds("stop", args.stop)?);
+    let end_ns = rec
+        .requests
+        .iter()
+        .filter_map(|q| match &q.message {
+            lpn::protocol::Request::Step { t_ns, dt_ns, .. } => Some(t_ns + dt_ns),
+            _ => None,
+        })
+        .max()
+        .unwrap_or(0);
+    if let (Some(a), Some(b)) = (start_ns, stop_ns) {
+        if b <= a {
+            return Err(Error::Usage(format!("--start {} s is not before --stop {} s: the window would hold no step", args.start.unwrap_or(0.0), args.stop.unwrap_or(0.0))));
+        }
+    }
+    if let Some(a) = start_ns {
+        if a > end_ns {
+            return Err(Error::Usage(format!("--start {} s is after the recording's last exchange at {} s", args.start.unwrap_or(0.0), lpn::units::ns_to_s(end_ns))));
+        }
+    }
+    let opts = ReplayOptions { start_ns, stop_ns, rate: args.rate, passes: if args.passes == 0 { u32::MAX } else { args.passes } };
     let mut circ: Box<dyn Circulation> = if args.remote {
         remote(&args)?
     } else if let Some(m) = &args.model {

@@ -83,6 +83,9 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path
     let (model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
     let circulation = s.circulation();
     let t0 = std::time::Instant::now();
+    let budget = s.budget(dx)?;
+    budget.check(s.origin())?;
+    eprintln!("{budget}");
     let mut a = s.build_with::<T>(dx)?;
     for line in &a.built {
         eprintln!("built: {line}");

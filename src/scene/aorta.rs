@@ -19,6 +19,7 @@
 //! (docs/method.md, "The valve"; in `valve::layers`), the wall's k·(Δx/0.05)² (in
 //! `vessel::synthetic`).
 
+use super::budget::{self, Budget};
 use super::fsi::{self, Assembly, CirculationSpec, FluidSpec, GridSpec, OutputSpec, TimeSpec};
 use crate::error::{Error, Result};
 use crate::fluid::{BoundaryBuilder, Penalties};
@@ -125,6 +126,7 @@ impl AortaScene {
             return Err(err(format!("`name` = {:?}: must be a non-empty name without path separators", self.name)));
         }
         fsi::rung_dx(&self.grid.rung).map_err(|m| err(format!("`grid.rung`: {m}")))?;
+        self.circulation.check(origin)?;
         self.time.check(origin)?;
         self.output.check(origin)?;
         self.aorta.validate()?;
@@ -132,8 +134,44 @@ impl AortaScene {
     }
 }
 
+impl AortaScene {
+    fn label(&self, dx: f64) -> String {
+        format!("{} at Δx = {dx} cm", self.name)
+    }
+}
+
 impl fsi::Scene3d for AortaScene {
     fsi::scene3d_sections!();
+
+    fn budget(&self, dx: f64) -> Result<Budget> {
+        let n = match self.valve.n {
+            Some(n) => n,
+            None => valve::n_for_dx(dx)?,
+        };
+        let valve_markers = budget::valve_markers(n, self.valve.spec(n).layers) as f64;
+        let up8 = |n: f64| (n / 8.0).ceil() * 8.0;
+        let (cells, wall) = match &self.mesh {
+            None => {
+                let (c, wall) = Aorta::estimate(&self.aorta, dx)?;
+                (c.map(up8), wall)
+            }
+            Some(m) => {
+                let cells = m.box_extent.map(|e| up8((e / dx).round().max(1.0)));
+                let wall = match m.import.wall {
+                    crate::vessel::WallModel::Penalty => 0.0,
+                    crate::vessel::WallModel::Targets => {
+                        // The wall is counted on the surface itself: refuse a box that cannot fit
+                        // before reading it.
+                        Budget::new(self.label(dx), cells, valve_markers, self.fluid.precision).check(&self.origin)?;
+                        let s = crate::vessel::import::read_placed(&self.base_dir.join(&m.path), &m.import)?;
+                        crate::vessel::import::wall_count_estimate(&s, dx, m.import.wall_layers)
+                    }
+                };
+                (cells, wall)
+            }
+        };
+        Ok(Budget::new(self.label(dx), cells, valve_markers + wall, self.fluid.precision))
+    }
 
     /// Build the assembly at spacing `dx` (module doc).
     fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {

@@ -341,6 +341,25 @@ pub struct Checkpoint {
 }
 
 impl Checkpoint {
+    /// Everything before the 3D state, with the state's length: the state itself follows in the
+    /// file, then the checksum of both (so the state is never copied into a second buffer).
+    fn encode_head(&self) -> Vec<u8> {
+        let mut e = Enc::default();
+        e.buf.extend_from_slice(MAGIC);
+        e.u64(VERSION);
+        self.identity.encode(&mut e);
+        e.u64(self.step);
+        e.bytes(&self.circulation.to_bytes());
+        e.f64s(&self.pressures);
+        e.f64s(&self.flows);
+        e.u64(self.csv_bytes);
+        e.u64(self.slice_csv_bytes);
+        self.books.encode(&mut e);
+        e.u64(self.state.len() as u64);
+        e.buf
+    }
+
+    #[cfg(test)]
     fn encode(&self) -> Vec<u8> {
         let mut e = Enc::default();
         e.buf.extend_from_slice(MAGIC);
@@ -392,9 +411,14 @@ impl Checkpoint {
     pub fn write(&self, path: &Path) -> Result<()> {
         use std::io::Write as _;
         let tmp = path.with_extension("bin.tmp");
-        let bytes = self.encode();
+        let head = self.encode_head();
+        let sum = fnv1a(fnv1a(FNV_OFFSET, &head), &self.state);
         let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
-        f.write_all(&bytes).and_then(|_| f.sync_all()).map_err(|e| Error::io(&tmp, e))?;
+        f.write_all(&head)
+            .and_then(|_| f.write_all(&self.state))
+            .and_then(|_| f.write_all(&sum.to_le_bytes()))
+            .and_then(|_| f.sync_all())
+            .map_err(|e| Error::io(&tmp, e))?;
         std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
     }
 
@@ -463,6 +487,15 @@ mod tests {
         }
         assert!(Checkpoint::decode(&bytes[..bytes.len() - 100]).unwrap_err().contains("checksum"));
         assert!(Checkpoint::decode(b"PK\x03\x04 not a checkpoint at all").unwrap_err().contains("CUSPCKPT"));
+        // The file is written in pieces (head, state, checksum) without a second copy of the
+        // state: byte for byte the one-buffer encoding, and it reads back.
+        let dir = std::env::temp_dir().join(format!("cusp-ck-stream-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("checkpoint.bin");
+        c.write(&path).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), bytes);
+        assert_eq!(Checkpoint::read(&path).unwrap().state, c.state);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

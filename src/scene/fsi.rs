@@ -77,6 +77,19 @@ pub trait Scene3d {
     /// Build the assembly at spacing `dx` with grid fields stored as `T` (`[fluid] precision`).
     fn build_with<T: Real>(&self, dx: f64) -> Result<Assembly<T>>;
 
+    /// The memory a build at `dx` implies, from the scene's parameters alone: nothing large is
+    /// allocated (`scene::budget`).
+    fn budget(&self, dx: f64) -> Result<super::budget::Budget>;
+
+    /// [`Self::budget`], refused when it does not fit the machine, then [`Self::build_with`]:
+    /// the build a user's run goes through.
+    fn build_checked<T: Real>(&self, dx: f64) -> Result<(super::budget::Budget, Assembly<T>)> {
+        let b = self.budget(dx)?;
+        b.check(self.origin())?;
+        let a = self.build_with::<T>(dx)?;
+        Ok((b, a))
+    }
+
     /// [`Self::build_with`] in f64.
     fn build(&self, dx: f64) -> Result<Assembly> {
         self.build_with::<f64>(dx)
@@ -333,6 +346,7 @@ impl std::fmt::Display for FsiSummary {
                 pc(t.update),
                 pc(self.other_seconds)
             )?;
+            writeln!(f, "  memory: peak resident {:.0} MiB", self.peak_mib)?;
             let solves = self.coupling_tries.max(self.steps);
             writeln!(
                 f,
@@ -1074,20 +1088,65 @@ pub fn rung_dx(rung: &str) -> std::result::Result<f64, String> {
 #[serde(deny_unknown_fields)]
 pub struct GridSpec {
     /// A rung of the ladder by name or Δx: "coarsest" (0.2), "coarse" (0.1), "medium" (0.075),
-    /// "fine" (0.05), "finest" (0.0375).
+    /// "fine" (0.05), "finest" (0.0375); a number is taken as its Δx.
+    #[serde(deserialize_with = "rung_name_or_dx")]
     pub rung: String,
 }
 
+/// `grid.rung` as a name or a number (kept as its text, resolved by [`rung_dx`]).
+fn rung_name_or_dx<'de, D: serde::Deserializer<'de>>(d: D) -> std::result::Result<String, D::Error> {
+    struct V;
+    impl serde::de::Visitor<'_> for V {
+        type Value = String;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            write!(f, "`grid.rung` as a rung name or its Δx in cm (coarsest 0.2, coarse 0.1, medium 0.075, fine 0.05, finest 0.0375)")
+        }
+        fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<String, E> {
+            Ok(v.to_string())
+        }
+        fn visit_f64<E: serde::de::Error>(self, v: f64) -> std::result::Result<String, E> {
+            Ok(v.to_string())
+        }
+        fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<String, E> {
+            Ok(v.to_string())
+        }
+    }
+    d.deserialize_any(V)
+}
+
 /// `dt = "auto"` or a number of seconds.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
-#[serde(untagged)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum DtSpec {
     Seconds(f64),
     Word(AutoWord),
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
-#[serde(rename_all = "snake_case")]
+impl<'de> serde::Deserialize<'de> for DtSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<DtSpec, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = DtSpec;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "`time.dt` as \"auto\" or a time step in seconds (e.g. 1e-5)")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<DtSpec, E> {
+                match v {
+                    "auto" => Ok(DtSpec::Word(AutoWord::Auto)),
+                    _ => Err(E::custom(format!("`time.dt` = \"{v}\": give \"auto\" (from the stable-Δt estimate) or a time step in seconds, e.g. 1e-5"))),
+                }
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> std::result::Result<DtSpec, E> {
+                Ok(DtSpec::Seconds(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<DtSpec, E> {
+                Ok(DtSpec::Seconds(v as f64))
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AutoWord {
     Auto,
 }
@@ -1280,9 +1339,27 @@ impl Default for OutputSpec {
 
 impl OutputSpec {
     pub fn check(&self, origin: &str) -> Result<()> {
+        let err = |m: String| Error::Scene { file: origin.to_string(), message: m };
+        for (k, v) in [("output.every", self.every), ("output.metrics_every", self.metrics_every)] {
+            if v == 0 {
+                return Err(err(format!("`{k}` = 0: give a number of steps ≥ 1 between rows")));
+            }
+        }
+        if let Some(t) = self.vtk_times.iter().find(|t| !(t.is_finite() && **t >= 0.0)) {
+            return Err(err(format!("`output.vtk_times` holds {t}: give simulated times ≥ 0 s")));
+        }
         let c = self.checkpoint_every;
         if !(c.is_finite() && c >= 0.0) {
             return Err(Error::Scene { file: origin.to_string(), message: format!("`output.checkpoint_every` = {c}: give seconds of wall time between checkpoints (≥ 0; 0 = never)") });
+        }
+        Ok(())
+    }
+}
+
+impl CirculationSpec {
+    pub fn check(&self, origin: &str) -> Result<()> {
+        if self.model.trim().is_empty() {
+            return Err(Error::Scene { file: origin.to_string(), message: "`circulation.model` is empty: give a model file relative to the scene (.toml lpn model, .json svZeroD model or .fmu), e.g. \"../lpn/models/default_circulation.toml\"".into() });
         }
         Ok(())
     }

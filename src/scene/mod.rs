@@ -11,6 +11,7 @@
 //! (a circulation model, a mesh) are relative to the scene file.
 
 pub mod aorta;
+pub mod budget;
 pub mod checkpoint;
 pub mod fsi;
 pub mod ladder;

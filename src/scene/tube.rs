@@ -11,6 +11,7 @@
 //! axis is +z and the θ = 0 commissure points along +x. Slices: disks at the annulus and at
 //! 1, 2, 3, 4 cm downstream (if inside the tube).
 
+use super::budget::{self, Budget};
 use super::fsi::{self, Assembly, CirculationSpec, FluidSpec, GridSpec, OutputSpec, TimeSpec};
 use crate::error::{Error, Result};
 use crate::fluid::{BoundaryBuilder, Penalties};
@@ -94,6 +95,7 @@ impl TubeScene {
             return Err(err(format!("`name` = {:?}: must be a non-empty name without path separators", self.name)));
         }
         fsi::rung_dx(&self.grid.rung).map_err(|m| err(format!("`grid.rung`: {m}")))?;
+        self.circulation.check(origin)?;
         self.time.check(origin)?;
         self.output.check(origin)?;
         let t = &self.tube;
@@ -112,11 +114,10 @@ impl TubeScene {
     }
 }
 
-impl fsi::Scene3d for TubeScene {
-    fsi::scene3d_sections!();
-
-    /// Build the assembly at spacing `dx` (module doc).
-    fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
+impl TubeScene {
+    /// The valve's N and the box's cells across (x and y) and along (z) at spacing `dx`, as
+    /// f64 (an absurd tube gives an absurd but finite figure for the budget to refuse).
+    fn cells(&self, dx: f64) -> Result<(usize, [f64; 2])> {
         let t = &self.tube;
         let n_valve = match self.valve.n {
             Some(n) => n,
@@ -125,9 +126,37 @@ impl fsi::Scene3d for TubeScene {
         let ds = std::f64::consts::TAU * valve::skeleton::RADIUS / n_valve as f64;
         let reach = t.radius.max(valve::skeleton::RADIUS + 6.0 * ds) + 0.5 * dx * (t.wall_layers - 1) as f64;
         let half = reach + t.margin + 3.0 * dx;
-        let nxy = fsi::round_up8(2 * (half / dx).ceil() as usize);
-        let len = t.upstream_length + t.downstream_length;
-        let nz = fsi::round_up8((len / dx).round().max(4.0) as usize);
+        let up8 = |n: f64| (n / 8.0).ceil() * 8.0;
+        let nxy = up8(2.0 * (half / dx).ceil());
+        let nz = up8(((t.upstream_length + t.downstream_length) / dx).round().max(4.0));
+        Ok((n_valve, [nxy, nz]))
+    }
+}
+
+impl fsi::Scene3d for TubeScene {
+    fsi::scene3d_sections!();
+
+    fn budget(&self, dx: f64) -> Result<Budget> {
+        let t = &self.tube;
+        let (n_valve, [nxy, nz]) = self.cells(dx)?;
+        let mut markers = budget::valve_markers(n_valve, self.valve.spec(n_valve).layers) as f64;
+        if t.wall == WallModel::Targets {
+            // The rings of `build_with`: ⌈zmax/sp⌉ + 1 rings of ⌈2π r_l/sp⌉ points per layer.
+            let sp = 0.5 * dx;
+            let rings = (nz * dx / sp).ceil() + 1.0;
+            for l in 0..t.wall_layers {
+                let rl = t.radius + sp * l as f64;
+                markers += rings * (std::f64::consts::TAU * rl / sp).ceil().max(12.0);
+            }
+        }
+        Ok(Budget::new(format!("{} at Δx = {dx} cm", self.name), [nxy, nxy, nz], markers, self.fluid.precision))
+    }
+
+    /// Build the assembly at spacing `dx` (module doc).
+    fn build_with<T: crate::fluid::Real>(&self, dx: f64) -> Result<Assembly<T>> {
+        let t = &self.tube;
+        let (n_valve, [nxy, nz]) = self.cells(dx)?;
+        let (nxy, nz) = (nxy as usize, nz as usize);
         let grid = Grid::new([nxy, nxy, nz], dx, [-(nxy as f64) * dx / 2.0, -(nxy as f64) * dx / 2.0, 0.0]);
         let zmax = nz as f64 * dx;
         let r = t.radius;

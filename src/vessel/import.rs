@@ -595,6 +595,12 @@ pub fn wall_from_surface(s: &Surface, h: f64, layers: usize, stiffness_at_005: f
 /// Import a vessel surface and build everything the run needs on `grid`.
 pub fn import_vessel(path: impl AsRef<Path>, grid: &Grid, opts: &ImportOptions) -> Result<Vessel> {
     let path = path.as_ref();
+    let s = read_placed(path, opts)?;
+    vessel_from_surface(&path.display().to_string(), s, grid, opts)
+}
+
+/// The surface of `path` in box coordinates (`scale`, then `translate`).
+pub fn read_placed(path: &Path, opts: &ImportOptions) -> Result<Surface> {
     if !(opts.scale.is_finite() && opts.scale > 0.0) {
         return Err(VesselError::BadParameter { name: "scale", value: opts.scale, valid: "a positive factor".into() });
     }
@@ -602,7 +608,24 @@ pub fn import_vessel(path: impl AsRef<Path>, grid: &Grid, opts: &ImportOptions) 
     for p in &mut s.points {
         *p = [0, 1, 2].map(|k| p[k] * opts.scale + opts.translate[k]);
     }
-    vessel_from_surface(&path.display().to_string(), s, grid, opts)
+    Ok(s)
+}
+
+/// How many target points [`wall_from_surface`] makes on `s` at spacing `h` with `layers`
+/// layers, without making them. A triangle whose longest edge is e is sampled on a lattice of
+/// n = ⌈e/(h/2)⌉ divisions per edge: (n−2)(n−1)/2 interior points, n−1 on each edge (shared by
+/// two triangles) and 3 vertices (shared by about six), n²/2 points of its own in all. For the
+/// memory budget; f64, so an absurd surface gives a finite figure.
+pub fn wall_count_estimate(s: &Surface, h: f64, layers: usize) -> f64 {
+    let q = 0.5 * h;
+    let mut n = 0.0;
+    for t in &s.triangles {
+        let [a, b, c] = t.map(|i| s.points[i as usize]);
+        let e = norm(sub(b, a)).max(norm(sub(c, b))).max(norm(sub(a, c)));
+        let d = (e / q).ceil().max(1.0);
+        n += 0.5 * d * d;
+    }
+    n * layers.max(1) as f64
 }
 
 /// The common path for a surface already in box coordinates.

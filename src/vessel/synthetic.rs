@@ -201,7 +201,9 @@ impl AortaParams {
         pos("ascending_length", self.ascending_length)?;
         pos("return_length", self.return_length)?;
         pos("lvot_bend_radius", self.lvot_bend_radius)?;
-        pos("wall_target_stiffness", self.wall_target_stiffness)?;
+        if !(self.wall_target_stiffness.is_finite() && self.wall_target_stiffness > 0.0) {
+            return Err(VesselError::BadParameter { name: "wall_target_stiffness", value: self.wall_target_stiffness, valid: "a positive stiffness in dyn/cm per wall point at Δx = 0.05 cm (default 1.165e5)".into() });
+        }
         check_face_clearance(self.wall_face_clearance)?;
         if !(self.wall_spacing.is_finite() && self.wall_spacing > 0.0 && self.wall_spacing <= 1.0) {
             return Err(VesselError::BadParameter {
@@ -222,6 +224,16 @@ impl AortaParams {
                 name: "box_margin",
                 value: self.box_margin,
                 valid: "≥ 0 cm".into(),
+            });
+        }
+        // The sinotubular junction and the slices above it lie on the centreline between the
+        // annulus and the outlet extender.
+        let above = self.root_length + self.ascending_length + self.return_length;
+        if self.stj_height >= above {
+            return Err(VesselError::BadParameter {
+                name: "stj_height",
+                value: self.stj_height,
+                valid: format!("below {above} cm, the centreline from the annulus to the outlet extender (root_length + ascending_length + return_length)"),
             });
         }
         let rw = self.annulus_radius + self.annulus_wall_gap;
@@ -367,6 +379,62 @@ impl Aorta {
         let n1 = 2 * (half_y / h).ceil() as usize;
         let n2 = ((top - (lo[2] - m)) / h).ceil() as usize;
         Ok(Grid::new([n0, n1, n2], h, [-(n0 as f64) * h, -(n1 as f64) * h / 2.0, top - n2 as f64 * h]))
+    }
+
+    /// The box (cells per axis, before rounding for the multigrid) and the number of wall
+    /// points a build at spacing `h` implies, from a fixed number of samples along and around
+    /// the centreline, so its cost depends neither on `h` nor on the aorta's size: the input of
+    /// the scene's memory budget, computed before anything is allocated. The box is the one
+    /// [`Aorta::suggest_grid`] gives, sampled more coarsely (it may be a cell smaller); the wall
+    /// count is [`Aorta::wall_structure`]'s rings × points per ring × layers, with the ring
+    /// length and the perimeter measured at the fixed sampling. Counts are f64: an absurd
+    /// aorta gives an absurd but finite figure, never an overflow.
+    pub fn estimate(params: &AortaParams, h: f64) -> Result<([f64; 3], f64)> {
+        params.validate()?;
+        if !(h.is_finite() && h > 0.0) {
+            return Err(VesselError::BadParameter { name: "h", value: h, valid: "a positive cell size in cm".into() });
+        }
+        let (c, sa) = Self::centreline(params);
+        let probe = Aorta { params: params.clone(), centreline: c, grid: Grid::new([1, 1, 1], h, [0.0; 3]), s_annulus: sa, offset: [0.0; 3] };
+        let len = probe.centreline.length();
+        let outer = h * 0.5 * (params.wall_layers.max(1) - 1) as f64;
+        let (ns, nth) = (2000usize, 72usize);
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        let mut ring_length: f64 = 0.0;
+        let mut along = vec![0.0f64; nth];
+        let mut prev: Vec<[f64; 3]> = Vec::new();
+        let mut perimeter_rate: f64 = 0.0;
+        for i in 0..=ns {
+            let s = len * i as f64 / ns as f64;
+            let ring: Vec<[f64; 3]> = (0..nth).map(|j| probe.local_point(s, j as f64 * std::f64::consts::TAU / nth as f64, 0.0)).collect();
+            for j in 0..nth {
+                let p = probe.local_point(s, j as f64 * std::f64::consts::TAU / nth as f64, outer);
+                for a in 0..3 {
+                    lo[a] = lo[a].min(p[a]);
+                    hi[a] = hi[a].max(p[a]);
+                }
+                if let Some(q) = prev.get(j) {
+                    along[j] += super::norm(super::sub(ring[j], *q));
+                }
+                let next = ring[(j + 1) % nth];
+                perimeter_rate = perimeter_rate.max(super::norm(super::sub(next, ring[j])) * nth as f64);
+            }
+            prev = ring;
+        }
+        for a in along {
+            ring_length = ring_length.max(a);
+        }
+        let m = params.box_margin + 2.0 * h;
+        let top = probe.centreline.position(len)[2];
+        let cells = [(-(lo[0] - m) / h).ceil(), 2.0 * ((hi[1].max(-lo[1]) + m) / h).ceil(), ((top - (lo[2] - m)) / h).ceil()];
+        let wall = match params.wall {
+            WallModel::Penalty => 0.0,
+            WallModel::Targets => {
+                let sp = params.wall_spacing * h;
+                params.wall_layers as f64 * ((ring_length / sp).ceil() + 1.0) * (perimeter_rate / sp).ceil().max(12.0)
+            }
+        };
+        Ok((cells, wall))
     }
 
     /// Place the aorta in `grid`: the inlet end on the x+ face, the outlet end on the z+ face,
