@@ -162,7 +162,7 @@ fn dry_run_prints_one_command_per_variant_and_runs_nothing() {
     assert!(lines[0].contains("--rung coarsest") && lines[1].contains("--rung coarse "), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set aorta.wall=penalty")) && lines.iter().any(|l| l.contains("--in-process")), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set fluid.precision=f32")), "{text}");
-    assert!(lines.iter().any(|l| l.contains("wall-spacing-1") && l.contains("--set aorta.wall_spacing=1.0")), "{text}");
+    assert!(lines.iter().any(|l| l.contains("wall-spacing-0.5") && l.contains("--set aorta.wall_spacing=0.5")), "{text}");
     assert!(lines.iter().any(|l| l.contains("--set circulation.coupling=implicit")), "{text}");
     assert!(lines.iter().any(|l| l.contains("wall-stiffness-10 ") && l.contains("plus --set fluid.penalty_rate=<1·¼/Δt of baseline-coarsest>")), "{text}");
     assert!(lines.iter().any(|l| l.contains("wall-stiffness-10-paper-penalty") && !l.contains("penalty_rate")), "{text}");

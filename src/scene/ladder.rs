@@ -8,7 +8,7 @@
 //! - at the coarsest listed rung, one variant per knob: `wall` (the mask-only penalised wall),
 //!   `layers` (one leaflet layer), `dt` (half the time step: `time.dt_safety`, or `time.dt` when
 //!   fixed; two variants, η held and the paper's η), `wall_stiffness` (wall target stiffness
-//!   × 10), `wall_spacing` (wall points 1 Δx apart, synthetic aorta), `transport` (in process
+//!   × 10), `wall_spacing` (wall points ½ Δx apart where the scene has 1, else 1 Δx; synthetic aorta), `transport` (in process
 //!   instead of over Zenoh, or the reverse), `precision` (grid fields in f32 instead of f64, or
 //!   the reverse), `coupling` (implicit 3D–0D coupling, or the reverse), `penalty` (feedback
 //!   penalties × 2), `pressure_rtol` (the pressure solve stopped at 100× the scene's relative
@@ -331,11 +331,14 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
                 }
             },
             Knob::WallSpacing => match f.wall {
-                // The variant would repeat the baseline (e.g. `--set aorta.wall_spacing=1.0` for
-                // the whole ladder): skipped, not run twice.
-                Some(WallFacts { model: WallModel::Targets, spacing: Some(w), .. }) if w >= 1.0 => {
-                    notes.push(format!("knob wall_spacing skipped: the scene's wall points are already {w} Δx apart (the variant would be the baseline)"))
-                }
+                // The other side of the baseline: a wall at 1 Δx is compared with the IB rule's
+                // ½ Δx, any finer wall with 1 Δx.
+                Some(WallFacts { table, model: WallModel::Targets, spacing: Some(w), .. }) if w >= 1.0 => variants.push(eta_held(knob_variant(
+                    "wall-spacing-0.5".into(),
+                    format!("wall points ½ Δx apart instead of {w} ({table}.wall_spacing=0.5, the IB rule; stiffness per area kept)"),
+                    Some(format!("{table}.wall_spacing=0.5")),
+                    false,
+                ))),
                 Some(WallFacts { table, model: WallModel::Targets, spacing: Some(w), .. }) => variants.push(eta_held(knob_variant(
                     "wall-spacing-1".into(),
                     format!("wall points 1 Δx apart instead of {w} ({table}.wall_spacing=1.0; stiffness per area kept)"),
@@ -1198,7 +1201,7 @@ mod tests {
         let common = vec!["output.plots=false".to_string()];
         let p = plan(&s, &rungs, &Knob::ALL, &common).unwrap();
         let names: Vec<&str> = p.variants.iter().map(|v| v.name.as_str()).collect();
-        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "layers-1-paper-penalty", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "wall-stiffness-10-paper-penalty", "wall-spacing-1", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2", "pressure-rtol-1e-5"]);
+        assert_eq!(names, ["baseline-coarsest", "baseline-coarse", "wall-penalty", "layers-1", "layers-1-paper-penalty", "dt-half", "dt-half-paper-penalty", "wall-stiffness-10", "wall-stiffness-10-paper-penalty", "wall-spacing-0.5", "transport-in-process", "precision-f32", "coupling-implicit", "penalty-x2", "pressure-rtol-1e-5"]);
         assert!(p.variants[1].is_reference && !p.variants[0].is_reference);
         let base = &p.variants[0];
         for v in &p.variants[2..] {
@@ -1217,7 +1220,7 @@ mod tests {
         assert_eq!(by("penalty-x2").resolved(Some(2.5e-5)).unwrap().sets.last().unwrap(), "fluid.penalty_rate=20000.0");
         assert!(by("penalty-x2").resolved(None).unwrap_err().contains("baseline"));
         // The structure knobs hold η at the baseline's; their twins and the other knobs do not.
-        for n in ["wall-penalty", "layers-1", "wall-stiffness-10", "wall-spacing-1"] {
+        for n in ["wall-penalty", "layers-1", "wall-stiffness-10", "wall-spacing-0.5"] {
             assert_eq!(by(n).penalty_from_baseline, Some(1.0), "{n}");
             assert_eq!(by(n).resolved(Some(2.5e-5)).unwrap().sets.last().unwrap(), "fluid.penalty_rate=10000.0", "{n}");
         }
@@ -1228,7 +1231,7 @@ mod tests {
         // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
         assert_eq!(
             sets,
-            ["aorta.wall=penalty", "valve.layers=1", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=1.0", "fluid.precision=f32", "circulation.coupling=implicit", "fluid.pressure_rtol=1e-5"]
+            ["aorta.wall=penalty", "valve.layers=1", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=0.5", "fluid.precision=f32", "circulation.coupling=implicit", "fluid.pressure_rtol=1e-5"]
         );
         // Each knob variant's overrides are accepted by the strict scene reader.
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
@@ -1251,14 +1254,14 @@ mod tests {
         let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::Wall, Knob::WallStiffness, Knob::WallSpacing], &sets).unwrap();
         assert_eq!(p.variants.len(), 1);
         assert_eq!(p.notes.len(), 3, "{:?}", p.notes);
-        // Wall points already 1 Δx apart for the whole ladder: the spacing knob would repeat
-        // the baseline, so it is skipped with a note saying so.
+        // A wall finer than 1 Δx for the whole ladder: the spacing knob goes to 1 Δx.
         let path_a = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
-        let sets = vec!["aorta.wall_spacing=1.0".to_string()];
+        let sets = vec!["aorta.wall_spacing=0.5".to_string()];
         let t = Scene::from_file_with(&path_a, &sets).unwrap();
         let p = plan(&t, &parse_rungs("coarsest").unwrap(), &[Knob::WallSpacing], &sets).unwrap();
-        assert_eq!((p.variants.len(), p.notes.len()), (1, 1), "{:?}", p.notes);
-        assert!(p.notes[0].contains("already 1 Δx apart"), "{:?}", p.notes);
+        assert_eq!((p.variants.len(), p.notes.len()), (2, 0), "{:?}", p.notes);
+        assert_eq!(p.variants[1].name, "wall-spacing-1");
+        assert_eq!(p.variants[1].sets.last().unwrap(), "aorta.wall_spacing=1.0");
         // The tolerance knob is relative to the scene's; one too loose to loosen is skipped.
         let sets = vec!["fluid.pressure_rtol=2e-9".to_string()];
         let t = Scene::from_file_with(&path, &sets).unwrap();
