@@ -144,7 +144,7 @@ fn benchmarks_is_a_reference_not_a_log() {
 
 #[test]
 fn the_matcher_finds_what_it_should_and_nothing_else() {
-    let [rnd, iss, path, vm, lead, worker] = [0, 1, 2, 3, 4, 5].map(|i| &NEEDLES[i]);
+    let [rnd, iss, path, machine, lead, worker] = [0, 1, 2, 3, 4, 5].map(|i| &NEEDLES[i]);
     let r = concat!("Rou", "nd");
     assert!(matches(&format!("as measured in {r} 12, then"), rnd));
     assert!(matches(&format!("({r} 3)"), rnd));
@@ -158,10 +158,10 @@ fn the_matcher_finds_what_it_should_and_nothing_else() {
     assert!(matches(concat!("see /wo", "rk/runs"), path));
     assert!(!matches("see work/runs", path));
     let v = concat!("V", "M");
-    assert!(matches(&format!("a new {v}"), vm));
-    assert!(matches(&format!("two {v}s"), vm));
-    assert!(!matches(&format!("{v}M and vm"), vm));
-    assert!(!matches(&format!("the {v}ware tools"), vm));
+    assert!(matches(&format!("a new {v}"), machine));
+    assert!(matches(&format!("two {v}s"), machine));
+    assert!(!matches(&format!("{v}M and vm"), machine));
+    assert!(!matches(&format!("the {v}ware tools"), machine));
     assert!(matches(concat!("for The L", "ead to run"), lead));
     assert!(!matches(concat!("the l", "eading term"), lead));
     let a = concat!("Age", "nt");
