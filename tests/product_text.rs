@@ -160,7 +160,7 @@ fn the_matcher_finds_what_it_should_and_nothing_else() {
     let v = concat!("V", "M");
     assert!(matches(&format!("a new {v}"), machine));
     assert!(matches(&format!("two {v}s"), machine));
-    assert!(!matches(&format!("{v}M and vm"), machine));
+    assert!(!matches(&format!("{v}M and {}", v.to_lowercase()), machine));
     assert!(!matches(&format!("the {v}ware tools"), machine));
     assert!(matches(concat!("for The L", "ead to run"), lead));
     assert!(!matches(concat!("the l", "eading term"), lead));

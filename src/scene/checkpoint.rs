@@ -359,6 +359,8 @@ impl Checkpoint {
         e.buf
     }
 
+    /// The whole file as one buffer, written field by field on its own (not through
+    /// [`Self::encode_head`]): the reference the streamed [`Self::write`] is checked against.
     #[cfg(test)]
     fn encode(&self) -> Vec<u8> {
         let mut e = Enc::default();
