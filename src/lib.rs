@@ -20,6 +20,7 @@ pub mod ib;
 pub mod valve;
 pub mod vessel;
 pub mod scene;
+pub mod study;
 pub mod coupling;
 pub mod metrics;
 pub mod output;

@@ -14,6 +14,8 @@ struct Cli {
 enum Command {
     /// Run a scene file (the 0D scene, a valve in a tube, a valve in the aorta).
     Run(cli::run::Args),
+    /// A study: a matrix of scenes × rungs run to their beats, continued across invocations, and its report.
+    Study(cli::study::Args),
     /// Lumped-parameter models: run one, or serve one to a 3D side over Zenoh.
     Lpn(cli::lpn::Args),
     /// Export an lpn model as an FMU (FMI 2.0 / 3.0) with its cross-check files.
@@ -28,6 +30,7 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Run(a) => cli::run::main(a),
+        Command::Study(a) => cli::study::main(a),
         Command::Lpn(a) => cli::lpn::main(a),
         Command::Fmu(a) => cli::fmu::main(a),
         Command::Replay(a) => cli::replay::main(a),

@@ -7,3 +7,4 @@ pub mod lpn_run;
 pub mod lpn_serve;
 pub mod replay;
 pub mod run;
+pub mod study;

@@ -195,7 +195,7 @@ impl BeatAccumulator {
 }
 
 /// Forward and backward volume of a linear piece from qa to qb over dt (exact).
-fn split_signs(qa: f64, qb: f64, dt: f64) -> (f64, f64) {
+pub fn split_signs(qa: f64, qb: f64, dt: f64) -> (f64, f64) {
     if qa >= 0.0 && qb >= 0.0 {
         (0.5 * (qa + qb) * dt, 0.0)
     } else if qa <= 0.0 && qb <= 0.0 {

@@ -13,6 +13,7 @@
 //! `Loc::Face(a)` (first index fastest), cell arrays as `Loc::Cell` — so the metrics do not
 //! depend on the fluid solver's types. Units: cm, s, ml/s, dyn/cm².
 
+pub mod beats;
 pub mod flow;
 pub mod interp;
 pub mod slice;

@@ -685,6 +685,22 @@ pub fn resumable(dir: &Path) -> bool {
 /// measuring its wall time and peak memory. `resuming`: the child continues the tables in
 /// `dir` (`cusp run --resume`), so only the summary is cleared first.
 pub fn run_child(exe: &Path, args: &[String], dir: &Path, resuming: bool) -> Result<Outcome> {
+    spawn_child(exe, args, dir, resuming, &[])?.wait()
+}
+
+/// A child `cusp run` started by [`spawn_child`].
+pub struct Spawned {
+    child: std::process::Child,
+    started: std::time::Instant,
+    stderr: PathBuf,
+}
+
+/// Start `exe args…` as [`run_child`] does, with `env` added to its environment, and return
+/// without waiting. Its output files are appended to when `resuming` (the log of every
+/// segment of a run is kept), else started afresh. On Linux the child is killed when the
+/// thread that started it ends: a killed ladder or study leaves no orphan computing on, and
+/// the run resumes from its checkpoint.
+pub fn spawn_child(exe: &Path, args: &[String], dir: &Path, resuming: bool, env: &[(&str, String)]) -> Result<Spawned> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     // Stale outputs of an earlier ladder must not pass for this run's.
     let stale: &[&str] = if resuming { &["summary.json"] } else { &["summary.json", "pressures_flows.csv", "slice_metrics.csv"] };
@@ -695,21 +711,48 @@ pub fn run_child(exe: &Path, args: &[String], dir: &Path, resuming: bool) -> Res
         }
     }
     let (so, se) = (dir.join("stdout.txt"), dir.join("stderr.txt"));
-    let fo = std::fs::File::create(&so).map_err(|e| Error::io(&so, e))?;
-    let fe = std::fs::File::create(&se).map_err(|e| Error::io(&se, e))?;
-    let t0 = std::time::Instant::now();
-    let child = std::process::Command::new(exe).args(args).stdin(std::process::Stdio::null()).stdout(fo).stderr(fe).spawn().map_err(|e| Error::io(exe, e))?;
-    let (status, peak_mib) = wait_child(child)?;
-    let wall_seconds = t0.elapsed().as_secs_f64();
-    let result = match status {
-        Ok(()) => Ok(()),
-        Err(how) => {
-            let text = std::fs::read_to_string(&se).unwrap_or_default();
-            let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-            Err(format!("{how}: {}", stderr_tail(&lines)))
+    let open = |p: &Path| std::fs::OpenOptions::new().create(true).write(true).append(resuming).truncate(!resuming).open(p).map_err(|e| Error::io(p, e));
+    let (fo, fe) = (open(&so)?, open(&se)?);
+    let mut cmd = std::process::Command::new(exe);
+    cmd.args(args).stdin(std::process::Stdio::null()).stdout(fo).stderr(fe);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt as _;
+        // SAFETY: prctl(PR_SET_PDEATHSIG) is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
         }
-    };
-    Ok(Outcome { wall_seconds, peak_mib, result })
+    }
+    let started = std::time::Instant::now();
+    let child = cmd.spawn().map_err(|e| Error::io(exe, e))?;
+    Ok(Spawned { child, started, stderr: se })
+}
+
+impl Spawned {
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Wait for the child: its wall time, peak memory and outcome.
+    pub fn wait(self) -> Result<Outcome> {
+        let (status, peak_mib) = wait_child(self.child)?;
+        let wall_seconds = self.started.elapsed().as_secs_f64();
+        let result = match status {
+            Ok(()) => Ok(()),
+            Err(how) => {
+                let text = std::fs::read_to_string(&self.stderr).unwrap_or_default();
+                let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+                Err(format!("{how}: {}", stderr_tail(&lines)))
+            }
+        };
+        Ok(Outcome { wall_seconds, peak_mib, result })
+    }
 }
 
 /// The part of a failed child's stderr worth a table cell: from its last `error:` line on, or

@@ -1,0 +1,450 @@
+//! # The study's report: `study.md`, `study.csv` and figures, from what the runs hold
+//!
+//! Written at the end of every invocation (and by `cusp study FILE --report` alone), so it
+//! always says where the study stands: finished runs in full, running and interrupted runs up
+//! to their last complete beat.
+//!
+//! - **Per beat** ([`crate::metrics::beats`]): every run's beats, with the stroke volume's
+//!   change from the previous beat (periodicity).
+//! - **Valves side by side** at each rung, each at its *reported beat*: the last complete beat
+//!   (the start-up beat only when it is the only one). Each valve's difference from the
+//!   reference valve is marked `≈` where it is smaller than the resolution error measured at
+//!   that rung (below) — a difference the grid cannot yet tell from zero.
+//! - **Convergence** of the convergence valve over its rungs, all at one beat (the last beat
+//!   complete at every rung): each quantity per rung, its change to the next rung, and with
+//!   three rungs or more the observed order and the Richardson estimate ([`super::convergence`]).
+//!   The resolution error of a rung is its distance from the Richardson estimate, or else its
+//!   change to the next finer rung.
+
+use super::convergence::Convergence;
+use super::state::{self, Progress, State};
+use super::{Planned, Study};
+use crate::error::{Error, Result};
+use crate::metrics::beats::{self, BeatHemodynamics, Waveforms};
+use crate::output::{chart_grid, Chart, Series};
+use crate::scene::ladder::Table;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Quantities of the comparison tables: (key, label, unit).
+const SHOWN: [(&str, &str, &str); 10] = [
+    ("stroke_volume_ml", "stroke volume", "ml"),
+    ("cardiac_output_l_min", "cardiac output", "L/min"),
+    ("regurgitant_volume_ml", "regurgitant volume", "ml"),
+    ("peak_flow_ml_s", "peak flow", "ml/s"),
+    ("peak_gradient_mmhg", "peak gradient", "mmHg"),
+    ("sustained_gradient_mmhg", "sustained gradient", "mmHg"),
+    ("gradient_above_10_s", "gradient > 10 mmHg", "s"),
+    ("aortic_systolic_mmhg", "aortic systolic", "mmHg"),
+    ("aortic_diastolic_mmhg", "aortic diastolic", "mmHg"),
+    ("aortic_mean_mmhg", "aortic mean", "mmHg"),
+];
+
+/// The rows of `pressures_flows.csv` in `dir` that are complete (a running run's last line may
+/// be half written).
+fn read_rows(dir: &Path) -> Result<Option<Table>> {
+    let path = dir.join("pressures_flows.csv");
+    let Ok(text) = std::fs::read_to_string(&path) else { return Ok(None) };
+    let complete = match text.rfind('\n') {
+        Some(i) => &text[..=i],
+        None => return Ok(None),
+    };
+    Table::parse(complete).map(Some).map_err(|m| Error::Output(format!("{}: {m}", path.display())))
+}
+
+fn col<'a>(t: &'a Table, dir: &Path, names: &[&str]) -> Result<&'a [f64]> {
+    names.iter().find_map(|n| t.column(n)).ok_or_else(|| Error::Output(format!("{}: none of the columns {} (columns: {})", dir.join("pressures_flows.csv").display(), names.join(", "), t.header.join(", "))))
+}
+
+/// The per-beat hemodynamics of the run in `dir` (empty when it has no rows yet): inlet flow
+/// `q_lv_ml_s`, gradient `gradient_mmHg` (P_LV − P_Ao probes), aortic pressure `P_Ao_mmHg`.
+pub fn run_beats(dir: &Path, period: f64) -> Result<Vec<BeatHemodynamics>> {
+    let Some(t) = read_rows(dir)? else { return Ok(Vec::new()) };
+    let w = Waveforms {
+        t: col(&t, dir, &["t_s"])?,
+        flow: col(&t, dir, &["q_lv_ml_s"])?,
+        gradient: col(&t, dir, &["gradient_mmHg"])?,
+        aortic: col(&t, dir, &["P_Ao_mmHg", "p_aorta_mmHg"])?,
+    };
+    beats::per_beat(w, period).map_err(|e| Error::Metrics(format!("{}: {e}", dir.join("pressures_flows.csv").display())))
+}
+
+/// One run as the report sees it.
+pub struct RunView<'a> {
+    pub plan: &'a Planned,
+    pub progress: Progress,
+    pub beats: Vec<BeatHemodynamics>,
+}
+
+impl RunView<'_> {
+    /// The reported beat: the last complete one (index ≥ 1 preferred over the start-up beat).
+    pub fn reported(&self) -> Option<&BeatHemodynamics> {
+        let complete: Vec<&BeatHemodynamics> = self.beats.iter().filter(|b| b.complete).collect();
+        complete.iter().rev().find(|b| b.index >= 1).or(complete.last()).copied()
+    }
+
+    fn beat(&self, index: usize) -> Option<&BeatHemodynamics> {
+        self.beats.iter().find(|b| b.index == index && b.complete)
+    }
+}
+
+fn value(b: &BeatHemodynamics, key: &str) -> f64 {
+    b.quantities().iter().find(|(k, _)| *k == key).map_or(f64::NAN, |(_, v)| *v)
+}
+
+fn fmt(v: f64) -> String {
+    if !v.is_finite() {
+        "n/a".into()
+    } else if v.abs() >= 100.0 {
+        format!("{v:.1}")
+    } else if v.abs() >= 1.0 {
+        format!("{v:.2}")
+    } else {
+        format!("{v:.4}")
+    }
+}
+
+fn state_word(s: &State) -> String {
+    match s {
+        State::Fresh => "not started".into(),
+        State::Partial => "interrupted (checkpoint)".into(),
+        State::Done { .. } => "finished".into(),
+        State::Running { pid } => format!("running (pid {pid})"),
+        State::Foreign { .. } => "directory holds another run".into(),
+    }
+}
+
+/// Load every run of the study for the report.
+pub fn views(study: &Study) -> Result<Vec<RunView<'_>>> {
+    study
+        .runs
+        .iter()
+        .map(|r| {
+            let progress = state::progress(study, r)?;
+            let beats = match &progress.state {
+                State::Foreign { .. } => Vec::new(),
+                _ => run_beats(&study.dir(r), r.period)?,
+            };
+            Ok(RunView { plan: r, progress, beats })
+        })
+        .collect()
+}
+
+/// The `--status` table: each run, its state, simulated time against its target, rate, ETA.
+pub fn status_table(views: &[RunView<'_>]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "| run | Δx (cm) | state | beats done / asked | simulated (s) | wall (h) | rate (simulated ms per wall h) | left (h) |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|");
+    for v in views {
+        let r = v.plan;
+        let target = r.beats * r.period;
+        let done = v.beats.iter().filter(|b| b.complete).count();
+        let rate = v.progress.rate;
+        let finished = matches!(v.progress.state, State::Done { beats } if beats >= r.beats);
+        let left = if finished { 0.0 } else if rate > 0.0 { (target - v.progress.simulated).max(0.0) / rate / 3600.0 } else { f64::NAN };
+        let asked = match r.until_periodic_pct {
+            Some(p) => format!("{} (until two agree within {p} %)", r.beats),
+            None => format!("{}", r.beats),
+        };
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {done} / {asked} | {} of {} | {:.2} | {} | {} |",
+            r.name,
+            r.dx,
+            state_word(&v.progress.state),
+            fmt(v.progress.simulated),
+            fmt(target),
+            v.progress.wall / 3600.0,
+            if rate.is_finite() { format!("{:.1}", rate * 1e3 * 3600.0) } else { "n/a".into() },
+            if left.is_finite() { format!("{left:.1}") } else { "n/a".into() },
+        );
+    }
+    s
+}
+
+/// The rungs present among `runs` (coarse to fine, by Δx) and, per rung, its runs.
+fn by_rung<'v, 'a>(runs: &'v [RunView<'a>]) -> Vec<(f64, String, Vec<&'v RunView<'a>>)> {
+    let mut rungs: Vec<(f64, String)> = Vec::new();
+    for v in runs {
+        if !rungs.iter().any(|(d, _)| *d == v.plan.dx) {
+            rungs.push((v.plan.dx, v.plan.rung.clone()));
+        }
+    }
+    rungs.sort_by(|a, b| b.0.total_cmp(&a.0));
+    rungs.into_iter().map(|(dx, name)| (dx, name, runs.iter().filter(|v| v.plan.dx == dx).collect())).collect()
+}
+
+/// The convergence valve's runs (no label), coarse to fine, each with at least one complete
+/// beat, and the beat they all have complete.
+fn convergence_runs<'v, 'a>(study: &Study, views: &'v [RunView<'a>]) -> (Vec<&'v RunView<'a>>, Option<usize>) {
+    let mut runs: Vec<&RunView> = views.iter().filter(|v| v.plan.scene == study.convergence && v.plan.label.is_empty() && v.reported().is_some()).collect();
+    runs.sort_by(|a, b| b.plan.dx.total_cmp(&a.plan.dx));
+    let common = runs.iter().map(|v| v.reported().map_or(0, |b| b.index)).min();
+    let common = common.filter(|&c| runs.iter().all(|v| v.beat(c).is_some()));
+    (runs, common)
+}
+
+/// Per quantity: (h, f) over the convergence runs at the common beat and its [`Convergence`].
+fn convergence(study: &Study, views: &[RunView<'_>]) -> Option<(Vec<f64>, usize, Vec<(&'static str, Vec<f64>, Convergence)>)> {
+    let (runs, common) = convergence_runs(study, views);
+    let c = common?;
+    let h: Vec<f64> = runs.iter().map(|v| v.plan.dx).collect();
+    let rows = SHOWN
+        .iter()
+        .map(|(key, ..)| {
+            let f: Vec<f64> = runs.iter().map(|v| v.beat(c).map_or(f64::NAN, |b| value(b, key))).collect();
+            let conv = Convergence::of(&h, &f);
+            (*key, f, conv)
+        })
+        .collect();
+    Some((h, c, rows))
+}
+
+/// Write `study.md`, `study.csv` and the figures into the runs directory; returns their paths.
+pub fn write(study: &Study) -> Result<Vec<PathBuf>> {
+    let views = views(study)?;
+    let dir = &study.runs_dir;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let mut files = Vec::new();
+
+    // study.csv: one row per run and beat.
+    let mut csv = String::from("run,scene,label,rung,dx_cm,beat,complete");
+    for (k, _) in BeatHemodynamics::quantities(&blank()) {
+        let _ = write!(csv, ",{k}");
+    }
+    csv.push_str(",stroke_volume_change_pct\n");
+    for v in &views {
+        for (i, b) in v.beats.iter().enumerate() {
+            let change = if i > 0 && v.beats[i - 1].complete && b.complete { beats::beat_to_beat_change_pct(&v.beats[i - 1], b)[0].1 } else { f64::NAN };
+            let _ = write!(csv, "{},{},{},{},{},{},{}", v.plan.name, v.plan.scene, v.plan.label, v.plan.rung, v.plan.dx, b.index + 1, b.complete);
+            for (_, x) in b.quantities() {
+                let _ = write!(csv, ",{x}");
+            }
+            let _ = writeln!(csv, ",{change}");
+        }
+    }
+    let p = dir.join("study.csv");
+    std::fs::write(&p, csv).map_err(|e| Error::io(&p, e))?;
+    files.push(p);
+
+    let figures = figures(study, &views)?;
+    let md = markdown(study, &views, &figures);
+    let p = dir.join("study.md");
+    std::fs::write(&p, md).map_err(|e| Error::io(&p, e))?;
+    files.push(p);
+    files.extend(figures);
+    Ok(files)
+}
+
+fn blank() -> BeatHemodynamics {
+    beats::per_beat(Waveforms { t: &[0.0, 1.0], flow: &[0.0; 2], gradient: &[0.0; 2], aortic: &[0.0; 2] }, 1.0).ok().and_then(|v| v.first().copied()).expect("two samples in one beat make one beat")
+}
+
+fn markdown(study: &Study, views: &[RunView<'_>], figures: &[PathBuf]) -> String {
+    let mut s = String::new();
+    let _ = writeln!(s, "# Study `{}`\n", study.name);
+    if !study.description.is_empty() {
+        let _ = writeln!(s, "{}\n", study.description);
+    }
+    let _ = writeln!(s, "Written by `cusp study {}` at Unix time {:.0}; {}.\n", study.file.display(), state::now_unix(), crate::scene::ladder::machine_note());
+    let _ = writeln!(s, "## Runs\n\n{}", status_table(views));
+
+    let _ = writeln!(s, "## Per beat\n\nBeat 1 is the start-up beat (the circulation and the fluid start at rest). ΔSV: the stroke volume's change from the previous beat.\n");
+    for v in views.iter().filter(|v| !v.beats.is_empty()) {
+        let _ = writeln!(s, "### {}\n", v.plan.name);
+        let _ = writeln!(s, "| beat | SV (ml) | CO (L/min) | RV (ml) | peak Q (ml/s) | peak ΔP (mmHg) | sustained ΔP (mmHg) | ΔP > 10 (s) | P_Ao sys/dia/mean (mmHg) | ΔSV (%) |");
+        let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|");
+        for (i, b) in v.beats.iter().enumerate() {
+            let change = if i > 0 && v.beats[i - 1].complete && b.complete { beats::beat_to_beat_change_pct(&v.beats[i - 1], b)[0].1 } else { f64::NAN };
+            let _ = writeln!(
+                s,
+                "| {}{} | {} | {} | {} | {} | {} | {} | {} | {}/{}/{} | {} |",
+                b.index + 1,
+                if b.complete { "" } else { " (partial)" },
+                fmt(b.stroke_volume_ml),
+                fmt(b.cardiac_output_l_min),
+                fmt(b.regurgitant_volume_ml),
+                fmt(b.peak_flow_ml_s),
+                fmt(b.peak_gradient_mmhg),
+                fmt(b.sustained_gradient_mmhg),
+                fmt(b.gradient_above_10_s),
+                fmt(b.aortic_systolic_mmhg),
+                fmt(b.aortic_diastolic_mmhg),
+                fmt(b.aortic_mean_mmhg),
+                fmt(change)
+            );
+        }
+        s.push('\n');
+    }
+
+    let conv = convergence(study, views);
+    let _ = writeln!(s, "## Convergence of `{}`\n", study.convergence);
+    match &conv {
+        None => {
+            let _ = writeln!(s, "No beat is complete at any rung of `{}` yet.\n", study.convergence);
+        }
+        Some((h, c, rows)) => {
+            let _ = writeln!(s, "All at beat {} (the last beat complete at every rung). Δ: the change to the next finer rung. Order and Richardson estimate from the finest three rungs where they converge monotonically.\n", c + 1);
+            let _ = write!(s, "| quantity |");
+            for x in h {
+                let _ = write!(s, " Δx {x} |");
+            }
+            for w in h.windows(2) {
+                let _ = write!(s, " Δ {}→{} |", w[0], w[1]);
+            }
+            let _ = writeln!(s, " order | Richardson |");
+            let _ = writeln!(s, "|{}", "---|".repeat(1 + h.len() + h.len().saturating_sub(1) + 2));
+            for (key, f, cv) in rows {
+                let (label, unit) = SHOWN.iter().find(|(k, ..)| k == key).map_or(("", ""), |(_, l, u)| (*l, *u));
+                let _ = write!(s, "| {label} ({unit}) |");
+                for x in f {
+                    let _ = write!(s, " {} |", fmt(*x));
+                }
+                for d in &cv.changes {
+                    let _ = write!(s, " {} |", fmt(*d));
+                }
+                let _ = writeln!(s, " {} | {} |", cv.order.map_or("n/a".into(), |p| format!("{p:.2}")), cv.extrapolated.map_or("n/a".into(), fmt));
+            }
+            s.push('\n');
+        }
+    }
+
+    let _ = writeln!(s, "## Valves side by side\n\nEach run at its reported beat (the last complete beat). Differences are from `{}` at the same rung and circulation; `≈` marks a difference smaller than the resolution error of `{}` at that rung (its distance from the Richardson estimate, else its change to the next finer rung); `?` where that error is not measured yet.\n", study.reference, study.convergence);
+    for (dx, rung, runs) in by_rung(views) {
+        let runs: Vec<&RunView> = runs.into_iter().filter(|v| v.reported().is_some()).collect();
+        if runs.is_empty() {
+            continue;
+        }
+        let k = conv.as_ref().and_then(|(h, ..)| h.iter().position(|x| *x == dx));
+        let _ = writeln!(s, "### Δx = {dx} cm ({rung})\n");
+        let _ = write!(s, "| quantity |");
+        for v in &runs {
+            let _ = write!(s, " {} (beat {}) |", v.plan.name, v.reported().map_or(0, |b| b.index + 1));
+        }
+        let _ = writeln!(s, " resolution error |");
+        let _ = writeln!(s, "|{}", "---|".repeat(runs.len() + 2));
+        for (key, label, unit) in SHOWN {
+            let err = match (&conv, k) {
+                (Some((_, _, rows)), Some(k)) => rows.iter().find(|r| r.0 == key).and_then(|(_, f, c)| c.error_at(f, k)),
+                _ => None,
+            };
+            let _ = write!(s, "| {label} ({unit}) |");
+            for v in &runs {
+                let x = v.reported().map_or(f64::NAN, |b| value(b, key));
+                let reference = runs.iter().find(|o| o.plan.scene == study.reference && o.plan.label == v.plan.label).and_then(|o| o.reported()).map(|b| value(b, key));
+                match reference {
+                    Some(rf) if v.plan.scene != study.reference => {
+                        let d = x - rf;
+                        let mark = match err {
+                            Some(e) if d.abs() < e => " ≈",
+                            Some(_) => "",
+                            None => " ?",
+                        };
+                        let _ = write!(s, " {} ({}{}{mark}) |", fmt(x), if d >= 0.0 { "+" } else { "" }, fmt(d));
+                    }
+                    _ => {
+                        let _ = write!(s, " {} |", fmt(x));
+                    }
+                }
+            }
+            let _ = writeln!(s, " {} |", err.map_or("n/a".into(), fmt));
+        }
+        s.push('\n');
+    }
+    if !figures.is_empty() {
+        let _ = writeln!(s, "## Figures\n");
+        for f in figures {
+            let name = f.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_default();
+            let _ = writeln!(s, "![{name}]({name})\n");
+        }
+    }
+    s
+}
+
+/// (t, column) of a run's table over [lo, hi] (empty when missing).
+fn window(dir: &Path, names: &[&str], lo: f64, hi: f64) -> Vec<(f64, f64)> {
+    let Ok(Some(t)) = read_rows(dir) else { return Vec::new() };
+    let (Some(tt), Some(x)) = (t.column("t_s"), names.iter().find_map(|n| t.column(n))) else { return Vec::new() };
+    tt.iter().zip(x).filter(|(t, _)| **t >= lo && **t <= hi).map(|(t, x)| (*t, *x)).collect()
+}
+
+fn figures(study: &Study, views: &[RunView<'_>]) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    let waves: [(&str, &[&str], &str); 3] = [("Inlet flow", &["q_lv_ml_s"], "ml/s"), ("Transvalvular gradient", &["gradient_mmHg"], "mmHg"), ("Aortic pressure", &["P_Ao_mmHg", "p_aorta_mmHg"], "mmHg")];
+    // Waveforms per rung: beats 2–3 (from beat 2 to the end of what exists), valves overlaid.
+    for (_, rung, runs) in by_rung(views) {
+        let charts: Vec<Chart> = waves
+            .iter()
+            .map(|(title, cols, unit)| Chart {
+                title: format!("{title}, beats 2–3 ({rung})"),
+                x_label: "t (s)".into(),
+                y_label: unit.to_string(),
+                series: runs
+                    .iter()
+                    .filter_map(|v| {
+                        let p = v.plan.period;
+                        let w = window(&study.dir(v.plan), cols, p, 3.0 * p);
+                        (!w.is_empty()).then(|| Series::new(v.plan.name.clone(), w.iter().map(|x| x.0).collect(), w.iter().map(|x| x.1).collect()))
+                    })
+                    .collect(),
+            })
+            .filter(|c| !c.series.is_empty())
+            .collect();
+        if !charts.is_empty() {
+            let p = study.runs_dir.join(format!("waveforms-{rung}.png"));
+            chart_grid(&p, &charts, 3)?;
+            out.push(p);
+        }
+    }
+    // Convergence: the convergence valve's waveforms over the common beat, one series per rung.
+    let (runs, common) = convergence_runs(study, views);
+    if let (Some(c), true) = (common, runs.len() >= 2) {
+        let charts: Vec<Chart> = waves
+            .iter()
+            .map(|(title, cols, unit)| Chart {
+                title: format!("{title}, beat {} of {} across rungs", c + 1, study.convergence),
+                x_label: "t (s)".into(),
+                y_label: unit.to_string(),
+                series: runs
+                    .iter()
+                    .map(|v| {
+                        let p = v.plan.period;
+                        let w = window(&study.dir(v.plan), cols, c as f64 * p, (c + 1) as f64 * p);
+                        Series::new(format!("Δx {}", v.plan.dx), w.iter().map(|x| x.0).collect(), w.iter().map(|x| x.1).collect())
+                    })
+                    .collect(),
+            })
+            .collect();
+        let p = study.runs_dir.join("convergence.png");
+        chart_grid(&p, &charts, 3)?;
+        out.push(p);
+    }
+    // Integral metrics over the final 0.4 s of each finished run (its systole), valves side by side.
+    for (_, rung, runs) in by_rung(views) {
+        let mut charts = Vec::new();
+        for slice in 1..=5usize {
+            for (m, name) in ["I1", "I2", "IR"].iter().enumerate() {
+                let series: Vec<Series> = runs
+                    .iter()
+                    .filter_map(|v| {
+                        let path = study.dir(v.plan).join("slice_metrics.csv");
+                        let t = Table::read(&path).ok()?;
+                        let (k, tt, x) = (t.column("slice")?, t.column("t_s")?, t.column(["I1", "I2", "IR"][m])?);
+                        let end = v.progress.simulated;
+                        let pts: Vec<(f64, f64)> = k.iter().zip(tt).zip(x).filter(|((s, t), _)| **s as usize == slice && **t >= end - 0.4).map(|((_, t), x)| (*t, *x)).collect();
+                        (!pts.is_empty()).then(|| Series::new(v.plan.name.clone(), pts.iter().map(|p| p.0).collect(), pts.iter().map(|p| p.1).collect()))
+                    })
+                    .collect();
+                if !series.is_empty() {
+                    charts.push(Chart { title: format!("{name} at S{slice} ({rung})"), x_label: "t (s)".into(), y_label: name.to_string(), series });
+                }
+            }
+        }
+        if !charts.is_empty() {
+            let p = study.runs_dir.join(format!("slice-metrics-{rung}.png"));
+            chart_grid(&p, &charts, 3)?;
+            out.push(p);
+        }
+    }
+    Ok(out)
+}

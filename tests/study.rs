@@ -1,0 +1,135 @@
+//! `cusp study` end to end on a tiny study: the valve in a tube at two rungs (0.2 and 0.1 cm),
+//! two "beats" of 50 µs each (the scene's period shortened; 6 and 19 steps a beat), a CSV row
+//! every step, a checkpoint every 50 ms of wall time. The study runs, reuses what it ran, is
+//! killed in the middle of a run and continues it bitwise, and writes its report. About a
+//! minute on a busy 2-core machine.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn cusp() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cusp"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn study_file(dir: &Path) -> PathBuf {
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/valve-in-tube.toml");
+    let text = format!(
+        r#"name = "tiny"
+description = "two rungs of the valve in a tube, two 50 µs beats"
+checkpoint_every = 0.05
+
+[[group]]
+scenes = [{scene:?}]
+rungs = ["coarsest", "coarse"]
+beats = 2
+set = ["output.plots=false", "circulation.record=false", "output.every=1", "output.metrics_every=5", "time.period=5e-5"]
+"#
+    );
+    let f = dir.join("tiny.toml");
+    std::fs::write(&f, text).unwrap();
+    f
+}
+
+fn study(file: &Path, runs: &Path, extra: &[&str]) -> (String, String) {
+    let o = cusp().arg("study").arg(file).arg("--runs-dir").arg(runs).args(extra).output().unwrap();
+    let (so, se) = (String::from_utf8_lossy(&o.stdout).to_string(), String::from_utf8_lossy(&o.stderr).to_string());
+    assert!(o.status.success(), "cusp study failed:\n{so}\n{se}");
+    (so, se)
+}
+
+fn lines(p: &Path) -> usize {
+    std::fs::read_to_string(p).map(|t| t.lines().count()).unwrap_or(0)
+}
+
+#[test]
+fn a_tiny_study_runs_reuses_is_killed_resumes_bitwise_and_reports() {
+    let scratch = lpn::scratch::ScratchDir::new("study");
+    let file = study_file(&scratch);
+    let (a, b) = (scratch.join("a"), scratch.join("b"));
+
+    // Uninterrupted: both runs, the report.
+    let (so, _) = study(&file, &a, &[]);
+    assert!(so.contains("valve-in-tube-coarsest: finished (2 beats) in 1 segment(s)") && so.contains("valve-in-tube-coarse: finished (2 beats) in 1 segment(s)"), "{so}");
+    for f in ["study.md", "study.csv", "waveforms-coarsest.png", "waveforms-coarse.png", "convergence.png"] {
+        assert!(a.join(f).exists(), "no {f}: {so}");
+    }
+    let csv = std::fs::read_to_string(a.join("study.csv")).unwrap();
+    let rows: Vec<Vec<&str>> = csv.lines().skip(1).map(|l| l.split(',').collect()).collect();
+    // Two complete beats per run, no sliver of a third.
+    let beats: Vec<(&str, &str, &str)> = rows.iter().map(|r| (r[0], r[5], r[6])).collect();
+    assert_eq!(beats, [("valve-in-tube-coarsest", "1", "true"), ("valve-in-tube-coarsest", "2", "true"), ("valve-in-tube-coarse", "1", "true"), ("valve-in-tube-coarse", "2", "true")], "{csv}");
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    for r in &rows {
+        for q in ["stroke_volume_ml", "peak_gradient_mmhg", "aortic_mean_mmhg", "cumulative_volume_ml"] {
+            let v: f64 = r[header.iter().position(|h| *h == q).unwrap()].parse().unwrap();
+            assert!(v.is_finite(), "{q} in {r:?}");
+        }
+    }
+    let md = std::fs::read_to_string(a.join("study.md")).unwrap();
+    assert!(md.contains("## Convergence of `valve-in-tube`") && md.contains("All at beat 2") && md.contains("| Δx 0.2 | Δx 0.1 |"), "{md}");
+
+    // Again: nothing reruns.
+    let t0 = Instant::now();
+    let (so, _) = study(&file, &a, &[]);
+    assert!(so.contains("valve-in-tube-coarsest: finished (2 beats), reused") && so.contains("valve-in-tube-coarse: finished (2 beats), reused"), "{so}");
+    assert_eq!(lines(&a.join("valve-in-tube-coarse/segments.csv")), 2, "one segment logged");
+    assert!(t0.elapsed() < Duration::from_secs(20), "reuse took {:?}", t0.elapsed());
+
+    // Killed in the middle of the 0.1 cm run (the study and, with it, its child).
+    let run = b.join("valve-in-tube-coarse");
+    let mut child = cusp().arg("study").arg(&file).arg("--runs-dir").arg(&b).args(["--only", "valve-in-tube-coarse"]).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let t0 = Instant::now();
+    loop {
+        if run.join("checkpoint.bin").exists() && lines(&run.join("pressures_flows.csv")) > 12 {
+            break;
+        }
+        assert!(t0.elapsed() < Duration::from_secs(300), "no checkpoint after 300 s");
+        assert!(child.try_wait().unwrap().is_none(), "the study ended before it could be killed");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(!run.join("summary.json").exists(), "the run finished before the kill");
+    // Its child dies with it (no orphan goes on writing the tables).
+    let pid: u32 = std::fs::read_to_string(run.join("running.lock")).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+    let t0 = Instant::now();
+    while Path::new(&format!("/proc/{pid}/cmdline")).exists() && std::fs::read(format!("/proc/{pid}/cmdline")).is_ok_and(|c| !c.is_empty()) {
+        assert!(t0.elapsed() < Duration::from_secs(5), "the child {pid} outlived the killed study");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (status, _) = study(&file, &b, &["--status"]);
+    assert!(status.contains("| valve-in-tube-coarse | 0.1 | interrupted (checkpoint) |") && status.contains("| valve-in-tube-coarsest | 0.2 | not started |"), "{status}");
+    let (dry, _) = study(&file, &b, &["--dry-run", "--only", "valve-in-tube-coarse"]);
+    assert!(dry.contains("--beats 2.0") && dry.trim_end().ends_with("--resume"), "{dry}");
+
+    // Continued: the same tables, bitwise, as the uninterrupted run.
+    let (so, _) = study(&file, &b, &["--only", "valve-in-tube-coarse"]);
+    assert!(so.contains("valve-in-tube-coarse: finished (2 beats) in 1 segment(s)"), "{so}");
+    for f in ["pressures_flows.csv", "slice_integrals.csv"] {
+        let (x, y) = (std::fs::read(a.join("valve-in-tube-coarse").join(f)).unwrap(), std::fs::read(run.join(f)).unwrap());
+        assert!(x == y, "{f} differs after the kill and the resume");
+    }
+    let segs = std::fs::read_to_string(run.join("segments.csv")).unwrap();
+    assert!(segs.lines().nth(1).is_some_and(|l| l.contains(",killed,")) && segs.lines().nth(2).is_some_and(|l| l.contains(",ok,")), "{segs}");
+    assert!(!run.join("running.lock").exists());
+}
+
+/// A runs directory that holds another run is left alone, and says so.
+#[test]
+fn a_directory_holding_another_run_is_left_alone() {
+    let scratch = lpn::scratch::ScratchDir::new("study-foreign");
+    let file = study_file(&scratch);
+    let runs = scratch.join("runs");
+    let d = runs.join("valve-in-tube-coarsest");
+    std::fs::create_dir_all(&d).unwrap();
+    let summary = r#"{"command": ["cusp", "run", "scenes/valve-in-tube.toml", "--rung", "coarsest", "--beats", "2.0", "--set", "fluid.mu=0.05"]}"#;
+    std::fs::write(d.join("summary.json"), summary).unwrap();
+    std::fs::write(d.join("pressures_flows.csv"), "t_s\n").unwrap();
+    let (so, _) = study(&file, &runs, &["--only", "valve-in-tube-coarsest"]);
+    assert!(so.contains("valve-in-tube-coarsest: its directory holds another run") && so.contains("fluid.mu=0.05"), "{so}");
+    assert_eq!(std::fs::read_to_string(d.join("summary.json")).unwrap(), summary);
+    assert_eq!(std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap(), "t_s\n");
+}
