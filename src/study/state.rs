@@ -80,9 +80,36 @@ pub fn live_lock(dir: &Path) -> Option<(u32, f64, f64, f64)> {
     alive(pid).then(|| (pid, num(1), num(2), num(3)))
 }
 
+/// A live `cusp run` writing into `dir` that holds no lock (started by hand, or by another
+/// tool): its pid. Two writers in one directory would interleave their tables.
+pub fn writer(dir: &Path) -> Option<u32> {
+    let want = std::fs::canonicalize(dir).ok()?;
+    let me = std::process::id();
+    for e in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Some(pid) = e.file_name().to_str().and_then(|s| s.parse::<u32>().ok()) else { continue };
+        if pid == me || !alive(pid) {
+            continue;
+        }
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else { continue };
+        let args: Vec<String> = cmd.split(|&b| b == 0).map(|a| String::from_utf8_lossy(a).to_string()).collect();
+        if args.get(1).map(String::as_str) != Some("run") {
+            continue;
+        }
+        let cwd = std::fs::read_link(e.path().join("cwd")).unwrap_or_default();
+        let out = args.windows(2).find(|w| w[0] == "-o" || w[0] == "--output").map(|w| w[1].clone());
+        if out.is_some_and(|o| std::fs::canonicalize(cwd.join(o)).is_ok_and(|p| p == want)) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
 pub fn inspect(study: &Study, r: &Planned) -> Result<State> {
     let dir = study.dir(r);
     if let Some((pid, ..)) = live_lock(&dir) {
+        return Ok(State::Running { pid });
+    }
+    if let Some(pid) = writer(&dir) {
         return Ok(State::Running { pid });
     }
     let summary = dir.join("summary.json");
