@@ -318,3 +318,31 @@ fn sections_of_a_prism_have_the_exact_area() {
     // A point outside the tube: no section around it.
     assert!(s.section([3.0, 0.0, 2.5], [0.0, 0.0, 1.0]).is_none());
 }
+
+/// The greater curvature points away from the ascending bend's centre of curvature, found
+/// here independently as the circumcentre of three centreline points around the bend's middle;
+/// it is a unit vector in every slice's plane.
+#[test]
+fn the_greater_curvature_points_away_from_the_bend_centre() {
+    let a = aorta();
+    let p = &a.params;
+    let s_mid = a.s_annulus + p.root_length + 0.5 * p.ascending_length;
+    let (x0, x1, x2) = (a.centre(s_mid - 0.3), a.centre(s_mid), a.centre(s_mid + 0.3));
+    // Circumcentre of the three points (they lie in the x–z plane).
+    let (ax, az, bx, bz, cx, cz) = (x0[0], x0[2], x1[0], x1[2], x2[0], x2[2]);
+    let d = 2.0 * (ax * (bz - cz) + bx * (cz - az) + cx * (az - bz));
+    let sq = |x: f64, z: f64| x * x + z * z;
+    let ux = (sq(ax, az) * (bz - cz) + sq(bx, bz) * (cz - az) + sq(cx, cz) * (az - bz)) / d;
+    let uz = (sq(ax, az) * (cx - bx) + sq(bx, bz) * (ax - cx) + sq(cx, cz) * (bx - ax)) / d;
+    let g = a.greater_curvature(s_mid);
+    let away = [x1[0] - ux, 0.0, x1[2] - uz];
+    let l = (away[0] * away[0] + away[2] * away[2]).sqrt();
+    let cos = (g[0] * away[0] + g[2] * away[2]) / l;
+    assert!(cos > 1.0 - 1e-9, "greater curvature {g:?} against the outward {away:?} (cos {cos})");
+    for sl in a.slices() {
+        let g = sl.greater_curvature;
+        let dot = g[0] * sl.normal[0] + g[1] * sl.normal[1] + g[2] * sl.normal[2];
+        let len = (g[0] * g[0] + g[1] * g[1] + g[2] * g[2]).sqrt();
+        assert!(dot.abs() < 1e-12 && (len - 1.0).abs() < 1e-12, "{}: {g:?}", sl.name);
+    }
+}

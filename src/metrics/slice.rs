@@ -294,6 +294,86 @@ impl Slice {
     }
 }
 
+/// Where the forward jet crosses a slice and which way the secondary flow turns
+/// (docs/method.md, "Jet side and swirl").
+///
+/// With r = x − centre in the slice plane, u_n = u·n and u_t the in-plane velocity:
+///
+/// ```text
+/// c     = ∬_{u_n > 0} r u_n dA / ∬_{u_n > 0} u_n dA      forward-flow centroid (cm)
+/// angle = atan2(c·(n × g), c·g)                          from the greater curvature g (degrees)
+/// Ω     = ∬ (r × u_t)·n dA / ∬ |r|² dA                   mean swirl (1/s)
+/// ```
+///
+/// g is the unit direction of the greater curvature in the slice plane (from the centreline's
+/// bend: away from its centre of curvature). The angle is 0 for a jet on the greater curvature,
+/// ±180° on the lesser, positive towards n × g. Ω is the angular velocity of the rigid rotation
+/// with the same angular momentum — exact for a rigid rotation under any quadrature — positive
+/// when the secondary flow turns right-handed about the downstream normal n (anticlockwise seen
+/// from downstream, looking back at the valve).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Jet {
+    pub t_ns: i64,
+    pub centroid_offset_cm: f64,
+    pub angle_deg: f64,
+    pub swirl_1_s: f64,
+}
+
+impl Slice {
+    /// [`Jet`] of the velocity field `u` on `grid`, with `greater` the greater-curvature
+    /// direction (projected into the slice plane here; it must not be along the normal).
+    pub fn jet(&self, grid: &Grid, u: Faces<'_>, greater: [f64; 3], t_ns: i64) -> Result<Jet> {
+        check_faces(grid, u)?;
+        let e = grid.extent();
+        for x in &self.points {
+            for a in 0..3 {
+                if !(x[a] >= grid.origin[a] && x[a] <= grid.origin[a] + e[a]) {
+                    return Err(MetricsError::Outside { x: x[0], y: x[1], z: x[2], grid: grid.to_string() });
+                }
+            }
+        }
+        self.jet_of(|x| [0, 1, 2].map(|a| trilinear(grid, Loc::Face(a), u[a], x)), greater, t_ns)
+    }
+
+    /// [`Jet`] of any velocity field given as a function of position.
+    pub fn jet_of(&self, velocity: impl Fn([f64; 3]) -> [f64; 3], greater: [f64; 3], t_ns: i64) -> Result<Jet> {
+        let n = self.normal;
+        let gp = sub(greater, n.map(|c| c * dot(greater, n)));
+        if !(norm(gp) > 1e-9 * norm(greater).max(f64::MIN_POSITIVE)) {
+            return Err(MetricsError::Slice { name: self.name.clone(), message: format!("the greater-curvature direction {greater:?} has no component in the slice plane (normal {n:?})") });
+        }
+        let g = normalize(gp);
+        let side = cross(n, g);
+        let (mut fwd, mut c, mut ang, mut r2) = (0.0, [0.0; 3], 0.0, 0.0);
+        for (x, &w) in self.points.iter().zip(&self.weights) {
+            let r = sub(*x, self.centre);
+            let r = sub(r, n.map(|k| k * dot(r, n)));
+            let v = velocity(*x);
+            let un = dot(v, n);
+            if un > 0.0 {
+                fwd += w * un;
+                for k in 0..3 {
+                    c[k] += w * un * r[k];
+                }
+            }
+            let vt = sub(v, n.map(|k| k * un));
+            ang += w * dot(cross(r, vt), n);
+            r2 += w * dot(r, r);
+        }
+        let (angle_deg, offset) = if fwd > 0.0 {
+            let c = c.map(|k| k / fwd);
+            (dot(c, side).atan2(dot(c, g)).to_degrees(), norm(c))
+        } else {
+            (f64::NAN, f64::NAN)
+        };
+        let swirl = if r2 > 0.0 { ang / r2 } else { f64::NAN };
+        if !swirl.is_finite() || (fwd > 0.0 && !angle_deg.is_finite()) {
+            return Err(MetricsError::NotFinite { what: format!("slice `{}` jet", self.name), value: swirl, t_ns });
+        }
+        Ok(Jet { t_ns, centroid_offset_cm: offset, angle_deg, swirl_1_s: swirl })
+    }
+}
+
 /// The history of one slice's raw integrals over a run.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct SliceSeries {

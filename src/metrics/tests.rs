@@ -220,3 +220,50 @@ fn aorta_slices_have_the_lumen_areas() {
         assert_eq!(super::pressure_at(&g, &p, x).unwrap(), 1.0);
     }
 }
+
+/// The jet side and the swirl on an analytic off-centre jet, both senses of rotation:
+/// u = n (U₀ + β (x − c)·d) + ω n × (x − c), d = cos θ g + sin θ (n × g). Affine, so the grid
+/// interpolation is exact; the centroid's integrand is quadratic, so the quadrature is exact,
+/// and the regular polygon's second-moment tensor is isotropic: the centroid lies exactly along
+/// d at |c| = β J /(2 U₀ A) (J the polar moment), the angle is θ and the swirl ω, to round-off.
+#[test]
+fn an_off_centre_jet_gives_its_side_and_its_sense_of_rotation() {
+    let grid = Grid::new([24, 24, 24], 0.125, [-1.5; 3]);
+    let n = normal();
+    // The greater curvature: any direction with a component in the plane (here +x, projected).
+    let greater = [1.0, 0.0, 0.0];
+    let gp = {
+        let d = greater[0] * n[0];
+        let v = [1.0 - d * n[0], -d * n[1], -d * n[2]];
+        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|c| c / l)
+    };
+    let side = cross(n, gp);
+    let s = Slice::disk("S3", C, n, 1.0, 256, 0.0625).unwrap();
+    let (u0, beta) = (100.0, 40.0);
+    for theta in [0.0f64, 60.0, 135.0, -100.0, 179.0] {
+        for omega in [3.0, -7.5] {
+            let t = theta.to_radians();
+            let d = [0, 1, 2].map(|k| t.cos() * gp[k] + t.sin() * side[k]);
+            let f = faces(&grid, |x| {
+                let r = [x[0] - C[0], x[1] - C[1], x[2] - C[2]];
+                let w = cross(n, r);
+                let a = u0 + beta * (r[0] * d[0] + r[1] * d[1] + r[2] * d[2]);
+                [0, 1, 2].map(|k| a * n[k] + omega * w[k])
+            });
+            let j = s.jet(&grid, view(&f), greater, 7).unwrap();
+            assert!((j.angle_deg - theta).abs() < 1e-9, "θ = {theta}: angle {}", j.angle_deg);
+            assert!((j.swirl_1_s - omega).abs() < 1e-12 * omega.abs(), "ω = {omega}: swirl {}", j.swirl_1_s);
+            let offset = beta * polar_moment(&s) / (2.0 * u0 * s.area());
+            assert!((j.centroid_offset_cm - offset).abs() < 1e-12, "offset {} against {offset}", j.centroid_offset_cm);
+        }
+    }
+    // A greater-curvature direction along the normal names what is wrong.
+    let f = faces(&grid, |_| [0.0, 0.0, 1.0]);
+    let e = s.jet(&grid, view(&f), n, 0).unwrap_err();
+    assert!(e.to_string().contains("no component in the slice plane"), "{e}");
+    // No forward flow: no side (NaN), the swirl still defined.
+    let f = faces(&grid, |_| n.map(|c| -c));
+    let j = s.jet(&grid, view(&f), greater, 0).unwrap();
+    assert!(j.angle_deg.is_nan() && j.swirl_1_s.abs() < 1e-12);
+}

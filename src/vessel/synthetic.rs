@@ -168,6 +168,8 @@ pub struct SliceSpec {
     pub normal: [f64; 3],
     /// The lumen's cross-section polygon in the slice plane (cm).
     pub polygon: Vec<[f64; 3]>,
+    /// Unit direction of the greater curvature in the slice plane ([`Aorta::greater_curvature`]).
+    pub greater_curvature: [f64; 3],
 }
 
 impl AortaParams {
@@ -656,6 +658,16 @@ impl Aorta {
         [("P_LV", self.centre(1.0f64.min(len))), ("P_Ao", self.centre(len - 0.5 * self.grid.h))]
     }
 
+    /// The direction of the greater curvature at arc length `s`: in the bend's plane (x–z),
+    /// normal to the centreline, away from the ascending bend's centre of curvature. The
+    /// centreline frame is (e₁, e₂, t) with t = (−sin φ, 0, cos φ) for heading φ, so
+    /// dt/ds = −φ′ e₁: the ascending bend turns φ by −bend_deg (φ′ < 0), its centre lies along
+    /// +e₁, and the greater curvature is −e₁. One direction for every slice, carried along the
+    /// centreline, so S1…S5 share a side.
+    pub fn greater_curvature(&self, s: f64) -> [f64; 3] {
+        self.centreline.frame(s).0.map(|c| -c)
+    }
+
     /// The five slices S1…S5 normal to the axis: annulus, STJ, then three in the ascending
     /// aorta at ¼, ½, ¾ of the way from the STJ to the outlet extender.
     pub fn slices(&self) -> Vec<SliceSpec> {
@@ -670,7 +682,7 @@ impl Aorta {
             .map(|(name, s)| {
                 let n = 256;
                 let polygon = (0..n).map(|j| self.point(s, j as f64 * std::f64::consts::TAU / n as f64, 0.0)).collect();
-                SliceSpec { name, s, centre: self.centre(s), normal: self.centreline.frame(s).2, polygon }
+                SliceSpec { name, s, centre: self.centre(s), normal: self.centreline.frame(s).2, polygon, greater_curvature: self.greater_curvature(s) }
             })
             .collect()
     }
