@@ -237,3 +237,35 @@ p0_mmHg = 94.0
     assert!((b.mean_mmhg - mean).abs() < 0.1, "mean {} vs {mean}", b.mean_mmhg);
     assert!((b.cardiac_output_l_min / co - 1.0).abs() < 0.005, "CO {} vs {co}", b.cardiac_output_l_min);
 }
+
+/// The closed loop (lpn/models/closed_loop.toml) answers a stenosis as a heart does: a valve 20×
+/// as resistive raises the ventricular pressure and keeps most of the output, where the
+/// prescribed ventricular pressure of the default circulation keeps P_LV and loses the output.
+/// Measured (2026-12-22): prescribed 6.42 → 5.25 L/min (−18 %), P_LV max 142.7 → 142.7 mmHg;
+/// closed 5.19 → 4.91 L/min (−5 %), P_LV max 142.7 → 167.8 mmHg. The bounds leave room for
+/// integrator changes, not for the other behaviour.
+#[test]
+fn the_closed_loop_answers_a_stenosis_with_pressure_not_lost_output() {
+    let run = |file: &str, r: f64| {
+        let text = std::fs::read_to_string(repo().join("scenes").join(file)).unwrap();
+        let Scene::ZeroD(scene) = Scene::parse_with(&text, file, &repo().join("scenes"), &[format!("valve.resistance={r}")]).unwrap() else {
+            panic!("expected a 0d scene")
+        };
+        let mut circ = scene.circulation().unwrap();
+        let s = zero_d::run(&scene, &mut circ, None).unwrap();
+        assert!(s.periodic, "{file} R = {r}: not periodic after {} beats", s.beats);
+        s.last_beat
+    };
+    let (open, stenotic) = (run("0d-closed-loop.toml", 5.0), run("0d-closed-loop.toml", 100.0));
+    for b in [&open, &stenotic] {
+        assert!((100.0..=150.0).contains(&b.systolic_mmhg) && (60.0..=100.0).contains(&b.diastolic_mmhg), "{b:?}");
+        assert!((4.0..=8.0).contains(&b.cardiac_output_l_min), "{b:?}");
+    }
+    let (p_open, p_stenotic) = (run("0d.toml", 5.0), run("0d.toml", 100.0));
+    let drop = |a: f64, b: f64| 100.0 * (a - b) / a;
+    let (closed_drop, prescribed_drop) = (drop(open.cardiac_output_l_min, stenotic.cardiac_output_l_min), drop(p_open.cardiac_output_l_min, p_stenotic.cardiac_output_l_min));
+    assert!(prescribed_drop > 10.0, "prescribed: output falls {prescribed_drop:.1} %");
+    assert!(closed_drop < 0.5 * prescribed_drop, "closed: output falls {closed_drop:.1} % against the prescribed {prescribed_drop:.1} %");
+    assert!(stenotic.p_lv_max_mmhg > open.p_lv_max_mmhg + 10.0, "closed: P_LV max {} → {}", open.p_lv_max_mmhg, stenotic.p_lv_max_mmhg);
+    assert!((p_stenotic.p_lv_max_mmhg - p_open.p_lv_max_mmhg).abs() < 0.1, "prescribed: P_LV max {} → {}", p_open.p_lv_max_mmhg, p_stenotic.p_lv_max_mmhg);
+}
