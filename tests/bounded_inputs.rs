@@ -196,3 +196,44 @@ fn the_budget_counts_the_cells_and_markers_the_build_makes() {
         assert!((b.markers as f64 / markers - 1.0).abs() < 0.05, "{name}: {} markers estimated, {markers} built", b.markers);
     }
 }
+
+/// An svZeroD model whose kept states cannot fit, or whose step count cannot be counted, is
+/// refused before it allocates (it used to abort in the allocator or overflow); a merely long
+/// one runs with progress and stops cleanly on Ctrl-C.
+#[test]
+fn svzerod_runs_the_machine_cannot_hold_are_refused_and_long_ones_stop_on_ctrl_c() {
+    let dir = std::env::temp_dir().join(format!("cusp-bounded-svzerod-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let base: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(repo().join("lpn/tests/svzerod_models/external_inlet_rcr.json")).unwrap()).unwrap();
+    let with = |name: &str, pts: u64, cycles: u64, all: bool| {
+        let mut m = base.clone();
+        let sp = &mut m["simulation_parameters"];
+        sp["number_of_time_pts_per_cardiac_cycle"] = pts.into();
+        sp["number_of_cardiac_cycles"] = cycles.into();
+        sp["output_all_cycles"] = all.into();
+        let p = dir.join(name);
+        std::fs::write(&p, serde_json::to_string(&m).unwrap()).unwrap();
+        p.display().to_string()
+    };
+    let out = dir.join("out.csv").display().to_string();
+    let huge = with("huge.json", 1_000_000_000_000, 3, false);
+    refused(&["lpn", "run", &huge, "-o", &out], &["svZeroD run", "states of", "number_of_time_pts_per_cardiac_cycle 1000000000000"], 10.0);
+    let uncountable = with("uncountable.json", 1_000_000_000_000, 1_000_000_000_000_000, false);
+    refused(&["lpn", "run", &uncountable, "-o", &out], &["past the 2⁶³", "number_of_cardiac_cycles 1000000000000000"], 10.0);
+    let all = with("all.json", 1001, 100_000_000_000, true);
+    refused(&["lpn", "run", &all, "-o", &out], &["svZeroD run", "output_all_cycles true"], 10.0);
+
+    let long = with("long.json", 1001, 1_000_000_000, false);
+    let mut child = Command::new(env!("CARGO_BIN_EXE_cusp")).args(["lpn", "run", &long, "-o", &out]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(2500));
+    // SAFETY: kill sends a signal to our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let t0 = Instant::now();
+    let st = child.wait().unwrap();
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert_eq!(st.code(), Some(130), "{err}");
+    assert!(t0.elapsed() < Duration::from_secs(5), "took {:?} to stop", t0.elapsed());
+    assert!(err.contains("stopped at time step") && err.contains("of 1000000000001"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -30,6 +30,7 @@ pub mod blocks;
 pub mod circulation;
 pub mod dense;
 pub mod error;
+pub mod memory;
 pub mod model;
 pub mod network;
 pub mod protocol;

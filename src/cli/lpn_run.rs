@@ -63,7 +63,27 @@ fn run_svzerod(args: &Args) -> Result<()> {
     for w in &model.warnings {
         eprintln!("warning: {w}");
     }
-    let (run, table) = model.run().map_err(lpn::LpnError::from)?;
+    crate::interrupt::install();
+    let mut last_note = std::time::Instant::now();
+    let mut progress = |done: u64, total: u64| {
+        if crate::interrupt::requested() {
+            return false;
+        }
+        if last_note.elapsed().as_secs_f64() >= 2.0 {
+            last_note = std::time::Instant::now();
+            let rate = done as f64 / t0.elapsed().as_secs_f64();
+            eprintln!("  time step {done} of {total}, {rate:.0} steps/s, about {:.0} s to go", (total - done) as f64 / rate);
+        }
+        true
+    };
+    let (run, table) = match model.run_with(&mut progress) {
+        Ok(r) => r,
+        Err(e @ lpn::svzerod::SvZeroDError::Interrupted { .. }) => {
+            eprintln!("{}: {e}", args.model.display());
+            std::process::exit(130);
+        }
+        Err(e) => return Err(lpn::LpnError::from(e).into()),
+    };
     std::fs::write(&args.output, table.to_csv()).map_err(|e| Error::io(&args.output, e))?;
     eprintln!(
         "{}: {} unknowns, {} cycles of {} points, {:.2} Newton iterations per step; {} rows to {} in {:.1} ms",

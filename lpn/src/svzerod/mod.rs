@@ -95,6 +95,10 @@ pub enum SvZeroDError {
     NonFinite { t_s: f64, variable: String },
     #[error("I/O error on {path}: {message}")]
     Io { path: String, message: String },
+    #[error("simulation_parameters: {message}")]
+    TooLarge { message: String },
+    #[error("stopped at time step {step} of {total} (t = {t_s} s); svZeroD's table is the last cycle, so nothing was written")]
+    Interrupted { step: u64, total: u64, t_s: f64 },
 }
 
 impl From<SvZeroDError> for LpnError {
@@ -194,8 +198,14 @@ impl Model {
 
     /// Run the simulation; the raw run and its table.
     pub fn run(&self) -> Result<(solver::Run, Table), SvZeroDError> {
+        self.run_with(&mut |_, _| true)
+    }
+
+    /// [`run`](Self::run), calling `progress(step, total)` every few thousand steps; it returns
+    /// false to stop the run ([`SvZeroDError::Interrupted`]).
+    pub fn run_with(&self, progress: &mut dyn FnMut(u64, u64) -> bool) -> Result<(solver::Run, Table), SvZeroDError> {
         let mut m = self.clone();
-        let run = solver::run(&mut m)?;
+        let run = solver::run_with(&mut m, progress)?;
         let table = Table::from_run(&m, &run);
         Ok((run, table))
     }

@@ -271,12 +271,41 @@ pub fn setup_initial(model: &mut Model) -> Result<State, SvZeroDError> {
     Ok(state)
 }
 
+/// The time steps of a run and the bytes of the states it keeps, checked before anything is
+/// allocated: a step count past 2⁶³, or states that do not fit the memory this process may
+/// still take ([`crate::memory`]), are refused with the figures.
+fn budget(model: &Model) -> Result<u64, SvZeroDError> {
+    let sp = &model.sim;
+    let steps = (sp.pts_per_cycle as u128 - 1) * sp.cycles as u128 + 1;
+    if steps > i64::MAX as u128 {
+        return Err(SvZeroDError::TooLarge {
+            message: format!(
+                "number_of_time_pts_per_cardiac_cycle {} × number_of_cardiac_cycles {} is {steps} time steps, past the 2⁶³ a run can count; give fewer points or cycles",
+                sp.pts_per_cycle, sp.cycles
+            ),
+        });
+    }
+    let kept = if sp.output_all_cycles { steps as f64 / sp.output_interval as f64 } else { sp.pts_per_cycle as f64 }
+        + if sp.use_cycle_to_cycle_error { 2.0 * sp.pts_per_cycle as f64 } else { 0.0 };
+    // Each kept state is y and ẏ; the table then holds one row of the outputs per state.
+    let bytes = kept * model.var_names.len().max(1) as f64 * 8.0 * 3.0 + kept * 64.0;
+    crate::memory::check_fits("svZeroD run (its kept states and output table)", bytes.min(u64::MAX as f64) as u64)
+        .map_err(|m| SvZeroDError::TooLarge { message: format!("{m}; {kept:.3e} states of {} unknowns are kept (number_of_time_pts_per_cardiac_cycle {}, output_all_cycles {})", model.var_names.len(), sp.pts_per_cycle, sp.output_all_cycles) })?;
+    Ok(steps as u64)
+}
+
 /// Run the whole simulation as svZeroD's `Solver::run` does.
 pub fn run(model: &mut Model) -> Result<Run, SvZeroDError> {
+    run_with(model, &mut |_, _| true)
+}
+
+/// [`run`], calling `progress(step, total)` every 4096 steps; false stops the run.
+pub fn run_with(model: &mut Model, progress: &mut dyn FnMut(u64, u64) -> bool) -> Result<Run, SvZeroDError> {
+    let total = budget(model)?;
     let mut state = setup_initial(model)?;
     let sp = model.sim.clone();
     let pts = sp.pts_per_cycle;
-    let num_steps = (pts - 1) * sp.cycles + 1;
+    let num_steps = total as usize;
     let dt = model.period / (pts as f64 - 1.0);
     let n = model.var_names.len();
     let mut int = Integrator::new(n, dt, sp.rho, sp.atol, sp.max_iter);
@@ -302,6 +331,9 @@ pub fn run(model: &mut Model) -> Result<Run, SvZeroDError> {
             counter2 += 1;
         }
         state = int.step(model, &state, time)?;
+        if i % 4096 == 0 && !progress(i as u64, total) {
+            return Err(SvZeroDError::Interrupted { step: i as u64, total, t_s: time });
+        }
         if sp.use_cycle_to_cycle_error && counter2 > 0 && counter2 < two {
             last_two[counter2] = state.clone();
             counter2 += 1;
