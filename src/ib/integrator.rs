@@ -324,6 +324,19 @@ impl<T: Real> IbSystem<T> {
         Ok(stable_dt_power(&self.model, &self.x, &self.stencils, self.fluid.params().rho, iterations, &mut self.stab_scratch)?)
     }
 
+    /// [`IbSystem::stable_dt_power`] warm-started from `v` (`ib::stability::stable_dt_power_warm`):
+    /// `v` holds the previous estimate's eigenvector (empty: the cold start) and is left holding
+    /// this one's, so a re-estimate after a small change of the configuration needs a few
+    /// iterations instead of tens.
+    pub fn stable_dt_power_warm(&mut self, iterations: usize, v: &mut Vec<[f64; 3]>) -> Result<StableDt, IbError> {
+        self.prepared = None;
+        let grid = *self.fluid.grid();
+        if let Err(b) = self.stencils.update(&grid, &self.x) {
+            return Err(self.marker_error(b, "position"));
+        }
+        Ok(super::stability::stable_dt_power_warm(&self.model, &self.x, &self.stencils, self.fluid.params().rho, iterations, v, &mut self.stab_scratch)?)
+    }
+
     /// Writes the structures at X^n with the last step's forces F^{n+½} and marker velocities
     /// as legacy VTK polydata (`ib::vtk`).
     pub fn write_vtk(&self, path: impl AsRef<std::path::Path>) -> Result<(), IbError> {
@@ -410,7 +423,7 @@ impl<T: Real> IbSystem<T> {
         };
         let t7 = Instant::now();
         // 4. Fluid step, which also leaves (u^n + u^{n+1})/2 in u_mid (written in its projection).
-        let report = self.fluid.step_averaging(dt, &self.body, &mut self.u_mid).map_err(|e| IbError::Fluid { step, time, message: e.to_string() })?;
+        let report = self.fluid.step_averaging(dt, &self.body, &mut self.u_mid).map_err(|e| IbError::Fluid { step, time, unstable: matches!(e, crate::fluid::FluidError::Unstable { .. }), message: e.to_string() })?;
         let t8 = Instant::now();
         // 5. X^{n+1} = X^n + Δt J(X^{n+½}) (u^n + u^{n+1})/2, one interpolation of the average.
         {

@@ -37,12 +37,28 @@ pub enum IbError {
     MovedTooFar { step: u64, time: f64, point: usize, structure: String, position: [f64; 3], moved: f64, moved_h: f64, limit_h: f64, dt: f64, stable: StableDtText },
     #[error("step {step} (t = {time:.6e} s): point {point} ({structure}) at {position:?} cm left the grid box {lo:?}..{hi:?} cm")]
     OutsideGrid { step: u64, time: f64, point: usize, structure: String, position: [f64; 3], lo: [f64; 3], hi: [f64; 3] },
+    /// `unstable`: the fluid's own detector (CFL, a non-finite velocity) fired, as opposed to
+    /// a bad parameter or a failed solve.
     #[error("fluid step {step} (t = {time:.6e} s) failed: {message}")]
-    Fluid { step: u64, time: f64, message: String },
+    Fluid { step: u64, time: f64, message: String, unstable: bool },
     #[error("{what}: {message}")]
     Config { what: &'static str, message: String },
     #[error("structure output {path}: {message}")]
     Output { path: String, message: String },
+}
+
+impl IbError {
+    /// True for the failures a smaller Δt can cure: the step's instability detector (a marker
+    /// that moved too far or went non-finite, a non-finite force, a marker thrown out of the
+    /// box) or the fluid's own (CFL, non-finite velocity). False for configuration, structure
+    /// and output errors, which no Δt changes.
+    pub fn is_instability(&self) -> bool {
+        match self {
+            IbError::NonFinite { .. } | IbError::MovedTooFar { .. } | IbError::OutsideGrid { .. } => true,
+            IbError::Fluid { unstable, .. } => *unstable,
+            IbError::Structure(_) | IbError::Config { .. } | IbError::Output { .. } => false,
+        }
+    }
 }
 
 /// The stable-Δt estimates carried by an error, computed at the last good configuration: the

@@ -122,12 +122,25 @@ pub fn stable_dt(model: &ForceModel, x: &[[f64; 3]], stencils: &Stencils, rho: f
 /// the ones the kernel hardly lets the fluid see. Power iteration approaches ω²_max from
 /// below, so few iterations err on the unsafe side: use ≥ 30 and a safety factor.
 pub fn stable_dt_power(model: &ForceModel, x: &[[f64; 3]], stencils: &Stencils, rho: f64, iterations: usize, scratch: &mut StabilityScratch) -> Result<StableDt, StructureError> {
+    stable_dt_power_warm(model, x, stencils, rho, iterations, &mut Vec::new(), scratch)
+}
+
+/// [`stable_dt_power`] started from `v` instead of the fixed start, leaving the last iterate
+/// (the estimate of the stiffest mode, unit norm) in `v`. An empty `v`, or one of another
+/// length, takes the fixed deterministic start, so `stable_dt_power` is this with an empty `v`.
+/// The run's time-step policy (`scene::dt_policy`) keeps `v` from one re-estimate to the next:
+/// between them the configuration moves little, the stiffest mode with it, and a few
+/// iterations from the old mode converge where a cold start needs tens.
+pub fn stable_dt_power_warm(model: &ForceModel, x: &[[f64; 3]], stencils: &Stencils, rho: f64, iterations: usize, v: &mut Vec<[f64; 3]>, scratch: &mut StabilityScratch) -> Result<StableDt, StructureError> {
     let n = x.len();
     let Some(grid) = stencils.grid().copied() else {
         return Ok(StableDt { dt: f64::INFINITY, point: 0, omega2: 0.0 });
     };
-    // Deterministic start with every component and a spread of wavelengths.
-    let mut v: Vec<[f64; 3]> = (0..n).map(|p| [0, 1, 2].map(|d| ((p * 3 + d) as f64 * 0.618_033_988_75).fract() - 0.5)).collect();
+    if v.len() != n || v.iter().flatten().all(|a| *a == 0.0) {
+        // Deterministic start with every component and a spread of wavelengths.
+        v.clear();
+        v.extend((0..n).map(|p| [0, 1, 2].map(|d| ((p * 3 + d) as f64 * 0.618_033_988_75).fract() - 0.5)));
+    }
     scratch.rf.resize(n, [0.0; 3]);
     scratch.back.resize(n, [0.0; 3]);
     let mut omega2 = 0.0;
@@ -136,7 +149,7 @@ pub fn stable_dt_power(model: &ForceModel, x: &[[f64; 3]], stencils: &Stencils, 
         if nv == 0.0 {
             break;
         }
-        model.force_differential(x, &v, &mut scratch.force, &mut scratch.rf)?;
+        model.force_differential(x, v, &mut scratch.force, &mut scratch.rf)?;
         for f in scratch.rf.iter_mut() {
             *f = [-f[0], -f[1], -f[2]]; // K v = −δF
         }

@@ -267,6 +267,31 @@ impl ForceModel {
         &mut self.targets
     }
 
+    /// Every stiffness of `base` (link κ, spring and target k) times `factor`, into this model,
+    /// which must have `base`'s elements (a copy of it, possibly with moved targets): a
+    /// prescribed stiffening or softening in time that is set, not accumulated, so applying it
+    /// twice for the same time gives the same bits. `factor` must be finite and ≥ 0.
+    pub fn set_stiffness_scaled(&mut self, base: &ForceModel, factor: f64) -> Result<(), StructureError> {
+        let name = || self.names.first().cloned().unwrap_or_default();
+        if !(factor.is_finite() && factor >= 0.0) {
+            return Err(StructureError::BadParameter { structure: name(), kind: "model", element: 0, name: "stiffness factor", value: factor, valid: "finite and ≥ 0" });
+        }
+        if (base.links.len(), base.springs.len(), base.targets.len()) != (self.links.len(), self.springs.len(), self.targets.len()) {
+            let got = (base.links.len() + base.springs.len() + base.targets.len()) as f64;
+            return Err(StructureError::BadParameter { structure: name(), kind: "model", element: 0, name: "element count of the base model", value: got, valid: "the links, springs and targets of this model (a copy of it)" });
+        }
+        for (l, b) in self.links.iter_mut().zip(&base.links) {
+            l.kappa = b.kappa * factor;
+        }
+        for (s, b) in self.springs.iter_mut().zip(&base.springs) {
+            s.stiffness = b.stiffness * factor;
+        }
+        for (t, b) in self.targets.iter_mut().zip(&base.targets) {
+            t.stiffness = b.stiffness * factor;
+        }
+        Ok(())
+    }
+
     fn check_len(&self, what: &'static str, got: usize) -> Result<(), StructureError> {
         if got == self.n_points {
             Ok(())
