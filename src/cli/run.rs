@@ -113,7 +113,7 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path
             let ck = out.join(crate::scene::checkpoint::FILE);
             let this_run = std::fs::metadata(&ck).and_then(|m| m.modified()).is_ok_and(|t| t >= started);
             if let (true, Ok(c)) = (this_run, crate::scene::checkpoint::Checkpoint::read(&ck)) {
-                eprintln!("note: {} holds this run at step {} (t = {:.6} s); fix the cause and run the same command with --resume to continue from there", ck.display(), c.step, c.step as f64 * c.identity.dt_ns as f64 * 1e-9);
+                eprintln!("note: {} holds this run at step {} (t = {:.6} s); fix the cause and run the same command with --resume to continue from there", ck.display(), c.step, c.t_ns as f64 * 1e-9);
             }
             return Err(e);
         }

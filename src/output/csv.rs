@@ -68,6 +68,17 @@ impl CsvWriter {
         Ok(CsvWriter { out: BufWriter::new(file), path, columns: columns.iter().map(|s| s.to_string()).collect(), rows, bytes: keep_bytes, line: String::new() })
     }
 
+    /// Cut the table back to its first `keep_bytes` bytes (a length [`bytes`](Self::bytes)
+    /// gave earlier) and go on appending there: a run that rolls back drops the rows written
+    /// after the state it returns to, so none appears twice.
+    pub fn rewind(&mut self, keep_bytes: u64) -> Result<()> {
+        self.flush()?;
+        let cols: Vec<String> = self.columns.clone();
+        let refs: Vec<&str> = cols.iter().map(String::as_str).collect();
+        *self = CsvWriter::resume(&self.path, &refs, keep_bytes)?;
+        Ok(())
+    }
+
     fn check_columns(path: &Path, columns: &[&str]) -> Result<()> {
         let path = path.to_path_buf();
         if columns.is_empty() {

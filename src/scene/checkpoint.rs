@@ -14,7 +14,10 @@
 //!   `cusp lpn serve` over Zenoh) and the pressures and flows of the last exchange;
 //! - the run's books ([`Books`]): beat volumes, the history behind the summary and plots, the
 //!   slice integrals, maxima, timings, coupling tries, and how many exchanges the recording held;
-//! - how many bytes each CSV table had, so rows written after the checkpoint are dropped.
+//! - how many bytes each CSV table had, so rows written after the checkpoint are dropped;
+//! - the simulated time (Δt varies, `scene::dt_policy`), the time-step policy's state, and the
+//!   in-memory snapshot the policy would roll back to when it is older than the checkpoint, so
+//!   a resumed run rolls back exactly where the uninterrupted run would.
 //!
 //! Floats are stored as their bits ([`crate::persist`]); the file ends with an FNV-1a checksum
 //! and is written to a temporary name and renamed, so a crash while writing leaves the previous
@@ -22,7 +25,7 @@
 //!
 //! ## What must match
 //! A checkpoint resumes only the run it was taken from: the same scene name, precision, grid,
-//! Δt (integer ns), period, marker count, coupling scheme, circulation model and ports, output
+//! starting Δt (integer ns) and time-step policy settings, period, marker count, coupling scheme, circulation model and ports, output
 //! spacing (`every`, `metrics_every`), and a fingerprint of the structures, the IB and fluid
 //! parameters and the initial marker positions. Any difference is an error that names the
 //! field and both values. The number of beats, VTK times, plots and the checkpoint interval may
@@ -32,13 +35,17 @@ use crate::error::{Error, Result};
 use crate::ib::IbTimes;
 use crate::metrics::{BeatAccumulator, SliceImage, SliceIntegrals, SliceSeries};
 use crate::persist::{fnv1a, Dec, Enc, FNV_OFFSET};
+use crate::scene::dt_policy::DtPolicy;
 use lpn::Snapshot;
 use std::path::Path;
 
 /// The checkpoint's file name in the output directory.
 pub const FILE: &str = "checkpoint.bin";
 const MAGIC: &[u8; 8] = b"CUSPCKPT";
-const VERSION: u64 = 1;
+/// 2: Δt varies within a run (`scene::dt_policy`): a checkpoint carries the simulated time, the
+/// policy's state and the snapshot a rollback would return to. Version 1 (one Δt per run) is
+/// refused with the reason: its run cannot be continued under the policy bit for bit.
+const VERSION: u64 = 2;
 
 /// What identifies the run a checkpoint belongs to (module doc, "What must match").
 #[derive(Debug, Clone, PartialEq)]
@@ -54,6 +61,8 @@ pub struct Identity {
     pub ports: String,
     pub every: u64,
     pub metrics_every: u64,
+    /// The time-step policy's settings (`scene::dt_policy::PolicySettings::describe`).
+    pub policy: String,
     /// FNV-1a of the force model, the IB and fluid parameters, the penalties and the initial
     /// marker positions.
     pub fingerprint: u64,
@@ -72,6 +81,7 @@ impl Identity {
         }
         e.u64(self.every);
         e.u64(self.metrics_every);
+        e.str(&self.policy);
         e.u64(self.fingerprint);
     }
 
@@ -88,6 +98,7 @@ impl Identity {
             ports: d.str("ports")?,
             every: d.u64("every")?,
             metrics_every: d.u64("metrics_every")?,
+            policy: d.str("time-step policy")?,
             fingerprint: d.u64("fingerprint")?,
         })
     }
@@ -96,10 +107,11 @@ impl Identity {
     /// that differs, with both values.
     pub fn check(&self, this: &Identity, path: &Path) -> Result<()> {
         let ns = |v: i64| format!("{:.6e} s ({v} ns)", v as f64 * 1e-9);
-        let fields: [(&str, String, String); 11] = [
+        let fields: [(&str, String, String); 12] = [
             ("scene", self.scene.clone(), this.scene.clone()),
             ("precision", self.precision.clone(), this.precision.clone()),
             ("grid", self.grid.clone(), this.grid.clone()),
+            // The Δt the run started with (it varies later; what it varies by is the policy's).
             ("time step", ns(self.dt_ns), ns(this.dt_ns)),
             ("period", ns(self.period_ns), ns(this.period_ns)),
             ("marker count", self.markers.to_string(), this.markers.to_string()),
@@ -108,6 +120,7 @@ impl Identity {
             ("circulation ports", self.ports.clone(), this.ports.clone()),
             ("CSV row spacing (output.every)", self.every.to_string(), this.every.to_string()),
             ("slice spacing (output.metrics_every)", self.metrics_every.to_string(), this.metrics_every.to_string()),
+            ("time-step policy", self.policy.clone(), this.policy.clone()),
         ];
         for (what, theirs, ours) in fields {
             if theirs != ours {
@@ -323,39 +336,83 @@ impl Books {
     }
 }
 
-/// A run stopped after `step` steps (module doc).
+/// A run stopped after `step` steps (module doc); also the in-memory snapshot a rollback of
+/// the time-step policy returns to (`scene::dt_policy`), the same description of a run's state.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Checkpoint {
     pub identity: Identity,
     pub step: u64,
+    /// Simulated time after `step` steps (ns): Δt varies, so it is not step · Δt.
+    pub t_ns: i64,
     /// `IbSystem::encode_state` of the 3D state after `step` steps.
     pub state: Vec<u8>,
+    /// The circulation's snapshot; empty (no model name, no values) for the state at t = 0,
+    /// which a rollback reaches by initialising the circulation again (a snapshot there would
+    /// be one more exchange in every run's recording).
     pub circulation: Snapshot,
     /// The pressures for the next step and the flows of the last one, in circulation port order.
     pub pressures: Vec<f64>,
     pub flows: Vec<f64>,
     pub books: Books,
+    /// The time-step policy's state after `step` steps.
+    pub policy: DtPolicy,
     /// Lengths of `pressures_flows.csv` and `slice_integrals.csv` (0: not written).
     pub csv_bytes: u64,
     pub slice_csv_bytes: u64,
+    /// The snapshot the policy would roll back to, when it is older than this state (a
+    /// checkpoint file only; a snapshot has none): a resumed run then rolls back where the
+    /// uninterrupted one would.
+    pub rollback: Option<Box<Checkpoint>>,
 }
 
 impl Checkpoint {
-    /// Everything before the 3D state, with the state's length: the state itself follows in the
-    /// file, then the checksum of both (so the state is never copied into a second buffer).
-    fn encode_head(&self) -> Vec<u8> {
-        let mut e = Enc::default();
-        e.buf.extend_from_slice(MAGIC);
-        e.u64(VERSION);
-        self.identity.encode(&mut e);
+    /// Everything of a state but its identity and its 3D state.
+    fn encode_fields(&self, e: &mut Enc) {
         e.u64(self.step);
+        e.i64(self.t_ns);
         e.bytes(&self.circulation.to_bytes());
         e.f64s(&self.pressures);
         e.f64s(&self.flows);
         e.u64(self.csv_bytes);
         e.u64(self.slice_csv_bytes);
-        self.books.encode(&mut e);
+        self.books.encode(e);
+        self.policy.encode(e);
+    }
+
+    fn decode_fields(d: &mut Dec, identity: Identity) -> std::result::Result<Checkpoint, String> {
+        let step = d.u64("step")?;
+        let t_ns = d.i64("simulated time")?;
+        let circulation = Snapshot::from_bytes(&d.bytes("circulation snapshot")?).map_err(|e| e.to_string())?;
+        let pressures = d.f64s("pressures")?;
+        let flows = d.f64s("flows")?;
+        let csv_bytes = d.u64("CSV length")?;
+        let slice_csv_bytes = d.u64("slice CSV length")?;
+        let books = Books::decode(d)?;
+        let policy = DtPolicy::decode(d)?;
+        Ok(Checkpoint { identity, step, t_ns, state: Vec::new(), circulation, pressures, flows, books, policy, csv_bytes, slice_csv_bytes, rollback: None })
+    }
+
+    /// Everything before the 3D state, with the state's length: the state itself follows in the
+    /// file, then [`Self::encode_tail`], then the checksum of all (so the state is never copied
+    /// into a second buffer).
+    fn encode_head(&self) -> Vec<u8> {
+        let mut e = Enc::default();
+        e.buf.extend_from_slice(MAGIC);
+        e.u64(VERSION);
+        self.identity.encode(&mut e);
+        self.encode_fields(&mut e);
         e.u64(self.state.len() as u64);
+        e.buf
+    }
+
+    /// The rollback snapshot after the state: present flag, its fields and its 3D state.
+    fn encode_tail(&self) -> Vec<u8> {
+        let mut e = Enc::default();
+        e.bool(self.rollback.is_some());
+        if let Some(r) = &self.rollback {
+            r.encode_fields(&mut e);
+            e.bytes(&r.state);
+        }
         e.buf
     }
 
@@ -367,14 +424,13 @@ impl Checkpoint {
         e.buf.extend_from_slice(MAGIC);
         e.u64(VERSION);
         self.identity.encode(&mut e);
-        e.u64(self.step);
-        e.bytes(&self.circulation.to_bytes());
-        e.f64s(&self.pressures);
-        e.f64s(&self.flows);
-        e.u64(self.csv_bytes);
-        e.u64(self.slice_csv_bytes);
-        self.books.encode(&mut e);
+        self.encode_fields(&mut e);
         e.bytes(&self.state);
+        e.bool(self.rollback.is_some());
+        if let Some(r) = &self.rollback {
+            r.encode_fields(&mut e);
+            e.bytes(&r.state);
+        }
         let sum = fnv1a(FNV_OFFSET, &e.buf);
         e.u64(sum);
         e.buf
@@ -388,6 +444,11 @@ impl Checkpoint {
         let stored = u64::from_le_bytes(tail.try_into().expect("8 bytes"));
         let mut d = Dec::new(&body[MAGIC.len()..]);
         let version = d.u64("version")?;
+        if version == 1 {
+            return Err(format!(
+                "checkpoint format version 1, written when a run kept one Δt from start to end: it holds neither the simulated time nor the time-step policy's state, so this cusp (format version {VERSION}, Δt varying within a run) cannot continue it bit for bit; start the run again without --resume, or finish it with the cusp that wrote it"
+            ));
+        }
         if version != VERSION {
             return Err(format!("checkpoint format version {version}; this cusp reads version {VERSION}"));
         }
@@ -395,18 +456,17 @@ impl Checkpoint {
             return Err("checksum mismatch: the file is damaged or was cut short".into());
         }
         let identity = Identity::decode(&mut d)?;
-        let step = d.u64("step")?;
-        let circulation = Snapshot::from_bytes(&d.bytes("circulation snapshot")?).map_err(|e| e.to_string())?;
-        let pressures = d.f64s("pressures")?;
-        let flows = d.f64s("flows")?;
-        let csv_bytes = d.u64("CSV length")?;
-        let slice_csv_bytes = d.u64("slice CSV length")?;
-        let books = Books::decode(&mut d)?;
-        let state = d.bytes("3D state")?;
-        if d.remaining() != 0 {
-            return Err(format!("{} unexpected bytes after the 3D state", d.remaining()));
+        let mut ck = Checkpoint::decode_fields(&mut d, identity.clone())?;
+        ck.state = d.bytes("3D state")?;
+        if d.bool("rollback snapshot present")? {
+            let mut r = Checkpoint::decode_fields(&mut d, identity)?;
+            r.state = d.bytes("rollback snapshot's 3D state")?;
+            ck.rollback = Some(Box::new(r));
         }
-        Ok(Checkpoint { identity, step, state, circulation, pressures, flows, books, csv_bytes, slice_csv_bytes })
+        if d.remaining() != 0 {
+            return Err(format!("{} unexpected bytes after the rollback snapshot", d.remaining()));
+        }
+        Ok(ck)
     }
 
     /// Write to `path` atomically (a temporary file, synced, then renamed).
@@ -414,10 +474,12 @@ impl Checkpoint {
         use std::io::Write as _;
         let tmp = path.with_extension("bin.tmp");
         let head = self.encode_head();
-        let sum = fnv1a(fnv1a(FNV_OFFSET, &head), &self.state);
+        let tail = self.encode_tail();
+        let sum = fnv1a(fnv1a(fnv1a(FNV_OFFSET, &head), &self.state), &tail);
         let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
         f.write_all(&head)
             .and_then(|_| f.write_all(&self.state))
+            .and_then(|_| f.write_all(&tail))
             .and_then(|_| f.write_all(&sum.to_le_bytes()))
             .and_then(|_| f.sync_all())
             .map_err(|e| Error::io(&tmp, e))?;
@@ -462,10 +524,14 @@ mod tests {
             ports: "lv,aorta".into(),
             every: 10,
             metrics_every: 50,
+            policy: "Bound safety 0.5 floor 1148 ns".into(),
             fingerprint: 0xfeed,
         };
         let circulation = Snapshot { model: "rcr".into(), t_ns: 10, step: 1, values: vec![0.1, 0.2] };
-        Checkpoint { identity, step: 7, state: vec![1, 2, 3], circulation, pressures: vec![1e5, 9e4], flows: vec![-3.0, 3.0], books, csv_bytes: 99, slice_csv_bytes: 0 }
+        let mut policy = DtPolicy::new(18_380, 3.7e-5, vec![[0.5, 0.25, -0.125]]);
+        policy.dt_ns = 9_190;
+        let back = Checkpoint { identity: identity.clone(), step: 5, t_ns: 91_900, state: vec![9, 8], circulation: circulation.clone(), pressures: vec![1.0], flows: vec![2.0], books: books.clone(), policy: policy.clone(), csv_bytes: 50, slice_csv_bytes: 0, rollback: None };
+        Checkpoint { identity, step: 7, t_ns: 110_280, state: vec![1, 2, 3], circulation, pressures: vec![1e5, 9e4], flows: vec![-3.0, 3.0], books, policy, csv_bytes: 99, slice_csv_bytes: 0, rollback: Some(Box::new(back)) }
     }
 
     #[test]
@@ -477,6 +543,9 @@ mod tests {
         assert_eq!(back.books.hist[0].map(f64::to_bits), c.books.hist[0].map(f64::to_bits));
         let strip = |mut k: Checkpoint| {
             k.books.hist.clear();
+            if let Some(r) = k.rollback.as_mut() {
+                r.books.hist.clear();
+            }
             k
         };
         assert_eq!(strip(back), strip(c.clone()));
@@ -489,6 +558,11 @@ mod tests {
         }
         assert!(Checkpoint::decode(&bytes[..bytes.len() - 100]).unwrap_err().contains("checksum"));
         assert!(Checkpoint::decode(b"PK\x03\x04 not a checkpoint at all").unwrap_err().contains("CUSPCKPT"));
+        // A version-1 file (one Δt per run) is refused with why, not misread.
+        let mut v1 = bytes.clone();
+        v1[MAGIC.len()..MAGIC.len() + 8].copy_from_slice(&1u64.to_le_bytes());
+        let e = Checkpoint::decode(&v1).unwrap_err();
+        assert!(e.contains("version 1") && e.contains("time-step policy") && e.contains("without --resume"), "{e}");
         // The file is written in pieces (head, state, checksum) without a second copy of the
         // state: byte for byte the one-buffer encoding, and it reads back.
         let dir = std::env::temp_dir().join(format!("cusp-ck-stream-{}", std::process::id()));
@@ -507,6 +581,8 @@ mod tests {
         c.check(&c.clone(), p).unwrap();
         let e = c.check(&Identity { dt_ns: 9_190, ..c.clone() }, p).unwrap_err().to_string();
         assert!(e.contains("its time step is 1.838000e-5 s (18380 ns), this run's is 9.190000e-6 s (9190 ns)"), "{e}");
+        let e = c.check(&Identity { policy: "Power safety 0.5".into(), ..c.clone() }, p).unwrap_err().to_string();
+        assert!(e.contains("its time-step policy is Bound safety 0.5 floor 1148 ns, this run's is Power safety 0.5"), "{e}");
         let e = c.check(&Identity { grid: "16×16×16".into(), ..c.clone() }, p).unwrap_err().to_string();
         assert!(e.contains("its grid is 8×8×8, this run's is 16×16×16"), "{e}");
         let e = c.check(&Identity { fingerprint: 1, ..c.clone() }, p).unwrap_err().to_string();

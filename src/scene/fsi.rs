@@ -39,6 +39,7 @@ use crate::grid::Grid;
 use crate::ib::{IbParams, IbSystem};
 use crate::metrics::{pressure_at, BeatAccumulator, Slice};
 use crate::scene::checkpoint::{self, Books, Checkpoint, Identity};
+use crate::scene::dt_policy::{self, DtPolicy, Estimator, PolicyOptions, PolicySettings};
 use crate::output::{chart_grid, heatmap, Chart, CsvWriter, Series};
 use crate::structure::Structure;
 use lpn::units::MMHG;
@@ -60,7 +61,15 @@ pub struct Assembly<T: Real = f64> {
     pub valve_ring: Option<Slice>,
     /// Human-readable lines of what was built.
     pub built: Vec<String>,
+    /// A change of the structures prescribed in time (a stiffening, a moving target), called
+    /// before every step with the time the step starts at (ns). It must set the model from the
+    /// time alone, not accumulate: a rollback repeats steps and a resumed run calls it first
+    /// at the checkpoint's time. None for the shipped scenes.
+    pub prescribed: Option<Prescribed>,
 }
+
+/// [`Assembly::prescribed`].
+pub type Prescribed = Box<dyn FnMut(i64, &mut crate::structure::ForceModel) -> Result<()>>;
 
 /// What every 3D scene kind (aorta, tube) offers: its shared sections, its rung, and how to
 /// build its [`Assembly`]; the rest (Δx of a rung, the model path, the f64 build) follows.
@@ -194,6 +203,8 @@ pub struct RunOptions {
     pub checkpoint_every: Option<f64>,
     /// Continue from `<out>/checkpoint.bin` (`run_coupled`) instead of starting at t = 0.
     pub resume: bool,
+    /// The time-step policy: floor, snapshot and re-estimate spacing (`scene::dt_policy`).
+    pub policy: PolicyOptions,
 }
 
 /// The implicit scheme's settings for the 3D loop: 0.1 dyn/cm² (7.5·10⁻⁵ mmHg) absolute and
@@ -228,6 +239,23 @@ pub struct FsiSummary {
     pub coupling_tries: u64,
     pub coupling_max_tries: usize,
     pub simulated: f64,
+    /// The time-step policy (`scene::dt_policy`): `dt` above is the starting Δt; its floor,
+    /// the smallest and largest Δt of an accepted step (the end-of-run shortening aside), the
+    /// Δt the next step would take, the estimator and the latest Δt_IB estimate (s).
+    pub dt_floor: f64,
+    pub dt_min: f64,
+    pub dt_max: f64,
+    pub dt_next: f64,
+    pub dt_estimator: String,
+    pub dt_ib_latest: f64,
+    /// Re-estimates of Δt_IB during the run and their wall seconds; in-memory snapshots taken
+    /// for rollbacks and their wall seconds.
+    pub dt_reestimates: u64,
+    pub dt_reestimate_seconds: f64,
+    pub dt_snapshots: u64,
+    pub dt_snapshot_seconds: f64,
+    /// Every rollback: when, where to, the Δt that failed and the one that replaced it, why.
+    pub rollbacks: Vec<dt_policy::Rollback>,
     /// Wall seconds of the whole run, every segment of a resumed run included.
     pub wall_seconds: f64,
     /// How many times the run was resumed from a checkpoint (0: in one go).
@@ -307,6 +335,24 @@ impl std::fmt::Display for FsiSummary {
             self.simulated,
             self.wall_seconds
         )?;
+        {
+            let at: Vec<String> = self.rollbacks.iter().map(|r| format!("{:.6} s ({:.3e} → {:.3e} s)", r.t, r.from_dt, r.to_dt)).collect();
+            writeln!(
+                f,
+                "  time step: started at {:.4e} s (set by {}; IB estimate by {}), used {:.4e} … {:.4e} s, floor {:.4e} s; {} re-estimate(s) of Δt_IB (latest {:.3e} s, {:.3} s wall), {} rollback(s){}",
+                self.dt,
+                self.dt_limit,
+                self.dt_estimator,
+                self.dt_min,
+                self.dt_max,
+                self.dt_floor,
+                self.dt_reestimates,
+                self.dt_ib_latest,
+                self.dt_reestimate_seconds,
+                self.rollbacks.len(),
+                if at.is_empty() { String::new() } else { format!(" at t = {}", at.join(", ")) }
+            )?;
+        }
         if self.resumed > 0 {
             writeln!(f, "  resumed from a checkpoint {} time(s); wall and phase times count every segment", self.resumed)?;
         }
@@ -436,13 +482,19 @@ fn port_map(circ: &[PortInfo], fluid: &[(String, lpn::PortKind)]) -> Result<Vec<
 /// The time step of `opts.dt` for this assembly, with the limits behind it when automatic
 /// (`scene::stability::auto_dt_with`, the one implementation of `dt = "auto"`).
 pub fn choose_dt<T: Real>(a: &mut Assembly<T>, dt: DtChoice) -> Result<DtChosen> {
+    choose_dt_keeping_mode(a, dt, &mut Vec::new())
+}
+
+/// [`choose_dt`], leaving the power iteration's eigenvector in `mode` (`dt_estimate =
+/// "power"`; untouched otherwise) for the run's warm-started re-estimates.
+pub fn choose_dt_keeping_mode<T: Real>(a: &mut Assembly<T>, dt: DtChoice, mode: &mut Vec<[f64; 3]>) -> Result<DtChosen> {
     match dt {
         DtChoice::Fixed(d) => {
             let est = a.ib.stable_dt()?.dt;
             Ok(DtChosen { dt: d, ib: est, cfl: f64::NAN, viscous: a.ib.fluid().dt_viscous(), limit: "fixed by the scene".into() })
         }
         DtChoice::Auto { safety, u_ref, power } => {
-            let r = super::stability::auto_dt_with(&mut a.ib, safety, u_ref, power.then_some(60))?;
+            let r = super::stability::auto_dt_keeping_mode(&mut a.ib, safety, u_ref, power.then_some(dt_policy::COLD_ITERATIONS), mode)?;
             Ok(DtChosen { dt: r.dt, ib: r.ib.dt, cfl: r.cfl, viscous: r.viscous, limit: r.limit.to_string() })
         }
     }
@@ -571,6 +623,16 @@ impl Rows {
         }
         Ok(())
     }
+
+    /// Cut the tables back to these lengths (a rollback: rows after its snapshot go).
+    fn rewind(&mut self, csv_bytes: u64, slice_csv_bytes: u64) -> Result<()> {
+        for (c, keep) in [(self.csv.as_mut(), csv_bytes), (self.slice_csv.as_mut(), slice_csv_bytes)] {
+            if let Some(c) = c {
+                c.rewind(keep)?;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// The fluid (`<stem>_fluid.vtk`) and the structures (`<stem>_structures.vtk`: every marker a
@@ -585,21 +647,95 @@ fn write_snapshot<T: Real>(a: &Assembly<T>, stem: &Path) -> Result<[PathBuf; 2]>
     Ok([f, sf])
 }
 
-/// One IB step. When it fails (the instability check, a marker leaving the grid), the state it
-/// left — the velocity that tripped the check, the markers — is written next to the outputs as
-/// `failure_fluid.vtk` / `failure_structures.vtk`, and the error names them: where and how a
-/// run blew up can be looked at, not just read.
-fn step_or_dump<T: Real>(a: &mut Assembly<T>, dt: f64, out: Option<&Path>) -> Result<crate::ib::IbStepReport> {
-    let e = match a.ib.step(dt) {
-        Ok(r) => return Ok(r),
-        Err(e) => e,
-    };
-    let Some(o) = out else { return Err(e.into()) };
+/// A step that failed: by its instability detector (`ib::IbError::is_instability`, which the
+/// time-step policy answers with a rollback) or otherwise (which stops the run).
+enum Failed {
+    Unstable(crate::ib::IbError),
+    Other(Error),
+}
+
+impl From<crate::ib::IbError> for Failed {
+    fn from(e: crate::ib::IbError) -> Failed {
+        if e.is_instability() {
+            Failed::Unstable(e)
+        } else {
+            Failed::Other(e.into())
+        }
+    }
+}
+impl From<Error> for Failed {
+    fn from(e: Error) -> Failed {
+        Failed::Other(e)
+    }
+}
+impl From<lpn::LpnError> for Failed {
+    fn from(e: lpn::LpnError) -> Failed {
+        Failed::Other(e.into())
+    }
+}
+
+/// The instability that stopped a run. The state the failed step left — the velocity that
+/// tripped the check, the markers — is written next to the outputs as `failure_fluid.vtk` /
+/// `failure_structures.vtk`, and the error names them: where and how a run blew up can be
+/// looked at, not just read.
+fn dump_failure<T: Real>(a: &Assembly<T>, e: crate::ib::IbError, out: Option<&Path>) -> Error {
+    let Some(o) = out else { return e.into() };
     let note = match write_snapshot(a, &o.join("failure")) {
         Ok([f, s]) => format!("; the state it left is in {} and {}", f.display(), s.display()),
         Err(w) => format!("; writing the state it left failed too: {w}"),
     };
-    Err(Error::Ib(format!("{e}{note}")))
+    Error::Ib(format!("{e}{note}"))
+}
+
+/// `e` with what the time-step policy did before it gave up.
+fn with_policy_note(e: Error, policy: &DtPolicy, s: &PolicySettings) -> Error {
+    let Error::Ib(m) = e else { return e };
+    let floor = s.floor_ns as f64 * 1e-9;
+    let note = if s.estimator == Estimator::Fixed && policy.rollbacks.is_empty() && s.floor_ns >= policy.dt_ns {
+        format!("the fixed time.dt is held (set time.dt_floor below it, e.g. {:.3e} s, to let the run halve Δt and retry)", floor / 16.0)
+    } else {
+        let at: Vec<String> = policy.rollbacks.iter().map(|r| format!("{:.6}", r.t)).collect();
+        format!(
+            "the time-step policy rolled back {} time(s){}; half of Δt = {:.3e} s is below the floor time.dt_floor = {floor:.3e} s",
+            policy.rollbacks.len(),
+            if at.is_empty() { String::new() } else { format!(" (at t = {} s)", at.join(", ")) },
+            policy.dt_ns as f64 * 1e-9
+        )
+    };
+    Error::Ib(format!("{m}; {note}"))
+}
+
+/// The rollback snapshot of a run with the files written before it, for a rollback to cut the
+/// list back.
+struct Rewind {
+    ck: Checkpoint,
+    files: usize,
+}
+
+/// Back to the state `ck` (`scene::dt_policy`): the 3D state, the circulation (restored, or
+/// initialised again for t = 0), the pressures and flows, the books (but the counts of work
+/// done: exchanges, tries, phase times, pressure solves), the tables cut back to their lengths.
+#[allow(clippy::too_many_arguments)]
+fn rewind<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, ck: &Checkpoint, scratch: &mut Option<crate::ib::IbState<T>>, books: &mut Books, rows: &mut Rows, p: &mut Vec<f64>, flows: &mut Vec<f64>) -> Result<()> {
+    let st = match scratch {
+        Some(s) => s,
+        None => scratch.insert(a.ib.save()),
+    };
+    IbSystem::decode_state(st, &mut crate::persist::Dec::new(&ck.state)).map_err(|m| Error::Output(format!("the rollback snapshot at step {}: {m}", ck.step)))?;
+    a.ib.restore(st)?;
+    if ck.circulation.model.is_empty() && ck.circulation.values.is_empty() {
+        circ.initialize(0)?;
+    } else {
+        circ.restore(&ck.circulation)?;
+    }
+    let live = std::mem::replace(books, ck.books.clone());
+    books.exchanges = live.exchanges + 1;
+    (books.tries, books.max_tries, books.times, books.pressure) = (live.tries, live.max_tries, live.times, live.pressure);
+    (books.wall_seconds, books.loop_seconds, books.resumed) = (live.wall_seconds, live.loop_seconds, live.resumed);
+    rows.rewind(ck.csv_bytes, ck.slice_csv_bytes)?;
+    p.clone_from(&ck.pressures);
+    flows.clone_from(&ck.flows);
+    Ok(())
 }
 
 /// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
@@ -609,23 +745,32 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
 
 /// [`run`], continuing from `resume`, a checkpoint of this same run (`scene::checkpoint`): the
 /// assembly must be freshly built and `circ` not yet initialised. Writes checkpoints to
-/// `<out>/checkpoint.bin` when `opts.checkpoint_every` is set.
+/// `<out>/checkpoint.bin` when `opts.checkpoint_every` is set. Δt follows the time-step policy
+/// (`scene::dt_policy`): re-estimated, rolled back and retried when the step's instability
+/// detector fires, and shortened at the end so the run stops exactly at beats · period.
 pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>, resume: Option<Checkpoint>) -> Result<FsiSummary> {
     let wall0 = Instant::now();
     let fingerprint = fingerprint(a);
-    let chosen = choose_dt(a, opts.dt)?;
+    let mut mode = Vec::new();
+    let chosen = choose_dt_keeping_mode(a, opts.dt, &mut mode)?;
     let (dt, dt_est, dt_cfl) = (chosen.dt, chosen.ib, chosen.cfl);
     if let Some(w) = fixed_dt_warning(opts.dt, dt_est) {
         eprintln!("{w}");
     }
     let setup_seconds = wall0.elapsed().as_secs_f64();
     let dt_ns = (dt * 1e9).round() as i64;
+    if dt_ns < 1 {
+        return Err(Error::Usage(format!("time step {dt:e} s is below 1 ns, the unit simulated time is counted in; give a larger time.dt")));
+    }
+    let (estimator, safety) = match opts.dt {
+        DtChoice::Fixed(_) => (Estimator::Fixed, 1.0),
+        DtChoice::Auto { safety, power: true, .. } => (Estimator::Power, safety),
+        DtChoice::Auto { safety, power: false, .. } => (Estimator::Bound, safety),
+    };
+    let settings = PolicySettings::new(estimator, safety, dt_cfl, chosen.viscous, dt_ns, &opts.policy)?;
     let period_ns = (opts.period * 1e9).round() as i64;
     let t_end_ns = (opts.beats * opts.period * 1e9).round() as i64;
-    let mut steps_total = ((t_end_ns + dt_ns - 1) / dt_ns) as u64;
-    if let Some(m) = opts.max_steps {
-        steps_total = steps_total.min(m);
-    }
+    let max_steps = opts.max_steps.unwrap_or(u64::MAX);
     let fports = a.ib.fluid().ports();
     let map = port_map(circ.ports(), &fports)?;
     let cports: Vec<PortInfo> = circ.ports().to_vec();
@@ -643,6 +788,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         ports: cports.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(","),
         every: opts.every,
         metrics_every: opts.metrics_every,
+        policy: settings.describe(),
         fingerprint,
     };
 
@@ -680,7 +826,8 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     let slice_path = out.filter(|_| !a.slices.is_empty()).map(|o| o.join("slice_integrals.csv"));
     let ck_path = out.map(|o| o.join(checkpoint::FILE));
 
-    let (mut p, mut flows_c, mut books, n0, csv, slice_csv) = match resume {
+    // `snapshot`: the state a rollback returns to (module doc of `scene::dt_policy`).
+    let (mut p, mut flows_c, mut books, mut policy, mut snapshot, n0, t0_ns, csv, slice_csv) = match resume {
         None => {
             // A checkpoint left by an earlier run in this directory describes outputs that are
             // about to be overwritten: it must not be resumed into this run's tables.
@@ -696,20 +843,17 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             // The state at t = 0 opens the first beat (without it beat 1 never counts as complete).
             let q0 = a.ib.fluid().port_flows();
             books.beats.push(0, map.get(i_lv).map_or(0.0, |&fi| q0[fi]))?;
-            (p, vec![0.0; cports.len()], books, 0, csv, slice_csv)
+            (p, vec![0.0; cports.len()], books, DtPolicy::new(dt_ns, dt_est, mode), None, 0, 0, csv, slice_csv)
         }
-        Some(ck) => {
+        Some(mut ck) => {
             let path = ck_path.clone().ok_or_else(|| Error::Usage("resuming a run needs its output directory".into()))?;
             ck.identity.check(&identity, &path)?;
-            // A checkpoint at the run's end (its last) just rewrites the summary and plots.
-            if ck.step > steps_total {
-                return Err(Error::Usage(format!(
-                    "{}: the checkpoint is at step {} (t = {:.6} s), past this run's end at step {steps_total} (t = {:.6} s); give --beats at least as large as the interrupted run's",
-                    path.display(),
-                    ck.step,
-                    ck.step as f64 * dt,
-                    steps_total as f64 * dt
-                )));
+            let at = |ck: &Checkpoint| format!("the checkpoint is at step {} (t = {:.6} s)", ck.step, ck.t_ns as f64 * 1e-9);
+            if ck.step > max_steps {
+                return Err(Error::Usage(format!("{}: {}, past this run's end at step {max_steps}; give --beats at least as large as the interrupted run's", path.display(), at(&ck))));
+            }
+            if ck.t_ns > t_end_ns {
+                return Err(Error::Usage(format!("{}: {}, past this run's end at t = {:.6} s; give --beats at least as large as the interrupted run's", path.display(), at(&ck), t_end_ns as f64 * 1e-9)));
             }
             if ck.books.excursions.len() != excursions.structures.len() || ck.books.series.len() != a.slices.len() {
                 return Err(Error::Output(format!("{}: its excursion or slice books do not fit this run", path.display())));
@@ -720,57 +864,113 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             // A resumed recorder does not record this initialize; the restore it records.
             circ.initialize(0)?;
             circ.restore(&ck.circulation)?;
+            // The snapshot a rollback returns to: the one the checkpoint carries, or the
+            // checkpoint itself when it was taken at a snapshot.
+            let back = match ck.rollback.take() {
+                Some(r) => *r,
+                None => ck.clone(),
+            };
             let mut books = ck.books;
             books.exchanges += 1;
             books.resumed += 1;
             let csv = csv_path.as_ref().map(|f| CsvWriter::resume(f, &col_refs, ck.csv_bytes)).transpose()?;
             let slice_csv = slice_path.as_ref().map(|f| CsvWriter::resume(f, &sc, ck.slice_csv_bytes)).transpose()?;
-            eprintln!("resumed from {} at step {} (t = {:.6} s)", path.display(), ck.step, ck.step as f64 * dt);
-            (ck.pressures, ck.flows, books, ck.step, csv, slice_csv)
+            eprintln!("resumed from {} at step {} (t = {:.6} s)", path.display(), ck.step, ck.t_ns as f64 * 1e-9);
+            (ck.pressures, ck.flows, books, ck.policy, Some(Rewind { ck: back, files: 0 }), ck.step, ck.t_ns, csv, slice_csv)
         }
     };
     let mut rows = Rows { csv, slice_csv, excursions, ubuf: Default::default(), pbuf: Vec::new(), i_lv, i_ao, plots: opts.plots };
     let (wall_before, loop_before) = (books.wall_seconds, books.loop_seconds);
-    let t_resume = n0 as f64 * dt;
-    let mut vtk_left: Vec<f64> = opts.vtk_times.iter().copied().filter(|&tv| n0 == 0 || t_resume < tv - 0.5 * dt).collect();
-    vtk_left.sort_by(|x, y| x.total_cmp(y));
-    vtk_left.reverse();
+    // VTK times not yet written at `t` (ns) with the policy's Δt `d` (ns) then.
+    let vtk_after = |t: i64, d: i64, fresh: bool| -> Vec<f64> {
+        let mut v: Vec<f64> = opts.vtk_times.iter().copied().filter(|&tv| fresh || (t as f64 * 1e-9) < tv - 0.5 * d as f64 * 1e-9).collect();
+        v.sort_by(|x, y| x.total_cmp(y));
+        v.reverse();
+        v
+    };
+    let mut vtk_left = vtk_after(t0_ns, policy.dt_ns, n0 == 0);
     let mut last_print = Instant::now();
     let mut last_checkpoint = Instant::now();
     let loop0 = Instant::now();
-    // Write a checkpoint after `steps` steps: tables flushed, the recording made durable, the
-    // circulation's snapshot taken (one exchange), then the file replaced atomically.
-    let checkpoint = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &mut Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64| -> Result<()> {
-        let Some(path) = ck_path.as_ref() else { return Ok(()) };
-        rows.flush()?;
-        circ.flush()?;
-        let snap = circ.save();
-        books.exchanges += 1;
-        if snap.model.is_empty() && snap.values.is_empty() {
-            return Err(Error::Coupling(format!("the circulation gave no snapshot for the checkpoint after step {steps}")));
-        }
+    // The run's state after `steps` steps at `t_ns` as a checkpoint (the one description of it,
+    // for a file and for a rollback): the circulation's snapshot taken (one exchange), except
+    // for a rollback snapshot at t = 0, which a rollback reaches by initialising again.
+    let take = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64, t_ns: i64, policy: &DtPolicy, for_file: bool| -> Result<Checkpoint> {
+        let snap = if for_file || t_ns > 0 {
+            let s = circ.save();
+            books.exchanges += 1;
+            if s.model.is_empty() && s.values.is_empty() {
+                return Err(Error::Coupling(format!("the circulation gave no snapshot of its state after step {steps}")));
+            }
+            s
+        } else {
+            lpn::Snapshot { model: String::new(), t_ns: 0, step: 0, values: Vec::new() }
+        };
         let st = a.ib.save();
         let mut e = crate::persist::Enc::default();
         IbSystem::encode_state(&st, &mut e);
-        let mut b = books.clone();
-        b.wall_seconds = wall_before + wall0.elapsed().as_secs_f64();
-        b.loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
-        let ck = Checkpoint {
+        Ok(Checkpoint {
             identity: identity.clone(),
             step: steps,
+            t_ns,
             state: e.buf,
             circulation: snap,
             pressures: p.to_vec(),
             flows: flows.to_vec(),
-            books: b,
+            books: books.clone(),
+            policy: policy.clone(),
             csv_bytes: rows.csv.as_ref().map_or(0, CsvWriter::bytes),
             slice_csv_bytes: rows.slice_csv.as_ref().map_or(0, CsvWriter::bytes),
-        };
+            rollback: None,
+        })
+    };
+    // Write a checkpoint after `steps` steps: tables flushed, the recording made durable, the
+    // state taken, then the file replaced atomically; it carries the rollback snapshot when
+    // that is older.
+    #[allow(clippy::too_many_arguments)]
+    let checkpoint = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &mut Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64, t_ns: i64, policy: &DtPolicy, back: Option<&Rewind>| -> Result<()> {
+        let Some(path) = ck_path.as_ref() else { return Ok(()) };
+        rows.flush()?;
+        circ.flush()?;
+        let mut ck = take(a, circ, rows, books, p, flows, steps, t_ns, policy, true)?;
+        ck.books.wall_seconds = wall_before + wall0.elapsed().as_secs_f64();
+        ck.books.loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
+        ck.rollback = back.filter(|r| r.ck.step != steps).map(|r| Box::new(r.ck.clone()));
         ck.write(path)
     };
     let mut snap_3d: Option<crate::ib::IbState<T>> = None;
-    for n in n0..steps_total {
-        let t_ns = n as i64 * dt_ns;
+    let mut rewind_3d: Option<crate::ib::IbState<T>> = None;
+    let (mut n, mut t_ns) = (n0, t0_ns);
+    // The final checkpoint was written before a shortened last step (see below).
+    let mut final_written = false;
+    while n < max_steps && t_ns < t_end_ns {
+        // The rollback snapshot every K steps.
+        if n % settings.snapshot_every == 0 && snapshot.as_ref().is_none_or(|s| s.ck.step != n) {
+            let w = Instant::now();
+            let ck = take(a, circ, &rows, &mut books, &p, &flows_c, n, t_ns, &policy, false)?;
+            snapshot = Some(Rewind { ck, files: files.len() });
+            policy.snapshots += 1;
+            policy.snapshot_seconds += w.elapsed().as_secs_f64();
+        }
+        if let Some(change) = a.prescribed.as_mut() {
+            change(t_ns, a.ib.model_mut())?;
+        }
+        if policy.reestimate_due(&settings, n) {
+            if let Err(e) = policy.reestimate(&settings, &mut a.ib, n, t_ns) {
+                return Err(with_policy_note(e, &policy, &settings));
+            }
+        }
+        let step_ns = policy.step_ns(t_ns, t_end_ns);
+        let dt_s = step_ns as f64 * 1e-9;
+        let last = n + 1 >= max_steps || t_ns + step_ns >= t_end_ns;
+        // A last step shortened to land on the end: the final checkpoint holds the state
+        // before it, so a resume with more beats takes the full step an uninterrupted longer
+        // run takes (and a resume of this run repeats the short one).
+        if step_ns < policy.dt_ns && opts.checkpoint_every.is_some() {
+            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, snapshot.as_ref())?;
+            last_checkpoint = Instant::now();
+            final_written = true;
+        }
         let set_pressures = |ib: &mut crate::ib::IbSystem<T>, p: &[f64]| -> Result<()> {
             for (ci, &fi) in map.iter().enumerate() {
                 ib.try_set_port_pressure(fi, p[ci])?;
@@ -783,17 +983,17 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
                 flows[ci] = fq[fi];
             }
         };
-        let rep = match opts.coupling {
+        let outcome: std::result::Result<crate::ib::IbStepReport, Failed> = (|| match opts.coupling {
             Scheme::Explicit => {
                 set_pressures(&mut a.ib, &p)?;
-                let rep = step_or_dump(a, dt, out)?;
+                let rep = a.ib.step(dt_s)?;
                 books.times.add(&rep.times);
                 books.pressure.add(&rep);
                 flows_of(&a.ib, &mut flows_c);
-                p = circ.advance(t_ns, dt_ns, &flows_c)?;
+                p = circ.advance(t_ns, step_ns, &flows_c)?;
                 books.exchanges += 1;
                 books.tries += 1;
-                rep
+                Ok(rep)
             }
             Scheme::Implicit(imp) => {
                 // Saving and rolling back both sides is counted in `other_seconds`; the 3D
@@ -811,11 +1011,11 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
                 let mut fp = FixedPoint::new(imp);
                 let rep = loop {
                     set_pressures(&mut a.ib, &guess)?;
-                    let rep = step_or_dump(a, dt, out)?;
+                    let rep = a.ib.step(dt_s)?;
                     books.times.add(&rep.times);
                     books.pressure.add(&rep);
                     flows_of(&a.ib, &mut flows_c);
-                    let p_new = circ.advance(t_ns, dt_ns, &flows_c)?;
+                    let p_new = circ.advance(t_ns, step_ns, &flows_c)?;
                     books.exchanges += 1;
                     if fp.converged(&mut guess, &p_new, n + 1, t_ns)? {
                         p = p_new;
@@ -827,12 +1027,43 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
                 };
                 books.tries += fp.iterations as u64;
                 books.max_tries = books.max_tries.max(fp.iterations);
-                rep
+                Ok(rep)
+            }
+        })();
+        let rep = match outcome {
+            Ok(rep) => rep,
+            Err(Failed::Other(e)) => return Err(e),
+            Err(Failed::Unstable(e)) => {
+                let why = dt_policy::short_reason(&e);
+                let back = match snapshot.as_ref() {
+                    Some(s) => policy.rollback(&settings, &s.ck.policy, step_ns, t_ns, n + 1, s.ck.t_ns, why.clone()).map(|new| (new, s)),
+                    None => None,
+                };
+                let Some((new, s)) = back else {
+                    let e = dump_failure(a, e, out);
+                    return Err(with_policy_note(e, &policy, &settings));
+                };
+                eprintln!(
+                    "time step: instability at t = {:.6} s (step {}): {why}; back to t = {:.6} s (step {}), Δt {:.4e} → {:.4e} s (rollback {})",
+                    t_ns as f64 * 1e-9,
+                    n + 1,
+                    s.ck.t_ns as f64 * 1e-9,
+                    s.ck.step,
+                    step_ns as f64 * 1e-9,
+                    new as f64 * 1e-9,
+                    policy.rollbacks.len()
+                );
+                rewind(a, circ, &s.ck, &mut rewind_3d, &mut books, &mut rows, &mut p, &mut flows_c)?;
+                files.truncate(s.files);
+                (n, t_ns) = (s.ck.step, s.ck.t_ns);
+                vtk_left = vtk_after(t_ns, s.ck.policy.dt_ns, t_ns == 0);
+                final_written = false;
+                continue;
             }
         };
         books.max_u = books.max_u.max(rep.fluid.max_velocity);
         books.last_step = (rep.fluid.max_velocity, rep.fluid.poisson.iterations);
-        let t1 = t_ns + dt_ns;
+        let t1 = t_ns + step_ns;
         books.beats.push(t1, flows_c[i_lv])?;
         // Rows on their spacing only; the run's last state gets its rows after the loop, after
         // the final checkpoint (a resumed or extended run then continues the regular rows).
@@ -841,55 +1072,60 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         let step = books.last_step;
         rows.emit(a, &mut books, &p, &flows_c, step, t1, want_row, want_metrics)?;
         if let (Some(o), Some(&tv)) = (out, vtk_left.last()) {
-            if t1 as f64 * 1e-9 >= tv - 0.5 * dt {
+            if t1 as f64 * 1e-9 >= tv - 0.5 * dt_s {
                 vtk_left.pop();
                 let stem = o.join(format!("snapshot_t{:.4}", tv));
                 files.extend(write_snapshot(a, &stem)?);
             }
         }
+        policy.accepted(&settings);
+        (n, t_ns) = (n + 1, t1);
         if let Some(every) = opts.checkpoint_every {
-            if n + 1 < steps_total && last_checkpoint.elapsed().as_secs_f64() >= every {
-                checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n + 1)?;
+            if !last && last_checkpoint.elapsed().as_secs_f64() >= every {
+                checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, snapshot.as_ref())?;
                 last_checkpoint = Instant::now();
             }
         }
-        if opts.progress && (last_print.elapsed().as_secs_f64() > 1.0 || n + 1 == steps_total) {
+        if opts.progress && (last_print.elapsed().as_secs_f64() > 1.0 || last) {
             last_print = Instant::now();
-            let frac = (n + 1) as f64 / steps_total as f64;
+            let frac = t_ns as f64 / t_end_ns.max(1) as f64;
             let el = wall0.elapsed().as_secs_f64();
-            // The ETA from this segment's rate (a resumed run started at step n0).
-            let seg = (n + 1 - n0) as f64 / (steps_total - n0) as f64;
+            // The ETA from this segment's rate (a resumed run started at t0).
+            let seg = (t_ns - t0_ns) as f64 / (t_end_ns - t0_ns).max(1) as f64;
             let eta = if seg > 0.0 { el * (1.0 - seg) / seg } else { 0.0 };
             let w = 30usize;
-            let done = (frac * w as f64) as usize;
+            let done = ((frac * w as f64) as usize).min(w);
             let bar: String = "#".repeat(done) + &"-".repeat(w - done);
             let mut e = std::io::stderr().lock();
             let _ = write!(
                 e,
-                "\r[{bar}] {:5.1}% t = {:.4} s / {:.4} s  step {}/{}  P_LV {:.1} P_Ao {:.1} mmHg  Q {:.1} ml/s  elapsed {:.0} s  ETA {:.0} s   ",
+                "\r[{bar}] {:5.1}% t = {:.4} s / {:.4} s  step {}  Δt {:.3e} s  P_LV {:.1} P_Ao {:.1} mmHg  Q {:.1} ml/s  elapsed {:.0} s  ETA {:.0} s   ",
                 100.0 * frac,
-                t1 as f64 * 1e-9,
-                steps_total as f64 * dt,
-                n + 1,
-                steps_total,
+                t_ns as f64 * 1e-9,
+                t_end_ns as f64 * 1e-9,
+                n,
+                dt_s,
                 p[i_lv] / MMHG,
                 p[i_ao] / MMHG,
                 flows_c[i_lv],
                 el,
                 eta
             );
-            if n + 1 == steps_total {
+            if last {
                 let _ = writeln!(e);
             }
         }
     }
     if opts.checkpoint_every.is_some() {
-        checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, steps_total)?;
+        if !final_written {
+            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, snapshot.as_ref())?;
+        }
         if let Some(f) = &ck_path {
             files.push(f.clone());
         }
     }
-    let t_last = steps_total as i64 * dt_ns;
+    let steps_total = n;
+    let t_last = t_ns;
     let step = books.last_step;
     rows.emit(a, &mut books, &p, &flows_c, step, t_last, steps_total % opts.every != 0, !a.slices.is_empty() && steps_total % opts.metrics_every != 0)?;
     let loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
@@ -905,7 +1141,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     let last_complete = beats.iter().rev().find(|b| b.complete).copied();
     let (b_lo, b_hi, beat_used) = match last_complete {
         Some(b) => (b.index as f64 * opts.period, (b.index + 1) as f64 * opts.period, format!("beat {} (complete)", b.index + 1)),
-        None => (0.0, f64::INFINITY, format!("the whole run ({:.4} s; no complete beat)", steps_total as f64 * dt)),
+        None => (0.0, f64::INFINITY, format!("the whole run ({:.4} s; no complete beat)", t_last as f64 * 1e-9)),
     };
     let rows: Vec<&[f64; 8]> = hist.iter().filter(|r| r[0] > b_lo && r[0] <= b_hi + 1e-12).collect();
     let dur = rows.last().map_or(0.0, |r| r[0]) - rows.first().map_or(0.0, |r| r[0]);
@@ -962,7 +1198,22 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         coupling: opts.coupling.name().into(),
         coupling_tries: tries,
         coupling_max_tries: max_tries,
-        simulated: steps_total as f64 * dt,
+        simulated: t_last as f64 * 1e-9,
+        dt_floor: settings.floor_ns as f64 * 1e-9,
+        dt_min: if policy.max_ns > 0 { policy.min_ns as f64 * 1e-9 } else { f64::NAN },
+        dt_max: if policy.max_ns > 0 { policy.max_ns as f64 * 1e-9 } else { f64::NAN },
+        dt_next: policy.dt_ns as f64 * 1e-9,
+        dt_estimator: match settings.estimator {
+            Estimator::Bound => "Gershgorin bound".into(),
+            Estimator::Power => "power iteration".into(),
+            Estimator::Fixed => "none (fixed Δt)".into(),
+        },
+        dt_ib_latest: policy.ib,
+        dt_reestimates: policy.reestimates,
+        dt_reestimate_seconds: policy.reestimate_seconds,
+        dt_snapshots: policy.snapshots,
+        dt_snapshot_seconds: policy.snapshot_seconds,
+        rollbacks: policy.rollbacks.clone(),
         wall_seconds: wall_before + wall0.elapsed().as_secs_f64(),
         resumed,
         beat_used,
@@ -1166,6 +1417,11 @@ pub struct TimeSpec {
     /// "power" (power iteration on (J S/ρ) K, sharper).
     #[serde(default)]
     pub dt_estimate: DtEstimate,
+    /// Smallest Δt (s) the time-step policy may halve down to after instabilities before the
+    /// run stops (`scene::dt_policy`); default 1/16 of the starting Δt with `dt = "auto"`, and
+    /// the fixed Δt itself with a fixed `dt` (held: no rollback).
+    #[serde(default)]
+    pub dt_floor: Option<f64>,
     /// Beat length (s).
     pub period: f64,
     /// Number of beats (may be fractional).
@@ -1381,6 +1637,11 @@ impl TimeSpec {
         if !(self.dt_safety > 0.0 && self.dt_safety <= 1.0) {
             return Err(err(format!("`time.dt_safety` = {}: must lie in (0, 1]", self.dt_safety)));
         }
+        if let Some(f) = self.dt_floor {
+            if !(f.is_finite() && f >= 1e-9) {
+                return Err(err(format!("`time.dt_floor` = {f}: give the smallest time step in seconds the run may fall to (≥ 1e-9 s, at most the starting Δt), or leave it out for 1/16 of the starting Δt")));
+            }
+        }
         Ok(())
     }
 
@@ -1410,6 +1671,7 @@ pub fn run_options(time: &TimeSpec, circulation: &CirculationSpec, output: &Outp
         },
         checkpoint_every: (output.checkpoint_every > 0.0).then_some(output.checkpoint_every),
         resume: false,
+        policy: PolicyOptions { floor: time.dt_floor, ..PolicyOptions::default() },
     }
 }
 

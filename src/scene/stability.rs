@@ -103,6 +103,12 @@ pub fn auto_dt<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64) -> Result
 /// iterations (sharper: the measured limit is 1.07–1.11× it, BENCHMARKS.md, stability limits) instead
 /// of the Gershgorin bound. This is `dt_estimate = "power"` of a scene.
 pub fn auto_dt_with<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64, power: Option<usize>) -> Result<AutoDt> {
+    auto_dt_keeping_mode(ib, safety, u_ref, power, &mut Vec::new())
+}
+
+/// [`auto_dt_with`], leaving the power iteration's eigenvector in `mode` when `power` is set
+/// (a run's time-step policy warm-starts its re-estimates from it, `scene::dt_policy`).
+pub fn auto_dt_keeping_mode<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64, power: Option<usize>, mode: &mut Vec<[f64; 3]>) -> Result<AutoDt> {
     if !(safety.is_finite() && safety > 0.0 && safety <= 1.0) {
         return Err(Error::Usage(format!("time-step safety factor {safety} is not valid; give a fraction in (0, 1], e.g. 0.5")));
     }
@@ -112,7 +118,8 @@ pub fn auto_dt_with<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f64, powe
     let (est, ib_power) = match power {
         None => (ib.stable_dt()?, ib.stable_dt_power(REPORT_POWER_ITERATIONS).ok()),
         Some(n) => {
-            let p = ib.stable_dt_power(n)?;
+            mode.clear();
+            let p = ib.stable_dt_power_warm(n, mode)?;
             (p, Some(p))
         }
     };
