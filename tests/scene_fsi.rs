@@ -216,7 +216,11 @@ fn cusp_run_over_zenoh_writes_a_complete_mcap() {
     let steps: u64 = summary.split(": ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).unwrap();
     assert!(rows >= steps / 10, "{rows} rows for {steps} steps");
     assert_eq!(rec.exchanges().count() as u64, 2 + steps, "initialize + one advance per step + the final checkpoint's save, every one recorded");
-    assert_eq!(rec.exchanges().last().map(|(q, _)| q.message.kind()), Some("save"));
+    // The final checkpoint's save: the last exchange, or the one just before a last step that
+    // was shortened to land on the run's end (the checkpoint then holds the state before that
+    // step, so a resume with more beats takes the full step instead; `scene::dt_policy`).
+    let kinds: Vec<&str> = rec.exchanges().map(|(q, _)| q.message.kind()).collect();
+    assert!(kinds.ends_with(&["save"]) || kinds.ends_with(&["save", "step"]), "{:?}", &kinds[kinds.len().saturating_sub(3)..]);
     assert!(dir.join("checkpoint.bin").exists(), "a run writes a checkpoint at its end by default");
 }
 

@@ -599,6 +599,23 @@ impl<T: Real> FluidSolver<T> {
 
     /// A step refused before it starts, for a limit that holds everywhere (reported at the box
     /// centre).
+    /// The a-priori limits a step of `dt` must respect before it starts: the explicit
+    /// viscosity's ρh²/(12μ) and the penalty factor η Δt/ρ < 2. Unlike the detector after a
+    /// step, these are known before anything moves: a caller can tell the two apart (a run's
+    /// time-step policy rolls back on the detector, and keeps its Δt within these).
+    pub fn check_dt(&self, dt: f64) -> Result<(), FluidError> {
+        let dtv = self.dt_viscous();
+        if dt > dtv {
+            return Err(self.unstable_everywhere(dt, dtv, format!("dt exceeds the viscous limit ρh²/(12μ) = {dtv:.3e} s of the explicit step (everywhere)")));
+        }
+        let kappa = self.penalties.kappa(dt);
+        if kappa >= 2.0 {
+            let r = self.penalties.rate.unwrap_or(f64::NAN);
+            return Err(self.unstable_everywhere(dt, 2.0 / r, format!("the explicit penalty factor η Δt/ρ = {kappa:.3} must stay below 2 (η/ρ = {r:.4e} 1/s held fixed)")));
+        }
+        Ok(())
+    }
+
     fn unstable_everywhere(&self, dt: f64, dt_stable: f64, what: String) -> FluidError {
         let (g, c) = (self.grid, self.grid.extent());
         FluidError::Unstable {
@@ -659,15 +676,8 @@ impl<T: Real> FluidSolver<T> {
         }
         let g = self.grid;
         let (rho, h) = (self.params.rho, g.h);
-        let dtv = self.dt_viscous();
-        if dt > dtv {
-            return Err(self.unstable_everywhere(dt, dtv, format!("dt exceeds the viscous limit ρh²/(12μ) = {dtv:.3e} s of the explicit step (everywhere)")));
-        }
+        self.check_dt(dt)?;
         let kappa = self.penalties.kappa(dt);
-        if kappa >= 2.0 {
-            let r = self.penalties.rate.unwrap_or(f64::NAN);
-            return Err(self.unstable_everywhere(dt, 2.0 / r, format!("the explicit penalty factor η Δt/ρ = {kappa:.3} must stay below 2 (η/ρ = {r:.4e} 1/s held fixed)")));
-        }
         let mut times = PhaseTimes::default();
 
         // 1. Predictor.

@@ -415,6 +415,9 @@ impl<T: Real> IbSystem<T> {
         if !(dt.is_finite() && dt > 0.0) {
             return Err(IbError::Config { what: "dt", message: format!("time step {dt} s is not valid; give a finite Δt > 0 s") });
         }
+        // The fluid's a-priori limits first: failing them is a bad Δt, not an instability the
+        // step detected (`IbError::is_instability`), and nothing has moved yet.
+        self.fluid.check_dt(dt).map_err(|e| IbError::Fluid { step, time, unstable: false, message: e.to_string() })?;
         self.state_of = None;
         let t0 = Instant::now();
         let (t1, t2, t3, t4, t5, t6, max_force) = match reuse {
