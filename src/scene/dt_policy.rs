@@ -151,8 +151,9 @@ pub struct Rollback {
     /// Simulated time of the step that failed (s) and its number.
     pub t: f64,
     pub step: u64,
-    /// Where the run went back to (s).
+    /// Where the run went back to (s) and the steps done there.
     pub back_to: f64,
+    pub back_step: u64,
     pub from_dt: f64,
     pub to_dt: f64,
     pub why: String,
@@ -284,7 +285,8 @@ impl DtPolicy {
     /// run goes back to `snapshot`, the policy's state when the snapshot was taken, at time
     /// `back_ns`. Returns the new Δt (ns), or None when it would fall below the floor (the run
     /// must stop). The rollback log, the counters and the power iteration's vector are kept.
-    pub fn rollback(&mut self, s: &PolicySettings, snapshot: &DtPolicy, failed_ns: i64, t_ns: i64, step: u64, back_ns: i64, why: String) -> Option<i64> {
+    #[allow(clippy::too_many_arguments)]
+    pub fn rollback(&mut self, s: &PolicySettings, snapshot: &DtPolicy, failed_ns: i64, t_ns: i64, step: u64, back_ns: i64, back_step: u64, why: String) -> Option<i64> {
         let new = ((failed_ns as f64 * SHRINK).floor() as i64).max(0);
         if new < s.floor_ns {
             return None;
@@ -300,7 +302,7 @@ impl DtPolicy {
         self.dt_ns = new;
         self.good = 0;
         self.pending = true;
-        self.rollbacks.push(Rollback { t: t_ns as f64 * 1e-9, step, back_to: back_ns as f64 * 1e-9, from_dt: failed_ns as f64 * 1e-9, to_dt: new as f64 * 1e-9, why });
+        self.rollbacks.push(Rollback { t: t_ns as f64 * 1e-9, step, back_to: back_ns as f64 * 1e-9, back_step, from_dt: failed_ns as f64 * 1e-9, to_dt: new as f64 * 1e-9, why });
         Some(new)
     }
 
@@ -317,6 +319,7 @@ impl DtPolicy {
             e.f64(r.t);
             e.u64(r.step);
             e.f64(r.back_to);
+            e.u64(r.back_step);
             e.f64(r.from_dt);
             e.f64(r.to_dt);
             e.str(&r.why);
@@ -343,7 +346,7 @@ impl DtPolicy {
         let n = d.len("rollbacks", 40)?;
         let mut rollbacks = Vec::with_capacity(n);
         for _ in 0..n {
-            rollbacks.push(Rollback { t: d.f64("rollback time")?, step: d.u64("rollback step")?, back_to: d.f64("rollback target")?, from_dt: d.f64("rollback Δt")?, to_dt: d.f64("rollback new Δt")?, why: d.str("rollback reason")? });
+            rollbacks.push(Rollback { t: d.f64("rollback time")?, step: d.u64("rollback step")?, back_to: d.f64("rollback target")?, back_step: d.u64("rollback target step")?, from_dt: d.f64("rollback Δt")?, to_dt: d.f64("rollback new Δt")?, why: d.str("rollback reason")? });
         }
         let mode = d.points("power-iteration vector")?;
         Ok(DtPolicy {
@@ -411,7 +414,7 @@ mod tests {
         assert_eq!(s.floor_ns, 1_000, "default floor 1/16 of 16 µs");
         let snap = DtPolicy::new(16_000, 3.2e-5, Vec::new());
         let mut p = snap.clone();
-        assert_eq!(p.rollback(&s, &snap, 16_000, 40_000, 3, 0, "test".into()), Some(8_000));
+        assert_eq!(p.rollback(&s, &snap, 16_000, 40_000, 3, 0, 0, "test".into()), Some(8_000));
         assert_eq!((p.dt_ns, p.cap_ns, p.rollbacks.len(), p.pending), (8_000, 12_800, 1, true));
         for _ in 0..4 {
             p.accepted(&s);
@@ -430,9 +433,9 @@ mod tests {
         let mut q = p.clone();
         for want in [6_400, 3_200, 1_600] {
             let f = q.dt_ns;
-            assert_eq!(q.rollback(&s, &q.clone(), f, 0, 0, 0, "again".into()), Some(want));
+            assert_eq!(q.rollback(&s, &q.clone(), f, 0, 0, 0, 0, "again".into()), Some(want));
         }
-        assert_eq!(q.rollback(&s, &q.clone(), 1_600, 0, 0, 0, "last".into()), None);
+        assert_eq!(q.rollback(&s, &q.clone(), 1_600, 0, 0, 0, 0, "last".into()), None);
         assert_eq!(q.rollbacks.len(), 4, "the refused rollback is not logged");
     }
 
@@ -454,7 +457,7 @@ mod tests {
         let s = settings(None);
         let snap = DtPolicy::new(16_000, 3.2e-5, vec![[0.5, -0.25, f64::MIN_POSITIVE]]);
         let mut p = snap.clone();
-        p.rollback(&s, &snap, 16_000, 40_000, 3, 20_000, "point 7 (leaflet) moved 0.3 h".into());
+        p.rollback(&s, &snap, 16_000, 40_000, 3, 20_000, 1, "point 7 (leaflet) moved 0.3 h".into());
         p.accepted(&s);
         let mut e = Enc::default();
         p.encode(&mut e);

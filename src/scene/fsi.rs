@@ -505,7 +505,7 @@ pub fn choose_dt_keeping_mode<T: Real>(a: &mut Assembly<T>, dt: DtChoice, mode: 
 pub fn fixed_dt_warning(dt: DtChoice, ib_bound: f64) -> Option<String> {
     match dt {
         DtChoice::Fixed(d) if d > ib_bound => Some(format!(
-            "warning: the fixed time.dt = {d:.3e} s is {:.2}× the a-priori IB stable-Δt bound {ib_bound:.3e} s. The bound is conservative (measured limits are 1.7–2.2× it), so the run goes ahead; an unstable step stops it with an instability error naming the step, the place and a stable Δt, and the state it left is written for ParaView. time.dt = \"auto\" picks Δt from the limits.",
+            "warning: the fixed time.dt = {d:.3e} s is {:.2}× the a-priori IB stable-Δt bound {ib_bound:.3e} s. The bound is conservative (measured limits are 1.7–2.2× it), so the run goes ahead; an unstable step stops it with an instability error naming the step, the place and a stable Δt, and the state it left is written for ParaView (with time.dt_floor set below it, the run rolls back and halves Δt instead, down to that floor). time.dt = \"auto\" picks Δt from the limits.",
             d / ib_bound
         )),
         _ => None,
@@ -1036,7 +1036,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             Err(Failed::Unstable(e)) => {
                 let why = dt_policy::short_reason(&e);
                 let back = match snapshot.as_ref() {
-                    Some(s) => policy.rollback(&settings, &s.ck.policy, step_ns, t_ns, n + 1, s.ck.t_ns, why.clone()).map(|new| (new, s)),
+                    Some(s) => policy.rollback(&settings, &s.ck.policy, step_ns, t_ns, n + 1, s.ck.t_ns, s.ck.step, why.clone()).map(|new| (new, s)),
                     None => None,
                 };
                 let Some((new, s)) = back else {
