@@ -15,7 +15,9 @@
 //!   the multigrid's levels (x, b, r, two transfer scratch arrays and the face coefficients,
 //!   8/7 of the fine level over all levels); the masks (outside, interior, lumen: 1 byte
 //!   each); and the checkpoint written at the end, which copies u, N, p, pⁿ⁻¹ (8 values) into
-//!   a saved state and encodes that as f64 into one buffer before it goes to disk.
+//!   a saved state and encodes that as f64 into one buffer before it goes to disk; and the
+//!   time-step policy's rollback snapshot (`scene::dt_policy`), the same encoding (8 values),
+//!   held all run.
 //! - B_marker counts a marker's position, target position, velocity, force, the midpoint
 //!   position and two interpolated velocities (7 × 24 bytes), its interpolation weights (3
 //!   components × 3 axes × 5 kernel values in f64 and their base indices), the bucketing keys
@@ -32,17 +34,18 @@ use crate::memory::Bytes;
 use crate::scene::fsi::Precision;
 
 /// Bytes per grid cell of a 3D run whose grid fields are f64 (module doc).
-pub const BYTES_PER_CELL_F64: u64 = 9 * 8 + 3 * 8 + 4 * 8 + 6 * 8 + 3 * 8 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 8 + 8 * 8;
+pub const BYTES_PER_CELL_F64: u64 = 9 * 8 + 3 * 8 + 4 * 8 + 6 * 8 + 3 * 8 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 8 + 8 * 8 + 8 * 8;
 /// Bytes per grid cell with f32 grid fields.
-pub const BYTES_PER_CELL_F32: u64 = 9 * 4 + 3 * 4 + 4 * 4 + 6 * 4 + 3 * 4 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 4 + 8 * 8;
+pub const BYTES_PER_CELL_F32: u64 = 9 * 4 + 3 * 4 + 4 * 4 + 6 * 4 + 3 * 4 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 4 + 8 * 8 + 8 * 8;
 /// The f32 multigrid hierarchy per fine cell: x, b, r, the two transfer scratch arrays (½ and
 /// ¼ of a level) and three face-coefficient arrays, 4 bytes each, times 8/7 for the coarser
 /// levels: 4·(3 + 0.75 + 3)·8/7 ≈ 31.
 pub const MULTIGRID_BYTES_PER_CELL: u64 = 31;
 /// Bytes per marker (module doc): 7 three-vectors of f64, the weights 3·3·5 f64 and 9 base
 /// indices, keys and the structure's own lists (about two links or springs and one target per
-/// point: 2·24 + 40).
-pub const BYTES_PER_MARKER: u64 = 7 * 24 + 3 * 3 * 5 * 8 + 9 * 8 + 16 + 2 * 24 + 40;
+/// point: 2·24 + 40), and the position in the rollback snapshot and the power iteration's
+/// vector of the time-step policy (2 · 24).
+pub const BYTES_PER_MARKER: u64 = 7 * 24 + 3 * 3 * 5 * 8 + 9 * 8 + 16 + 2 * 24 + 40 + 2 * 24;
 
 /// A 3D scene's estimate.
 #[derive(Debug, Clone)]

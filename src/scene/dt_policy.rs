@@ -178,6 +178,9 @@ pub struct DtPolicy {
     pub reestimates: u64,
     /// A re-estimate is owed before the next step (after a rollback).
     pub pending: bool,
+    /// The step count the latest re-estimate was made at (a run resumed from a checkpoint
+    /// written after it, before that step, must not repeat it: the warm start would move).
+    pub estimated_at: u64,
     pub rollbacks: Vec<Rollback>,
     /// The power iteration's last eigenvector (empty for the other estimators).
     pub mode: Vec<[f64; 3]>,
@@ -206,6 +209,7 @@ impl DtPolicy {
             ib,
             reestimates: 0,
             pending: false,
+            estimated_at: 0,
             rollbacks: Vec::new(),
             mode,
             reestimate_seconds: 0.0,
@@ -216,11 +220,13 @@ impl DtPolicy {
 
     /// Whether Δt_IB is re-estimated before step `n` (0-based: `n` steps done).
     pub fn reestimate_due(&self, s: &PolicySettings, n: u64) -> bool {
-        s.estimator != Estimator::Fixed && (self.pending || (n > 0 && n % s.reestimate_every == 0))
+        s.estimator != Estimator::Fixed && (self.pending || (n > 0 && n % s.reestimate_every == 0 && self.estimated_at != n))
     }
 
     /// Re-estimate Δt_IB at `ib`'s configuration and apply it (module doc). `n`, `t_ns`: the
     /// steps done and the time, for the error when the estimate falls below the floor.
+    // `!(a >= b)` is deliberate below: it is true for NaN as well.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
     pub fn reestimate<T: Real>(&mut self, s: &PolicySettings, ib: &mut IbSystem<T>, n: u64, t_ns: i64) -> Result<()> {
         let w0 = std::time::Instant::now();
         let est: StableDt = match s.estimator {
@@ -238,6 +244,7 @@ impl DtPolicy {
         };
         self.reestimates += 1;
         self.pending = false;
+        self.estimated_at = n;
         self.ib = est.dt;
         let limit = est.dt.min(s.cfl).min(s.viscous);
         let ceiling = s.safety * limit;
@@ -314,6 +321,7 @@ impl DtPolicy {
         e.f64(self.ib);
         e.u64(self.reestimates);
         e.bool(self.pending);
+        e.u64(self.estimated_at);
         e.u64(self.rollbacks.len() as u64);
         for r in &self.rollbacks {
             e.f64(r.t);
@@ -343,6 +351,7 @@ impl DtPolicy {
         let ib = d.f64("IB estimate")?;
         let reestimates = d.u64("re-estimates")?;
         let pending = d.bool("pending re-estimate")?;
+        let estimated_at = d.u64("step of the latest re-estimate")?;
         let n = d.len("rollbacks", 40)?;
         let mut rollbacks = Vec::with_capacity(n);
         for _ in 0..n {
@@ -359,6 +368,7 @@ impl DtPolicy {
             ib,
             reestimates,
             pending,
+            estimated_at,
             rollbacks,
             mode,
             reestimate_seconds: d.f64("re-estimate seconds")?,

@@ -650,14 +650,14 @@ fn write_snapshot<T: Real>(a: &Assembly<T>, stem: &Path) -> Result<[PathBuf; 2]>
 /// A step that failed: by its instability detector (`ib::IbError::is_instability`, which the
 /// time-step policy answers with a rollback) or otherwise (which stops the run).
 enum Failed {
-    Unstable(crate::ib::IbError),
+    Unstable(Box<crate::ib::IbError>),
     Other(Error),
 }
 
 impl From<crate::ib::IbError> for Failed {
     fn from(e: crate::ib::IbError) -> Failed {
         if e.is_instability() {
-            Failed::Unstable(e)
+            Failed::Unstable(Box::new(e))
         } else {
             Failed::Other(e.into())
         }
@@ -687,8 +687,9 @@ fn dump_failure<T: Real>(a: &Assembly<T>, e: crate::ib::IbError, out: Option<&Pa
     Error::Ib(format!("{e}{note}"))
 }
 
-/// `e` with what the time-step policy did before it gave up.
-fn with_policy_note(e: Error, policy: &DtPolicy, s: &PolicySettings) -> Error {
+/// `e` with what the time-step policy did before it gave up; `halving`: it stopped because
+/// half of its Δt would fall below the floor (rather than because an estimate did).
+fn with_policy_note(e: Error, policy: &DtPolicy, s: &PolicySettings, halving: bool) -> Error {
     let Error::Ib(m) = e else { return e };
     let floor = s.floor_ns as f64 * 1e-9;
     let note = if s.estimator == Estimator::Fixed && policy.rollbacks.is_empty() && s.floor_ns >= policy.dt_ns {
@@ -696,10 +697,10 @@ fn with_policy_note(e: Error, policy: &DtPolicy, s: &PolicySettings) -> Error {
     } else {
         let at: Vec<String> = policy.rollbacks.iter().map(|r| format!("{:.6}", r.t)).collect();
         format!(
-            "the time-step policy rolled back {} time(s){}; half of Δt = {:.3e} s is below the floor time.dt_floor = {floor:.3e} s",
+            "the time-step policy rolled back {} time(s){}{}",
             policy.rollbacks.len(),
             if at.is_empty() { String::new() } else { format!(" (at t = {} s)", at.join(", ")) },
-            policy.dt_ns as f64 * 1e-9
+            if halving { format!("; half of Δt = {:.3e} s is below the floor time.dt_floor = {floor:.3e} s", policy.dt_ns as f64 * 1e-9) } else { String::new() }
         )
     };
     Error::Ib(format!("{m}; {note}"))
@@ -716,13 +717,11 @@ struct Rewind {
 /// initialised again for t = 0), the pressures and flows, the books (but the counts of work
 /// done: exchanges, tries, phase times, pressure solves), the tables cut back to their lengths.
 #[allow(clippy::too_many_arguments)]
-fn rewind<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, ck: &Checkpoint, scratch: &mut Option<crate::ib::IbState<T>>, books: &mut Books, rows: &mut Rows, p: &mut Vec<f64>, flows: &mut Vec<f64>) -> Result<()> {
-    let st = match scratch {
-        Some(s) => s,
-        None => scratch.insert(a.ib.save()),
-    };
-    IbSystem::decode_state(st, &mut crate::persist::Dec::new(&ck.state)).map_err(|m| Error::Output(format!("the rollback snapshot at step {}: {m}", ck.step)))?;
-    a.ib.restore(st)?;
+fn rewind<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, ck: &Checkpoint, books: &mut Books, rows: &mut Rows, p: &mut Vec<f64>, flows: &mut Vec<f64>) -> Result<()> {
+    // A state to decode into, dropped after: rollbacks are rare, and the memory is not held.
+    let mut st = a.ib.save();
+    IbSystem::decode_state(&mut st, &mut crate::persist::Dec::new(&ck.state)).map_err(|m| Error::Output(format!("the rollback snapshot at step {}: {m}", ck.step)))?;
+    a.ib.restore(&st)?;
     if ck.circulation.model.is_empty() && ck.circulation.values.is_empty() {
         circ.initialize(0)?;
     } else {
@@ -928,18 +927,25 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     // state taken, then the file replaced atomically; it carries the rollback snapshot when
     // that is older.
     #[allow(clippy::too_many_arguments)]
-    let checkpoint = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &mut Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64, t_ns: i64, policy: &DtPolicy, back: Option<&Rewind>| -> Result<()> {
+    let checkpoint = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &mut Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64, t_ns: i64, policy: &DtPolicy, back: &mut Option<Rewind>| -> Result<()> {
         let Some(path) = ck_path.as_ref() else { return Ok(()) };
         rows.flush()?;
         circ.flush()?;
         let mut ck = take(a, circ, rows, books, p, flows, steps, t_ns, policy, true)?;
         ck.books.wall_seconds = wall_before + wall0.elapsed().as_secs_f64();
         ck.books.loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
-        ck.rollback = back.filter(|r| r.ck.step != steps).map(|r| Box::new(r.ck.clone()));
-        ck.write(path)
+        // The snapshot goes into the file by move and comes back after it: one copy of the 3D
+        // state in memory is enough (`scene::budget` counts it once).
+        let nested = back.take_if(|r| r.ck.step != steps);
+        let files = nested.as_ref().map_or(0, |r| r.files);
+        ck.rollback = nested.map(|r| Box::new(r.ck));
+        let written = ck.write(path);
+        if let Some(r) = ck.rollback.take() {
+            *back = Some(Rewind { ck: *r, files });
+        }
+        written
     };
     let mut snap_3d: Option<crate::ib::IbState<T>> = None;
-    let mut rewind_3d: Option<crate::ib::IbState<T>> = None;
     let (mut n, mut t_ns) = (n0, t0_ns);
     // The final checkpoint was written before a shortened last step (see below).
     let mut final_written = false;
@@ -947,6 +953,8 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         // The rollback snapshot every K steps.
         if n % settings.snapshot_every == 0 && snapshot.as_ref().is_none_or(|s| s.ck.step != n) {
             let w = Instant::now();
+            // The old one goes first: at most one is held beside the copy being taken.
+            drop(snapshot.take());
             let ck = take(a, circ, &rows, &mut books, &p, &flows_c, n, t_ns, &policy, false)?;
             snapshot = Some(Rewind { ck, files: files.len() });
             policy.snapshots += 1;
@@ -957,7 +965,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         }
         if policy.reestimate_due(&settings, n) {
             if let Err(e) = policy.reestimate(&settings, &mut a.ib, n, t_ns) {
-                return Err(with_policy_note(e, &policy, &settings));
+                return Err(with_policy_note(e, &policy, &settings, false));
             }
         }
         let step_ns = policy.step_ns(t_ns, t_end_ns);
@@ -967,7 +975,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         // before it, so a resume with more beats takes the full step an uninterrupted longer
         // run takes (and a resume of this run repeats the short one).
         if step_ns < policy.dt_ns && opts.checkpoint_every.is_some() {
-            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, snapshot.as_ref())?;
+            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, &mut snapshot)?;
             last_checkpoint = Instant::now();
             final_written = true;
         }
@@ -1040,8 +1048,8 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
                     None => None,
                 };
                 let Some((new, s)) = back else {
-                    let e = dump_failure(a, e, out);
-                    return Err(with_policy_note(e, &policy, &settings));
+                    let e = dump_failure(a, *e, out);
+                    return Err(with_policy_note(e, &policy, &settings, true));
                 };
                 eprintln!(
                     "time step: instability at t = {:.6} s (step {}): {why}; back to t = {:.6} s (step {}), Δt {:.4e} → {:.4e} s (rollback {})",
@@ -1053,7 +1061,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
                     new as f64 * 1e-9,
                     policy.rollbacks.len()
                 );
-                rewind(a, circ, &s.ck, &mut rewind_3d, &mut books, &mut rows, &mut p, &mut flows_c)?;
+                rewind(a, circ, &s.ck, &mut books, &mut rows, &mut p, &mut flows_c)?;
                 files.truncate(s.files);
                 (n, t_ns) = (s.ck.step, s.ck.t_ns);
                 vtk_left = vtk_after(t_ns, s.ck.policy.dt_ns, t_ns == 0);
@@ -1082,7 +1090,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         (n, t_ns) = (n + 1, t1);
         if let Some(every) = opts.checkpoint_every {
             if !last && last_checkpoint.elapsed().as_secs_f64() >= every {
-                checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, snapshot.as_ref())?;
+                checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, &mut snapshot)?;
                 last_checkpoint = Instant::now();
             }
         }
@@ -1118,7 +1126,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     }
     if opts.checkpoint_every.is_some() {
         if !final_written {
-            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, snapshot.as_ref())?;
+            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, &mut snapshot)?;
         }
         if let Some(f) = &ck_path {
             files.push(f.clone());
