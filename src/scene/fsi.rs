@@ -13,7 +13,7 @@
 //!       set port pressures p_n on the fluid
 //!       IB step (ib::IbSystem::step: interpolate, half step, forces, spread, fluid, interpolate, move)
 //!       q_{n+1} = port flows of u^{n+1}
-//!       p_{n+1} = circ.advance(t_n, Δt, q_{n+1})
+//!       p_{n+1} = circ.advance(t_n, Δt_n, q_{n+1})      Δt_n from the time-step policy
 //!       record (CSV), metrics (slices every `metrics_every` steps), VTK at chosen times
 //! ```
 //!
@@ -24,6 +24,15 @@
 //! power-iteration estimate), Δt_CFL = cfl_max · h / u_ref for a reference jet speed u_ref
 //! (default 400 cm/s, above the paper's ≈ 300 cm/s peak) and Δt_visc = ρh²/(12μ). Δt is rounded
 //! down to whole nanoseconds (the interface unit); the summary says which limit set it.
+//!
+//! That is where a run starts. From there the time-step policy (`scene::dt_policy`) re-estimates
+//! Δt_IB every M steps, rolls back to an in-memory snapshot (≤ K steps old) and halves Δt when
+//! the step's instability detector fires, climbs back after stretches of good steps, and stops
+//! with the instability error below `time.dt_floor`. Every step has its own Δt_n (integer ns,
+//! passed to the circulation); the last is shortened so the run ends at beats · period exactly.
+//! A fixed `time.dt` is held (no re-estimate; no rollback unless `time.dt_floor` asks for one).
+//! The summary reports the starting Δt and what set it, the smallest and largest Δt used, the
+//! re-estimates and every rollback.
 //!
 //! ## Summary (last complete beat, or the whole run if none is complete)
 //! Cardiac output and stroke volume from the net inlet (`lv`) port volume; regurgitant volume
