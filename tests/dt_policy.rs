@@ -65,7 +65,8 @@ fn ramp16(t_ns: i64) -> f64 {
 /// A structure that stiffens ×16 mid-run: the policy's re-estimates (every 5 steps, power
 /// iteration warm-started) lower Δt by √16 = 4 before the detector ever fires — no rollback —
 /// and the same stiffening with re-estimates too rare to see it trips the detector and rolls
-/// back (so the first half is not passing by luck). Tolerance of the ratio: 1 %, for the marker
+/// back (so the first half is not passing by luck). The warm-started estimate at the end agrees
+/// with a cold one to 1 %. Tolerance of the ratio: 1 %, for the marker
 /// motion between the two estimates (the estimate depends on the configuration through the
 /// kernel weights) and the nanosecond rounding of Δt (4·10⁻⁴ at 6.6 µs).
 #[test]
@@ -73,7 +74,10 @@ fn a_structure_that_stiffens_lowers_dt_before_the_detector_fires() {
     let s = tube();
     let d = lpn::scratch::ScratchDir::new("dtp-stiffen");
     let policy = PolicyOptions { reestimate_every: 5, snapshot_every: 10, ..Default::default() };
-    let sum = run(&s, &opts(POWER, 60, policy), &d, Some(ramp16)).unwrap();
+    let mut a = s.build_with::<f64>(0.2).unwrap();
+    let base = a.ib.model().clone();
+    a.prescribed = Some(Box::new(move |t_ns, m| m.set_stiffness_scaled(&base, ramp16(t_ns)).map_err(|e| cusp::Error::Ib(e.to_string()))));
+    let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts(POWER, 60, policy), Some(&d)).unwrap();
     assert_eq!(sum.dt_limit, "IB stiffness");
     assert!(sum.rollbacks.is_empty(), "the detector fired: {:?}", sum.rollbacks);
     assert!(sum.simulated > 0.6e-3, "the run ended at {} s, before the ramp did", sum.simulated);
@@ -83,6 +87,10 @@ fn a_structure_that_stiffens_lowers_dt_before_the_detector_fires() {
     assert!(sum.dt_reestimates >= 60 / 5 - 1, "{} re-estimates in 60 steps", sum.dt_reestimates);
     let t = times(&d);
     assert!(t.windows(2).all(|w| w[1] > w[0]), "CSV times not increasing: {t:?}");
+    // The warm-started estimate (8 iterations from the last mode) against a cold start of 60
+    // at the final configuration: within 1 %.
+    let cold = a.ib.stable_dt_power(60).unwrap().dt;
+    assert!((sum.dt_ib_latest - cold).abs() < 0.01 * cold, "warm {:e} s, cold {cold:e} s", sum.dt_ib_latest);
     // What the policy costs, in steps: one re-estimate, one snapshot (printed for the record).
     let step = sum.times.total() / sum.steps as f64;
     eprintln!(
@@ -95,6 +103,10 @@ fn a_structure_that_stiffens_lowers_dt_before_the_detector_fires() {
         sum.dt_snapshot_seconds / sum.dt_snapshots as f64 / step,
         sum.dt_snapshots
     );
+    // The Gershgorin re-estimate's cost, for the record: one every step for 10 steps.
+    let bound = DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false };
+    let b = run(&s, &opts(bound, 10, PolicyOptions { reestimate_every: 1, ..Default::default() }), &d, None).unwrap();
+    eprintln!("Gershgorin re-estimate: {:.3} steps ({})", b.dt_reestimate_seconds / b.dt_reestimates as f64 / (b.times.total() / b.steps as f64), b.dt_reestimates);
     let late = PolicyOptions { reestimate_every: 1000, snapshot_every: 10, ..Default::default() };
     let sum = run(&s, &opts(POWER, 60, late), &d, Some(ramp16)).unwrap();
     assert!(!sum.rollbacks.is_empty(), "without re-estimates the stiffened structure should trip the detector at Δt {:e} s", sum.dt);
