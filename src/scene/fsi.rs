@@ -330,7 +330,7 @@ impl std::fmt::Display for FsiSummary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
-            "scene {} ({}): {} steps of Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {}, viscous limit {:.3e} s; set by: {}), {:.4} s simulated in {:.1} s wall",
+            "scene {} ({}): {} steps starting at Δt = {:.4e} s (IB estimate {:.3e} s, CFL limit {}, viscous limit {:.3e} s; set by: {}), {:.4} s simulated in {:.1} s wall",
             self.name,
             self.precision,
             self.steps,
