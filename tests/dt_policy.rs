@@ -212,3 +212,18 @@ fn a_run_killed_and_resumed_with_varying_dt_is_bitwise_the_uninterrupted_run() {
     run(&s, &RunOptions { resume: true, ..long.clone() }, &d3, None).unwrap();
     assert!(read(&d3, "pressures_flows.csv") == read(&d4, "pressures_flows.csv"), "extending a run that ended on a shortened step differs from the longer run");
 }
+
+/// The implicit 3D–0D coupling under the policy: an instability in one of a step's coupling
+/// tries rolls back the whole run (both sides), and two runs are still bitwise the same.
+#[test]
+fn a_rollback_under_implicit_coupling_repeats_bitwise() {
+    let s = tube();
+    let dt = 2.0 * power_limit(&s);
+    let o = RunOptions { coupling: Scheme::Implicit(fsi::implicit_3d()), ..opts(DtChoice::Fixed(dt), 12, PolicyOptions { floor: Some(dt / 64.0), snapshot_every: 5, ..Default::default() }) };
+    let (d1, d2) = (lpn::scratch::ScratchDir::new("dtp-implicit-1"), lpn::scratch::ScratchDir::new("dtp-implicit-2"));
+    let a = run(&s, &o, &d1, None).unwrap();
+    let b = run(&s, &o, &d2, None).unwrap();
+    assert!(!a.rollbacks.is_empty() && a.steps == 12 && a.coupling_tries > 12, "{:?}, {} tries", a.rollbacks, a.coupling_tries);
+    assert_eq!(a.rollbacks, b.rollbacks);
+    assert!(read(&d1, "pressures_flows.csv") == read(&d2, "pressures_flows.csv"), "two implicit runs with a rollback differ");
+}
