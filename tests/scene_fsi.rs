@@ -21,7 +21,7 @@ fn scene(name: &str) -> Scene {
 }
 
 fn tiny_opts(steps: u64) -> RunOptions {
-    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit, checkpoint_every: None, resume: false }
+    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit, checkpoint_every: None, resume: false, policy: Default::default() }
 }
 
 /// The valve-in-tube scene at Δx = 0.2 with `set` applied, circulation in process: its summary
@@ -216,7 +216,11 @@ fn cusp_run_over_zenoh_writes_a_complete_mcap() {
     let steps: u64 = summary.split(": ").nth(1).and_then(|s| s.split(' ').next()).and_then(|s| s.parse().ok()).unwrap();
     assert!(rows >= steps / 10, "{rows} rows for {steps} steps");
     assert_eq!(rec.exchanges().count() as u64, 2 + steps, "initialize + one advance per step + the final checkpoint's save, every one recorded");
-    assert_eq!(rec.exchanges().last().map(|(q, _)| q.message.kind()), Some("save"));
+    // The final checkpoint's save: the last exchange, or the one just before a last step that
+    // was shortened to land on the run's end (the checkpoint then holds the state before that
+    // step, so a resume with more beats takes the full step instead; `scene::dt_policy`).
+    let kinds: Vec<&str> = rec.exchanges().map(|(q, _)| q.message.kind()).collect();
+    assert!(kinds.ends_with(&["save"]) || kinds.ends_with(&["save", "step"]), "{:?}", &kinds[kinds.len().saturating_sub(3)..]);
     assert!(dir.join("checkpoint.bin").exists(), "a run writes a checkpoint at its end by default");
 }
 
