@@ -8,6 +8,11 @@
 //!   save() / restore(&snapshot)         (any time after initialize; restore rolls back exactly)
 //! ```
 //!
+//! Not every circulation can roll back (an FMU without `canGetAndSetFMUstate`, a peer that
+//! announces `can_roll_back: false`). [`Circulation::can_roll_back`] says so before anything
+//! relies on it: implicit coupling and checkpoints ask first, and `restore` on such a
+//! circulation is an error rather than a silent no-op.
+//!
 //! Time is integer nanoseconds on every interface (`t_ns`, `dt_ns`); models convert to
 //! seconds from the integer, never by accumulating floats.
 //!
@@ -33,6 +38,7 @@ pub enum PortKind {
 
 /// A port: where a 3D boundary attaches. The 3D side gives a flow, the port returns a pressure.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PortInfo {
     pub name: String,
     pub kind: PortKind,
@@ -41,6 +47,7 @@ pub struct PortInfo {
 /// An exact copy of a circulation's state. `restore` of a snapshot followed by the same calls
 /// gives bitwise identical results.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Snapshot {
     /// Identifies the model the snapshot belongs to (checked on restore).
     pub model: String,
@@ -116,10 +123,18 @@ pub trait Circulation: Send {
     /// held over the step) and return the port pressures (dyn/cm²) at the end of the step.
     /// `t_ns` must equal the model's current time; `dt_ns` must be positive.
     fn advance(&mut self, t_ns: i64, dt_ns: i64, flows: &[f64]) -> Result<Vec<f64>, LpnError>;
-    /// Exact copy of the state.
+    /// Exact copy of the state. A circulation that cannot roll back (see
+    /// [`Circulation::can_roll_back`]) returns an empty snapshot (no model name, no values),
+    /// which every `restore` refuses.
     fn save(&self) -> Snapshot;
     /// Roll back to a snapshot taken from this model.
     fn restore(&mut self, snapshot: &Snapshot) -> Result<(), LpnError>;
+    /// Whether `save`/`restore` roll this circulation back exactly: `Ok(())`, or the error that
+    /// names the model and why it cannot ([`crate::protocol::ProtocolError::NoRollback`]).
+    /// Default: it can.
+    fn can_roll_back(&self) -> Result<(), LpnError> {
+        Ok(())
+    }
     /// Make everything done so far durable: a recording wrapper closes its chunk and flushes
     /// its file (called when the 3D side writes a checkpoint). Default: nothing to do.
     fn flush(&mut self) -> Result<(), LpnError> {

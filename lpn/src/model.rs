@@ -205,6 +205,13 @@ impl Model {
         Model::parse(text, origin, base_dir, &load)
     }
 
+    /// Parse model text whose tables are read by `load` (given each table's path, `base_dir`
+    /// joined with the name in the file) instead of from disk: how `cusp replay` builds the
+    /// model stored in a recording from its attachments. `origin` names it in errors.
+    pub fn from_toml_with(text: &str, origin: &str, base_dir: &Path, load: &dyn Fn(&Path) -> Result<String, LpnError>) -> Result<Model, LpnError> {
+        Model::parse(text, origin, base_dir, load)
+    }
+
     /// The shipped default circulation (lpn/models/default_circulation.toml): the ventricular
     /// pressure table on port `lv`, the paper's RCR on port `aorta`, and the start-up ramp.
     pub fn default_circulation() -> Model {

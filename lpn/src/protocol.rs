@@ -195,6 +195,10 @@ pub enum Reply {
         ports: Vec<PortInfo>,
         step: u64,
         t_ns: Option<i64>,
+        /// Whether `save`/`restore` work (absent: they do, as every peer must unless it says
+        /// otherwise). The solver refuses implicit coupling and checkpoints when false.
+        #[serde(default = "yes")]
+        can_roll_back: bool,
     },
     /// Reply to `initialize` (step 0) and `step` (step k): pressures at `t_ns`.
     Pressures {
@@ -254,6 +258,12 @@ pub enum ErrorCode {
     ModelFailed,
     /// A reply that does not answer the request (wrong type, step or time).
     UnexpectedReply,
+    /// The circulation cannot do what was asked (`save`/`restore` without state support).
+    Unsupported,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// Body of an error reply: a code, a sentence for the user, and the numbers behind it.
@@ -296,6 +306,12 @@ pub enum ProtocolError {
     BadValue { field: String, value: String, reason: String },
     #[error("bad snapshot: {0}")]
     BadSnapshot(String),
+    /// `save`/`restore` asked of a circulation that cannot roll back.
+    #[error("the circulation `{model}` cannot save and restore its state: {reason}")]
+    NoRollback { model: String, reason: String },
+    /// The circulation's process ended before it answered (its exit status and last words).
+    #[error("the circulation process {what} before it answered: {detail}")]
+    PeerExited { what: String, detail: String },
     #[error("the model failed: {0}")]
     ModelFailed(String),
     #[error("unexpected reply to `{request}`: {detail}")]
@@ -328,11 +344,13 @@ impl ProtocolError {
             ProtocolError::PortCount { .. } => ErrorCode::MissingPort,
             ProtocolError::BadValue { .. } => ErrorCode::BadValue,
             ProtocolError::BadSnapshot(_) => ErrorCode::BadSnapshot,
+            ProtocolError::NoRollback { .. } => ErrorCode::Unsupported,
             ProtocolError::ModelFailed(_) => ErrorCode::ModelFailed,
             ProtocolError::Remote { code, .. } => *code,
             ProtocolError::UnexpectedReply { .. }
             | ProtocolError::Timeout { .. }
             | ProtocolError::PeerGone { .. }
+            | ProtocolError::PeerExited { .. }
             | ProtocolError::Transport(_) => ErrorCode::UnexpectedReply,
         }
     }
@@ -386,31 +404,36 @@ pub fn decode_reply(bytes: &[u8]) -> Result<Reply, ProtocolError> {
 }
 
 /// JSON Schema (draft 2020-12) of [`Request`], stored with every MCAP channel of requests.
+/// One branch per message type: its required fields, and no others (as the decoder).
 pub const REQUEST_SCHEMA: &str = r##"{
   "$schema": "https://json-schema.org/draft/2020-12/schema",
   "title": "cusp.Request",
   "description": "Solver side to circulation (docs/protocol.md). Times in integer ns; flows in ml/s.",
   "type": "object",
-  "properties": {
-    "type": {"type": "string", "enum": ["hello", "initialize", "step", "save", "restore", "shutdown"]},
-    "protocol": {"type": "string"},
-    "client": {"type": "string"},
-    "t0_ns": {"type": "integer"},
-    "step": {"type": "integer", "minimum": 1},
-    "t_ns": {"type": "integer"},
-    "dt_ns": {"type": "integer", "minimum": 1},
-    "flows": {"type": "object", "additionalProperties": {"type": "number"}},
-    "snapshot": {"$ref": "#/$defs/snapshot"},
-    "reason": {"type": "string"}
-  },
-  "required": ["type"],
+  "oneOf": [
+    {"title": "hello", "type": "object", "additionalProperties": false, "required": ["type", "protocol", "client"],
+     "properties": {"type": {"const": "hello"}, "protocol": {"type": "string"}, "client": {"type": "string"}}},
+    {"title": "initialize", "type": "object", "additionalProperties": false, "required": ["type", "t0_ns"],
+     "properties": {"type": {"const": "initialize"}, "t0_ns": {"type": "integer"}}},
+    {"title": "step", "type": "object", "additionalProperties": false, "required": ["type", "step", "t_ns", "dt_ns", "flows"],
+     "properties": {"type": {"const": "step"}, "step": {"type": "integer", "minimum": 1}, "t_ns": {"type": "integer"},
+                    "dt_ns": {"type": "integer", "minimum": 1}, "flows": {"$ref": "#/$defs/port_values"}}},
+    {"title": "save", "type": "object", "additionalProperties": false, "required": ["type"],
+     "properties": {"type": {"const": "save"}}},
+    {"title": "restore", "type": "object", "additionalProperties": false, "required": ["type", "snapshot"],
+     "properties": {"type": {"const": "restore"}, "snapshot": {"$ref": "#/$defs/snapshot"}}},
+    {"title": "shutdown", "type": "object", "additionalProperties": false, "required": ["type", "reason"],
+     "properties": {"type": {"const": "shutdown"}, "reason": {"type": "string"}}}
+  ],
   "$defs": {
+    "port_values": {"type": "object", "additionalProperties": {"type": "number"}},
     "snapshot": {
       "type": "object",
+      "additionalProperties": false,
       "properties": {
         "model": {"type": "string"},
         "t_ns": {"type": "integer"},
-        "step": {"type": "integer"},
+        "step": {"type": "integer", "minimum": 0},
         "values": {"type": "array", "items": {"type": "number"}}
       },
       "required": ["model", "t_ns", "step", "values"]
@@ -419,28 +442,49 @@ pub const REQUEST_SCHEMA: &str = r##"{
 }"##;
 
 /// JSON Schema (draft 2020-12) of [`Reply`], stored with every MCAP channel of replies.
+/// One branch per message type: its required fields, and no others (as the decoder).
 pub const REPLY_SCHEMA: &str = r##"{
   "$schema": "https://json-schema.org/draft/2020-12/schema",
   "title": "cusp.Reply",
   "description": "Circulation to solver side (docs/protocol.md). Times in integer ns; pressures in dyn/cm^2.",
   "type": "object",
-  "properties": {
-    "type": {"type": "string", "enum": ["announce", "pressures", "saved", "restored", "bye", "error"]},
-    "protocol": {"type": "string"},
-    "model": {"type": "string"},
-    "ports": {"type": "array", "items": {"type": "object", "properties": {"name": {"type": "string"}, "kind": {"type": "string", "enum": ["inlet", "outlet"]}}, "required": ["name", "kind"]}},
-    "step": {"type": "integer", "minimum": 0},
-    "t_ns": {"type": ["integer", "null"]},
-    "pressures": {"type": "object", "additionalProperties": {"type": "number"}},
-    "observables": {"type": "object", "additionalProperties": {"type": "number"}},
-    "snapshot": {"type": "object"},
-    "code": {"type": "string"},
-    "message": {"type": "string"},
-    "expected_step": {"type": "integer"},
-    "expected_t_ns": {"type": "integer"},
-    "valid_ports": {"type": "array", "items": {"type": "string"}}
-  },
-  "required": ["type"]
+  "oneOf": [
+    {"title": "announce", "type": "object", "additionalProperties": false, "required": ["type", "protocol", "model", "ports", "step", "t_ns"],
+     "properties": {"type": {"const": "announce"}, "protocol": {"type": "string"}, "model": {"type": "string"},
+                    "ports": {"type": "array", "items": {"$ref": "#/$defs/port"}}, "step": {"type": "integer", "minimum": 0},
+                    "t_ns": {"type": ["integer", "null"]}, "can_roll_back": {"type": "boolean"}}},
+    {"title": "pressures", "type": "object", "additionalProperties": false, "required": ["type", "step", "t_ns", "pressures"],
+     "properties": {"type": {"const": "pressures"}, "step": {"type": "integer", "minimum": 0}, "t_ns": {"type": "integer"},
+                    "pressures": {"$ref": "#/$defs/port_values"}, "observables": {"$ref": "#/$defs/port_values"}}},
+    {"title": "saved", "type": "object", "additionalProperties": false, "required": ["type", "snapshot"],
+     "properties": {"type": {"const": "saved"}, "snapshot": {"$ref": "#/$defs/snapshot"}}},
+    {"title": "restored", "type": "object", "additionalProperties": false, "required": ["type", "step", "t_ns"],
+     "properties": {"type": {"const": "restored"}, "step": {"type": "integer", "minimum": 0}, "t_ns": {"type": "integer"}}},
+    {"title": "bye", "type": "object", "additionalProperties": false, "required": ["type"],
+     "properties": {"type": {"const": "bye"}}},
+    {"title": "error", "type": "object", "additionalProperties": false, "required": ["type", "code", "message"],
+     "properties": {"type": {"const": "error"},
+                    "code": {"enum": ["malformed", "protocol_mismatch", "not_initialized", "wrong_step", "wrong_time", "unknown_port",
+                                      "missing_port", "bad_value", "bad_snapshot", "model_failed", "unexpected_reply", "unsupported"]},
+                    "message": {"type": "string"}, "expected_step": {"type": "integer", "minimum": 0}, "expected_t_ns": {"type": "integer"},
+                    "valid_ports": {"type": "array", "items": {"type": "string"}}}}
+  ],
+  "$defs": {
+    "port": {"type": "object", "additionalProperties": false, "required": ["name", "kind"],
+             "properties": {"name": {"type": "string"}, "kind": {"enum": ["inlet", "outlet"]}}},
+    "port_values": {"type": "object", "additionalProperties": {"type": "number"}},
+    "snapshot": {
+      "type": "object",
+      "additionalProperties": false,
+      "properties": {
+        "model": {"type": "string"},
+        "t_ns": {"type": "integer"},
+        "step": {"type": "integer", "minimum": 0},
+        "values": {"type": "array", "items": {"type": "number"}}
+      },
+      "required": ["model", "t_ns", "step", "values"]
+    }
+  }
 }"##;
 
 #[cfg(test)]

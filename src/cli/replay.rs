@@ -7,13 +7,18 @@
 //! cusp replay run.mcap --model rcr.fmu --start 0.8 --stop 1.6
 //! cusp replay run.mcap --remote --connect tcp/127.0.0.1:7447   # a circulation served elsewhere
 //! cusp replay run.mcap --rate 1 --passes 0 --republish          # real time, forever, onto the bus
+//! cusp replay run.mcap --model windkessel4.toml --diff diff.csv # per step: recorded, replayed, difference
 //! ```
+//!
+//! Without `--model` the circulation is the one stored in the recording: a 3D run attaches its
+//! model file and every table the model reads (`model/...`), and they are read from the
+//! recording itself, so the file replays anywhere, alone.
 
-use crate::coupling::recorder::read_recording;
-use crate::coupling::replay::{replay, ReplayOptions};
+use crate::coupling::recorder::{model_key, read_recording, Recording};
+use crate::coupling::replay::{replay_with, DiffRow, ReplayOptions};
 use crate::error::{Error, Result};
-use lpn::Circulation;
-use std::path::PathBuf;
+use lpn::{Circulation, LpnError};
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
@@ -52,6 +57,10 @@ pub struct Args {
     /// Exit with status 2 unless every pressure is bitwise identical to the recording.
     #[arg(long)]
     pub exact: bool,
+    /// Write every compared step to this CSV: step, t_s, and per port the recorded and the
+    /// replayed pressure and replayed − recorded (dyn/cm², written to read back bit-exactly).
+    #[arg(long, value_name = "FILE")]
+    pub diff: Option<PathBuf>,
 }
 
 fn seconds(name: &str, v: Option<f64>) -> Result<Option<i64>> {
@@ -62,26 +71,94 @@ fn seconds(name: &str, v: Option<f64>) -> Result<Option<i64>> {
     }
 }
 
-/// Write the recording's stored model to a temporary folder and load it.
-fn stored_model(rec: &crate::coupling::Recording, file: &std::path::Path) -> Result<Box<dyn Circulation>> {
-    let (name, bytes) = rec.attachment("model").ok_or_else(|| {
-        Error::Usage(format!("{} stores no model (no `model/...` attachment); name one with --model or use --remote", file.display()))
-    })?;
-    let dir = std::env::temp_dir().join(format!("cusp-replay-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
-    for (n, b) in &rec.attachments {
-        if let Some(rel) = n.strip_prefix("model/") {
-            let p = dir.join(rel);
-            std::fs::write(&p, b).map_err(|e| Error::io(&p, e))?;
+/// The circulation stored in the recording: its model entry (`model_file` in the metadata, else
+/// the first `model/...` attachment) and the files that model reads, all from the attachments.
+/// A TOML or svZeroD model is built from them in memory; an FMU goes through a private file
+/// for the loader. Errors name the recording and the entry, never a temporary path.
+fn stored_model(rec: &Recording, file: &Path) -> Result<Box<dyn Circulation>> {
+    let entry = rec
+        .metadata
+        .get("model_file")
+        .map(|m| format!("model/{m}"))
+        .filter(|m| rec.attachments.iter().any(|(n, _)| n == m))
+        .or_else(|| rec.attachment("model").map(|(n, _)| n.to_string()))
+        .ok_or_else(|| Error::Usage(format!("{} stores no model (no `model/...` attachment); name one with --model or use --remote", file.display())))?;
+    let bytes = rec.attachments.iter().find(|(n, _)| *n == entry).map(|(_, b)| b.as_slice()).unwrap_or_default();
+    let rel = entry.trim_start_matches("model/");
+    let origin = format!("{}: {entry}", file.display());
+    let text = |b: &[u8], what: &str| String::from_utf8(b.to_vec()).map_err(|_| Error::Usage(format!("{}: the stored `{what}` is not UTF-8 text", file.display())));
+    match Path::new(rel).extension().and_then(|e| e.to_str()) {
+        Some("toml") => {
+            let base = Path::new(rel).parent().unwrap_or_else(|| Path::new(""));
+            let load = |p: &Path| -> std::result::Result<String, LpnError> {
+                let key = format!("model/{}", model_key(Path::new(""), p));
+                let Some((_, b)) = rec.attachments.iter().find(|(n, _)| *n == key) else {
+                    return Err(LpnError::ModelFile {
+                        file: file.display().to_string(),
+                        message: format!("the stored model `{rel}` reads `{}`, which the recording does not hold (no attachment `{key}`: recordings made before cusp stored a model's tables lack it); name the model with --model", model_key(Path::new(""), p)),
+                    });
+                };
+                String::from_utf8(b.clone()).map_err(|_| LpnError::ModelFile { file: file.display().to_string(), message: format!("the stored `{key}` is not UTF-8 text") })
+            };
+            Ok(Box::new(lpn::Model::from_toml_with(&text(bytes, &entry)?, &origin, base, &load)?))
         }
+        Some("json") => {
+            let m = lpn::svzerod::Model::from_json(&text(bytes, &entry)?).map_err(|e| Error::Lpn(LpnError::SvZeroD(format!("{origin}: {e}"))))?;
+            let name = Path::new(rel).file_stem().map_or_else(|| "svzerod".to_string(), |s| s.to_string_lossy().into_owned());
+            let c = lpn::svzerod::SvZeroDCirculation::new(&name, m).map_err(|e| Error::Lpn(LpnError::SvZeroD(format!("{origin}: {e}"))))?;
+            Ok(Box::new(c))
+        }
+        Some("fmu") => {
+            // The FMU loader unpacks an archive on disk; the private copy is gone once it has.
+            let scratch = std::env::temp_dir().join(format!("cusp-replay-{}.fmu", std::process::id()));
+            std::fs::write(&scratch, bytes).map_err(|e| Error::io(&scratch, e))?;
+            let c = crate::coupling::fmi2::Fmi2Circulation::open(&scratch);
+            let _ = std::fs::remove_file(&scratch);
+            match c {
+                Ok(c) => Ok(Box::new(c)),
+                Err(e) => Err(Error::Coupling(e.to_string().replace(&scratch.display().to_string(), &origin))),
+            }
+        }
+        _ => Err(Error::Usage(format!("{origin}: unknown model kind; a stored model is a .toml (lpn model), .json (svZeroD) or .fmu file; name one with --model"))),
     }
-    let path = dir.join(name.trim_start_matches("model/"));
-    let _ = bytes;
-    let c = crate::coupling::load_circulation(&path);
-    if path.extension().and_then(|e| e.to_str()) != Some("fmu") {
-        let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `cusp replay --diff`: one row per compared step.
+struct DiffCsv {
+    out: std::io::BufWriter<std::fs::File>,
+    path: PathBuf,
+}
+
+impl DiffCsv {
+    fn create(path: &Path, ports: &[lpn::PortInfo]) -> Result<DiffCsv> {
+        let f = std::fs::File::create(path).map_err(|e| Error::io(path, e))?;
+        let mut d = DiffCsv { out: std::io::BufWriter::new(f), path: path.to_path_buf() };
+        let mut head = String::from("# cusp replay: per compared step, pressures in dyn/cm2 (dp = replayed - recorded)\nstep,t_s");
+        for p in ports {
+            head.push_str(&format!(",p_{0}_recorded,p_{0}_replayed,dp_{0}", p.name));
+        }
+        d.line(&head)?;
+        Ok(d)
     }
-    c
+
+    fn line(&mut self, s: &str) -> Result<()> {
+        use std::io::Write;
+        writeln!(self.out, "{s}").map_err(|e| Error::io(&self.path, e))
+    }
+
+    fn row(&mut self, r: &DiffRow) -> Result<()> {
+        // `{}` is the shortest text that reads back to the same double.
+        let mut s = format!("{},{}", r.step, lpn::units::ns_to_s(r.t_ns));
+        for (a, b) in r.recorded.iter().zip(r.replayed) {
+            s.push_str(&format!(",{a},{b},{}", b - a));
+        }
+        self.line(&s)
+    }
+
+    fn finish(mut self) -> Result<()> {
+        use std::io::Write;
+        self.out.flush().map_err(|e| Error::io(&self.path, e))
+    }
 }
 
 pub fn main(args: Args) -> Result<()> {
@@ -127,8 +204,19 @@ pub fn main(args: Args) -> Result<()> {
     } else {
         stored_model(&rec, &args.file)?
     };
-    let report = if args.republish { with_tap(&args, &rec, circ.as_mut(), &opts)? } else { replay(&rec, circ.as_mut(), &opts, |_, _| Ok(()))? };
+    if args.diff.is_some() && args.passes != 1 {
+        return Err(Error::Usage(format!("--diff writes one row per step of one pass; drop --passes {} (or give --passes 1)", args.passes)));
+    }
+    let mut diff = args.diff.as_deref().map(|p| DiffCsv::create(p, circ.ports())).transpose()?;
+    let mut on_row = |r: &DiffRow| diff.as_mut().map_or(Ok(()), |d| d.row(r));
+    let report = if args.republish { with_tap(&args, &rec, circ.as_mut(), &opts, &mut on_row)? } else { replay_with(&rec, circ.as_mut(), &opts, |_, _| Ok(()), &mut on_row)? };
+    if let Some(d) = diff {
+        d.finish()?;
+    }
     print!("{report}");
+    if let Some(p) = &args.diff {
+        println!("wrote {}", p.display());
+    }
     if args.exact && !report.identical() {
         eprintln!("error: pressures differ from the recording (--exact)");
         std::process::exit(2);
@@ -145,10 +233,10 @@ fn remote(args: &Args) -> Result<Box<dyn Circulation>> {
 }
 
 #[cfg(feature = "bus")]
-fn with_tap(args: &Args, rec: &crate::coupling::Recording, circ: &mut dyn Circulation, opts: &ReplayOptions) -> Result<crate::coupling::replay::ReplayReport> {
+fn with_tap(args: &Args, rec: &Recording, circ: &mut dyn Circulation, opts: &ReplayOptions, on_row: &mut dyn FnMut(&DiffRow) -> Result<()>) -> Result<crate::coupling::replay::ReplayReport> {
     use crate::coupling::bus::{BusOptions, Tap};
     let tap = Tap::open(&BusOptions::server(&args.prefix, args.listen.clone(), args.connect.clone())).map_err(|e| Error::Coupling(e.to_string()))?;
-    replay(rec, circ, opts, |q, r| tap.publish(q, r).map_err(|e| Error::Coupling(e.to_string())))
+    replay_with(rec, circ, opts, |q, r| tap.publish(q, r).map_err(|e| Error::Coupling(e.to_string())), on_row)
 }
 
 #[cfg(not(feature = "bus"))]
@@ -157,6 +245,6 @@ fn remote(_args: &Args) -> Result<Box<dyn Circulation>> {
 }
 
 #[cfg(not(feature = "bus"))]
-fn with_tap(_args: &Args, _rec: &crate::coupling::Recording, _circ: &mut dyn Circulation, _opts: &ReplayOptions) -> Result<crate::coupling::replay::ReplayReport> {
+fn with_tap(_args: &Args, _rec: &Recording, _circ: &mut dyn Circulation, _opts: &ReplayOptions, _on_row: &mut dyn FnMut(&DiffRow) -> Result<()>) -> Result<crate::coupling::replay::ReplayReport> {
     Err(Error::Usage("--republish needs the `bus` feature (Zenoh)".into()))
 }

@@ -176,6 +176,19 @@ impl Exchange for ZenohExchange {
 /// Open a session, wait for a circulation to answer `hello` (either side may start first),
 /// and return it as a [`Circulation`].
 pub fn connect(opts: &BusOptions, client: &str, connect_timeout: Duration, query_timeout: Duration) -> std::result::Result<Remote<ZenohExchange>, ProtocolError> {
+    connect_watching(opts, client, connect_timeout, query_timeout, &mut || Ok(()))
+}
+
+/// [`connect`], asking `watch` between `hello` tries whether the circulation can still answer:
+/// a process this side started (`cusp run`) that has already exited is reported at once, with
+/// what `watch` says about it, instead of after the whole connect timeout.
+pub fn connect_watching(
+    opts: &BusOptions,
+    client: &str,
+    connect_timeout: Duration,
+    query_timeout: Duration,
+    watch: &mut dyn FnMut() -> std::result::Result<(), ProtocolError>,
+) -> std::result::Result<Remote<ZenohExchange>, ProtocolError> {
     let session = open(opts)?;
     let token = session.liveliness().declare_token(keys::alive_solver(&opts.prefix)).wait().map_err(transport)?;
     let alive = session.liveliness().declare_subscriber(keys::alive_circulation(&opts.prefix)).history(true).wait().map_err(transport)?;
@@ -189,6 +202,7 @@ pub fn connect(opts: &BusOptions, client: &str, connect_timeout: Duration, query
     let hello = protocol::encode(&Request::Hello { protocol: PROTOCOL_VERSION.into(), client: client.into() });
     let deadline = Instant::now() + connect_timeout;
     loop {
+        watch()?;
         if let Some(bytes) = ex.query(&hello, Duration::from_millis(250))? {
             let reply = protocol::decode_reply(&bytes)?;
             return Remote::from_announce(ex, reply);
@@ -322,5 +336,113 @@ impl Tap {
         self.session.put(keys::tap_request(&self.prefix), protocol::encode(request)).encoding(Encoding::APPLICATION_JSON).wait().map_err(transport)?;
         self.session.put(keys::tap_reply(&self.prefix), protocol::encode(reply)).encoding(Encoding::APPLICATION_JSON).wait().map_err(transport)?;
         Ok(())
+    }
+}
+
+/// A circulation process started by this one (`cusp run` starts `cusp lpn serve`): its stderr
+/// is passed through line by line and its last lines kept, so that a child that exits — a
+/// model that does not load, a crash mid-run — is reported with its exit status and its own
+/// words instead of as a silent peer that never answers.
+pub struct ServedChild {
+    child: std::process::Child,
+    /// How the child is named in messages, e.g. "`cusp lpn serve bad.toml` (pid 4711)".
+    what: String,
+    tail: std::sync::Arc<std::sync::Mutex<std::collections::VecDeque<String>>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+/// Lines of the child's stderr kept for an error message.
+const TAIL_LINES: usize = 12;
+
+impl ServedChild {
+    /// Start `cmd` with its stderr captured; `what` names it in messages (the pid is added).
+    pub fn spawn(mut cmd: std::process::Command, what: &str) -> Result<ServedChild> {
+        let mut child = cmd.stderr(std::process::Stdio::piped()).spawn().map_err(|e| Error::Coupling(format!("starting {what}: {e}")))?;
+        let what = format!("{what} (pid {})", child.id());
+        let tail = std::sync::Arc::new(std::sync::Mutex::new(std::collections::VecDeque::new()));
+        let reader = child.stderr.take().map(|err| {
+            let tail = tail.clone();
+            std::thread::spawn(move || {
+                use std::io::BufRead;
+                for line in std::io::BufReader::new(err).lines() {
+                    let Ok(line) = line else { break };
+                    eprintln!("{line}");
+                    if let Ok(mut t) = tail.lock() {
+                        if t.len() == TAIL_LINES {
+                            t.pop_front();
+                        }
+                        t.push_back(line);
+                    }
+                }
+            })
+        });
+        Ok(ServedChild { child, what, tail, reader })
+    }
+
+    pub fn id(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// `Some((exit status, last stderr lines))` once the child has exited, `None` while it runs.
+    /// The lines are complete: the pipe is read to its end first (bounded by one second, in
+    /// case something else holds the pipe open).
+    pub fn exited(&mut self) -> Option<(std::process::ExitStatus, String)> {
+        let status = self.child.try_wait().ok().flatten()?;
+        if let Some(r) = self.reader.take() {
+            let deadline = Instant::now() + Duration::from_secs(1);
+            while !r.is_finished() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            if r.is_finished() {
+                let _ = r.join();
+            }
+        }
+        let lines: Vec<String> = self.tail.lock().map(|t| t.iter().cloned().collect()).unwrap_or_default();
+        let words = if lines.is_empty() { "it printed nothing on stderr".to_string() } else { lines.join("\n  ") };
+        Some((status, words))
+    }
+
+    /// For [`connect_watching`]: an error once the child has exited.
+    pub fn check(&mut self) -> std::result::Result<(), ProtocolError> {
+        match self.exited() {
+            None => Ok(()),
+            Some((status, words)) => Err(ProtocolError::PeerExited { what: format!("{} exited ({status})", self.what), detail: format!("\n  {words}") }),
+        }
+    }
+
+    /// `error` with the child's exit status and last words added when the child has exited
+    /// (a circulation that crashed mid-run explains the error its absence caused).
+    pub fn explain(&mut self, error: Error) -> Error {
+        match self.exited() {
+            Some((status, words)) if !status.success() => {
+                let first = match error {
+                    Error::Coupling(m) => m,
+                    other => other.to_string(),
+                };
+                Error::Coupling(format!("{first}\n  the circulation process {} exited ({status}); its stderr ends:\n  {words}", self.what))
+            }
+            _ => error,
+        }
+    }
+
+    /// Wait up to `grace` for the child to exit by itself (it does after `shutdown`), then kill it.
+    pub fn finish(mut self, grace: Duration) {
+        let deadline = Instant::now() + grace;
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
+                _ => {
+                    let _ = self.child.kill();
+                    let _ = self.child.wait();
+                    break;
+                }
+            }
+        }
+        if let Some(r) = self.reader.take() {
+            if r.is_finished() {
+                let _ = r.join();
+            }
+        }
     }
 }

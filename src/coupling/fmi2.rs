@@ -11,8 +11,11 @@
 //! Call mapping (FMI 2.0 standard, §4.2): `initialize` = Instantiate (or Reset) →
 //! SetupExperiment → EnterInitializationMode → ExitInitializationMode → GetReal(P);
 //! `advance` = SetReal(Q) → DoStep(t, dt) → GetReal(P); `save`/`restore` =
-//! GetFMUstate/SetFMUstate (the FMU must declare `canGetAndSetFMUstate`). A snapshot refers
-//! to an FMU state held by this importer (the 16 most recent are kept).
+//! GetFMUstate/SetFMUstate. A snapshot refers to an FMU state held by this importer (the 16
+//! most recent are kept). An FMU that does not declare `canGetAndSetFMUstate="true"` is never
+//! asked for its state, even when its binary exports the functions (FMI 2.0 §4.3.1: the
+//! flag, not the symbol, is the promise); [`Circulation::can_roll_back`] then names the FMU and
+//! the flag, and `restore` is that error instead of a rollback that did not happen.
 
 use crate::error::{Error, Result};
 use lpn::protocol::ProtocolError;
@@ -218,9 +221,9 @@ impl Fmi2Circulation {
             set_real: sym!("fmi2SetReal"),
             get_real: sym!("fmi2GetReal"),
             do_step: sym!("fmi2DoStep"),
-            get_state: opt_sym!("fmi2GetFMUstate"),
-            set_state: opt_sym!("fmi2SetFMUstate"),
-            free_state: opt_sym!("fmi2FreeFMUstate"),
+            get_state: if desc.can_get_set_state { opt_sym!("fmi2GetFMUstate") } else { None },
+            set_state: if desc.can_get_set_state { opt_sym!("fmi2SetFMUstate") } else { None },
+            free_state: if desc.can_get_set_state { opt_sym!("fmi2FreeFMUstate") } else { None },
         };
         let ports: Vec<PortInfo> = desc.ports.iter().map(|p| p.0.clone()).collect();
         let vr_q = desc.ports.iter().map(|p| p.1).collect();
@@ -334,8 +337,22 @@ impl Circulation for Fmi2Circulation {
         Ok(p)
     }
 
+    fn can_roll_back(&self) -> std::result::Result<(), LpnError> {
+        let reason = if !self.desc.can_get_set_state {
+            "its modelDescription.xml does not declare canGetAndSetFMUstate=\"true\"".to_string()
+        } else if self.api.get_state.is_none() || self.api.set_state.is_none() {
+            "it declares canGetAndSetFMUstate=\"true\" but its binary lacks fmi2GetFMUstate or fmi2SetFMUstate".to_string()
+        } else {
+            return Ok(());
+        };
+        Err(ProtocolError::NoRollback { model: self.desc.model_name.clone(), reason }.into())
+    }
+
     fn save(&self) -> Snapshot {
         let (step, t_ns) = self.position.unwrap_or((0, 0));
+        if self.can_roll_back().is_err() {
+            return Snapshot { model: String::new(), t_ns, step, values: Vec::new() };
+        }
         let mut values = Vec::new();
         if let (Some(get), false) = (self.api.get_state, self.instance.is_null()) {
             let mut s: FmuState = std::ptr::null_mut();
@@ -357,11 +374,12 @@ impl Circulation for Fmi2Circulation {
     }
 
     fn restore(&mut self, snapshot: &Snapshot) -> std::result::Result<(), LpnError> {
+        self.can_roll_back()?;
         if snapshot.model != self.desc.model_name {
             return Err(LpnError::BadSnapshot(format!("snapshot of `{}`, this FMU is `{}`", snapshot.model, self.desc.model_name)));
         }
         let Some(set) = self.api.set_state else {
-            return Err(LpnError::BadSnapshot(format!("FMU `{}` cannot set its state (canGetAndSetFMUstate is false)", self.desc.model_name)));
+            return Err(LpnError::BadSnapshot(format!("FMU `{}` cannot set its state", self.desc.model_name)));
         };
         let id = snapshot.values.first().copied().unwrap_or(-1.0);
         let found = self.states.borrow().iter().find(|(i, _)| *i as f64 == id).map(|x| x.1);

@@ -68,6 +68,53 @@ impl RecorderOptions {
     }
 }
 
+impl RecorderOptions {
+    /// Attach a circulation model and every file it reads (an lpn model's tables), each as
+    /// `model/<its path relative to the model's folder>` (see [`model_key`]), so that the
+    /// recording alone replays: `cusp replay FILE` needs no `--model`. The text attached is the
+    /// text the model was built from. `model_file` in the metadata names the model's own entry.
+    pub fn attach_model(mut self, path: &Path) -> Result<Self> {
+        let files: Vec<(PathBuf, Vec<u8>)> = match path.extension().and_then(|e| e.to_str()) {
+            Some("toml") => lpn::Model::from_file(path)?.sources().into_iter().map(|(p, t)| (p, t.into_bytes())).collect(),
+            _ => vec![(path.to_path_buf(), std::fs::read(path).map_err(|e| Error::io(path, e))?)],
+        };
+        let base = path.parent().unwrap_or_else(|| Path::new(""));
+        self.metadata.insert("model_file".into(), model_key(base, path));
+        for (p, bytes) in files {
+            self.attachments.push((format!("model/{}", model_key(base, &p)), media_type(&p).into(), bytes));
+        }
+        Ok(self)
+    }
+}
+
+fn media_type(path: &Path) -> &'static str {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("toml") => "application/toml",
+        Some("json") => "application/json",
+        Some("fmu") => "application/zip",
+        Some("csv") => "text/csv",
+        _ => "application/octet-stream",
+    }
+}
+
+/// The name under which a model's file is stored: its path relative to `base` (the model's
+/// folder), written with `/`, `.` dropped and `..` kept, so that the name the model file uses
+/// (`table = "lv_pressure.csv"`, `"../tables/lv.csv"`) finds it again on replay. A path outside
+/// `base` (an absolute table path) keeps its own components.
+pub fn model_key(base: &Path, file: &Path) -> String {
+    use std::path::Component;
+    let rel = file.strip_prefix(base).unwrap_or(file);
+    let parts: Vec<String> = rel
+        .components()
+        .filter_map(|c| match c {
+            Component::Normal(n) => Some(n.to_string_lossy().into_owned()),
+            Component::ParentDir => Some("..".to_string()),
+            Component::CurDir | Component::RootDir | Component::Prefix(_) => None,
+        })
+        .collect();
+    parts.join("/")
+}
+
 struct Sink {
     writer: Option<mcap::Writer<BufWriter<File>>>,
     path: PathBuf,
@@ -300,8 +347,15 @@ impl<C: Circulation> Circulation for Recorder<C> {
     }
 
     fn save(&self) -> Snapshot {
-        let snapshot = self.inner.save();
         let t = self.position.map_or(0, |p| p.1);
+        // The refusal is recorded as the circulation's answer; the empty snapshot restores nowhere.
+        if let Err(e) = self.inner.can_roll_back() {
+            if let Err(w) = self.record(&Request::Save {}, t, &error_reply(&e), t) {
+                self.sink.borrow_mut().failed = Some(w.to_string());
+            }
+            return Snapshot { model: String::new(), t_ns: t, step: self.position.map_or(0, |p| p.0), values: Vec::new() };
+        }
+        let snapshot = self.inner.save();
         let rep = Reply::Saved { snapshot: snapshot.clone() };
         if let Err(e) = self.record(&Request::Save {}, t, &rep, t) {
             self.sink.borrow_mut().failed = Some(e.to_string());
@@ -311,7 +365,7 @@ impl<C: Circulation> Circulation for Recorder<C> {
 
     fn restore(&mut self, snapshot: &Snapshot) -> std::result::Result<(), LpnError> {
         let req = Request::Restore { snapshot: snapshot.clone() };
-        match self.inner.restore(snapshot) {
+        match self.inner.can_roll_back().and_then(|()| self.inner.restore(snapshot)) {
             Ok(()) => {
                 self.record(&req, snapshot.t_ns, &Reply::Restored { step: snapshot.step, t_ns: snapshot.t_ns }, snapshot.t_ns)?;
                 self.position = Some((snapshot.step, snapshot.t_ns));
@@ -336,6 +390,10 @@ impl<C: Circulation> Circulation for Recorder<C> {
             Some(w) => w.flush().map_err(|e| LpnError::Io { path: sink.path.display().to_string(), source: std::io::Error::other(e.to_string()) }),
             None => Ok(()),
         }
+    }
+
+    fn can_roll_back(&self) -> std::result::Result<(), LpnError> {
+        self.inner.can_roll_back()
     }
 
     fn observables(&self) -> Vec<(String, f64)> {
@@ -367,6 +425,9 @@ impl Circulation for Dyn {
     }
     fn flush(&mut self) -> std::result::Result<(), LpnError> {
         self.0.flush()
+    }
+    fn can_roll_back(&self) -> std::result::Result<(), LpnError> {
+        self.0.can_roll_back()
     }
     fn observables(&self) -> Vec<(String, f64)> {
         self.0.observables()

@@ -59,6 +59,8 @@ pub struct Remote<E: Exchange> {
     /// `(steps taken, t_ns)` as confirmed by the circulation; `None` before `initialize`.
     position: Option<(u64, i64)>,
     observables: Vec<(String, f64)>,
+    /// From the `announce`: whether the circulation can `save`/`restore`.
+    can_roll_back: bool,
 }
 
 impl<E: Exchange> Remote<E> {
@@ -73,11 +75,11 @@ impl<E: Exchange> Remote<E> {
     /// Build from an `announce` reply already received (the Zenoh handshake loop does this).
     pub fn from_announce(ex: E, reply: Reply) -> Result<Remote<E>, ProtocolError> {
         match reply {
-            Reply::Announce { protocol, model, ports, .. } => {
+            Reply::Announce { protocol, model, ports, can_roll_back, .. } => {
                 if protocol != PROTOCOL_VERSION {
                     return Err(ProtocolError::ProtocolMismatch { ours: PROTOCOL_VERSION.into(), theirs: protocol });
                 }
-                Ok(Remote { state: RefCell::new(State { ex, poisoned: None }), model, ports, position: None, observables: Vec::new() })
+                Ok(Remote { state: RefCell::new(State { ex, poisoned: None }), model, ports, position: None, observables: Vec::new(), can_roll_back })
             }
             Reply::Error(e) => Err(ProtocolError::Remote { request: "hello".into(), code: e.code, message: e.message }),
             other => Err(ProtocolError::UnexpectedReply { request: "hello".into(), detail: format!("got `{}` instead of `announce`", other.kind()) }),
@@ -191,6 +193,14 @@ impl<E: Exchange> Circulation for Remote<E> {
                 Ok(())
             }
             other => Err(unexpected("restore", format!("got `{}` (expected `restored` at step {})", other.kind(), snapshot.step)).into()),
+        }
+    }
+
+    fn can_roll_back(&self) -> Result<(), LpnError> {
+        if self.can_roll_back {
+            Ok(())
+        } else {
+            Err(ProtocolError::NoRollback { model: self.model.clone(), reason: format!("it announced `can_roll_back: false` ({})", self.describe()) }.into())
         }
     }
 

@@ -35,6 +35,8 @@ pub struct PortDiff {
     pub max_abs: f64,
     /// Step at which the maximum occurred.
     pub max_at_step: u64,
+    /// Time (ns) of the pressures at which the maximum occurred.
+    pub max_at_t_ns: i64,
     /// RMS of p_replay − p_recorded, dyn/cm².
     pub rms: f64,
     /// Number of compared values that are bitwise identical.
@@ -59,6 +61,21 @@ impl ReplayReport {
     pub fn identical(&self) -> bool {
         self.ports.iter().all(|p| p.identical == p.compared)
     }
+
+    /// The port with the largest difference, if any value differs.
+    pub fn largest(&self) -> Option<&PortDiff> {
+        self.ports.iter().filter(|p| p.compared > 0 && p.max_abs > 0.0).max_by(|a, b| a.max_abs.total_cmp(&b.max_abs))
+    }
+}
+
+/// One compared step: the recorded and the replayed pressures (dyn/cm², in port order).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DiffRow<'a> {
+    pub step: u64,
+    /// Time of the pressures, ns.
+    pub t_ns: i64,
+    pub recorded: &'a [f64],
+    pub replayed: &'a [f64],
 }
 
 impl std::fmt::Display for ReplayReport {
@@ -78,6 +95,19 @@ impl std::fmt::Display for ReplayReport {
                 p.compared
             )?;
         }
+        match self.largest() {
+            Some(p) => writeln!(
+                f,
+                "largest difference: {:.6e} mmHg ({:e} dyn/cm2) at port `{}`, step {}, t = {} s",
+                lpn::units::cgs_to_mmhg(p.max_abs),
+                p.max_abs,
+                p.port,
+                p.max_at_step,
+                lpn::units::ns_to_s(p.max_at_t_ns)
+            )?,
+            None if self.ports.iter().any(|p| p.compared > 0) => writeln!(f, "no difference: every replayed pressure equals the recorded one")?,
+            None => {}
+        }
         if let Some(e) = &self.ended_early {
             writeln!(f, "the recording ends with an error: {e}")?;
         }
@@ -88,6 +118,7 @@ impl std::fmt::Display for ReplayReport {
 struct Acc {
     max: f64,
     at: u64,
+    at_t: i64,
     sum2: f64,
     identical: u64,
     n: u64,
@@ -95,13 +126,24 @@ struct Acc {
 
 /// Replay `rec` against `circ`. `tap` sees every replayed request with the replayed reply
 /// (used to republish onto the bus).
-pub fn replay(rec: &Recording, circ: &mut dyn Circulation, opts: &ReplayOptions, mut tap: impl FnMut(&Request, &Reply) -> Result<()>) -> Result<ReplayReport> {
+pub fn replay(rec: &Recording, circ: &mut dyn Circulation, opts: &ReplayOptions, tap: impl FnMut(&Request, &Reply) -> Result<()>) -> Result<ReplayReport> {
+    replay_with(rec, circ, opts, tap, |_| Ok(()))
+}
+
+/// [`replay`], also handing every compared step to `diff` (`cusp replay --diff`).
+pub fn replay_with(
+    rec: &Recording,
+    circ: &mut dyn Circulation,
+    opts: &ReplayOptions,
+    mut tap: impl FnMut(&Request, &Reply) -> Result<()>,
+    mut diff: impl FnMut(&DiffRow) -> Result<()>,
+) -> Result<ReplayReport> {
     let ports = circ.ports().to_vec();
     if rec.requests.is_empty() {
         return Err(Error::Coupling("the recording holds no exchanges".into()));
     }
     let passes = opts.passes.max(1);
-    let mut acc: Vec<Acc> = ports.iter().map(|_| Acc { max: 0.0, at: 0, sum2: 0.0, identical: 0, n: 0 }).collect();
+    let mut acc: Vec<Acc> = ports.iter().map(|_| Acc { max: 0.0, at: 0, at_t: 0, sum2: 0.0, identical: 0, n: 0 }).collect();
     let mut steps = 0;
     let mut ended_early = None;
     let wall0 = Instant::now();
@@ -160,11 +202,13 @@ pub fn replay(rec: &Recording, circ: &mut dyn Circulation, opts: &ReplayOptions,
                         if a.n == 0 || d.abs() > a.max {
                             a.max = d.abs();
                             a.at = step;
+                            a.at_t = t_end;
                         }
                         a.sum2 += d * d;
                         a.n += 1;
                         a.identical += u64::from(got.to_bits() == want.to_bits());
                     }
+                    diff(&DiffRow { step, t_ns: t_end, recorded: &want, replayed: &p })?;
                 }
             }
             if in_window {
@@ -189,7 +233,7 @@ pub fn replay(rec: &Recording, circ: &mut dyn Circulation, opts: &ReplayOptions,
     let ports = ports
         .iter()
         .zip(acc)
-        .map(|(p, a)| PortDiff { port: p.name.clone(), max_abs: a.max, max_at_step: a.at, rms: if a.n > 0 { (a.sum2 / a.n as f64).sqrt() } else { 0.0 }, identical: a.identical, compared: a.n })
+        .map(|(p, a)| PortDiff { port: p.name.clone(), max_abs: a.max, max_at_step: a.at, max_at_t_ns: a.at_t, rms: if a.n > 0 { (a.sum2 / a.n as f64).sqrt() } else { 0.0 }, identical: a.identical, compared: a.n })
         .collect();
     Ok(ReplayReport { model: circ.name().to_string(), steps, passes, ports, ended_early })
 }

@@ -205,6 +205,27 @@ impl FixedPoint {
     }
 }
 
+/// Refuse `scheme` when it needs what `circ` cannot do: implicit coupling restores the
+/// circulation's state before every further try within a step, so a circulation that cannot
+/// roll back would silently carry each rejected try into the next.
+pub fn check_scheme(circ: &dyn Circulation, scheme: Scheme) -> Result<()> {
+    match (scheme, circ.can_roll_back()) {
+        (Scheme::Implicit(_), Err(e)) => Err(Error::Coupling(format!(
+            "implicit coupling rolls the circulation back before every further try within a step, but {}; use explicit coupling (`circulation.coupling = \"explicit\"`) or a circulation that can save and restore its state",
+            no_rollback_text(&e)
+        ))),
+        _ => Ok(()),
+    }
+}
+
+/// The reason of a [`Circulation::can_roll_back`] refusal without the error-kind prefix.
+pub fn no_rollback_text(e: &lpn::LpnError) -> String {
+    match e {
+        lpn::LpnError::Protocol(p) => p.to_string(),
+        other => other.to_string(),
+    }
+}
+
 /// Run `schedule` with `scheme`, calling `observe` after every step.
 pub fn run<D: Domain>(
     circ: &mut dyn Circulation,
@@ -216,6 +237,7 @@ pub fn run<D: Domain>(
     if schedule.dt_ns <= 0 {
         return Err(Error::Coupling(format!("dt must be positive, got {} ns", schedule.dt_ns)));
     }
+    check_scheme(circ, scheme)?;
     let cports = circ.ports().to_vec();
     let perm = port_map(&cports, domain.ports())?;
     let n = cports.len();

@@ -43,6 +43,7 @@ impl Server {
             ports: self.ports.clone(),
             step: self.position.map_or(0, |p| p.0),
             t_ns: self.position.map(|p| p.1),
+            can_roll_back: self.circ.can_roll_back().is_ok(),
         }
     }
 
@@ -76,17 +77,23 @@ impl Server {
             }
             Request::Initialize { t0_ns } => self.initialize(t0_ns),
             Request::Step { step, t_ns, dt_ns, flows } => self.step(step, t_ns, dt_ns, &flows),
+            // A circulation that cannot roll back says so instead of handing out a snapshot
+            // that would not restore.
             Request::Save {} => match self.position {
                 None => Err(ProtocolError::NotInitialized { request: kind.into() }),
-                Some(_) => Ok(Reply::Saved { snapshot: self.circ.save() }),
+                Some(_) => match self.circ.can_roll_back() {
+                    Ok(()) => Ok(Reply::Saved { snapshot: self.circ.save() }),
+                    Err(e) => Err(model_failed(e)),
+                },
             },
             Request::Restore { snapshot } => match self.position {
                 None => Err(ProtocolError::NotInitialized { request: kind.into() }),
-                Some(_) => match self.circ.restore(&snapshot) {
+                Some(_) => match self.circ.can_roll_back().and_then(|()| self.circ.restore(&snapshot)) {
                     Ok(()) => {
                         self.position = Some((snapshot.step, snapshot.t_ns));
                         Ok(Reply::Restored { step: snapshot.step, t_ns: snapshot.t_ns })
                     }
+                    Err(LpnError::Protocol(e @ ProtocolError::NoRollback { .. })) => Err(e),
                     Err(e) => Err(ProtocolError::BadSnapshot(e.to_string())),
                 },
             },

@@ -1437,11 +1437,13 @@ pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transp
     let scene_name = a.name.clone();
     let scheme_name = opts.coupling.name();
     let recorder_opts = move |transport: &str| -> Result<RecorderOptions> {
-        let mut o = RecorderOptions { flush_every: 64, ..Default::default() };
+        // Every exchange flushed: a killed run loses none (docs/protocol.md §6), for ≈ 20 µs a
+        // step against the milliseconds of a 3D step.
+        let mut o = RecorderOptions::default();
         o.metadata.insert("scene".into(), scene_name.clone());
         o.metadata.insert("transport".into(), transport.into());
         o.metadata.insert("scheme".into(), scheme_name.into());
-        o = o.attach_file("model", model)?;
+        o = o.attach_model(model)?;
         if let Some(s) = scene_file {
             o = o.attach_file("scene", s)?;
         }
@@ -1455,6 +1457,7 @@ pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transp
     match transport {
         Transport::InProcess => {
             let circ = crate::coupling::load_circulation(model)?;
+            let opts = &fit_to_circulation(circ.as_ref(), opts)?;
             match (record, out) {
                 (true, Some(o)) => {
                     std::fs::create_dir_all(o).map_err(|e| Error::io(o, e))?;
@@ -1473,6 +1476,24 @@ pub fn run_coupled<T: Real>(a: &mut Assembly<T>, model: &Path, transport: Transp
         }
         Transport::Zenoh => run_zenoh(a, model, record, opts, out, recorder_opts, resume),
     }
+}
+
+/// `opts` as far as `circ` can follow them: a circulation that cannot roll back refuses implicit
+/// coupling and resuming (both restore it) with the reason, and runs without checkpoints (a
+/// checkpoint is a snapshot to restore), which is said once on stderr.
+fn fit_to_circulation(circ: &dyn Circulation, opts: &RunOptions) -> Result<RunOptions> {
+    crate::coupling::scheme::check_scheme(circ, opts.coupling)?;
+    let mut o = opts.clone();
+    if let Err(e) = circ.can_roll_back() {
+        let why = crate::coupling::scheme::no_rollback_text(&e);
+        if o.resume {
+            return Err(Error::Coupling(format!("resuming restores the circulation to the checkpoint's snapshot, but {why}")));
+        }
+        if o.checkpoint_every.take().is_some() {
+            eprintln!("note: no checkpoints in this run: {why}");
+        }
+    }
+    Ok(o)
 }
 
 /// A new recording, or the continuation of the one a checkpoint was taken in.
@@ -1504,18 +1525,17 @@ fn run_zenoh<T: Real>(
     // first steps are slow) must not lose its circulation. The child also exits when this
     // side's liveliness token goes, and is killed below if it outlives the run.
     let parent = std::process::id().to_string();
-    let mut child = std::process::Command::new(&exe)
-        .args(["lpn", "serve"])
-        .arg(model)
-        .args(["--listen", &endpoint, "--prefix", &prefix, "--parent-pid", &parent, "--quiet"])
-        .stdin(std::process::Stdio::null())
-        .spawn()
-        .map_err(|e| Error::Coupling(format!("starting `{} lpn serve {}`: {e}", exe.display(), model.display())))?;
+    let mut cmd = std::process::Command::new(&exe);
+    cmd.args(["lpn", "serve"]).arg(model).args(["--listen", &endpoint, "--prefix", &prefix, "--parent-pid", &parent, "--quiet"]).stdin(std::process::Stdio::null());
+    // Watched while it starts: a model that fails to load ends the child at once, and that is
+    // reported with its own words within the next `hello` try, not after the connect timeout.
+    let mut child = bus::ServedChild::spawn(cmd, &format!("`cusp lpn serve {}`", model.display()))?;
     let result = (|| -> Result<FsiSummary> {
         let bo = BusOptions::client(&prefix, Vec::new(), vec![endpoint.clone()]);
         let coupling = |e: lpn::protocol::ProtocolError| Error::Coupling(e.to_string());
-        let remote = bus::connect(&bo, "cusp run", Duration::from_secs(30), Duration::from_secs(30)).map_err(coupling)?;
+        let remote = bus::connect_watching(&bo, "cusp run", Duration::from_secs(30), Duration::from_secs(30), &mut || child.check()).map_err(coupling)?;
         eprintln!("circulation: separate process (pid {}) over {}", child.id(), remote.describe());
+        let opts = &fit_to_circulation(&remote, opts)?;
         match (record, out) {
             (true, Some(o)) => {
                 std::fs::create_dir_all(o).map_err(|e| Error::io(o, e))?;
@@ -1536,19 +1556,10 @@ fn run_zenoh<T: Real>(
             }
         }
     })();
+    // A circulation that died mid-run explains the error its absence caused.
+    let result = result.map_err(|e| child.explain(e));
     // The server exits after `shutdown`; make sure it is gone either way.
-    let deadline = Instant::now() + std::time::Duration::from_secs(5);
-    loop {
-        match child.try_wait() {
-            Ok(Some(_)) => break,
-            Ok(None) if Instant::now() < deadline => std::thread::sleep(std::time::Duration::from_millis(50)),
-            _ => {
-                let _ = child.kill();
-                let _ = child.wait();
-                break;
-            }
-        }
-    }
+    child.finish(Duration::from_secs(5));
     result
 }
 
