@@ -59,6 +59,7 @@ fn a_child_circulation_that_fails_to_load_is_reported_within_2_s_in_its_own_word
     let error = stderr.split("error: coupling: the circulation process").nth(1).unwrap_or_else(|| panic!("{stderr}"));
     assert!(error.contains("not_a_model_key") && stderr.matches("not_a_model_key").count() >= 2, "the child's error is not quoted: {stderr}");
     assert!(!stderr.contains("is `cusp lpn serve` running"), "suggests starting a server the user never started: {stderr}");
+    assert_eq!(stderr.matches("exited (exit status: 1)").count(), 1, "the exit is reported more than once: {stderr}");
 }
 
 // --------------------------------------------------------------------------------------------

@@ -413,6 +413,10 @@ impl ServedChild {
     /// `error` with the child's exit status and last words added when the child has exited
     /// (a circulation that crashed mid-run explains the error its absence caused).
     pub fn explain(&mut self, error: Error) -> Error {
+        // An error that already reports this child's exit (from `check`) says it once.
+        if matches!(&error, Error::Coupling(m) if m.contains(&self.what)) {
+            return error;
+        }
         match self.exited() {
             Some((status, words)) if !status.success() => {
                 let first = match error {
