@@ -477,20 +477,17 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let mut rec = Recording::default();
     let mut topics: BTreeMap<u16, String> = BTreeMap::new();
-    let reader = mcap::read::ChunkFlattener::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
+    // Chunks are inflated here, not by the mcap crate's reader: a chunk whose compressed bytes
+    // end before its records do made that reader loop for ever inside the decompressor. Each
+    // chunk is inflated to at most the size its header claims (checked against the memory this
+    // process may take) and its CRC checked; a bad chunk ends the readable part of the file.
+    let outer = mcap::read::LinearReader::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into())
         .map_err(|e| Error::Output(format!("{}: not an MCAP file: {e}", path.display())))?;
     let mut in_summary = false;
-    for record in reader {
-        let record = match record {
-            Ok(r) => r,
-            Err(e) => {
-                rec.stopped_early = Some(format!("{e}"));
-                break;
-            }
-        };
+    let mut handle = |record: mcap::records::Record<'_>, rec: &mut Recording, in_summary: &mut bool| -> Result<()> {
         use mcap::records::Record;
         match record {
-            Record::Channel(c) if !in_summary => {
+            Record::Channel(c) if !*in_summary => {
                 topics.insert(c.id, c.topic);
             }
             Record::Message { header, data } => {
@@ -510,15 +507,74 @@ pub fn read_recording(path: impl AsRef<Path>) -> Result<Recording> {
             }
             Record::Metadata(m) if m.name == METADATA_NAME => rec.metadata = m.metadata,
             Record::Attachment { header, data, .. } => rec.attachments.push((header.name, data.into_owned())),
-            Record::DataEnd(_) => in_summary = true,
+            Record::DataEnd(_) => *in_summary = true,
             Record::Footer(_) => rec.complete = true,
             _ => {}
+        }
+        Ok(())
+    };
+    'outer: for record in outer {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                rec.stopped_early = Some(format!("{e}"));
+                break;
+            }
+        };
+        match record {
+            mcap::records::Record::Chunk { header, data } => {
+                let inner = match inflate_chunk(&header, &data) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        rec.stopped_early = Some(e);
+                        break;
+                    }
+                };
+                for r in mcap::read::LinearReader::sans_magic(&inner) {
+                    match r {
+                        Ok(r) => handle(r, &mut rec, &mut in_summary)?,
+                        Err(e) => {
+                            rec.stopped_early = Some(format!("{e}"));
+                            break 'outer;
+                        }
+                    }
+                }
+            }
+            r => handle(r, &mut rec, &mut in_summary)?,
         }
     }
     if rec.replies.len() > rec.requests.len() {
         return Err(Error::Output(format!("{}: {} replies but only {} requests", path.display(), rec.replies.len(), rec.requests.len())));
     }
     Ok(rec)
+}
+
+/// The records of a chunk, inflated: at most `uncompressed_size` bytes (which must fit this
+/// process's memory), exactly that many, with the CRC the header gives (0: none).
+fn inflate_chunk(h: &mcap::records::ChunkHeader, data: &[u8]) -> std::result::Result<Vec<u8>, String> {
+    use std::io::Read as _;
+    let want = h.uncompressed_size;
+    let at = format!("chunk of messages {}–{} ns", h.message_start_time, h.message_end_time);
+    crate::memory::check_fits(&format!("a {at} ({want} bytes uncompressed)"), want)?;
+    let want = usize::try_from(want).map_err(|_| format!("{at}: {want} bytes uncompressed is more than this platform can address"))?;
+    let out = match h.compression.as_str() {
+        "" => data.to_vec(),
+        "zstd" => zstd::bulk::decompress(data, want).map_err(|e| format!("{at}: zstd: {e}"))?,
+        "lz4" => {
+            let mut v = Vec::with_capacity(want.min(1 << 26));
+            let d = lz4::Decoder::new(data).map_err(|e| format!("{at}: lz4: {e}"))?;
+            d.take(want as u64 + 1).read_to_end(&mut v).map_err(|e| format!("{at}: lz4: {e}"))?;
+            v
+        }
+        other => return Err(format!("{at}: compression `{other}` is not one cusp reads (none, zstd, lz4)")),
+    };
+    if out.len() != want {
+        return Err(format!("{at}: inflates to {} bytes, its header says {want}", out.len()));
+    }
+    if h.uncompressed_crc != 0 && crc32fast::hash(&out) != h.uncompressed_crc {
+        return Err(format!("{at}: CRC mismatch (the chunk is damaged)"));
+    }
+    Ok(out)
 }
 
 /// Error replies in a recording, for reports.
