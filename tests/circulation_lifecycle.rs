@@ -448,8 +448,8 @@ fn a_killed_run_keeps_every_finished_exchange_in_its_recording() {
         text.extend(b);
     }
     let text = String::from_utf8_lossy(&text).into_owned();
-    // The last "step N/M" the run printed.
-    let reported: u64 = text.rsplit("  step ").next().and_then(|s| s.split('/').next()).and_then(|s| s.parse().ok()).unwrap_or_else(|| panic!("{text}"));
+    // The last "step N" the run printed.
+    let reported: u64 = text.rsplit("  step ").next().and_then(|s| s.split(|c: char| c == '/' || c.is_whitespace()).next()).and_then(|s| s.parse().ok()).unwrap_or_else(|| panic!("{text}"));
     let mcap = d.join("run/exchanges.mcap");
     let r = read_recording(&mcap).unwrap();
     assert!(!r.complete, "a killed run cannot have written the footer");
