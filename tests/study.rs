@@ -105,6 +105,15 @@ fn a_tiny_study_runs_reuses_is_killed_resumes_bitwise_and_reports() {
     let (dry, _) = study(&file, &b, &["--dry-run", "--only", "valve-in-tube-coarse"]);
     assert!(dry.contains("--beats 2.0") && dry.trim_end().ends_with("--resume"), "{dry}");
 
+    // The run is continued by the build that computed it, while its copy is kept: here that
+    // build is named `feedbeef` (a copy of this one).
+    let lock = std::fs::read_to_string(run.join("running.lock")).unwrap();
+    let mut words: Vec<&str> = lock.split_whitespace().collect();
+    let own = b.join("bin").join(format!("cusp-{}", words[4]));
+    std::fs::copy(&own, b.join("bin/cusp-feedbeef")).unwrap();
+    words[4] = "feedbeef";
+    std::fs::write(run.join("running.lock"), words.join(" ") + "\n").unwrap();
+
     // Continued: the same tables, bitwise, as the uninterrupted run.
     let (so, _) = study(&file, &b, &["--only", "valve-in-tube-coarse"]);
     assert!(so.contains("valve-in-tube-coarse: finished (2 beats) in 1 segment(s)"), "{so}");
@@ -113,7 +122,7 @@ fn a_tiny_study_runs_reuses_is_killed_resumes_bitwise_and_reports() {
         assert!(x == y, "{f} differs after the kill and the resume");
     }
     let segs = std::fs::read_to_string(run.join("segments.csv")).unwrap();
-    assert!(segs.lines().nth(1).is_some_and(|l| l.contains(",killed,")) && segs.lines().nth(2).is_some_and(|l| l.contains(",ok,")), "{segs}");
+    assert!(segs.lines().nth(1).is_some_and(|l| l.contains(",killed,feedbeef")) && segs.lines().nth(2).is_some_and(|l| l.contains(",ok,feedbeef")), "{segs}");
     assert!(!run.join("running.lock").exists());
 }
 

@@ -4,7 +4,8 @@
 //! interruption, or to more beats once finished (a run with `until_periodic_pct` is extended a
 //! beat at a time until two successive complete beats agree). The children run from a copy of
 //! the executable in `<runs_dir>/bin/`, so rebuilding cusp does not change a study's build in
-//! the middle of a run; each segment logs the build that ran it.
+//! the middle of a run; each segment logs the build that ran it, and a run is continued by the
+//! build that computed it for as long as its copy is kept.
 
 use super::state::{self, Segment, State};
 use super::{Planned, Study};
@@ -103,11 +104,21 @@ pub fn run_one(study: &Study, r: &Planned, exe: &Path, build: &str, threads: Opt
             return Ok(Ended::Finished { beats, segments_now });
         };
         log_killed(&dir)?;
-        if let Some(last) = state::segments(&dir)?.iter().rev().find(|s| !s.build.is_empty()) {
-            if resume && last.build != build {
-                eprintln!("note: {}: continued by build {build}, last computed by {}; the continuation is not guaranteed bitwise", r.name, last.build);
+        // A run continues with the build that computed it, where its copy is still in the runs
+        // directory: a checkpoint resumes bitwise only in the build that wrote it (and a newer
+        // build may not read an older checkpoint at all). New runs take this invocation's build.
+        let (run_exe, run_build) = match state::segments(&dir)?.iter().rev().find(|s| !s.build.is_empty()) {
+            Some(last) if resume && last.build != build => {
+                let own = study.runs_dir.join("bin").join(format!("cusp-{}", last.build));
+                if own.exists() {
+                    (own, last.build.clone())
+                } else {
+                    eprintln!("note: {}: continued by build {build}; the build that computed it ({}) is no longer in {}, so the continuation is not guaranteed bitwise", r.name, last.build, study.runs_dir.join("bin").display());
+                    (exe.to_path_buf(), build.to_string())
+                }
             }
-        }
+            _ => (exe.to_path_buf(), build.to_string()),
+        };
         let mut args = study.args(r, beats);
         if resume {
             args.push("--resume".into());
@@ -118,9 +129,9 @@ pub fn run_one(study: &Study, r: &Planned, exe: &Path, build: &str, threads: Opt
         let from = if resume { state::simulated(&dir) } else { 0.0 };
         let start_unix = state::now_unix();
         let env: Vec<(&str, String)> = threads.map(|t| vec![("RAYON_NUM_THREADS", t.to_string())]).unwrap_or_default();
-        let child = ladder::spawn_child(exe, &args, &dir, resume, &env)?;
+        let child = ladder::spawn_child(&run_exe, &args, &dir, resume, &env)?;
         let lock = dir.join(state::LOCK);
-        std::fs::write(&lock, format!("{} {start_unix} {from} {beats}\n", child.pid())).map_err(|e| Error::io(&lock, e))?;
+        std::fs::write(&lock, format!("{} {start_unix} {from} {beats} {run_build}\n", child.pid())).map_err(|e| Error::io(&lock, e))?;
         let outcome = child.wait()?;
         let seg = Segment {
             start_unix,
@@ -132,7 +143,7 @@ pub fn run_one(study: &Study, r: &Planned, exe: &Path, build: &str, threads: Opt
                 Ok(()) => "ok".into(),
                 Err(e) => e.clone(),
             },
-            build: build.to_string(),
+            build: run_build.clone(),
             args: args.clone(),
         };
         state::log_segment(&dir, &seg)?;
@@ -152,10 +163,12 @@ fn log_killed(dir: &Path) -> Result<()> {
     if state::live_lock(dir).is_some() {
         return Ok(());
     }
-    let v: Vec<f64> = text.split_whitespace().map(|x| x.parse().unwrap_or(f64::NAN)).collect();
+    let words: Vec<&str> = text.split_whitespace().collect();
+    let v: Vec<f64> = words.iter().map(|x| x.parse().unwrap_or(f64::NAN)).collect();
     let (start, from, beats) = (v.get(1).copied().unwrap_or(f64::NAN), v.get(2).copied().unwrap_or(f64::NAN), v.get(3).copied().unwrap_or(f64::NAN));
+    let build = words.get(4).map_or(String::new(), |b| b.to_string());
     let last_write = std::fs::metadata(dir.join("pressures_flows.csv")).and_then(|m| m.modified()).ok().and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok()).map_or(start, |d| d.as_secs_f64());
-    let seg = Segment { start_unix: start, wall: (last_write - start).max(0.0), from, to: state::simulated(dir), beats, outcome: "killed".into(), build: String::new(), args: Vec::new() };
+    let seg = Segment { start_unix: start, wall: (last_write - start).max(0.0), from, to: state::simulated(dir), beats, outcome: "killed".into(), build, args: Vec::new() };
     state::log_segment(dir, &seg)?;
     std::fs::remove_file(&lock).map_err(|e| Error::io(&lock, e))
 }

@@ -3,7 +3,7 @@
 //! Beside the outputs of `cusp run`, the study keeps two small files in each run's directory:
 //!
 //! - `running.lock` while a child computes it: `<pid> <start, Unix s> <simulated s at start>
-//!   <beats asked>`. A lock whose process is gone is stale (the study was killed) and ignored.
+//!   <beats asked> <build>`. A lock whose process is gone is stale (the study was killed) and ignored.
 //! - `segments.csv`: one row per child that ran — when it started, its wall seconds, the
 //!   simulated interval it covered, the beats asked, how it ended and the build that ran it —
 //!   from which `--status` gives the rate and the time left.
