@@ -38,6 +38,8 @@ pub struct Slice {
     pub weights: Vec<f64>,
     /// In-plane orthonormal axes (e₁, e₂), with e₁ × e₂ = n.
     pub basis: [[f64; 3]; 2],
+    /// The direction of the vessel's greater curvature, where the vessel has a bend ([`Jet`]).
+    pub greater_curvature: Option<[f64; 3]>,
 }
 
 /// Normal velocity on a regular raster of the slice plane, for a heat map: `values[i + nx·j]`
@@ -156,7 +158,7 @@ impl Slice {
             return Err(err("polygon has zero area".into()));
         }
         let points = pts2.iter().map(|&(u, v)| [0, 1, 2].map(|k| centre[k] + u * e1[k] + v * e2[k])).collect();
-        Ok(Slice { name: name.to_string(), centre, normal: n, polygon, points, weights: wts, basis: [e1, e2] })
+        Ok(Slice { name: name.to_string(), centre, normal: n, polygon, points, weights: wts, basis: [e1, e2], greater_curvature: None })
     }
 
     /// A disk of `radius` as a regular `n_vertices`-gon (inscribed).
@@ -205,7 +207,9 @@ impl Slice {
 
     /// From a vessel's slice description.
     pub fn from_spec(spec: &crate::vessel::SliceSpec, spacing: f64) -> Result<Slice> {
-        Slice::new(&spec.name, spec.centre, spec.normal, spec.polygon.clone(), spacing)
+        let mut s = Slice::new(&spec.name, spec.centre, spec.normal, spec.polygon.clone(), spacing)?;
+        s.greater_curvature = Some(spec.greater_curvature);
+        Ok(s)
     }
 
     /// Area A = Σ w (cm²): the polygon's area to round-off.
@@ -311,12 +315,43 @@ impl Slice {
 /// with the same angular momentum — exact for a rigid rotation under any quadrature — positive
 /// when the secondary flow turns right-handed about the downstream normal n (anticlockwise seen
 /// from downstream, looking back at the valve).
+///
+/// The raw integrals are kept (finite at every time, like [`SliceIntegrals`]): the forward flow
+/// and its first moments along g and n × g; the centroid and its angle are formed from them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Jet {
     pub t_ns: i64,
-    pub centroid_offset_cm: f64,
-    pub angle_deg: f64,
+    /// ∬_{u·n > 0} u·n dA (ml/s).
+    pub forward_flow: f64,
+    /// ∬_{u·n > 0} (r·g) u·n dA and ∬_{u·n > 0} (r·(n × g)) u·n dA (cm·ml/s).
+    pub moment: [f64; 2],
     pub swirl_1_s: f64,
+}
+
+impl Jet {
+    /// |c_f| (cm); NaN without forward flow.
+    pub fn centroid_offset_cm(&self) -> f64 {
+        if self.forward_flow > 0.0 {
+            self.moment[0].hypot(self.moment[1]) / self.forward_flow
+        } else {
+            f64::NAN
+        }
+    }
+
+    /// The side of the jet from the greater curvature (degrees, (−180, 180]); NaN without
+    /// forward flow.
+    pub fn angle_deg(&self) -> f64 {
+        if self.forward_flow > 0.0 {
+            angle_deg(self.moment)
+        } else {
+            f64::NAN
+        }
+    }
+}
+
+/// atan2 of a jet's moments along (n × g, g), in degrees.
+pub fn angle_deg(moment: [f64; 2]) -> f64 {
+    moment[1].atan2(moment[0]).to_degrees()
 }
 
 impl Slice {
@@ -360,17 +395,14 @@ impl Slice {
             ang += w * dot(cross(r, vt), n);
             r2 += w * dot(r, r);
         }
-        let (angle_deg, offset) = if fwd > 0.0 {
-            let c = c.map(|k| k / fwd);
-            (dot(c, side).atan2(dot(c, g)).to_degrees(), norm(c))
-        } else {
-            (f64::NAN, f64::NAN)
-        };
+        let moment = [dot(c, g), dot(c, side)];
         let swirl = if r2 > 0.0 { ang / r2 } else { f64::NAN };
-        if !swirl.is_finite() || (fwd > 0.0 && !angle_deg.is_finite()) {
-            return Err(MetricsError::NotFinite { what: format!("slice `{}` jet", self.name), value: swirl, t_ns });
+        for v in [fwd, moment[0], moment[1], swirl] {
+            if !v.is_finite() {
+                return Err(MetricsError::NotFinite { what: format!("slice `{}` jet", self.name), value: v, t_ns });
+            }
         }
-        Ok(Jet { t_ns, centroid_offset_cm: offset, angle_deg, swirl_1_s: swirl })
+        Ok(Jet { t_ns, forward_flow: fwd, moment, swirl_1_s: swirl })
     }
 }
 

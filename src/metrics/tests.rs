@@ -252,10 +252,10 @@ fn an_off_centre_jet_gives_its_side_and_its_sense_of_rotation() {
                 [0, 1, 2].map(|k| a * n[k] + omega * w[k])
             });
             let j = s.jet(&grid, view(&f), greater, 7).unwrap();
-            assert!((j.angle_deg - theta).abs() < 1e-9, "θ = {theta}: angle {}", j.angle_deg);
+            assert!((j.angle_deg() - theta).abs() < 1e-9, "θ = {theta}: angle {}", j.angle_deg());
             assert!((j.swirl_1_s - omega).abs() < 1e-12 * omega.abs(), "ω = {omega}: swirl {}", j.swirl_1_s);
             let offset = beta * polar_moment(&s) / (2.0 * u0 * s.area());
-            assert!((j.centroid_offset_cm - offset).abs() < 1e-12, "offset {} against {offset}", j.centroid_offset_cm);
+            assert!((j.centroid_offset_cm() - offset).abs() < 1e-12, "offset {} against {offset}", j.centroid_offset_cm());
         }
     }
     // A greater-curvature direction along the normal names what is wrong.
@@ -265,5 +265,5 @@ fn an_off_centre_jet_gives_its_side_and_its_sense_of_rotation() {
     // No forward flow: no side (NaN), the swirl still defined.
     let f = faces(&grid, |_| n.map(|c| -c));
     let j = s.jet(&grid, view(&f), greater, 0).unwrap();
-    assert!(j.angle_deg.is_nan() && j.swirl_1_s.abs() < 1e-12);
+    assert!(j.angle_deg().is_nan() && j.forward_flow == 0.0 && j.swirl_1_s.abs() < 1e-12);
 }

@@ -617,6 +617,10 @@ impl Rows {
             for (s, ser) in a.slices.iter().zip(books.series.iter_mut()) {
                 let r = s.integrate(&g, faces, t1)?;
                 line.extend([r.flow, r.area, r.normal_sq, r.tangential_sq, r.reverse_area]);
+                if let Some(gc) = s.greater_curvature {
+                    let j = s.jet(&g, faces, gc, t1)?;
+                    line.extend([j.forward_flow, j.moment[0], j.moment[1], j.swirl_1_s]);
+                }
                 ser.push(r);
             }
             if let Some(c) = self.slice_csv.as_mut() {
@@ -827,6 +831,12 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     for s in &a.slices {
         for q in ["flow_ml_s", "area_cm2", "normal_sq", "tangential_sq", "reverse_area_cm2"] {
             slice_cols.push(format!("{}:{q}", s.name.split(' ').next().unwrap_or("S")));
+        }
+        // The jet's side and the swirl where the vessel bends (metrics::slice::Jet).
+        if s.greater_curvature.is_some() {
+            for q in ["forward_flow_ml_s", "forward_moment_greater", "forward_moment_side", "swirl_1_s"] {
+                slice_cols.push(format!("{}:{q}", s.name.split(' ').next().unwrap_or("S")));
+            }
         }
     }
     let sc: Vec<&str> = slice_cols.iter().map(String::as_str).collect();

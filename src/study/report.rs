@@ -114,6 +114,28 @@ fn state_word(s: &State) -> String {
     }
 }
 
+/// The jet's side and the swirl at slices S2–S4 over the final 0.4 s of a run's last complete
+/// beat (its systole): the angle of the summed forward-flow moments (the flow-weighted mean
+/// side) and the mean swirl, from `slice_integrals.csv`. None where the run has no complete
+/// beat or its table has no jet columns.
+pub fn jets(dir: &Path, last: &BeatHemodynamics, period: f64) -> Option<Vec<(String, f64, f64)>> {
+    let t = Table::read(&dir.join("slice_integrals.csv")).ok()?;
+    let tt = t.column("t_s")?;
+    let end = (last.index + 1) as f64 * period;
+    let keep: Vec<usize> = (0..tt.len()).filter(|&i| tt[i] > end - 0.4 && tt[i] <= end).collect();
+    let mut out = Vec::new();
+    for k in 2..=4 {
+        let c = |q: &str| t.column(&format!("S{k}:{q}"));
+        let (Some(g), Some(side), Some(w)) = (c("forward_moment_greater"), c("forward_moment_side"), c("swirl_1_s")) else { continue };
+        let (mg, ms, sw): (f64, f64, f64) = keep.iter().fold((0.0, 0.0, 0.0), |a, &i| (a.0 + g[i], a.1 + side[i], a.2 + w[i]));
+        if keep.is_empty() {
+            continue;
+        }
+        out.push((format!("S{k}"), crate::metrics::slice::angle_deg([mg, ms]), sw / keep.len() as f64));
+    }
+    (!out.is_empty()).then_some(out)
+}
+
 /// Load every run of the study for the report.
 pub fn views(study: &Study) -> Result<Vec<RunView<'_>>> {
     study
@@ -351,6 +373,27 @@ fn markdown(study: &Study, views: &[RunView<'_>], figures: &[PathBuf]) -> String
         }
         s.push('\n');
     }
+    let _ = writeln!(s, "## Jet side and swirl\n\nOver the final 0.4 s of each run's reported beat (its systole): the side of the forward jet at S2–S4 as an angle from the greater curvature (0°: the greater curvature, ±180°: the lesser, positive towards n × g), the flow-weighted mean over the window; and the mean swirl Ω (1/s; positive: right-handed about the downstream normal, anticlockwise seen from downstream). Definitions: docs/method.md, \"Jet side and swirl\".\n");
+    let _ = writeln!(s, "| run (beat) | S2 angle (°) | S3 angle (°) | S4 angle (°) | S2 Ω (1/s) | S3 Ω (1/s) | S4 Ω (1/s) |");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|");
+    for v in views {
+        let Some(b) = v.reported() else { continue };
+        let Some(j) = jets(&study.dir(v.plan), b, v.plan.period) else { continue };
+        let cell = |k: &str, f: &dyn Fn(&(String, f64, f64)) -> f64| j.iter().find(|x| x.0 == k).map_or("n/a".into(), |x| format!("{:.1}", f(x)));
+        let _ = writeln!(
+            s,
+            "| {} ({}) | {} | {} | {} | {} | {} | {} |",
+            v.plan.name,
+            b.index + 1,
+            cell("S2", &|x| x.1),
+            cell("S3", &|x| x.1),
+            cell("S4", &|x| x.1),
+            cell("S2", &|x| x.2),
+            cell("S3", &|x| x.2),
+            cell("S4", &|x| x.2)
+        );
+    }
+    s.push('\n');
     if !figures.is_empty() {
         let _ = writeln!(s, "## Figures\n");
         for f in figures {
