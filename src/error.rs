@@ -26,6 +26,9 @@ pub enum Error {
     Metrics(String),
     #[error("{0}")]
     Usage(String),
+    /// Ctrl-C: the run stopped cleanly; the message says how far it got and what it kept.
+    #[error("interrupted: {0}")]
+    Interrupted(String),
     #[error("I/O error on {path}: {source}")]
     Io { path: String, #[source] source: std::io::Error },
 }

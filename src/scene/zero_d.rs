@@ -302,6 +302,27 @@ pub fn run(scene: &ZeroDScene, circ: &mut dyn Circulation, out_dir: Option<&Path
     let mut csv = match out_dir {
         Some(d) => {
             std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+            // The CSV of a run to max_beats, about 64 bytes a row: refused up front when the disk
+            // cannot take it, rather than filling it.
+            let rows = steps_per_beat as f64 * scene.time.max_beats as f64 / scene.output.every as f64;
+            let bytes = 64.0 * rows;
+            if let Some(free) = crate::memory::disk_free(d) {
+                if bytes > 0.9 * free as f64 {
+                    return Err(Error::Scene {
+                        file: scene.origin.clone(),
+                        message: format!(
+                            "time.dt = {} s over up to time.max_beats = {} beats writes up to {:.3e} rows ({}) every output.every = {} steps, more than the {} free in {}; raise time.dt or output.every, or lower time.max_beats",
+                            scene.time.dt,
+                            scene.time.max_beats,
+                            rows,
+                            crate::memory::Bytes(bytes),
+                            scene.output.every,
+                            crate::memory::Bytes(free as f64),
+                            d.display()
+                        ),
+                    });
+                }
+            }
             Some(CsvWriter::create(d.join(format!("{}.csv", scene.name)), &["t_s", "P_LV_mmHg", "P_Ao_mmHg", "Q_valve_ml_per_s"])?)
         }
         None => None,
@@ -319,6 +340,9 @@ pub fn run(scene: &ZeroDScene, circ: &mut dyn Circulation, out_dir: Option<&Path
     let mut periodic = false;
     let mut steps: u64 = 0;
     let plot_stride = (steps_per_beat / 2000).max(1);
+    crate::interrupt::install();
+    let mut last_note = Instant::now();
+    let total_steps = steps_per_beat as f64 * scene.time.max_beats as f64;
     let mut trace: [Vec<f64>; 4] = Default::default();
     for beat in 0..scene.time.max_beats {
         let mut acc = Accum::new();
@@ -338,6 +362,24 @@ pub fn run(scene: &ZeroDScene, circ: &mut dyn Circulation, out_dir: Option<&Path
             }
             steps += 1;
             let t1 = (t_ns + dt_ns) as f64 * 1e-9;
+            if steps % 65536 == 0 {
+                if crate::interrupt::requested() {
+                    if let Some(w) = csv.as_mut() {
+                        w.flush()?;
+                    }
+                    return Err(Error::Interrupted(format!(
+                        "{}: stopped at t = {t1} s (beat {}, step {steps}); {}",
+                        scene.name,
+                        beat + 1,
+                        out_dir.map_or("nothing was written".to_string(), |d| format!("{} holds the rows up to there", d.join(format!("{}.csv", scene.name)).display()))
+                    )));
+                }
+                if last_note.elapsed().as_secs_f64() >= 2.0 {
+                    last_note = Instant::now();
+                    let rate = steps as f64 / started.elapsed().as_secs_f64();
+                    eprintln!("  beat {} of at most {}, t = {t1:.4} s, {rate:.0} steps/s, at most {:.0} s to go", beat + 1, scene.time.max_beats, (total_steps - steps as f64) / rate);
+                }
+            }
             let (lv, ao) = (p_lv / MMHG, p_ao / MMHG);
             acc.max_ao = acc.max_ao.max(ao);
             acc.min_ao = acc.min_ao.min(ao);
