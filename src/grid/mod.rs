@@ -117,9 +117,17 @@ impl std::fmt::Display for Grid {
         write!(
             f,
             "MAC grid {}×{}×{} cells, h = {} cm, box {:.3}×{:.3}×{:.3} cm at ({}, {}, {})",
-            self.n[0], self.n[1], self.n[2], self.h, e[0], e[1], e[2], self.origin[0], self.origin[1], self.origin[2]
+            self.n[0], self.n[1], self.n[2], short(self.h), e[0], e[1], e[2], short(self.origin[0]), short(self.origin[1]), short(self.origin[2])
         )
     }
+}
+
+/// A length for people: at most 9 decimals, trailing zeros dropped, so that the float noise of
+/// a sum (−2.4000000000000004) does not reach the page.
+fn short(x: f64) -> String {
+    let s = format!("{x:.9}");
+    let s = if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.') } else { &s };
+    if s == "-0" { "0".into() } else { s.to_string() }
 }
 
 /// One of the six faces of the box: `axis` (0, 1, 2) and which end (`high` = the face at
@@ -191,5 +199,22 @@ impl Grid {
         x[a] = self.origin[a] + self.h * (t0 as f64 + 0.5);
         x[b] = self.origin[b] + self.h * (t1 as f64 + 0.5);
         x
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A box origin that is the sum of lengths prints as the length, not its float noise.
+    #[test]
+    fn printed_lengths_carry_no_float_noise() {
+        let g = Grid::new([4, 3, 2], 0.1, [-8.0, -0.8 - 1.6, 0.1 + 0.2]);
+        assert_eq!(g.origin[1], -2.4000000000000004);
+        let s = g.to_string();
+        assert!(s.ends_with("h = 0.1 cm, box 0.400×0.300×0.200 cm at (-8, -2.4, 0.3)"), "{s}");
+        assert_eq!(short(-0.0), "0");
+        assert_eq!(short(1.5e-10), "0");
+        assert_eq!(short(0.0375), "0.0375");
     }
 }
