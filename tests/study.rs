@@ -53,7 +53,7 @@ fn a_tiny_study_runs_reuses_is_killed_resumes_bitwise_and_reports() {
     // Uninterrupted: both runs, the report.
     let (so, _) = study(&file, &a, &[]);
     assert!(so.contains("valve-in-tube-coarsest: finished (2 beats) in 1 segment(s)") && so.contains("valve-in-tube-coarse: finished (2 beats) in 1 segment(s)"), "{so}");
-    for f in ["study.md", "study.csv", "waveforms-coarsest.png", "waveforms-coarse.png", "convergence.png"] {
+    for f in ["study.md", "study.csv", "waveforms-coarsest.png", "waveforms-coarse.png", "convergence-valve-in-tube.png"] {
         assert!(a.join(f).exists(), "no {f}: {so}");
     }
     let csv = std::fs::read_to_string(a.join("study.csv")).unwrap();

@@ -144,9 +144,16 @@ impl fsi::Scene3d for TubeScene {
             // The rings of `build_with`: ⌈zmax/sp⌉ + 1 rings of ⌈2π r_l/sp⌉ points per layer.
             let sp = 0.5 * dx;
             let rings = (nz * dx / sp).ceil() + 1.0;
-            for l in 0..t.wall_layers {
-                let rl = t.radius + sp * l as f64;
-                markers += rings * (std::f64::consts::TAU * rl / sp).ceil().max(12.0);
+            let ring = |l: f64| (std::f64::consts::TAU * (t.radius + sp * l) / sp).ceil().max(12.0);
+            if t.wall_layers <= 1024 {
+                for l in 0..t.wall_layers {
+                    markers += rings * ring(l as f64);
+                }
+            } else {
+                // Past any buildable wall: the count in closed form (the loop would not end),
+                // for the budget to refuse with.
+                let n = t.wall_layers as f64;
+                markers += rings * n * (std::f64::consts::TAU * (t.radius + 0.5 * sp * (n - 1.0)) / sp);
             }
         }
         Ok(Budget::new(format!("{} at Δx = {dx} cm", self.name), [nxy, nxy, nz], markers, self.fluid.precision))

@@ -419,7 +419,7 @@ fn figures(study: &Study, views: &[RunView<'_>]) -> Result<Vec<PathBuf>> {
         let charts: Vec<Chart> = waves
             .iter()
             .map(|(title, cols, unit)| Chart {
-                title: format!("{title}, beats 2–3 ({rung})"),
+                title: format!("{title}, beats 2-3, {rung}"),
                 x_label: "t (s)".into(),
                 y_label: unit.to_string(),
                 series: runs
@@ -445,7 +445,7 @@ fn figures(study: &Study, views: &[RunView<'_>]) -> Result<Vec<PathBuf>> {
         let charts: Vec<Chart> = waves
             .iter()
             .map(|(title, cols, unit)| Chart {
-                title: format!("{title}, beat {} of {} across rungs", c + 1, study.convergence),
+                title: format!("{title}, beat {}", c + 1),
                 x_label: "t (s)".into(),
                 y_label: unit.to_string(),
                 series: runs
@@ -453,12 +453,12 @@ fn figures(study: &Study, views: &[RunView<'_>]) -> Result<Vec<PathBuf>> {
                     .map(|v| {
                         let p = v.plan.period;
                         let w = window(&study.dir(v.plan), cols, c as f64 * p, (c + 1) as f64 * p);
-                        Series::new(format!("Δx {}", v.plan.dx), w.iter().map(|x| x.0).collect(), w.iter().map(|x| x.1).collect())
+                        Series::new(format!("h = {} cm", v.plan.dx), w.iter().map(|x| x.0).collect(), w.iter().map(|x| x.1).collect())
                     })
                     .collect(),
             })
             .collect();
-        let p = study.runs_dir.join("convergence.png");
+        let p = study.runs_dir.join(format!("convergence-{}.png", study.convergence));
         chart_grid(&p, &charts, 3)?;
         out.push(p);
     }
