@@ -142,3 +142,34 @@ fn a_directory_holding_another_run_is_left_alone() {
     assert_eq!(std::fs::read_to_string(d.join("summary.json")).unwrap(), summary);
     assert_eq!(std::fs::read_to_string(d.join("pressures_flows.csv")).unwrap(), "t_s\n");
 }
+
+/// `until_periodic_pct`: a run is computed two beats, then a beat at a time until two successive
+/// complete beats agree within the tolerance in stroke volume, or its `beats` are reached. A
+/// tolerance no pair meets runs to the most beats, one segment per beat after the second; one
+/// every pair meets stops at two.
+#[test]
+fn until_periodic_extends_a_beat_at_a_time_and_stops_when_two_agree() {
+    let scratch = lpn::scratch::ScratchDir::new("study-periodic");
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/valve-in-tube.toml");
+    let write = |name: &str, pct: &str| {
+        let text = format!(
+            "name = \"{name}\"\ncheckpoint_every = 600\n[[group]]\nscenes = [{scene:?}]\nrungs = [\"coarsest\"]\nbeats = 4\nuntil_periodic_pct = {pct}\nset = [\"output.plots=false\", \"circulation.record=false\", \"output.every=1\", \"time.period=4e-5\"]\n"
+        );
+        let f = scratch.join(format!("{name}.toml"));
+        std::fs::write(&f, text).unwrap();
+        f
+    };
+    // The start-up beats of 40 µs change by far more than 1e-6 %.
+    let strict = write("strict", "1e-6");
+    let (so, _) = study(&strict, &scratch.join("strict-runs"), &[]);
+    assert!(so.contains("valve-in-tube-coarsest: finished (4 beats) in 3 segment(s)"), "{so}");
+    let segs = std::fs::read_to_string(scratch.join("strict-runs/valve-in-tube-coarsest/segments.csv")).unwrap();
+    let asked: Vec<&str> = segs.lines().skip(1).map(|l| l.split(',').nth(4).unwrap()).collect();
+    assert_eq!(asked, ["2", "3", "4"], "{segs}");
+    let loose = write("loose", "1e9");
+    let (so, _) = study(&loose, &scratch.join("loose-runs"), &[]);
+    assert!(so.contains("valve-in-tube-coarsest: finished (2 beats) in 1 segment(s)"), "{so}");
+    // Asked again, the loose study has nothing to do.
+    let (so, _) = study(&loose, &scratch.join("loose-runs"), &[]);
+    assert!(so.contains("valve-in-tube-coarsest: finished (2 beats), reused"), "{so}");
+}
