@@ -276,6 +276,10 @@ pub struct FsiSummary {
     pub peak_flow_ml_s: f64,
     pub peak_gradient_mmhg: f64,
     pub mean_systolic_gradient_mmhg: f64,
+    /// The mean gradient while the inlet flow exceeds half its peak (metrics::beats).
+    pub sustained_gradient_mmhg: f64,
+    /// How long the gradient stays above 10 mmHg in the beat (s).
+    pub gradient_above_10_s: f64,
     pub aortic_systolic_mmhg: f64,
     pub aortic_diastolic_mmhg: f64,
     pub aortic_mean_mmhg: f64,
@@ -371,7 +375,7 @@ impl std::fmt::Display for FsiSummary {
         }
         writeln!(f, "  summary over {}", self.beat_used)?;
         writeln!(f, "  cardiac output {:.3} L/min, stroke volume {:.2} ml, regurgitant volume {:.2} ml, peak flow {:.1} ml/s", self.cardiac_output_l_min, self.stroke_volume_ml, self.regurgitant_volume_ml, self.peak_flow_ml_s)?;
-        writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg)?;
+        writeln!(f, "  transvalvular gradient: peak {:.2} mmHg, mean over systole {:.2} mmHg, sustained (flow above half its peak) {:.2} mmHg, above 10 mmHg for {:.3} s", self.peak_gradient_mmhg, self.mean_systolic_gradient_mmhg, self.sustained_gradient_mmhg, self.gradient_above_10_s)?;
         writeln!(f, "  aortic pressure {:.1}/{:.1} mmHg, mean {:.1} mmHg", self.aortic_systolic_mmhg, self.aortic_diastolic_mmhg, self.aortic_mean_mmhg)?;
         writeln!(f, "  valve sealing: mean inlet flow while P_LV < P_Ao {:.2} ml/s; max |u| {:.1} cm/s", self.closed_leak_ml_s, self.max_velocity)?;
         if !self.max_target_excursion.is_empty() {
@@ -1171,27 +1175,25 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         None => (0.0, f64::INFINITY, format!("the whole run ({:.4} s; no complete beat)", t_last as f64 * 1e-9)),
     };
     let rows: Vec<&[f64; 8]> = hist.iter().filter(|r| r[0] > b_lo && r[0] <= b_hi + 1e-12).collect();
-    let dur = rows.last().map_or(0.0, |r| r[0]) - rows.first().map_or(0.0, |r| r[0]);
-    let (mut fwd, mut back, mut net) = (0.0, 0.0, 0.0);
-    for w in rows.windows(2) {
-        let dtt = w[1][0] - w[0][0];
-        let q = w[1][3];
-        net += q * dtt;
-        if q > 0.0 {
-            fwd += q * dtt;
-        } else {
-            back -= q * dtt;
+    // Volumes, peaks and aortic pressures as the study measures them (metrics::beats: exact for
+    // the rows, linear between them): the beat chosen above, or the whole run as one "beat".
+    let hemo = {
+        let col = |f: &dyn Fn(&[f64; 8]) -> f64| hist.iter().map(|r| f(r)).collect::<Vec<f64>>();
+        let (t, q, g, pa) = (col(&|r| r[0]), col(&|r| r[3]), col(&|r| (r[5] - r[6]) / MMHG), col(&|r| r[6] / MMHG));
+        let w = crate::metrics::beats::Waveforms { t: &t, flow: &q, gradient: &g, aortic: &pa };
+        let one = |b: Vec<crate::metrics::beats::BeatHemodynamics>, i: usize| b.into_iter().find(|m| m.index == i);
+        match last_complete {
+            Some(b) => crate::metrics::beats::per_beat(w, opts.period).ok().and_then(|v| one(v, b.index as usize)),
+            None => crate::metrics::beats::per_beat(w, (t_last as f64 * 1e-9).max(1e-9) * (1.0 + 1e-12)).ok().and_then(|v| one(v, 0)),
         }
-    }
-    let _ = fwd;
-    let peak = rows.iter().map(|r| r[3]).fold(f64::NEG_INFINITY, f64::max);
+    };
+    let hv = |f: fn(&crate::metrics::beats::BeatHemodynamics) -> f64| hemo.as_ref().map_or(f64::NAN, f);
+    let peak = hv(|m| m.peak_flow_ml_s);
     let grads: Vec<f64> = rows.iter().map(|r| (r[5] - r[6]) / MMHG).collect();
-    let peak_grad = grads.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // The mean over systole as documented: the rows with inlet flow above 10 % of its peak.
     let sys: Vec<f64> = rows.iter().zip(&grads).filter(|(r, _)| r[3] > 0.1 * peak && peak > 0.0).map(|(_, g)| *g).collect();
     let mean_sys = if sys.is_empty() { f64::NAN } else { sys.iter().sum::<f64>() / sys.len() as f64 };
-    let pao: Vec<f64> = rows.iter().map(|r| r[6] / MMHG).collect();
     let closed: Vec<f64> = rows.iter().filter(|r| r[1] < r[2]).map(|r| r[3]).collect();
-    let period_used = if last_complete.is_some() { opts.period } else { dur.max(1e-12) };
     let mut slices_out = Vec::new();
     let mut metrics_all = Vec::new();
     for s in &series {
@@ -1244,15 +1246,17 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         wall_seconds: wall_before + wall0.elapsed().as_secs_f64(),
         resumed,
         beat_used,
-        cardiac_output_l_min: net / period_used * 60.0 / 1000.0,
-        stroke_volume_ml: net,
-        regurgitant_volume_ml: back,
+        cardiac_output_l_min: hv(|m| m.cardiac_output_l_min),
+        stroke_volume_ml: hv(|m| m.stroke_volume_ml),
+        regurgitant_volume_ml: hv(|m| m.regurgitant_volume_ml),
         peak_flow_ml_s: peak,
-        peak_gradient_mmhg: peak_grad,
+        peak_gradient_mmhg: hv(|m| m.peak_gradient_mmhg),
         mean_systolic_gradient_mmhg: mean_sys,
-        aortic_systolic_mmhg: pao.iter().copied().fold(f64::NEG_INFINITY, f64::max),
-        aortic_diastolic_mmhg: pao.iter().copied().fold(f64::INFINITY, f64::min),
-        aortic_mean_mmhg: if pao.is_empty() { f64::NAN } else { pao.iter().sum::<f64>() / pao.len() as f64 },
+        sustained_gradient_mmhg: hv(|m| m.sustained_gradient_mmhg),
+        gradient_above_10_s: hv(|m| m.gradient_above_10_s),
+        aortic_systolic_mmhg: hv(|m| m.aortic_systolic_mmhg),
+        aortic_diastolic_mmhg: hv(|m| m.aortic_diastolic_mmhg),
+        aortic_mean_mmhg: hv(|m| m.aortic_mean_mmhg),
         closed_leak_ml_s: if closed.is_empty() { f64::NAN } else { closed.iter().sum::<f64>() / closed.len() as f64 },
         max_velocity: max_u,
         max_target_excursion: excursions.summary(a.ib.model(), &worst),
