@@ -197,6 +197,22 @@ fn the_budget_counts_the_cells_and_markers_the_build_makes() {
     }
 }
 
+/// Start `cmd`, press Ctrl-C after `ms` milliseconds: it must stop within 5 s with exit 130; its
+/// stderr.
+fn ctrl_c_after(cmd: &mut Command, ms: u64) -> String {
+    let mut child = cmd.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    std::thread::sleep(Duration::from_millis(ms));
+    // SAFETY: kill sends a signal to our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let t0 = Instant::now();
+    let st = child.wait().unwrap();
+    let mut err = String::new();
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    assert_eq!(st.code(), Some(130), "{err}");
+    assert!(t0.elapsed() < Duration::from_secs(5), "took {:?} to stop", t0.elapsed());
+    err
+}
+
 /// An svZeroD model whose kept states cannot fit, or whose step count cannot be counted, is
 /// refused before it allocates (it used to abort in the allocator or overflow); a merely long
 /// one runs with progress and stops cleanly on Ctrl-C.
@@ -224,16 +240,7 @@ fn svzerod_runs_the_machine_cannot_hold_are_refused_and_long_ones_stop_on_ctrl_c
     refused(&["lpn", "run", &all, "-o", &out], &["svZeroD run", "output_all_cycles true"], 10.0);
 
     let long = with("long.json", 1001, 1_000_000_000, false);
-    let mut child = Command::new(env!("CARGO_BIN_EXE_cusp")).args(["lpn", "run", &long, "-o", &out]).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
-    std::thread::sleep(Duration::from_millis(2500));
-    // SAFETY: kill sends a signal to our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let t0 = Instant::now();
-    let st = child.wait().unwrap();
-    let mut err = String::new();
-    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-    assert_eq!(st.code(), Some(130), "{err}");
-    assert!(t0.elapsed() < Duration::from_secs(5), "took {:?} to stop", t0.elapsed());
+    let err = ctrl_c_after(Command::new(env!("CARGO_BIN_EXE_cusp")).args(["lpn", "run", &long, "-o", &out]), 2500);
     assert!(err.contains("stopped at time step") && err.contains("of 1000000000001"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -246,22 +253,7 @@ fn the_0d_scene_at_a_tiny_step_is_refused_or_stops_cleanly_on_ctrl_c() {
     let zero_d = scene("0d.toml");
     refused(&["run", &zero_d, "--set", "time.dt=1e-9", "--set", "output.every=1"], &["time.dt = 0.000000001 s", "more than the", "free in"], 10.0);
     let dir = std::env::temp_dir().join(format!("cusp-bounded-0d-{}", std::process::id()));
-    let mut child = Command::new(env!("CARGO_BIN_EXE_cusp"))
-        .args(["run", &zero_d, "--set", "time.dt=1e-9", "--set", "output.every=1000000", "-o"])
-        .arg(&dir)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_millis(3000));
-    // SAFETY: kill sends a signal to our own child.
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let t0 = Instant::now();
-    let st = child.wait().unwrap();
-    let mut err = String::new();
-    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
-    assert_eq!(st.code(), Some(130), "{err}");
-    assert!(t0.elapsed() < Duration::from_secs(5), "took {:?} to stop", t0.elapsed());
+    let err = ctrl_c_after(Command::new(env!("CARGO_BIN_EXE_cusp")).args(["run", &zero_d, "--set", "time.dt=1e-9", "--set", "output.every=1000000", "-o"]).arg(&dir), 3000);
     assert!(err.contains("steps/s") && err.contains("interrupted: 0d: stopped at t = ") && err.contains("holds the rows up to there"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
