@@ -156,7 +156,8 @@ pub fn segments(dir: &Path) -> Result<Vec<Segment>> {
     let path = dir.join(SEGMENTS);
     let Ok(text) = std::fs::read_to_string(&path) else { return Ok(Vec::new()) };
     let args_text = std::fs::read_to_string(dir.join("segments.args")).unwrap_or_default();
-    let args: Vec<Vec<String>> = args_text.lines().map(|l| l.split('\u{1f}').map(String::from).collect()).collect();
+    // A killed segment has no arguments: its line is empty, not one empty argument.
+    let args: Vec<Vec<String>> = args_text.lines().map(|l| if l.is_empty() { Vec::new() } else { l.split('\u{1f}').map(String::from).collect() }).collect();
     let mut out = Vec::new();
     for (i, line) in text.lines().skip(1).filter(|l| !l.trim().is_empty()).enumerate() {
         let v: Vec<&str> = line.split(',').collect();
@@ -239,4 +240,31 @@ pub fn build_id(exe: &Path) -> String {
     let mut h = std::collections::hash_map::DefaultHasher::new();
     h.write(&bytes);
     format!("{:016x}", h.finish())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run interrupted twice — its first interruption logged as a killed segment without
+    /// arguments — is still this run, to be resumed, not another run's directory.
+    #[test]
+    fn a_logged_killed_segment_leaves_the_run_resumable() {
+        let dir = lpn::scratch::ScratchDir::new("study-state");
+        let scene = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/valve-in-tube.toml");
+        let text = format!("name = \"t\"\n[[group]]\nscenes = [{scene:?}]\nrungs = [\"coarsest\"]\nbeats = 1\n");
+        let study = Study::parse(&text, std::path::Path::new("t.toml"), std::path::Path::new("."), Some(&dir)).unwrap();
+        let r = &study.runs[0];
+        let run = study.dir(r);
+        std::fs::create_dir_all(&run).unwrap();
+        std::fs::write(run.join(crate::scene::checkpoint::FILE), b"").unwrap();
+        let killed = Segment { start_unix: 1.0, wall: 2.0, from: 0.0, to: 0.1, beats: 1.0, outcome: "killed".into(), build: "b".into(), args: Vec::new() };
+        log_segment(&run, &killed).unwrap();
+        assert_eq!(segments(&run).unwrap()[0].args, Vec::<String>::new());
+        assert_eq!(inspect(&study, r).unwrap(), State::Partial);
+        // A segment of another run's arguments makes it foreign.
+        let other = Segment { outcome: "ok".into(), args: study.args(r, 1.0).into_iter().map(|a| if a == "coarsest" { "coarse".into() } else { a }).collect(), ..killed };
+        log_segment(&run, &other).unwrap();
+        assert!(matches!(inspect(&study, r).unwrap(), State::Foreign { .. }));
+    }
 }
