@@ -57,24 +57,41 @@ pub struct BeatHemodynamics {
 }
 
 impl BeatHemodynamics {
-    /// The reported quantities by name, in table order.
+    /// The reported quantities by name ([`QUANTITIES`]), in table order.
     pub fn quantities(&self) -> [(&'static str, f64); 12] {
-        [
-            ("stroke_volume_ml", self.stroke_volume_ml),
-            ("cardiac_output_l_min", self.cardiac_output_l_min),
-            ("regurgitant_volume_ml", self.regurgitant_volume_ml),
-            ("peak_flow_ml_s", self.peak_flow_ml_s),
-            ("peak_gradient_mmhg", self.peak_gradient_mmhg),
-            ("sustained_gradient_mmhg", self.sustained_gradient_mmhg),
-            ("gradient_above_10_s", self.gradient_above_10_s),
-            ("aortic_systolic_mmhg", self.aortic_systolic_mmhg),
-            ("aortic_diastolic_mmhg", self.aortic_diastolic_mmhg),
-            ("aortic_mean_mmhg", self.aortic_mean_mmhg),
-            ("forward_volume_ml", self.forward_volume_ml),
-            ("cumulative_volume_ml", self.cumulative_volume_ml),
-        ]
+        let v = [
+            self.stroke_volume_ml,
+            self.cardiac_output_l_min,
+            self.regurgitant_volume_ml,
+            self.peak_flow_ml_s,
+            self.peak_gradient_mmhg,
+            self.sustained_gradient_mmhg,
+            self.gradient_above_10_s,
+            self.aortic_systolic_mmhg,
+            self.aortic_diastolic_mmhg,
+            self.aortic_mean_mmhg,
+            self.forward_volume_ml,
+            self.cumulative_volume_ml,
+        ];
+        std::array::from_fn(|i| (QUANTITIES[i], v[i]))
     }
 }
+
+/// The names of [`BeatHemodynamics::quantities`], in table order (the study's CSV columns).
+pub const QUANTITIES: [&str; 12] = [
+    "stroke_volume_ml",
+    "cardiac_output_l_min",
+    "regurgitant_volume_ml",
+    "peak_flow_ml_s",
+    "peak_gradient_mmhg",
+    "sustained_gradient_mmhg",
+    "gradient_above_10_s",
+    "aortic_systolic_mmhg",
+    "aortic_diastolic_mmhg",
+    "aortic_mean_mmhg",
+    "forward_volume_ml",
+    "cumulative_volume_ml",
+];
 
 /// Why waveforms cannot be split into beats.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -59,12 +59,19 @@ fn col<'a>(t: &'a Table, dir: &Path, names: &[&str]) -> Result<&'a [f64]> {
 /// The per-beat hemodynamics of the run in `dir` (empty when it has no rows yet): inlet flow
 /// `q_lv_ml_s`, gradient `gradient_mmHg` (P_LV − P_Ao probes), aortic pressure `P_Ao_mmHg`.
 pub fn run_beats(dir: &Path, period: f64) -> Result<Vec<BeatHemodynamics>> {
-    let Some(t) = read_rows(dir)? else { return Ok(Vec::new()) };
+    match read_rows(dir)? {
+        Some(t) => beats_of(&t, dir, period),
+        None => Ok(Vec::new()),
+    }
+}
+
+/// [`run_beats`] of rows already read.
+fn beats_of(t: &Table, dir: &Path, period: f64) -> Result<Vec<BeatHemodynamics>> {
     let w = Waveforms {
-        t: col(&t, dir, &["t_s"])?,
-        flow: col(&t, dir, &["q_lv_ml_s"])?,
-        gradient: col(&t, dir, &["gradient_mmHg"])?,
-        aortic: col(&t, dir, &["P_Ao_mmHg", "p_aorta_mmHg"])?,
+        t: col(t, dir, &["t_s"])?,
+        flow: col(t, dir, &["q_lv_ml_s"])?,
+        gradient: col(t, dir, &["gradient_mmHg"])?,
+        aortic: col(t, dir, &["P_Ao_mmHg", "p_aorta_mmHg"])?,
     };
     beats::per_beat(w, period).map_err(|e| Error::Metrics(format!("{}: {e}", dir.join("pressures_flows.csv").display())))
 }
@@ -74,6 +81,8 @@ pub struct RunView<'a> {
     pub plan: &'a Planned,
     pub progress: Progress,
     pub beats: Vec<BeatHemodynamics>,
+    /// Its `pressures_flows.csv`, read once for the tables and the figures.
+    rows: Option<Table>,
 }
 
 impl RunView<'_> {
@@ -143,11 +152,13 @@ pub fn views(study: &Study) -> Result<Vec<RunView<'_>>> {
         .iter()
         .map(|r| {
             let progress = state::progress(study, r)?;
-            let beats = match &progress.state {
-                State::Foreign { .. } => Vec::new(),
-                _ => run_beats(&study.dir(r), r.period)?,
+            let dir = study.dir(r);
+            let rows = match &progress.state {
+                State::Foreign { .. } => None,
+                _ => read_rows(&dir)?,
             };
-            Ok(RunView { plan: r, progress, beats })
+            let beats = rows.as_ref().map(|t| beats_of(t, &dir, r.period)).transpose()?.unwrap_or_default();
+            Ok(RunView { plan: r, progress, beats, rows })
         })
         .collect()
 }
@@ -231,7 +242,7 @@ pub fn write(study: &Study) -> Result<Vec<PathBuf>> {
 
     // study.csv: one row per run and beat.
     let mut csv = String::from("run,scene,label,rung,dx_cm,beat,complete");
-    for (k, _) in BeatHemodynamics::quantities(&blank()) {
+    for k in beats::QUANTITIES {
         let _ = write!(csv, ",{k}");
     }
     csv.push_str(",stroke_volume_change_pct\n");
@@ -256,10 +267,6 @@ pub fn write(study: &Study) -> Result<Vec<PathBuf>> {
     files.push(p);
     files.extend(figures);
     Ok(files)
-}
-
-fn blank() -> BeatHemodynamics {
-    beats::per_beat(Waveforms { t: &[0.0, 1.0], flow: &[0.0; 2], gradient: &[0.0; 2], aortic: &[0.0; 2] }, 1.0).ok().and_then(|v| v.first().copied()).expect("two samples in one beat make one beat")
 }
 
 fn markdown(study: &Study, views: &[RunView<'_>], figures: &[PathBuf]) -> String {
@@ -405,8 +412,8 @@ fn markdown(study: &Study, views: &[RunView<'_>], figures: &[PathBuf]) -> String
 }
 
 /// (t, column) of a run's table over [lo, hi] (empty when missing).
-fn window(dir: &Path, names: &[&str], lo: f64, hi: f64) -> Vec<(f64, f64)> {
-    let Ok(Some(t)) = read_rows(dir) else { return Vec::new() };
+fn window(v: &RunView<'_>, names: &[&str], lo: f64, hi: f64) -> Vec<(f64, f64)> {
+    let Some(t) = v.rows.as_ref() else { return Vec::new() };
     let (Some(tt), Some(x)) = (t.column("t_s"), names.iter().find_map(|n| t.column(n))) else { return Vec::new() };
     tt.iter().zip(x).filter(|(t, _)| **t >= lo && **t <= hi).map(|(t, x)| (*t, *x)).collect()
 }
@@ -426,7 +433,7 @@ fn figures(study: &Study, views: &[RunView<'_>]) -> Result<Vec<PathBuf>> {
                     .iter()
                     .filter_map(|v| {
                         let p = v.plan.period;
-                        let w = window(&study.dir(v.plan), cols, p, 3.0 * p);
+                        let w = window(v, cols, p, 3.0 * p);
                         (!w.is_empty()).then(|| Series::new(v.plan.name.clone(), w.iter().map(|x| x.0).collect(), w.iter().map(|x| x.1).collect()))
                     })
                     .collect(),
@@ -452,7 +459,7 @@ fn figures(study: &Study, views: &[RunView<'_>]) -> Result<Vec<PathBuf>> {
                     .iter()
                     .map(|v| {
                         let p = v.plan.period;
-                        let w = window(&study.dir(v.plan), cols, c as f64 * p, (c + 1) as f64 * p);
+                        let w = window(v, cols, c as f64 * p, (c + 1) as f64 * p);
                         Series::new(format!("h = {} cm", v.plan.dx), w.iter().map(|x| x.0).collect(), w.iter().map(|x| x.1).collect())
                     })
                     .collect(),
