@@ -213,19 +213,23 @@ impl Default for OutletOnly {
 
 impl Domain for OutletOnly {
     type State = f64;
+    type Report = ();
+    type Fail = cusp::Error;
     fn ports(&self) -> &[lpn::PortInfo] {
         &self.ports
     }
-    fn step(&mut self, _t: i64, dt_ns: i64, p: &[f64]) -> cusp::error::Result<Vec<f64>> {
+    fn step(&mut self, _t: i64, dt_ns: i64, p: &[f64], flows: &mut [f64]) -> cusp::error::Result<()> {
         let (l, r, dt) = (1.0, 10.0, dt_ns as f64 * 1e-9);
         self.q = (self.q + dt / l * (120.0 * lpn::units::MMHG - p[0])) / (1.0 + dt * r / l);
-        Ok(vec![self.q])
+        flows[0] = self.q;
+        Ok(())
     }
-    fn save(&self) -> f64 {
+    fn save(&mut self) -> f64 {
         self.q
     }
-    fn restore(&mut self, s: &f64) {
+    fn restore(&mut self, s: &f64) -> cusp::error::Result<()> {
         self.q = *s;
+        Ok(())
     }
 }
 
@@ -353,10 +357,10 @@ fn percentiles(mut v: Vec<f64>) -> (f64, f64) {
 fn time_steps(circ: &mut dyn Circulation, steps: u64) -> Vec<f64> {
     let mut d = OutletOnly::default();
     circ.initialize(0).unwrap();
-    let mut p = vec![0.0];
+    let (mut p, mut q) = (vec![0.0], vec![0.0]);
     let mut out = Vec::with_capacity(steps as usize);
     for k in 0..steps as i64 {
-        let q = d.step(k * DT_NS, DT_NS, &p).unwrap();
+        d.step(k * DT_NS, DT_NS, &p, &mut q).unwrap();
         let t = Instant::now();
         p = circ.advance(k * DT_NS, DT_NS, &q).unwrap();
         out.push(t.elapsed().as_secs_f64() * 1e6);

@@ -47,19 +47,23 @@ impl Outflow {
 
 impl cusp::coupling::Domain for Outflow {
     type State = f64;
+    type Report = ();
+    type Fail = cusp::Error;
     fn ports(&self) -> &[lpn::PortInfo] {
         &self.ports
     }
-    fn step(&mut self, _t: i64, dt_ns: i64, p: &[f64]) -> cusp::error::Result<Vec<f64>> {
+    fn step(&mut self, _t: i64, dt_ns: i64, p: &[f64], flows: &mut [f64]) -> cusp::error::Result<()> {
         let dt = dt_ns as f64 * 1e-9;
         self.q = (self.q + dt / self.l * (self.p_in - p[0])) / (1.0 + dt * self.r / self.l);
-        Ok(vec![self.q])
+        flows[0] = self.q;
+        Ok(())
     }
-    fn save(&self) -> f64 {
+    fn save(&mut self) -> f64 {
         self.q
     }
-    fn restore(&mut self, s: &f64) {
+    fn restore(&mut self, s: &f64) -> cusp::error::Result<()> {
         self.q = *s;
+        Ok(())
     }
 }
 

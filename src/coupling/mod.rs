@@ -22,13 +22,14 @@ pub mod remote;
 pub mod replay;
 pub mod scheme;
 pub mod serve;
+pub mod stand_in;
 
 #[cfg(feature = "bus")]
 pub mod bus;
 
 pub use recorder::{read_recording, Recorder, RecorderOptions, Recording};
 pub use remote::{Exchange, Loopback, Remote};
-pub use scheme::{Domain, Implicit, Relaxation, Scheme, Schedule};
+pub use scheme::{drive, Control, Coupled, Coupler, Domain, Implicit, Relaxation, Scheme, Schedule, Stepped};
 pub use serve::Server;
 
 use crate::error::{Error, Result};

@@ -27,17 +27,32 @@
 use crate::error::{Error, Result};
 use lpn::{Circulation, PortInfo};
 
-/// The 3D side as the coupling sees it.
+/// The 3D side as the coupling sees it: given the pressures on its ports it advances one step
+/// and gives the port flows over that step, and it can save and restore its state (the
+/// implicit scheme's tries, the time-step policy's rollbacks). The 3D assembly
+/// (`scene::fsi::Assembly`) is one; the tube stand-in below and the tests' are others.
 pub trait Domain {
-    /// A copy of the 3D state, for rollback in the implicit scheme.
+    /// A copy of the state, for rollback.
     type State;
-    /// The domain's boundaries, matched to the circulation's ports by name.
+    /// What one try of a step reports (the 3D side: phase times, solver counts); `()` for
+    /// stand-ins.
+    type Report;
+    /// How a step fails; the coupling's own errors (diverged exchange, unconverged fixed
+    /// point, the circulation's errors) convert into it.
+    type Fail: From<Error>;
+    /// The boundaries, matched to the circulation's ports by name and kind.
     fn ports(&self) -> &[PortInfo];
     /// Advance one step from `t_ns` by `dt_ns` with the given boundary pressures (dyn/cm², in
-    /// the order of [`Domain::ports`]); return the port flows over the step (ml/s).
-    fn step(&mut self, t_ns: i64, dt_ns: i64, pressures: &[f64]) -> Result<Vec<f64>>;
-    fn save(&self) -> Self::State;
-    fn restore(&mut self, state: &Self::State);
+    /// the order of [`Domain::ports`]); write the port flows over the step (ml/s, same order)
+    /// to `flows`.
+    fn step(&mut self, t_ns: i64, dt_ns: i64, pressures: &[f64], flows: &mut [f64]) -> std::result::Result<Self::Report, Self::Fail>;
+    fn save(&mut self) -> Self::State;
+    /// [`Domain::save`] into an earlier copy, reusing its buffers.
+    fn save_into(&mut self, state: &mut Self::State) -> std::result::Result<(), Self::Fail> {
+        *state = self.save();
+        Ok(())
+    }
+    fn restore(&mut self, state: &Self::State) -> std::result::Result<(), Self::Fail>;
 }
 
 /// Which scheme, with its parameters.
@@ -226,135 +241,191 @@ pub fn no_rollback_text(e: &lpn::LpnError) -> String {
     }
 }
 
-/// Run `schedule` with `scheme`, calling `observe` after every step.
-pub fn run<D: Domain>(
+/// The state of a coupled run between steps, in the circulation's port order: steps taken, the
+/// time reached, the pressures the circulation last returned (those the next step sees) and
+/// the flows of the last step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Coupled {
+    pub step: u64,
+    pub t_ns: i64,
+    pub pressures: Vec<f64>,
+    pub flows: Vec<f64>,
+}
+
+/// One accepted step: the report of its last try and how many tries it took.
+#[derive(Debug)]
+pub struct Stepped<R> {
+    pub report: R,
+    pub iterations: usize,
+}
+
+/// What a run does around the coupling's steps: when to step and by how much, what to record
+/// after each, what to do when one fails. The tube runs of [`run`] use a fixed schedule; the 3D
+/// run (`scene::fsi`) its time-step policy, rollback snapshots, tables, checkpoints and
+/// progress — each an observer of the same loop, [`drive`].
+pub trait Control<D: Domain> {
+    /// Before the step from `s`: its Δt (ns), or `None` to stop. It may act on both sides
+    /// first (a rollback snapshot, a prescribed motion, a re-estimate of Δt).
+    fn next(&mut self, d: &mut D, circ: &mut dyn Circulation, s: &Coupled) -> std::result::Result<Option<i64>, D::Fail>;
+    /// After every try of a step (the implicit scheme tries until its fixed point converges).
+    fn tried(&mut self, _report: &D::Report) {}
+    /// After every message to the circulation (advance, save, restore): the exchanges.
+    fn exchanged(&mut self) {}
+    /// The step was accepted; `s` is the state after it.
+    fn accepted(&mut self, d: &mut D, circ: &mut dyn Circulation, s: &Coupled, step: &Stepped<D::Report>) -> std::result::Result<(), D::Fail>;
+    /// The step of `dt_ns` from `s` failed with `e`: put both sides and `s` back to a state
+    /// the loop continues from (a rollback) and return `Ok`, or return the error to stop.
+    fn failed(&mut self, _d: &mut D, _circ: &mut dyn Circulation, _s: &mut Coupled, _dt_ns: i64, e: D::Fail) -> std::result::Result<(), D::Fail> {
+        Err(e)
+    }
+}
+
+/// The scheme of one run between a circulation and a domain: the port map (circulation port i
+/// is the domain's boundary `perm[i]`), the buffers in the domain's order, and the domain's
+/// snapshot kept from step to step by the implicit scheme.
+pub struct Coupler<D: Domain> {
+    scheme: Scheme,
+    ports: Vec<PortInfo>,
+    perm: Vec<usize>,
+    p_dom: Vec<f64>,
+    q_dom: Vec<f64>,
+    snapshot: Option<D::State>,
+}
+
+impl<D: Domain> Coupler<D> {
+    /// Refuses a scheme the circulation cannot follow ([`check_scheme`]) and ports that do not
+    /// match by name and kind.
+    pub fn new(circ: &dyn Circulation, domain: &D, scheme: Scheme) -> Result<Coupler<D>> {
+        check_scheme(circ, scheme)?;
+        let ports = circ.ports().to_vec();
+        let perm = port_map(&ports, domain.ports())?;
+        let n = ports.len();
+        Ok(Coupler { scheme, ports, perm, p_dom: vec![0.0; n], q_dom: vec![0.0; n], snapshot: None })
+    }
+
+    /// The circulation's ports, in the order of every pressure and flow vector.
+    pub fn ports(&self) -> &[PortInfo] {
+        &self.ports
+    }
+
+    /// `perm()[i]`: the domain's boundary that circulation port i is.
+    pub fn perm(&self) -> &[usize] {
+        &self.perm
+    }
+
+    /// One step of `dt_ns` from `s.t_ns`: the explicit exchange, or the implicit fixed point
+    /// with both sides rolled back between tries. `s.pressures` and `s.flows` are updated,
+    /// `s.step` and `s.t_ns` are not (the caller advances them when it accepts the step).
+    pub fn step<C: Control<D> + ?Sized>(&mut self, circ: &mut dyn Circulation, domain: &mut D, s: &mut Coupled, dt_ns: i64, ctl: &mut C) -> std::result::Result<Stepped<D::Report>, D::Fail> {
+        let (k, t) = (s.step + 1, s.t_ns);
+        match self.scheme {
+            Scheme::Explicit => {
+                let report = self.try_step(domain, k, t, dt_ns, &s.pressures, &mut s.flows, ctl)?;
+                s.pressures = circ.advance(t, dt_ns, &s.flows).map_err(Error::from)?;
+                ctl.exchanged();
+                check_finite("pressure", k, &self.ports, &s.pressures)?;
+                Ok(Stepped { report, iterations: 1 })
+            }
+            Scheme::Implicit(opts) => {
+                let snap_c = circ.save();
+                ctl.exchanged();
+                match self.snapshot.as_mut() {
+                    Some(st) => domain.save_into(st)?,
+                    None => self.snapshot = Some(domain.save()),
+                }
+                let mut guess = s.pressures.clone();
+                let mut fp = FixedPoint::new(opts);
+                loop {
+                    let report = self.try_step(domain, k, t, dt_ns, &guess, &mut s.flows, ctl)?;
+                    let p_new = circ.advance(t, dt_ns, &s.flows).map_err(Error::from)?;
+                    ctl.exchanged();
+                    check_finite("pressure", k, &self.ports, &p_new)?;
+                    if fp.converged(&mut guess, &p_new, k, t)? {
+                        s.pressures = p_new;
+                        return Ok(Stepped { report, iterations: fp.iterations });
+                    }
+                    circ.restore(&snap_c).map_err(Error::from)?;
+                    ctl.exchanged();
+                    if let Some(st) = self.snapshot.as_ref() {
+                        domain.restore(st)?;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The domain's step with `pressures` (circulation order); its flows into `flows`.
+    #[allow(clippy::too_many_arguments)]
+    fn try_step<C: Control<D> + ?Sized>(&mut self, domain: &mut D, k: u64, t: i64, dt_ns: i64, pressures: &[f64], flows: &mut [f64], ctl: &mut C) -> std::result::Result<D::Report, D::Fail> {
+        for (i, &j) in self.perm.iter().enumerate() {
+            self.p_dom[j] = pressures[i];
+        }
+        let report = domain.step(t, dt_ns, &self.p_dom, &mut self.q_dom)?;
+        ctl.tried(&report);
+        for (i, &j) in self.perm.iter().enumerate() {
+            flows[i] = self.q_dom[j];
+        }
+        check_finite("flow", k, &self.ports, flows)?;
+        Ok(report)
+    }
+}
+
+/// The one coupling loop: from `s` (the circulation initialised or restored, the domain in the
+/// matching state), step while `ctl` gives a Δt; after each accepted step `ctl` observes it,
+/// after a failed one `ctl` rolls back or stops the run.
+pub fn drive<D: Domain, C: Control<D> + ?Sized>(circ: &mut dyn Circulation, domain: &mut D, coupler: &mut Coupler<D>, s: &mut Coupled, ctl: &mut C) -> std::result::Result<(), D::Fail> {
+    while let Some(dt_ns) = ctl.next(domain, circ, s)? {
+        if dt_ns <= 0 {
+            return Err(Error::Coupling(format!("dt must be positive, got {dt_ns} ns")).into());
+        }
+        match coupler.step(circ, domain, s, dt_ns, ctl) {
+            Ok(stepped) => {
+                s.step += 1;
+                s.t_ns += dt_ns;
+                ctl.accepted(domain, circ, s, &stepped)?;
+            }
+            Err(e) => ctl.failed(domain, circ, s, dt_ns, e)?,
+        }
+    }
+    Ok(())
+}
+
+/// Run `schedule` with `scheme`, calling `observe` after every step: [`drive`] with a fixed
+/// schedule, from the circulation initialised at `schedule.t0_ns`.
+pub fn run<D: Domain<Fail = Error>>(
     circ: &mut dyn Circulation,
     domain: &mut D,
     scheme: Scheme,
     schedule: Schedule,
-    mut observe: impl FnMut(&StepResult) -> Result<()>,
+    observe: impl FnMut(&StepResult) -> Result<()>,
 ) -> Result<RunSummary> {
     if schedule.dt_ns <= 0 {
         return Err(Error::Coupling(format!("dt must be positive, got {} ns", schedule.dt_ns)));
     }
-    check_scheme(circ, scheme)?;
-    let cports = circ.ports().to_vec();
-    let perm = port_map(&cports, domain.ports())?;
-    let n = cports.len();
-    let to_dom = |c: &[f64], d: &mut [f64]| {
-        for i in 0..n {
-            d[perm[i]] = c[i];
-        }
-    };
-    let to_circ = |d: &[f64], c: &mut [f64]| {
-        for i in 0..n {
-            c[i] = d[perm[i]];
-        }
-    };
-    let mut p = circ.initialize(schedule.t0_ns)?;
-    check_finite("initial pressure", 0, &cports, &p)?;
-    let mut p_dom = vec![0.0; n];
-    let mut q_circ = vec![0.0; n];
-    let mut total = 0u64;
-    let mut worst = 0usize;
-    for k in 1..=schedule.steps {
-        let t = schedule.t0_ns + (k as i64 - 1) * schedule.dt_ns;
-        let iterations = match scheme {
-            Scheme::Explicit => {
-                to_dom(&p, &mut p_dom);
-                let q = domain.step(t, schedule.dt_ns, &p_dom)?;
-                to_circ(&q, &mut q_circ);
-                check_finite("flow", k, &cports, &q_circ)?;
-                p = circ.advance(t, schedule.dt_ns, &q_circ)?;
-                1
-            }
-            Scheme::Implicit(opts) => {
-                let snap_c = circ.save();
-                let snap_d = domain.save();
-                let mut guess = p.clone();
-                let mut fp = FixedPoint::new(opts);
-                loop {
-                    to_dom(&guess, &mut p_dom);
-                    let q = domain.step(t, schedule.dt_ns, &p_dom)?;
-                    to_circ(&q, &mut q_circ);
-                    check_finite("flow", k, &cports, &q_circ)?;
-                    let p_new = circ.advance(t, schedule.dt_ns, &q_circ)?;
-                    check_finite("pressure", k, &cports, &p_new)?;
-                    if fp.converged(&mut guess, &p_new, k, t)? {
-                        p = p_new;
-                        break;
-                    }
-                    circ.restore(&snap_c)?;
-                    domain.restore(&snap_d);
-                }
-                fp.iterations
-            }
-        };
-        check_finite("pressure", k, &cports, &p)?;
-        total += iterations as u64;
-        worst = worst.max(iterations);
-        observe(&StepResult { step: k, t_ns: t + schedule.dt_ns, flows: &q_circ, pressures: &p, iterations })?;
+    let mut coupler = Coupler::new(circ, domain, scheme)?;
+    let p = circ.initialize(schedule.t0_ns)?;
+    check_finite("initial pressure", 0, coupler.ports(), &p)?;
+    let n = p.len();
+    let mut s = Coupled { step: 0, t_ns: schedule.t0_ns, pressures: p, flows: vec![0.0; n] };
+    struct Fixed<F> {
+        schedule: Schedule,
+        observe: F,
+        total: u64,
+        worst: usize,
     }
-    Ok(RunSummary { steps: schedule.steps, total_iterations: total, max_iterations: worst, pressures: p })
-}
-
-/// A stand-in for the 3D side: a rigid tube with a diode-like valve between an inlet and an
-/// outlet port, `L dQ/dt + (R + R_valve) Q = P_in − P_out`, advanced by backward Euler.
-/// `R_valve` is `r_open` while P_in > P_out or Q > 0, `r_closed` otherwise. Both ports carry the
-/// same flow Q (incompressible; positive forward at inlet and outlet).
-#[derive(Debug, Clone)]
-pub struct TubeStandIn {
-    ports: Vec<PortInfo>,
-    /// Inertance, g/cm⁴.
-    pub inertance: f64,
-    /// Resistance of the tube, dyn·s/cm⁵.
-    pub resistance: f64,
-    pub r_open: f64,
-    pub r_closed: f64,
-    /// Flow, ml/s.
-    pub q: f64,
-}
-
-impl TubeStandIn {
-    pub fn new(inlet: &str, outlet: &str, inertance: f64, resistance: f64) -> TubeStandIn {
-        TubeStandIn {
-            ports: vec![
-                PortInfo { name: inlet.into(), kind: lpn::PortKind::Inlet },
-                PortInfo { name: outlet.into(), kind: lpn::PortKind::Outlet },
-            ],
-            inertance,
-            resistance,
-            r_open: 0.0,
-            r_closed: 0.0,
-            q: 0.0,
+    impl<D: Domain<Fail = Error>, F: FnMut(&StepResult) -> Result<()>> Control<D> for Fixed<F> {
+        fn next(&mut self, _: &mut D, _: &mut dyn Circulation, s: &Coupled) -> Result<Option<i64>> {
+            Ok((s.step < self.schedule.steps).then_some(self.schedule.dt_ns))
+        }
+        fn accepted(&mut self, _: &mut D, _: &mut dyn Circulation, s: &Coupled, st: &Stepped<D::Report>) -> Result<()> {
+            self.total += st.iterations as u64;
+            self.worst = self.worst.max(st.iterations);
+            (self.observe)(&StepResult { step: s.step, t_ns: s.t_ns, flows: &s.flows, pressures: &s.pressures, iterations: st.iterations })
         }
     }
-
-    /// With a diode-like valve (`r_open` forward, `r_closed` backward).
-    pub fn with_valve(mut self, r_open: f64, r_closed: f64) -> TubeStandIn {
-        self.r_open = r_open;
-        self.r_closed = r_closed;
-        self
-    }
+    let mut ctl = Fixed { schedule, observe, total: 0, worst: 0 };
+    drive(circ, domain, &mut coupler, &mut s, &mut ctl)?;
+    Ok(RunSummary { steps: schedule.steps, total_iterations: ctl.total, max_iterations: ctl.worst, pressures: s.pressures })
 }
 
-impl Domain for TubeStandIn {
-    type State = f64;
-    fn ports(&self) -> &[PortInfo] {
-        &self.ports
-    }
-    fn step(&mut self, _t_ns: i64, dt_ns: i64, p: &[f64]) -> Result<Vec<f64>> {
-        let dt = lpn::units::ns_to_s(dt_ns);
-        let dp = p[0] - p[1];
-        let rv = if dp > 0.0 || self.q > 0.0 { self.r_open } else { self.r_closed };
-        let l = self.inertance;
-        self.q = (self.q + dt / l * dp) / (1.0 + dt * (self.resistance + rv) / l);
-        Ok(vec![self.q, self.q])
-    }
-    fn save(&self) -> f64 {
-        self.q
-    }
-    fn restore(&mut self, s: &f64) {
-        self.q = *s;
-    }
-}
+pub use super::stand_in::TubeStandIn;

@@ -297,7 +297,7 @@ impl fsi::Scene3d for AortaScene {
         let interior = lumen.mask.interior();
         let ib = fsi::immerse(grid, boundary, &self.fluid, Penalties::paper(), Some(&interior), &structures)?;
         let valve_ring = Some(Slice::valve_ring(&placement, valve::skeleton::RADIUS, 0.5 * dx)?);
-        Ok(Assembly { name: self.name.clone(), ib, probes, slices, valve_ring, built, prescribed: None })
+        Ok(Assembly::new(self.name.clone(), ib, probes, slices, valve_ring, built))
     }
 }
 

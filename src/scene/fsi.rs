@@ -41,7 +41,7 @@
 //! diastolic / mean pressure from the P_Ao probe. Metrics: I1, I2, IR on the slices with U_T
 //! formed at the end (`metrics::slice`).
 
-use crate::coupling::scheme::{FixedPoint, Implicit, Scheme};
+use crate::coupling::scheme::{Coupled, Coupler, Domain, Implicit, Scheme, Stepped};
 use crate::error::{Error, Result};
 use crate::fluid::{f64_view, FluidSolver, Penalties, Real};
 use crate::grid::Grid;
@@ -75,6 +75,16 @@ pub struct Assembly<T: Real = f64> {
     /// time alone, not accumulate: a rollback repeats steps and a resumed run calls it first
     /// at the checkpoint's time. None for the shipped scenes.
     pub prescribed: Option<Prescribed>,
+    /// The fluid's ports (name, kind), in its order: the boundaries the coupling sees.
+    ports: Vec<PortInfo>,
+}
+
+impl<T: Real> Assembly<T> {
+    /// An assembly of these parts, with no prescribed change.
+    pub fn new(name: String, ib: IbSystem<T>, probes: Vec<(String, [f64; 3])>, slices: Vec<Slice>, valve_ring: Option<Slice>, built: Vec<String>) -> Assembly<T> {
+        let ports = ib.fluid().ports().into_iter().map(|(name, kind)| PortInfo { name, kind }).collect();
+        Assembly { name, ib, probes, slices, valve_ring, built, prescribed: None, ports }
+    }
 }
 
 /// [`Assembly::prescribed`].
@@ -472,26 +482,6 @@ impl Excursions {
     }
 }
 
-/// Map circulation port i → fluid port index, by name and kind.
-fn port_map(circ: &[PortInfo], fluid: &[(String, lpn::PortKind)]) -> Result<Vec<usize>> {
-    let names = fluid.iter().map(|(n, _)| n.as_str()).collect::<Vec<_>>().join(", ");
-    if circ.len() != fluid.len() {
-        return Err(Error::Coupling(format!("the circulation has {} ports, the 3D side [{names}]", circ.len())));
-    }
-    circ.iter()
-        .map(|c| {
-            let j = fluid
-                .iter()
-                .position(|(n, _)| *n == c.name)
-                .ok_or_else(|| Error::Coupling(format!("the circulation's port `{}` has no 3D boundary; the 3D side has [{names}]", c.name)))?;
-            if fluid[j].1 != c.kind {
-                return Err(Error::Coupling(format!("port `{}` is {:?} in the circulation but {:?} on the 3D side", c.name, c.kind, fluid[j].1)));
-            }
-            Ok(j)
-        })
-        .collect()
-}
-
 /// The time step of `opts.dt` for this assembly, with the limits behind it when automatic
 /// (`scene::stability::auto_dt_with`, the one implementation of `dt = "auto"`).
 pub fn choose_dt<T: Real>(a: &mut Assembly<T>, dt: DtChoice) -> Result<DtChosen> {
@@ -666,9 +656,19 @@ fn write_snapshot<T: Real>(a: &Assembly<T>, stem: &Path) -> Result<[PathBuf; 2]>
 
 /// A step that failed: by its instability detector (`ib::IbError::is_instability`, which the
 /// time-step policy answers with a rollback) or otherwise (which stops the run).
-enum Failed {
+pub enum Failed {
     Unstable(Box<crate::ib::IbError>),
     Other(Error),
+}
+
+impl Failed {
+    /// The error a run stops with (an instability the time-step policy could not answer).
+    fn into_error(self) -> Error {
+        match self {
+            Failed::Unstable(e) => (*e).into(),
+            Failed::Other(e) => e,
+        }
+    }
 }
 
 impl From<crate::ib::IbError> for Failed {
@@ -754,6 +754,297 @@ fn rewind<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, ck: &Checkpo
     Ok(())
 }
 
+/// The VTK times of `opts` not yet written at `t` (ns) with the policy's Δt `d` (ns) then, the
+/// next one last.
+fn vtk_after(opts: &RunOptions, t: i64, d: i64, fresh: bool) -> Vec<f64> {
+    let mut v: Vec<f64> = opts.vtk_times.iter().copied().filter(|&tv| fresh || (t as f64 * 1e-9) < tv - 0.5 * d as f64 * 1e-9).collect();
+    v.sort_by(|x, y| x.total_cmp(y));
+    v.reverse();
+    v
+}
+
+/// The 3D side of the coupling: the port pressures set on the fluid, one IB step
+/// (`ib::IbSystem::step`), the port flows of u^{n+1}. Its state is the fluid's and the
+/// markers' (`ib::IbState`); a step fails as [`Failed`].
+impl<T: Real> Domain for Assembly<T> {
+    type State = crate::ib::IbState<T>;
+    type Report = crate::ib::IbStepReport;
+    type Fail = Failed;
+    fn ports(&self) -> &[PortInfo] {
+        &self.ports
+    }
+    fn step(&mut self, _t_ns: i64, dt_ns: i64, pressures: &[f64], flows: &mut [f64]) -> std::result::Result<Self::Report, Failed> {
+        for (i, &p) in pressures.iter().enumerate() {
+            self.ib.try_set_port_pressure(i, p).map_err(Error::from)?;
+        }
+        let rep = self.ib.step(dt_ns as f64 * 1e-9)?;
+        flows.copy_from_slice(&self.ib.fluid().port_flows());
+        Ok(rep)
+    }
+    fn save(&mut self) -> Self::State {
+        self.ib.save()
+    }
+    fn save_into(&mut self, state: &mut Self::State) -> std::result::Result<(), Failed> {
+        Ok(self.ib.save_into(state)?)
+    }
+    fn restore(&mut self, state: &Self::State) -> std::result::Result<(), Failed> {
+        Ok(self.ib.restore(state)?)
+    }
+}
+
+/// What a 3D run does around the coupling's steps ([`crate::coupling::Control`]): the time-step
+/// policy (Δt, re-estimates, rollback snapshots and rollbacks), the tables and slice metrics,
+/// VTK snapshots, checkpoints and the progress line — and the books the summary is made from.
+struct Run3d<'r> {
+    opts: &'r RunOptions,
+    settings: PolicySettings,
+    identity: Identity,
+    out: Option<&'r Path>,
+    ck_path: Option<PathBuf>,
+    rows: Rows,
+    books: Books,
+    policy: DtPolicy,
+    /// The state a rollback returns to (`scene::dt_policy`).
+    snapshot: Option<Rewind>,
+    /// The files written so far (a rollback cuts the list back).
+    files: Vec<PathBuf>,
+    vtk_left: Vec<f64>,
+    /// The final checkpoint was written before a shortened last step (see [`Run3d::next`]).
+    final_written: bool,
+    /// The step under way is the run's last.
+    last: bool,
+    step_ns: i64,
+    max_steps: u64,
+    t0_ns: i64,
+    t_end_ns: i64,
+    wall0: Instant,
+    loop0: Instant,
+    wall_before: f64,
+    loop_before: f64,
+    last_print: Instant,
+    last_checkpoint: Instant,
+}
+
+impl Run3d<'_> {
+    /// The run's state after `s` as a checkpoint (the one description of it, for a file and
+    /// for a rollback): the circulation's snapshot taken (one exchange), except for a rollback
+    /// snapshot at t = 0, which a rollback reaches by initialising again.
+    fn take<T: Real>(&mut self, a: &mut Assembly<T>, circ: &mut dyn Circulation, s: &Coupled, for_file: bool) -> Result<Checkpoint> {
+        let snap = if for_file || s.t_ns > 0 {
+            let c = circ.save();
+            self.books.exchanges += 1;
+            if c.model.is_empty() && c.values.is_empty() {
+                return Err(Error::Coupling(format!("the circulation gave no snapshot of its state after step {}", s.step)));
+            }
+            c
+        } else {
+            lpn::Snapshot { model: String::new(), t_ns: 0, step: 0, values: Vec::new() }
+        };
+        let st = a.ib.save();
+        let mut e = crate::persist::Enc::default();
+        IbSystem::encode_state(&st, &mut e);
+        Ok(Checkpoint {
+            identity: self.identity.clone(),
+            step: s.step,
+            t_ns: s.t_ns,
+            state: e.buf,
+            circulation: snap,
+            pressures: s.pressures.clone(),
+            flows: s.flows.clone(),
+            books: self.books.clone(),
+            policy: self.policy.clone(),
+            csv_bytes: self.rows.csv.as_ref().map_or(0, CsvWriter::bytes),
+            slice_csv_bytes: self.rows.slice_csv.as_ref().map_or(0, CsvWriter::bytes),
+            rollback: None,
+        })
+    }
+
+    /// Write a checkpoint of `s`: tables flushed, the recording made durable, the state taken,
+    /// then the file replaced atomically; it carries the rollback snapshot when that is older.
+    fn checkpoint<T: Real>(&mut self, a: &mut Assembly<T>, circ: &mut dyn Circulation, s: &Coupled) -> Result<()> {
+        let Some(path) = self.ck_path.clone() else { return Ok(()) };
+        self.rows.flush()?;
+        circ.flush()?;
+        let mut ck = self.take(a, circ, s, true)?;
+        ck.books.wall_seconds = self.wall_before + self.wall0.elapsed().as_secs_f64();
+        ck.books.loop_seconds = self.loop_before + self.loop0.elapsed().as_secs_f64();
+        // The snapshot goes into the file by move and comes back after it: one copy of the 3D
+        // state in memory is enough (`scene::budget` counts it once).
+        let nested = self.snapshot.take_if(|r| r.ck.step != s.step);
+        let files = nested.as_ref().map_or(0, |r| r.files);
+        ck.rollback = nested.map(|r| Box::new(r.ck));
+        let written = ck.write(&path);
+        if let Some(r) = ck.rollback.take() {
+            self.snapshot = Some(Rewind { ck: *r, files });
+        }
+        self.last_checkpoint = Instant::now();
+        written
+    }
+
+    /// After the loop: the final checkpoint, unless it was written before a shortened last step.
+    fn finish<T: Real>(&mut self, a: &mut Assembly<T>, circ: &mut dyn Circulation, s: &Coupled) -> Result<()> {
+        if self.opts.checkpoint_every.is_some() {
+            if !self.final_written {
+                self.checkpoint(a, circ, s)?;
+            }
+            if let Some(f) = &self.ck_path {
+                self.files.push(f.clone());
+            }
+        }
+        Ok(())
+    }
+
+    /// The progress line on stderr, at most once a second and after the last step.
+    fn progress(&mut self, s: &Coupled) {
+        if !(self.opts.progress && (self.last_print.elapsed().as_secs_f64() > 1.0 || self.last)) {
+            return;
+        }
+        self.last_print = Instant::now();
+        let (t_ns, t_end_ns) = (s.t_ns, self.t_end_ns);
+        let frac = t_ns as f64 / t_end_ns.max(1) as f64;
+        let el = self.wall0.elapsed().as_secs_f64();
+        // The ETA from this segment's rate (a resumed run started at t0).
+        let seg = (t_ns - self.t0_ns) as f64 / (t_end_ns - self.t0_ns).max(1) as f64;
+        let eta = if seg > 0.0 { el * (1.0 - seg) / seg } else { 0.0 };
+        let w = 30usize;
+        let done = ((frac * w as f64) as usize).min(w);
+        let bar: String = "#".repeat(done) + &"-".repeat(w - done);
+        let (p, q, i_lv, i_ao) = (&s.pressures, &s.flows, self.rows.i_lv, self.rows.i_ao);
+        let mut e = std::io::stderr().lock();
+        let _ = write!(
+            e,
+            "\r[{bar}] {:5.1}% t = {:.4} s / {:.4} s  step {}  Δt {:.3e} s  P_LV {:.1} P_Ao {:.1} mmHg  Q {:.1} ml/s  elapsed {:.0} s  ETA {:.0} s   ",
+            100.0 * frac,
+            t_ns as f64 * 1e-9,
+            t_end_ns as f64 * 1e-9,
+            s.step,
+            self.step_ns as f64 * 1e-9,
+            p[i_lv] / MMHG,
+            p[i_ao] / MMHG,
+            q[i_lv],
+            el,
+            eta
+        );
+        if self.last {
+            let _ = writeln!(e);
+        }
+    }
+}
+
+impl<T: Real> crate::coupling::Control<Assembly<T>> for Run3d<'_> {
+    fn next(&mut self, a: &mut Assembly<T>, circ: &mut dyn Circulation, s: &Coupled) -> std::result::Result<Option<i64>, Failed> {
+        let (n, t_ns) = (s.step, s.t_ns);
+        if n >= self.max_steps || t_ns >= self.t_end_ns {
+            return Ok(None);
+        }
+        // The rollback snapshot every K steps.
+        if n % self.settings.snapshot_every == 0 && self.snapshot.as_ref().is_none_or(|r| r.ck.step != n) {
+            let w = Instant::now();
+            // The old one goes first: at most one is held beside the copy being taken.
+            drop(self.snapshot.take());
+            let ck = self.take(a, circ, s, false)?;
+            self.snapshot = Some(Rewind { ck, files: self.files.len() });
+            self.policy.snapshots += 1;
+            self.policy.snapshot_seconds += w.elapsed().as_secs_f64();
+        }
+        if let Some(change) = a.prescribed.as_mut() {
+            change(t_ns, a.ib.model_mut())?;
+        }
+        if self.policy.reestimate_due(&self.settings, n) {
+            if let Err(e) = self.policy.reestimate(&self.settings, &mut a.ib, n, t_ns) {
+                return Err(with_policy_note(e, &self.policy, &self.settings, false).into());
+            }
+        }
+        let step_ns = self.policy.step_ns(t_ns, self.t_end_ns);
+        self.step_ns = step_ns;
+        self.last = n + 1 >= self.max_steps || t_ns + step_ns >= self.t_end_ns;
+        // A last step shortened to land on the end: the final checkpoint holds the state
+        // before it, so a resume with more beats takes the full step an uninterrupted longer
+        // run takes (and a resume of this run repeats the short one).
+        if step_ns < self.policy.dt_ns && self.opts.checkpoint_every.is_some() {
+            self.checkpoint(a, circ, s)?;
+            self.final_written = true;
+        }
+        Ok(Some(step_ns))
+    }
+
+    fn tried(&mut self, rep: &crate::ib::IbStepReport) {
+        self.books.times.add(&rep.times);
+        self.books.pressure.add(rep);
+    }
+
+    fn exchanged(&mut self) {
+        self.books.exchanges += 1;
+    }
+
+    fn accepted(&mut self, a: &mut Assembly<T>, circ: &mut dyn Circulation, s: &Coupled, st: &Stepped<crate::ib::IbStepReport>) -> std::result::Result<(), Failed> {
+        let books = &mut self.books;
+        books.tries += st.iterations as u64;
+        if let Scheme::Implicit(_) = self.opts.coupling {
+            books.max_tries = books.max_tries.max(st.iterations);
+        }
+        let rep = &st.report;
+        books.max_u = books.max_u.max(rep.fluid.max_velocity);
+        books.last_step = (rep.fluid.max_velocity, rep.fluid.poisson.iterations);
+        let t1 = s.t_ns;
+        books.beats.push(t1, s.flows[self.rows.i_lv]).map_err(Error::from)?;
+        // Rows on their spacing only; the run's last state gets its rows after the loop, after
+        // the final checkpoint (a resumed or extended run then continues the regular rows).
+        let want_row = s.step % self.opts.every == 0;
+        let want_metrics = !a.slices.is_empty() && s.step % self.opts.metrics_every == 0;
+        let step = books.last_step;
+        self.rows.emit(a, books, &s.pressures, &s.flows, step, t1, want_row, want_metrics)?;
+        let dt_s = self.step_ns as f64 * 1e-9;
+        if let (Some(o), Some(&tv)) = (self.out, self.vtk_left.last()) {
+            if t1 as f64 * 1e-9 >= tv - 0.5 * dt_s {
+                self.vtk_left.pop();
+                let stem = o.join(format!("snapshot_t{:.4}", tv));
+                self.files.extend(write_snapshot(a, &stem)?);
+            }
+        }
+        self.policy.accepted(&self.settings);
+        if let Some(every) = self.opts.checkpoint_every {
+            if !self.last && self.last_checkpoint.elapsed().as_secs_f64() >= every {
+                self.checkpoint(a, circ, s)?;
+            }
+        }
+        self.progress(s);
+        Ok(())
+    }
+
+    fn failed(&mut self, a: &mut Assembly<T>, circ: &mut dyn Circulation, s: &mut Coupled, step_ns: i64, e: Failed) -> std::result::Result<(), Failed> {
+        let e = match e {
+            Failed::Other(e) => return Err(Failed::Other(e)),
+            Failed::Unstable(e) => e,
+        };
+        let why = dt_policy::short_reason(&e);
+        let back = match self.snapshot.as_ref() {
+            Some(r) => self.policy.rollback(&self.settings, &r.ck.policy, step_ns, s.t_ns, s.step + 1, r.ck.t_ns, r.ck.step, why.clone()).map(|new| (new, r)),
+            None => None,
+        };
+        let Some((new, r)) = back else {
+            let e = dump_failure(a, *e, self.out);
+            return Err(with_policy_note(e, &self.policy, &self.settings, true).into());
+        };
+        eprintln!(
+            "time step: instability at t = {:.6} s (step {}): {why}; back to t = {:.6} s (step {}), Δt {:.4e} → {:.4e} s (rollback {})",
+            s.t_ns as f64 * 1e-9,
+            s.step + 1,
+            r.ck.t_ns as f64 * 1e-9,
+            r.ck.step,
+            step_ns as f64 * 1e-9,
+            new as f64 * 1e-9,
+            self.policy.rollbacks.len()
+        );
+        rewind(a, circ, &r.ck, &mut self.books, &mut self.rows, &mut s.pressures, &mut s.flows)?;
+        self.files.truncate(r.files);
+        (s.step, s.t_ns) = (r.ck.step, r.ck.t_ns);
+        self.vtk_left = vtk_after(self.opts, s.t_ns, r.ck.policy.dt_ns, s.t_ns == 0);
+        self.final_written = false;
+        Ok(())
+    }
+}
+
 /// Run the assembly coupled to `circ` (module doc); writes outputs under `out` if given.
 pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>) -> Result<FsiSummary> {
     run_from(a, circ, opts, out, None)
@@ -763,7 +1054,8 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
 /// assembly must be freshly built and `circ` not yet initialised. Writes checkpoints to
 /// `<out>/checkpoint.bin` when `opts.checkpoint_every` is set. Δt follows the time-step policy
 /// (`scene::dt_policy`): re-estimated, rolled back and retried when the step's instability
-/// detector fires, and shortened at the end so the run stops exactly at beats · period.
+/// detector fires, and shortened at the end so the run stops exactly at beats · period. The
+/// steps are the coupling's ([`crate::coupling::drive`]); this run's [`Run3d`] observes them.
 pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>, resume: Option<Checkpoint>) -> Result<FsiSummary> {
     let wall0 = Instant::now();
     let fingerprint = fingerprint(a);
@@ -787,9 +1079,8 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     let period_ns = (opts.period * 1e9).round() as i64;
     let t_end_ns = (opts.beats * opts.period * 1e9).round() as i64;
     let max_steps = opts.max_steps.unwrap_or(u64::MAX);
-    let fports = a.ib.fluid().ports();
-    let map = port_map(circ.ports(), &fports)?;
-    let cports: Vec<PortInfo> = circ.ports().to_vec();
+    let mut coupler = Coupler::new(circ, a, opts.coupling)?;
+    let cports: Vec<PortInfo> = coupler.ports().to_vec();
     let i_lv = cports.iter().position(|p| p.kind == lpn::PortKind::Inlet).unwrap_or(0);
     let i_ao = cports.iter().position(|p| p.kind == lpn::PortKind::Outlet).unwrap_or(cports.len().saturating_sub(1));
     let identity = Identity {
@@ -811,7 +1102,6 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     if let Some(o) = out {
         std::fs::create_dir_all(o).map_err(|e| out_err(o, e))?;
     }
-    let mut files = Vec::new();
     let mut cols: Vec<String> = vec!["t_s".into()];
     for p in &cports {
         cols.push(format!("p_{}_mmHg", p.name));
@@ -849,7 +1139,7 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     let ck_path = out.map(|o| o.join(checkpoint::FILE));
 
     // `snapshot`: the state a rollback returns to (module doc of `scene::dt_policy`).
-    let (mut p, mut flows_c, mut books, mut policy, mut snapshot, n0, t0_ns, csv, slice_csv) = match resume {
+    let (mut state, books, policy, snapshot, csv, slice_csv) = match resume {
         None => {
             // A checkpoint left by an earlier run in this directory describes outputs that are
             // about to be overwritten: it must not be resumed into this run's tables.
@@ -864,8 +1154,10 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             books.exchanges = 1;
             // The state at t = 0 opens the first beat (without it beat 1 never counts as complete).
             let q0 = a.ib.fluid().port_flows();
-            books.beats.push(0, map.get(i_lv).map_or(0.0, |&fi| q0[fi]))?;
-            (p, vec![0.0; cports.len()], books, DtPolicy::new(dt_ns, dt_est, mode), None, 0, 0, csv, slice_csv)
+            let inlet = coupler.perm().get(i_lv).map_or(0.0, |&fi| q0[fi]);
+            books.beats.push(0, inlet)?;
+            let state = Coupled { step: 0, t_ns: 0, pressures: p, flows: vec![0.0; cports.len()] };
+            (state, books, DtPolicy::new(dt_ns, dt_est, mode), None, csv, slice_csv)
         }
         Some(mut ck) => {
             let path = ck_path.clone().ok_or_else(|| Error::Usage("resuming a run needs its output directory".into()))?;
@@ -898,263 +1190,42 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
             let csv = csv_path.as_ref().map(|f| CsvWriter::resume(f, &col_refs, ck.csv_bytes)).transpose()?;
             let slice_csv = slice_path.as_ref().map(|f| CsvWriter::resume(f, &sc, ck.slice_csv_bytes)).transpose()?;
             eprintln!("resumed from {} at step {} (t = {:.6} s)", path.display(), ck.step, ck.t_ns as f64 * 1e-9);
-            (ck.pressures, ck.flows, books, ck.policy, Some(Rewind { ck: back, files: 0 }), ck.step, ck.t_ns, csv, slice_csv)
+            let state = Coupled { step: ck.step, t_ns: ck.t_ns, pressures: ck.pressures, flows: ck.flows };
+            (state, books, ck.policy, Some(Rewind { ck: back, files: 0 }), csv, slice_csv)
         }
     };
-    let mut rows = Rows { csv, slice_csv, excursions, ubuf: Default::default(), pbuf: Vec::new(), i_lv, i_ao, plots: opts.plots };
-    let (wall_before, loop_before) = (books.wall_seconds, books.loop_seconds);
-    // VTK times not yet written at `t` (ns) with the policy's Δt `d` (ns) then.
-    let vtk_after = |t: i64, d: i64, fresh: bool| -> Vec<f64> {
-        let mut v: Vec<f64> = opts.vtk_times.iter().copied().filter(|&tv| fresh || (t as f64 * 1e-9) < tv - 0.5 * d as f64 * 1e-9).collect();
-        v.sort_by(|x, y| x.total_cmp(y));
-        v.reverse();
-        v
+    let (n0, t0_ns) = (state.step, state.t_ns);
+    let rows = Rows { csv, slice_csv, excursions, ubuf: Default::default(), pbuf: Vec::new(), i_lv, i_ao, plots: opts.plots };
+    let mut ctl = Run3d {
+        wall_before: books.wall_seconds,
+        loop_before: books.loop_seconds,
+        vtk_left: vtk_after(opts, t0_ns, policy.dt_ns, n0 == 0),
+        opts,
+        settings,
+        identity,
+        out,
+        ck_path,
+        rows,
+        books,
+        policy,
+        snapshot,
+        files: Vec::new(),
+        final_written: false,
+        last: false,
+        step_ns: 0,
+        max_steps,
+        t0_ns,
+        t_end_ns,
+        wall0,
+        loop0: Instant::now(),
+        last_print: Instant::now(),
+        last_checkpoint: Instant::now(),
     };
-    let mut vtk_left = vtk_after(t0_ns, policy.dt_ns, n0 == 0);
-    let mut last_print = Instant::now();
-    let mut last_checkpoint = Instant::now();
-    let loop0 = Instant::now();
-    // The run's state after `steps` steps at `t_ns` as a checkpoint (the one description of it,
-    // for a file and for a rollback): the circulation's snapshot taken (one exchange), except
-    // for a rollback snapshot at t = 0, which a rollback reaches by initialising again.
-    let take = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64, t_ns: i64, policy: &DtPolicy, for_file: bool| -> Result<Checkpoint> {
-        let snap = if for_file || t_ns > 0 {
-            let s = circ.save();
-            books.exchanges += 1;
-            if s.model.is_empty() && s.values.is_empty() {
-                return Err(Error::Coupling(format!("the circulation gave no snapshot of its state after step {steps}")));
-            }
-            s
-        } else {
-            lpn::Snapshot { model: String::new(), t_ns: 0, step: 0, values: Vec::new() }
-        };
-        let st = a.ib.save();
-        let mut e = crate::persist::Enc::default();
-        IbSystem::encode_state(&st, &mut e);
-        Ok(Checkpoint {
-            identity: identity.clone(),
-            step: steps,
-            t_ns,
-            state: e.buf,
-            circulation: snap,
-            pressures: p.to_vec(),
-            flows: flows.to_vec(),
-            books: books.clone(),
-            policy: policy.clone(),
-            csv_bytes: rows.csv.as_ref().map_or(0, CsvWriter::bytes),
-            slice_csv_bytes: rows.slice_csv.as_ref().map_or(0, CsvWriter::bytes),
-            rollback: None,
-        })
-    };
-    // Write a checkpoint after `steps` steps: tables flushed, the recording made durable, the
-    // state taken, then the file replaced atomically; it carries the rollback snapshot when
-    // that is older.
-    #[allow(clippy::too_many_arguments)]
-    let checkpoint = |a: &mut Assembly<T>, circ: &mut dyn Circulation, rows: &mut Rows, books: &mut Books, p: &[f64], flows: &[f64], steps: u64, t_ns: i64, policy: &DtPolicy, back: &mut Option<Rewind>| -> Result<()> {
-        let Some(path) = ck_path.as_ref() else { return Ok(()) };
-        rows.flush()?;
-        circ.flush()?;
-        let mut ck = take(a, circ, rows, books, p, flows, steps, t_ns, policy, true)?;
-        ck.books.wall_seconds = wall_before + wall0.elapsed().as_secs_f64();
-        ck.books.loop_seconds = loop_before + loop0.elapsed().as_secs_f64();
-        // The snapshot goes into the file by move and comes back after it: one copy of the 3D
-        // state in memory is enough (`scene::budget` counts it once).
-        let nested = back.take_if(|r| r.ck.step != steps);
-        let files = nested.as_ref().map_or(0, |r| r.files);
-        ck.rollback = nested.map(|r| Box::new(r.ck));
-        let written = ck.write(path);
-        if let Some(r) = ck.rollback.take() {
-            *back = Some(Rewind { ck: *r, files });
-        }
-        written
-    };
-    let mut snap_3d: Option<crate::ib::IbState<T>> = None;
-    let (mut n, mut t_ns) = (n0, t0_ns);
-    // The final checkpoint was written before a shortened last step (see below).
-    let mut final_written = false;
-    while n < max_steps && t_ns < t_end_ns {
-        // The rollback snapshot every K steps.
-        if n % settings.snapshot_every == 0 && snapshot.as_ref().is_none_or(|s| s.ck.step != n) {
-            let w = Instant::now();
-            // The old one goes first: at most one is held beside the copy being taken.
-            drop(snapshot.take());
-            let ck = take(a, circ, &rows, &mut books, &p, &flows_c, n, t_ns, &policy, false)?;
-            snapshot = Some(Rewind { ck, files: files.len() });
-            policy.snapshots += 1;
-            policy.snapshot_seconds += w.elapsed().as_secs_f64();
-        }
-        if let Some(change) = a.prescribed.as_mut() {
-            change(t_ns, a.ib.model_mut())?;
-        }
-        if policy.reestimate_due(&settings, n) {
-            if let Err(e) = policy.reestimate(&settings, &mut a.ib, n, t_ns) {
-                return Err(with_policy_note(e, &policy, &settings, false));
-            }
-        }
-        let step_ns = policy.step_ns(t_ns, t_end_ns);
-        let dt_s = step_ns as f64 * 1e-9;
-        let last = n + 1 >= max_steps || t_ns + step_ns >= t_end_ns;
-        // A last step shortened to land on the end: the final checkpoint holds the state
-        // before it, so a resume with more beats takes the full step an uninterrupted longer
-        // run takes (and a resume of this run repeats the short one).
-        if step_ns < policy.dt_ns && opts.checkpoint_every.is_some() {
-            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, &mut snapshot)?;
-            last_checkpoint = Instant::now();
-            final_written = true;
-        }
-        let set_pressures = |ib: &mut crate::ib::IbSystem<T>, p: &[f64]| -> Result<()> {
-            for (ci, &fi) in map.iter().enumerate() {
-                ib.try_set_port_pressure(fi, p[ci])?;
-            }
-            Ok(())
-        };
-        let flows_of = |ib: &crate::ib::IbSystem<T>, flows: &mut [f64]| {
-            let fq = ib.fluid().port_flows();
-            for (ci, &fi) in map.iter().enumerate() {
-                flows[ci] = fq[fi];
-            }
-        };
-        let outcome: std::result::Result<crate::ib::IbStepReport, Failed> = (|| match opts.coupling {
-            Scheme::Explicit => {
-                set_pressures(&mut a.ib, &p)?;
-                let rep = a.ib.step(dt_s)?;
-                books.times.add(&rep.times);
-                books.pressure.add(&rep);
-                flows_of(&a.ib, &mut flows_c);
-                p = circ.advance(t_ns, step_ns, &flows_c)?;
-                books.exchanges += 1;
-                books.tries += 1;
-                Ok(rep)
-            }
-            Scheme::Implicit(imp) => {
-                // Saving and rolling back both sides is counted in `other_seconds`; the 3D
-                // snapshot's buffers are kept from step to step.
-                let snap_c = circ.save();
-                books.exchanges += 1;
-                let snap_d = match snap_3d.as_mut() {
-                    Some(s) => {
-                        a.ib.save_into(s)?;
-                        s
-                    }
-                    None => snap_3d.insert(a.ib.save()),
-                };
-                let mut guess = p.clone();
-                let mut fp = FixedPoint::new(imp);
-                let rep = loop {
-                    set_pressures(&mut a.ib, &guess)?;
-                    let rep = a.ib.step(dt_s)?;
-                    books.times.add(&rep.times);
-                    books.pressure.add(&rep);
-                    flows_of(&a.ib, &mut flows_c);
-                    let p_new = circ.advance(t_ns, step_ns, &flows_c)?;
-                    books.exchanges += 1;
-                    if fp.converged(&mut guess, &p_new, n + 1, t_ns)? {
-                        p = p_new;
-                        break rep;
-                    }
-                    circ.restore(&snap_c)?;
-                    books.exchanges += 1;
-                    a.ib.restore(snap_d)?;
-                };
-                books.tries += fp.iterations as u64;
-                books.max_tries = books.max_tries.max(fp.iterations);
-                Ok(rep)
-            }
-        })();
-        let rep = match outcome {
-            Ok(rep) => rep,
-            Err(Failed::Other(e)) => return Err(e),
-            Err(Failed::Unstable(e)) => {
-                let why = dt_policy::short_reason(&e);
-                let back = match snapshot.as_ref() {
-                    Some(s) => policy.rollback(&settings, &s.ck.policy, step_ns, t_ns, n + 1, s.ck.t_ns, s.ck.step, why.clone()).map(|new| (new, s)),
-                    None => None,
-                };
-                let Some((new, s)) = back else {
-                    let e = dump_failure(a, *e, out);
-                    return Err(with_policy_note(e, &policy, &settings, true));
-                };
-                eprintln!(
-                    "time step: instability at t = {:.6} s (step {}): {why}; back to t = {:.6} s (step {}), Δt {:.4e} → {:.4e} s (rollback {})",
-                    t_ns as f64 * 1e-9,
-                    n + 1,
-                    s.ck.t_ns as f64 * 1e-9,
-                    s.ck.step,
-                    step_ns as f64 * 1e-9,
-                    new as f64 * 1e-9,
-                    policy.rollbacks.len()
-                );
-                rewind(a, circ, &s.ck, &mut books, &mut rows, &mut p, &mut flows_c)?;
-                files.truncate(s.files);
-                (n, t_ns) = (s.ck.step, s.ck.t_ns);
-                vtk_left = vtk_after(t_ns, s.ck.policy.dt_ns, t_ns == 0);
-                final_written = false;
-                continue;
-            }
-        };
-        books.max_u = books.max_u.max(rep.fluid.max_velocity);
-        books.last_step = (rep.fluid.max_velocity, rep.fluid.poisson.iterations);
-        let t1 = t_ns + step_ns;
-        books.beats.push(t1, flows_c[i_lv])?;
-        // Rows on their spacing only; the run's last state gets its rows after the loop, after
-        // the final checkpoint (a resumed or extended run then continues the regular rows).
-        let want_row = (n + 1) % opts.every == 0;
-        let want_metrics = !a.slices.is_empty() && (n + 1) % opts.metrics_every == 0;
-        let step = books.last_step;
-        rows.emit(a, &mut books, &p, &flows_c, step, t1, want_row, want_metrics)?;
-        if let (Some(o), Some(&tv)) = (out, vtk_left.last()) {
-            if t1 as f64 * 1e-9 >= tv - 0.5 * dt_s {
-                vtk_left.pop();
-                let stem = o.join(format!("snapshot_t{:.4}", tv));
-                files.extend(write_snapshot(a, &stem)?);
-            }
-        }
-        policy.accepted(&settings);
-        (n, t_ns) = (n + 1, t1);
-        if let Some(every) = opts.checkpoint_every {
-            if !last && last_checkpoint.elapsed().as_secs_f64() >= every {
-                checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, &mut snapshot)?;
-                last_checkpoint = Instant::now();
-            }
-        }
-        if opts.progress && (last_print.elapsed().as_secs_f64() > 1.0 || last) {
-            last_print = Instant::now();
-            let frac = t_ns as f64 / t_end_ns.max(1) as f64;
-            let el = wall0.elapsed().as_secs_f64();
-            // The ETA from this segment's rate (a resumed run started at t0).
-            let seg = (t_ns - t0_ns) as f64 / (t_end_ns - t0_ns).max(1) as f64;
-            let eta = if seg > 0.0 { el * (1.0 - seg) / seg } else { 0.0 };
-            let w = 30usize;
-            let done = ((frac * w as f64) as usize).min(w);
-            let bar: String = "#".repeat(done) + &"-".repeat(w - done);
-            let mut e = std::io::stderr().lock();
-            let _ = write!(
-                e,
-                "\r[{bar}] {:5.1}% t = {:.4} s / {:.4} s  step {}  Δt {:.3e} s  P_LV {:.1} P_Ao {:.1} mmHg  Q {:.1} ml/s  elapsed {:.0} s  ETA {:.0} s   ",
-                100.0 * frac,
-                t_ns as f64 * 1e-9,
-                t_end_ns as f64 * 1e-9,
-                n,
-                dt_s,
-                p[i_lv] / MMHG,
-                p[i_ao] / MMHG,
-                flows_c[i_lv],
-                el,
-                eta
-            );
-            if last {
-                let _ = writeln!(e);
-            }
-        }
-    }
-    if opts.checkpoint_every.is_some() {
-        if !final_written {
-            checkpoint(a, circ, &mut rows, &mut books, &p, &flows_c, n, t_ns, &policy, &mut snapshot)?;
-        }
-        if let Some(f) = &ck_path {
-            files.push(f.clone());
-        }
-    }
+    crate::coupling::drive(circ, a, &mut coupler, &mut state, &mut ctl).map_err(Failed::into_error)?;
+    ctl.finish(a, circ, &state)?;
+    let Run3d { settings, mut rows, mut books, policy, mut files, wall_before, loop_before, loop0, .. } = ctl;
+    let (n, t_ns) = (state.step, state.t_ns);
+    let (p, flows_c) = (&state.pressures, &state.flows);
     let steps_total = n;
     let t_last = t_ns;
     let step = books.last_step;

@@ -225,6 +225,6 @@ impl fsi::Scene3d for TubeScene {
         }
         let probes = vec![("P_LV".to_string(), [0.0, 0.0, 1.0f64.min(0.5 * t.upstream_length)]), ("P_Ao".to_string(), [0.0, 0.0, zmax - 0.5 * dx])];
         let valve_ring = Some(Slice::valve_ring(&placement, valve::skeleton::RADIUS, 0.5 * dx)?);
-        Ok(Assembly { name: self.name.clone(), ib, probes, slices, valve_ring, built, prescribed: None })
+        Ok(Assembly::new(self.name.clone(), ib, probes, slices, valve_ring, built))
     }
 }
