@@ -1,5 +1,6 @@
-//! The cusp package's error type: one variant per module, each carrying that module's typed
-//! error (whose variants carry the numbers a user needs).
+//! The cusp package's error type: one variant per module, each keeping that module's typed
+//! error (whose variants carry the numbers a user needs) as its source, and the categories of
+//! the layers above the modules (scene files, coupling, usage) in words.
 
 use thiserror::Error;
 
@@ -9,13 +10,13 @@ pub enum Error {
     Lpn(#[from] lpn::LpnError),
     #[error(transparent)] Fmu(#[from] cusp_fmu::FmuError),
     #[error("fluid: {0}")]
-    Fluid(String),
+    Fluid(#[from] crate::fluid::FluidError),
     #[error("immersed boundary: {0}")]
-    Ib(String),
+    Ib(#[from] crate::ib::IbError),
     #[error("valve: {0}")]
-    Valve(String),
+    Valve(#[from] crate::valve::ValveError),
     #[error("vessel: {0}")]
-    Vessel(String),
+    Vessel(#[from] crate::vessel::VesselError),
     #[error("scene {file}: {message}")]
     Scene { file: String, message: String },
     #[error("coupling: {0}")]
@@ -23,17 +24,34 @@ pub enum Error {
     #[error("output: {0}")]
     Output(String),
     #[error("metrics: {0}")]
-    Metrics(String),
+    Metrics(#[from] crate::metrics::MetricsError),
     #[error("{0}")]
     Usage(String),
     /// Ctrl-C: the run stopped cleanly; the message says how far it got and what it kept.
     #[error("interrupted: {0}")]
     Interrupted(String),
+    /// An error with what the run knew beside it (what the time-step policy did, where the
+    /// state it left was written): `note` follows the error's own text.
+    #[error("{source}{note}")]
+    Noted { source: Box<Error>, note: String },
     #[error("I/O error on {path}: {source}")]
     Io { path: String, #[source] source: std::io::Error },
 }
 
 impl Error {
+    /// `self` with `note` appended to its text (give the separator, e.g. "; ").
+    pub fn noted(self, note: impl Into<String>) -> Error {
+        Error::Noted { source: Box::new(self), note: note.into() }
+    }
+
+    /// The error under any notes.
+    pub fn root(&self) -> &Error {
+        match self {
+            Error::Noted { source, .. } => source.root(),
+            e => e,
+        }
+    }
+
     pub fn io(path: impl AsRef<std::path::Path>, source: std::io::Error) -> Self {
         Error::Io { path: path.as_ref().display().to_string(), source }
     }

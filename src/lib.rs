@@ -1,10 +1,16 @@
 //! # cusp — immersed-boundary FSI of tricuspid and bicuspid aortic valves
 //!
-//! The 3D side of cusp and its command line. Modules follow dependency order and nothing
-//! imports upward:
+//! The 3D side of cusp and its command line. Modules follow dependency order, lowest first;
+//! each imports only modules of lower levels (tests/module_order.rs holds the code to it):
 //!
-//! `grid` → `fluid` → `structure` → `ib` → `valve` / `vessel` → `scene` → `coupling` /
-//! `metrics` / `output`.
+//! Order: `cpu` · `interrupt` · `memory` · `persist` → `grid` → `structure` → `vessel` → `fluid` → `ib` → `valve` → `metrics` → `error` → `output` → `coupling` → `scene` → `ladder` → `study` → `cli`
+//!
+//! The foundations (CPU features, Ctrl-C, memory budgets, the checkpoint encoding) need
+//! nothing; the grid, the structures and the vessel geometry come next, then the fluid solver,
+//! the immersed-boundary coupling of the two, the valves built on it and the metrics read
+//! from it. `error` gathers the module errors as sources for everything above it: the output
+//! writers, the coupling to a circulation, the scenes that assemble and run a 3D case, the
+//! ladder of runs and the study over them, and the command line.
 //!
 //! Units are CGS throughout (cm, g, s, dyn); mmHg only at the user's edge (see `lpn::units`).
 
@@ -20,6 +26,7 @@ pub mod ib;
 pub mod valve;
 pub mod vessel;
 pub mod scene;
+pub mod ladder;
 pub mod study;
 pub mod coupling;
 pub mod metrics;

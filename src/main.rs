@@ -38,6 +38,6 @@ fn main() {
     };
     if let Err(e) = result {
         eprintln!("error: {e}");
-        std::process::exit(if matches!(e, cusp::Error::Interrupted(_)) { 130 } else { 1 });
+        std::process::exit(if matches!(e.root(), cusp::Error::Interrupted(_)) { 130 } else { 1 });
     }
 }

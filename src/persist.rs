@@ -46,11 +46,11 @@ impl Enc {
         }
     }
     /// A length, then the values widened to f64.
-    pub fn reals<T: crate::fluid::Real>(&mut self, v: &[T]) {
+    pub fn reals<T: Stored>(&mut self, v: &[T]) {
         self.u64(v.len() as u64);
         self.buf.reserve(8 * v.len());
         for x in v {
-            self.f64(x.to_f64());
+            self.f64(x.widen());
         }
     }
     pub fn points(&mut self, v: &[[f64; 3]]) {
@@ -128,13 +128,13 @@ impl<'a> Dec<'a> {
         (0..n).map(|_| self.f64(what)).collect()
     }
     /// Values into `out`, whose length must be the stored one.
-    pub fn reals_into<T: crate::fluid::Real>(&mut self, what: &str, out: &mut [T]) -> Result<(), String> {
+    pub fn reals_into<T: Stored>(&mut self, what: &str, out: &mut [T]) -> Result<(), String> {
         let n = self.len(what, 8)?;
         if n != out.len() {
             return Err(format!("`{what}` holds {n} values, this run has {}", out.len()));
         }
         for o in out.iter_mut() {
-            *o = T::from_f64(self.f64(what)?);
+            *o = T::narrow(self.f64(what)?);
         }
         Ok(())
     }
@@ -214,5 +214,30 @@ mod tests {
         assert_eq!(fnv1a(FNV_OFFSET, b""), 0xcbf2_9ce4_8422_2325);
         assert_eq!(fnv1a(FNV_OFFSET, b"a"), 0xaf63_dc4c_8601_ec8c);
         assert_eq!(fnv1a(FNV_OFFSET, b"foobar"), 0x8594_4171_f739_67e8);
+    }
+}
+
+/// A floating-point value stored widened to f64 (the grid fields' `f32` or `f64`).
+pub trait Stored: Copy {
+    fn widen(self) -> f64;
+    /// Back from f64: exact for a value that was widened from this type.
+    fn narrow(x: f64) -> Self;
+}
+
+impl Stored for f64 {
+    fn widen(self) -> f64 {
+        self
+    }
+    fn narrow(x: f64) -> f64 {
+        x
+    }
+}
+
+impl Stored for f32 {
+    fn widen(self) -> f64 {
+        self as f64
+    }
+    fn narrow(x: f64) -> f32 {
+        x as f32
     }
 }

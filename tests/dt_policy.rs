@@ -34,7 +34,7 @@ fn run(s: &TubeScene, o: &RunOptions, dir: &Path, stiffen: Option<fn(i64) -> f64
     let mut a = s.build_with::<f64>(0.2)?;
     if let Some(f) = stiffen {
         let base = a.ib.model().clone();
-        a.prescribed = Some(Box::new(move |t_ns, m| m.set_stiffness_scaled(&base, f(t_ns)).map_err(|e| cusp::Error::Ib(e.to_string()))));
+        a.prescribed = Some(Box::new(move |t_ns, m| m.set_stiffness_scaled(&base, f(t_ns)).map_err(|e| cusp::Error::Ib(e.into()))));
     }
     fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, o, Some(dir))
 }
@@ -76,7 +76,7 @@ fn a_structure_that_stiffens_lowers_dt_before_the_detector_fires() {
     let policy = PolicyOptions { reestimate_every: 5, snapshot_every: 10, ..Default::default() };
     let mut a = s.build_with::<f64>(0.2).unwrap();
     let base = a.ib.model().clone();
-    a.prescribed = Some(Box::new(move |t_ns, m| m.set_stiffness_scaled(&base, ramp16(t_ns)).map_err(|e| cusp::Error::Ib(e.to_string()))));
+    a.prescribed = Some(Box::new(move |t_ns, m| m.set_stiffness_scaled(&base, ramp16(t_ns)).map_err(|e| cusp::Error::Ib(e.into()))));
     let sum = fsi::run_coupled(&mut a, &s.model_path(), Transport::InProcess, false, None, &opts(POWER, 60, policy), Some(&d)).unwrap();
     assert_eq!(sum.dt_limit, "IB stiffness");
     assert!(sum.rollbacks.is_empty(), "the detector fired: {:?}", sum.rollbacks);
@@ -159,7 +159,8 @@ fn a_structure_too_stiff_for_the_floor_stops_with_the_instability_error() {
     let dt = 4.0 * lim;
     let o = opts(DtChoice::Fixed(dt), 60, PolicyOptions { floor: Some(dt / 2.0), snapshot_every: 10, ..Default::default() });
     match run(&s, &o, &d, None) {
-        Err(cusp::Error::Ib(m)) => {
+        Err(e) if matches!(e.root(), cusp::Error::Ib(_)) => {
+            let m = e.to_string();
             assert!(m.contains("unstable") && m.contains("rolled back 1 time(s)") && m.contains("below the floor time.dt_floor"), "{m}");
             assert!(m.contains("failure_fluid.vtk") && d.join("failure_fluid.vtk").exists(), "{m}");
         }
@@ -169,7 +170,10 @@ fn a_structure_too_stiff_for_the_floor_stops_with_the_instability_error() {
         if t_ns >= 130_000 { 1e4 } else { 1.0 }
     }
     match run(&s, &opts(POWER, 60, PolicyOptions { reestimate_every: 5, ..Default::default() }), &d, Some(jump)) {
-        Err(cusp::Error::Ib(m)) => assert!(m.contains("unstable") && m.contains("below the floor time.dt_floor"), "{m}"),
+        Err(e) if matches!(e.root(), cusp::Error::Ib(_)) => {
+            let m = e.to_string();
+            assert!(m.contains("unstable") && m.contains("below the floor time.dt_floor"), "{m}");
+        }
         other => panic!("expected the instability error, got {other:?}"),
     }
     // A floor above the starting Δt is refused before the run, naming the valid range.

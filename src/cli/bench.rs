@@ -1,9 +1,9 @@
 //! `cusp bench`: benchmarks. `cusp bench ladder SCENE` runs the speed–accuracy ladder of
-//! `scene::ladder` (each variant a child `cusp run`) and writes ladder.md, ladder.csv and
+//! `ladder` (each variant a child `cusp run`) and writes ladder.md, ladder.csv and
 //! ladder.png.
 
 use crate::error::{Error, Result};
-use crate::scene::ladder::{self, Outcome, RunData};
+use crate::ladder::{self, Outcome, RunData};
 use crate::scene::Scene;
 use std::io::Write as _;
 use std::path::PathBuf;
@@ -241,7 +241,7 @@ fn run_ladder(a: LadderArgs) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::LadderArgs;
-    use crate::scene::ladder::{parse_knobs, Knob};
+    use crate::ladder::{parse_knobs, Knob};
     use clap::Args;
 
     /// The `--knobs` help lists the knobs by hand; it must name every one there is, and its

@@ -49,7 +49,7 @@ pub fn main(a: Args) -> Result<()> {
                     if resume {
                         args.push("--resume".into());
                     }
-                    let _ = writeln!(so, "{}", crate::scene::ladder::shell_line("cusp", &args));
+                    let _ = writeln!(so, "{}", crate::ladder::shell_line("cusp", &args));
                 }
                 None => {
                     let _ = writeln!(so, "# {}: nothing to run ({st:?})", r.name);

@@ -147,11 +147,6 @@ pub enum FluidError {
     Io(String),
 }
 
-impl From<FluidError> for crate::Error {
-    fn from(e: FluidError) -> Self {
-        crate::Error::Fluid(e.to_string())
-    }
-}
 
 /// A copy of a [`FluidSolver`]'s time-dependent state ([`FluidSolver::save_state`]).
 #[derive(Debug, Clone)]

@@ -25,6 +25,7 @@ pub trait Real:
     + AddAssign
     + SubAssign
     + MulAssign
+    + crate::persist::Stored
 {
     const ZERO: Self;
     const ONE: Self;

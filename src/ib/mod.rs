@@ -45,6 +45,9 @@ pub enum IbError {
     Config { what: &'static str, message: String },
     #[error("structure output {path}: {message}")]
     Output { path: String, message: String },
+    /// No usable time step: the limits give none, or the policy's floor is above them.
+    #[error("{0}")]
+    TimeStep(String),
 }
 
 impl IbError {
@@ -56,7 +59,7 @@ impl IbError {
         match self {
             IbError::NonFinite { .. } | IbError::MovedTooFar { .. } | IbError::OutsideGrid { .. } => true,
             IbError::Fluid { unstable, .. } => *unstable,
-            IbError::Structure(_) | IbError::Config { .. } | IbError::Output { .. } => false,
+            IbError::Structure(_) | IbError::Config { .. } | IbError::Output { .. } | IbError::TimeStep(_) => false,
         }
     }
 }
@@ -82,8 +85,3 @@ impl std::fmt::Display for StableDtText {
     }
 }
 
-impl From<IbError> for crate::Error {
-    fn from(e: IbError) -> Self {
-        crate::Error::Ib(e.to_string())
-    }
-}

@@ -27,6 +27,8 @@ use thiserror::Error;
 /// Errors of the metrics; variants carry the numbers a user needs.
 #[derive(Debug, Error)]
 pub enum MetricsError {
+    #[error(transparent)]
+    Beats(#[from] beats::BeatsError),
     #[error("field `{name}` has {len} values, the grid {grid} needs {expected}")]
     BadLength { name: String, len: usize, expected: usize, grid: String },
     #[error("the grid {grid} has no cells or a non-positive cell size")]
@@ -45,11 +47,6 @@ pub enum MetricsError {
     BadPeriod { period_ns: i64 },
 }
 
-impl From<MetricsError> for crate::Error {
-    fn from(e: MetricsError) -> Self {
-        crate::Error::Metrics(e.to_string())
-    }
-}
 
 pub type Result<T> = std::result::Result<T, MetricsError>;
 

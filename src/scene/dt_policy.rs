@@ -250,7 +250,7 @@ impl DtPolicy {
         let ceiling = s.safety * limit;
         if !(ceiling * 1e9 >= s.floor_ns as f64) {
             self.reestimate_seconds += w0.elapsed().as_secs_f64();
-            return Err(Error::Ib(format!(
+            return Err(Error::Ib(crate::ib::IbError::TimeStep(format!(
                 "unstable at step {} (t = {:.6e} s): the structure's stable Δt is now {:.3e} s ({}, point {}), so safety {} × min(limits) = {ceiling:.3e} s is below the floor time.dt_floor = {:.3e} s; lower time.dt_floor, or make the structure less stiff",
                 n + 1,
                 t_ns as f64 * 1e-9,
@@ -259,7 +259,7 @@ impl DtPolicy {
                 est.point,
                 s.safety,
                 s.floor_ns as f64 * 1e-9
-            )));
+            ))));
         }
         self.ceiling_ns = floor_ns(ceiling);
         let target = self.ceiling_ns.min(self.cap_ns);

@@ -15,7 +15,7 @@ pub mod budget;
 pub mod checkpoint;
 pub mod dt_policy;
 pub mod fsi;
-pub mod ladder;
+pub mod request;
 pub mod stability;
 pub mod tube;
 pub mod zero_d;

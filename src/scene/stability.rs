@@ -136,10 +136,10 @@ pub fn auto_dt_keeping_mode<T: Real>(ib: &mut IbSystem<T>, safety: f64, u_ref: f
     }
     let dt = (safety * m * 1e9).floor() * 1e-9;
     if !(dt.is_finite() && dt > 0.0) {
-        return Err(Error::Ib(format!(
+        return Err(Error::Ib(crate::ib::IbError::TimeStep(format!(
             "automatic Δt = {dt} s from IB estimate {:.3e} s, CFL limit {cfl:.3e} s and viscous limit {viscous:.3e} s is not usable; give the time step explicitly",
             est.dt
-        )));
+        ))));
     }
     Ok(AutoDt { dt, safety, u_ref, ib: est, ib_power, cfl, viscous, limit })
 }

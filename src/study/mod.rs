@@ -2,7 +2,7 @@
 //!
 //! A study file (TOML) names groups of runs; each group is the product of its scenes and rungs,
 //! with a number of beats and its own `--set` overrides (a circulation model, a knob). Every run
-//! is a child `cusp run` (the same mechanism as the speed–accuracy ladder, `scene::ladder`): its
+//! is a child `cusp run` (the same mechanism as the speed–accuracy ladder, `ladder`): its
 //! output directory `<runs_dir>/<scene name>-<rung>[-<label>]` holds its tables, its checkpoint
 //! and a log of the segments that computed it. A second invocation reuses finished runs,
 //! continues interrupted ones from their checkpoints (bitwise: `cusp run --resume`), extends
@@ -227,7 +227,7 @@ impl Study {
 
     /// The `cusp run` arguments (after the executable) that compute `r` to `beats` beats.
     pub fn args(&self, r: &Planned, beats: f64) -> Vec<String> {
-        let v = crate::scene::ladder::Variant {
+        let v = crate::ladder::Variant {
             name: r.name.clone(),
             what: String::new(),
             rung: r.rung.clone(),
@@ -237,7 +237,7 @@ impl Study {
             is_reference: false,
             penalty_from_baseline: None,
         };
-        let mut a = crate::scene::ladder::run_args(&r.scene_file, &v, Some(beats), &self.dir(r));
+        let mut a = crate::ladder::run_args(&r.scene_file, &v, Some(beats), &self.dir(r));
         a.push("--checkpoint-every".into());
         a.push(format!("{:?}", self.checkpoint_every));
         a

@@ -22,7 +22,7 @@ use super::{Planned, Study};
 use crate::error::{Error, Result};
 use crate::metrics::beats::{self, BeatHemodynamics, Waveforms};
 use crate::output::{chart_grid, Chart, Series};
-use crate::scene::ladder::Table;
+use crate::ladder::Table;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
@@ -73,7 +73,7 @@ fn beats_of(t: &Table, dir: &Path, period: f64) -> Result<Vec<BeatHemodynamics>>
         gradient: col(t, dir, &["gradient_mmHg"])?,
         aortic: col(t, dir, &["P_Ao_mmHg", "p_aorta_mmHg"])?,
     };
-    beats::per_beat(w, period).map_err(|e| Error::Metrics(format!("{}: {e}", dir.join("pressures_flows.csv").display())))
+    beats::per_beat(w, period).map_err(|e| Error::Metrics(e.into()).noted(format!(" (in {})", dir.join("pressures_flows.csv").display())))
 }
 
 /// One run as the report sees it.
@@ -275,7 +275,7 @@ fn markdown(study: &Study, views: &[RunView<'_>], figures: &[PathBuf]) -> String
     if !study.description.is_empty() {
         let _ = writeln!(s, "{}\n", study.description);
     }
-    let _ = writeln!(s, "Written by `cusp study {}` at Unix time {:.0}; {}.\n", study.file.display(), state::now_unix(), crate::scene::ladder::machine_note());
+    let _ = writeln!(s, "Written by `cusp study {}` at Unix time {:.0}; {}.\n", study.file.display(), state::now_unix(), crate::ladder::machine_note());
     let _ = writeln!(s, "## Runs\n\n{}", status_table(views));
 
     let _ = writeln!(s, "## Per beat\n\nBeat 1 is the start-up beat (the circulation and the fluid start at rest). ΔSV: the stroke volume's change from the previous beat.\n");

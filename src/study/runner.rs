@@ -10,7 +10,7 @@
 use super::state::{self, Segment, State};
 use super::{Planned, Study};
 use crate::error::{Error, Result};
-use crate::scene::ladder;
+use crate::ladder;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 

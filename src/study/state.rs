@@ -10,7 +10,7 @@
 
 use super::{Planned, Study};
 use crate::error::{Error, Result};
-use crate::scene::ladder;
+use crate::ladder;
 use std::io::{Read as _, Seek as _};
 use std::path::Path;
 

@@ -76,11 +76,6 @@ pub enum ValveError {
     Io { path: String, message: String },
 }
 
-impl From<ValveError> for crate::Error {
-    fn from(e: ValveError) -> Self {
-        crate::Error::Valve(e.to_string())
-    }
-}
 
 /// Which valve: the tricuspid valve or one of the three bicuspid fusions (named by the fused
 /// cusps; see the module doc for where each commissure lies).

@@ -45,11 +45,6 @@ pub enum VesselError {
     Io { path: String, message: String },
 }
 
-impl From<VesselError> for crate::Error {
-    fn from(e: VesselError) -> Self {
-        crate::Error::Vessel(e.to_string())
-    }
-}
 
 pub type Result<T> = std::result::Result<T, VesselError>;
 

@@ -184,7 +184,7 @@ pub fn immerse<T: Real>(grid: Grid, boundary: crate::fluid::Boundary, fluid_spec
     };
     if let Some(r) = fluid_spec.pressure_rtol {
         if !(r.is_finite() && (PRESSURE_RTOL_RANGE.0..=PRESSURE_RTOL_RANGE.1).contains(&r)) {
-            return Err(Error::Fluid(format!(
+            return Err(Error::Usage(format!(
                 "[fluid] pressure_rtol = {r}: the pressure solve's relative residual must lie in [{:e}, {:e}] (unset: {:e})",
                 PRESSURE_RTOL_RANGE.0, PRESSURE_RTOL_RANGE.1, params.poisson_rtol
             )));

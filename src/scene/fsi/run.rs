@@ -210,13 +210,15 @@ fn dump_failure<T: Real>(a: &Assembly<T>, e: crate::ib::IbError, out: Option<&Pa
         Ok([f, s]) => format!("; the state it left is in {} and {}", f.display(), s.display()),
         Err(w) => format!("; writing the state it left failed too: {w}"),
     };
-    Error::Ib(format!("{e}{note}"))
+    Error::from(e).noted(note)
 }
 
 /// `e` with what the time-step policy did before it gave up; `halving`: it stopped because
 /// half of its Δt would fall below the floor (rather than because an estimate did).
 fn with_policy_note(e: Error, policy: &DtPolicy, s: &PolicySettings, halving: bool) -> Error {
-    let Error::Ib(m) = e else { return e };
+    if !matches!(e.root(), Error::Ib(_)) {
+        return e;
+    }
     let floor = s.floor_ns as f64 * 1e-9;
     let note = if s.estimator == Estimator::Fixed && policy.rollbacks.is_empty() && s.floor_ns >= policy.dt_ns {
         format!("the fixed time.dt is held (set time.dt_floor below it, e.g. {:.3e} s, to let the run halve Δt and retry)", floor / 16.0)
@@ -229,7 +231,7 @@ fn with_policy_note(e: Error, policy: &DtPolicy, s: &PolicySettings, halving: bo
             if halving { format!("; half of Δt = {:.3e} s is below the floor time.dt_floor = {floor:.3e} s", policy.dt_ns as f64 * 1e-9) } else { String::new() }
         )
     };
-    Error::Ib(format!("{m}; {note}"))
+    e.noted(format!("; {note}"))
 }
 
 /// The rollback snapshot of a run with the files written before it, for a rollback to cut the

@@ -650,7 +650,7 @@ pub fn same_run(a: &[String], b: &[String]) -> bool {
     #[derive(clap::Parser)]
     struct Run {
         #[command(flatten)]
-        args: crate::cli::run::Args,
+        args: crate::scene::request::RunArgs,
     }
     use clap::Parser as _;
     let key = |v: &[String]| {
