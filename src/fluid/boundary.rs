@@ -17,7 +17,7 @@
 //!
 //! [`BoundaryBuilder`] starts from all walls; later assignments override earlier ones.
 
-use super::FluidError;
+use super::error::FluidError;
 use crate::grid::{Grid, Side};
 use lpn::PortKind;
 

@@ -37,6 +37,8 @@
 //! Space: second order (measured by a manufactured solution in the tests; the ghost-cell
 //! closures are first order locally at the sides, second order globally).
 
+mod error;
+pub use error::FluidError;
 pub mod boundary;
 pub mod field;
 pub mod momentum;
@@ -111,41 +113,6 @@ impl Default for FluidParams {
     }
 }
 
-/// Errors of the fluid solver, with the numbers needed to act on them.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum FluidError {
-    #[error(
-        "unstable at step {step}, t = {t:.6e} s, near ({:.4}, {:.4}, {:.4}) cm: {what}; CFL = {cfl:.3}, dt = {dt:.3e} s, largest stable dt ≈ {dt_stable:.3e} s",
-        location[0], location[1], location[2]
-    )]
-    Unstable {
-        step: u64,
-        t: f64,
-        location: [f64; 3],
-        cfl: f64,
-        dt: f64,
-        dt_stable: f64,
-        what: String,
-    },
-    #[error("bad parameter {name} = {value}: {valid}")]
-    BadParameter {
-        name: &'static str,
-        value: f64,
-        valid: &'static str,
-    },
-    #[error("field on {got} does not match the solver's {expected}")]
-    GridMismatch { expected: String, got: String },
-    #[error("bad boundary: {0}")]
-    BadBoundary(String),
-    #[error("port {port} does not exist ({count} ports)")]
-    NoSuchPort { port: usize, count: usize },
-    #[error("interior mask has {got} cells, the grid {expected}")]
-    BadMask { expected: usize, got: usize },
-    #[error("pressure solver: {0}")]
-    Poisson(String),
-    #[error("{0}")]
-    Io(String),
-}
 
 
 /// A copy of a [`FluidSolver`]'s time-dependent state ([`FluidSolver::save_state`]).

@@ -7,7 +7,8 @@
 //! formats, "Simple Legacy Formats"). The generic XML writers live in `crate::output::vtk`,
 //! which sits above this module in the dependency order.
 
-use super::{FluidError, FluidSolver, Real};
+use super::error::FluidError;
+use super::{FluidSolver, Real};
 use std::io::Write;
 use std::path::Path;
 

@@ -44,7 +44,7 @@
 
 use super::interp::{interpolate, interpolate_at, spread, BadMarker, Stencils};
 use super::stability::{stable_dt, stable_dt_power, StabilityScratch, StableDt};
-use super::{IbError, StableDtText};
+use super::error::{IbError, StableDtText};
 use crate::fluid::{FaceField, FluidSolver, Real, StepReport};
 use crate::structure::{ForceModel, ForceScratch, Structure};
 use std::time::Instant;

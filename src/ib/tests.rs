@@ -2,7 +2,7 @@
 
 use super::integrator::{IbParams, IbSystem};
 use super::stability::isolated_marker_dt;
-use super::IbError;
+use super::error::IbError;
 use crate::fluid::{BoundaryBuilder, FluidParams, FluidSolver};
 use crate::grid::{Grid, Loc};
 use crate::structure::forces::link_tension;

@@ -16,7 +16,7 @@
 // most once per run, never on a hot path, so its size does not matter.
 #![allow(clippy::result_large_err)]
 
-use super::IbError;
+use super::error::IbError;
 use crate::structure::forces::{link_tension, spring_tension};
 use crate::structure::ForceModel;
 use std::fmt::Write as _;
