@@ -11,7 +11,7 @@ use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
 pub struct Args {
-    /// The model: a cusp model (.toml), an svZeroD model (.json) or an FMI 2.0 co-simulation FMU (.fmu).
+    /// The model: a cusp model (.toml), an svZeroD model (.json), an FMI 2.0 or 3.0 co-simulation FMU (.fmu), or a file with a `[circulation]` table (a scene: its circulation, composed per port).
     pub model: PathBuf,
     /// Key-expression prefix of this coupling (one per coupled pair).
     #[arg(long, default_value = lpn::protocol::DEFAULT_PREFIX)]

@@ -87,6 +87,11 @@ fn stored_model(rec: &Recording, file: &Path) -> Result<Box<dyn Circulation>> {
     let rel = entry.trim_start_matches("model/");
     let origin = format!("{}: {entry}", file.display());
     let text = |b: &[u8], what: &str| String::from_utf8(b.to_vec()).map_err(|_| Error::Usage(format!("{}: the stored `{what}` is not UTF-8 text", file.display())));
+    let composed = Path::new(rel).extension().is_some_and(|e| e == "toml")
+        && std::str::from_utf8(bytes).ok().and_then(|t| t.parse::<toml::Table>().ok()).is_some_and(|t| t.get("circulation").is_some_and(toml::Value::is_table));
+    if composed {
+        return stored_composition(rec, file, rel);
+    }
     match Path::new(rel).extension().and_then(|e| e.to_str()) {
         Some("toml") => {
             let base = Path::new(rel).parent().unwrap_or_else(|| Path::new(""));
@@ -112,7 +117,7 @@ fn stored_model(rec: &Recording, file: &Path) -> Result<Box<dyn Circulation>> {
             // The FMU loader unpacks an archive on disk; the private copy is gone once it has.
             let scratch = std::env::temp_dir().join(format!("cusp-replay-{}.fmu", std::process::id()));
             std::fs::write(&scratch, bytes).map_err(|e| Error::io(&scratch, e))?;
-            let c = crate::coupling::fmi2::Fmi2Circulation::open(&scratch);
+            let c = crate::coupling::fmi::FmuCirculation::open(&scratch);
             let _ = std::fs::remove_file(&scratch);
             match c {
                 Ok(c) => Ok(Box::new(c)),
@@ -222,6 +227,43 @@ pub fn main(args: Args) -> Result<()> {
         std::process::exit(2);
     }
     Ok(())
+}
+
+/// A stored circulation composed per port (a scene's `[circulation]` with port tables): its
+/// files, written under a private folder at the places their stored names give (a `..` in a
+/// name is a folder up from the composition's own), are loaded as the composition names them.
+fn stored_composition(rec: &Recording, file: &Path, rel: &str) -> Result<Box<dyn Circulation>> {
+    let stored: Vec<(&str, &[u8])> = rec.attachments.iter().filter_map(|(n, b)| n.strip_prefix("model/").map(|k| (k, b.as_slice()))).collect();
+    let ups = stored.iter().map(|(k, _)| k.split('/').take_while(|c| *c == "..").count()).max().unwrap_or(0);
+    let scratch = std::env::temp_dir().join(format!("cusp-replay-{}-composed", std::process::id()));
+    let mut base = scratch.clone();
+    for i in 0..ups {
+        base.push(format!("up{i}"));
+    }
+    let place = |key: &str| -> PathBuf {
+        let mut p = base.clone();
+        for c in key.split('/') {
+            if c == ".." {
+                p.pop();
+            } else {
+                p.push(c);
+            }
+        }
+        p
+    };
+    let write = || -> Result<()> {
+        for (k, b) in &stored {
+            let p = place(k);
+            if let Some(d) = p.parent() {
+                std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
+            }
+            std::fs::write(&p, b).map_err(|e| Error::io(&p, e))?;
+        }
+        Ok(())
+    };
+    let result = write().and_then(|_| crate::coupling::load_circulation(&place(rel)));
+    let _ = std::fs::remove_dir_all(&scratch);
+    result.map_err(|e| Error::Coupling(format!("{}: the stored circulation `{rel}`: {}", file.display(), e.to_string().replace(&base.display().to_string(), "<recording>"))))
 }
 
 #[cfg(feature = "bus")]

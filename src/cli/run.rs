@@ -45,11 +45,15 @@ pub fn main(args: Args) -> Result<()> {
     let out = args.output.clone().unwrap_or_else(|| PathBuf::from("out").join(scene.name()));
     match &scene {
         Scene::ZeroD(s) => {
-            let mut circ = s.circulation()?;
-            // Explicit coupling of the 0D valve is only stable below 2L/(R_p − R): refuse a
-            // step past it instead of writing finite but wrong pressures.
-            crate::scene::stability::check_zero_d_dt(s, &circ)?;
-            let summary = zero_d::run(s, &mut circ, Some(&out))?;
+            let summary = if s.is_lpn_model() {
+                let mut circ = s.circulation()?;
+                // Explicit coupling of the 0D valve is only stable below 2L/(R_p − R): refuse a
+                // step past it instead of writing finite but wrong pressures.
+                crate::scene::stability::check_zero_d_dt(s, &circ)?;
+                zero_d::run(s, &mut circ, Some(&out))?
+            } else {
+                zero_d::run(s, s.open_circulation()?.as_mut(), Some(&out))?
+            };
             // A closed stdout (`| head`) is not an error of the run.
             let mut out = std::io::stdout().lock();
             let _ = writeln!(out, "{summary}");
@@ -80,8 +84,14 @@ fn run_scene_3d(s: &impl Scene3d, args: &Args, out: &std::path::Path) -> Result<
 
 fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path) -> Result<()> {
     let transport = if args.in_process { Transport::InProcess } else { s.circulation().transport };
-    let (model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
+    let (mut model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
     let circulation = s.circulation();
+    // A circulation composed per port is read from the scene file; with its keys overridden, the
+    // table as overridden is written for it instead.
+    if !circulation.port.is_empty() && args.set.iter().any(|k| k.trim_start().starts_with("circulation.")) {
+        model = out.join("circulation.toml");
+        crate::coupling::compose::write_table(&circulation.model, &circulation.port, s.base_dir(), &model)?;
+    }
     let t0 = std::time::Instant::now();
     let budget = s.budget(dx)?;
     budget.check(s.origin())?;

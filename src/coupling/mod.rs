@@ -8,6 +8,8 @@
 //! | a native model in process | `lpn` models (e.g. `lpn::model::Model`) |
 //! | the protocol without a network (tests, benchmarks) | [`remote::Remote`]`<`[`remote::Loopback`]`>` |
 //! | another process over Zenoh (feature `bus`) | [`remote::Remote`]`<`[`bus::ZenohExchange`]`>` via [`bus::connect`] |
+//! | an FMI 2.0 / 3.0 co-simulation FMU in process | [`fmi::FmuCirculation`] |
+//! | one model per port, side by side | [`compose::Composite`] |
 //! | every exchange recorded to MCAP, around any of these | [`recorder::Recorder`] |
 //!
 //! The coupling schemes ([`scheme`]) take `&mut dyn Circulation`, so swapping transports needs
@@ -16,7 +18,8 @@
 //! driven by [`bus::serve`] in `cusp lpn serve`; [`replay`] drives any circulation with the
 //! flows of a recording.
 
-pub mod fmi2;
+pub mod compose;
+pub mod fmi;
 pub mod recorder;
 pub mod remote;
 pub mod replay;
@@ -35,9 +38,22 @@ use crate::error::{Error, Result};
 use lpn::Circulation;
 use std::path::Path;
 
-/// Load a circulation from a file, by extension: `.toml` a native lpn model, `.json` an
-/// svZeroD model, `.fmu` an FMI 2.0 co-simulation FMU (loaded in process).
+/// Load a circulation from a file, by extension: `.toml` a native lpn model, or a file whose top
+/// level holds a `[circulation]` table (a scene: its circulation, composed per port as
+/// [`compose`] describes); `.json` an svZeroD model; `.fmu` an FMI 2.0 or 3.0 co-simulation FMU
+/// (loaded in process) following cusp's port convention.
 pub fn load_circulation(path: &Path) -> Result<Box<dyn Circulation>> {
+    if path.extension().is_some_and(|e| e == "toml") {
+        if let Some((model, ports)) = compose::circulation_table(path)? {
+            let base = path.parent().unwrap_or_else(|| Path::new(""));
+            return compose::build(&model, &ports, base, &path.display().to_string());
+        }
+    }
+    load_model_file(path)
+}
+
+/// [`load_circulation`] for one model file (no `[circulation]` table).
+pub fn load_model_file(path: &Path) -> Result<Box<dyn Circulation>> {
     match path.extension().and_then(|e| e.to_str()) {
         Some("toml") => Ok(Box::new(lpn::Model::from_file(path)?)),
         Some("json") => {
@@ -46,9 +62,9 @@ pub fn load_circulation(path: &Path) -> Result<Box<dyn Circulation>> {
             let c = lpn::svzerod::SvZeroDCirculation::new(&name, model).map_err(|e| Error::Lpn(lpn::LpnError::SvZeroD(format!("{}: {e}", path.display()))))?;
             Ok(Box::new(c))
         }
-        Some("fmu") => Ok(Box::new(fmi2::Fmi2Circulation::open(path)?)),
+        Some("fmu") => Ok(Box::new(fmi::FmuCirculation::open(path)?)),
         other => Err(Error::Usage(format!(
-            "{}: unknown model kind {:?}; expected a .toml (lpn model), .json (svZeroD) or .fmu (FMI 2.0 co-simulation) file",
+            "{}: unknown model kind {:?}; expected a .toml (lpn model), .json (svZeroD) or .fmu (FMI 2.0 or 3.0 co-simulation) file",
             path.display(),
             other.unwrap_or("")
         ))),

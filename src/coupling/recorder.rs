@@ -74,7 +74,17 @@ impl RecorderOptions {
     /// recording alone replays: `cusp replay FILE` needs no `--model`. The text attached is the
     /// text the model was built from. `model_file` in the metadata names the model's own entry.
     pub fn attach_model(mut self, path: &Path) -> Result<Self> {
+        let composed = path.extension().is_some_and(|e| e == "toml") && crate::coupling::compose::circulation_table(path)?.is_some();
         let files: Vec<(PathBuf, Vec<u8>)> = match path.extension().and_then(|e| e.to_str()) {
+            // A file with a `[circulation]` table: it and every file of its models.
+            Some("toml") if composed => {
+                let mut v = Vec::new();
+                for p in crate::coupling::compose::sources(path)? {
+                    let bytes = std::fs::read(&p).map_err(|e| Error::io(&p, e))?;
+                    v.push((p, bytes));
+                }
+                v
+            }
             Some("toml") => lpn::Model::from_file(path)?.sources().into_iter().map(|(p, t)| (p, t.into_bytes())).collect(),
             _ => vec![(path.to_path_buf(), std::fs::read(path).map_err(|e| Error::io(path, e))?)],
         };

@@ -119,9 +119,14 @@ pub trait Scene3d {
         rung_dx(r).map_err(|m| Error::Scene { file: self.origin().to_string(), message: format!("rung: {m}") })
     }
 
-    /// The circulation model file.
+    /// The circulation model file; the scene file itself when ports have their own models (it
+    /// is then read as a circulation, `coupling::compose`).
     fn model_path(&self) -> PathBuf {
-        self.base_dir().join(&self.circulation().model)
+        if self.circulation().port.is_empty() {
+            self.base_dir().join(&self.circulation().model)
+        } else {
+            PathBuf::from(self.origin())
+        }
     }
 }
 
@@ -1489,8 +1494,14 @@ pub enum Transport {
 #[derive(Debug, Clone, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CirculationSpec {
-    /// An lpn model file (.toml), svZeroD (.json) or FMU, relative to the scene file.
+    /// An lpn model file (.toml), svZeroD (.json) or FMU, relative to the scene file: the model
+    /// of every port without its own `[circulation.port.<name>]` (empty when each has one).
+    #[serde(default)]
     pub model: String,
+    /// `[circulation.port.<name>]`: a port's own model, an FMU's variables mapped
+    /// (`coupling::compose`).
+    #[serde(default)]
+    pub port: std::collections::BTreeMap<String, crate::coupling::compose::PortSource>,
     #[serde(default = "default_transport")]
     pub transport: Transport,
     /// Record every exchange to `exchanges.mcap` in the output directory.
@@ -1645,10 +1656,7 @@ impl OutputSpec {
 
 impl CirculationSpec {
     pub fn check(&self, origin: &str) -> Result<()> {
-        if self.model.trim().is_empty() {
-            return Err(Error::Scene { file: origin.to_string(), message: "`circulation.model` is empty: give a model file relative to the scene (.toml lpn model, .json svZeroD model or .fmu), e.g. \"../lpn/models/default_circulation.toml\"".into() });
-        }
-        Ok(())
+        crate::coupling::compose::check(&self.model, &self.port, origin)
     }
 }
 

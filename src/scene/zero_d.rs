@@ -58,14 +58,25 @@ pub struct ZeroDScene {
     /// The circulation model file, resolved against the scene's directory (`None`: built-in).
     #[serde(skip)]
     pub model_path: Option<PathBuf>,
+    /// The scene's directory, which the circulation's paths start from.
+    #[serde(skip)]
+    pub base_dir: PathBuf,
 }
 
-/// `[circulation]`: which lpn model closes the valve.
+/// `[circulation]`: which circulation closes the valve, in the forms of the 3D scenes'
+/// `[circulation]` (`coupling::compose`).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CirculationSpec {
-    /// A model file relative to the scene, or `"default"` for lpn's built-in default circulation.
+    /// A model file relative to the scene (.toml lpn model, .json svZeroD model, .fmu), or
+    /// `"default"` for lpn's built-in default circulation; it serves the ports without their
+    /// own table (empty when each has one).
+    #[serde(default)]
     pub model: String,
+    /// `[circulation.port.<name>]`: a port's own model (`inlet` and `outlet` by kind: the 0D
+    /// valve needs one of each).
+    #[serde(default)]
+    pub port: std::collections::BTreeMap<String, crate::coupling::compose::PortSource>,
 }
 
 /// `[valve]`: the 0D aortic valve.
@@ -162,16 +173,36 @@ impl ZeroDScene {
         if self.output.every == 0 {
             return Err(err("output.every", "0".into(), "must be at least 1 step"));
         }
-        self.model_path = if self.circulation.model == "default" { None } else { Some(base_dir.join(&self.circulation.model)) };
+        crate::coupling::compose::check(&self.circulation.model, &self.circulation.port, origin)?;
+        self.model_path = if self.circulation.model == "default" || self.circulation.model.is_empty() { None } else { Some(base_dir.join(&self.circulation.model)) };
+        self.base_dir = base_dir.to_path_buf();
         Ok(self)
     }
 
-    /// Load the circulation the scene names.
+    /// Whether the circulation is one lpn model (a .toml file or the built-in default), which
+    /// [`Self::circulation`] loads.
+    pub fn is_lpn_model(&self) -> bool {
+        self.circulation.port.is_empty() && self.model_path.as_ref().is_none_or(|p| p.extension().is_some_and(|e| e == "toml"))
+    }
+
+    /// Load the circulation the scene names when it is one lpn model ([`Self::is_lpn_model`]);
+    /// any other is [`Self::open_circulation`]'s.
     pub fn circulation(&self) -> Result<Model> {
+        if !self.is_lpn_model() {
+            return Err(Error::Scene { file: self.origin.clone(), message: "the circulation is not one lpn model (its ports have their own models, or it is an svZeroD model or an FMU); open it as any circulation".into() });
+        }
         match &self.model_path {
             None => Ok(Model::default_circulation()),
             Some(p) => Ok(Model::from_file(p)?),
         }
+    }
+
+    /// Load the circulation the scene names, in any of its forms (`coupling::compose`).
+    pub fn open_circulation(&self) -> Result<Box<dyn Circulation>> {
+        if self.is_lpn_model() {
+            return Ok(Box::new(self.circulation()?));
+        }
+        crate::coupling::compose::build(&self.circulation.model, &self.circulation.port, &self.base_dir, &self.origin)
     }
 }
 
