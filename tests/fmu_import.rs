@@ -9,7 +9,6 @@
 use cusp::coupling::compose::{self, PortSource};
 use cusp::scene::{zero_d, Scene};
 use lpn::units::MMHG;
-use lpn::Circulation;
 use std::collections::BTreeMap;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -163,33 +162,37 @@ fn zero_d_scene(circulation: &str) -> Result<zero_d::ZeroDScene, String> {
     }
 }
 
-/// Run a 0D scene; the summary and the P_Ao column (mmHg) of every step.
-fn run_zero_d(s: &zero_d::ZeroDScene, tag: &str) -> Result<(zero_d::ZeroDSummary, Vec<f64>), String> {
+/// Run a 0D scene; the summary, and the P_Ao (mmHg) and valve flow (ml/s) columns of every step.
+fn run_zero_d(s: &zero_d::ZeroDScene, tag: &str) -> Result<(zero_d::ZeroDSummary, Vec<f64>, Vec<f64>), String> {
     let d = lpn::scratch::ScratchDir::new(&format!("fmu-import-0d-{tag}"));
     let mut circ = s.open_circulation().map_err(|e| e.to_string())?;
     let sum = zero_d::run(s, circ.as_mut(), Some(&d)).map_err(|e| e.to_string())?;
     let csv = std::fs::read_to_string(d.join("fmu-aorta.csv")).unwrap();
-    let p_ao = csv.lines().filter(|l| !l.starts_with('#')).skip(1).map(|l| l.split(',').nth(2).unwrap().trim().parse::<f64>().unwrap()).collect();
-    Ok((sum, p_ao))
+    let col = |i: usize| csv.lines().filter(|l| !l.starts_with('#')).skip(1).map(|l| l.split(',').nth(i).unwrap().trim().parse::<f64>().unwrap()).collect();
+    Ok((sum, col(2), col(3)))
 }
 
 // The 0D scene with the C Windkessel on `aorta` (FMI 2.0 and 3.0) against the same Windkessel as
-// a cusp model, both beside cusp's LV table on `lv`. Tolerance: the FMU integrates the RC part
-// exactly for the flow held over a step; cusp's model uses BDF2, whose response to a change ΔQ
-// of the flow between steps lags the exact one by about dt·ΔQ/(2C). With dt = 1e-4 s, the
-// largest step-to-step flow change the valve makes (~25 ml/s at its opening) and C = 1.67e-3
-// cm5/dyn that is ≈ 0.75 dyn/cm² ≈ 6e-4 mmHg; 0.01 mmHg on every step allows for the lag
-// building up over a systole and is still 10⁴ times smaller than what a unit (×10) or sign
-// error would give.
+// a cusp model, both beside cusp's LV table on `lv`. Tolerance: the FMU solves the RC part
+// exactly for the flow held over each step, so its capacitor takes the step's end-point flow for
+// the whole step; cusp's model integrates with BDF2, second order in the flow's history. Their
+// charges differ by about dt·Q/(2C) while the flow is Q (a right-point sum against a second-order
+// one), so the bound is dt·max|Q|/C, twice that, with max|Q| the peak valve flow of the
+// reference run (≈ 0.04 mmHg here); a unit (×10) or sign error would be thousands of times
+// larger.
 #[test]
 fn zero_d_scene_fmu_aorta_matches_the_cusp_model() {
     let d = lpn::scratch::ScratchDir::new("fmu-import-0d");
     let Some(fmu2) = build_fmu(&d, "windkessel2", V2) else { return };
     let fmu3 = build_fmu(&d, "windkessel3", Variant { step: 5e-5, ..V3 }).unwrap();
-    let (reference, p_ref) = run_zero_d(&zero_d_scene(&circulation_toml(&rcr_model())).unwrap(), "toml").unwrap();
+    let (reference, p_ref, q_ref) = run_zero_d(&zero_d_scene(&circulation_toml(&rcr_model())).unwrap(), "toml").unwrap();
     assert_eq!(reference.model, "lv_table+rcr");
+    let q_max = q_ref.iter().map(|q| q.abs()).fold(0.0, f64::max);
+    let tol = 1e-4 * q_max / 1.67055e-3 / MMHG;
+    println!("peak valve flow {q_max:.1} ml/s: tolerance dt·Q/C = {tol:.3e} mmHg");
+    assert!(q_max > 100.0 && tol < 0.05, "tolerance {tol} mmHg from a peak flow of {q_max} ml/s");
     for (label, fmu) in [("FMI 2.0", &fmu2), ("FMI 3.0 (stepSize 5e-5 s: two FMU steps per cusp step)", &fmu3)] {
-        let (s, p) = run_zero_d(&zero_d_scene(&circulation_toml(&mapped(fmu))).unwrap(), "fmu").unwrap();
+        let (s, p, _) = run_zero_d(&zero_d_scene(&circulation_toml(&mapped(fmu))).unwrap(), "fmu").unwrap();
         assert_eq!(s.model, "lv_table+Windkessel");
         assert_eq!((s.beats, s.steps, p.len()), (reference.beats, reference.steps, p_ref.len()), "{label}");
         let worst = p.iter().zip(&p_ref).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
@@ -204,7 +207,7 @@ fn zero_d_scene_fmu_aorta_matches_the_cusp_model() {
             b.0.stroke_volume_ml,
             b.1.stroke_volume_ml
         );
-        assert!(worst < 0.01, "{label}: P_Ao differs from the cusp model by up to {worst} mmHg");
+        assert!(worst < tol, "{label}: P_Ao differs from the cusp model by up to {worst} mmHg (tolerance {tol})");
         assert!((b.0.stroke_volume_ml - b.1.stroke_volume_ml).abs() < 1e-3 * b.1.stroke_volume_ml, "{label}: stroke volume {} against {}", b.0.stroke_volume_ml, b.1.stroke_volume_ml);
         // The start value p0 = 94 mmHg is the FMU's own: nothing overwrote it.
         assert!((p[0] - 94.0).abs() < 1e-9, "{label}: P_Ao at t = 0 is {} mmHg", p[0]);
@@ -243,14 +246,19 @@ fn units_are_read_from_the_fmu_or_stated_in_the_scene() {
     let mut q = [0.0; 2];
     q[i_ao] = 300.0;
     let p1 = c.advance(0, 1000, &q).unwrap()[i_ao];
-    let expect = 94.0 * MMHG + 83.6698 * 300.0 + 300.0 * 1e-6 / 1.67055e-3;
-    assert!((p0 - 94.0 * MMHG).abs() < 1e-6 && (p1 - expect).abs() < 1e-3, "p0 {p0}, p1 {p1}, expected {expect}");
+    let (r_p, c_, r_d, dt) = (83.6698, 1.67055e-3, 1287.646, 1e-6);
+    let rc = |q: f64| {
+        let p_inf = r_d * q;
+        p_inf + (94.0 * MMHG - p_inf) * (-dt / (r_d * c_)).exp() + r_p * q
+    };
+    let expect = rc(300.0);
+    assert!((p0 - 94.0 * MMHG).abs() < 1e-6 && (p1 - expect).abs() < 1e-6, "p0 {p0}, p1 {p1}, expected {expect}");
     // `out_of_fmu` flips the sign the FMU sees.
     let text = circulation_toml(&mapped(&declared)).replace("into_fmu", "out_of_fmu");
     let mut c = zero_d_scene(&text).unwrap().open_circulation().unwrap();
     c.initialize(0).unwrap();
     let p1 = c.advance(0, 1000, &q).unwrap()[i_ao];
-    assert!((p1 - (94.0 * MMHG - 83.6698 * 300.0 - 300.0 * 1e-6 / 1.67055e-3)).abs() < 1e-3, "{p1}");
+    assert!((p1 - rc(-300.0)).abs() < 1e-6, "{p1}, expected {}", rc(-300.0));
 }
 
 // What a wrong mapping says: the file, the key, the value and what is valid.
