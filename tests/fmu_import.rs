@@ -442,3 +442,41 @@ fn a_written_circulation_table_reads_back_the_same() {
     expect.get_mut("aorta").unwrap().model = "/models/wk.fmu".into();
     assert_eq!(back, expect);
 }
+
+// cusp's own FMI 3.0 export (Q_<port>/P_<port>, cusp's units declared) imported without a
+// mapping gives bitwise the native model's pressures, and rolls back through fmi3Get/SetFMUState.
+#[test]
+fn cusps_own_fmi3_fmu_imports_bitwise() {
+    let exe = PathBuf::from(env!("CARGO_BIN_EXE_cusp"));
+    let so = exe.parent().unwrap().join("libcusp_fmu.so");
+    if !so.exists() {
+        assert!(std::env::var_os("CI").is_none(), "CI is set but {} is missing: run `cargo build -p fmu` first", so.display());
+        eprintln!("SKIP: {} missing; run `cargo build -p fmu`", so.display());
+        return;
+    }
+    let d = lpn::scratch::ScratchDir::new("fmu-import-cusp3");
+    let st = cusp().arg("fmu").arg(models().join("rcr.toml")).arg("-o").arg(&*d).args(["--fmi", "3", "--kind", "cs", "--binary"]).arg(&so).stdout(std::process::Stdio::null()).status().unwrap();
+    assert!(st.success(), "cusp fmu failed");
+    let fmu = std::fs::read_dir(&*d).unwrap().filter_map(|e| e.ok().map(|e| e.path())).find(|p| p.extension().is_some_and(|x| x == "fmu")).unwrap();
+    let mut f = cusp::coupling::load_circulation(&fmu).unwrap();
+    let mut native = cusp::coupling::load_circulation(&models().join("rcr.toml")).unwrap();
+    assert_eq!(f.ports(), native.ports());
+    f.can_roll_back().unwrap();
+    assert_eq!(f.initialize(0).unwrap(), native.initialize(0).unwrap());
+    let q = |k: i64| [400.0 * (k as f64 * 0.01).sin().max(0.0)];
+    let mut snap = None;
+    let mut after = Vec::new();
+    for k in 0..300 {
+        if k == 150 {
+            snap = Some(f.save());
+        }
+        let (a, b) = (f.advance(k * 1_000_000, 1_000_000, &q(k)).unwrap(), native.advance(k * 1_000_000, 1_000_000, &q(k)).unwrap());
+        assert_eq!(a[0].to_bits(), b[0].to_bits(), "step {k}: {a:?} against {b:?}");
+        if k >= 150 {
+            after.push(a[0]);
+        }
+    }
+    f.restore(&snap.unwrap()).unwrap();
+    let again: Vec<f64> = (150..300).map(|k| f.advance(k * 1_000_000, 1_000_000, &q(k)).unwrap()[0]).collect();
+    assert_eq!(after, again, "fmi3SetFMUState did not roll back exactly");
+}

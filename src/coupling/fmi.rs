@@ -1019,7 +1019,7 @@ impl Circulation for FmuCirculation {
                 values.push(id as f64);
             } else {
                 let log = self.log.take();
-                *self.save_error.borrow_mut() = Some(format!("GetFMUState at t = {} s returned status {st}{}", lpn::units::ns_to_s(t_ns), if log.is_empty() { String::new() } else { format!("; the FMU logged: {}", log.join(" | ")) }));
+                *self.save_error.borrow_mut() = Some(format!("{}GetFMU{} at t = {} s returned status {st}{}", self.desc.version.prefix(), if self.desc.version == FmiVersion::V2 { "state" } else { "State" }, lpn::units::ns_to_s(t_ns), if log.is_empty() { String::new() } else { format!("; the FMU logged: {}", log.join(" | ")) }));
             }
         }
         Snapshot { model: self.desc.model_name.clone(), t_ns, step, values }
@@ -1043,7 +1043,7 @@ impl Circulation for FmuCirculation {
             return Err(LpnError::BadSnapshot(format!("FMU state #{id} is not held any more (the {KEEP_STATES} most recent saves are kept)")));
         };
         let st = unsafe { set(self.instance, s) };
-        self.check("SetFMUState", st, snapshot.t_ns)?;
+        self.check(if self.desc.version == FmiVersion::V2 { "SetFMUstate" } else { "SetFMUState" }, st, snapshot.t_ns)?;
         self.position = Some((snapshot.step, snapshot.t_ns));
         Ok(())
     }
