@@ -36,10 +36,12 @@ struct Variant {
     fail_at: Option<f64>,
     /// `DefaultExperiment stepSize`, s.
     step: f64,
+    /// The binary refers to libpython (as a PythonFMU-built one does).
+    python: bool,
 }
 
-const V2: Variant = Variant { fmi3: false, state: true, units: true, fail_at: None, step: 1e-3 };
-const V3: Variant = Variant { fmi3: true, state: true, units: true, fail_at: None, step: 1e-3 };
+const V2: Variant = Variant { fmi3: false, state: true, units: true, fail_at: None, step: 1e-3, python: false };
+const V3: Variant = Variant { fmi3: true, state: true, units: true, fail_at: None, step: 1e-3, python: false };
 
 /// The C compiler, or None (with the reason printed) where there is none; under CI a missing
 /// compiler fails the test.
@@ -123,6 +125,9 @@ fn build_fmu(dir: &Path, name: &str, v: Variant) -> Option<PathBuf> {
     }
     if let Some(t) = v.fail_at {
         c.arg(format!("-DFAIL_AT={t:e}"));
+    }
+    if v.python {
+        c.arg("-DNEEDS_PYTHON");
     }
     let out = c.output().unwrap();
     assert!(out.status.success(), "cc failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -327,6 +332,16 @@ fn an_fmu_error_stops_the_run_with_its_logged_message() {
         let e = run_zero_d(&zero_d_scene(&circulation_toml(&mapped(fmu))).unwrap(), "error").unwrap_err();
         assert!(e.contains(call) && e.contains("the capacitor ruptured at t = 0.050") && e.contains("t = 0.05 s"), "{e}");
     }
+}
+
+// An FMU whose binary needs libpython (PythonFMU embeds Python) in a process without it: the
+// error names the missing symbol, says that the FMU needs libpython and how to provide it.
+#[test]
+fn an_fmu_that_needs_libpython_says_so() {
+    let d = lpn::scratch::ScratchDir::new("fmu-import-python");
+    let Some(fmu) = build_fmu(&d, "wk-python", Variant { python: true, ..V2 }) else { return };
+    let e = zero_d_scene(&circulation_toml(&mapped(&fmu))).unwrap().open_circulation().err().unwrap().to_string();
+    assert!(e.contains("circulation.port.aorta.model") && e.contains("_Py_NoneStruct") && e.contains("needs libpython") && e.contains("LD_PRELOAD"), "{e}");
 }
 
 // --------------------------------------------------------------------------------------------

@@ -8,13 +8,21 @@
  *
  * Value references: 0 inflow, 1 pressure, 2 R_p, 3 C, 4 R_d, 5 P_d, 6 p0, 7 fail_at, 8 p_c.
  * `fail_at` >= 0 makes the step that passes that time return Error with a logged message (how a
- * model reports that it cannot go on); its start value is -1 (never), or -DFAIL_AT=<s>. The FMI types are declared here; nothing else is needed. */
+ * model reports that it cannot go on); its start value is -1 (never), or -DFAIL_AT=<s>.
+ * -DNEEDS_PYTHON makes the binary refer to a libpython symbol, as an FMU that embeds Python does. The FMI types are declared here; nothing else is needed. */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #define NVARS 9
+
+#ifdef NEEDS_PYTHON
+/* What a binary that embeds Python (as PythonFMU's do) refers to: resolved only where the
+ * process has libpython loaded. */
+extern char _Py_NoneStruct;
+void *windkessel_python_none(void) { return &_Py_NoneStruct; }
+#endif
 
 typedef struct {
     double v[NVARS];
