@@ -139,9 +139,14 @@ pub trait Scene3d {
         rung_dx(r).map_err(|m| Error::Scene { file: self.origin().to_string(), message: format!("rung: {m}") })
     }
 
-    /// The circulation model file.
+    /// The circulation model file; the scene file itself when ports have their own models (it
+    /// is then read as a circulation, `coupling::compose`).
     fn model_path(&self) -> PathBuf {
-        self.base_dir().join(&self.circulation().model)
+        if self.circulation().port.is_empty() {
+            self.base_dir().join(&self.circulation().model)
+        } else {
+            PathBuf::from(self.origin())
+        }
     }
 }
 
