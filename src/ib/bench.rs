@@ -7,7 +7,8 @@
 //! Everything is measured side by side in one run on rayon pools of 1 and 2 threads (the
 //! machine is shared; compare ratios). Figures go to BENCHMARKS.md, immersed boundary.
 
-use super::interp::{interpolate, interpolate_portable, spread_plane_gather, spread_slabs, spread_slabs_portable, spread_thread_buffers, Stencils};
+use super::baseline::{spread_plane_gather, spread_slabs_by_component, spread_thread_buffers};
+use super::interp::{interpolate, interpolate_portable, spread_slabs, spread_slabs_portable, spread_slabs_with, Stencils};
 use crate::cpu::fma_available;
 use crate::fluid::Real;
 use crate::grid::{Grid, Loc};
@@ -319,6 +320,55 @@ fn stencil_phases() {
             let w = median_time(15, || st.update_weights(&grid, &x).unwrap());
             let u = median_time(15, || st.update(&grid, &x).unwrap());
             println!("{threads} thr: weights {:.2} ms (cpu {:.2}) | update {:.2} ms (cpu {:.2})", 1e3 * w.0, 1e3 * w.1, 1e3 * u.0, 1e3 * u.1);
+        });
+    }
+}
+
+/// The earlier slab spreading, component by component (three parallel
+/// loops per pass), against the default (one parallel loop over the chunks of all three
+/// components per pass): the same sums in the same order, timed alternately in one process.
+#[test]
+#[ignore = "benchmark: cargo test --release --no-default-features --lib ib::bench::spreading_tasks_joint_vs_by_component -- --ignored --nocapture"]
+fn spreading_tasks_joint_vs_by_component() {
+    let grid = crate::ib::bench::paper_coarse_grid();
+    let x = crate::ib::bench::synthetic_markers(&grid);
+    let force: Vec<[f64; 3]> = (0..x.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0, 1.0]).collect();
+    let mut st = Stencils::new();
+    st.update(&grid, &x).expect("markers inside the box");
+    let fma = fma_available();
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        pool.install(|| {
+            let mut f = [vec![0.0f64; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
+            let mut out = [[vec![0.0f64; 0], vec![], vec![]], [vec![], vec![], vec![]]];
+            let mut t = [Vec::new(), Vec::new()];
+            for r in 0..40 {
+                for (v, tv) in t.iter_mut().enumerate() {
+                    f.iter_mut().for_each(|c| c.iter_mut().for_each(|x| *x = 0.0));
+                    let [a, b, c] = &mut f;
+                    let t0 = std::time::Instant::now();
+                    if v == 0 {
+                        spread_slabs_by_component(&st, &force, [a.as_mut_slice(), b, c], fma);
+                    } else {
+                        spread_slabs_with(&st, &force, [a.as_mut_slice(), b, c], fma);
+                    }
+                    if r >= 4 {
+                        tv.push(t0.elapsed().as_secs_f64() * 1e3);
+                    }
+                    if r == 39 {
+                        out[v] = f.clone();
+                    }
+                }
+            }
+            assert_eq!(out[0], out[1], "the two task orders give the same bits");
+            for v in &mut t {
+                v.sort_by(f64::total_cmp);
+            }
+            let m = t[0].len() / 2;
+            println!(
+                "spreading 72×48×112, {} markers, f64, {threads} thr: by component min {:.2} / median {:.2} ms; joint min {:.2} / median {:.2} ms; median ratio {:.2}",
+                x.len(), t[0][0], t[0][m], t[1][0], t[1][m], t[0][m] / t[1][m]
+            );
         });
     }
 }

@@ -29,18 +29,16 @@
 //! the interpolation that follows at the same positions) and buckets the markers by the first
 //! z-plane of their support (a counting sort). Where the weights serve one interpolation
 //! only (the IB step's X^n), [`interpolate_at`] computes them block by block into scratch and
-//! uses them at once instead. Three race-free spreadings are provided, all in safe Rust:
+//! uses them at once instead. The spreading is race-free in safe Rust:
 //!
 //! - [`spread_slabs`] (the default, [`spread`]): two passes over disjoint chunks of 2·5
 //!   z-planes, offset by 5 planes between the passes; each chunk scatters the markers whose
 //!   support lies wholly inside it. Each marker is visited once; bitwise independent of the
 //!   thread count.
-//! - [`spread_plane_gather`]: one task per output z-plane gathering from five buckets (each
-//!   marker visited five times); also bitwise independent of the thread count.
-//! - [`spread_thread_buffers`]: one full-size accumulation buffer per thread, summed afterwards;
-//!   depends on the thread count at round-off.
 //!
-//! `ib::bench` measures them side by side (BENCHMARKS.md, immersed boundary).
+//! The alternatives it was chosen over (plane gather, per-thread buffers) live in `ib::baseline`,
+//! built for the tests and benchmarks only; `ib::bench` measures them side by side
+//! (BENCHMARKS.md, immersed boundary).
 
 use super::kernel::ib5_weights;
 #[cfg(target_arch = "x86_64")]
@@ -99,13 +97,13 @@ impl MarkerWeights {
 impl Stencil<'_> {
     /// Whether the whole support lies inside an array of dims `d`.
     #[inline(always)]
-    fn interior(&self, d: [usize; 3]) -> bool {
+    pub(super) fn interior(&self, d: [usize; 3]) -> bool {
         (0..3).all(|ax| self.base[ax] >= 0 && self.base[ax] + 5 <= d[ax] as i64)
     }
 
     /// Index ranges (into the five weights) that fall inside an array of dims `d`.
     #[inline(always)]
-    fn clip(&self, d: [usize; 3]) -> [(usize, usize); 3] {
+    pub(super) fn clip(&self, d: [usize; 3]) -> [(usize, usize); 3] {
         let mut r = [(0usize, 5usize); 3];
         for ax in 0..3 {
             let b = self.base[ax];
@@ -216,7 +214,7 @@ pub struct Stencils {
     next: [Vec<u32>; 2],
     /// Whether `order`/`start` belong to the current weights ([`Stencils::update`]); false
     /// after [`Stencils::update_weights`], which is enough for interpolation only.
-    sorted: bool,
+    pub(super) sorted: bool,
 }
 
 impl Stencils {
@@ -312,7 +310,7 @@ impl Stencils {
     }
 
     /// Component `a`'s markers in bucket order and the bucket starts (see the fields).
-    fn buckets(&self, a: usize) -> (&[u32], &[u32]) {
+    pub(super) fn buckets(&self, a: usize) -> (&[u32], &[u32]) {
         let k = MarkerWeights::set(a, 2);
         (&self.order[k], &self.start[k])
     }
@@ -450,7 +448,7 @@ pub fn spread<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
 }
 
 /// Slab width (z-planes) of [`spread_slabs`]; chunks are 2·W planes. Must be ≥ 4.
-const SLAB: usize = 5;
+pub(super) const SLAB: usize = 5;
 
 /// Spreading by two colours of z-slabs: the output of each component is cut into chunks of
 /// 2W planes (W = 5); in the first pass every chunk takes the markers whose whole support
@@ -468,7 +466,7 @@ pub fn spread_slabs_portable<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mu
     spread_slabs_with(st, force, f, false)
 }
 
-fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
+pub(super) fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
     let Some(job) = Scatter::new(st, force) else { return };
     let dims = job.dims;
     let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| job.scatter(a, out, p0, markers, fma);
@@ -506,16 +504,16 @@ fn spread_slabs_with<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3
 
 /// One component's markers scattered into one chunk of z-planes (starting at plane `p0`) by
 /// [`spread_slabs`].
-struct Scatter<'a> {
+pub(super) struct Scatter<'a> {
     stc: &'a [MarkerWeights],
     force: &'a [[f64; 3]],
-    dims: [[usize; 3]; 3],
+    pub(super) dims: [[usize; 3]; 3],
     inv_h3: f64,
 }
 
 impl<'a> Scatter<'a> {
     /// The spreading of `force` with the stencils `st`; None when they were never updated.
-    fn new(st: &'a Stencils, force: &'a [[f64; 3]]) -> Option<Self> {
+    pub(super) fn new(st: &'a Stencils, force: &'a [[f64; 3]]) -> Option<Self> {
         assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
         let grid = st.grid?;
         let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
@@ -525,7 +523,7 @@ impl<'a> Scatter<'a> {
 
     /// Component `a` of `markers` into the chunk `out` starting at plane `p0`, in AVX2 + FMA
     /// where `fma` (which the CPU must have: `fma_available`).
-    fn scatter<T: Real>(&self, a: usize, out: &mut [T], p0: usize, markers: &[u32], fma: bool) {
+    pub(super) fn scatter<T: Real>(&self, a: usize, out: &mut [T], p0: usize, markers: &[u32], fma: bool) {
         #[cfg(target_arch = "x86_64")]
         if fma {
             // SAFETY: `fma` is true only when the CPU has AVX2 and FMA (`fma_available`).
@@ -606,112 +604,10 @@ impl<'a> Scatter<'a> {
     }
 }
 
-/// Spreading by plane gather: one task per z-plane of each component, gathering the markers
-/// whose support contains it from five buckets (each marker is visited five times). Race-free
-/// and bitwise independent of the number of threads; kept for comparison (`ib::bench`).
-pub fn spread_plane_gather<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3]) {
-    assert!(st.sorted || st.n == 0, "spreading needs stencils from Stencils::update (these came from update_weights)");
-    let Some(grid) = st.grid else { return };
-    let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
-    for (a, fa) in f.into_iter().enumerate() {
-        let d = grid.dims(Loc::Face(a));
-        let plane = d[0] * d[1];
-        let (stc, (order, start)) = (&st.w, st.buckets(a));
-        fa.par_chunks_mut(plane).enumerate().for_each(|(k, out)| {
-            // Markers whose support [base_z, base_z + 4] contains k: buckets base_z + 4 = k..k+4.
-            let b_lo = start[k] as usize;
-            let b_hi = start[(k + 5).min(start.len() - 1)] as usize;
-            for &l in &order[b_lo..b_hi] {
-                let l = l as usize;
-                let s = &stc[l].stencil(a);
-                let mk = k as i64 - s.base[2];
-                if !(0..5).contains(&mk) {
-                    continue;
-                }
-                let fz = force[l][a] * inv_h3 * s.w[2][mk as usize];
-                if s.interior(d) {
-                    let o0 = s.base[0] as usize + d[0] * s.base[1] as usize;
-                    let wx = s.w[0];
-                    for (mj, wyj) in s.w[1].iter().enumerate() {
-                        let fzy = fz * wyj;
-                        let o = o0 + mj * d[0];
-                        let row = &mut out[o..o + 5];
-                        for (v, w) in row.iter_mut().zip(wx) {
-                            *v = T::from_f64(v.to_f64() + fzy * w);
-                        }
-                    }
-                    continue;
-                }
-                let r = s.clip(d);
-                for mj in r[1].0..r[1].1 {
-                    let j = (s.base[1] + mj as i64) as usize;
-                    let fzy = fz * s.w[1][mj];
-                    let row = (s.base[0] + (d[0] * j) as i64) as isize;
-                    for mi in r[0].0..r[0].1 {
-                        let v = &mut out[(row + mi as isize) as usize];
-                        *v = T::from_f64(v.to_f64() + fzy * s.w[0][mi]);
-                    }
-                }
-            }
-        });
-    }
-}
-
-/// The alternative parallel spreading: each rayon task spreads a contiguous range of markers
-/// into its own full-size buffer (caller-owned `buffers`, resized on first use), and the
-/// buffers are then summed into `f` in parallel over grid samples. ADDS to `f`. The result
-/// depends (at round-off) on the number of tasks.
-pub fn spread_thread_buffers<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], buffers: &mut Vec<Vec<f64>>) {
-    let Some(grid) = st.grid else { return };
-    let inv_h3 = 1.0 / (grid.h * grid.h * grid.h);
-    let tasks = rayon::current_num_threads().max(1);
-    if buffers.len() != tasks {
-        buffers.resize_with(tasks, Vec::new);
-    }
-    let n = st.n;
-    for (a, fa) in f.into_iter().enumerate() {
-        let d = grid.dims(Loc::Face(a));
-        let len = d[0] * d[1] * d[2];
-        let stc = &st.w;
-        buffers.par_iter_mut().enumerate().for_each(|(t, buf)| {
-            buf.clear();
-            buf.resize(len, 0.0);
-            let (l0, l1) = (n * t / tasks, n * (t + 1) / tasks);
-            for l in l0..l1 {
-                let s = &stc[l].stencil(a);
-                let r = s.clip(d);
-                let fa_l = force[l][a] * inv_h3;
-                for mk in r[2].0..r[2].1 {
-                    let k = (s.base[2] + mk as i64) as usize;
-                    let fz = fa_l * s.w[2][mk];
-                    for mj in r[1].0..r[1].1 {
-                        let j = (s.base[1] + mj as i64) as usize;
-                        let fzy = fz * s.w[1][mj];
-                        let row = (s.base[0] + (d[0] * (j + d[1] * k)) as i64) as isize;
-                        for mi in r[0].0..r[0].1 {
-                            buf[(row + mi as isize) as usize] += fzy * s.w[0][mi];
-                        }
-                    }
-                }
-            }
-        });
-        let bufs = &*buffers;
-        fa.par_chunks_mut(4096).enumerate().for_each(|(c, out)| {
-            let off = c * 4096;
-            for (i, v) in out.iter_mut().enumerate() {
-                let mut sum = v.to_f64();
-                for b in bufs {
-                    sum += b[off + i];
-                }
-                *v = T::from_f64(sum);
-            }
-        });
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ib::baseline::{spread_plane_gather, spread_thread_buffers};
     use crate::ib::kernel::tests::offsets;
 
     fn random_markers(grid: &Grid, n: usize, seed: u64, margin: f64) -> Vec<[f64; 3]> {
@@ -1082,94 +978,5 @@ mod tests {
         assert!(matches!(e, BadMarker::NonFinite { point: 1, .. }), "{e:?}");
         let e = st.update(&grid, &[[0.0, 0.5, 0.0], [0.0, 0.5, 0.5]]).unwrap_err();
         assert!(matches!(e, BadMarker::OutsideGrid { point: 1, .. }), "{e:?}");
-    }
-}
-
-/// The earlier slab spreading, component by component (three parallel
-/// loops per pass), against the default (one parallel loop over the chunks of all three
-/// components per pass): the same sums in the same order, timed alternately in one process.
-#[cfg(test)]
-mod spread_order_bench {
-    use super::*;
-
-    /// The slab spreading before the joint task list (the benchmark's baseline).
-    fn spread_slabs_by_component<T: Real>(st: &Stencils, force: &[[f64; 3]], f: [&mut [T]; 3], fma: bool) {
-        let Some(job) = Scatter::new(st, force) else { return };
-        let dims = job.dims;
-        let scatter = |a: usize, out: &mut [T], p0: usize, markers: &[u32]| job.scatter(a, out, p0, markers, fma);
-        // Component by component (0 and 1 share their z buckets, the cell-centred z weights;
-        // scattering both marker by marker in one pass was 1.3× slower in the aorta scene, and
-        // both in one task the same as this: BENCHMARKS.md, immersed boundary).
-        for (a, fa) in f.into_iter().enumerate() {
-            let d = dims[a];
-            let plane = d[0] * d[1];
-            let (order, start) = st.buckets(a);
-            // Index into `order` of the first marker with first support plane ≥ z.
-            let first = |z: i64| start[(z + 4).clamp(0, start.len() as i64 - 1) as usize] as usize;
-            let chunk = 2 * SLAB * plane;
-            // Pass 1: chunks at planes 2cW; markers with first plane in [2cW, 2cW + 2W − 4)
-            // (chunk 0 also takes first planes < 0).
-            fa.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
-                let p0 = 2 * SLAB * c;
-                let lo = if c == 0 { -4 } else { p0 as i64 };
-                let hi = (p0 + 2 * SLAB - 4) as i64;
-                scatter(a, out, p0, &order[first(lo)..first(hi)]);
-            });
-            // Pass 2: chunks at planes 2cW + W; first plane in [2cW + 2W − 4, 2cW + 2W).
-            let split = (SLAB * plane).min(fa.len());
-            let (_, rest) = fa.split_at_mut(split);
-            rest.par_chunks_mut(chunk).enumerate().for_each(|(c, out)| {
-                let p0 = 2 * SLAB * c + SLAB;
-                let lo = (p0 + SLAB - 4) as i64;
-                let hi = (p0 + SLAB) as i64;
-                scatter(a, out, p0, &order[first(lo)..first(hi)]);
-            });
-        }
-    }
-
-    #[test]
-    #[ignore = "benchmark: cargo test --release --no-default-features --lib ib::interp::spread_order_bench -- --ignored --nocapture"]
-    fn spreading_tasks_joint_vs_by_component() {
-        let grid = crate::ib::bench::paper_coarse_grid();
-        let x = crate::ib::bench::synthetic_markers(&grid);
-        let force: Vec<[f64; 3]> = (0..x.len()).map(|i| [(i % 7) as f64 - 3.0, (i % 5) as f64 - 2.0, 1.0]).collect();
-        let mut st = Stencils::new();
-        st.update(&grid, &x).expect("markers inside the box");
-        let fma = fma_available();
-        for threads in [1, 2] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
-            pool.install(|| {
-                let mut f = [vec![0.0f64; grid.len(Loc::Face(0))], vec![0.0; grid.len(Loc::Face(1))], vec![0.0; grid.len(Loc::Face(2))]];
-                let mut out = [[vec![0.0f64; 0], vec![], vec![]], [vec![], vec![], vec![]]];
-                let mut t = [Vec::new(), Vec::new()];
-                for r in 0..40 {
-                    for (v, tv) in t.iter_mut().enumerate() {
-                        f.iter_mut().for_each(|c| c.iter_mut().for_each(|x| *x = 0.0));
-                        let [a, b, c] = &mut f;
-                        let t0 = std::time::Instant::now();
-                        if v == 0 {
-                            spread_slabs_by_component(&st, &force, [a.as_mut_slice(), b, c], fma);
-                        } else {
-                            spread_slabs_with(&st, &force, [a.as_mut_slice(), b, c], fma);
-                        }
-                        if r >= 4 {
-                            tv.push(t0.elapsed().as_secs_f64() * 1e3);
-                        }
-                        if r == 39 {
-                            out[v] = f.clone();
-                        }
-                    }
-                }
-                assert_eq!(out[0], out[1], "the two task orders give the same bits");
-                for v in &mut t {
-                    v.sort_by(f64::total_cmp);
-                }
-                let m = t[0].len() / 2;
-                println!(
-                    "spreading 72×48×112, {} markers, f64, {threads} thr: by component min {:.2} / median {:.2} ms; joint min {:.2} / median {:.2} ms; median ratio {:.2}",
-                    x.len(), t[0][0], t[0][m], t[1][0], t[1][m], t[0][m] / t[1][m]
-                );
-            });
-        }
     }
 }

@@ -14,6 +14,8 @@ pub mod stability;
 pub mod vtk;
 
 #[cfg(test)]
+mod baseline;
+#[cfg(test)]
 mod bench;
 #[cfg(test)]
 mod tests;
