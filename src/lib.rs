@@ -3,7 +3,7 @@
 //! The 3D side of cusp and its command line. Modules follow dependency order and nothing
 //! imports upward:
 //!
-//! `grid` → `fluid` → `structure` → `ib` → `valve` / `vessel` → `scene` → `coupling` /
+//! `geometry` / `grid` → `fluid` → `structure` → `ib` → `valve` / `vessel` → `scene` → `coupling` /
 //! `metrics` / `output`.
 //!
 //! Units are CGS throughout (cm, g, s, dyn); mmHg only at the user's edge (see `lpn::units`).
@@ -13,6 +13,7 @@ pub mod memory;
 pub mod interrupt;
 pub mod error;
 pub mod persist;
+pub(crate) mod geometry;
 pub mod grid;
 pub mod fluid;
 pub mod structure;

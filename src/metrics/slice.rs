@@ -23,6 +23,7 @@
 
 use super::interp::{check_faces, trilinear, Faces};
 use super::{MetricsError, Result};
+use crate::geometry::{cross, dot, norm, point_in_polygon, sub};
 use crate::grid::{Grid, Loc};
 
 /// A planar polygonal slice with its quadrature rule.
@@ -467,20 +468,6 @@ impl SliceSeries {
     }
 }
 
-fn point_in_polygon(q: (f64, f64), poly: &[(f64, f64)]) -> bool {
-    let mut inside = false;
-    for i in 0..poly.len() {
-        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
-        if (a.1 <= q.1) != (b.1 <= q.1) {
-            let x = a.0 + (q.1 - a.1) / (b.1 - a.1) * (b.0 - a.0);
-            if q.0 < x {
-                inside = !inside;
-            }
-        }
-    }
-    inside
-}
-
 fn dist_to_boundary(q: (f64, f64), poly: &[(f64, f64)]) -> f64 {
     let mut best = f64::INFINITY;
     for i in 0..poly.len() {
@@ -526,18 +513,6 @@ fn clip_to_square(poly: &[(f64, f64)], u0: f64, v0: f64, u1: f64, v1: f64) -> Ve
     out
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
 fn normalize(a: [f64; 3]) -> [f64; 3] {
     let n = norm(a);
     a.map(|c| c / n)

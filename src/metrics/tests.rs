@@ -5,6 +5,7 @@
 
 use super::slice::{Slice, SliceSeries};
 use super::{patch_flow, Faces};
+use crate::geometry::cross;
 use crate::grid::{Grid, Loc};
 
 fn faces(grid: &Grid, f: impl Fn([f64; 3]) -> [f64; 3]) -> [Vec<f64>; 3] {
@@ -34,10 +35,6 @@ fn normal() -> [f64; 3] {
 }
 
 const C: [f64; 3] = [0.03, -0.02, 0.01];
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
 
 /// ∫_P |x − c|² dA for a polygon star-shaped about c: Σ over fan triangles (c, a, b) of
 /// (area/6)(|a|² + |b|² + a·b) (exact).

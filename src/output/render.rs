@@ -19,6 +19,7 @@ use std::path::Path;
 use super::font;
 use super::png::{raster_triangle, Canvas, Rgb};
 use crate::error::{Error, Result};
+use crate::geometry::{cross, dot, norm, sub};
 
 /// Camera projection.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -282,18 +283,6 @@ fn depth_at(v: &[(f64, f64, f64); 3], x: f64, y: f64) -> f64 {
     w0 * v[0].2 + w1 * v[1].2 + w2 * v[2].2
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
-}
 fn normalize(a: [f64; 3]) -> Option<[f64; 3]> {
     let n = norm(a);
     (n > 0.0 && n.is_finite()).then(|| [a[0] / n, a[1] / n, a[2] / n])

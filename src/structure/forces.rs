@@ -32,6 +32,7 @@
 //! direction is undefined); a link with L = 0 has E = −1 and exerts none anyway.
 
 use super::{Link, Spring, Structure, Target};
+use crate::geometry::{norm, sub};
 use rayon::prelude::*;
 
 /// An invalid structure, naming the structure, the element and what would be valid.
@@ -87,16 +88,6 @@ pub fn spring_tension(s: &Spring, l: f64) -> (f64, f64) {
 #[inline(always)]
 fn two_point_force(d: [f64; 3], t_over_l: f64) -> [f64; 3] {
     [t_over_l * d[0], t_over_l * d[1], t_over_l * d[2]]
-}
-
-#[inline(always)]
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-#[inline(always)]
-fn norm(d: [f64; 3]) -> f64 {
-    (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt()
 }
 
 /// The tangent block K_e = ∂F_a/∂X_b of a two-point element with tension `t` and derivative

@@ -42,6 +42,7 @@ use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
 
 use super::skeleton::Lattice;
 use super::ValveError;
+use crate::geometry::{cross, sub};
 
 /// The force law of one link in a membrane solve.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -137,16 +138,6 @@ pub struct Membrane<'a> {
     nunk: usize,
     /// Indices of the links with at least one free end.
     active: Vec<usize>,
-}
-
-#[inline(always)]
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-#[inline(always)]
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 /// The pressure stencil of node (j, k): (j+1, j−1, k+1, k−1, m) with one-sided replacements.

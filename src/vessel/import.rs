@@ -28,7 +28,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::lumen::{build_lumen, resample};
-use super::{cross, dot, norm, sub, Result, Surface, Vessel, VesselError, WallModel};
+use super::{Result, Surface, Vessel, VesselError, WallModel};
+use crate::geometry::{cross, dot, norm, sub};
 use crate::grid::Grid;
 use crate::structure::{Structure, Target};
 

@@ -19,6 +19,7 @@
 use std::collections::HashSet;
 
 use super::{polygon_plane, Result, Surface, VesselError};
+use crate::geometry::{norm, point_in_polygon, sub};
 use crate::grid::Grid;
 
 /// What a cell is, for the fluid's damping and for the metrics.
@@ -121,7 +122,7 @@ impl std::fmt::Display for Lumen {
 pub fn resample(surface: &Surface, spacing: f64, mut f: impl FnMut([f64; 3])) {
     for t in &surface.triangles {
         let [a, b, c] = t.map(|i| surface.points[i as usize]);
-        let e = [super::norm(super::sub(b, a)), super::norm(super::sub(c, b)), super::norm(super::sub(a, c))];
+        let e = [norm(sub(b, a)), norm(sub(c, b)), norm(sub(a, c))];
         let n = (e.iter().cloned().fold(0.0, f64::max) / spacing).ceil().max(1.0) as usize;
         for i in 0..=n {
             for j in 0..=(n - i) {
@@ -158,20 +159,6 @@ fn loop_face(grid: &Grid, poly: &[[f64; 3]], name: &str, tol: f64) -> Result<(us
         });
     }
     Ok((axis, high))
-}
-
-fn point_in_polygon(q: (f64, f64), poly: &[(f64, f64)]) -> bool {
-    let mut inside = false;
-    for i in 0..poly.len() {
-        let (a, b) = (poly[i], poly[(i + 1) % poly.len()]);
-        if (a.1 <= q.1) != (b.1 <= q.1) {
-            let x = a.0 + (q.1 - a.1) / (b.1 - a.1) * (b.0 - a.0);
-            if q.0 < x {
-                inside = !inside;
-            }
-        }
-    }
-    inside
 }
 
 /// The patch for a loop polygon on a box face.

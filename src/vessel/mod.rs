@@ -27,6 +27,8 @@ pub mod synthetic;
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::geometry::{cross, dot, norm, sub};
+
 pub use lumen::{CellKind, CellMask, Lumen, Patch};
 pub use synthetic::{Aorta, AortaParams, SliceSpec};
 
@@ -355,17 +357,4 @@ impl std::fmt::Display for Vessel {
             self.lumen
         )
     }
-}
-
-pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-pub(crate) fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
 }

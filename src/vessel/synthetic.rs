@@ -45,6 +45,7 @@ use serde::{Deserialize, Serialize};
 use super::centreline::Centreline;
 use super::lumen::{build_lumen, Lumen};
 use super::{Placement, Result, Surface, Vessel, VesselError, WallModel};
+use crate::geometry::{norm, sub};
 use crate::grid::Grid;
 use crate::structure::{Structure, Target};
 
@@ -416,10 +417,10 @@ impl Aorta {
                     hi[a] = hi[a].max(p[a]);
                 }
                 if let Some(q) = prev.get(j) {
-                    along[j] += super::norm(super::sub(ring[j], *q));
+                    along[j] += norm(sub(ring[j], *q));
                 }
                 let next = ring[(j + 1) % nth];
-                perimeter_rate = perimeter_rate.max(super::norm(super::sub(next, ring[j])) * nth as f64);
+                perimeter_rate = perimeter_rate.max(norm(sub(next, ring[j])) * nth as f64);
             }
             prev = ring;
         }
@@ -540,7 +541,7 @@ impl Aorta {
             let mut m: f64 = 0.0;
             for j in 0..nth {
                 let th = j as f64 * std::f64::consts::TAU / nth as f64;
-                m = m.max(super::norm(super::sub(self.local_point(s1, th, 0.0), self.local_point(s0, th, 0.0))));
+                m = m.max(norm(sub(self.local_point(s1, th, 0.0), self.local_point(s0, th, 0.0))));
             }
             w[i + 1] = w[i] + m;
         }
@@ -551,7 +552,7 @@ impl Aorta {
             let mut prev = self.local_point(s, 0.0, 0.0);
             for j in 1..=nfth {
                 let p = self.local_point(s, j as f64 * std::f64::consts::TAU / nfth as f64, 0.0);
-                max_dth = max_dth.max(super::norm(super::sub(p, prev)) * nfth as f64);
+                max_dth = max_dth.max(norm(sub(p, prev)) * nfth as f64);
                 prev = p;
             }
         }
