@@ -257,3 +257,93 @@ fn the_0d_scene_at_a_tiny_step_is_refused_or_stops_cleanly_on_ctrl_c() {
     assert!(err.contains("steps/s") && err.contains("interrupted: 0d: stopped at t = ") && err.contains("holds the rows up to there"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A scene's beat must be its circulation's period: a 1.0 s beat over the 0.8 s LV table (it
+/// used to run 60 beats and report a cardiac output of 9.54 L/min) or the closed loop's 0.8 s
+/// activation is refused with both periods and the model key; `time.period_unlike_model = true`
+/// runs it anyway and says so.
+#[test]
+fn a_beat_unlike_the_circulations_period_is_refused_naming_both() {
+    let (zero_d, closed, aorta) = (scene("0d.toml"), scene("0d-closed-loop.toml"), scene("aorta-lc-rc.toml"));
+    let table = ["`time.period` = 1 s", "repeats every 0.8 s", "`lv_pressure.table`", "valid: time.period = 0.8", "time.period_unlike_model = true"];
+    refused(&["run", &zero_d, "--set", "time.period=1.0"], &table, 10.0);
+    refused(&["run", &aorta, "--set", "time.period=1.0", "--in-process"], &table, 10.0);
+    refused(&["run", &closed, "--set", "time.period=0.6"], &["`time.period` = 0.6 s", "repeats every 0.8 s", "`ventricle.period`", "valid: time.period = 0.8"], 10.0);
+    let o = cusp(&["run", &zero_d, "--set", "time.period=1.0", "--set", "time.period_unlike_model=true", "--set", "time.max_beats=3"], Duration::from_secs(120));
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    assert!(o.stderr.contains("warning:") && o.stderr.contains("repeats every 0.8 s") && o.stderr.contains("run as asked"), "{}", o.stderr);
+}
+
+/// `lpn run --dt` against the model's time features: a step longer than half the 0.1 s ramp (or
+/// the 0.8 s table) is refused, naming each feature and a step that resolves them; a step with
+/// fewer than 20 steps across the ramp runs with a warning that says so.
+#[test]
+fn an_lpn_step_that_cannot_resolve_the_models_features_is_refused_or_warned() {
+    let model = repo().join("lpn/models/default_circulation.toml").display().to_string();
+    refused(&["lpn", "run", &model, "--dt", "1", "-o", "out.csv"], &["--dt 1 s", "`startup_ramp.duration` = 0.1 s", "`lv_pressure.table` = 0.8 s", "fewer than 2 steps", "valid: --dt ≤ 0.005 s"], 10.0);
+    refused(&["lpn", "run", &model, "--dt", "0.06", "-o", "out.csv"], &["--dt 0.06 s", "`startup_ramp.duration` = 0.1 s (1.7 steps)", "valid: --dt ≤ 0.005 s"], 10.0);
+    let o = cusp(&["lpn", "run", &model, "--dt", "0.02", "--duration", "0.8", "-o", "out.csv"], Duration::from_secs(60));
+    assert_eq!(o.code, Some(0), "{}", o.stderr);
+    let w = o.stderr.lines().find(|l| l.starts_with("warning:")).unwrap_or_else(|| panic!("no warning: {}", o.stderr));
+    assert!(w.contains("only 5.0 steps across the start-up ramp") && w.contains("--dt ≤ 0.005 s"), "{w}");
+    assert!(!o.stderr.contains("lv_pressure.table"), "the table has 40 steps a period: {}", o.stderr);
+}
+
+/// Snapshot times after the run's end are never written: said before the build (here a build
+/// then refused for its size, so nothing runs).
+#[test]
+fn snapshot_times_after_the_runs_end_are_warned_before_the_build() {
+    let o = cusp(&["run", &scene("valve-in-tube.toml"), "--set", "output.vtk_times=[0.00005, 0.3]", "--set", "tube.radius=1e4", "--beats", "0.0001", "--in-process"], Duration::from_secs(30));
+    assert_eq!(o.code, Some(1), "{}", o.stderr);
+    let w = o.stderr.lines().find(|l| l.starts_with("warning:")).unwrap_or_else(|| panic!("no warning: {}", o.stderr));
+    assert!(w.contains("`output.vtk_times` 0.3 s come after the run's end at 0.00008 s") && !w.contains("0.00005"), "{w}");
+}
+
+/// The synthetic aorta at Δx = 0.2 cm written as STL and imported by a `[mesh]` scene with its
+/// five slices, kept in `CARGO_TARGET_TMPDIR/mesh-scene/imported.toml` (BENCHMARKS.md measures
+/// its memory from there).
+fn mesh_scene() -> PathBuf {
+    use cusp::vessel::{Aorta, AortaParams};
+    let p = AortaParams::default();
+    let a = Aorta::new(&p, &Aorta::suggest_grid(&p, 0.2).unwrap()).unwrap();
+    let dir = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("mesh-scene");
+    std::fs::create_dir_all(&dir).unwrap();
+    let s = a.surface(0.1);
+    cusp::output::write_stl(dir.join("aorta.stl"), &s.points, &s.triangles).unwrap();
+    let pl = a.placement();
+    let col = |k: usize| [pl.rotation[0][k], pl.rotation[1][k], pl.rotation[2][k]];
+    let v3 = |v: [f64; 3]| format!("[{:?}, {:?}, {:?}]", v[0], v[1], v[2]);
+    let mut toml = format!(
+        "# The synthetic aorta imported from aorta.stl (tests/bounded_inputs.rs writes both).\nkind = \"aorta\"\nname = \"imported\"\n[valve]\nvariant = \"tricuspid\"\n[grid]\nrung = \"coarsest\"\n\
+         [time]\ndt = \"auto\"\ndt_estimate = \"power\"\nperiod = 0.8\nbeats = 1\n[circulation]\nmodel = \"{}\"\ntransport = \"in_process\"\n[fluid]\nupwind = 0.1\n\
+         [mesh]\npath = \"aorta.stl\"\nbox_origin = {}\nbox_extent = {}\nannulus_centre = {}\nvalve_axis = {}\ncommissure_direction = {}\n",
+        repo().join("lpn/models/default_circulation.toml").display(),
+        v3(a.grid.origin),
+        v3(a.grid.extent()),
+        v3(pl.translation),
+        v3(col(2)),
+        v3(col(0)),
+    );
+    for sl in a.slices() {
+        toml += &format!("[[mesh.slices]]\nname = \"{}\"\ncentre = {}\nnormal = {}\n", sl.name, v3(sl.centre), v3(sl.normal));
+    }
+    let path = dir.join("imported.toml");
+    std::fs::write(&path, toml).unwrap();
+    path
+}
+
+/// An imported-mesh scene's estimate counts the box and the wall points its build makes; a box
+/// of 2·10⁴ cm a side (it used to abort after 6.3 GB) is refused before the mesh is read.
+#[test]
+fn an_imported_mesh_scene_is_budgeted_as_built_and_a_huge_box_refused() {
+    use cusp::scene::fsi::Scene3d as _;
+    let path = mesh_scene();
+    let cusp::scene::Scene::Aorta(a) = cusp::scene::Scene::from_file(&path).unwrap() else { panic!("not an aorta scene") };
+    let b = a.budget(0.2).unwrap();
+    let asm = a.build(0.2).unwrap();
+    let (cells, markers) = (asm.ib.fluid().grid().cells() as f64, asm.ib.positions().len() as f64);
+    assert!((b.cells as f64 / cells - 1.0).abs() < 0.05, "{} cells estimated, {cells} built", b.cells);
+    assert!((b.markers as f64 / markers - 1.0).abs() < 0.05, "{} markers estimated, {markers} built", b.markers);
+    let p = path.display().to_string();
+    refused(&["run", &p, "--set", "mesh.box_extent=[2e4, 2e4, 2e4]", "--beats", "0.0001"], &["needs about", "cells", "available"], 10.0);
+}

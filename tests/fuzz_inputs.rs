@@ -7,7 +7,8 @@
 //! it too (the budget checks read that limit and refuse first).
 //!
 //! The inputs that once broke an entry point are kept in tests/fuzz/<target>/ and replayed first.
-//! The default run spends about 25 s in all; `CUSP_FUZZ_SECONDS=3600` soaks for an hour,
+//! The default run spends about 25 s in all and prints how many inputs it tried, per target, to
+//! stderr (shown without `--nocapture`); `CUSP_FUZZ_SECONDS=3600` soaks for an hour,
 //! `CUSP_FUZZ_SEED=n` starts elsewhere. Failures go to target/fuzz-failures/.
 
 use std::panic::{catch_unwind, AssertUnwindSafe};
@@ -199,6 +200,7 @@ fn every_input_ends_in_ok_or_an_error() {
     let mut failures: Vec<String> = Vec::new();
     let mut report = Vec::new();
     let targets = targets();
+    let (started, mut total) = (Instant::now(), 0usize);
     for t in &targets {
         // Kept regressions first, then the examples as they are, then mutants.
         let kept = repo().join("tests/fuzz").join(t.name);
@@ -231,11 +233,15 @@ fn every_input_ends_in_ok_or_an_error() {
             feed(&input, &mut failures);
         }
         report.push(format!("{}: {n} inputs, slowest {:.3} s", t.name, slowest.as_secs_f64()));
+        total += n;
         if slowest > Duration::from_secs(10) {
             failures.push(format!("{}: an input took {:.1} s (bound 10 s)", t.name, slowest.as_secs_f64()));
         }
     }
     std::panic::set_hook(hook);
-    println!("{}", report.join("\n"));
+    // Straight to the process's stderr, past the test harness's capture: the count shows in
+    // every run, passing or not.
+    use std::io::Write as _;
+    let _ = writeln!(std::io::stderr().lock(), "fuzz_inputs: {total} inputs tried in {:.1} s, {} failing\n  {}", started.elapsed().as_secs_f64(), failures.len(), report.join("\n  "));
     assert!(failures.is_empty(), "{} failing input(s):\n{}", failures.len(), failures.join("\n"));
 }

@@ -25,7 +25,7 @@ checkpoint_every = 0.05
 scenes = [{scene:?}]
 rungs = ["coarsest", "coarse"]
 beats = 2
-set = ["output.plots=false", "circulation.record=false", "output.every=1", "output.metrics_every=5", "time.period=5e-5"]
+set = ["output.plots=false", "circulation.record=false", "output.every=1", "output.metrics_every=5", "time.period=5e-5", "time.period_unlike_model=true"]
 "#
     );
     let f = dir.join("tiny.toml");
@@ -153,7 +153,7 @@ fn until_periodic_extends_a_beat_at_a_time_and_stops_when_two_agree() {
     let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/valve-in-tube.toml");
     let write = |name: &str, pct: &str| {
         let text = format!(
-            "name = \"{name}\"\ncheckpoint_every = 600\n[[group]]\nscenes = [{scene:?}]\nrungs = [\"coarsest\"]\nbeats = 4\nuntil_periodic_pct = {pct}\nset = [\"output.plots=false\", \"circulation.record=false\", \"output.every=1\", \"time.period=4e-5\"]\n"
+            "name = \"{name}\"\ncheckpoint_every = 600\n[[group]]\nscenes = [{scene:?}]\nrungs = [\"coarsest\"]\nbeats = 4\nuntil_periodic_pct = {pct}\nset = [\"output.plots=false\", \"circulation.record=false\", \"output.every=1\", \"time.period=4e-5\", \"time.period_unlike_model=true\"]\n"
         );
         let f = scratch.join(format!("{name}.toml"));
         std::fs::write(&f, text).unwrap();

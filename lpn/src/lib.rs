@@ -43,4 +43,4 @@ pub mod waveform;
 
 pub use circulation::{Circulation, PortInfo, PortKind, Snapshot};
 pub use error::LpnError;
-pub use model::{Model, Parameter};
+pub use model::{Model, Parameter, TimeFeature};

@@ -57,6 +57,19 @@ pub struct Parameter {
     pub description: String,
 }
 
+/// A span of time the model's behaviour is built on ([`Model::time_features`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TimeFeature {
+    /// Where it is set in the model file, e.g. `lv_pressure.table`, `ventricle.t_relax`,
+    /// `startup_ramp.duration`.
+    pub key: String,
+    pub seconds: f64,
+    /// A period the model repeats with (a table's, an activation's), not a one-off span.
+    pub periodic: bool,
+    /// In words, e.g. "the start-up ramp".
+    pub what: String,
+}
+
 #[derive(Debug, Clone)]
 enum RampFrom {
     Port(usize),
@@ -510,6 +523,28 @@ impl Model {
         }
         for (name, value, unit, doc) in self.ramp_spec() {
             out.push(Parameter { name, value, unit: unit.to_string(), description: doc.to_string() });
+        }
+        out
+    }
+
+    /// The model's time features: every periodic table's and elastance activation's period,
+    /// the activation's rise and fall, and the start-up ramp's duration. A scene joining the
+    /// model checks its beat against the periods and its step against all of them.
+    pub fn time_features(&self) -> Vec<TimeFeature> {
+        let mut out = Vec::new();
+        for b in &self.net.blocks {
+            if let Source::Table(t) = &b.source {
+                out.push(TimeFeature { key: format!("{}.table", b.name), seconds: t.period(), periodic: true, what: format!("the period of block `{}`'s table", b.name) });
+            }
+            if b.kind == Kind::Elastance {
+                let p = &b.params;
+                out.push(TimeFeature { key: format!("{}.period", b.name), seconds: p[4], periodic: true, what: format!("the activation period of block `{}`", b.name) });
+                out.push(TimeFeature { key: format!("{}.t_contract", b.name), seconds: p[6], periodic: false, what: format!("the elastance rise of block `{}`", b.name) });
+                out.push(TimeFeature { key: format!("{}.t_relax", b.name), seconds: p[7], periodic: false, what: format!("the elastance fall of block `{}`", b.name) });
+            }
+        }
+        if let Some(r) = &self.ramp {
+            out.push(TimeFeature { key: "startup_ramp.duration".into(), seconds: r.duration_s, periodic: false, what: "the start-up ramp".into() });
         }
         out
     }

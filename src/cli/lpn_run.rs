@@ -205,6 +205,10 @@ fn run_native(args: &Args) -> Result<()> {
         )));
     }
     let mut model = lpn::model::Model::from_file(&args.model)?;
+    let name = args.model.display().to_string();
+    for w in crate::scene::consistency::step_against_features("--dt", args.dt, &name, &model.time_features()).map_err(Error::Usage)? {
+        eprintln!("warning: {w}");
+    }
     let ports: Vec<String> = model.ports().iter().map(|p| p.name.clone()).collect();
     let table = match &args.flows {
         Some(p) => Some(FlowTable::read(p, &ports)?),

@@ -46,6 +46,7 @@ pub fn main(args: Args) -> Result<()> {
     match &scene {
         Scene::ZeroD(s) => {
             let mut circ = s.circulation()?;
+            crate::scene::consistency::check_zero_d(s, &circ)?;
             // Explicit coupling of the 0D valve is only stable below 2L/(R_p − R): refuse a
             // step past it instead of writing finite but wrong pressures.
             crate::scene::stability::check_zero_d_dt(s, &circ)?;
@@ -83,6 +84,7 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path
     let (model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
     let circulation = s.circulation();
     let t0 = std::time::Instant::now();
+    crate::scene::consistency::check_3d(s, args.beats)?;
     let budget = s.budget(dx)?;
     budget.check(s.origin())?;
     eprintln!("{budget}");

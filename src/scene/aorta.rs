@@ -162,7 +162,7 @@ impl fsi::Scene3d for AortaScene {
                     crate::vessel::WallModel::Targets => {
                         // The wall is counted on the surface itself: refuse a box that cannot fit
                         // before reading it.
-                        Budget::new(self.label(dx), cells, valve_markers, self.fluid.precision).check(&self.origin)?;
+                        Budget::new(self.label(dx), cells, (n, valve_markers), 0.0, self.fluid.precision).check(&self.origin)?;
                         let s = crate::vessel::import::read_placed(&self.base_dir.join(&m.path), &m.import)?;
                         crate::vessel::import::wall_count_estimate(&s, dx, m.import.wall_layers)
                     }
@@ -170,7 +170,7 @@ impl fsi::Scene3d for AortaScene {
                 (cells, wall)
             }
         };
-        Ok(Budget::new(self.label(dx), cells, valve_markers + wall, self.fluid.precision))
+        Ok(Budget::new(self.label(dx), cells, (n, valve_markers), wall, self.fluid.precision))
     }
 
     /// Build the assembly at spacing `dx` (module doc).

@@ -5,7 +5,7 @@
 //! and turns them into a memory estimate:
 //!
 //! ```text
-//!   bytes ≈ cells · B_cell(precision) + markers · B_marker + process
+//!   bytes ≈ cells · B_cell(precision) + valve points · B_valve(N) + wall points · B_marker + process
 //! ```
 //!
 //! - B_cell counts the arrays the run holds per cell: velocity, predicted velocity and
@@ -21,22 +21,34 @@
 //! - B_marker counts a marker's position, target position, velocity, force, the midpoint
 //!   position and two interpolated velocities (7 × 24 bytes), its interpolation weights (3
 //!   components × 3 axes × 5 kernel values in f64 and their base indices), the bucketing keys
-//!   and its share of the links, springs and targets.
+//!   and its share of the links, springs and targets. A wall point (a target, nothing else)
+//!   measures about that; a valve or scaffold point measures more, [`valve_marker_bytes`].
+//! - What the arrays above do not itemise is measured and added (BENCHMARKS.md, "Memory",
+//!   short runs of the aorta and tube scenes and of the valve alone at N = 96, 192, 384):
+//!   [`CELL_REMAINDER_F64`] / [`CELL_REMAINDER_F32`] per cell, and per valve point a remainder
+//!   that grows with N (a valve point carries about 1.8 links and a scaffold point 2.7 springs,
+//!   where a wall point has none; the valve's build solves for its loaded state with a sparse
+//!   LU whose fill grows with N). Not itemised further: the figures are the measured ones.
 //! - `process` is the resident set of the process before the build (code, libraries, the
 //!   thread pool), read at the start.
 //!
-//! The estimate is set beside the measured peak resident set of the aorta rungs in
-//! BENCHMARKS.md ("Memory"). A scene whose estimate does not fit the machine's available memory
-//! ([`crate::memory::check_fits`]) is refused before the build, with both figures.
+//! The estimate is set beside the measured peak resident set of the aorta rungs, the tube and an
+//! imported-mesh scene in BENCHMARKS.md ("Memory"): within 20 % of each. A scene whose estimate
+//! does not fit the machine's available memory ([`crate::memory::check_fits`]) is refused
+//! before the build, with both figures.
 
 use crate::error::{Error, Result};
 use crate::memory::Bytes;
 use crate::scene::fsi::Precision;
 
 /// Bytes per grid cell of a 3D run whose grid fields are f64 (module doc).
-pub const BYTES_PER_CELL_F64: u64 = 9 * 8 + 3 * 8 + 4 * 8 + 6 * 8 + 3 * 8 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 8 + 8 * 8 + 8 * 8;
+pub const BYTES_PER_CELL_F64: u64 = 9 * 8 + 3 * 8 + 4 * 8 + 6 * 8 + 3 * 8 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 8 + 8 * 8 + 8 * 8 + CELL_REMAINDER_F64;
 /// Bytes per grid cell with f32 grid fields.
-pub const BYTES_PER_CELL_F32: u64 = 9 * 4 + 3 * 4 + 4 * 4 + 6 * 4 + 3 * 4 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 4 + 8 * 8 + 8 * 8;
+pub const BYTES_PER_CELL_F32: u64 = 9 * 4 + 3 * 4 + 4 * 4 + 6 * 4 + 3 * 4 + MULTIGRID_BYTES_PER_CELL + 3 + 8 * 4 + 8 * 8 + 8 * 8 + CELL_REMAINDER_F32;
+/// Measured per cell beyond the itemised arrays (module doc): the aorta at Δx = 0.1 cm peaks at
+/// 470 B a cell in f64 and 359 B in f32 once its markers are taken off.
+pub const CELL_REMAINDER_F64: u64 = 44;
+pub const CELL_REMAINDER_F32: u64 = 65;
 /// The f32 multigrid hierarchy per fine cell: x, b, r, the two transfer scratch arrays (½ and
 /// ¼ of a level) and three face-coefficient arrays, 4 bytes each, times 8/7 for the coarser
 /// levels: 4·(3 + 0.75 + 3)·8/7 ≈ 31.
@@ -47,13 +59,24 @@ pub const MULTIGRID_BYTES_PER_CELL: u64 = 31;
 /// vector of the time-step policy (2 · 24).
 pub const BYTES_PER_MARKER: u64 = 7 * 24 + 3 * 3 * 5 * 8 + 9 * 8 + 16 + 2 * 24 + 40 + 2 * 24;
 
+/// Bytes per valve or scaffold point of a valve with `n` points around the annulus: the marker's
+/// [`BYTES_PER_MARKER`] and the measured remainder, 750 B + 1.3 B·N (about 1.6, 1.75 and 2.0 kB
+/// a point at N = 96, 192 and 384; module doc).
+pub fn valve_marker_bytes(n: usize) -> u64 {
+    BYTES_PER_MARKER + 750 + (13 * n as u64).div_ceil(10)
+}
+
 /// A 3D scene's estimate.
 #[derive(Debug, Clone)]
 pub struct Budget {
     /// What is estimated, e.g. "aorta-lc-rc at Δx = 0.05 cm".
     pub label: String,
     pub cells: u64,
+    /// Every marker: the valve's and its scaffold's, then the wall's.
     pub markers: u64,
+    /// The valve's and scaffold's share of `markers`, and the valve's N.
+    pub valve_markers: u64,
+    pub valve_n: usize,
     pub precision: Precision,
     /// Resident bytes of the process before the build.
     pub process: u64,
@@ -62,14 +85,15 @@ pub struct Budget {
 impl Budget {
     /// `grid` and `markers` as f64 so that an absurd scene gives a finite figure to refuse
     /// (the conversion saturates), never an overflow.
-    pub fn new(label: String, grid: [f64; 3], markers: f64, precision: Precision) -> Budget {
+    pub fn new(label: String, grid: [f64; 3], valve: (usize, f64), wall_markers: f64, precision: Precision) -> Budget {
         let cells = (grid[0] * grid[1] * grid[2]) as u64;
-        let markers = markers as u64;
+        let (valve_n, valve_markers) = (valve.0, valve.1 as u64);
+        let markers = valve_markers.saturating_add(wall_markers as u64);
         let process = std::fs::read_to_string("/proc/self/statm")
             .ok()
             .and_then(|t| t.split_whitespace().nth(1).and_then(|p| p.parse::<u64>().ok()))
             .map_or(0, |pages| pages * 4096);
-        Budget { label, cells, markers, precision, process }
+        Budget { label, cells, markers, valve_markers, valve_n, precision, process }
     }
 
     pub fn bytes_per_cell(&self) -> u64 {
@@ -81,7 +105,11 @@ impl Budget {
 
     /// The grid's and markers' bytes (the heap the run allocates).
     pub fn heap_bytes(&self) -> u64 {
-        self.cells.saturating_mul(self.bytes_per_cell()).saturating_add(self.markers.saturating_mul(BYTES_PER_MARKER))
+        let wall = self.markers - self.valve_markers;
+        self.cells
+            .saturating_mul(self.bytes_per_cell())
+            .saturating_add(self.valve_markers.saturating_mul(valve_marker_bytes(self.valve_n)))
+            .saturating_add(wall.saturating_mul(BYTES_PER_MARKER))
     }
 
     /// The whole estimate: heap and the process as it started.
@@ -97,10 +125,12 @@ impl Budget {
 
     fn parts(&self) -> String {
         format!(
-            "{} cells × {} B + {} markers × {} B + the process {}",
+            "{} cells × {} B + {} valve markers × {} B + {} wall markers × {} B + the process {}",
             count(self.cells),
             self.bytes_per_cell(),
-            count(self.markers),
+            count(self.valve_markers),
+            valve_marker_bytes(self.valve_n),
+            count(self.markers - self.valve_markers),
             BYTES_PER_MARKER,
             Bytes(self.process as f64)
         )

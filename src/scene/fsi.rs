@@ -1457,6 +1457,9 @@ pub struct TimeSpec {
     pub period: f64,
     /// Number of beats (may be fractional).
     pub beats: f64,
+    /// Run with a `period` that is not the circulation's (`scene::consistency`); refused otherwise.
+    #[serde(default)]
+    pub period_unlike_model: bool,
 }
 
 fn default_safety() -> f64 {

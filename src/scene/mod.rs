@@ -13,6 +13,7 @@
 pub mod aorta;
 pub mod budget;
 pub mod checkpoint;
+pub mod consistency;
 pub mod dt_policy;
 pub mod fsi;
 pub mod ladder;

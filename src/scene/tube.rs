@@ -139,7 +139,8 @@ impl fsi::Scene3d for TubeScene {
     fn budget(&self, dx: f64) -> Result<Budget> {
         let t = &self.tube;
         let (n_valve, [nxy, nz]) = self.cells(dx)?;
-        let mut markers = budget::valve_markers(n_valve, self.valve.spec(n_valve).layers) as f64;
+        let valve_markers = budget::valve_markers(n_valve, self.valve.spec(n_valve).layers) as f64;
+        let mut markers = 0.0;
         if t.wall == WallModel::Targets {
             // The rings of `build_with`: ⌈zmax/sp⌉ + 1 rings of ⌈2π r_l/sp⌉ points per layer.
             let sp = 0.5 * dx;
@@ -156,7 +157,7 @@ impl fsi::Scene3d for TubeScene {
                 markers += rings * n * (std::f64::consts::TAU * (t.radius + 0.5 * sp * (n - 1.0)) / sp);
             }
         }
-        Ok(Budget::new(format!("{} at Δx = {dx} cm", self.name), [nxy, nxy, nz], markers, self.fluid.precision))
+        Ok(Budget::new(format!("{} at Δx = {dx} cm", self.name), [nxy, nxy, nz], (n_valve, valve_markers), markers, self.fluid.precision))
     }
 
     /// Build the assembly at spacing `dx` (module doc).

@@ -94,6 +94,9 @@ pub struct TimeSpec {
     /// Periodic once consecutive beats differ by less than this (systolic, diastolic, mean), mmHg.
     #[serde(rename = "periodic_tolerance_mmHg")]
     pub periodic_tolerance_mmhg: f64,
+    /// Run with a `period` that is not the circulation's (`scene::consistency`); refused otherwise.
+    #[serde(default)]
+    pub period_unlike_model: bool,
 }
 
 fn default_min_beats() -> u32 {
