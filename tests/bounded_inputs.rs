@@ -281,7 +281,7 @@ fn a_beat_unlike_the_circulations_period_is_refused_naming_both() {
 fn an_lpn_step_that_cannot_resolve_the_models_features_is_refused_or_warned() {
     let model = repo().join("lpn/models/default_circulation.toml").display().to_string();
     refused(&["lpn", "run", &model, "--dt", "1", "-o", "out.csv"], &["--dt 1 s", "`startup_ramp.duration` = 0.1 s", "`lv_pressure.table` = 0.8 s", "fewer than 2 steps", "valid: --dt ≤ 0.005 s"], 10.0);
-    refused(&["lpn", "run", &model, "--dt", "0.06", "-o", "out.csv"], &["--dt 0.06 s", "`startup_ramp.duration` = 0.1 s (1.7 steps)", "valid: --dt ≤ 0.005 s"], 10.0);
+    refused(&["lpn", "run", &model, "--dt", "0.06", "-o", "out.csv"], &["--dt 0.06 s", "(`startup_ramp.duration` = 0.1 s, 1.7 steps) gets fewer than 2 steps", "valid: --dt ≤ 0.005 s"], 10.0);
     let o = cusp(&["lpn", "run", &model, "--dt", "0.02", "--duration", "0.8", "-o", "out.csv"], Duration::from_secs(60));
     assert_eq!(o.code, Some(0), "{}", o.stderr);
     let w = o.stderr.lines().find(|l| l.starts_with("warning:")).unwrap_or_else(|| panic!("no warning: {}", o.stderr));

@@ -88,8 +88,9 @@ pub fn step_against_features(what: &str, dt: f64, model_name: &str, features: &[
     let unresolved: Vec<String> = features.iter().filter(|f| dt > 0.5 * f.seconds).map(name).collect();
     if !unresolved.is_empty() {
         return Err(format!(
-            "{what} {dt} s cannot resolve the time features of the circulation {model_name}: {} get fewer than 2 steps; valid: {what} ≤ {good} s ({} steps across the shortest, {shortest} s)",
-            unresolved.join(", "),
+            "{what} {dt} s cannot resolve the time features of the circulation {model_name}: {} {} fewer than 2 steps; valid: {what} ≤ {good} s ({} steps across the shortest, {shortest} s)",
+            unresolved.join(" and "),
+            if unresolved.len() == 1 { "gets" } else { "get" },
             STEPS_PER_FEATURE
         ));
     }
