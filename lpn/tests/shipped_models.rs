@@ -1,4 +1,4 @@
-//! The shipped model files load, expose the documented ports, and run.
+//! The shipped model files load, expose the documented ports and time features, and run.
 
 use lpn::{Circulation, Model, PortKind};
 use std::path::Path;
@@ -55,4 +55,23 @@ fn shipped_lv_table_is_generated_from_the_control_points() {
     // The committed CSV must be exactly what `cargo run -p lpn --example make_lv_table` writes.
     let on_disk = std::fs::read_to_string(models_dir().join("lv_pressure.csv")).unwrap();
     assert_eq!(on_disk, lpn::waveform::lv_table_csv(), "regenerate with `cargo run -p lpn --example make_lv_table`");
+}
+
+/// The time features a scene checks its beat and step against: the table's period and the
+/// ramp of the default circulation, the elastance's period, rise and fall, none for an RCR.
+#[test]
+fn shipped_models_name_their_time_features() {
+    let features = |file: &str| -> Vec<(String, f64, bool)> {
+        let m = Model::from_file(&models_dir().join(file)).unwrap();
+        m.time_features().into_iter().map(|f| (f.key, f.seconds, f.periodic)).collect()
+    };
+    let close = |got: Vec<(String, f64, bool)>, want: &[(&str, f64, bool)]| {
+        assert_eq!(got.len(), want.len(), "{got:?}");
+        for ((k, s, p), (wk, ws, wp)) in got.iter().zip(want) {
+            assert!(k == wk && (s - ws).abs() < 1e-12 && p == wp, "{got:?} against {want:?}");
+        }
+    };
+    close(features("default_circulation.toml"), &[("lv_pressure.table", 0.8, true), ("startup_ramp.duration", 0.1, false)]);
+    close(features("elastance_ventricle.toml"), &[("ventricle.period", 0.8, true), ("ventricle.t_contract", 0.22, false), ("ventricle.t_relax", 0.12, false)]);
+    assert!(features("rcr.toml").is_empty());
 }
