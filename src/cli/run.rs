@@ -84,7 +84,7 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path
     let (model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
     let circulation = s.circulation();
     let t0 = std::time::Instant::now();
-    crate::scene::consistency::check_3d(s, args.beats)?;
+    crate::scene::consistency::check_3d(s, args.beats.filter(|b| b.is_finite() && *b > 0.0))?;
     let budget = s.budget(dx)?;
     budget.check(s.origin())?;
     eprintln!("{budget}");
