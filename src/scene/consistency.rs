@@ -153,7 +153,7 @@ pub fn check_zero_d(s: &crate::scene::zero_d::ZeroDScene, model: &Model) -> Resu
     let file = s.model_path.as_ref().map_or_else(|| "(the built-in default circulation)".to_string(), |p| p.display().to_string());
     period_against_model(&s.origin, s.time.period, Path::new(&file), model, s.time.period_unlike_model)?;
     let mut warnings = step_against_features("`time.dt`", s.time.dt, &file, &model.time_features()).map_err(|message| Error::Scene { file: s.origin.clone(), message })?;
-    let steps = (s.time.period / s.time.dt).round() as u64 * s.time.max_beats as u64;
+    let steps = ((s.time.period / s.time.dt).round() as u64).saturating_mul(s.time.max_beats as u64);
     warnings.extend(output_against_run(&[], f64::INFINITY, &[("output.every", s.output.every as u64)], Some(steps)));
     for w in warnings {
         eprintln!("warning: {}: {w}", s.origin);
