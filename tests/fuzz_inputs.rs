@@ -1,10 +1,10 @@
 //! Fuzzing every input a user hands cusp: scene files, study files, lpn model files, svZeroD JSON
 //! and MCAP recordings. Each is mutated from the shipped examples — bytes flipped, cut, repeated,
 //! numbers replaced by extremes (0, −1, ±1e308, NaN, ±inf, 2⁶³, 2⁶⁴…), strings emptied — and fed
-//! to the same entry points the commands use (parse, check, the memory budget, a few steps of the
-//! model). Every input must end in Ok or in an error: a panic fails the test with the input saved,
-//! and the process runs under a 6 GB address-space limit, so an unchecked huge allocation fails
-//! it too (the budget checks read that limit and refuse first).
+//! to the same entry points the commands use (parse, check, the consistency checks, the memory
+//! budget, a few steps of the model). Every input must end in Ok or in an error: a panic fails
+//! the test with the input saved, and the process runs under a 6 GB address-space limit, so an
+//! unchecked huge allocation fails it too (the budget checks read that limit and refuse first).
 //!
 //! The inputs that once broke an entry point are kept in tests/fuzz/<target>/ and replayed first.
 //! The default run spends about 25 s in all and prints how many inputs it tried, per target, to
@@ -119,10 +119,17 @@ fn scene_input(b: &[u8]) {
         }
     };
     match &s {
-        Scene::Aorta(a) => budget(&|| a.dx(None).ok().and_then(|dx| a.budget(dx).ok())),
-        Scene::Tube(t) => budget(&|| t.dx(None).ok().and_then(|dx| t.budget(dx).ok())),
+        Scene::Aorta(a) => {
+            let _ = cusp::scene::consistency::check_3d(a.as_ref(), None);
+            budget(&|| a.dx(None).ok().and_then(|dx| a.budget(dx).ok()))
+        }
+        Scene::Tube(t) => {
+            let _ = cusp::scene::consistency::check_3d(t.as_ref(), None);
+            budget(&|| t.dx(None).ok().and_then(|dx| t.budget(dx).ok()))
+        }
         Scene::ZeroD(z) => {
             if let Ok(mut c) = z.circulation() {
+                let _ = cusp::scene::consistency::check_zero_d(z, &c);
                 let _ = cusp::scene::stability::check_zero_d_dt(z, &c);
                 let _ = lpn::Circulation::initialize(&mut c, 0);
             }
@@ -138,6 +145,10 @@ fn study_input(b: &[u8]) {
 fn model_input(b: &[u8]) {
     use lpn::Circulation as _;
     let Ok(mut m) = lpn::model::Model::from_toml_str(&text(b), "fuzz.toml", &repo().join("lpn/models")) else { return };
+    // The checks `cusp lpn run --dt` and the scenes make against the model's time features.
+    for dt in [1e-9, 1e-3, 1.0, 1e300] {
+        let _ = cusp::scene::consistency::step_against_features("--dt", dt, "fuzz.toml", &m.time_features());
+    }
     let Ok(p) = m.initialize(0) else { return };
     let flows = vec![100.0; p.len()];
     for n in 0..20 {
