@@ -16,6 +16,7 @@ pub fn main(args: Args) -> Result<()> {
         Scene::ZeroD(s) => {
             let summary = if s.is_lpn_model() {
                 let mut circ = s.circulation()?;
+                crate::scene::consistency::check_zero_d(s, &circ)?;
                 // Explicit coupling of the 0D valve is only stable below 2L/(R_p − R): refuse a
                 // step past it instead of writing finite but wrong pressures.
                 crate::scene::stability::check_zero_d_dt(s, &circ)?;
@@ -62,6 +63,7 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path
         crate::coupling::compose::write_table(&circulation.model, &circulation.port, s.base_dir(), &model)?;
     }
     let t0 = std::time::Instant::now();
+    crate::scene::consistency::check_3d(s, args.beats.filter(|b| b.is_finite() && *b > 0.0))?;
     let budget = s.budget(dx)?;
     budget.check(s.origin())?;
     eprintln!("{budget}");
