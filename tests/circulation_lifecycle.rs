@@ -41,12 +41,19 @@ fn tube_run(extra: &[&str], out: &Path) -> Command {
 /// child's exit and its own error, and must not suggest starting `cusp lpn serve`. The 2 s are
 /// counted from the end of the assembly build (the child starts after it); they cover the
 /// child's start (tens of ms), one `hello` try (250 ms) and the 100 ms pause between tries.
+/// The model is an svZeroD file, which only the child reads; a cusp model with the same error
+/// is refused before anything is built, when its periods are checked against the scene's.
 #[cfg(feature = "bus")]
 #[test]
 fn a_child_circulation_that_fails_to_load_is_reported_within_2_s_in_its_own_words() {
     let d = lpn::scratch::ScratchDir::new("lifecycle-bad-model");
-    let bad = d.join("bad_model.toml");
-    std::fs::write(&bad, "name = \"bad\"\nnot_a_model_key = 1\n").unwrap();
+    let early = d.join("bad_model.toml");
+    std::fs::write(&early, "name = \"bad\"\nnot_a_model_key = 1\n").unwrap();
+    let out = tube_run(&["--beats", "0.0001", "--quiet", "--set", &format!("circulation.model={}", early.display())], &d.join("early")).output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("not_a_model_key") && !stderr.contains("assembly built"), "a broken cusp model was not refused up front: {stderr}");
+    let bad = d.join("bad_model.json");
+    std::fs::write(&bad, "{\"simulation_parameters\": {}, \"not_a_model_key\": 1}\n").unwrap();
     let t0 = Instant::now();
     let out = tube_run(&["--beats", "0.0001", "--quiet", "--set", &format!("circulation.model={}", bad.display())], &d.join("out")).output().unwrap();
     let wall = t0.elapsed().as_secs_f64();
