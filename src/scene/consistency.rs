@@ -123,19 +123,28 @@ pub fn output_against_run(vtk_times: &[f64], end: f64, cadences: &[(&str, u64)],
 /// times and cadences against the run's end (`beats`: `--beats`, else the scene's). Prints the
 /// warnings; returns the refusals.
 pub fn check_3d(s: &impl Scene3d, beats: Option<f64>) -> Result<()> {
-    let (time, output, path) = (s.time(), s.output(), s.model_path());
+    let (time, output, circulation) = (s.time(), s.output(), s.circulation());
     let beats = beats.unwrap_or(time.beats);
     let mut warnings = Vec::new();
     let fixed = match time.dt {
         DtSpec::Seconds(d) => Some(d),
         _ => None,
     };
-    if let Some(model) = native_model(&path)? {
-        period_against_model(s.origin(), time.period, &path, &model, time.period_unlike_model)?;
-        if let Some(dt) = fixed {
-            let w = step_against_features("`time.dt`", dt, &path.display().to_string(), &model.time_features())
-                .map_err(|message| Error::Scene { file: s.origin().to_string(), message })?;
-            warnings.extend(w);
+    // The model files: the one model, or, for a circulation composed port by port, the shared
+    // model (if any) and each port's own.
+    let paths: Vec<std::path::PathBuf> = if circulation.port.is_empty() {
+        vec![s.model_path()]
+    } else {
+        std::iter::once(&circulation.model).filter(|m| !m.trim().is_empty()).chain(circulation.port.values().map(|p| &p.model)).map(|m| s.base_dir().join(m)).collect()
+    };
+    for path in paths {
+        if let Some(model) = native_model(&path)? {
+            period_against_model(s.origin(), time.period, &path, &model, time.period_unlike_model)?;
+            if let Some(dt) = fixed {
+                let w = step_against_features("`time.dt`", dt, &path.display().to_string(), &model.time_features())
+                    .map_err(|message| Error::Scene { file: s.origin().to_string(), message })?;
+                warnings.extend(w);
+            }
         }
     }
     let end = round9(beats * time.period);
