@@ -11,7 +11,8 @@
 //! a sample lattice ends, the nearest samples are used (constant extrapolation normal to the
 //! face); points outside the box are an error.
 
-use super::{MetricsError, Result};
+use super::error::MetricsError;
+use super::Result;
 use crate::grid::{Grid, Loc};
 
 /// The three face-velocity arrays of a MAC field, `Loc::Face(0)`, `Face(1)`, `Face(2)`.

@@ -37,7 +37,8 @@ use super::loaded::SolveStats;
 use super::open::{cumulative_rest, place_column, radial_rest, relax_to_zero, tricuspid_column};
 use super::reference::Material;
 use super::skeleton::{boundary_position, Lattice, RADIUS, TIP_HEIGHT};
-use super::{ValveError, ValveSpec};
+use super::error::ValveError;
+use super::ValveSpec;
 
 /// Geometry of the fused free edge, for reports and tests.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -40,7 +40,8 @@
 use crate::structure::{Link, Spring, Structure, Target};
 
 use super::skeleton::{Lattice, RADIUS};
-use super::{Valve, ValveError, ValveSpec};
+use super::error::ValveError;
+use super::{Valve, ValveSpec};
 
 /// Export parameters derived from a spec.
 #[derive(Debug, Clone, Copy, PartialEq)]

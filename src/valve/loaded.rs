@@ -41,7 +41,7 @@ use faer::sparse::linalg::SupernodalThreshold;
 use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
 
 use super::skeleton::Lattice;
-use super::ValveError;
+use super::error::ValveError;
 use crate::geometry::{cross, sub};
 
 /// The force law of one link in a membrane solve.

@@ -38,6 +38,8 @@
 //! authors instead fused one commissure and rotated the whole valve by c·2π/3; which c was
 //! which pair is not recorded; docs/method.md, "The valve": fusion.)
 
+mod error;
+pub use error::ValveError;
 pub mod fusion;
 pub mod layers;
 pub mod loaded;
@@ -47,7 +49,6 @@ pub mod reference;
 pub mod skeleton;
 
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 use crate::structure::{Family, Structure};
 pub use layers::{LayerParams, Scaffold};
@@ -55,26 +56,6 @@ pub use loaded::{NewtonOptions, SolveStats};
 pub use reference::Material;
 pub use skeleton::{n_for_dx, Lattice};
 
-/// Errors of valve construction; every variant carries the numbers a user needs.
-#[derive(Debug, Error)]
-pub enum ValveError {
-    #[error(
-        "N = {n} points around the annulus is not supported: N must be a multiple of 3 with N/3 a power of two; valid: {valid}"
-    )]
-    BadResolution { n: usize, valid: String },
-    #[error("parameter `{name}` = {value} is invalid: expected {valid}")]
-    BadParameter { name: &'static str, value: f64, valid: String },
-    #[error("equilibrium at p = {pressure:.1} dyn/cm² did not converge: {residual}")]
-    NotConverged { pressure: f64, residual: String },
-    #[error("sparse solver: {0}")]
-    Solver(String),
-    #[error("fusion: {0}")]
-    Fusion(String),
-    #[error("geometry: {0}")]
-    Geometry(String),
-    #[error("I/O error on {path}: {message}")]
-    Io { path: String, message: String },
-}
 
 
 /// Which valve: the tricuspid valve or one of the three bicuspid fusions (named by the fused

@@ -21,7 +21,8 @@ use crate::structure::Family;
 use super::loaded::{by_leaflet, Law, MLink, NewtonOptions, SolveStats};
 use super::reference::Material;
 use super::skeleton::{commissure_tip, lerp, Lattice};
-use super::{ValveError, ValveSpec};
+use super::error::ValveError;
+use super::ValveSpec;
 
 /// The leaflet links with the exponential law of the material.
 pub fn exponential_links(mat: &Material) -> Vec<MLink> {

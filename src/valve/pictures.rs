@@ -10,7 +10,7 @@
 use std::io::Write;
 
 use super::skeleton::Lattice;
-use super::ValveError;
+use super::error::ValveError;
 
 /// The quads of one layer: (j, k) cells with at least one leaflet column.
 pub fn quads(lat: &Lattice) -> Vec<[usize; 4]> {

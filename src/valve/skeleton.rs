@@ -25,7 +25,7 @@
 //!
 //! r = 1.25 cm, h₁ = 0.9 r, h_c = 0.5 r (docs/method.md, "The valve": skeleton).
 
-use super::ValveError;
+use super::error::ValveError;
 
 /// Annulus (and commissure) radius r (cm), a 25 mm valve.
 pub const RADIUS: f64 = 1.25;

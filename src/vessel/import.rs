@@ -28,7 +28,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::lumen::{build_lumen, resample};
-use super::{Result, Surface, Vessel, VesselError, WallModel};
+use super::error::VesselError;
+use super::{Result, Surface, Vessel, WallModel};
 use crate::geometry::{cross, dot, norm, sub};
 use crate::grid::Grid;
 use crate::structure::{Structure, Target};

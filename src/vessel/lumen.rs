@@ -18,7 +18,8 @@
 
 use std::collections::HashSet;
 
-use super::{polygon_plane, Result, Surface, VesselError};
+use super::error::VesselError;
+use super::{polygon_plane, Result, Surface};
 use crate::geometry::{norm, point_in_polygon, sub};
 use crate::grid::Grid;
 

@@ -19,33 +19,20 @@
 //! in the root by a rigid [`Placement`] from the valve frame (axis +z, nadirs at z = 0,
 //! commissures at θ = 0, 2π/3, 4π/3; see `valve`) to the box.
 
+mod error;
+pub use error::VesselError;
 pub mod centreline;
 pub mod import;
 pub mod lumen;
 pub mod synthetic;
 
 use serde::{Deserialize, Serialize};
-use thiserror::Error;
 
 use crate::geometry::{cross, dot, norm, sub};
 
 pub use lumen::{CellKind, CellMask, Lumen, Patch};
 pub use synthetic::{Aorta, AortaParams, SliceSpec};
 
-/// Errors of vessel construction and import; variants carry the numbers a user needs.
-#[derive(Debug, Error)]
-pub enum VesselError {
-    #[error("parameter `{name}` = {value} is invalid: expected {valid}")]
-    BadParameter { name: &'static str, value: f64, valid: String },
-    #[error("the vessel does not fit the box: {what} (box {grid})")]
-    DoesNotFit { what: String, grid: String },
-    #[error("flood fill: {0}")]
-    Fill(String),
-    #[error("mesh {path}: {message}")]
-    Mesh { path: String, message: String },
-    #[error("I/O error on {path}: {message}")]
-    Io { path: String, message: String },
-}
 
 
 pub type Result<T> = std::result::Result<T, VesselError>;

@@ -44,7 +44,8 @@ use serde::{Deserialize, Serialize};
 
 use super::centreline::Centreline;
 use super::lumen::{build_lumen, Lumen};
-use super::{Placement, Result, Surface, Vessel, VesselError, WallModel};
+use super::error::VesselError;
+use super::{Placement, Result, Surface, Vessel, WallModel};
 use crate::geometry::{norm, sub};
 use crate::grid::Grid;
 use crate::structure::{Structure, Target};
