@@ -194,11 +194,6 @@ impl From<Error> for Failed {
         Failed::Other(e)
     }
 }
-impl From<lpn::LpnError> for Failed {
-    fn from(e: lpn::LpnError) -> Failed {
-        Failed::Other(e.into())
-    }
-}
 
 /// The instability that stopped a run. The state the failed step left — the velocity that
 /// tripped the check, the markers — is written next to the outputs as `failure_fluid.vtk` /
