@@ -6,6 +6,8 @@
 //! units and signs are checked with clear errors; a state-less FMU is refused by implicit
 //! coupling; an FMU's Error stops the run with its logged message.
 
+mod common;
+
 use cusp::coupling::compose::{self, PortSource};
 use cusp::scene::{zero_d, Scene};
 use lpn::units::MMHG;
@@ -321,8 +323,8 @@ fn a_composed_circulation_rolls_back_through_every_part() {
     assert!(c.restore(&snap).is_err(), "a composite with a state-less part claimed a rollback");
 }
 
-// An FMI call that returns Error stops the run, quoting what the FMU logged, the call and the
-// time.
+// An FMI call that returns Error stops the run, quoting what the FMU logged (FMI 2.0's message
+// printf-formatted with its arguments, FMI 3.0's as given), the call and the time.
 #[test]
 fn an_fmu_error_stops_the_run_with_its_logged_message() {
     let d = lpn::scratch::ScratchDir::new("fmu-import-error");
@@ -334,15 +336,74 @@ fn an_fmu_error_stops_the_run_with_its_logged_message() {
     }
 }
 
-// An FMU whose binary needs libpython (PythonFMU embeds Python) in a process without it: the
-// error names the missing symbol, says that the FMU needs libpython and how to provide it.
+/// `cusp run` of a one-beat 0D scene file with `circulation` as its `[circulation]`, under the
+/// extra environment `env`; the run's P_Ao column (mmHg), or its stderr.
+fn zero_d_file_run(d: &Path, tag: &str, circulation: &str, env: &[(&str, &str)]) -> Result<Vec<f64>, String> {
+    let scene = d.join(format!("{tag}.toml"));
+    let text = format!(
+        "kind = \"0d\"\nname = \"{tag}\"\n{circulation}\n[valve]\nresistance = 5.0\ninertance = 0.4\n\n[time]\ndt = 1.0e-4\nperiod = 0.8\nmax_beats = 2\nmin_beats = 2\nperiodic_tolerance_mmHg = 0.01\n\n[output]\nevery = 1\n"
+    );
+    std::fs::write(&scene, text).unwrap();
+    let out = d.join(format!("{tag}-out"));
+    let mut c = Command::new(env!("CARGO_BIN_EXE_cusp"));
+    c.arg("run").arg(&scene).arg("-o").arg(&out);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    let o = c.output().unwrap();
+    if !o.status.success() {
+        return Err(String::from_utf8_lossy(&o.stderr).into_owned());
+    }
+    let csv = std::fs::read_to_string(out.join(format!("{tag}.csv"))).unwrap();
+    Ok(csv.lines().filter(|l| !l.starts_with('#')).skip(1).map(|l| l.split(',').nth(2).unwrap().trim().parse::<f64>().unwrap()).collect())
+}
+
+// An FMU whose binary leaves libpython's symbols to the host (as PythonFMU's do): cusp loads the
+// shared libpython of `python3` on the PATH and the FMU runs, its pressures bitwise those of the
+// same FMU without the reference; where no libpython can be had (here: $CUSP_LIBPYTHON names a
+// file that does not exist) the error names the missing symbol, says that the FMU needs libpython
+// and how to provide it.
 #[test]
-fn an_fmu_that_needs_libpython_says_so() {
+fn an_fmu_that_needs_libpython_is_given_it_or_says_so() {
     let d = lpn::scratch::ScratchDir::new("fmu-import-python");
     let Some(fmu) = build_fmu(&d, "wk-python", Variant { python: true, ..V2 }) else { return };
-    let e = zero_d_scene(&circulation_toml(&mapped(&fmu))).unwrap().open_circulation().err().unwrap().to_string();
-    assert!(e.contains("circulation.port.aorta.model") && e.contains("_Py_NoneStruct") && e.contains("needs libpython") && e.contains("LD_PRELOAD"), "{e}");
+    let plain = build_fmu(&d, "wk-plain", V2).unwrap();
+    let e = zero_d_file_run(&d, "nolib", &circulation_toml(&mapped(&fmu)), &[("CUSP_LIBPYTHON", "/nonexistent/libpython3.so")]).unwrap_err();
+    assert!(e.contains("circulation.port.aorta.model") && e.contains("_Py_NoneStruct") && e.contains("needs libpython") && e.contains("CUSP_LIBPYTHON"), "{e}");
+    let reference = zero_d_file_run(&d, "plain", &circulation_toml(&mapped(&plain)), &[]).unwrap();
+    match zero_d_file_run(&d, "withlib", &circulation_toml(&mapped(&fmu)), &[]) {
+        Ok(p) => assert!(p.len() == reference.len() && p.iter().zip(&reference).all(|(a, b)| a.to_bits() == b.to_bits()), "the FMU with libpython loaded computes other pressures"),
+        // A python3 built without its shared library: the error says so.
+        Err(e) => assert!(e.contains("shared libpython") && e.contains("CUSP_LIBPYTHON"), "{e}"),
+    }
 }
+
+// A Windkessel written in Python and built by PythonFMU at test time (tests/python/
+// windkessel_fmu.py, the integrator of the C Windkessel, SI units stated in the scene) on the
+// aortic port of the 0D scene: its embedded Python runs in cusp, and its aortic pressure equals
+// the C Windkessel's within 1e-9 relative (the same IEEE operations in the same order, exp from
+// the same libm; 1e-9 leaves room for nothing else — a unit or sign slip is off by orders).
+#[test]
+fn a_pythonfmu_windkessel_serves_the_aortic_port() {
+    let Some(py) = common::python_with("a_pythonfmu_windkessel_serves_the_aortic_port", "pythonfmu") else { return };
+    let d = lpn::scratch::ScratchDir::new("fmu-import-pythonfmu");
+    let o = Command::new(&py).args(["-m", "pythonfmu", "build", "-f"]).arg(root().join("tests/python/windkessel_fmu.py")).arg("-d").arg(&*d).output().unwrap();
+    assert!(o.status.success(), "pythonfmu build: {}", String::from_utf8_lossy(&o.stderr));
+    let fmu = d.join("Windkessel.fmu");
+    let Some(c_fmu) = build_fmu(&d, "wk-c", V2) else { return };
+    let units = "\nflow_unit = \"m3/s\"\npressure_unit = \"Pa\"";
+    let reference = zero_d_file_run(&d, "c", &circulation_toml(&mapped(&c_fmu)), &[]).unwrap();
+    // The embedded interpreter is the one the venv's python3 runs on.
+    let path = format!("{}:{}", py.parent().unwrap().display(), std::env::var("PATH").unwrap_or_default());
+    let t0 = std::time::Instant::now();
+    let got = zero_d_file_run(&d, "py", &circulation_toml(&format!("{}{units}", mapped(&fmu))), &[("PATH", &path)]).unwrap();
+    let wall = t0.elapsed().as_secs_f64();
+    assert_eq!(got.len(), reference.len());
+    let worst = got.iter().zip(&reference).map(|(a, b)| ((a - b) / b).abs()).fold(0.0, f64::max);
+    println!("PythonFMU Windkessel: {} steps in {wall:.1} s, max relative |ΔP_Ao| against the C FMU {worst:.1e}", got.len());
+    assert!(worst < 1e-9, "the PythonFMU Windkessel differs from the C one by {worst:e} relative");
+}
+
 
 // --------------------------------------------------------------------------------------------
 // A short 3D run (the valve-in-tube scene at Δx = 0.2 cm) with the FMU on the aortic port.
@@ -432,7 +493,7 @@ fn implicit_coupling_refuses_a_state_less_fmu_port() {
 }
 
 // The parsed keys of a port table travel to the serving process unchanged (the table written for
-// a run with `--set` reads back as the same circulation).
+// a run with `--set` reads back as the same circulation), a running peer's keys among them.
 #[test]
 fn a_written_circulation_table_reads_back_the_same() {
     let d = lpn::scratch::ScratchDir::new("fmu-import-table");
@@ -441,6 +502,7 @@ fn a_written_circulation_table_reads_back_the_same() {
         "aorta".to_string(),
         PortSource {
             model: "wk.fmu".into(),
+            peer: None,
             kind: Some(lpn::PortKind::Outlet),
             flow: Some("inflow".into()),
             pressure: Some("pressure".into()),
@@ -449,13 +511,16 @@ fn a_written_circulation_table_reads_back_the_same() {
             pressure_unit: Some("mmHg".into()),
         },
     );
+    let peer = cusp::coupling::attach::Peer { connect: vec!["tcp/127.0.0.1:7447".into()], prefix: "lab/lv".into(), connect_timeout: 5.0, ..Default::default() };
+    ports.insert("lv".to_string(), PortSource { model: String::new(), peer: Some(peer), kind: None, flow: None, pressure: None, flow_positive: None, flow_unit: None, pressure_unit: None });
+    let table = compose::Table { model: String::new(), peer: None, port: ports.clone() };
     let path = d.join("circulation.toml");
-    compose::write_table("lv.toml", &ports, Path::new("/models"), &path).unwrap();
-    let (model, back) = compose::circulation_table(&path).unwrap().unwrap();
-    assert_eq!(model, "/models/lv.toml");
-    let mut expect = ports.clone();
-    expect.get_mut("aorta").unwrap().model = "/models/wk.fmu".into();
+    compose::write_table(&table, Path::new("/models"), &path).unwrap();
+    let back = compose::circulation_table(&path).unwrap().unwrap();
+    let mut expect = table.clone();
+    expect.port.get_mut("aorta").unwrap().model = "/models/wk.fmu".into();
     assert_eq!(back, expect);
+    assert!(back.has_peer() && back.composed());
 }
 
 // cusp's own FMI 3.0 export (Q_<port>/P_<port>, cusp's units declared) imported without a

@@ -261,7 +261,13 @@ fn stored_composition(rec: &Recording, file: &Path, rel: &str) -> Result<Box<dyn
         }
         Ok(())
     };
-    let result = write().and_then(|_| crate::coupling::load_circulation(&place(rel)));
+    let peer = |_: ()| -> Result<()> {
+        match crate::coupling::compose::circulation_table(&place(rel))? {
+            Some(t) if t.has_peer() => Err(Error::Usage("the recorded run's circulation was (in part) a running peer, which a recording cannot hold; replay against a model with --model, or against the peer with --remote".into())),
+            _ => Ok(()),
+        }
+    };
+    let result = write().and_then(peer).and_then(|_| crate::coupling::load_circulation(&place(rel)));
     let _ = std::fs::remove_dir_all(&scratch);
     result.map_err(|e| Error::Coupling(format!("{}: the stored circulation `{rel}`: {}", file.display(), e.to_string().replace(&base.display().to_string(), "<recording>"))))
 }

@@ -10,7 +10,8 @@ use std::path::PathBuf;
 pub use crate::scene::request::RunArgs as Args;
 
 pub fn main(args: Args) -> Result<()> {
-    let scene = Scene::from_file_with(&args.scene, &args.set)?;
+    let sets = args.overrides();
+    let scene = Scene::from_file_with(&args.scene, &sets)?;
     let out = args.output.clone().unwrap_or_else(|| PathBuf::from("out").join(scene.name()));
     match &scene {
         Scene::ZeroD(s) => {
@@ -37,30 +38,32 @@ pub fn main(args: Args) -> Result<()> {
                 );
             }
         }
-        Scene::Aorta(s) => run_scene_3d(s.as_ref(), &args, &out)?,
-        Scene::Tube(s) => run_scene_3d(s.as_ref(), &args, &out)?,
+        Scene::Aorta(s) => run_scene_3d(s.as_ref(), &args, &sets, &out)?,
+        Scene::Tube(s) => run_scene_3d(s.as_ref(), &args, &sets, &out)?,
     }
     Ok(())
 }
 
 /// A 3D scene at its (or `--rung`'s) Δx, in the field type of `[fluid] precision`.
-fn run_scene_3d(s: &impl Scene3d, args: &Args, out: &std::path::Path) -> Result<()> {
+fn run_scene_3d(s: &impl Scene3d, args: &Args, sets: &[String], out: &std::path::Path) -> Result<()> {
     let dx = s.dx(args.rung.as_deref())?;
     match s.fluid().precision {
-        Precision::F64 => run_3d::<f64>(s, dx, args, out),
-        Precision::F32 => run_3d::<f32>(s, dx, args, out),
+        Precision::F64 => run_3d::<f64>(s, dx, args, sets, out),
+        Precision::F32 => run_3d::<f32>(s, dx, args, sets, out),
     }
 }
 
-fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, out: &std::path::Path) -> Result<()> {
-    let transport = if args.in_process { Transport::InProcess } else { s.circulation().transport };
-    let (mut model, record, time, output) = (s.model_path(), s.circulation().record, s.time(), s.output());
+fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, sets: &[String], out: &std::path::Path) -> Result<()> {
     let circulation = s.circulation();
-    // A circulation composed per port is read from the scene file; with its keys overridden, the
-    // table as overridden is written for it instead.
-    if !circulation.port.is_empty() && args.set.iter().any(|k| k.trim_start().starts_with("circulation.")) {
+    let table = circulation.table();
+    // A running peer is attached from this process: nothing is started for it.
+    let transport = if args.in_process || table.has_peer() { Transport::InProcess } else { circulation.transport };
+    let (mut model, record, time, output) = (s.model_path(), circulation.record, s.time(), s.output());
+    // A circulation composed per port (or a peer) is read from the scene file; with its keys
+    // overridden, the table as overridden is written for it instead.
+    if table.composed() && sets.iter().any(|k| k.trim_start().starts_with("circulation.")) {
         model = out.join("circulation.toml");
-        crate::coupling::compose::write_table(&circulation.model, &circulation.port, s.base_dir(), &model)?;
+        crate::coupling::compose::write_table(&table, s.base_dir(), &model)?;
     }
     let t0 = std::time::Instant::now();
     crate::scene::consistency::check_3d(s, args.beats.filter(|b| b.is_finite() && *b > 0.0))?;

@@ -27,6 +27,7 @@
 //! serve scene.toml` serves the scene's composed circulation, and `cusp run` hands the scene
 //! file to the circulation it starts.
 
+use crate::coupling::attach::Peer;
 use crate::coupling::fmi::{FlowPositive, FmuCirculation, PortMapping};
 use crate::error::{Error, Result};
 use lpn::{Circulation, LpnError, PortInfo, PortKind, Snapshot};
@@ -38,8 +39,13 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields)]
 pub struct PortSource {
-    /// The model file (.toml, .json or .fmu), relative to the file that holds the table.
+    /// The model file (.toml, .json or .fmu), relative to the file that holds the table; empty
+    /// when `peer` names a running circulation instead.
+    #[serde(default, skip_serializing_if = "String::is_empty")]
     pub model: String,
+    /// A running circulation serving this port ([`crate::coupling::attach`]), instead of `model`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peer: Option<Peer>,
     /// `inlet` or `outlet`; needed for a mapped FMU at a port other than `lv` (inlet) or
     /// `aorta` (outlet); for any other model it must agree with the model's own port.
     #[serde(default)]
@@ -78,16 +84,15 @@ fn default_kind(port: &str) -> Option<PortKind> {
 
 /// Check a `[circulation]` table's `model` and `port` keys without loading anything (the
 /// mapping's keys belong together; a mapping needs an FMU). `origin` is the file.
-pub fn check(model: &str, ports: &BTreeMap<String, PortSource>, origin: &str) -> Result<()> {
+pub fn check(model: &str, peer: Option<&Peer>, ports: &BTreeMap<String, PortSource>, origin: &str) -> Result<()> {
     let err = |m: String| Error::Scene { file: origin.to_string(), message: m };
-    if model.trim().is_empty() && ports.is_empty() {
-        return Err(err("`circulation.model` is empty and no `[circulation.port.<name>]` is given: give a model file relative to the scene (.toml lpn model, .json svZeroD model or .fmu), e.g. \"../lpn/models/default_circulation.toml\", or one model per port".into()));
+    if model.trim().is_empty() && peer.is_none() && ports.is_empty() {
+        return Err(err("`circulation.model` is empty and no `[circulation.port.<name>]` is given: give a model file relative to the scene (.toml lpn model, .json svZeroD model or .fmu), e.g. \"../lpn/models/default_circulation.toml\", one model per port, or a running circulation as `circulation.peer`".into()));
     }
+    one_source(model, peer, "circulation", true).map_err(err)?;
     for (name, p) in ports {
         let key = format!("circulation.port.{name}");
-        if p.model.trim().is_empty() {
-            return Err(err(format!("`{key}.model` is empty: give the port's model file (.toml, .json or .fmu)")));
-        }
+        one_source(&p.model, p.peer.as_ref(), &key, false).map_err(err)?;
         if !p.mapped() {
             continue;
         }
@@ -116,14 +121,27 @@ pub fn check(model: &str, ports: &BTreeMap<String, PortSource>, origin: &str) ->
     Ok(())
 }
 
+/// A table's source is a model file or a running peer, not both (the table's root may have
+/// neither when every port has its own); the peer's keys checked.
+fn one_source(model: &str, peer: Option<&Peer>, key: &str, root: bool) -> std::result::Result<(), String> {
+    match (model.trim().is_empty(), peer) {
+        (false, Some(_)) => Err(format!("`{key}` names both a model (`{key}.model` = \"{model}\") and a running peer (`{key}.peer`): keep one")),
+        (true, None) if !root => Err(format!("`{key}.model` is empty: give the port's model file (.toml, .json or .fmu), or a running circulation as `{key}.peer`")),
+        (_, Some(p)) => p.check(&format!("{key}.peer")),
+        _ => Ok(()),
+    }
+}
+
 /// The circulation of a `[circulation]` table: `model` (may be empty when every port is given
 /// its own; `"default"` is lpn's built-in default circulation) and the per-port tables, paths
 /// relative to `base`; `origin` names the file in errors.
-pub fn build(model: &str, ports: &BTreeMap<String, PortSource>, base: &Path, origin: &str) -> Result<Box<dyn Circulation>> {
-    check(model, ports, origin)?;
+pub fn build(model: &str, peer: Option<&Peer>, ports: &BTreeMap<String, PortSource>, base: &Path, origin: &str) -> Result<Box<dyn Circulation>> {
+    check(model, peer, ports, origin)?;
     let err = |m: String| Error::Scene { file: origin.to_string(), message: m };
     let whole = |m: &str| -> Result<Box<dyn Circulation>> {
-        if m == "default" {
+        if let Some(p) = peer {
+            crate::coupling::attach::attach(p, "circulation.peer")
+        } else if m == "default" {
             Ok(Box::new(lpn::Model::default_circulation()))
         } else {
             load_part(&base.join(m))
@@ -133,13 +151,14 @@ pub fn build(model: &str, ports: &BTreeMap<String, PortSource>, base: &Path, ori
         return whole(model);
     }
     let mut parts: Vec<Box<dyn Circulation>> = Vec::new();
-    if !model.trim().is_empty() {
+    if !model.trim().is_empty() || peer.is_some() {
         let c = whole(model)?;
         let shared: Vec<&str> = c.ports().iter().map(|p| p.name.as_str()).filter(|n| ports.contains_key(*n)).collect();
         if !shared.is_empty() {
             let rest: Vec<&str> = c.ports().iter().map(|p| p.name.as_str()).filter(|n| !ports.contains_key(*n)).collect();
+            let source = if peer.is_some() { format!("`circulation.peer` (`{}`)", c.name()) } else { format!("`circulation.model` = \"{model}\"") };
             return Err(err(format!(
-                "`circulation.model` = \"{model}\" has the port{} [{}], which `[circulation.port.{}]` serves too; give `circulation.model` a model with only the other ports{} (e.g. ../lpn/models/lv_table.toml for `lv` alone), or drop it and give every port its own",
+                "{source} has the port{} [{}], which `[circulation.port.{}]` serves too; give `circulation.model` a model with only the other ports{} (e.g. ../lpn/models/lv_table.toml for `lv` alone), or drop it and give every port its own",
                 if shared.len() == 1 { "" } else { "s" },
                 shared.join(", "),
                 shared[0],
@@ -162,22 +181,24 @@ pub fn build(model: &str, ports: &BTreeMap<String, PortSource>, base: &Path, ori
                 pressure_unit: p.pressure_unit.clone(),
             };
             Box::new(FmuCirculation::open_with(&path, Some(&m), &key).map_err(|e| err(format!("`{key}.model`: {e}")))?)
+        } else if let Some(peer) = &p.peer {
+            crate::coupling::attach::attach(peer, &format!("{key}.peer"))?
         } else {
             load_part(&path).map_err(|e| err(format!("`{key}.model`: {e}")))?
         };
         let names: Vec<String> = c.ports().iter().map(|p| format!("{} ({:?})", p.name, p.kind)).collect();
+        let source = if p.peer.is_some() { format!("`{key}.peer` (`{}`)", c.name()) } else { format!("`{key}.model` = \"{}\"", p.model) };
         match c.ports() {
             [only] if only.name == *name => {
                 if let Some(k) = p.kind {
                     if k != only.kind {
-                        return Err(err(format!("`{key}.kind` = {k:?}, but the model {} has port `{name}` as {:?}", path.display(), only.kind)));
+                        return Err(err(format!("`{key}.kind` = {k:?}, but {source} has port `{name}` as {:?}", only.kind)));
                     }
                 }
             }
             _ => {
                 return Err(err(format!(
-                    "`{key}.model` = \"{}\" has the ports [{}]; a port's own model must have that one port, `{name}` (map an FMU's variables with `flow`, `pressure`, `flow_positive`)",
-                    p.model,
+                    "{source} has the ports [{}]; a port's own model must have that one port, `{name}` (map an FMU's variables with `flow`, `pressure`, `flow_positive`)",
                     names.join(", ")
                 )))
             }
@@ -198,8 +219,33 @@ fn load_part(path: &Path) -> Result<Box<dyn Circulation>> {
     crate::coupling::load_model_file(path)
 }
 
-/// The `[circulation]` table of a TOML file, if it has one at its top level: `(model, ports)`.
-pub fn circulation_table(path: &Path) -> Result<Option<(String, BTreeMap<String, PortSource>)>> {
+/// A `[circulation]` table's sources: the model (or running peer) of the ports without their
+/// own, and the per-port tables.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+pub struct Table {
+    #[serde(default)]
+    pub model: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub peer: Option<Peer>,
+    #[serde(default)]
+    pub port: BTreeMap<String, PortSource>,
+}
+
+impl Table {
+    /// Whether any part of the circulation is a running peer (then nothing is started for it).
+    pub fn has_peer(&self) -> bool {
+        self.peer.is_some() || self.port.values().any(|p| p.peer.is_some())
+    }
+
+    /// Whether the table names more than one model file: its own file is then the
+    /// circulation ([`crate::coupling::load_circulation`]).
+    pub fn composed(&self) -> bool {
+        !self.port.is_empty() || self.peer.is_some()
+    }
+}
+
+/// The `[circulation]` table of a TOML file, if it has one at its top level.
+pub fn circulation_table(path: &Path) -> Result<Option<Table>> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     let table: toml::Table = match toml::from_str(&text) {
         Ok(t) => t,
@@ -213,6 +259,8 @@ pub fn circulation_table(path: &Path) -> Result<Option<(String, BTreeMap<String,
         #[serde(default)]
         model: String,
         #[serde(default)]
+        peer: Option<Peer>,
+        #[serde(default)]
         port: BTreeMap<String, PortSource>,
         // The run's own keys, read by the scene.
         #[serde(default, rename = "transport")]
@@ -223,13 +271,13 @@ pub fn circulation_table(path: &Path) -> Result<Option<(String, BTreeMap<String,
         _coupling: Option<toml::Value>,
     }
     let s: Sources = toml::Value::Table(c.clone()).try_into().map_err(|e: toml::de::Error| Error::Scene { file: path.display().to_string(), message: format!("[circulation]: {}", e.message()) })?;
-    Ok(Some((s.model, s.port)))
+    Ok(Some(Table { model: s.model, peer: s.peer, port: s.port }))
 }
 
-/// Write a `[circulation]` table (`model`, `port`) to `path` with its model paths made absolute
-/// against `base`: the circulation of a scene whose keys were overridden on the command line,
-/// for the process that serves it.
-pub fn write_table(model: &str, ports: &BTreeMap<String, PortSource>, base: &Path, path: &Path) -> Result<()> {
+/// Write a `[circulation]` table to `path` with its model paths made absolute against `base`:
+/// the circulation of a scene whose keys were overridden on the command line, for the process
+/// that serves it.
+pub fn write_table(table: &Table, base: &Path, path: &Path) -> Result<()> {
     let abs = |m: &str| -> String {
         if m.trim().is_empty() || m == "default" {
             m.to_string()
@@ -239,16 +287,11 @@ pub fn write_table(model: &str, ports: &BTreeMap<String, PortSource>, base: &Pat
         }
     };
     #[derive(Serialize)]
-    struct Table {
-        model: String,
-        port: BTreeMap<String, PortSource>,
-    }
-    #[derive(Serialize)]
     struct File {
         circulation: Table,
     }
-    let port = ports.iter().map(|(k, p)| (k.clone(), PortSource { model: abs(&p.model), ..p.clone() })).collect();
-    let text = toml::to_string(&File { circulation: Table { model: abs(model), port } }).map_err(|e| Error::Output(format!("{}: {e}", path.display())))?;
+    let port = table.port.iter().map(|(k, p)| (k.clone(), PortSource { model: abs(&p.model), ..p.clone() })).collect();
+    let text = toml::to_string(&File { circulation: Table { model: abs(&table.model), peer: table.peer.clone(), port } }).map_err(|e| Error::Output(format!("{}: {e}", path.display())))?;
     if let Some(d) = path.parent() {
         std::fs::create_dir_all(d).map_err(|e| Error::io(d, e))?;
     }
@@ -259,9 +302,10 @@ pub fn write_table(model: &str, ports: &BTreeMap<String, PortSource>, base: &Pat
 /// recordings.
 pub fn sources(path: &Path) -> Result<Vec<PathBuf>> {
     let mut out = vec![path.to_path_buf()];
-    let Some((model, ports)) = circulation_table(path)? else { return Ok(out) };
+    let Some(t) = circulation_table(path)? else { return Ok(out) };
     let base = path.parent().unwrap_or_else(|| Path::new(""));
-    let files = std::iter::once(model.as_str()).filter(|m| !m.trim().is_empty() && *m != "default").chain(ports.values().map(|p| p.model.as_str()));
+    // A running peer reads no file of ours.
+    let files = std::iter::once(t.model.as_str()).chain(t.port.values().map(|p| p.model.as_str())).filter(|m| !m.trim().is_empty() && *m != "default");
     for m in files {
         let p = base.join(m);
         if p.extension().is_some_and(|e| e == "toml") {

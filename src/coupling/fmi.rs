@@ -548,18 +548,25 @@ fn text(p: *const c_char) -> String {
 
 #[repr(C)]
 struct CallbackFunctions {
-    logger: extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char),
+    /// The C shim `cusp_fmi2_logger` (variadic: it formats the message and calls
+    /// [`cusp_fmi2_log`]).
+    logger: unsafe extern "C" fn(*mut c_void, *const c_char, Status, *const c_char, *const c_char, ...),
     allocate_memory: extern "C" fn(usize, usize) -> *mut c_void,
     free_memory: extern "C" fn(*mut c_void),
     step_finished: Option<extern "C" fn(*mut c_void, Status)>,
     component_environment: *mut c_void,
 }
 
-// The FMI 2.0 logger is variadic; the message is kept unformatted (arguments are ignored,
-// which the x86-64 and aarch64 C ABIs allow for a callee).
-extern "C" fn logger2(env: *mut c_void, _name: *const c_char, status: Status, category: *const c_char, message: *const c_char) {
+extern "C" {
+    // src/coupling/c/fmi2_logger.c: formats the printf-style message, then calls cusp_fmi2_log.
+    fn cusp_fmi2_logger(env: *mut c_void, instance: *const c_char, status: Status, category: *const c_char, message: *const c_char, ...);
+}
+
+/// The FMI 2.0 logger's formatted text, from the C shim.
+#[no_mangle]
+extern "C" fn cusp_fmi2_log(env: *mut c_void, _instance: *const c_char, status: Status, category: *const c_char, text_: *const c_char) {
     if let Some(log) = unsafe { (env as *const Log).as_ref() } {
-        log.push(status, &text(category), &text(message));
+        log.push(status, &text(category), &text(text_));
     }
 }
 
@@ -692,7 +699,17 @@ impl FmuCirculation {
             return Err(err(format!("no binary binaries/{platform}/{}.so for this platform (FMI {}); the FMU has binaries for [{}]", desc.model_identifier, desc.version.as_str(), have.join(", "))));
         }
         // SAFETY: loading a library runs its initialisers; an FMU is trusted code by design.
-        let lib = unsafe { libloading::Library::new(&so) }.map_err(|e| err(load_error(&so, &e.to_string())))?;
+        let lib = match unsafe { libloading::Library::new(&so) } {
+            Ok(l) => l,
+            // A PythonFMU-built binary leaves Python's symbols to the host: give it libpython
+            // and load it again.
+            Err(e) if needs_python(&e.to_string()) => {
+                let first = e.to_string();
+                let py = host_python().map_err(|why| err(load_error(&so, &format!("{first}; {why}"))))?;
+                unsafe { libloading::Library::new(&so) }.map_err(|e| err(load_error(&so, &format!("{e} (with {} loaded)", py.display()))))?
+            }
+            Err(e) => return Err(err(load_error(&so, &e.to_string()))),
+        };
         let pre = desc.version.prefix();
         macro_rules! sym {
             ($name:expr) => {{
@@ -742,7 +759,7 @@ impl FmuCirculation {
         let vr_p = mapped.iter().map(|p| p.vr_pressure).collect();
         let n = ports.len();
         let log = Box::<Log>::default();
-        let callbacks = Box::new(CallbackFunctions { logger: logger2, allocate_memory, free_memory, step_finished: None, component_environment: &*log as *const Log as *mut c_void });
+        let callbacks = Box::new(CallbackFunctions { logger: cusp_fmi2_logger, allocate_memory, free_memory, step_finished: None, component_environment: &*log as *const Log as *mut c_void });
         Ok(FmuCirculation {
             api,
             _lib: lib,
@@ -892,12 +909,52 @@ impl FmuCirculation {
     }
 }
 
+fn needs_python(e: &str) -> bool {
+    e.contains("_Py") || e.contains("libpython") || e.contains("Py_")
+}
+
+/// Load the shared libpython of the host's Python (`$CUSP_LIBPYTHON`, else the one `python3` on
+/// the PATH was built with) into the process, its symbols global, once; and point the embedded
+/// interpreter at that Python's home (`PYTHONHOME`, unless set). Gives the library's path, or
+/// why none could be loaded.
+fn host_python() -> std::result::Result<PathBuf, String> {
+    static LOADED: std::sync::OnceLock<std::result::Result<PathBuf, String>> = std::sync::OnceLock::new();
+    LOADED
+        .get_or_init(|| {
+            let (lib, home) = match std::env::var_os("CUSP_LIBPYTHON") {
+                Some(p) => (PathBuf::from(p), None),
+                None => {
+                    let code = "import sys, sysconfig, os; print(os.path.join(sysconfig.get_config_var('LIBDIR') or '', sysconfig.get_config_var('LDLIBRARY') or '')); print(sys.base_prefix)";
+                    let o = std::process::Command::new("python3").args(["-c", code]).output().map_err(|e| format!("no python3 on the PATH to take libpython from ({e}); set CUSP_LIBPYTHON to the path of libpython3.x.so"))?;
+                    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+                    let mut lines = text.lines();
+                    let (lib, home) = (lines.next().unwrap_or("").trim().to_string(), lines.next().unwrap_or("").trim().to_string());
+                    if !o.status.success() || !lib.ends_with(".so") && !lib.contains(".so.") {
+                        return Err(format!("python3 on the PATH has no shared libpython (LDLIBRARY `{lib}`: built without --enable-shared); install one with its shared library (e.g. the libpython3.x package) or set CUSP_LIBPYTHON"));
+                    }
+                    (PathBuf::from(lib), Some(home))
+                }
+            };
+            if let Some(h) = home.filter(|h| !h.is_empty()) {
+                if std::env::var_os("PYTHONHOME").is_none() {
+                    // Before any thread of the FMU reads the environment; the embedded
+                    // interpreter finds its standard library there.
+                    std::env::set_var("PYTHONHOME", h);
+                }
+            }
+            // SAFETY: libpython's initialisers are its own; it is kept for the process's life.
+            let l = unsafe { libloading::os::unix::Library::open(Some(&lib), libc::RTLD_NOW | libc::RTLD_GLOBAL) }.map_err(|e| format!("loading {}: {e}; set CUSP_LIBPYTHON to a loadable libpython3.x.so", lib.display()))?;
+            std::mem::forget(l);
+            Ok(lib)
+        })
+        .clone()
+}
+
 /// The loader's error, with what to do when the FMU needs a runtime the process lacks.
 fn load_error(so: &Path, e: &str) -> String {
-    let python = e.contains("_Py") || e.contains("libpython") || e.contains("Py_");
-    if python {
+    if needs_python(e) {
         format!(
-            "loading {}: {e}. The FMU needs libpython (a PythonFMU-built FMU embeds Python): install the Python that built it with its shared library (e.g. the libpython3.x package), put its folder on LD_LIBRARY_PATH, or start cusp with LD_PRELOAD=<path of libpython3.x.so>",
+            "loading {}: {e}. The FMU needs libpython (a PythonFMU-built FMU embeds Python): cusp loads the shared libpython of `python3` on the PATH, or the file $CUSP_LIBPYTHON names; install a Python with its shared library (e.g. the libpython3.x package) or set CUSP_LIBPYTHON, or start cusp with LD_PRELOAD=<path of libpython3.x.so>",
             so.display()
         )
     } else {

@@ -18,6 +18,7 @@
 //! driven by [`bus::serve`] in `cusp lpn serve`; [`replay`] drives any circulation with the
 //! flows of a recording.
 
+pub mod attach;
 pub mod compose;
 pub mod fmi;
 pub mod recorder;
@@ -45,9 +46,9 @@ use std::path::Path;
 /// (loaded in process) following cusp's port convention.
 pub fn load_circulation(path: &Path) -> Result<Box<dyn Circulation>> {
     if path.extension().is_some_and(|e| e == "toml") {
-        if let Some((model, ports)) = compose::circulation_table(path)? {
+        if let Some(t) = compose::circulation_table(path)? {
             let base = path.parent().unwrap_or_else(|| Path::new(""));
-            return compose::build(&model, &ports, base, &path.display().to_string());
+            return compose::build(&t.model, t.peer.as_ref(), &t.port, base, &path.display().to_string());
         }
     }
     load_model_file(path)

@@ -131,12 +131,9 @@ pub fn check_3d(s: &impl Scene3d, beats: Option<f64>) -> Result<()> {
         _ => None,
     };
     // The model files: the one model, or, for a circulation composed port by port, the shared
-    // model (if any) and each port's own.
-    let paths: Vec<std::path::PathBuf> = if circulation.port.is_empty() {
-        vec![s.model_path()]
-    } else {
-        std::iter::once(&circulation.model).filter(|m| !m.trim().is_empty()).chain(circulation.port.values().map(|p| &p.model)).map(|m| s.base_dir().join(m)).collect()
-    };
+    // model (if any) and each port's own. A running peer's beat is its own: nothing to read.
+    let paths: Vec<std::path::PathBuf> =
+        std::iter::once(&circulation.model).chain(circulation.port.values().map(|p| &p.model)).filter(|m| !m.trim().is_empty()).map(|m| s.base_dir().join(m)).collect();
     for path in paths {
         if let Some(model) = native_model(&path)? {
             period_against_model(s.origin(), time.period, &path, &model, time.period_unlike_model)?;

@@ -73,6 +73,9 @@ pub struct CirculationSpec {
     /// own table (empty when each has one).
     #[serde(default)]
     pub model: String,
+    /// A running circulation instead of `model` (`coupling::attach`).
+    #[serde(default)]
+    pub peer: Option<crate::coupling::attach::Peer>,
     /// `[circulation.port.<name>]`: a port's own model (`inlet` and `outlet` by kind: the 0D
     /// valve needs one of each).
     #[serde(default)]
@@ -176,7 +179,7 @@ impl ZeroDScene {
         if self.output.every == 0 {
             return Err(err("output.every", "0".into(), "must be at least 1 step"));
         }
-        crate::coupling::compose::check(&self.circulation.model, &self.circulation.port, origin)?;
+        crate::coupling::compose::check(&self.circulation.model, self.circulation.peer.as_ref(), &self.circulation.port, origin)?;
         self.model_path = if self.circulation.model == "default" || self.circulation.model.is_empty() { None } else { Some(base_dir.join(&self.circulation.model)) };
         self.base_dir = base_dir.to_path_buf();
         Ok(self)
@@ -185,7 +188,7 @@ impl ZeroDScene {
     /// Whether the circulation is one lpn model (a .toml file or the built-in default), which
     /// [`Self::circulation`] loads.
     pub fn is_lpn_model(&self) -> bool {
-        self.circulation.port.is_empty() && self.model_path.as_ref().is_none_or(|p| p.extension().is_some_and(|e| e == "toml"))
+        self.circulation.port.is_empty() && self.circulation.peer.is_none() && self.model_path.as_ref().is_none_or(|p| p.extension().is_some_and(|e| e == "toml"))
     }
 
     /// Load the circulation the scene names when it is one lpn model ([`Self::is_lpn_model`]);
@@ -205,7 +208,7 @@ impl ZeroDScene {
         if self.is_lpn_model() {
             return Ok(Box::new(self.circulation()?));
         }
-        crate::coupling::compose::build(&self.circulation.model, &self.circulation.port, &self.base_dir, &self.origin)
+        crate::coupling::compose::build(&self.circulation.model, self.circulation.peer.as_ref(), &self.circulation.port, &self.base_dir, &self.origin)
     }
 }
 

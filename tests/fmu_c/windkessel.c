@@ -153,9 +153,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
     Instance *in = c;
     (void)no_prior;
     if (in->s.v[7] >= 0.0 && t + h > in->s.v[7]) {
-        char msg[160];
-        snprintf(msg, sizeof msg, "windkessel: the capacitor ruptured at t = %.6f s (fail_at = %.6f s)", t + h, in->s.v[7]);
-        say(in, fmi2Error, msg);
+        /* FMI 2.0's logger is printf-style: the host formats the arguments. */
+        fmi2CallbackLogger log = (fmi2CallbackLogger)in->logger;
+        if (log) log(in->env, in->name, fmi2Error, "logStatusError", "windkessel: the capacitor ruptured at t = %.6f s (fail_at = %.6f s)", t + h, in->s.v[7]);
         return fmi2Error;
     }
     return advance(&in->s, h) ? fmi2Error : fmi2OK;

@@ -4,6 +4,7 @@ Serves an RCR Windkessel (backward Euler for the capacitor, P = P_c + R_p Q; the
 update, docs/method.md "The circulation") on one outlet port.
 
     python peer.py --listen tcp/127.0.0.1:7447 [--prefix cusp/circulation] [--port aorta]
+    python peer.py --connect tcp/127.0.0.1:7447 ...   # the solver listens (cusp run --listen)
 """
 import argparse
 import json
@@ -33,7 +34,8 @@ class Rcr:
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--listen", required=True)
+    ap.add_argument("--listen")
+    ap.add_argument("--connect")
     ap.add_argument("--prefix", default="cusp/circulation")
     ap.add_argument("--port", default="aorta")
     args = ap.parse_args()
@@ -42,8 +44,10 @@ def main():
     conf.insert_json5("mode", '"peer"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("scouting/gossip/enabled", "false")
-    conf.insert_json5("listen/endpoints", json.dumps([args.listen]))
-    conf.insert_json5("connect/endpoints", "[]")
+    if not (args.listen or args.connect):
+        ap.error("give --listen or --connect (a tcp/127.0.0.1:<port> endpoint)")
+    conf.insert_json5("listen/endpoints", json.dumps([args.listen] if args.listen else []))
+    conf.insert_json5("connect/endpoints", json.dumps([args.connect] if args.connect else []))
 
     model = Rcr()
     state = {"n": None, "t": None}
@@ -88,6 +92,18 @@ def main():
             state["t"] += msg["dt_ns"]
             return {"type": "pressures", "step": state["n"], "t_ns": state["t"], "pressures": {port: p},
                     "observables": {"P_c": model.p_c}}
+        if kind == "save":
+            if state["n"] is None:
+                return error("not_initialized", "save before initialize")
+            return {"type": "saved", "snapshot": {"model": "python_rcr", "t_ns": state["t"], "step": state["n"],
+                                                   "values": [model.p_c]}}
+        if kind == "restore":
+            snap = msg["snapshot"]
+            if snap.get("model") != "python_rcr" or len(snap.get("values", [])) != 1:
+                return error("bad_snapshot", "not a snapshot of python_rcr")
+            model.p_c = snap["values"][0]
+            state["n"], state["t"] = snap["step"], snap["t_ns"]
+            return {"type": "restored", "step": state["n"], "t_ns": state["t"]}
         if kind == "shutdown":
             done.set()
             return {"type": "bye"}

@@ -142,7 +142,7 @@ pub trait Scene3d {
     /// The circulation model file; the scene file itself when ports have their own models (it
     /// is then read as a circulation, `coupling::compose`).
     fn model_path(&self) -> PathBuf {
-        if self.circulation().port.is_empty() {
+        if !self.circulation().table().composed() {
             self.base_dir().join(&self.circulation().model)
         } else {
             PathBuf::from(self.origin())

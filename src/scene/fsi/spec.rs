@@ -148,6 +148,9 @@ pub struct CirculationSpec {
     /// of every port without its own `[circulation.port.<name>]` (empty when each has one).
     #[serde(default)]
     pub model: String,
+    /// A running circulation instead of `model` (`coupling::attach`): nothing is started.
+    #[serde(default)]
+    pub peer: Option<crate::coupling::attach::Peer>,
     /// `[circulation.port.<name>]`: a port's own model, an FMU's variables mapped
     /// (`coupling::compose`).
     #[serde(default)]
@@ -306,7 +309,12 @@ impl OutputSpec {
 
 impl CirculationSpec {
     pub fn check(&self, origin: &str) -> Result<()> {
-        crate::coupling::compose::check(&self.model, &self.port, origin)
+        crate::coupling::compose::check(&self.model, self.peer.as_ref(), &self.port, origin)
+    }
+
+    /// The sources of the circulation: its model or peer and the per-port tables.
+    pub fn table(&self) -> crate::coupling::compose::Table {
+        crate::coupling::compose::Table { model: self.model.clone(), peer: self.peer.clone(), port: self.port.clone() }
     }
 }
 
