@@ -19,6 +19,9 @@ pub enum Error {
     Vessel(#[from] crate::vessel::VesselError),
     #[error("scene {file}: {message}")]
     Scene { file: String, message: String },
+    /// The co-simulation protocol: a peer's error reply, a time-out, a lost transport.
+    #[error("coupling: {0}")]
+    Protocol(#[from] lpn::protocol::ProtocolError),
     #[error("coupling: {0}")]
     Coupling(String),
     #[error("output: {0}")]

@@ -276,15 +276,15 @@ fn stored_composition(rec: &Recording, file: &Path, rel: &str) -> Result<Box<dyn
 fn remote(args: &Args) -> Result<Box<dyn Circulation>> {
     use crate::coupling::bus::{connect, BusOptions};
     let opts = BusOptions::client(&args.prefix, args.listen.clone(), args.connect.clone());
-    let r = connect(&opts, "cusp replay", std::time::Duration::from_secs(30), std::time::Duration::from_secs(10)).map_err(|e| Error::Coupling(e.to_string()))?;
+    let r = connect(&opts, "cusp replay", std::time::Duration::from_secs(30), std::time::Duration::from_secs(10)).map_err(Error::from)?;
     Ok(Box::new(r))
 }
 
 #[cfg(feature = "bus")]
 fn with_tap(args: &Args, rec: &Recording, circ: &mut dyn Circulation, opts: &ReplayOptions, on_row: &mut dyn FnMut(&DiffRow) -> Result<()>) -> Result<crate::coupling::replay::ReplayReport> {
     use crate::coupling::bus::{BusOptions, Tap};
-    let tap = Tap::open(&BusOptions::server(&args.prefix, args.listen.clone(), args.connect.clone())).map_err(|e| Error::Coupling(e.to_string()))?;
-    replay_with(rec, circ, opts, |q, r| tap.publish(q, r).map_err(|e| Error::Coupling(e.to_string())), on_row)
+    let tap = Tap::open(&BusOptions::server(&args.prefix, args.listen.clone(), args.connect.clone())).map_err(Error::from)?;
+    replay_with(rec, circ, opts, |q, r| tap.publish(q, r).map_err(Error::from), on_row)
 }
 
 #[cfg(not(feature = "bus"))]

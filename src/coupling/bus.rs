@@ -246,14 +246,13 @@ pub struct ServeOptions {
 
 /// Serve `circ` until the solver says `shutdown` or goes away.
 pub fn serve(circ: Box<dyn Circulation>, opts: &BusOptions, sopts: &ServeOptions) -> Result<ServeEnd> {
-    let coupling = |e: ProtocolError| Error::Coupling(e.to_string());
-    let session = open(opts).map_err(coupling)?;
+    let session = open(opts)?;
     let mut server = Server::new(circ);
-    let queryable = session.declare_queryable(keys::rpc(&opts.prefix)).wait().map_err(|e| coupling(transport(e)))?;
-    let _token = session.liveliness().declare_token(keys::alive_circulation(&opts.prefix)).wait().map_err(|e| coupling(transport(e)))?;
-    let solver = session.liveliness().declare_subscriber(keys::alive_solver(&opts.prefix)).history(true).wait().map_err(|e| coupling(transport(e)))?;
+    let queryable = session.declare_queryable(keys::rpc(&opts.prefix)).wait().map_err(transport)?;
+    let _token = session.liveliness().declare_token(keys::alive_circulation(&opts.prefix)).wait().map_err(transport)?;
+    let solver = session.liveliness().declare_subscriber(keys::alive_solver(&opts.prefix)).history(true).wait().map_err(transport)?;
     let announce = protocol::encode(&server.announce());
-    session.put(keys::announce(&opts.prefix), announce).encoding(Encoding::APPLICATION_JSON).wait().map_err(|e| coupling(transport(e)))?;
+    session.put(keys::announce(&opts.prefix), announce).encoding(Encoding::APPLICATION_JSON).wait().map_err(transport)?;
     if sopts.verbose {
         eprintln!("cusp lpn serve: serving `{}` ({} ports) on {}", server.circulation().name(), server.circulation().ports().len(), opts.describe());
     }
@@ -282,7 +281,7 @@ pub fn serve(circ: Box<dyn Circulation>, opts: &BusOptions, sopts: &ServeOptions
                     .reply(query.key_expr().clone(), protocol::encode(&reply))
                     .encoding(Encoding::APPLICATION_JSON)
                     .wait()
-                    .map_err(|e| coupling(transport(format!("replying: {e}"))))?;
+                    .map_err(|e| transport(format!("replying: {e}")))?;
                 if control == Control::Shutdown {
                     break ServeEnd::Shutdown { steps: steps(&server) };
                 }
@@ -414,17 +413,11 @@ impl ServedChild {
     /// (a circulation that crashed mid-run explains the error its absence caused).
     pub fn explain(&mut self, error: Error) -> Error {
         // An error that already reports this child's exit (from `check`) says it once.
-        if matches!(&error, Error::Coupling(m) if m.contains(&self.what)) {
+        if matches!(error.root(), Error::Protocol(ProtocolError::PeerExited { what, .. }) if what.contains(&self.what)) {
             return error;
         }
         match self.exited() {
-            Some((status, words)) if !status.success() => {
-                let first = match error {
-                    Error::Coupling(m) => m,
-                    other => other.to_string(),
-                };
-                Error::Coupling(format!("{first}\n  the circulation process {} exited ({status}); its stderr ends:\n  {words}", self.what))
-            }
+            Some((status, words)) if !status.success() => error.noted(format!("\n  the circulation process {} exited ({status}); its stderr ends:\n  {words}", self.what)),
             _ => error,
         }
     }

@@ -221,7 +221,7 @@ pub fn replay_with(
                         std::thread::sleep(due - el);
                     }
                 }
-                let replayed = Reply::Pressures { step, t_ns: t_end, pressures: PortValues::from_ports(&ports, &p).map_err(|e| Error::Coupling(e.to_string()))?, observables: circ.observables().into_iter().filter(|(_, v)| v.is_finite()).collect() };
+                let replayed = Reply::Pressures { step, t_ns: t_end, pressures: PortValues::from_ports(&ports, &p).map_err(Error::from)?, observables: circ.observables().into_iter().filter(|(_, v)| v.is_finite()).collect() };
                 tap(&req.message, &replayed)?;
             }
         }

@@ -1,7 +1,12 @@
 //! The circulation of a 3D run: in process, or a separate `cusp lpn serve` process over
 //! Zenoh; every exchange recorded.
 
-use super::*;
+use super::{run_from, Assembly, FsiSummary, RunOptions, Transport};
+use crate::error::{Error, Result};
+use crate::fluid::Real;
+use crate::scene::checkpoint::{self, Checkpoint};
+use lpn::Circulation;
+use std::path::Path;
 
 /// Couple `a` to the circulation in `model` by `transport`, recording every exchange to
 /// `<out>/exchanges.mcap` when `record` (and `out`) are set. `scene_file` is attached to the
@@ -106,8 +111,7 @@ fn run_zenoh<T: Real>(
     let mut child = bus::ServedChild::spawn(cmd, &format!("`cusp lpn serve {}`", model.display()))?;
     let result = (|| -> Result<FsiSummary> {
         let bo = BusOptions::client(&prefix, Vec::new(), vec![endpoint.clone()]);
-        let coupling = |e: lpn::protocol::ProtocolError| Error::Coupling(e.to_string());
-        let remote = bus::connect_watching(&bo, "cusp run", Duration::from_secs(30), Duration::from_secs(30), &mut || child.check()).map_err(coupling)?;
+        let remote = bus::connect_watching(&bo, "cusp run", Duration::from_secs(30), Duration::from_secs(30), &mut || child.check())?;
         eprintln!("circulation: separate process (pid {}) over {}", child.id(), remote.describe());
         let opts = &fit_to_circulation(&remote, opts)?;
         match (record, out) {

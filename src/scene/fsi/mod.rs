@@ -51,21 +51,16 @@ pub use run::{run, run_from, Failed};
 pub use spec::*;
 pub use summary::{peak_rss_mib, FsiSummary};
 
-use crate::coupling::scheme::{Coupled, Coupler, Domain, Implicit, Scheme, Stepped};
+use crate::coupling::scheme::{Implicit, Scheme};
 use crate::error::{Error, Result};
-use crate::fluid::{f64_view, FluidSolver, Penalties, Real};
+use crate::fluid::{FluidSolver, Penalties, Real};
 use crate::grid::Grid;
 use crate::ib::{IbParams, IbSystem};
-use crate::metrics::{pressure_at, BeatAccumulator, Slice};
-use crate::scene::checkpoint::{self, Books, Checkpoint, Identity};
-use crate::scene::dt_policy::{self, DtPolicy, Estimator, PolicyOptions, PolicySettings};
-use crate::output::{chart_grid, heatmap, Chart, CsvWriter, Series};
+use crate::metrics::Slice;
+use crate::scene::dt_policy::{self, PolicyOptions};
 use crate::structure::Structure;
-use lpn::units::MMHG;
-use lpn::{Circulation, PortInfo};
-use std::io::Write as _;
+use lpn::PortInfo;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 /// Everything a 3D run needs, built by a scene; `T` is the storage type of the grid fields
 /// (`[fluid] precision`).

@@ -1,7 +1,20 @@
 //! The 3D run: the assembly as the coupling's domain, and the observer of the coupling loop
 //! that carries the time-step policy, the tables, snapshots, checkpoints and progress.
 
-use super::*;
+use super::{choose_dt_keeping_mode, fingerprint, fixed_dt_warning, out_err, Assembly, DtChoice, FsiSummary, RunOptions};
+use crate::coupling::scheme::{Coupled, Coupler, Domain, Scheme, Stepped};
+use crate::error::{Error, Result};
+use crate::fluid::{f64_view, Real};
+use crate::ib::IbSystem;
+use crate::metrics::{pressure_at, BeatAccumulator};
+use crate::output::CsvWriter;
+use crate::scene::checkpoint::{self, Books, Checkpoint, Identity};
+use crate::scene::dt_policy::{self, DtPolicy, Estimator, PolicySettings};
+use lpn::units::MMHG;
+use lpn::{Circulation, PortInfo};
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 /// Target excursions per structure: for each structure that has target points, its index and
 /// the targets' (global point, position) — built once, evaluated every output row. The running

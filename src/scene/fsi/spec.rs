@@ -1,6 +1,9 @@
 //! The scene-file sections shared by the 3D kinds: grid, time, circulation, fluid, output.
 
-use super::*;
+use super::{implicit_3d, DtChoice, RunOptions};
+use crate::coupling::scheme::Scheme;
+use crate::error::{Error, Result};
+use crate::scene::dt_policy::PolicyOptions;
 
 /// The resolution ladder: (name, Δx cm).
 pub const RUNGS: &[(&str, f64)] = &[("coarsest", 0.2), ("coarse", 0.1), ("medium", 0.075), ("fine", 0.05), ("finest", 0.0375)];

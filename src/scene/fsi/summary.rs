@@ -1,7 +1,14 @@
 //! The run summary: what a 3D run reports at its end (module doc of `scene::fsi`), as text
 //! and as `summary.json`, with its tables and figures.
 
-use super::*;
+use super::{out_err, Assembly, DtChosen, RunOptions};
+use crate::error::{Error, Result};
+use crate::fluid::Real;
+use crate::output::{chart_grid, heatmap, Chart, CsvWriter, Series};
+use crate::scene::checkpoint::Books;
+use crate::scene::dt_policy::{self, DtPolicy, Estimator, PolicySettings};
+use lpn::units::MMHG;
+use std::path::{Path, PathBuf};
 
 /// The run summary (module doc); also written as `summary.json` (NaN as null) for tools such as
 /// `cusp bench ladder`.
