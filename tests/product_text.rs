@@ -2,7 +2,7 @@
 //! scripts describe what cusp is and measures, not the history of how it was written. A line
 //! that names a development iteration or ticket by number, a path of the machine it was
 //! written on, a virtual machine, or the people and programs that worked on it fails this test
-//! with its file and line. BENCHMARKS.md stays a reference of current figures: at most 450
+//! with its file and line. BENCHMARKS.md stays a reference of current figures: at most 400
 //! lines.
 //!
 //! The words looked for are built from pieces below, so that this file does not find itself.
@@ -16,7 +16,7 @@ const ROOTS: &[&str] =
 /// Text files: these extensions, and files without one (the scripts).
 const EXTENSIONS: &[&str] = &["md", "rs", "toml", "py"];
 
-const BENCHMARKS_MAX_LINES: usize = 450;
+const BENCHMARKS_MAX_LINES: usize = 400;
 
 /// One pattern: `word` at word boundaries, optionally followed by a space and a number
 /// (`number`), optionally with a plural `s` (`plural`), matched ignoring ASCII case or not.
