@@ -128,7 +128,7 @@ pub fn attach(peer: &Peer, what: &str) -> Result<Box<dyn lpn::Circulation>> {
     let remote = connect(&opts, "cusp run", Duration::from_secs_f64(peer.connect_timeout), Duration::from_secs(30))
         .map_err(|e| Error::Coupling(format!("{what}: the peer at {}: {e}", peer.describe())))?;
     eprintln!("circulation: {what}: peer `{}` attached over {}", lpn::Circulation::name(&remote), remote.describe());
-    Ok(Box::new(Attached(Some(remote))))
+    Ok(Box::new(Attached(remote)))
 }
 
 #[cfg(not(feature = "bus"))]
@@ -138,57 +138,45 @@ pub fn attach(_peer: &Peer, what: &str) -> Result<Box<dyn lpn::Circulation>> {
 
 /// The attached peer; told `shutdown` when the run lets go of it.
 #[cfg(feature = "bus")]
-struct Attached(Option<crate::coupling::Remote<crate::coupling::bus::ZenohExchange>>);
-
-#[cfg(feature = "bus")]
-impl Attached {
-    fn r(&self) -> &crate::coupling::Remote<crate::coupling::bus::ZenohExchange> {
-        self.0.as_ref().expect("the peer is held until drop")
-    }
-    fn m(&mut self) -> &mut crate::coupling::Remote<crate::coupling::bus::ZenohExchange> {
-        self.0.as_mut().expect("the peer is held until drop")
-    }
-}
+struct Attached(crate::coupling::Remote<crate::coupling::bus::ZenohExchange>);
 
 #[cfg(feature = "bus")]
 impl lpn::Circulation for Attached {
     fn name(&self) -> &str {
-        self.r().name()
+        self.0.name()
     }
     fn ports(&self) -> &[lpn::PortInfo] {
-        self.r().ports()
+        self.0.ports()
     }
     fn initialize(&mut self, t0_ns: i64) -> std::result::Result<Vec<f64>, lpn::LpnError> {
-        self.m().initialize(t0_ns)
+        self.0.initialize(t0_ns)
     }
     fn advance(&mut self, t_ns: i64, dt_ns: i64, flows: &[f64]) -> std::result::Result<Vec<f64>, lpn::LpnError> {
-        self.m().advance(t_ns, dt_ns, flows)
+        self.0.advance(t_ns, dt_ns, flows)
     }
     fn save(&self) -> lpn::Snapshot {
-        self.r().save()
+        self.0.save()
     }
     fn restore(&mut self, snapshot: &lpn::Snapshot) -> std::result::Result<(), lpn::LpnError> {
-        self.m().restore(snapshot)
+        self.0.restore(snapshot)
     }
     fn can_roll_back(&self) -> std::result::Result<(), lpn::LpnError> {
-        self.r().can_roll_back()
+        self.0.can_roll_back()
     }
     fn flush(&mut self) -> std::result::Result<(), lpn::LpnError> {
-        self.m().flush()
+        self.0.flush()
     }
     fn observables(&self) -> Vec<(String, f64)> {
-        self.r().observables()
+        self.0.observables()
     }
 }
 
 #[cfg(feature = "bus")]
 impl Drop for Attached {
     fn drop(&mut self) {
-        if let Some(mut r) = self.0.take() {
-            // A peer already gone has nothing to be told; it also sees this side's liveliness
-            // token go when the session closes.
-            let _ = r.shutdown("run finished");
-        }
+        // A peer already gone has nothing to be told; it also sees this side's liveliness token
+        // go when the session closes.
+        let _ = self.0.shutdown("run finished");
     }
 }
 

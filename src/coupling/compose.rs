@@ -84,7 +84,8 @@ fn default_kind(port: &str) -> Option<PortKind> {
 
 /// Check a `[circulation]` table's `model` and `port` keys without loading anything (the
 /// mapping's keys belong together; a mapping needs an FMU). `origin` is the file.
-pub fn check(model: &str, peer: Option<&Peer>, ports: &BTreeMap<String, PortSource>, origin: &str) -> Result<()> {
+pub fn check(table: &Table, origin: &str) -> Result<()> {
+    let (model, peer, ports) = (table.model.as_str(), table.peer.as_ref(), &table.port);
     let err = |m: String| Error::Scene { file: origin.to_string(), message: m };
     if model.trim().is_empty() && peer.is_none() && ports.is_empty() {
         return Err(err("`circulation.model` is empty and no `[circulation.port.<name>]` is given: give a model file relative to the scene (.toml lpn model, .json svZeroD model or .fmu), e.g. \"../lpn/models/default_circulation.toml\", one model per port, or a running circulation as `circulation.peer`".into()));
@@ -135,8 +136,9 @@ fn one_source(model: &str, peer: Option<&Peer>, key: &str, root: bool) -> std::r
 /// The circulation of a `[circulation]` table: `model` (may be empty when every port is given
 /// its own; `"default"` is lpn's built-in default circulation) and the per-port tables, paths
 /// relative to `base`; `origin` names the file in errors.
-pub fn build(model: &str, peer: Option<&Peer>, ports: &BTreeMap<String, PortSource>, base: &Path, origin: &str) -> Result<Box<dyn Circulation>> {
-    check(model, peer, ports, origin)?;
+pub fn build(table: &Table, base: &Path, origin: &str) -> Result<Box<dyn Circulation>> {
+    check(table, origin)?;
+    let (model, peer, ports) = (table.model.as_str(), table.peer.as_ref(), &table.port);
     let err = |m: String| Error::Scene { file: origin.to_string(), message: m };
     let whole = |m: &str| -> Result<Box<dyn Circulation>> {
         if let Some(p) = peer {
@@ -222,11 +224,17 @@ fn load_part(path: &Path) -> Result<Box<dyn Circulation>> {
 /// A `[circulation]` table's sources: the model (or running peer) of the ports without their
 /// own, and the per-port tables.
 #[derive(Debug, Clone, Default, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields)]
 pub struct Table {
+    /// A model file relative to the table's file (.toml lpn model, .json svZeroD model, .fmu),
+    /// or `"default"` for lpn's built-in default circulation; it serves the ports without their
+    /// own table (empty when each has one, or when `peer` is given).
     #[serde(default)]
     pub model: String,
+    /// A running circulation instead of `model` ([`crate::coupling::attach`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub peer: Option<Peer>,
+    /// `[circulation.port.<name>]`: a port's own model or peer.
     #[serde(default)]
     pub port: BTreeMap<String, PortSource>,
 }
@@ -237,8 +245,8 @@ impl Table {
         self.peer.is_some() || self.port.values().any(|p| p.peer.is_some())
     }
 
-    /// Whether the table names more than one model file: its own file is then the
-    /// circulation ([`crate::coupling::load_circulation`]).
+    /// Whether the circulation is more than one model file (port tables, or a peer): the file
+    /// holding the table is then the circulation ([`crate::coupling::load_circulation`]).
     pub fn composed(&self) -> bool {
         !self.port.is_empty() || self.peer.is_some()
     }

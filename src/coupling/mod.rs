@@ -48,7 +48,7 @@ pub fn load_circulation(path: &Path) -> Result<Box<dyn Circulation>> {
     if path.extension().is_some_and(|e| e == "toml") {
         if let Some(t) = compose::circulation_table(path)? {
             let base = path.parent().unwrap_or_else(|| Path::new(""));
-            return compose::build(&t.model, t.peer.as_ref(), &t.port, base, &path.display().to_string());
+            return compose::build(&t, base, &path.display().to_string());
         }
     }
     load_model_file(path)

@@ -64,23 +64,9 @@ pub struct ZeroDScene {
 }
 
 /// `[circulation]`: which circulation closes the valve, in the forms of the 3D scenes'
-/// `[circulation]` (`coupling::compose`).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CirculationSpec {
-    /// A model file relative to the scene (.toml lpn model, .json svZeroD model, .fmu), or
-    /// `"default"` for lpn's built-in default circulation; it serves the ports without their
-    /// own table (empty when each has one).
-    #[serde(default)]
-    pub model: String,
-    /// A running circulation instead of `model` (`coupling::attach`).
-    #[serde(default)]
-    pub peer: Option<crate::coupling::attach::Peer>,
-    /// `[circulation.port.<name>]`: a port's own model (`inlet` and `outlet` by kind: the 0D
-    /// valve needs one of each).
-    #[serde(default)]
-    pub port: std::collections::BTreeMap<String, crate::coupling::compose::PortSource>,
-}
+/// `[circulation]` (`coupling::compose::Table`: a model, a running peer, port tables; `inlet`
+/// and `outlet` by kind, one of each).
+pub type CirculationSpec = crate::coupling::compose::Table;
 
 /// `[valve]`: the 0D aortic valve.
 #[derive(Debug, Clone, Deserialize)]
@@ -179,7 +165,7 @@ impl ZeroDScene {
         if self.output.every == 0 {
             return Err(err("output.every", "0".into(), "must be at least 1 step"));
         }
-        crate::coupling::compose::check(&self.circulation.model, self.circulation.peer.as_ref(), &self.circulation.port, origin)?;
+        crate::coupling::compose::check(&self.circulation, origin)?;
         self.model_path = if self.circulation.model == "default" || self.circulation.model.is_empty() { None } else { Some(base_dir.join(&self.circulation.model)) };
         self.base_dir = base_dir.to_path_buf();
         Ok(self)
@@ -208,7 +194,7 @@ impl ZeroDScene {
         if self.is_lpn_model() {
             return Ok(Box::new(self.circulation()?));
         }
-        crate::coupling::compose::build(&self.circulation.model, self.circulation.peer.as_ref(), &self.circulation.port, &self.base_dir, &self.origin)
+        crate::coupling::compose::build(&self.circulation, &self.base_dir, &self.origin)
     }
 }
 

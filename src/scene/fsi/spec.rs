@@ -312,7 +312,7 @@ impl OutputSpec {
 
 impl CirculationSpec {
     pub fn check(&self, origin: &str) -> Result<()> {
-        crate::coupling::compose::check(&self.model, self.peer.as_ref(), &self.port, origin)
+        crate::coupling::compose::check(&self.table(), origin)
     }
 
     /// The sources of the circulation: its model or peer and the per-port tables.
