@@ -72,9 +72,31 @@ pub struct ValveSection {
     /// Leaflet layers across the 0.044 cm thickness (paper: 3; 1 is the cheap option).
     #[serde(default)]
     pub layers: Option<usize>,
+    /// The leaflets' configuration at t = 0: `open` (default; the FSI initial configuration,
+    /// fused for the bicuspid variants) or `closed` (the loaded equilibrium: the closed valve
+    /// under the diastolic load, for a run that starts in diastole).
+    #[serde(default)]
+    pub start: ValveStart,
+}
+
+/// `valve.start`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ValveStart {
+    #[default]
+    Open,
+    Closed,
 }
 
 impl ValveSection {
+    /// The leaflet structure of the built valve `v` in the configuration of `valve.start`.
+    pub fn leaflets(&self, v: &valve::Valve) -> Result<(crate::structure::Structure, valve::layers::Relaxed)> {
+        Ok(match self.start {
+            ValveStart::Open => v.structure_counted()?,
+            ValveStart::Closed => v.structure_counted_at(&v.loaded)?,
+        })
+    }
+
     /// The valve to build with `n` points around the annulus.
     pub fn spec(&self, n: usize) -> ValveSpec {
         let mut s = ValveSpec::new(self.variant, n);
@@ -267,7 +289,7 @@ impl fsi::Scene3d for AortaScene {
         };
         let v = valve::build(&self.valve.spec(n))?;
         built.push(v.to_string());
-        let (mut leaflets, relaxed) = v.structure_counted()?;
+        let (mut leaflets, relaxed) = self.valve.leaflets(&v)?;
         if relaxed.links > 0 {
             built.push(format!(
                 "{} outer-layer leaflet links started at their family's largest mid-surface strain (rest lengths up to {:.1} % longer)",

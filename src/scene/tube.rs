@@ -207,7 +207,7 @@ impl fsi::Scene3d for TubeScene {
         let v = valve::build(&self.valve.spec(n_valve))?;
         built.push(v.to_string());
         let placement = Placement { rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], translation: [0.0, 0.0, t.upstream_length] };
-        let mut leaflets = v.structure()?;
+        let (mut leaflets, _) = self.valve.leaflets(&v)?;
         let mut scaffold = v.scaffold();
         placement.apply_structure(&mut leaflets);
         placement.apply_structure(&mut scaffold);

@@ -352,7 +352,13 @@ impl Valve {
     /// [`Valve::structure`] and the outer-layer links started at their family's largest
     /// mid-surface strain (`valve::layers`).
     pub fn structure_counted(&self) -> Result<(Structure, layers::Relaxed), ValveError> {
-        layers::leaflet_structure_counted(self, &self.initial, &LayerParams::from_spec(&self.spec, &self.lattice))
+        self.structure_counted_at(&self.initial)
+    }
+
+    /// [`Valve::structure_counted`] with the mid-surface at `x` (one layer, as `initial`):
+    /// `loaded` gives the closed valve under its load.
+    pub fn structure_counted_at(&self, x: &[[f64; 3]]) -> Result<(Structure, layers::Relaxed), ValveError> {
+        layers::leaflet_structure_counted(self, x, &LayerParams::from_spec(&self.spec, &self.lattice))
     }
 
     /// The scaffold sealing the valve to the vessel (target points and linear springs).
