@@ -578,3 +578,34 @@ fn a_resumed_run_writes_what_the_uninterrupted_run_writes() {
     go(&RunOptions { max_steps: Some(2), ..base.clone() }, &d2).unwrap();
     assert!(!d2.join("checkpoint.bin").exists(), "a stale checkpoint survived a fresh run");
 }
+
+#[test]
+fn a_closed_valve_start_places_the_loaded_equilibrium() {
+    // valve.start = "closed": the leaflets start at the valve's loaded equilibrium (one layer,
+    // so the structure's points are that configuration itself), moved by the tube's placement
+    // (a shift along z by the upstream length); "open" keeps the FSI initial configuration.
+    let path = root().join("scenes").join("valve-in-tube.toml");
+    let build = |start: &str| {
+        let sets = ["valve.layers=1".to_string(), format!("valve.start={start:?}")];
+        let Scene::Tube(s) = Scene::from_file_with(&path, &sets).unwrap() else { panic!() };
+        let v = cusp::valve::build(&s.valve.spec(cusp::valve::n_for_dx(0.2).unwrap())).unwrap();
+        let a = s.build_with::<f64>(0.2).unwrap();
+        (s, v, a)
+    };
+    let (s, v, a) = build("closed");
+    let shift = s.tube.upstream_length;
+    // The leaflet structure is named valve_…; its first points are the one layer, then the
+    // points that split over-long links (valve::layers).
+    let valve_index = |a: &cusp::scene::fsi::Assembly| a.ib.model().names().iter().position(|n| n.starts_with("valve_")).expect("a valve structure");
+    let leaflets = &a.ib.structure_positions(valve_index(&a))[..v.loaded.len()];
+    let worst = leaflets.iter().zip(&v.loaded).map(|(p, q)| (0..3).map(|k| (p[k] - q[k] - if k == 2 { shift } else { 0.0 }).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+    // Exact up to the shift's rounding (|x| ≤ 5 cm, so a few ulps of 5: 1e-14 cm).
+    assert!(worst < 1e-14, "closed start differs from the loaded equilibrium by {worst:e} cm");
+    let (_, v_open, a_open) = build("open");
+    let open = &a_open.ib.structure_positions(valve_index(&a_open))[..v_open.initial.len()];
+    let apart = open.iter().zip(leaflets).map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
+    assert!(apart > 0.1, "open and closed starts should differ by millimetres, differ by {apart} cm");
+    let bad = std::fs::read_to_string(&path).unwrap().replace("[valve]", "[valve]\nstart = \"ajar\"");
+    let e = Scene::parse(&bad, "ajar.toml", &root().join("scenes")).unwrap_err().to_string();
+    assert!(e.contains("ajar") && e.contains("open") && e.contains("closed"), "{e}");
+}
