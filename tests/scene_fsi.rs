@@ -609,3 +609,28 @@ fn a_closed_valve_start_places_the_loaded_equilibrium() {
     let e = Scene::parse(&bad, "ajar.toml", &root().join("scenes")).unwrap_err().to_string();
     assert!(e.contains("ajar") && e.contains("open") && e.contains("closed"), "{e}");
 }
+
+#[test]
+fn a_measured_safety_is_the_rungs_and_needs_the_power_estimate() {
+    use cusp::scene::dt_policy::measured_safety;
+    let path = root().join("scenes").join("aorta-lc-rc.toml");
+    let time = |sets: &[&str]| {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        Scene::from_file_with(&path, &sets).map(|s| match s {
+            Scene::Aorta(a) => a.time.clone(),
+            _ => panic!("an aorta scene"),
+        })
+    };
+    let t = time(&["time.dt_safety=\"measured\"", "time.dt_estimate=\"power\""]).unwrap();
+    for dx in [0.2, 0.1, 0.075, 0.05, 0.0375] {
+        assert_eq!(t.dt_choice(dx), DtChoice::Auto { safety: measured_safety(dx), u_ref: t.u_ref, power: true }, "Δx {dx}");
+    }
+    let t = time(&["time.dt_safety=0.7"]).unwrap();
+    assert_eq!(t.dt_choice(0.05), DtChoice::Auto { safety: 0.7, u_ref: t.u_ref, power: true });
+    let e = time(&["time.dt_safety=\"measured\"", "time.dt_estimate=\"bound\""]).unwrap_err().to_string();
+    assert!(e.contains("dt_estimate") && e.contains("power"), "{e}");
+    let e = time(&["time.dt_safety=\"often\""]).unwrap_err().to_string();
+    assert!(e.contains("often") && e.contains("measured") && e.contains("(0, 1]"), "{e}");
+    let e = time(&["time.dt_safety=1.5"]).unwrap_err().to_string();
+    assert!(e.contains("1.5") && e.contains("(0, 1]"), "{e}");
+}

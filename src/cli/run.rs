@@ -75,7 +75,7 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, sets: &[String], out:
         eprintln!("built: {line}");
     }
     eprintln!("assembly built in {:.1} s", t0.elapsed().as_secs_f64());
-    let mut opts = fsi::run_options(time, circulation, output, !args.quiet);
+    let mut opts = fsi::run_options(time, dx, circulation, output, !args.quiet);
     if let Some(b) = args.beats {
         if !(b.is_finite() && b > 0.0) {
             return Err(crate::Error::Usage(format!("--beats {b}: must be a positive number of beats")));

@@ -303,7 +303,7 @@ pub fn plan(scene: &Scene, rungs: &[(String, f64)], knobs: &[Knob], common: &[St
             Knob::Dt => {
                 let set = match f.time.dt {
                     DtSpec::Seconds(d) => format!("time.dt={:?}", 0.5 * d),
-                    DtSpec::Word(_) => format!("time.dt_safety={:?}", 0.5 * f.time.dt_safety),
+                    DtSpec::Word(_) => format!("time.dt_safety={:?}", 0.5 * f.time.dt_safety.at(coarse_dx)),
                 };
                 // The paper's penalties scale as 1/Δt, so halving Δt also doubles them: the
                 // time-step error proper is measured with η held at the baseline's.

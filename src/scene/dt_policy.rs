@@ -63,6 +63,34 @@ const WARM_MIX: f64 = 0.1;
 /// Default floor of an automatic Δt, as a fraction of the starting Δt.
 pub const DEFAULT_FLOOR_FRACTION: f64 = 1.0 / 16.0;
 
+/// The largest stable Δt measured on the shipped aorta scenes, as a multiple of the
+/// power-iteration estimate at the same state: (Δx cm, the smallest ratio over the tricuspid and
+/// LC/RC valves, each closed under the peak diastolic load and open at peak systole). Test
+/// `aorta_stability_boundary` (tests/stability_boundary.rs); table in BENCHMARKS.md, stability
+/// limits.
+pub const MEASURED_LIMIT: &[(f64, f64)] = &[(0.2, 0.975), (0.1, 1.0)];
+
+/// The share of the measured limit `dt_safety = "measured"` steps at: 20 % below it, because a
+/// trial is 150–300 steps and a beat tens of thousands, so an instability that grows by a
+/// fraction of a percent per step could pass a trial and not a beat; the rollback catches what
+/// still gets through.
+pub const MEASURED_MARGIN: f64 = 0.8;
+
+/// `dt_safety = "measured"`: [`MEASURED_MARGIN`] × the measured limit ratio at spacing `dx`.
+/// Between two measured spacings the smaller ratio of the two is taken; outside the table the
+/// nearest end's.
+pub fn measured_safety(dx: f64) -> f64 {
+    let t = MEASURED_LIMIT;
+    let ratio = if dx >= t[0].0 {
+        t[0].1
+    } else if dx <= t[t.len() - 1].0 {
+        t[t.len() - 1].1
+    } else {
+        t.windows(2).find(|w| dx <= w[0].0 && dx >= w[1].0).map_or(t[t.len() - 1].1, |w| if (dx - w[0].0).abs() < 1e-12 { w[0].1 } else if (dx - w[1].0).abs() < 1e-12 { w[1].1 } else { w[0].1.min(w[1].1) })
+    };
+    (MEASURED_MARGIN * ratio).min(1.0)
+}
+
 /// How the IB limit is (re-)estimated.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Estimator {
@@ -447,6 +475,22 @@ mod tests {
         }
         assert_eq!(q.rollback(&s, &q.clone(), 1_600, 0, 0, 0, 0, "last".into()), None);
         assert_eq!(q.rollbacks.len(), 4, "the refused rollback is not logged");
+    }
+
+    #[test]
+    fn the_measured_safety_is_the_margin_below_the_measured_limit_of_its_rung() {
+        for &(dx, r) in MEASURED_LIMIT {
+            assert_eq!(measured_safety(dx), (MEASURED_MARGIN * r).min(1.0), "Δx {dx}");
+        }
+        // Between two rungs the smaller ratio; beyond the ends the nearest end's.
+        let w = MEASURED_LIMIT.windows(2).next().unwrap();
+        assert_eq!(measured_safety(0.5 * (w[0].0 + w[1].0)), MEASURED_MARGIN * w[0].1.min(w[1].1));
+        let (first, last) = (MEASURED_LIMIT[0], MEASURED_LIMIT[MEASURED_LIMIT.len() - 1]);
+        assert_eq!(measured_safety(2.0 * first.0), MEASURED_MARGIN * first.1);
+        assert_eq!(measured_safety(0.5 * last.0), MEASURED_MARGIN * last.1);
+        // Spacings descend and every safety lies in (0, 1].
+        assert!(MEASURED_LIMIT.windows(2).all(|w| w[0].0 > w[1].0));
+        assert!([0.4, 0.2, 0.15, 0.1, 0.075, 0.05, 0.0375, 0.01].iter().all(|&d| measured_safety(d) > 0.0 && measured_safety(d) <= 1.0));
     }
 
     #[test]

@@ -93,9 +93,11 @@ pub enum AutoWord {
 #[serde(deny_unknown_fields)]
 pub struct TimeSpec {
     pub dt: DtSpec,
-    /// Fraction of the stable estimate used by `dt = "auto"`.
-    #[serde(default = "default_safety")]
-    pub dt_safety: f64,
+    /// Fraction of the stable estimate used by `dt = "auto"`: a number in (0, 1], or
+    /// `"measured"` (with `dt_estimate = "power"`): the rung's safety from the measured
+    /// stability boundary ([`crate::scene::dt_policy::measured_safety`]).
+    #[serde(default)]
+    pub dt_safety: Safety,
     /// Reference jet speed for the CFL part of `dt = "auto"` (cm/s).
     #[serde(default = "default_u_ref")]
     pub u_ref: f64,
@@ -117,8 +119,53 @@ pub struct TimeSpec {
     pub period_unlike_model: bool,
 }
 
-fn default_safety() -> f64 {
-    0.5
+/// `time.dt_safety`: a number, or `"measured"`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Safety {
+    Fixed(f64),
+    /// The per-rung safety of [`crate::scene::dt_policy::measured_safety`].
+    Measured,
+}
+
+impl Default for Safety {
+    fn default() -> Self {
+        Safety::Fixed(0.5)
+    }
+}
+
+impl Safety {
+    /// The safety factor at spacing `dx` (cm).
+    pub fn at(self, dx: f64) -> f64 {
+        match self {
+            Safety::Fixed(s) => s,
+            Safety::Measured => crate::scene::dt_policy::measured_safety(dx),
+        }
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for Safety {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Safety, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = Safety;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "`time.dt_safety` as a number in (0, 1] or \"measured\"")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<Safety, E> {
+                match v {
+                    "measured" => Ok(Safety::Measured),
+                    _ => Err(E::custom(format!("`time.dt_safety` = \"{v}\": give a number in (0, 1] (e.g. 0.5) or \"measured\" (the rung's safety from the measured stability boundary)"))),
+                }
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> std::result::Result<Safety, E> {
+                Ok(Safety::Fixed(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> std::result::Result<Safety, E> {
+                Ok(Safety::Fixed(v as f64))
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 fn default_u_ref() -> f64 {
     400.0
@@ -334,8 +381,12 @@ impl TimeSpec {
                 return Err(err(format!("`{k}` = {v}: must be positive")));
             }
         }
-        if !(self.dt_safety > 0.0 && self.dt_safety <= 1.0) {
-            return Err(err(format!("`time.dt_safety` = {}: must lie in (0, 1]", self.dt_safety)));
+        match self.dt_safety {
+            Safety::Fixed(s) if !(s > 0.0 && s <= 1.0) => return Err(err(format!("`time.dt_safety` = {s}: must lie in (0, 1], or be \"measured\""))),
+            Safety::Measured if self.dt_estimate != DtEstimate::Power => {
+                return Err(err("`time.dt_safety` = \"measured\" is measured against the power-iteration estimate: set `time.dt_estimate` = \"power\", or give the safety as a number".into()))
+            }
+            _ => {}
         }
         if let Some(f) = self.dt_floor {
             if !(f.is_finite() && f >= 1e-9) {
@@ -345,18 +396,19 @@ impl TimeSpec {
         Ok(())
     }
 
-    pub fn dt_choice(&self) -> DtChoice {
+    /// The time-step choice at spacing `dx` (cm).
+    pub fn dt_choice(&self, dx: f64) -> DtChoice {
         match self.dt {
             DtSpec::Seconds(d) => DtChoice::Fixed(d),
-            DtSpec::Word(AutoWord::Auto) => DtChoice::Auto { safety: self.dt_safety, u_ref: self.u_ref, power: self.dt_estimate == DtEstimate::Power },
+            DtSpec::Word(AutoWord::Auto) => DtChoice::Auto { safety: self.dt_safety.at(dx), u_ref: self.u_ref, power: self.dt_estimate == DtEstimate::Power },
         }
     }
 }
 
 /// The options of [`run`] from the shared sections.
-pub fn run_options(time: &TimeSpec, circulation: &CirculationSpec, output: &OutputSpec, progress: bool) -> RunOptions {
+pub fn run_options(time: &TimeSpec, dx: f64, circulation: &CirculationSpec, output: &OutputSpec, progress: bool) -> RunOptions {
     RunOptions {
-        dt: time.dt_choice(),
+        dt: time.dt_choice(dx),
         period: time.period,
         beats: time.beats,
         every: output.every.max(1),
