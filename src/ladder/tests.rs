@@ -183,10 +183,12 @@ fn plan_varies_one_thing_per_knob_at_the_coarsest_rung() {
         assert_eq!(by(n).resolved(None).unwrap(), *by(n), "{n}");
     }
     let sets: Vec<&str> = p.variants.iter().flat_map(|v| v.sets.iter().skip(1).map(String::as_str)).collect();
-    // The scene's dt_safety is 0.5; its wall stiffness 3.5e4 dyn/cm.
+    // The scene's dt_safety is "measured", half of it at the coarsest rung (0.2 cm); its wall
+    // stiffness 3.5e4 dyn/cm.
+    let half = format!("time.dt_safety={:?}", 0.5 * crate::scene::dt_policy::measured_safety(0.2));
     assert_eq!(
         sets,
-        ["aorta.wall=penalty", "valve.layers=1", "valve.layers=1", "time.dt_safety=0.25", "time.dt_safety=0.25", "aorta.wall_target_stiffness=350000.0", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=0.5", "fluid.precision=f32", "circulation.coupling=implicit", "fluid.pressure_rtol=1e-5"]
+        ["aorta.wall=penalty", "valve.layers=1", "valve.layers=1", half.as_str(), half.as_str(), "aorta.wall_target_stiffness=350000.0", "aorta.wall_target_stiffness=350000.0", "aorta.wall_spacing=0.5", "fluid.precision=f32", "circulation.coupling=implicit", "fluid.pressure_rtol=1e-5"]
     );
     // Each knob variant's overrides are accepted by the strict scene reader.
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/aorta-tricuspid.toml");
