@@ -68,7 +68,7 @@ pub const DEFAULT_FLOOR_FRACTION: f64 = 1.0 / 16.0;
 /// LC/RC valves, each closed under the peak diastolic load and open at peak systole). Test
 /// `aorta_stability_boundary` (tests/stability_boundary.rs); table in BENCHMARKS.md, stability
 /// limits.
-pub const MEASURED_LIMIT: &[(f64, f64)] = &[(0.2, 0.975), (0.1, 1.0), (0.075, 1.367)];
+pub const MEASURED_LIMIT: &[(f64, f64)] = &[(0.2, 0.975), (0.1, 1.0), (0.075, 1.367), (0.05, 1.406)];
 
 /// The share of the measured limit `dt_safety = "measured"` steps at: 20 % below it, because a
 /// trial is 150–300 steps and a beat tens of thousands, so an instability that grows by a
