@@ -484,10 +484,10 @@ mod tests {
         }
         // Between two rungs the smaller ratio; beyond the ends the nearest end's.
         let w = MEASURED_LIMIT.windows(2).next().unwrap();
-        assert_eq!(measured_safety(0.5 * (w[0].0 + w[1].0)), MEASURED_MARGIN * w[0].1.min(w[1].1));
+        assert_eq!(measured_safety(0.5 * (w[0].0 + w[1].0)), (MEASURED_MARGIN * w[0].1.min(w[1].1)).min(1.0));
         let (first, last) = (MEASURED_LIMIT[0], MEASURED_LIMIT[MEASURED_LIMIT.len() - 1]);
-        assert_eq!(measured_safety(2.0 * first.0), MEASURED_MARGIN * first.1);
-        assert_eq!(measured_safety(0.5 * last.0), MEASURED_MARGIN * last.1);
+        assert_eq!(measured_safety(2.0 * first.0), (MEASURED_MARGIN * first.1).min(1.0));
+        assert_eq!(measured_safety(0.5 * last.0), (MEASURED_MARGIN * last.1).min(1.0));
         // Spacings descend and every safety lies in (0, 1].
         assert!(MEASURED_LIMIT.windows(2).all(|w| w[0].0 > w[1].0));
         assert!([0.4, 0.2, 0.15, 0.1, 0.075, 0.05, 0.0375, 0.01].iter().all(|&d| measured_safety(d) > 0.0 && measured_safety(d) <= 1.0));
