@@ -170,12 +170,8 @@ fn aorta_trial(ib: &mut cusp::ib::IbSystem<f64>, start: &cusp::ib::IbState<f64>,
         match ib.step(dt) {
             Ok(r) => iters += r.fluid.poisson.iterations,
             Err(e) => {
-                let what = match e {
-                    IbError::NonFinite { step, .. } => format!("non-finite at step {step}"),
-                    IbError::MovedTooFar { step, moved_h, .. } => format!("moved {moved_h:.2} h at step {step}"),
-                    IbError::Fluid { step, message, .. } => format!("fluid at step {step}: {}", if message.contains("CFL") { "CFL" } else { "non-finite" }),
-                    other => format!("{other}"),
-                };
+                // The policy's one-line reason (the same words a run's rollback logs).
+                let what = format!("step {}: {}", n + 1, cusp::scene::dt_policy::short_reason(&e));
                 return (Some(what), t0.elapsed().as_secs_f64() / (n + 1) as f64, iters as f64 / (n + 1).max(1) as f64);
             }
         }

@@ -81,12 +81,12 @@ pub const MEASURED_MARGIN: f64 = 0.8;
 /// nearest end's.
 pub fn measured_safety(dx: f64) -> f64 {
     let t = MEASURED_LIMIT;
-    let ratio = if dx >= t[0].0 {
-        t[0].1
-    } else if dx <= t[t.len() - 1].0 {
-        t[t.len() - 1].1
-    } else {
-        t.windows(2).find(|w| dx <= w[0].0 && dx >= w[1].0).map_or(t[t.len() - 1].1, |w| if (dx - w[0].0).abs() < 1e-12 { w[0].1 } else if (dx - w[1].0).abs() < 1e-12 { w[1].1 } else { w[0].1.min(w[1].1) })
+    let (first, last) = (t[0], t[t.len() - 1]);
+    let ratio = match t.iter().find(|(d, _)| (d - dx).abs() < 1e-12) {
+        Some(&(_, r)) => r,
+        None if dx > first.0 => first.1,
+        None if dx < last.0 => last.1,
+        None => t.windows(2).find(|w| dx < w[0].0 && dx > w[1].0).map_or(last.1, |w| w[0].1.min(w[1].1)),
     };
     (MEASURED_MARGIN * ratio).min(1.0)
 }
