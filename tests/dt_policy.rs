@@ -23,7 +23,7 @@ fn tube() -> TubeScene {
 }
 
 fn opts(dt: DtChoice, steps: u64, policy: PolicyOptions) -> RunOptions {
-    RunOptions { dt, period: 0.8, beats: 1.0, every: 2, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit, checkpoint_every: None, resume: false, policy }
+    RunOptions { dt, period: 0.8, beats: 1.0, every: 2, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit, checkpoint_every: None, resume: false, policy, circulation_start: None }
 }
 
 const POWER: DtChoice = DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: true };

@@ -21,7 +21,7 @@ fn scene(name: &str) -> Scene {
 }
 
 fn tiny_opts(steps: u64) -> RunOptions {
-    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit, checkpoint_every: None, resume: false, policy: Default::default() }
+    RunOptions { dt: DtChoice::Auto { safety: 0.5, u_ref: 400.0, power: false }, period: 0.8, beats: 1.0, every: 1, metrics_every: 5, vtk_times: vec![], plots: false, progress: false, max_steps: Some(steps), coupling: Scheme::Explicit, checkpoint_every: None, resume: false, policy: Default::default(), circulation_start: None }
 }
 
 /// The valve-in-tube scene at Δx = 0.2 with `set` applied, circulation in process: its summary

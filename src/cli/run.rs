@@ -89,6 +89,18 @@ fn run_3d<T: Real>(s: &impl Scene3d, dx: f64, args: &Args, sets: &[String], out:
         opts.checkpoint_every = (c > 0.0).then_some(c);
     }
     opts.resume = args.resume;
+    if let fsi::CirculationStart::Run { dir, beat } = &circulation.start {
+        if table.has_peer() {
+            return Err(crate::Error::Usage(
+                "circulation.start.run: a running peer (circulation.peer) keeps its own state; start it from that state on its side, or give circulation.start = \"model\"".into(),
+            ));
+        }
+        let dir = s.base_dir().join(dir);
+        let mut c = crate::coupling::load_circulation(&model)?;
+        let st = crate::coupling::start::from_run(&dir, c.as_mut(), opts.period, *beat)?;
+        eprintln!("circulation: starts from {}", st.describe());
+        opts.circulation_start = Some(st);
+    }
     let started = std::time::SystemTime::now();
     let summary = match fsi::run_coupled(&mut a, &model, transport, record, Some(&args.scene), &opts, Some(out)) {
         Ok(s) => s,

@@ -11,6 +11,7 @@
 //! | an FMI 2.0 / 3.0 co-simulation FMU in process | [`fmi::FmuCirculation`] |
 //! | one model per port, side by side | [`compose::Composite`] |
 //! | every exchange recorded to MCAP, around any of these | [`recorder::Recorder`] |
+//! | started from an earlier run's state, around any of these | [`start::Shifted`] |
 //!
 //! The coupling schemes ([`scheme`]) take `&mut dyn Circulation`, so swapping transports needs
 //! no change on the solver side. The wire protocol is docs/protocol.md; its messages are
@@ -27,6 +28,7 @@ pub mod replay;
 pub mod scheme;
 pub mod serve;
 pub mod stand_in;
+pub mod start;
 
 #[cfg(feature = "bus")]
 pub mod bus;

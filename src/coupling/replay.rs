@@ -4,7 +4,9 @@
 //! The recorded call sequence is reproduced exactly — `initialize`, each `step` with its
 //! recorded `t_ns`/`dt_ns`/flows, and `save`/`restore` (an implicit run's iterations) — so a
 //! replay against the model that made the recording gives bitwise identical pressures.
-//! Flows are matched to the circulation's ports by name.
+//! Flows are matched to the circulation's ports by name. A `restore` with no `save` before it in
+//! the recording (a run started from another run's state, `coupling::start`) restores the
+//! recorded snapshot itself.
 
 use crate::error::{Error, Result};
 use lpn::protocol::{PortValues, Reply, Request};
@@ -69,13 +71,17 @@ impl ReplayReport {
 }
 
 /// One compared step: the recorded and the replayed pressures (dyn/cm², in port order).
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Clone, Copy)]
 pub struct DiffRow<'a> {
     pub step: u64,
+    /// Start of the step, ns (for `initialize`, its time).
+    pub t_start_ns: i64,
     /// Time of the pressures, ns.
     pub t_ns: i64,
     pub recorded: &'a [f64],
     pub replayed: &'a [f64],
+    /// The replayed circulation, in the state it returned `replayed` in.
+    pub circulation: &'a dyn Circulation,
 }
 
 impl std::fmt::Display for ReplayReport {
@@ -154,23 +160,27 @@ pub fn replay_with(
         let mut saved: Vec<Snapshot> = Vec::new();
         let mut last_t = 0i64;
         for (req, rep) in rec.exchanges() {
-            let (p, step, t_end) = match &req.message {
+            let (p, step, t_start, t_end) = match &req.message {
                 Request::Hello { .. } | Request::Shutdown { .. } => continue,
                 Request::Initialize { t0_ns } => {
                     if matches!(rep.message, Reply::Error(_)) {
                         continue;
                     }
                     saved.clear();
-                    (circ.initialize(*t0_ns)?, 0, *t0_ns)
+                    (circ.initialize(*t0_ns)?, 0, *t0_ns, *t0_ns)
                 }
                 Request::Step { step, t_ns, dt_ns, flows } => {
                     if let Reply::Error(e) = &rep.message {
                         ended_early = Some(format!("step {step}: {}", e.message));
                         break;
                     }
+                    // Stop after the step ending at or after `stop_ns`: before this one.
+                    if opts.stop_ns.is_some_and(|stop| steps > 0 && last_t >= stop) {
+                        break;
+                    }
                     let q = flows.to_port_order(&ports, "recorded flows").map_err(|e| Error::Coupling(format!("step {step}: {e}")))?;
                     steps += 1;
-                    (circ.advance(*t_ns, *dt_ns, &q)?, *step, t_ns + dt_ns)
+                    (circ.advance(*t_ns, *dt_ns, &q)?, *step, *t_ns, t_ns + dt_ns)
                 }
                 Request::Save {} => {
                     saved.push(circ.save());
@@ -180,18 +190,13 @@ pub fn replay_with(
                     if matches!(rep.message, Reply::Error(_)) {
                         continue;
                     }
-                    let own = saved.iter().rev().find(|s| s.step == snapshot.step && s.t_ns == snapshot.t_ns).ok_or_else(|| {
-                        Error::Coupling(format!("the recording restores step {} (t = {} ns) but no `save` at that point precedes it", snapshot.step, snapshot.t_ns))
-                    })?;
-                    circ.restore(own)?;
+                    // The replayed circulation's own snapshot of that point where it took one;
+                    // else (a run started from another run's state) the recorded one.
+                    let own = saved.iter().rev().find(|s| s.step == snapshot.step && s.t_ns == snapshot.t_ns).unwrap_or(snapshot);
+                    circ.restore(own).map_err(|e| Error::Coupling(format!("the recording restores step {} (t = {} ns): {e}", snapshot.step, snapshot.t_ns)))?;
                     continue;
                 }
             };
-            if let Some(stop) = opts.stop_ns {
-                if t_end > stop && step > 0 && last_t >= stop {
-                    break;
-                }
-            }
             last_t = t_end;
             let in_window = opts.start_ns.is_none_or(|s| t_end >= s);
             if let Reply::Pressures { pressures, .. } = &rep.message {
@@ -208,7 +213,7 @@ pub fn replay_with(
                         a.n += 1;
                         a.identical += u64::from(got.to_bits() == want.to_bits());
                     }
-                    diff(&DiffRow { step, t_ns: t_end, recorded: &want, replayed: &p })?;
+                    diff(&DiffRow { step, t_start_ns: t_start, t_ns: t_end, recorded: &want, replayed: &p, circulation: &*circ })?;
                 }
             }
             if in_window {

@@ -234,6 +234,9 @@ pub struct RunOptions {
     pub resume: bool,
     /// The time-step policy: floor, snapshot and re-estimate spacing (`scene::dt_policy`).
     pub policy: PolicyOptions,
+    /// Start the circulation from an earlier run's state (`coupling::start`) instead of its
+    /// model's initial condition.
+    pub circulation_start: Option<crate::coupling::start::StartState>,
 }
 
 /// The implicit scheme's settings for the 3D loop: 0.1 dyn/cm² (7.5·10⁻⁵ mmHg) absolute and

@@ -576,6 +576,15 @@ pub fn run<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunO
 /// detector fires, and shortened at the end so the run stops exactly at beats · period. The
 /// steps are the coupling's ([`crate::coupling::drive`]); this run's [`Run3d`] observes them.
 pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: &RunOptions, out: Option<&Path>, resume: Option<Checkpoint>) -> Result<FsiSummary> {
+    // A circulation started from an earlier run's state runs on that run's clock.
+    let mut shifted;
+    let circ: &mut dyn Circulation = match &opts.circulation_start {
+        Some(start) => {
+            shifted = crate::coupling::start::Shifted::new(circ, start)?;
+            &mut shifted
+        }
+        None => circ,
+    };
     let wall0 = Instant::now();
     let fingerprint = fingerprint(a);
     let mut mode = Vec::new();
@@ -610,7 +619,10 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
         period_ns,
         markers: a.ib.positions().len() as u64,
         coupling: opts.coupling.name().to_string(),
-        model: circ.name().to_string(),
+        model: match &opts.circulation_start {
+            Some(start) => format!("{}, started from {}", circ.name(), start.describe()),
+            None => circ.name().to_string(),
+        },
         ports: cports.iter().map(|p| p.name.as_str()).collect::<Vec<_>>().join(","),
         every: opts.every,
         metrics_every: opts.metrics_every,

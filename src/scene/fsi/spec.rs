@@ -214,6 +214,55 @@ pub struct CirculationSpec {
     /// `implicit` (pressures and flows agree within each step; 2–4 tries per step).
     #[serde(default)]
     pub coupling: Coupling,
+    /// Where the circulation's state at t = 0 comes from: `"model"` (its own initial condition
+    /// and start-up ramp) or `{ run = "DIR", beat = N }`, the state an earlier run's circulation
+    /// was in at the end of its beat N (`coupling::start`).
+    #[serde(default)]
+    pub start: CirculationStart,
+}
+
+/// `[circulation] start`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum CirculationStart {
+    /// The model's own initial condition, with its start-up ramp if it has one.
+    #[default]
+    Model,
+    /// The state of an earlier run's circulation at the end of its beat `beat` (its last
+    /// complete beat when `None`), recovered from that run's recording. `dir` is the run's
+    /// output directory, relative to the scene file's directory unless absolute.
+    Run { dir: std::path::PathBuf, beat: Option<u32> },
+}
+
+impl<'de> serde::Deserialize<'de> for CirculationStart {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<CirculationStart, D::Error> {
+        #[derive(serde::Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct FromRun {
+            run: std::path::PathBuf,
+            #[serde(default)]
+            beat: Option<u32>,
+        }
+        struct V;
+        impl<'de> serde::de::Visitor<'de> for V {
+            type Value = CirculationStart;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "`circulation.start` as \"model\" or {{ run = \"DIR\", beat = N }}")
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> std::result::Result<CirculationStart, E> {
+                match v {
+                    "model" => Ok(CirculationStart::Model),
+                    _ => Err(E::custom(format!(
+                        "`circulation.start` = \"{v}\": give \"model\" (the model's own initial condition) or {{ run = \"DIR\", beat = N }} (the state the run in DIR ended its beat N in; N defaults to its last complete beat)"
+                    ))),
+                }
+            }
+            fn visit_map<M: serde::de::MapAccess<'de>>(self, map: M) -> std::result::Result<CirculationStart, M::Error> {
+                let r = <FromRun as serde::Deserialize>::deserialize(serde::de::value::MapAccessDeserializer::new(map))?;
+                Ok(CirculationStart::Run { dir: r.run, beat: r.beat })
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 /// `[circulation] coupling`.
@@ -424,5 +473,6 @@ pub fn run_options(time: &TimeSpec, dx: f64, circulation: &CirculationSpec, outp
         checkpoint_every: (output.checkpoint_every > 0.0).then_some(output.checkpoint_every),
         resume: false,
         policy: PolicyOptions { floor: time.dt_floor, ..PolicyOptions::default() },
+        circulation_start: None,
     }
 }
