@@ -173,3 +173,43 @@ fn until_periodic_extends_a_beat_at_a_time_and_stops_when_two_agree() {
     let (so, _) = study(&loose, &scratch.join("loose-runs"), &[]);
     assert!(so.contains("valve-in-tube-coarsest: finished (2 beats), reused"), "{so}");
 }
+
+/// `start_from`: a run whose circulation starts from where another run of the same scene ended
+/// waits for that run (the other job computes something else meanwhile), is started with
+/// `circulation.start`, and its recording restores the other run's state; a `start_from` that
+/// names no earlier run is refused with the runs that are.
+#[test]
+fn a_run_started_from_another_waits_for_it_and_starts_from_its_state() {
+    let scratch = lpn::scratch::ScratchDir::new("study-start");
+    let scene = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenes/valve-in-tube.toml");
+    let sets = r#"set = ["output.plots=false", "output.every=1", "time.period=4e-5", "time.period_unlike_model=true"]"#;
+    let write = |name: &str, from: &str| {
+        let text = format!(
+            "name = \"{name}\"\ncheckpoint_every = 600\n[[group]]\nscenes = [{scene:?}]\nrungs = [\"coarsest\"]\nbeats = 2\n{sets}\n[[group]]\nscenes = [{scene:?}]\nrungs = [\"coarse\"]\nbeats = 1\nstart_from = \"{from}\"\n{sets}\n"
+        );
+        let f = scratch.join(format!("{name}.toml"));
+        std::fs::write(&f, text).unwrap();
+        f
+    };
+    let bad = write("bad", "medium");
+    let o = cusp().arg("study").arg(&bad).arg("--runs-dir").arg(scratch.join("bad-runs")).arg("--dry-run").output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && e.contains("start_from = \"medium\"") && e.contains("valve-in-tube-medium") && e.contains("valve-in-tube-coarsest"), "{e}");
+
+    let good = write("good", "coarsest");
+    let runs = scratch.join("runs");
+    let (so, _) = study(&good, &runs, &["--jobs", "2"]);
+    assert!(so.contains("valve-in-tube-coarsest: finished (2 beats) in 1 segment(s)") && so.contains("valve-in-tube-coarse: finished (1 beats) in 1 segment(s)"), "{so}");
+    // Started after the run it starts from had finished, with its directory.
+    let seg = |r: &str| std::fs::read_to_string(runs.join(r).join("segments.csv")).unwrap();
+    let (src, dep) = (seg("valve-in-tube-coarsest"), seg("valve-in-tube-coarse"));
+    let field = |s: &str, i: usize| -> f64 { s.lines().nth(1).unwrap().split(',').nth(i).unwrap().parse().unwrap() };
+    assert!(field(&dep, 0) >= field(&src, 0) + field(&src, 1) - 1.0, "started before its source ended:\n{src}\n{dep}");
+    let args = std::fs::read_to_string(runs.join("valve-in-tube-coarse/segments.args")).unwrap();
+    assert!(args.contains("circulation.start.run=") && args.contains("valve-in-tube-coarsest"), "{args}");
+    let rec = cusp::coupling::read_recording(runs.join("valve-in-tube-coarse/exchanges.mcap")).unwrap();
+    assert!(rec.requests.iter().any(|q| matches!(q.message, lpn::protocol::Request::Restore { .. })), "no restore in the started run's recording");
+    // Asked again: both reused.
+    let (so, _) = study(&good, &runs, &[]);
+    assert!(so.contains("valve-in-tube-coarse: finished (1 beats), reused"), "{so}");
+}

@@ -19,7 +19,18 @@
 //! scenes = ["../scenes/aorta-tricuspid.toml", "../scenes/aorta-lc-rc.toml"]
 //! rungs = ["coarse"]
 //! beats = 3                             # or: until_periodic_pct = 2 with beats the most to run
+//!
+//! [[group]]
+//! scenes = ["../scenes/aorta-lc-rc.toml"]
+//! rungs = ["fine"]
+//! beats = 1
+//! start_from = "coarse"                 # the circulation from where aorta-lc-rc-coarse ended
+//! set = ["valve.start=\"closed\""]
 //! ```
+//!
+//! A run with `start_from` waits for the run it starts from to finish its beats (the runner
+//! computes other runs meanwhile), then starts its circulation from the state that run's
+//! circulation ended its last beat in (`circulation.start`, `coupling::start`).
 
 pub mod convergence;
 pub mod report;
@@ -76,6 +87,9 @@ pub struct Group {
     pub until_periodic_pct: Option<f64>,
     #[serde(default)]
     pub set: Vec<String>,
+    /// Start each run's circulation from the state the same scene's run at this rung (same
+    /// label) ended its last beat in (`circulation.start`); that run must be planned earlier.
+    pub start_from: Option<String>,
 }
 
 /// One planned run.
@@ -93,6 +107,8 @@ pub struct Planned {
     pub sets: Vec<String>,
     pub in_process: bool,
     pub period: f64,
+    /// The run (name) whose circulation state this one starts from, when it does.
+    pub start_from: Option<String>,
 }
 
 /// A checked study: its runs in file order.
@@ -178,6 +194,23 @@ impl Study {
                     if runs.iter().any(|r| r.name == name) {
                         return Err(bad(format!("{at}: the run `{name}` is planned twice; give one of the groups a `label`")));
                     }
+                    let start_from = match &g.start_from {
+                        None => None,
+                        Some(src) => {
+                            let mut from = format!("{}-{src}", scene.name());
+                            if !g.label.is_empty() {
+                                from = format!("{from}-{}", g.label);
+                            }
+                            if !runs.iter().any(|r| r.name == from) {
+                                let earlier: Vec<&str> = runs.iter().filter(|r| r.scene == scene.name()).map(|r| r.name.as_str()).collect();
+                                return Err(bad(format!(
+                                    "{at}: start_from = {src:?}: the run `{from}` is not planned before `{name}`; start_from names a rung of the same scene (and label) in an earlier group{}",
+                                    if earlier.is_empty() { String::new() } else { format!(" (planned before it: {})", earlier.join(", ")) }
+                                )));
+                            }
+                            Some(from)
+                        }
+                    };
                     runs.push(Planned {
                         name,
                         scene_file: scene_file.clone(),
@@ -190,6 +223,7 @@ impl Study {
                         sets: g.set.clone(),
                         in_process: f.in_process,
                         period,
+                        start_from,
                     });
                 }
             }
@@ -227,7 +261,7 @@ impl Study {
 
     /// The `cusp run` arguments (after the executable) that compute `r` to `beats` beats.
     pub fn args(&self, r: &Planned, beats: f64) -> Vec<String> {
-        let v = crate::ladder::Variant {
+        let mut v = crate::ladder::Variant {
             name: r.name.clone(),
             what: String::new(),
             rung: r.rung.clone(),
@@ -237,6 +271,9 @@ impl Study {
             is_reference: false,
             penalty_from_baseline: None,
         };
+        if let Some(src) = &r.start_from {
+            v.sets.push(format!("circulation.start.run={:?}", self.runs_dir.join(src).display().to_string()));
+        }
         let mut a = crate::ladder::run_args(&r.scene_file, &v, Some(beats), &self.dir(r));
         a.push("--checkpoint-every".into());
         a.push(format!("{:?}", self.checkpoint_every));

@@ -85,9 +85,31 @@ pub fn pinned_exe(study: &Study, exe: &Path) -> Result<(PathBuf, String)> {
     Ok((copy, build))
 }
 
+/// Whether the run `r` starts from (`start_from`) has finished its beats: None when it has (or
+/// `r` starts from nothing), else where it stands.
+pub fn waiting_for(study: &Study, r: &Planned) -> Result<Option<String>> {
+    let Some(src) = &r.start_from else { return Ok(None) };
+    let Some(p) = study.runs.iter().find(|q| &q.name == src) else {
+        return Ok(Some(format!("`{src}` is not a run of this study")));
+    };
+    let st = state::inspect(study, p)?;
+    Ok(match (&st, next_segment(study, p, &st)?) {
+        (State::Running { pid }, _) => Some(format!("`{src}` is being computed (process {pid})")),
+        (_, None) => None,
+        (State::Fresh, _) => Some(format!("`{src}` has not started")),
+        _ => Some(format!("`{src}` has not finished its {} beats", p.beats)),
+    })
+}
+
 /// Compute one run to its end (or its first failure).
 pub fn run_one(study: &Study, r: &Planned, exe: &Path, build: &str, threads: Option<usize>, verbose: bool) -> Result<Ended> {
     let dir = study.dir(r);
+    // A fresh run that starts from another's state needs that run finished.
+    if matches!(state::inspect(study, r)?, State::Fresh) {
+        if let Some(why) = waiting_for(study, r)? {
+            return Ok(Ended::Failed { error: format!("starts from the state of another run, but {why}; compute that run first") });
+        }
+    }
     let mut segments_now = 0;
     loop {
         let st = state::inspect(study, r)?;
@@ -182,18 +204,42 @@ pub fn run(study: &Study, runs: &[&Planned], opts: &Options) -> Result<Vec<(Stri
     let jobs = opts.jobs.max(1).min(runs.len().max(1));
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let threads = (jobs > 1).then(|| (cores / jobs).max(1));
-    let next = Mutex::new(0usize);
+    let taken = Mutex::new(vec![false; runs.len()]);
     let results: Mutex<Vec<Option<Result<Ended>>>> = Mutex::new((0..runs.len()).map(|_| None).collect());
+    // The next run to compute: the first not taken whose source run (start_from) is finished;
+    // None when every run is taken; Some(None) when the rest wait for a source computed now.
+    let pick = || -> Option<Option<usize>> {
+        let mut t = taken.lock().unwrap_or_else(|e| e.into_inner());
+        let done = results.lock().unwrap_or_else(|e| e.into_inner()).iter().map(Option::is_some).collect::<Vec<_>>();
+        let mut waiting = false;
+        for (i, r) in runs.iter().enumerate() {
+            if t[i] {
+                continue;
+            }
+            // Waits only for a source this invocation is computing now; any other case is
+            // run_one's to report.
+            let src_busy = r.start_from.as_ref().and_then(|s| runs.iter().position(|q| &q.name == s)).is_some_and(|j| t[j] && !done[j]);
+            if src_busy && waiting_for(study, r).ok().flatten().is_some() {
+                waiting = true;
+                continue;
+            }
+            t[i] = true;
+            return Some(Some(i));
+        }
+        waiting.then_some(None)
+    };
     std::thread::scope(|s| {
         for _ in 0..jobs {
             s.spawn(|| loop {
-                let i = {
-                    let mut n = next.lock().unwrap_or_else(|e| e.into_inner());
-                    let i = *n;
-                    *n += 1;
-                    i
+                let i = match pick() {
+                    None => break,
+                    Some(None) => {
+                        std::thread::sleep(std::time::Duration::from_secs(2));
+                        continue;
+                    }
+                    Some(Some(i)) => i,
                 };
-                let Some(r) = runs.get(i) else { break };
+                let r = runs[i];
                 let res = run_one(study, r, &exe, &build, threads, opts.verbose);
                 if opts.verbose {
                     match &res {
