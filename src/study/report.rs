@@ -145,6 +145,18 @@ pub fn jets(dir: &Path, last: &BeatHemodynamics, period: f64) -> Option<Vec<(Str
     (!out.is_empty()).then_some(out)
 }
 
+/// The jet's side and the swirl against time at slice `k` over the rows with `from < t ≤ to`:
+/// `(t, angle from the greater curvature in degrees, swirl in 1/s)` per row where the forward
+/// flow is at least a tenth of its largest in the window (the side of a vanishing jet is noise).
+/// None where the table has no jet columns for `k`.
+pub fn jet_trace(t: &Table, k: usize, from: f64, to: f64) -> Option<Vec<(f64, f64, f64)>> {
+    let c = |q: &str| t.column(&format!("S{k}:{q}"));
+    let (tt, q, g, side, w) = (t.column("t_s")?, c("forward_flow_ml_s")?, c("forward_moment_greater")?, c("forward_moment_side")?, c("swirl_1_s")?);
+    let keep: Vec<usize> = (0..tt.len()).filter(|&i| tt[i] > from && tt[i] <= to).collect();
+    let qmax = keep.iter().map(|&i| q[i]).fold(0.0f64, f64::max);
+    Some(keep.into_iter().filter(|&i| qmax > 0.0 && q[i] >= 0.1 * qmax).map(|i| (tt[i], crate::metrics::slice::angle_deg([g[i], side[i]]), w[i])).collect())
+}
+
 /// Load every run of the study for the report.
 pub fn views(study: &Study) -> Result<Vec<RunView<'_>>> {
     study
@@ -496,5 +508,77 @@ fn figures(study: &Study, views: &[RunView<'_>]) -> Result<Vec<PathBuf>> {
             out.push(p);
         }
     }
+    // The jet's side and the swirl against time at S2–S4 over the final 0.4 s of each run's
+    // last complete beat (its systole), valves side by side.
+    for (_, rung, runs) in by_rung(views) {
+        let traces: Vec<(&str, Table, f64)> = runs
+            .iter()
+            .filter_map(|v| {
+                let last = v.beats.iter().rev().find(|b| b.complete)?;
+                let t = Table::read(&study.dir(v.plan).join("slice_integrals.csv")).ok()?;
+                Some((v.plan.name.as_str(), t, (last.index + 1) as f64 * v.plan.period))
+            })
+            .collect();
+        let mut charts = Vec::new();
+        for (what, y_label, pick) in [("jet side", "angle from the greater curvature (deg)", 1usize), ("swirl", "Ω (1/s)", 2)] {
+            for k in 2..=4 {
+                let series: Vec<Series> = traces
+                    .iter()
+                    .filter_map(|(name, t, end)| {
+                        let tr = jet_trace(t, k, end - 0.4, *end).filter(|tr| !tr.is_empty())?;
+                        Some(Series::new(name.to_string(), tr.iter().map(|p| p.0).collect(), tr.iter().map(|p| if pick == 1 { p.1 } else { p.2 }).collect()))
+                    })
+                    .collect();
+                if !series.is_empty() {
+                    charts.push(Chart { title: format!("{what} at S{k} ({rung})"), x_label: "t (s)".into(), y_label: y_label.into(), series });
+                }
+            }
+        }
+        if !charts.is_empty() {
+            let p = study.runs_dir.join(format!("jet-side-{rung}.png"));
+            chart_grid(&p, &charts, 3)?;
+            out.push(p);
+        }
+    }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An off-centre jet whose side turns at a known rate, in both senses, through the table
+    /// the runs write: the trace gives the angle of every row back exactly (to the round-off of
+    /// atan2), keeps the window, and drops rows whose forward flow is below a tenth of the peak.
+    #[test]
+    fn the_jet_trace_gives_the_side_of_an_analytic_jet_and_its_swirl() {
+        for sense in [1.0f64, -1.0] {
+            let mut csv = String::from("t_s,S3:forward_flow_ml_s,S3:forward_moment_greater,S3:forward_moment_side,S3:swirl_1_s\n");
+            let rows: Vec<(f64, f64, f64)> = (0..=40).map(|i| {
+                let t = 0.4 + 0.01 * i as f64;
+                // The jet's side turns from −60° to +60° (or back), its flow a half sine.
+                let angle = sense * (-60.0 + 3.0 * i as f64);
+                let q = 300.0 * (std::f64::consts::PI * i as f64 / 40.0).sin();
+                (t, angle, q)
+            }).collect();
+            for (t, a, q) in &rows {
+                let r = 0.4 * q; // moment = flow × offset (cm)
+                csv += &format!("{t},{q},{},{},{}\n", r * a.to_radians().cos(), r * a.to_radians().sin(), sense * 12.5);
+            }
+            let table = Table::parse(&csv).unwrap();
+            let tr = jet_trace(&table, 3, 0.45, 0.75).unwrap();
+            let want: Vec<&(f64, f64, f64)> = rows.iter().filter(|(t, _, q)| *t > 0.45 && *t <= 0.75 && *q >= 30.0).collect();
+            assert_eq!(tr.len(), want.len());
+            for ((t, a, w), (tw, aw, _)) in tr.iter().zip(want) {
+                assert_eq!(t, tw);
+                assert!((a - aw).abs() < 1e-9, "{a} against {aw} at t = {t}");
+                assert_eq!(*w, sense * 12.5);
+            }
+            // Rows of a vanishing jet are left out; a slice without jet columns gives nothing.
+            // sin(πi/40) ≥ 0.1 for i = 2…38.
+            let all = jet_trace(&table, 3, 0.3, 0.9).unwrap();
+            assert_eq!((all.len(), all[0].0, all[36].0), (37, rows[2].0, rows[38].0));
+            assert!(jet_trace(&table, 2, 0.0, 1.0).is_none());
+        }
+    }
 }
