@@ -580,8 +580,8 @@ fn a_resumed_run_writes_what_the_uninterrupted_run_writes() {
 }
 
 #[test]
-fn a_closed_valve_start_places_the_loaded_equilibrium() {
-    // valve.start = "closed": the leaflets start at the valve's loaded equilibrium (one layer,
+fn a_loaded_valve_start_places_the_loaded_equilibrium() {
+    // valve.start = "loaded": the leaflets start at the valve's loaded equilibrium (one layer,
     // so the structure's points are that configuration itself), moved by the tube's placement
     // (a shift along z by the upstream length); "open" keeps the FSI initial configuration.
     let path = root().join("scenes").join("valve-in-tube.toml");
@@ -592,7 +592,7 @@ fn a_closed_valve_start_places_the_loaded_equilibrium() {
         let a = s.build_with::<f64>(0.2).unwrap();
         (s, v, a)
     };
-    let (s, v, a) = build("closed");
+    let (s, v, a) = build("loaded");
     let shift = s.tube.upstream_length;
     // The leaflet structure is named valve_…; its first points are the one layer, then the
     // points that split over-long links (valve::layers).
@@ -600,14 +600,35 @@ fn a_closed_valve_start_places_the_loaded_equilibrium() {
     let leaflets = &a.ib.structure_positions(valve_index(&a))[..v.loaded.len()];
     let worst = leaflets.iter().zip(&v.loaded).map(|(p, q)| (0..3).map(|k| (p[k] - q[k] - if k == 2 { shift } else { 0.0 }).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
     // Exact up to the shift's rounding (|x| ≤ 5 cm, so a few ulps of 5: 1e-14 cm).
-    assert!(worst < 1e-14, "closed start differs from the loaded equilibrium by {worst:e} cm");
+    assert!(worst < 1e-14, "loaded start differs from the loaded equilibrium by {worst:e} cm");
     let (_, v_open, a_open) = build("open");
     let open = &a_open.ib.structure_positions(valve_index(&a_open))[..v_open.initial.len()];
     let apart = open.iter().zip(leaflets).map(|(p, q)| (0..3).map(|k| (p[k] - q[k]).abs()).fold(0.0, f64::max)).fold(0.0, f64::max);
-    assert!(apart > 0.1, "open and closed starts should differ by millimetres, differ by {apart} cm");
+    assert!(apart > 0.1, "open and loaded starts should differ by millimetres, differ by {apart} cm");
     let bad = std::fs::read_to_string(&path).unwrap().replace("[valve]", "[valve]\nstart = \"ajar\"");
     let e = Scene::parse(&bad, "ajar.toml", &root().join("scenes")).unwrap_err().to_string();
-    assert!(e.contains("ajar") && e.contains("open") && e.contains("closed"), "{e}");
+    assert!(e.contains("ajar") && e.contains("open") && e.contains("loaded"), "{e}");
+    // Why a loaded start cannot open: its leaflets reach past the planes through the axis and
+    // the commissures into their neighbours' sectors (the design solve has no contact), by
+    // millimetres; the open configuration stays within its own sector.
+    let past = |x: &[[f64; 3]]| {
+        let lat = &v.lattice;
+        let mut worst = 0.0f64;
+        for k in 1..lat.kmax {
+            for j in (0..lat.n).filter(|&j| !lat.is_commissure(j)) {
+                let leaf = j * 3 / lat.n;
+                let p = x[lat.idx(j, k)];
+                for (c, sign) in [(leaf, 1.0), ((leaf + 1) % 3, -1.0)] {
+                    let q = x[lat.idx(c * lat.n / 3, 0)];
+                    let th = q[1].atan2(q[0]);
+                    worst = worst.max(-sign * (p[1] * th.cos() - p[0] * th.sin()));
+                }
+            }
+        }
+        worst
+    };
+    let (into, own) = (past(&v.loaded), past(&v.initial));
+    assert!(into > 0.2 && own <= 0.0, "loaded leaflets reach {into} cm into a neighbour's sector, open ones {own} cm");
 }
 
 #[test]

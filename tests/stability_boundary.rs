@@ -152,7 +152,7 @@ struct AortaState {
 /// closure, P_LV 5) and the open valve at peak systole (the FSI initial configuration, P_LV 125
 /// and P_Ao 100 mmHg, so forward flow accelerates through it).
 const AORTA_STATES: [AortaState; 2] = [
-    AortaState { name: "closed", start: "closed", p_lv: 5.0, p_ao: 95.0 },
+    AortaState { name: "closed", start: "loaded", p_lv: 5.0, p_ao: 95.0 },
     AortaState { name: "open", start: "open", p_lv: 125.0, p_ao: 100.0 },
 ];
 

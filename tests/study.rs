@@ -198,6 +198,8 @@ fn a_run_started_from_another_waits_for_it_and_starts_from_its_state() {
 
     let good = write("good", "coarsest");
     let runs = scratch.join("runs");
+    let (status, _) = study(&good, &runs, &["--status"]);
+    assert!(status.contains("| valve-in-tube-coarse | 0.1 | not started; starts from where `valve-in-tube-coarsest` ends |"), "{status}");
     let (so, _) = study(&good, &runs, &["--jobs", "2"]);
     assert!(so.contains("valve-in-tube-coarsest: finished (2 beats) in 1 segment(s)") && so.contains("valve-in-tube-coarse: finished (1 beats) in 1 segment(s)"), "{so}");
     // Started after the run it starts from had finished, with its directory.

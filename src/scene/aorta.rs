@@ -73,8 +73,10 @@ pub struct ValveSection {
     #[serde(default)]
     pub layers: Option<usize>,
     /// The leaflets' configuration at t = 0: `open` (default; the FSI initial configuration,
-    /// fused for the bicuspid variants) or `closed` (the loaded equilibrium: the closed valve
-    /// under the diastolic load, for a run that starts in diastole).
+    /// fused for the bicuspid variants) or `loaded` (the design's loaded equilibrium, for
+    /// stability trials in the stiffest state: the design solve has no contact, so neighbouring
+    /// leaflets overlap where a real valve's coapt, and the valve holds a diastolic load but
+    /// cannot open — a run that must eject starts `open`).
     #[serde(default)]
     pub start: ValveStart,
 }
@@ -85,7 +87,7 @@ pub struct ValveSection {
 pub enum ValveStart {
     #[default]
     Open,
-    Closed,
+    Loaded,
 }
 
 impl ValveSection {
@@ -93,7 +95,7 @@ impl ValveSection {
     pub fn leaflets(&self, v: &valve::Valve) -> Result<(crate::structure::Structure, valve::layers::Relaxed)> {
         Ok(match self.start {
             ValveStart::Open => v.structure_counted()?,
-            ValveStart::Closed => v.structure_counted_at(&v.loaded)?,
+            ValveStart::Loaded => v.structure_counted_at(&v.loaded)?,
         })
     }
 
@@ -290,6 +292,9 @@ impl fsi::Scene3d for AortaScene {
         let v = valve::build(&self.valve.spec(n))?;
         built.push(v.to_string());
         let (mut leaflets, relaxed) = self.valve.leaflets(&v)?;
+        if self.valve.start == ValveStart::Loaded {
+            built.push("valve.start = \"loaded\": the leaflets start at the design's loaded equilibrium, where they overlap (no contact in that solve); the valve holds a diastolic load but will not open".into());
+        }
         if relaxed.links > 0 {
             built.push(format!(
                 "{} outer-layer leaflet links started at their family's largest mid-surface strain (rest lengths up to {:.1} % longer)",

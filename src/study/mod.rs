@@ -25,7 +25,6 @@
 //! rungs = ["fine"]
 //! beats = 1
 //! start_from = "coarse"                 # the circulation from where aorta-lc-rc-coarse ended
-//! set = ["valve.start=\"closed\""]
 //! ```
 //!
 //! A run with `start_from` waits for the run it starts from to finish its beats (the runner

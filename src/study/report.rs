@@ -196,7 +196,10 @@ pub fn status_table(views: &[RunView<'_>]) -> String {
             "| {} | {} | {} | {done} / {asked} | {} of {} | {:.2} | {} | {} |",
             r.name,
             r.dx,
-            state_word(&v.progress.state),
+            match (&v.progress.state, &r.start_from) {
+                (State::Fresh, Some(src)) => format!("not started; starts from where `{src}` ends"),
+                (st, _) => state_word(st),
+            },
             fmt(v.progress.simulated),
             fmt(target),
             v.progress.wall / 3600.0,
