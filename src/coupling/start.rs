@@ -72,12 +72,11 @@ impl StartState {
     /// In words, for logs and the checkpoint identity: the run, the beat and the time.
     pub fn describe(&self) -> String {
         format!(
-            "the state of {} at the end of its beat {} (t = {:.9} s, {:+.3e} s from {} periods)",
+            "the state of {} at the end of its beat {} (t = {:.9} s on its circulation's clock, {:.3e} s after the beat's end)",
             self.from.display(),
             self.beat,
             self.snapshot.t_ns as f64 * 1e-9,
-            (self.snapshot.t_ns - self.origin_ns - self.beat as i64 * self.period_ns) as f64 * 1e-9,
-            self.beat
+            (self.snapshot.t_ns - self.origin_ns - self.beat as i64 * self.period_ns) as f64 * 1e-9
         )
     }
 }
