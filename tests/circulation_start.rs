@@ -240,6 +240,27 @@ fn cusp_run_starts_a_tube_from_another_runs_state_over_zenoh() {
     let mut m = Model::from_file(&root().join("lpn/models/default_circulation.toml")).unwrap();
     let rep = replay(&rb, &mut m, &ReplayOptions::default(), |_, _| Ok(())).unwrap();
     assert!(rep.identical() && rep.steps > 3, "{rep}");
+    // A started run resumed from its checkpoint writes what it writes uninterrupted.
+    let (c1, c2) = (scratch.join("c1"), scratch.join("c2"));
+    let mut sc = common.clone();
+    sc.extend(["circulation.transport=\"in_process\"".to_string(), "output.checkpoint_every=1000".to_string(), format!("circulation.start.run={:?}", a.display().to_string())]);
+    let with = |beats: &str| {
+        let mut v = sc.clone();
+        v.push(format!("time.beats={beats}"));
+        v
+    };
+    cusp_run(&with("2"), &c2);
+    cusp_run(&with("0.5"), &c1);
+    let mut resume = Command::new(env!("CARGO_BIN_EXE_cusp"));
+    resume.current_dir(root()).arg("run").arg("scenes/valve-in-tube.toml").args(["--rung", "coarsest", "--quiet", "--resume", "--beats", "2", "-o"]).arg(&c1);
+    for s in with("0.5") {
+        resume.args(["--set", &s]);
+    }
+    let o = resume.output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["pressures_flows.csv", "slice_integrals.csv"] {
+        assert!(std::fs::read(c1.join(f)).unwrap() == std::fs::read(c2.join(f)).unwrap(), "{f} differs after the resume");
+    }
 }
 
 #[test]
