@@ -216,10 +216,10 @@ pub fn run(study: &Study, runs: &[&Planned], opts: &Options) -> Result<Vec<(Stri
             if t[i] {
                 continue;
             }
-            // Waits only for a source this invocation is computing now; any other case is
-            // run_one's to report.
+            // Waits only for a source this invocation is computing now (taken, not yet ended:
+            // unfinished by construction); any other case is run_one's to report.
             let src_busy = r.start_from.as_ref().and_then(|s| runs.iter().position(|q| &q.name == s)).is_some_and(|j| t[j] && !done[j]);
-            if src_busy && waiting_for(study, r).ok().flatten().is_some() {
+            if src_busy {
                 waiting = true;
                 continue;
             }
