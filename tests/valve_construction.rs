@@ -401,3 +401,71 @@ fn layers_add_no_strain_beyond_the_mid_surface_design() {
         }
     }
 }
+
+/// `bending` > 0 puts a bend on every interior point of each fibre line, in every layer, at
+/// rest in the built configuration (no force at t = 0, to round-off), with k_b = B(192/N)/layers;
+/// and it resists what the tension-only fibres do not: a fibre line folded back on itself at
+/// the belly stores no fibre energy in compression, but bending energy.
+#[test]
+fn leaflet_bends_follow_the_fibre_lines_and_start_at_rest() {
+    use cusp::structure::ForceModel;
+    let mut spec = ValveSpec::new(Variant::Tricuspid, 48);
+    spec.bending = 1.0e4;
+    let valve = build(&spec).unwrap();
+    let lat = valve.lattice;
+    let s: Structure = (&valve).try_into().unwrap();
+    let plain: Structure = (&build(&ValveSpec::new(Variant::Tricuspid, 48)).unwrap()).try_into().unwrap();
+    assert!(plain.bends.is_empty(), "bending 0 (the default) adds no bends");
+    assert_eq!((s.points.len(), s.links.len(), s.springs.len(), s.targets.len()), (plain.points.len(), plain.links.len(), plain.springs.len(), plain.targets.len()));
+    let kb = 1.0e4 * (192.0 / 48.0) / 3.0;
+    assert!(s.bends.iter().all(|b| (b.stiffness - kb).abs() < 1e-12 * kb));
+    // Every bend's ends are fibre neighbours of its middle, of one family, on opposite sides.
+    let fam_of = |p: u32, q: u32| s.links.iter().find(|l| (l.a, l.b) == (p, q) || (l.a, l.b) == (q, p)).map(|l| l.family);
+    for b in &s.bends {
+        let (fa, fc) = (fam_of(b.a, b.b), fam_of(b.c, b.b));
+        assert!(fa.is_some() && fa == fc, "bend {b:?}: its ends are not fibre neighbours of one family");
+    }
+    // Counts: per layer, one circumferential bend per point of every row with two neighbours
+    // along it, and one radial bend per interior point of each radial chain (lattice and split
+    // points): each layer has the same number, and the free edge row and the belly have them.
+    let per_layer = s.bends.len() / 3;
+    assert_eq!(s.bends.len(), 3 * per_layer);
+    let np = lat.nodes();
+    let layer_of = |p: u32| if (p as usize) < 3 * np { p as usize / np } else { usize::MAX };
+    for c in 0..3 {
+        let n = s.bends.iter().filter(|b| layer_of(b.b) == c).count();
+        assert!(n > np, "layer {c}: {n} bends at lattice points, fewer than its {np} points");
+    }
+    // At rest in the built configuration: the forces with and without bends agree to round-off.
+    let (m, m0) = (ForceModel::new(std::slice::from_ref(&s)).unwrap(), ForceModel::new(std::slice::from_ref(&plain)).unwrap());
+    let (mut f, mut f0) = (vec![[0.0; 3]; s.points.len()], vec![[0.0; 3]; s.points.len()]);
+    m.forces(&s.points, &mut Default::default(), &mut f).unwrap();
+    m0.forces(&s.points, &mut Default::default(), &mut f0).unwrap();
+    let scale = f0.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
+    let diff = f.iter().flatten().zip(f0.iter().flatten()).fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
+    // D − D₀ = 0 up to the rounding of X_a − 2X_b + X_c (~1e-16 cm): k_b·1e-15 ≪ 1e-9 of the forces
+    assert!(diff <= 1e-9 * scale, "bending force at rest {diff:e} dyn (fibre forces up to {scale:e})");
+    // Collapse a point near the free edge onto the row below (a collapsed row, as a coarse grid
+    // lets happen): the radial link between them is compressed and stores nothing, the bends
+    // on the point's lines store ½k_b|ΔD|² each.
+    let only = Structure { name: "bends".into(), points: s.points.clone(), bends: s.bends.clone(), ..Default::default() };
+    let mb = ForceModel::new(std::slice::from_ref(&only)).unwrap();
+    assert!(mb.energy(&s.points).unwrap() < 1e-20, "bending energy at rest");
+    let mut x = s.points.clone();
+    let (j, k) = (lat.n_each / 2, lat.kmax - 2);
+    let (i, below) = (lat.idx(j, k), lat.idx(j, k - 1));
+    let link = s.links.iter().find(|l| (l.a as usize, l.b as usize) == (i, below) || (l.a as usize, l.b as usize) == (below, i));
+    if let Some(l) = link {
+        assert_eq!(cusp::structure::forces::link_tension(l, 0.0).0, 0.0, "a collapsed link carries no tension");
+    }
+    let delta = [0, 1, 2].map(|d| x[below][d] - x[i][d]);
+    x[i] = x[below];
+    let mut expect = 0.0;
+    for b in &s.bends {
+        let c = [(b.a, 1.0), (b.b, -2.0), (b.c, 1.0)].iter().find(|(p, _)| *p as usize == i).map_or(0.0, |(_, c)| *c);
+        expect += 0.5 * b.stiffness * c * c * (delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2]);
+    }
+    let w = mb.energy(&x).unwrap();
+    println!("collapsing one point onto the row below: bending energy {w:.4e} erg (expected {expect:.4e})");
+    assert!(expect > 0.0 && (w - expect).abs() < 1e-9 * expect, "bending energy {w:e}, expected {expect:e}");
+}

@@ -40,7 +40,7 @@ fn ring(name: &str, m: usize, r: f64, c: [f64; 3]) -> Structure {
     let links = (0..m).map(|i| Link { a: i as u32, b: ((i + 1) % m) as u32, rest_length: 0.9 * ds, kappa: 50.0, rate: 5.0, family: Family::Circumferential }).collect();
     let springs = (0..m / 2).map(|i| Spring { a: i as u32, b: (i + m / 2) as u32, rest_length: 1.9 * r, stiffness: 200.0 }).collect();
     let targets = (0..m).step_by(4).chain(std::iter::once(m)).map(|i| Target { point: i as u32, position: points[i], stiffness: 1e4 }).collect();
-    Structure { name: name.into(), points, links, springs, targets }
+    Structure { name: name.into(), points, links, springs, targets, bends: vec![] }
 }
 
 fn floats(v: &Value) -> Vec<f64> {

@@ -53,7 +53,7 @@ pub fn synthetic_valve_and_aorta(grid: &Grid) -> Vec<Structure> {
             }
         }
     }
-    let valve = Structure { name: "valve".into(), points, links, springs, targets: vec![] };
+    let valve = Structure { name: "valve".into(), points, links, springs, targets: vec![], bends: vec![] };
     // Aorta: tube of radius 1.4 cm along z, 9 cm long, spacing ≈ 0.05 cm.
     let (na, nz) = (176usize, 178usize);
     let mut ap = Vec::new();
@@ -64,7 +64,7 @@ pub fn synthetic_valve_and_aorta(grid: &Grid) -> Vec<Structure> {
         }
     }
     let targets = ap.iter().enumerate().map(|(p, x)| Target { point: p as u32, position: *x, stiffness: 5.8e4 }).collect();
-    let aorta = Structure { name: "aorta".into(), points: ap, links: vec![], springs: vec![], targets };
+    let aorta = Structure { name: "aorta".into(), points: ap, links: vec![], springs: vec![], targets, bends: vec![] };
     vec![valve, aorta]
 }
 

@@ -29,7 +29,7 @@ fn pressurised_cylinder(grid: &Grid, n: usize, r: f64, dz: f64, stretch: f64, ka
         }
     }
     let tension = kappa * ((rate * (stretch - 1.0)).exp() - 1.0);
-    (Structure { name: "cylinder".into(), points, links, springs: vec![], targets: vec![] }, tension)
+    (Structure { name: "cylinder".into(), points, links, springs: vec![], targets: vec![], bends: vec![] }, tension)
 }
 
 fn walled_fluid(grid: Grid, params: FluidParams) -> FluidSolver<f64> {

@@ -126,6 +126,7 @@ mod tests {
             links: vec![Link { a: 0, b: 1, rest_length: 0.05, kappa: 2.0, rate: 10.0, family: Family::Other }],
             springs: vec![Spring { a: 1, b: 2, rest_length: 0.1, stiffness: 3.0 }],
             targets: vec![Target { point: 2, position: [0.0, 0.1, 0.0], stiffness: 1.0 }],
+            bends: vec![],
         };
         let m = ForceModel::new(std::slice::from_ref(&s)).unwrap();
         let f = vec![[1.0, 2.0, 3.0], [0.5, -0.25, 0.0], [0.0, 0.0, 1e-300]];

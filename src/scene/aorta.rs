@@ -79,6 +79,10 @@ pub struct ValveSection {
     /// cannot open — a run that must eject starts `open`).
     #[serde(default)]
     pub start: ValveStart,
+    /// Leaflet bending stiffness B (dyn/cm at N = 192; `valve::layers`, "Bending"): 0, the
+    /// default, as in the paper's runs; the later designs use 1e4.
+    #[serde(default)]
+    pub bending: f64,
 }
 
 /// `valve.start`.
@@ -105,6 +109,7 @@ impl ValveSection {
         if let Some(l) = self.layers {
             s.layers = l;
         }
+        s.bending = self.bending;
         s
     }
 }

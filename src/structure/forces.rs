@@ -31,7 +31,7 @@
 //! Degenerate geometry: a link or spring of zero length with R > 0 exerts no force (its
 //! direction is undefined); a link with L = 0 has E = −1 and exerts none anyway.
 
-use super::{Link, Spring, Structure, Target};
+use super::{Bend, Link, Spring, Structure, Target};
 use crate::geometry::{norm, sub};
 use rayon::prelude::*;
 
@@ -109,7 +109,7 @@ pub fn two_point_tangent(d: [f64; 3], t: f64, dt: f64) -> [[f64; 3]; 3] {
 }
 
 /// Every element of a set of structures, addressed into one global point array.
-#[derive(Debug, Clone, Default)]
+#[derive(Clone, Default)]
 pub struct ForceModel {
     n_points: usize,
     /// Structure s owns points offsets[s]..offsets[s+1].
@@ -123,6 +123,34 @@ pub struct ForceModel {
     /// `b` end (force sign −).
     adj_start: Vec<u32>,
     adj: Vec<u32>,
+    bends: Vec<Bend>,
+    /// CSR adjacency of the bends: for point p, entries bend_adj[bend_adj_start[p]..], each
+    /// (bend index << 2) | role, role 0, 1, 2 for the bend's a, b, c (coefficient 1, −2, 1).
+    bend_adj_start: Vec<u32>,
+    bend_adj: Vec<u32>,
+}
+
+/// Coefficient of the point in role r (a, b, c) in D = X_a − 2X_b + X_c.
+const BEND_COEFF: [f64; 3] = [1.0, -2.0, 1.0];
+
+/// As the derived form, with the bends only when there are any (so a model without bends
+/// prints, and fingerprints, as it did before bends existed).
+impl std::fmt::Debug for ForceModel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let mut d = f.debug_struct("ForceModel");
+        d.field("n_points", &self.n_points)
+            .field("offsets", &self.offsets)
+            .field("names", &self.names)
+            .field("links", &self.links)
+            .field("springs", &self.springs)
+            .field("targets", &self.targets)
+            .field("adj_start", &self.adj_start)
+            .field("adj", &self.adj);
+        if !self.bends.is_empty() {
+            d.field("bends", &self.bends);
+        }
+        d.finish()
+    }
 }
 
 const SIGN_BIT: u32 = 1 << 31;
@@ -131,6 +159,8 @@ const SIGN_BIT: u32 = 1 << 31;
 #[derive(Debug, Clone, Default)]
 pub struct ForceScratch {
     element_force: Vec<[f64; 3]>,
+    /// k(D − D₀) (or k·δD) per bend.
+    bend_force: Vec<[f64; 3]>,
 }
 
 impl ForceModel {
@@ -187,6 +217,19 @@ impl ForceModel {
                 }
                 m.targets.push(Target { point: p, ..*t });
             }
+            for (e, bd) in s.bends.iter().enumerate() {
+                let (a, b, c) = (check_index("bend", e, bd.a)?, check_index("bend", e, bd.b)?, check_index("bend", e, bd.c)?);
+                if a == b || b == c || a == c {
+                    return Err(bad("bend", e, "distinct points", b as f64, "three different points a, b, c"));
+                }
+                if !(bd.stiffness >= 0.0 && bd.stiffness.is_finite()) {
+                    return Err(bad("bend", e, "stiffness", bd.stiffness, "finite and ≥ 0 dyn/cm"));
+                }
+                if let Some(v) = bd.rest.iter().find(|v| !v.is_finite()) {
+                    return Err(bad("bend", e, "rest", *v, "finite (cm)"));
+                }
+                m.bends.push(Bend { a, b, c, ..*bd });
+            }
             m.n_points += np;
             m.offsets.push(m.n_points);
             m.names.push(s.name.clone());
@@ -226,6 +269,46 @@ impl ForceModel {
         }
         self.adj_start = count;
         self.adj = adj;
+        let mut count = vec![0u32; n + 1];
+        for bd in &self.bends {
+            for p in [bd.a, bd.b, bd.c] {
+                count[p as usize + 1] += 1;
+            }
+        }
+        for p in 0..n {
+            count[p + 1] += count[p];
+        }
+        let mut next = count.clone();
+        let mut adj = vec![0u32; 3 * self.bends.len()];
+        for (e, bd) in self.bends.iter().enumerate() {
+            for (r, p) in [bd.a, bd.b, bd.c].into_iter().enumerate() {
+                adj[next[p as usize] as usize] = (e as u32) << 2 | r as u32;
+                next[p as usize] += 1;
+            }
+        }
+        self.bend_adj_start = count;
+        self.bend_adj = adj;
+    }
+
+    /// k(D(x) − D₀) per bend into `out` (`rest`: subtract D₀; false for a differential).
+    fn bend_terms(&self, x: &[[f64; 3]], rest: bool, out: &mut Vec<[f64; 3]>) {
+        out.resize(self.bends.len(), [0.0; 3]);
+        out.par_iter_mut().zip(self.bends.par_iter()).with_min_len(512).for_each(|(f, bd)| {
+            let (a, b, c) = (x[bd.a as usize], x[bd.b as usize], x[bd.c as usize]);
+            *f = [0, 1, 2].map(|i| bd.stiffness * (a[i] - 2.0 * b[i] + c[i] - if rest { bd.rest[i] } else { 0.0 }));
+        });
+    }
+
+    /// Adds −c_r·k(D − D₀) of every bend at point `p` to `f` (force = −∂E/∂X_p).
+    #[inline(always)]
+    fn add_bends(&self, p: usize, terms: &[[f64; 3]], f: &mut [f64; 3]) {
+        for &e in &self.bend_adj[self.bend_adj_start[p] as usize..self.bend_adj_start[p + 1] as usize] {
+            let g = terms[(e >> 2) as usize];
+            let c = BEND_COEFF[(e & 3) as usize];
+            for i in 0..3 {
+                f[i] -= c * g[i];
+            }
+        }
     }
 
     pub fn n_points(&self) -> usize {
@@ -253,6 +336,10 @@ impl ForceModel {
         &self.targets
     }
 
+    pub fn bends(&self) -> &[Bend] {
+        &self.bends
+    }
+
     /// Mutable targets (e.g. to move target positions with a prescribed motion).
     pub fn targets_mut(&mut self) -> &mut [Target] {
         &mut self.targets
@@ -267,8 +354,8 @@ impl ForceModel {
         if !(factor.is_finite() && factor >= 0.0) {
             return Err(StructureError::BadParameter { structure: name(), kind: "model", element: 0, name: "stiffness factor", value: factor, valid: "finite and ≥ 0" });
         }
-        if (base.links.len(), base.springs.len(), base.targets.len()) != (self.links.len(), self.springs.len(), self.targets.len()) {
-            let got = (base.links.len() + base.springs.len() + base.targets.len()) as f64;
+        if (base.links.len(), base.springs.len(), base.targets.len(), base.bends.len()) != (self.links.len(), self.springs.len(), self.targets.len(), self.bends.len()) {
+            let got = (base.links.len() + base.springs.len() + base.targets.len() + base.bends.len()) as f64;
             return Err(StructureError::BadParameter { structure: name(), kind: "model", element: 0, name: "element count of the base model", value: got, valid: "the links, springs and targets of this model (a copy of it)" });
         }
         for (l, b) in self.links.iter_mut().zip(&base.links) {
@@ -278,6 +365,9 @@ impl ForceModel {
             s.stiffness = b.stiffness * factor;
         }
         for (t, b) in self.targets.iter_mut().zip(&base.targets) {
+            t.stiffness = b.stiffness * factor;
+        }
+        for (t, b) in self.bends.iter_mut().zip(&base.bends) {
             t.stiffness = b.stiffness * factor;
         }
         Ok(())
@@ -324,7 +414,9 @@ impl ForceModel {
             let d = sub(t.position, x[t.point as usize]);
             *f = [t.stiffness * d[0], t.stiffness * d[1], t.stiffness * d[2]];
         });
+        self.bend_terms(x, true, &mut scratch.bend_force);
         let ef = &*ef;
+        let bf = &scratch.bend_force[..];
         out.par_iter_mut().enumerate().with_min_len(512).for_each(|(p, o)| {
             let mut f = [0.0; 3];
             for &e in &self.adj[self.adj_start[p] as usize..self.adj_start[p + 1] as usize] {
@@ -339,6 +431,7 @@ impl ForceModel {
                     f[2] -= g[2];
                 }
             }
+            self.add_bends(p, bf, &mut f);
             *o = f;
         });
         Ok(())
@@ -376,7 +469,9 @@ impl ForceModel {
             let d = v[t.point as usize];
             *f = [-t.stiffness * d[0], -t.stiffness * d[1], -t.stiffness * d[2]];
         });
+        self.bend_terms(v, false, &mut scratch.bend_force);
         let ef = &*ef;
+        let bf = &scratch.bend_force[..];
         out.par_iter_mut().enumerate().with_min_len(512).for_each(|(p, o)| {
             let mut f = [0.0; 3];
             for &e in &self.adj[self.adj_start[p] as usize..self.adj_start[p + 1] as usize] {
@@ -386,6 +481,7 @@ impl ForceModel {
                     f[i] += sign * g[i];
                 }
             }
+            self.add_bends(p, bf, &mut f);
             *o = f;
         });
         Ok(())
@@ -411,12 +507,22 @@ impl ForceModel {
                 0.5 * t.stiffness * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
             })
             .sum();
-        Ok(wl + ws + wt)
+        let wb: f64 = self
+            .bends
+            .par_iter()
+            .map(|bd| {
+                let (a, b, c) = (x[bd.a as usize], x[bd.b as usize], x[bd.c as usize]);
+                let d = [0, 1, 2].map(|i| a[i] - 2.0 * b[i] + c[i] - bd.rest[i]);
+                0.5 * bd.stiffness * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+            })
+            .sum();
+        Ok(wl + ws + wt + wb)
     }
 
     /// Per-point Gershgorin bound r_p (dyn/cm) of the tangent stiffness at `x`: the sum over
     /// the point's block row of the blocks' spectral norms, r_p = Σ_{e ∋ p} 2‖K_e‖ + Σ k_target,
-    /// with ‖K_e‖ = max(|t′|, |t/L|). The largest eigenvalue of the global stiffness is at most
+    /// with ‖K_e‖ = max(|t′|, |t/L|), and for each bend the point's block row k|c_r|·(1+2+1)
+    /// (K_bend = k·ccᵀ ⊗ I, c = (1, −2, 1)). The largest eigenvalue of the global stiffness is at most
     /// max_p r_p. Tangents are taken at the current strain (stiffening links count as stiff as
     /// they are now).
     pub fn stiffness_bound(&self, x: &[[f64; 3]], out: &mut [f64]) -> Result<(), StructureError> {
@@ -442,6 +548,9 @@ impl ForceModel {
                     self.targets[e - nl - ns].stiffness
                 };
             }
+            for &e in &self.bend_adj[self.bend_adj_start[p] as usize..self.bend_adj_start[p + 1] as usize] {
+                r += 4.0 * BEND_COEFF[(e & 3) as usize].abs() * self.bends[(e >> 2) as usize].stiffness;
+            }
             *o = r;
         });
         Ok(())
@@ -458,7 +567,11 @@ impl std::fmt::Display for ForceModel {
             self.links.len(),
             self.springs.len(),
             self.targets.len()
-        )
+        )?;
+        if !self.bends.is_empty() {
+            write!(f, ", {} bends", self.bends.len())?;
+        }
+        Ok(())
     }
 }
 
@@ -492,7 +605,11 @@ mod tests {
             Spring { a: 3, b: 6, rest_length: 0.0, stiffness: 5.0e2 },
         ];
         let targets = vec![Target { point: 4, position: [0.5, 0.1, -0.05], stiffness: 5.8e4 }];
-        Structure { name: "sample".into(), points, links, springs, targets }
+        let bends = vec![
+            Bend { a: 1, b: 2, c: 3, rest: [0.0; 3], stiffness: 3.0e3 },
+            Bend { a: 5, b: 4, c: 6, rest: [0.01, -0.02, 0.005], stiffness: 7.0e3 },
+        ];
+        Structure { name: "sample".into(), points, links, springs, targets, bends }
     }
 
     /// Forces are the negative energy gradient (checks every law's force against its
@@ -621,6 +738,16 @@ mod tests {
         for t in m.targets() {
             let k = [[t.stiffness, 0.0, 0.0], [0.0, t.stiffness, 0.0], [0.0, 0.0, t.stiffness]];
             add(t.point as usize, t.point as usize, &k, 1.0);
+        }
+        assert!(!m.bends().is_empty());
+        for bd in m.bends() {
+            let ends = [bd.a as usize, bd.b as usize, bd.c as usize];
+            for (r, &p) in ends.iter().enumerate() {
+                for (q_r, &q) in ends.iter().enumerate() {
+                    let c = BEND_COEFF[r] * BEND_COEFF[q_r] * bd.stiffness;
+                    add(p, q, &[[c, 0.0, 0.0], [0.0, c, 0.0], [0.0, 0.0, c]], 1.0);
+                }
+            }
         }
         let mut v: Vec<f64> = jitter(99, 3 * n);
         let mut lambda = 0.0;

@@ -6,6 +6,9 @@
 //!   E ≤ 0 (no compression). κ (dyn), λ (dimensionless), R (cm) per link.
 //! - [`Spring`]: a linear spring, t = k(L − R), k in dyn/cm.
 //! - [`Target`]: a point tethered to a fixed position, F = −k(X − X_target), k in dyn/cm.
+//! - [`Bend`]: a bending element on three consecutive points a, b, c of a fibre line, energy
+//!   ½k|D − D₀|² with D = X_a − 2X_b + X_c (the discrete second difference) and D₀ its rest
+//!   value; k in dyn/cm. Linear in X, so its stiffness does not depend on the configuration.
 //!
 //! The force on each point is the sum over its elements; structures are neutrally buoyant.
 //! Forces are computed in the `forces` code beside this module.
@@ -59,6 +62,19 @@ pub struct Target {
     pub stiffness: f64,
 }
 
+/// A bending element on consecutive points `a`, `b`, `c` (module doc): the forces are
+/// −k(D − D₀) on `a` and `c` and 2k(D − D₀) on `b`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Bend {
+    pub a: u32,
+    pub b: u32,
+    pub c: u32,
+    /// D₀ = X_a − 2X_b + X_c at rest (cm).
+    pub rest: [f64; 3],
+    /// k (dyn/cm).
+    pub stiffness: f64,
+}
+
 /// One Lagrangian structure: points and the elements between them.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Structure {
@@ -68,6 +84,8 @@ pub struct Structure {
     pub links: Vec<Link>,
     pub springs: Vec<Spring>,
     pub targets: Vec<Target>,
+    #[serde(default)]
+    pub bends: Vec<Bend>,
 }
 
 impl std::fmt::Display for Structure {
@@ -80,6 +98,10 @@ impl std::fmt::Display for Structure {
             self.links.len(),
             self.springs.len(),
             self.targets.len()
-        )
+        )?;
+        if !self.bends.is_empty() {
+            write!(f, ", {} bends", self.bends.len())?;
+        }
+        Ok(())
     }
 }

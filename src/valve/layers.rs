@@ -30,6 +30,12 @@
 //!   commissure tips at 1.75 cm); every point a target with κ_t, linear springs along θ, r and
 //!   z with k = tension_base·du/(layers·length), rest length = initial length.
 //!
+//! - **Bending** (off by default, as in the paper's runs): with `bending` = B > 0, every point
+//!   of a layer with exactly two neighbours along one fibre family (through the split links
+//!   below, so the lines are the marker chains) gets a bend on (previous, point, next) with
+//!   k_b = B·(192/N)/layers and its rest second difference D₀ taken in the configuration the
+//!   structure is built in, so the built valve carries no bending force. Points where more
+//!   than two links of a family meet (none on this lattice) get none.
 //! - **Link splitting**, so that IB markers stay about ds apart: a link whose initial length L is
 //!   at least 2·ds (ds = 2πr/N) becomes p = ⌊L/ds⌋ links in series through p − 1 new points
 //!   evenly spaced on it, each with the same κ and λ and rest length R/p. Every piece then has
@@ -210,7 +216,38 @@ pub fn leaflet_structure_counted(v: &Valve, x: &[[f64; 3]], p: &LayerParams) -> 
     }
     s.points.extend(extra);
     s.links.extend(split_links);
+    if v.spec.bending > 0.0 {
+        s.bends = fibre_bends(&s, v.spec.bending * (192.0 / lat.n as f64) / l);
+    }
     Ok((s, relaxed))
+}
+
+/// Bends along the fibre lines of `s` (module doc, "Bending"), each of stiffness `k`, at rest
+/// in the current positions.
+pub fn fibre_bends(s: &Structure, k: f64) -> Vec<crate::structure::Bend> {
+    use crate::structure::Family;
+    let fam = |f: Family| match f {
+        Family::Circumferential => 0usize,
+        Family::Radial => 1,
+        Family::Other => 2,
+    };
+    let mut nb: Vec<[Vec<u32>; 3]> = vec![Default::default(); s.points.len()];
+    for lk in &s.links {
+        let f = fam(lk.family);
+        nb[lk.a as usize][f].push(lk.b);
+        nb[lk.b as usize][f].push(lk.a);
+    }
+    let mut out = Vec::new();
+    for (b, lists) in nb.iter().enumerate() {
+        for l in lists {
+            if let [a, c] = l[..] {
+                let (xa, xb, xc) = (s.points[a as usize], s.points[b], s.points[c as usize]);
+                let rest = [0, 1, 2].map(|i| xa[i] - 2.0 * xb[i] + xc[i]);
+                out.push(crate::structure::Bend { a, b: b as u32, c, rest, stiffness: k });
+            }
+        }
+    }
+    out
 }
 
 /// The scaffold structure and its ring layout.

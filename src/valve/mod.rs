@@ -152,6 +152,10 @@ pub struct ValveSpec {
     pub scaffold_layers: usize,
     /// Newton tolerance on ‖F‖₂ (dyn).
     pub tol: f64,
+    /// Bending stiffness of the leaflets (dyn/cm) at N = 192, scaled by 192/N and divided among
+    /// the layers: each layer's fibre lines carry bends k_b = bending·(192/N)/layers on every
+    /// three consecutive points (`layers` module doc). 0 (the paper's runs) has none.
+    pub bending: f64,
 }
 
 impl Default for ValveSpec {
@@ -168,6 +172,7 @@ impl Default for ValveSpec {
             thickness: 0.044,
             scaffold_layers: 7,
             tol: 1e-3,
+            bending: 0.0,
         }
     }
 }
@@ -199,6 +204,13 @@ impl ValveSpec {
         pos("rate_rad", self.rate_rad, "a finite rate > 0 (paper: 22.3972)")?;
         pos("thickness", self.thickness, "a finite thickness > 0 cm (paper: 0.044)")?;
         pos("tol", self.tol, "a finite tolerance > 0 dyn (paper: 1e-3)")?;
+        if !(self.bending.is_finite() && self.bending >= 0.0) {
+            return Err(ValveError::BadParameter {
+                name: "bending",
+                value: self.bending,
+                valid: "a finite stiffness ≥ 0 dyn/cm (0: no bending, as in the paper's runs; 1e4 is the later designs' value)".into(),
+            });
+        }
         if self.strain_circ > 2.0 || self.strain_rad > 2.0 {
             return Err(ValveError::BadParameter {
                 name: "strain",
