@@ -33,5 +33,6 @@ pub mod scene;
 pub mod ladder;
 pub mod study;
 pub mod cli;
+pub mod parallel;
 
 pub use error::Error;

@@ -19,6 +19,22 @@ pub enum BenchCommand {
     /// The speed–accuracy price list of a 3D scene: baselines at several rungs, and one
     /// variant per knob at the coarsest, each a child `cusp run`; errors against the finest.
     Ladder(LadderArgs),
+    /// The slab-decomposed Poisson solve (`cusp::parallel`) on the ranks of this job: one
+    /// process, or every rank `mpirun` starts when cusp is built with the `mpi` feature.
+    /// Prints the iterations, residual and error against the manufactured solution, a hash of
+    /// the whole solution (the same on any number of ranks), the time per iteration and the
+    /// messages and bytes each rank sent per iteration.
+    Slabs(SlabsArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct SlabsArgs {
+    /// Cells nx,ny,nz (z is split into slabs).
+    #[arg(long, default_value = "24,20,32")]
+    pub grid: String,
+    /// Relative residual to stop at.
+    #[arg(long, default_value_t = 1e-10)]
+    pub tol: f64,
 }
 
 #[derive(clap::Args, Debug)]
@@ -65,7 +81,68 @@ pub struct LadderArgs {
 pub fn main(args: Args) -> Result<()> {
     match args.command {
         BenchCommand::Ladder(a) => run_ladder(a),
+        BenchCommand::Slabs(a) => run_slabs(a),
     }
+}
+
+fn run_slabs(a: SlabsArgs) -> Result<()> {
+    let n: Vec<usize> = a.grid.split(',').map(|v| v.trim().parse::<usize>()).collect::<std::result::Result<_, _>>().map_err(|_| Error::Usage(format!("--grid {}: three cell counts nx,ny,nz expected, e.g. 24,20,32", a.grid)))?;
+    let n: [usize; 3] = n.try_into().map_err(|_| Error::Usage(format!("--grid {}: three cell counts nx,ny,nz expected, e.g. 24,20,32", a.grid)))?;
+    if n.contains(&0) || n.iter().product::<usize>() > 1 << 28 {
+        return Err(Error::Usage(format!("--grid {}: each count ≥ 1 and at most 2^28 cells in all", a.grid)));
+    }
+    if !(a.tol.is_finite() && a.tol > 0.0 && a.tol < 1.0) {
+        return Err(Error::Usage(format!("--tol {}: a relative residual in (0, 1)", a.tol)));
+    }
+    #[cfg(feature = "mpi")]
+    let world = crate::parallel::mpi::World::init().ok_or_else(|| Error::Usage("MPI was initialised already in this process".into()))?;
+    #[cfg(not(feature = "mpi"))]
+    let world = crate::parallel::Single;
+    slabs_on(&world, n, a.tol)
+}
+
+fn slabs_on(world: &dyn crate::parallel::Comm, n: [usize; 3], tol: f64) -> Result<()> {
+    use crate::parallel::poisson::{cg, manufactured, Box3};
+    use crate::parallel::{SlabField, Slabs};
+    let fail = |e: &dyn std::fmt::Display| -> ! { world.abort(&e.to_string()) };
+    let grid = Box3 { n, h: 1.0 / n[2] as f64 };
+    let slabs = Slabs::new(n[2], world.size(), 1).unwrap_or_else(|e| fail(&e));
+    let planes = slabs.range(world.rank());
+    let (b, u) = manufactured(&grid, planes.clone());
+    let mut x = SlabField::zeros(n[0], n[1], planes.clone(), 1);
+    let traffic0 = world.traffic();
+    let t0 = std::time::Instant::now();
+    let rep = cg(world, &grid, &b, &mut x, tol, 100_000).unwrap_or_else(|e| fail(&e));
+    let secs = t0.elapsed().as_secs_f64();
+    let traffic = world.traffic();
+    let (msgs, bytes) = (traffic.0 - traffic0.0, traffic.1 - traffic0.1);
+    let p = n[0] * n[1];
+    let mut all = vec![0.0; p * n[2]];
+    all[planes.start * p..planes.end * p].copy_from_slice(x.owned());
+    world.sum(&mut all);
+    // the largest error and traffic over ranks, through sums of one-hot vectors (exact)
+    let size = world.size();
+    let mut per = vec![0.0; 3 * size];
+    per[world.rank()] = x.owned().iter().zip(u.owned()).fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+    per[size + world.rank()] = msgs as f64;
+    per[2 * size + world.rank()] = bytes as f64;
+    world.sum(&mut per);
+    let max = |s: &[f64]| s.iter().cloned().fold(0.0, f64::max);
+    let hash = all.iter().fold(crate::persist::FNV_OFFSET, |h, v| crate::persist::fnv1a(h, &v.to_bits().to_le_bytes()));
+    if world.rank() == 0 {
+        let it = rep.iterations.max(1) as f64;
+        println!(
+            "ranks {size} grid {}x{}x{} iterations {} relative_residual {:.17e} max_error {:.3e} solution_fnv {hash:016x}",
+            n[0], n[1], n[2], rep.iterations, rep.relative_residual, max(&per[..size])
+        );
+        println!(
+            "  {:.3} ms per iteration; per rank per iteration at most {:.1} messages, {:.0} bytes sent",
+            1e3 * secs / it,
+            max(&per[size..2 * size]) / it,
+            max(&per[2 * size..]) / it
+        );
+    }
+    Ok(())
 }
 
 fn run_ladder(a: LadderArgs) -> Result<()> {

@@ -1,0 +1,81 @@
+//! The distributed building blocks under `mpirun` on loopback (the `mpi` feature): the
+//! slab-decomposed Poisson solve gives the same iterations and the same solution bit for bit
+//! on 1, 2, 3 and 4 ranks (reductions summed plane by plane in a fixed order,
+//! `cusp::parallel`), and a job one of whose ranks is killed ends within seconds.
+#![cfg(feature = "mpi")]
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// `cusp bench slabs` under mpirun: its arguments.
+fn slabs(grid: &str) -> Vec<String> {
+    [env!("CARGO_BIN_EXE_cusp"), "bench", "slabs", "--grid", grid].map(String::from).to_vec()
+}
+
+/// mpirun on loopback only, allowed to run as root (containers), ranks beyond the cores
+/// allowed.
+fn mpirun(n: usize) -> Command {
+    let mut c = Command::new("mpirun");
+    c.args(["-n", &n.to_string(), "--oversubscribe", "--mca", "btl", "self,tcp", "--mca", "btl_tcp_if_include", "lo", "--mca", "oob_tcp_if_include", "lo"]);
+    c.env("OMPI_ALLOW_RUN_AS_ROOT", "1").env("OMPI_ALLOW_RUN_AS_ROOT_CONFIRM", "1").env("RAYON_NUM_THREADS", "1");
+    c
+}
+
+#[test]
+fn the_slab_poisson_solve_is_the_same_bit_for_bit_on_any_number_of_ranks() {
+    let mut lines = Vec::new();
+    for n in [1, 2, 3, 4] {
+        let out = mpirun(n).args(slabs("16,12,24")).output().expect("mpirun runs (the test command installs OpenMPI)");
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(out.status.success(), "{n} ranks: {}\n{}", text, String::from_utf8_lossy(&out.stderr));
+        let line = text.lines().find(|l| l.starts_with("ranks")).unwrap_or_else(|| panic!("no result line: {text}")).to_string();
+        println!("{line}");
+        assert!(line.starts_with(&format!("ranks {n} ")), "{line}");
+        let err: f64 = line.split("max_error ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+        // CG to ‖r‖ ≤ 1e-10‖b‖ on S (κ ≈ 4·24²/π² ≈ 230): error ≲ κ·1e-10·‖u‖ — 1e-7 is loose
+        assert!(err < 1e-7, "{line}");
+        lines.push(line.split_once(' ').unwrap().1.split_once(' ').unwrap().1.to_string());
+    }
+    assert!(lines.iter().all(|l| *l == lines[0]), "iterations, residual or solution differ across rank counts:\n{}", lines.join("\n"));
+}
+
+#[test]
+fn too_many_ranks_for_the_grid_is_a_clear_error() {
+    let out = mpirun(3).args(slabs("4,4,2")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("2 planes along z cannot give each of 3 ranks") && err.contains("at most 2 ranks"), "{err}");
+}
+
+#[test]
+fn a_killed_rank_ends_the_job_within_seconds() {
+    // A problem large enough to run for a while (thousands of iterations on 4 ranks).
+    let mut child = mpirun(4).args(slabs("64,64,256")).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let t0 = Instant::now();
+    // find a rank: a child process of mpirun running the example
+    let rank = loop {
+        let out = Command::new("pgrep").args(["-f", "bench slabs --grid 64,64,256"]).output().unwrap();
+        let pids: Vec<u32> = String::from_utf8_lossy(&out.stdout).lines().filter_map(|l| l.trim().parse().ok()).filter(|&p| p != child.id()).collect();
+        if pids.len() >= 4 {
+            break pids[1];
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "the ranks did not start");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(child.try_wait().unwrap().is_none(), "the job ended before a rank was killed");
+    Command::new("kill").args(["-9", &rank.to_string()]).status().unwrap();
+    let killed = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(killed.elapsed() < Duration::from_secs(10), "the job still runs 10 s after a rank was killed");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    use std::io::Read;
+    child.stderr.take().unwrap().read_to_string(&mut err).unwrap();
+    println!("ended {:.2} s after the kill: {status}\n{err}", killed.elapsed().as_secs_f64());
+    assert!(!status.success());
+}
