@@ -205,18 +205,20 @@ impl GhostBuffers {
 
 /// Σ over the owned cells of `f(i)` (the local index of each owned cell), the same bit for
 /// bit on any number of ranks (module doc). `partial` is scratch of nz values.
-pub fn plane_sum(comm: &dyn Comm, field: &SlabField, nz: usize, partial: &mut Vec<f64>, f: impl Fn(usize) -> f64) -> f64 {
+pub fn plane_sum(comm: &dyn Comm, field: &SlabField, nz: usize, partial: &mut Vec<f64>, f: impl Fn(usize) -> f64 + Sync) -> f64 {
+    use rayon::prelude::*;
     partial.clear();
     partial.resize(nz, 0.0);
     let p = field.plane_len();
-    for k in field.k0..field.k1 {
-        let base = field.at(0, 0, k);
+    // planes in parallel (this rank's threads), each plane summed in order
+    partial[field.k0..field.k1].par_iter_mut().enumerate().for_each(|(kk, out)| {
+        let base = field.at(0, 0, field.k0 + kk);
         let mut s = 0.0;
         for q in base..base + p {
             s += f(q);
         }
-        partial[k] = s;
-    }
+        *out = s;
+    });
     comm.sum(partial);
     partial.iter().sum()
 }

@@ -90,15 +90,11 @@ pub fn cg(comm: &dyn Comm, grid: &Box3, b: &SlabField, x: &mut SlabField, tol: f
         apply(grid, &pv, &mut ap);
         let pap = plane_sum(comm, &pv, nz, &mut part, |i| pv.data[i] * ap.data[i]);
         let alpha = rr / pap;
-        for ((x, p), (r, a)) in x.owned_mut().iter_mut().zip(pv.owned()).zip(r.owned_mut().iter_mut().zip(ap.owned())) {
-            *x += alpha * p;
-            *r -= alpha * a;
-        }
+        x.owned_mut().par_iter_mut().zip(pv.owned().par_iter()).with_min_len(4096).for_each(|(x, p)| *x += alpha * p);
+        r.owned_mut().par_iter_mut().zip(ap.owned().par_iter()).with_min_len(4096).for_each(|(r, a)| *r -= alpha * a);
         let rr_new = plane_sum(comm, &r, nz, &mut part, |i| r.data[i] * r.data[i]);
         let beta = rr_new / rr;
-        for (p, r) in pv.owned_mut().iter_mut().zip(r.owned()) {
-            *p = r + beta * *p;
-        }
+        pv.owned_mut().par_iter_mut().zip(r.owned().par_iter()).with_min_len(4096).for_each(|(p, r)| *p = r + beta * *p);
         rr = rr_new;
         it += 1;
     }
