@@ -1,7 +1,10 @@
 //! The distributed building blocks under `mpirun` on loopback (the `mpi` feature): the
 //! slab-decomposed Poisson solve gives the same iterations and the same solution bit for bit
 //! on 1, 2, 3 and 4 ranks (reductions summed plane by plane in a fixed order,
-//! `cusp::parallel`), and a job one of whose ranks is killed ends within seconds.
+//! `cusp::parallel`); markers owned by the slab holding them interpolate the one-process
+//! velocities bit for bit, spread the one-process forces to round-off, conserve force and torque
+//! across slab faces and migrate to their new owners; and a job one of whose ranks is killed
+//! ends within seconds.
 #![cfg(feature = "mpi")]
 
 use std::process::{Command, Stdio};
@@ -35,6 +38,21 @@ fn the_slab_poisson_solve_is_the_same_bit_for_bit_on_any_number_of_ranks() {
         // CG to ‖r‖ ≤ 1e-10‖b‖ on S (κ ≈ 4·24²/π² ≈ 230): error ≲ κ·1e-10·‖u‖ — 1e-7 is loose
         assert!(err < 1e-7, "{line}");
         lines.push(line.split_once(' ').unwrap().1.split_once(' ').unwrap().1.to_string());
+        // The immersed-boundary operators on the slabs against one process on the whole grid.
+        let ib = text.lines().find(|l| l.starts_with("ib ")).unwrap_or_else(|| panic!("no ib line: {text}"));
+        println!("{ib}");
+        let field = |name: &str| -> f64 { ib.split(&format!("{name} ")).nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap() };
+        // interpolation: the same weights and sums after the ghost fill, so the same bits
+        assert_eq!(field("interp_mismatches"), 0.0, "{ib}");
+        // spreading: a sample near a slab face is its rank's sum plus the neighbour's, one
+        // reassociation of the one-process sum: a few ulps of the largest value (1e-14)
+        assert!(field("spread_rel_diff") <= 1e-14, "{ib}");
+        // the kernel's zeroth and first moments: force and torque conserved to round-off
+        // (sums of ~2000·375 terms: 1e-13 of Σ|F| is some 500 ulps)
+        assert!(field("force_rel_err") < 1e-13 && field("torque_rel_err") < 1e-13, "{ib}");
+        // every marker owned once, by the rank holding its plane; with several ranks some moved
+        assert_eq!(field("misplaced"), 0.0, "{ib}");
+        assert!(n == 1 || field("migrated") > 0.0, "{ib}");
     }
     assert!(lines.iter().all(|l| *l == lines[0]), "iterations, residual or solution differ across rank counts:\n{}", lines.join("\n"));
 }
@@ -45,6 +63,11 @@ fn too_many_ranks_for_the_grid_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(err.contains("2 planes along z cannot give each of 3 ranks") && err.contains("at most 2 ranks"), "{err}");
+    // the slabs of the marker check need GHOSTS + 1 = 4 planes each
+    let out = mpirun(3).args(slabs("8,8,10")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("10 planes along z cannot give each of 3 ranks 4 plane(s)") && err.contains("at most 2 ranks"), "{err}");
 }
 
 #[test]

@@ -35,6 +35,10 @@ pub struct SlabsArgs {
     /// Relative residual to stop at.
     #[arg(long, default_value_t = 1e-10)]
     pub tol: f64,
+    /// Markers of the immersed-boundary check (interpolation, spreading and migration on the
+    /// slabs against one process on the whole grid, which every rank also computes); 0 skips it.
+    #[arg(long, default_value_t = 2000)]
+    pub markers: usize,
 }
 
 #[derive(clap::Args, Debug)]
@@ -98,7 +102,17 @@ fn run_slabs(a: SlabsArgs) -> Result<()> {
     let world = crate::parallel::mpi::World::init().ok_or_else(|| Error::Usage("MPI was initialised already in this process".into()))?;
     #[cfg(not(feature = "mpi"))]
     let world = crate::parallel::Single;
-    slabs_on(&world, n, a.tol)
+    slabs_on(&world, n, a.tol)?;
+    if a.markers > 0 {
+        let c = crate::parallel::ib::check(&world, n, a.markers).unwrap_or_else(|e| crate::parallel::Comm::abort(&world, &e.to_string()));
+        if crate::parallel::Comm::rank(&world) == 0 {
+            println!(
+                "ib markers {} interp_mismatches {} spread_rel_diff {:.3e} force_rel_err {:.3e} torque_rel_err {:.3e} migrated {} misplaced {}",
+                c.markers, c.interp_mismatches, c.spread_rel_diff, c.force_rel_err, c.torque_rel_err, c.migrated, c.misplaced
+            );
+        }
+    }
+    Ok(())
 }
 
 fn slabs_on(world: &dyn crate::parallel::Comm, n: [usize; 3], tol: f64) -> Result<()> {

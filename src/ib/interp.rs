@@ -272,6 +272,24 @@ impl Stencils {
         Ok(())
     }
 
+    /// [`Stencils::update`] for one rank's slab: the weights of markers `x` computed on the
+    /// whole grid `global` (so the same bits as one process computes), then their z bases moved
+    /// down by `z_offset` planes into `local`, the slab's grid (the same x and y, planes
+    /// z_offset.. of `global`: `parallel::ib::SlabGrid`). A marker must lie in `global`'s box,
+    /// and its support in `local`'s planes for the sums to be the whole-grid ones.
+    pub fn update_slab(&mut self, global: &Grid, local: &Grid, z_offset: usize, x: &[[f64; 3]]) -> Result<(), BadMarker> {
+        self.update_weights(global, x)?;
+        let dz = z_offset as i32;
+        for (m, z) in self.w[..self.n].iter_mut().zip(self.zbase.iter_mut()) {
+            m.base[0][2] -= dz;
+            m.base[1][2] -= dz;
+            *z = [z[0] - dz, z[1] - dz];
+        }
+        self.grid = Some(*local);
+        self.sort(local);
+        Ok(())
+    }
+
     fn sort(&mut self, grid: &Grid) {
         // Components 0 and 1 share the cell-centred weights along z, so their buckets: two
         // independent counting sorts (z face set, z cell set), one task each.

@@ -18,9 +18,13 @@
 //!   non-zero contribution, so the reduction adds only exact zeros — and every rank adds the
 //!   nz partial sums in plane order. The reductions of a Krylov solver built on it give the
 //!   same iterates on 1, 2 or N ranks.
+//! - [`ib`]: the immersed-boundary operators on a slab — markers owned by the slab that holds
+//!   them, interpolation after a ghost fill (the one-process bits), spreading and the ghost
+//!   planes added to their owners, migration of the markers that leave.
 //! - [`poisson`]: the 7-point Poisson operator and conjugate gradients on slabs, the first
 //!   solver built on these, tested equal bit for bit on 1, 2 and 4 ranks.
 
+pub mod ib;
 pub mod poisson;
 #[cfg(feature = "mpi")]
 pub mod mpi;
