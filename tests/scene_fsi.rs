@@ -188,6 +188,27 @@ fn tube_scene_short_coupled_run_in_process() {
         // Twelve steps move nothing by more than a small fraction of h = 0.2 cm.
         assert!(*worst >= now && *worst < 0.01, "{name}: worst {worst}, now {now}");
     }
+    // The shortest fibre per structure with links (the valve's leaflets): its L/R, recomputed
+    // here from the final positions, in the CSV's last row and in the summary.
+    assert_eq!(sum.shortest_fibre.len(), 1, "{:?}", sum.shortest_fibre);
+    let (name, m, k, collapsed) = &sum.shortest_fibre[0];
+    let s_idx = model.names().iter().position(|n| n == name).unwrap();
+    let r = model.range(s_idx);
+    let x = a.ib.positions();
+    let mine: Vec<_> = model.links().iter().filter(|l| r.contains(&(l.a as usize))).collect();
+    let ratio = |l: &cusp::structure::Link| {
+        let (p, q) = (x[l.a as usize], x[l.b as usize]);
+        ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt() / l.rest_length
+    };
+    let want = mine.iter().map(|l| ratio(l)).fold(f64::INFINITY, f64::min);
+    assert_eq!(m.to_bits(), want.to_bits(), "{name}: shortest {m} against {want}");
+    assert_eq!(ratio(mine[*k]).to_bits(), want.to_bits());
+    assert_eq!(*collapsed, mine.iter().filter(|l| ratio(l) < 0.3).count());
+    // twelve steps from the open valve: no row collapsed (the open valve's slackest link is ~0.7)
+    assert!(*m > 0.5 && *collapsed == 0, "{:?}", sum.shortest_fibre);
+    let col = header.iter().position(|h| *h == format!("shortest_fibre_{name}")).unwrap_or_else(|| panic!("no fibre column: {header:?}"));
+    assert_eq!(last[col].to_bits(), want.to_bits());
+    assert!(sum.to_string().contains(&format!("{name} {m:.3} (link {k}), 0 below 0.3")), "{sum}");
     let rec = cusp::coupling::read_recording(dir.join("exchanges.mcap")).unwrap();
     assert!(rec.complete);
     // hello-free in process: initialize + one advance per step.

@@ -23,7 +23,14 @@ pub(super) struct Excursions {
     structures: Vec<usize>,
     /// Per entry of `structures`: (global point index, X_target).
     targets: Vec<Vec<(usize, [f64; 3])>>,
+    /// Structures with fibres (links) and their links' global index ranges, for the shortest
+    /// fibre relative to its rest length ([`Excursions::shortest`]).
+    fibres: Vec<(usize, std::ops::Range<usize>)>,
 }
+
+/// Fibres shorter than this fraction of their rest length count as collapsed (a leaflet's
+/// rows lying on each other; docs/study.md).
+pub const COLLAPSED: f64 = 0.3;
 
 impl Excursions {
     fn new(model: &crate::structure::ForceModel) -> Excursions {
@@ -37,7 +44,43 @@ impl Excursions {
         }
         let structures: Vec<usize> = (0..ns).filter(|&s| !per[s].is_empty()).collect();
         let targets: Vec<Vec<(usize, [f64; 3])>> = structures.iter().map(|&s| std::mem::take(&mut per[s])).collect();
-        Excursions { structures, targets }
+        // links are stored structure by structure (`ForceModel::new`)
+        let links = model.links();
+        let mut fibres = Vec::new();
+        let mut at = 0;
+        for s in 0..ns {
+            let r = model.range(s);
+            let start = at;
+            while at < links.len() && r.contains(&(links[at].a as usize)) {
+                at += 1;
+            }
+            if at > start {
+                fibres.push((s, start..at));
+            }
+        }
+        Excursions { structures, targets, fibres }
+    }
+
+    /// Per structure with fibres: the smallest L/R of its links now, the link (index within the
+    /// structure) and how many are below [`COLLAPSED`].
+    pub(super) fn shortest(&self, model: &crate::structure::ForceModel, x: &[[f64; 3]]) -> Vec<(usize, f64, usize, usize)> {
+        let links = model.links();
+        self.fibres
+            .iter()
+            .map(|(s, r)| {
+                let (mut m, mut at, mut n) = (f64::INFINITY, 0, 0);
+                for (k, l) in links[r.clone()].iter().enumerate() {
+                    let (pa, pb) = (x[l.a as usize], x[l.b as usize]);
+                    let len = ((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) + (pa[2] - pb[2]).powi(2)).sqrt();
+                    let e = len / l.rest_length;
+                    if e < m {
+                        (m, at) = (e, k);
+                    }
+                    n += usize::from(e < COLLAPSED);
+                }
+                (*s, m, at, n)
+            })
+            .collect()
     }
 
     /// Appends the current largest excursion per structure (cm) to `now`, updating the running
@@ -57,6 +100,7 @@ impl Excursions {
             }
             now.push(e);
         }
+        now.extend(self.shortest(model, x).into_iter().map(|(_, m, _, _)| m));
     }
 
     pub(super) fn summary(&self, model: &crate::structure::ForceModel, worst: &[(f64, usize)]) -> Vec<(String, f64, usize)> {
@@ -650,6 +694,9 @@ pub fn run_from<T: Real>(a: &mut Assembly<T>, circ: &mut dyn Circulation, opts: 
     let excursions = Excursions::new(a.ib.model());
     for &st in &excursions.structures {
         cols.push(format!("excursion_{}_cm", a.ib.model().names()[st]));
+    }
+    for (st, _) in &excursions.fibres {
+        cols.push(format!("shortest_fibre_{}", a.ib.model().names()[*st]));
     }
     let col_refs: Vec<&str> = cols.iter().map(String::as_str).collect();
     let mut slice_cols: Vec<String> = vec!["t_s".into()];

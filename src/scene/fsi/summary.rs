@@ -75,6 +75,11 @@ pub struct FsiSummary {
     /// Per structure with target points: the largest |X − X_target| over the run (cm), and the
     /// point that reached it (index within the structure). How far the wall and the tethers give.
     pub max_target_excursion: Vec<(String, f64, usize)>,
+    /// Per structure with fibres, at the run's end: the smallest L/R of its links (L its
+    /// length, R its rest length), that link (index within the structure), and how many links
+    /// are below `COLLAPSED` of their rest length. Rows of a leaflet lying on each other show
+    /// here (docs/study.md, the valve at 0.2 cm).
+    pub shortest_fibre: Vec<(String, f64, usize, usize)>,
     /// Per slice: name, U_T, and the peaks of I1, I2, IR.
     pub slices: Vec<(String, f64, f64, f64, f64)>,
     /// Wall seconds of each IB phase summed over the run, and of everything else per step
@@ -167,6 +172,10 @@ impl std::fmt::Display for FsiSummary {
         if !self.max_target_excursion.is_empty() {
             let parts: Vec<String> = self.max_target_excursion.iter().map(|(n, e, p)| format!("{n} {e:.2e} cm (point {p})")).collect();
             writeln!(f, "  largest target-point excursion |X − X_target|: {}", parts.join(", "))?;
+        }
+        if !self.shortest_fibre.is_empty() {
+            let parts: Vec<String> = self.shortest_fibre.iter().map(|(n, m, k, c)| format!("{n} {m:.3} (link {k}), {c} below {}", super::run::COLLAPSED)).collect();
+            writeln!(f, "  fibres at the end, shortest L/R (rest length R): {}", parts.join("; "))?;
         }
         for (n, ut, i1, i2, ir) in &self.slices {
             writeln!(f, "  {n}: U_T {ut:.2} cm/s, max I1 {i1:.3}, max I2 {i2:.3}, max IR {ir:.3}")?;
@@ -323,6 +332,7 @@ pub(super) fn summarize<T: Real>(a: &Assembly<T>, opts: &RunOptions, out: Option
         closed_leak_ml_s: if closed.is_empty() { f64::NAN } else { closed.iter().sum::<f64>() / closed.len() as f64 },
         max_velocity: max_u,
         max_target_excursion: excursions.summary(a.ib.model(), &worst),
+        shortest_fibre: excursions.shortest(a.ib.model(), a.ib.positions()).into_iter().map(|(s, m, k, c)| (a.ib.model().names()[s].clone(), m, k, c)).collect(),
         slices: slices_out,
         times,
         pressure_seconds: pressure.seconds,
