@@ -26,18 +26,26 @@ fn mpirun(n: usize) -> Command {
 
 #[test]
 fn the_slab_poisson_solve_is_the_same_bit_for_bit_on_any_number_of_ranks() {
-    let mut lines = Vec::new();
+    let mut lines: Vec<Vec<String>> = Vec::new();
     for n in [1, 2, 3, 4] {
         let out = mpirun(n).args(slabs("16,12,24")).output().expect("mpirun runs (the test command installs OpenMPI)");
         let text = String::from_utf8_lossy(&out.stdout).to_string();
         assert!(out.status.success(), "{n} ranks: {}\n{}", text, String::from_utf8_lossy(&out.stderr));
-        let line = text.lines().find(|l| l.starts_with("ranks")).unwrap_or_else(|| panic!("no result line: {text}")).to_string();
-        println!("{line}");
-        assert!(line.starts_with(&format!("ranks {n} ")), "{line}");
-        let err: f64 = line.split("max_error ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
-        // CG to ‖r‖ ≤ 1e-10‖b‖ on S (κ ≈ 4·24²/π² ≈ 230): error ≲ κ·1e-10·‖u‖ — 1e-7 is loose
-        assert!(err < 1e-7, "{line}");
-        lines.push(line.split_once(' ').unwrap().1.split_once(' ').unwrap().1.to_string());
+        let mut solves = Vec::new();
+        for name in ["cg", "multigrid-pcg"] {
+            let line = text.lines().find(|l| l.starts_with(&format!("ranks {n} {name} "))).unwrap_or_else(|| panic!("no {name} line: {text}")).to_string();
+            println!("{line}");
+            let err: f64 = line.split("max_error ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+            // to ‖r‖ ≤ 1e-10‖b‖ on S (κ ≈ 4·24²/π² ≈ 230): error ≲ κ·1e-10·‖u‖ — 1e-7 is loose
+            assert!(err < 1e-7, "{line}");
+            let its: usize = line.split("iterations ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+            if name == "multigrid-pcg" {
+                // the V-cycle: an order of magnitude fewer iterations than plain CG's 93
+                assert!(its <= 15, "{line}");
+            }
+            solves.push(line.splitn(3, ' ').nth(2).unwrap().to_string());
+        }
+        lines.push(solves);
         // The immersed-boundary operators on the slabs against one process on the whole grid.
         let ib = text.lines().find(|l| l.starts_with("ib ")).unwrap_or_else(|| panic!("no ib line: {text}"));
         println!("{ib}");
@@ -54,7 +62,9 @@ fn the_slab_poisson_solve_is_the_same_bit_for_bit_on_any_number_of_ranks() {
         assert_eq!(field("misplaced"), 0.0, "{ib}");
         assert!(n == 1 || field("migrated") > 0.0, "{ib}");
     }
-    assert!(lines.iter().all(|l| *l == lines[0]), "iterations, residual or solution differ across rank counts:\n{}", lines.join("\n"));
+    for k in 0..2 {
+        assert!(lines.iter().all(|l| l[k] == lines[0][k]), "iterations, residual or solution differ across rank counts:\n{}", lines.iter().map(|l| l[k].clone()).collect::<Vec<_>>().join("\n"));
+    }
 }
 
 #[test]

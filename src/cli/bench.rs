@@ -116,20 +116,34 @@ fn run_slabs(a: SlabsArgs) -> Result<()> {
 }
 
 fn slabs_on(world: &dyn crate::parallel::Comm, n: [usize; 3], tol: f64) -> Result<()> {
-    use crate::parallel::poisson::{cg, manufactured, Box3};
+    use crate::parallel::poisson::{manufactured, Box3};
     use crate::parallel::{SlabField, Slabs};
     let fail = |e: &dyn std::fmt::Display| -> ! { world.abort(&e.to_string()) };
     let grid = Box3 { n, h: 1.0 / n[2] as f64 };
     let slabs = Slabs::new(n[2], world.size(), 1).unwrap_or_else(|e| fail(&e));
     let planes = slabs.range(world.rank());
     let (b, u) = manufactured(&grid, planes.clone());
-    let mut x = SlabField::zeros(n[0], n[1], planes.clone(), 1);
-    let traffic0 = world.traffic();
-    let t0 = std::time::Instant::now();
-    let rep = cg(world, &grid, &b, &mut x, tol, 100_000).unwrap_or_else(|e| fail(&e));
-    let secs = t0.elapsed().as_secs_f64();
-    let traffic = world.traffic();
-    let (msgs, bytes) = (traffic.0 - traffic0.0, traffic.1 - traffic0.1);
+    let all: Vec<std::ops::Range<usize>> = (0..world.size()).map(|r| slabs.range(r)).collect();
+    let mut mg = crate::parallel::multigrid::Multigrid::new(grid, &all, world.rank()).unwrap_or_else(|e| fail(&e));
+    for precondition in [false, true] {
+        let mut x = SlabField::zeros(n[0], n[1], planes.clone(), 1);
+        let traffic0 = world.traffic();
+        let t0 = std::time::Instant::now();
+        let rep = crate::parallel::poisson::pcg(world, &grid, &b, &mut x, tol, 100_000, precondition.then_some(&mut mg)).unwrap_or_else(|e| fail(&e));
+        let secs = t0.elapsed().as_secs_f64();
+        let traffic = world.traffic();
+        report_solve(world, n, if precondition { "multigrid-pcg" } else { "cg" }, &x, &u, rep, secs, (traffic.0 - traffic0.0, traffic.1 - traffic0.1), planes.clone());
+    }
+    if world.rank() == 0 {
+        let (d, g, c) = mg.shape();
+        println!("  multigrid: {d} distributed level(s), {g} gathered onto every rank, coarsest {}x{}x{}", c[0], c[1], c[2]);
+    }
+    Ok(())
+}
+
+/// Rank 0 prints one solve's line (`cusp bench slabs`).
+#[allow(clippy::too_many_arguments)]
+fn report_solve(world: &dyn crate::parallel::Comm, n: [usize; 3], name: &str, x: &crate::parallel::SlabField, u: &crate::parallel::SlabField, rep: crate::parallel::poisson::CgReport, secs: f64, (msgs, bytes): (u64, u64), planes: std::ops::Range<usize>) {
     let p = n[0] * n[1];
     let mut all = vec![0.0; p * n[2]];
     all[planes.start * p..planes.end * p].copy_from_slice(x.owned());
@@ -146,7 +160,7 @@ fn slabs_on(world: &dyn crate::parallel::Comm, n: [usize; 3], tol: f64) -> Resul
     if world.rank() == 0 {
         let it = rep.iterations.max(1) as f64;
         println!(
-            "ranks {size} grid {}x{}x{} iterations {} relative_residual {:.17e} max_error {:.3e} solution_fnv {hash:016x}",
+            "ranks {size} {name} grid {}x{}x{} iterations {} relative_residual {:.17e} max_error {:.3e} solution_fnv {hash:016x}",
             n[0], n[1], n[2], rep.iterations, rep.relative_residual, max(&per[..size])
         );
         println!(
@@ -156,7 +170,6 @@ fn slabs_on(world: &dyn crate::parallel::Comm, n: [usize; 3], tol: f64) -> Resul
             max(&per[2 * size..]) / it
         );
     }
-    Ok(())
 }
 
 fn run_ladder(a: LadderArgs) -> Result<()> {

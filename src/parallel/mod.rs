@@ -21,10 +21,13 @@
 //! - [`ib`]: the immersed-boundary operators on a slab — markers owned by the slab that holds
 //!   them, interpolation after a ghost fill (the one-process bits), spreading and the ghost
 //!   planes added to their owners, migration of the markers that leave.
-//! - [`poisson`]: the 7-point Poisson operator and conjugate gradients on slabs, the first
-//!   solver built on these, tested equal bit for bit on 1, 2 and 4 ranks.
+//! - [`poisson`]: the 7-point Poisson operator and conjugate gradients on slabs, plain or
+//!   preconditioned by the [`multigrid`] V-cycle (smoothing and transfers on every rank, the
+//!   coarse levels gathered onto every rank once slabs get thin), tested equal bit for bit on
+//!   1 to 4 ranks.
 
 pub mod ib;
+pub mod multigrid;
 pub mod poisson;
 #[cfg(feature = "mpi")]
 pub mod mpi;

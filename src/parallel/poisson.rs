@@ -65,8 +65,14 @@ pub struct CgReport {
 }
 
 /// Solves S x = b to ‖r‖₂ ≤ `tol`·‖b‖₂ (at most `max_iter` iterations), x starting from its
-/// given value; `x` and `b` are this rank's slabs with one ghost plane.
+/// given value; `x` and `b` are this rank's slabs with one ghost plane. Unpreconditioned.
 pub fn cg(comm: &dyn Comm, grid: &Box3, b: &SlabField, x: &mut SlabField, tol: f64, max_iter: usize) -> Result<CgReport, ParallelError> {
+    pcg(comm, grid, b, x, tol, max_iter, None)
+}
+
+/// [`cg`] preconditioned by a multigrid V-cycle per iteration (`parallel::multigrid`) when
+/// `mg` is given: the same bits on any number of ranks either way.
+pub fn pcg(comm: &dyn Comm, grid: &Box3, b: &SlabField, x: &mut SlabField, tol: f64, max_iter: usize, mut mg: Option<&mut super::multigrid::Multigrid>) -> Result<CgReport, ParallelError> {
     if x.data.len() != b.data.len() || x.ghosts < 1 {
         return Err(ParallelError::Length { what: "CG iterate (same slab as b, ≥ 1 ghost plane)", got: x.data.len(), want: b.data.len() });
     }
@@ -80,22 +86,34 @@ pub fn cg(comm: &dyn Comm, grid: &Box3, b: &SlabField, x: &mut SlabField, tol: f
     for ((r, b), a) in r.owned_mut().iter_mut().zip(b.owned()).zip(ap.owned()) {
         *r = b - a;
     }
-    let mut pv = r.clone();
+    let mut z = r.clone();
+    let mut precondition = |r: &SlabField, z: &mut SlabField| {
+        if let Some(m) = mg.as_deref_mut() {
+            m.apply(comm, r, z);
+        } else {
+            z.owned_mut().copy_from_slice(r.owned());
+        }
+    };
+    precondition(&r, &mut z);
+    let mut pv = z.clone();
     let bb = plane_sum(comm, b, nz, &mut part, |i| b.data[i] * b.data[i]);
     let mut rr = plane_sum(comm, &r, nz, &mut part, |i| r.data[i] * r.data[i]);
+    let mut rz = plane_sum(comm, &r, nz, &mut part, |i| r.data[i] * z.data[i]);
     let target = tol * tol * bb;
     let mut it = 0;
     while rr > target && it < max_iter {
         pv.fill_ghosts(comm, &mut bufs);
         apply(grid, &pv, &mut ap);
         let pap = plane_sum(comm, &pv, nz, &mut part, |i| pv.data[i] * ap.data[i]);
-        let alpha = rr / pap;
+        let alpha = rz / pap;
         x.owned_mut().par_iter_mut().zip(pv.owned().par_iter()).with_min_len(4096).for_each(|(x, p)| *x += alpha * p);
         r.owned_mut().par_iter_mut().zip(ap.owned().par_iter()).with_min_len(4096).for_each(|(r, a)| *r -= alpha * a);
-        let rr_new = plane_sum(comm, &r, nz, &mut part, |i| r.data[i] * r.data[i]);
-        let beta = rr_new / rr;
-        pv.owned_mut().par_iter_mut().zip(r.owned().par_iter()).with_min_len(4096).for_each(|(p, r)| *p = r + beta * *p);
-        rr = rr_new;
+        rr = plane_sum(comm, &r, nz, &mut part, |i| r.data[i] * r.data[i]);
+        precondition(&r, &mut z);
+        let rz_new = plane_sum(comm, &r, nz, &mut part, |i| r.data[i] * z.data[i]);
+        let beta = rz_new / rz;
+        pv.owned_mut().par_iter_mut().zip(z.owned().par_iter()).with_min_len(4096).for_each(|(p, z)| *p = z + beta * *p);
+        rz = rz_new;
         it += 1;
     }
     Ok(CgReport { iterations: it, relative_residual: if bb > 0.0 { (rr / bb).sqrt() } else { 0.0 } })
@@ -155,5 +173,28 @@ mod tests {
         println!("{rep:?}, max error {err:.2e}");
         assert!(rep.relative_residual <= 1e-12 && rep.iterations < 200, "{rep:?}");
         assert!(err < 1e-9, "max error {err:e}");
+    }
+
+    /// The V-cycle preconditioner keeps the iteration count nearly flat as the grid is refined
+    /// (unpreconditioned CG grows like n), and reaches the same solution.
+    #[test]
+    fn multigrid_keeps_the_iterations_flat() {
+        let mut its = Vec::new();
+        for n in [8usize, 16, 32] {
+            let grid = Box3 { n: [n, n, 2 * n], h: 1.0 / (2 * n) as f64 };
+            let (b, u) = manufactured(&grid, 0..2 * n);
+            let mut mg = super::super::multigrid::Multigrid::new(grid, &[0..2 * n], 0).unwrap();
+            let mut x = SlabField::zeros(n, n, 0..2 * n, 1);
+            let rep = pcg(&Single, &grid, &b, &mut x, 1e-10, 200, Some(&mut mg)).unwrap();
+            let mut x0 = SlabField::zeros(n, n, 0..2 * n, 1);
+            let plain = cg(&Single, &grid, &b, &mut x0, 1e-10, 2000).unwrap();
+            let err = x.owned().iter().zip(u.owned()).fold(0.0f64, |a, (p, q)| a.max((p - q).abs()));
+            println!("n = {n}: {} PCG iterations ({:?}), {} CG; max error {err:.2e}", rep.iterations, mg.shape(), plain.iterations);
+            assert!(rep.relative_residual <= 1e-10 && err < 1e-8, "{rep:?} {err:e}");
+            its.push((rep.iterations, plain.iterations));
+        }
+        // piecewise-constant prolongation: a slow growth (9, 11, 13 measured), far below CG's
+        assert!(its[2].0 as f64 <= 1.6 * its[0].0 as f64, "PCG iterations grow: {its:?}");
+        assert!(its[2].1 >= 3 * its[0].1, "plain CG should grow with n: {its:?}");
     }
 }

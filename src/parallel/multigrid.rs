@@ -1,0 +1,234 @@
+//! A geometric multigrid V-cycle on z-slabs, the preconditioner of [`super::poisson::pcg`].
+//!
+//! Levels halve every axis while all of them stay even. On each level the cells are smoothed
+//! by red–black Gauss–Seidel — red then black on the way down, black then red on the way up, so
+//! the cycle is a symmetric preconditioner — with the ghost planes filled after each colour; a
+//! coarse cell takes the mean of its eight children's residuals (restriction), a fine cell adds
+//! its parent's correction (prolongation, piecewise constant: R = Pᵀ/8). Each level keeps the
+//! 7-point operator of its spacing, zero outside the box.
+//!
+//! A coarse plane K belongs to the rank owning the fine plane 2K, so a rank's coarse planes are
+//! ⌈k0/2⌉..⌈k1/2⌉ of its fine ones. Once a level would leave some rank fewer than two planes,
+//! that level and all coarser ones are gathered onto every rank (an exact sum of slabs placed in
+//! zeros) and cycled redundantly there: every rank computes the same numbers, so nothing is
+//! sent until the correction is cut back into slabs. The coarsest level gets a fixed number of
+//! symmetric sweeps.
+//!
+//! Every operation is the same on any number of ranks: a colour's cells depend only on the other
+//! colour, restriction and prolongation read only ghost planes filled from their owners, and
+//! the gathered levels are the one-process levels. The V-cycle is therefore the same bit for
+//! bit on 1 or N ranks.
+
+use super::poisson::Box3;
+use super::{Comm, GhostBuffers, ParallelError, SlabField, Single};
+use std::ops::Range;
+
+/// Smoothing sweeps (one sweep: both colours) before and after the coarse correction.
+pub const SWEEPS: usize = 2;
+/// Symmetric sweeps on the coarsest level.
+pub const COARSEST_SWEEPS: usize = 16;
+
+/// One level: its grid, this rank's planes, and its iterate, right-hand side and residual.
+struct Level {
+    grid: Box3,
+    x: SlabField,
+    b: SlabField,
+    r: SlabField,
+}
+
+impl Level {
+    fn new(grid: Box3, planes: Range<usize>) -> Level {
+        let f = SlabField::zeros(grid.n[0], grid.n[1], planes, 1);
+        Level { grid, x: f.clone(), b: f.clone(), r: f }
+    }
+}
+
+/// The V-cycle's levels on this rank (module doc).
+pub struct Multigrid {
+    /// Distributed levels, finest first.
+    slabs: Vec<Level>,
+    /// Gathered levels (whole grid on every rank), the first one coarser than the last
+    /// distributed level; empty when the coarsest level is distributed.
+    gathered: Vec<Level>,
+    bufs: GhostBuffers,
+}
+
+/// The planes ⌈k0/2⌉..⌈k1/2⌉ a rank owns on the next coarser level.
+fn coarser(r: &Range<usize>) -> Range<usize> {
+    r.start.div_ceil(2)..r.end.div_ceil(2)
+}
+
+impl Multigrid {
+    /// The levels for `grid` with this rank owning `planes` of it; the planes of every rank are
+    /// `all` (the same on every rank, from `Slabs`).
+    pub fn new(grid: Box3, all: &[Range<usize>], rank: usize) -> Result<Multigrid, ParallelError> {
+        if all.iter().any(|r| r.is_empty()) || all.get(rank).is_none() {
+            return Err(ParallelError::Decomposition(format!("multigrid: rank {rank} of {} slabs, each must hold a plane", all.len())));
+        }
+        let mut ranges: Vec<Range<usize>> = all.to_vec();
+        let mut g = grid;
+        let mut slabs = vec![Level::new(g, ranges[rank].clone())];
+        let mut gathered = Vec::new();
+        let mut distributed = true;
+        while g.n.iter().all(|&n| n % 2 == 0 && n >= 4) {
+            g = Box3 { n: g.n.map(|n| n / 2), h: 2.0 * g.h };
+            ranges = ranges.iter().map(coarser).collect();
+            if distributed && ranges.iter().all(|r| r.len() >= 2) {
+                slabs.push(Level::new(g, ranges[rank].clone()));
+            } else {
+                distributed = false;
+                gathered.push(Level::new(g, 0..g.n[2]));
+            }
+        }
+        Ok(Multigrid { slabs, gathered, bufs: GhostBuffers::default() })
+    }
+
+    /// (distributed levels, gathered levels, coarsest dims).
+    pub fn shape(&self) -> (usize, usize, [usize; 3]) {
+        let last = self.gathered.last().or(self.slabs.last()).map_or([0; 3], |l| l.grid.n);
+        (self.slabs.len(), self.gathered.len(), last)
+    }
+
+    /// z = M⁻¹ r: one V-cycle from zero for the right-hand side `r` (this rank's slab of the
+    /// finest level; ghosts ignored), into `z`'s owned planes.
+    pub fn apply(&mut self, comm: &dyn Comm, r: &SlabField, z: &mut SlabField) {
+        let fine = &mut self.slabs[0];
+        fine.b.owned_mut().copy_from_slice(r.owned());
+        vcycle(comm, &mut self.slabs, &mut self.gathered, &mut self.bufs);
+        z.owned_mut().copy_from_slice(self.slabs[0].x.owned());
+    }
+}
+
+/// One red–black half sweep of colour `c` on the owned cells of `lv`: x = (h²b + Σ nbrs)/6.
+fn half_sweep(lv: &mut Level, c: usize) {
+    let [nx, ny, nz] = lv.grid.n;
+    let h2 = lv.grid.h * lv.grid.h;
+    let p = lv.x.plane_len();
+    let (k0, k1) = (lv.x.k0, lv.x.k1);
+    for k in k0..k1 {
+        let base = lv.x.at(0, 0, k);
+        for j in 0..ny {
+            let i0 = (c + j + k) % 2;
+            for i in (i0..nx).step_by(2) {
+                let q = base + i + nx * j;
+                let x = &lv.x.data;
+                let mut s = h2 * lv.b.data[q];
+                if i > 0 {
+                    s += x[q - 1];
+                }
+                if i + 1 < nx {
+                    s += x[q + 1];
+                }
+                if j > 0 {
+                    s += x[q - nx];
+                }
+                if j + 1 < ny {
+                    s += x[q + nx];
+                }
+                if k > 0 {
+                    s += x[q - p];
+                }
+                if k + 1 < nz {
+                    s += x[q + p];
+                }
+                lv.x.data[q] = s * (1.0 / 6.0);
+            }
+        }
+    }
+}
+
+fn sweep(comm: &dyn Comm, lv: &mut Level, bufs: &mut GhostBuffers, order: [usize; 2]) {
+    for c in order {
+        half_sweep(lv, c);
+        lv.x.fill_ghosts(comm, bufs);
+    }
+}
+
+/// r = b − S x on the owned cells (x's ghosts filled), then r's ghosts filled.
+fn residual(comm: &dyn Comm, lv: &mut Level, bufs: &mut GhostBuffers) {
+    super::poisson::apply(&lv.grid, &lv.x, &mut lv.r);
+    for (r, b) in lv.r.owned_mut().iter_mut().zip(lv.b.owned()) {
+        *r = b - *r;
+    }
+    lv.r.fill_ghosts(comm, bufs);
+}
+
+/// coarse.b = mean of the eight children of each owned coarse cell in fine.r (fine.r's ghosts
+/// filled: a child plane 2K + 1 may be the next rank's).
+fn restrict(fine: &Level, coarse: &mut Level) {
+    let [nx, ny, _] = coarse.grid.n;
+    for k in coarse.b.k0..coarse.b.k1 {
+        for j in 0..ny {
+            for i in 0..nx {
+                let mut s = 0.0;
+                for dk in 0..2 {
+                    for dj in 0..2 {
+                        let q = fine.r.at(2 * i, 2 * j + dj, 2 * k + dk);
+                        s += fine.r.data[q] + fine.r.data[q + 1];
+                    }
+                }
+                let c = coarse.b.at(i, j, k);
+                coarse.b.data[c] = 0.125 * s;
+            }
+        }
+    }
+}
+
+/// fine.x += the parent's value of coarse.x for every owned fine cell (coarse.x's ghosts
+/// filled: the parent of plane k0 may be the previous rank's).
+fn prolong(coarse: &Level, fine: &mut Level) {
+    let [nx, ny, _] = fine.grid.n;
+    for k in fine.x.k0..fine.x.k1 {
+        for j in 0..ny {
+            for i in 0..nx {
+                let c = coarse.x.data[coarse.x.at(i / 2, j / 2, k / 2)];
+                let q = fine.x.at(i, j, k);
+                fine.x.data[q] += c;
+            }
+        }
+    }
+}
+
+fn vcycle(comm: &dyn Comm, slabs: &mut [Level], gathered: &mut [Level], bufs: &mut GhostBuffers) {
+    let (lv, rest) = slabs.split_first_mut().expect("a level");
+    lv.x.data.fill(0.0);
+    if rest.is_empty() && gathered.is_empty() {
+        for _ in 0..COARSEST_SWEEPS {
+            sweep(comm, lv, bufs, [0, 1]);
+            sweep(comm, lv, bufs, [1, 0]);
+        }
+        return;
+    }
+    for _ in 0..SWEEPS {
+        sweep(comm, lv, bufs, [0, 1]);
+    }
+    residual(comm, lv, bufs);
+    if let Some(next) = rest.first_mut() {
+        restrict(lv, next);
+        vcycle(comm, rest, gathered, bufs);
+        rest[0].x.fill_ghosts(comm, bufs);
+        prolong(&rest[0], lv);
+    } else {
+        // gather: every rank places its coarse planes in zeros, the sum is the whole level
+        let next = &mut gathered[0];
+        let mut part = Level::new(next.grid, coarser(&(lv.x.k0..lv.x.k1)));
+        restrict(lv, &mut part);
+        let p = next.b.plane_len();
+        next.b.data.fill(0.0);
+        let k0 = part.b.k0;
+        next.b.data[(1 + k0) * p..(1 + k0 + part.b.k1 - k0) * p].copy_from_slice(part.b.owned());
+        comm.sum(&mut next.b.data);
+        vcycle(&Single, gathered, &mut [], bufs);
+        // the parents of this rank's planes, ghost plane included
+        let g = &gathered[0];
+        for k in part.x.k0.saturating_sub(1)..(part.x.k1 + 1).min(g.grid.n[2]) {
+            let (src, dst) = (g.x.at(0, 0, k), part.x.at(0, 0, k));
+            part.x.data[dst..dst + p].copy_from_slice(&g.x.data[src..src + p]);
+        }
+        prolong(&part, lv);
+    }
+    lv.x.fill_ghosts(comm, bufs);
+    for _ in 0..SWEEPS {
+        sweep(comm, lv, bufs, [1, 0]);
+    }
+}
