@@ -3,12 +3,12 @@
 //! The 3D side of cusp and its command line. Modules follow dependency order, lowest first;
 //! each imports only modules of lower levels (tests/module_order.rs holds the code to it):
 //!
-//! Order: `cpu` · `interrupt` · `memory` · `persist` · `geometry` → `grid` → `structure` → `vessel` → `fluid` → `ib` → `valve` → `metrics` → `error` → `output` → `coupling` → `scene` → `ladder` → `study` → `cli`
+//! Order: `cpu` · `interrupt` · `memory` · `persist` · `geometry` → `grid` → `structure` → `vessel` → `fluid` → `ib` → `parallel` → `valve` → `metrics` → `error` → `output` → `coupling` → `scene` → `ladder` → `study` → `cli`
 //!
 //! The foundations (CPU features, Ctrl-C, memory budgets, the checkpoint encoding, vector
 //! helpers) need nothing; the grid, the structures and the vessel geometry come next, then the fluid solver,
-//! the immersed-boundary coupling of the two, the valves built on it and the metrics read
-//! from it. `error` gathers the module errors as sources for everything above it: the output
+//! the immersed-boundary coupling of the two, its distributed building blocks (`parallel`: slabs
+//! of the grid over MPI ranks), the valves built on it and the metrics read from it. `error` gathers the module errors as sources for everything above it: the output
 //! writers, the coupling to a circulation, the scenes that assemble and run a 3D case, the
 //! ladder of runs and the study over them, and the command line.
 //!
