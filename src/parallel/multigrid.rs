@@ -99,42 +99,63 @@ impl Multigrid {
     }
 }
 
-/// One red–black half sweep of colour `c` on the owned cells of `lv`: x = (h²b + Σ nbrs)/6.
+/// Raw pointer to a level's iterate for the threaded half sweep: a task writes only the cells
+/// of one colour in its own plane and reads only cells of the other colour (in its plane and
+/// the two next to it), so no value is read and written concurrently.
+#[derive(Clone, Copy)]
+struct Shared(*mut f64);
+unsafe impl Send for Shared {}
+unsafe impl Sync for Shared {}
+
+/// One red–black half sweep of colour `c` on the owned cells of `lv`: x = (h²b + Σ nbrs)/6,
+/// the planes in parallel (this rank's threads). Within a colour every update reads only the
+/// other colour, so the order of the planes does not change a bit.
 fn half_sweep(lv: &mut Level, c: usize) {
+    use rayon::prelude::*;
     let [nx, ny, nz] = lv.grid.n;
     let h2 = lv.grid.h * lv.grid.h;
     let p = lv.x.plane_len();
     let (k0, k1) = (lv.x.k0, lv.x.k1);
-    for k in k0..k1 {
-        let base = lv.x.at(0, 0, k);
+    let len = lv.x.data.len();
+    let base0 = lv.x.at(0, 0, k0);
+    let x = Shared(lv.x.data.as_mut_ptr());
+    let b = &lv.b.data;
+    (k0..k1).into_par_iter().for_each(|k| {
+        let x = x;
+        let base = base0 + (k - k0) * p;
         for j in 0..ny {
             let i0 = (c + j + k) % 2;
             for i in (i0..nx).step_by(2) {
                 let q = base + i + nx * j;
-                let x = &lv.x.data;
-                let mut s = h2 * lv.b.data[q];
+                // SAFETY: every index read or written is within the slab's `len` values (the
+                // ghost planes hold k0 − 1 and k1); this task writes only cell q of colour c in
+                // plane k, and reads only cells of colour 1 − c, which no task writes now.
+                let get = |o: usize| unsafe { *x.0.add(o) };
+                debug_assert!(q + p < len || k + 1 >= nz);
+                let mut s = h2 * b[q];
                 if i > 0 {
-                    s += x[q - 1];
+                    s += get(q - 1);
                 }
                 if i + 1 < nx {
-                    s += x[q + 1];
+                    s += get(q + 1);
                 }
                 if j > 0 {
-                    s += x[q - nx];
+                    s += get(q - nx);
                 }
                 if j + 1 < ny {
-                    s += x[q + nx];
+                    s += get(q + nx);
                 }
                 if k > 0 {
-                    s += x[q - p];
+                    s += get(q - p);
                 }
                 if k + 1 < nz {
-                    s += x[q + p];
+                    s += get(q + p);
                 }
-                lv.x.data[q] = s * (1.0 / 6.0);
+                // SAFETY: as above; q < len.
+                unsafe { *x.0.add(q) = s * (1.0 / 6.0) };
             }
         }
-    }
+    });
 }
 
 fn sweep(comm: &dyn Comm, lv: &mut Level, bufs: &mut GhostBuffers, order: [usize; 2]) {
