@@ -67,6 +67,30 @@ fn the_slab_poisson_solve_is_the_same_bit_for_bit_on_any_number_of_ranks() {
     }
 }
 
+/// The circulation on rank 0 coupled to a bundle of six tubes spread over the ranks, one beat
+/// (8,000 steps of 0.1 ms) with the implicit scheme — every rank saves and restores its part at
+/// every try — against the same run in one process.
+#[test]
+fn the_circulation_on_rank_0_couples_to_parts_on_every_rank() {
+    let model = concat!(env!("CARGO_MANIFEST_DIR"), "/lpn/models/default_circulation.toml");
+    for n in [1, 2, 4] {
+        let out = mpirun(n).args(slabs("8,8,16")).args(["--markers", "0", "--circulation", model]).output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).to_string();
+        assert!(out.status.success(), "{n} ranks: {text}\n{}", String::from_utf8_lossy(&out.stderr));
+        let line = text.lines().find(|l| l.starts_with("coupling ")).unwrap_or_else(|| panic!("no coupling line: {text}"));
+        println!("{n} ranks: {line}");
+        let diff: f64 = line.split("rel_diff ").nth(1).unwrap().split_whitespace().next().unwrap().parse().unwrap();
+        // The flows are the tubes' sums reassociated by rank (a few ulps a step); the implicit
+        // fixed point stops at 1e-10 relative, so a difference that moves a stop by one try is
+        // still below 1e-9 of each quantity's range.
+        if n == 1 {
+            assert_eq!(diff, 0.0, "{line}");
+        } else {
+            assert!(diff < 1e-9, "{line}");
+        }
+    }
+}
+
 #[test]
 fn too_many_ranks_for_the_grid_is_a_clear_error() {
     let out = mpirun(3).args(slabs("4,4,2")).output().unwrap();

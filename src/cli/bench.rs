@@ -39,6 +39,14 @@ pub struct SlabsArgs {
     /// slabs against one process on the whole grid, which every rank also computes); 0 skips it.
     #[arg(long, default_value_t = 2000)]
     pub markers: usize,
+    /// A circulation model file: also couple it, on rank 0, to a bundle of tubes spread over
+    /// the ranks (`coupling::ranks`) and compare with the same run in one process.
+    #[arg(long)]
+    pub circulation: Option<PathBuf>,
+    /// The coupling scheme of that check: explicit or implicit (the implicit scheme saves and
+    /// restores every rank's part).
+    #[arg(long, default_value = "implicit")]
+    pub scheme: String,
 }
 
 #[derive(clap::Args, Debug)]
@@ -110,6 +118,18 @@ fn run_slabs(a: SlabsArgs) -> Result<()> {
                 "ib markers {} interp_mismatches {} spread_rel_diff {:.3e} force_rel_err {:.3e} torque_rel_err {:.3e} migrated {} misplaced {}",
                 c.markers, c.interp_mismatches, c.spread_rel_diff, c.force_rel_err, c.torque_rel_err, c.migrated, c.misplaced
             );
+        }
+    }
+    if let Some(path) = &a.circulation {
+        let scheme = match a.scheme.as_str() {
+            "explicit" => crate::coupling::scheme::Scheme::Explicit,
+            "implicit" => crate::coupling::scheme::Scheme::Implicit(Default::default()),
+            other => return Err(Error::Usage(format!("--scheme {other}: explicit or implicit"))),
+        };
+        let load = || crate::coupling::load_model_file(path);
+        let got = crate::coupling::ranks::check(&world, &load, 6, scheme, 8000, 100_000).unwrap_or_else(|e| crate::parallel::Comm::abort(&world, &e.to_string()));
+        if let Some((diff, p)) = got {
+            println!("coupling tubes 6 steps 8000 scheme {} rel_diff {diff:.3e} final_pressures {:.6} {:.6} mmHg", a.scheme, p[0] / lpn::units::MMHG, p[1] / lpn::units::MMHG);
         }
     }
     Ok(())

@@ -22,6 +22,7 @@
 pub mod attach;
 pub mod compose;
 pub mod fmi;
+pub mod ranks;
 pub mod recorder;
 pub mod remote;
 pub mod replay;

@@ -69,3 +69,49 @@ impl Domain for TubeStandIn {
         Ok(())
     }
 }
+
+/// Several [`TubeStandIn`]s in parallel between the same two ports: the port flows are the
+/// sum of the tubes' (added in tube order). Split across ranks, each rank holds some of the
+/// tubes (`coupling::ranks`).
+#[derive(Debug, Clone)]
+pub struct TubeBundle {
+    pub tubes: Vec<TubeStandIn>,
+    ports: Vec<PortInfo>,
+}
+
+impl TubeBundle {
+    /// `tubes` must share their ports (the first one's are the bundle's); an empty bundle has
+    /// the ports `inlet`, `outlet` and no flow.
+    pub fn new(inlet: &str, outlet: &str, tubes: Vec<TubeStandIn>) -> TubeBundle {
+        let ports = TubeStandIn::new(inlet, outlet, 1.0, 0.0).ports;
+        TubeBundle { tubes, ports }
+    }
+}
+
+impl Domain for TubeBundle {
+    type State = Vec<f64>;
+    type Report = ();
+    type Fail = Error;
+    fn ports(&self) -> &[PortInfo] {
+        &self.ports
+    }
+    fn step(&mut self, t_ns: i64, dt_ns: i64, p: &[f64], flows: &mut [f64]) -> Result<()> {
+        flows.fill(0.0);
+        let mut q = [0.0; 2];
+        for t in &mut self.tubes {
+            t.step(t_ns, dt_ns, p, &mut q)?;
+            flows[0] += q[0];
+            flows[1] += q[1];
+        }
+        Ok(())
+    }
+    fn save(&mut self) -> Vec<f64> {
+        self.tubes.iter().map(|t| t.q).collect()
+    }
+    fn restore(&mut self, s: &Vec<f64>) -> Result<()> {
+        for (t, q) in self.tubes.iter_mut().zip(s) {
+            t.q = *q;
+        }
+        Ok(())
+    }
+}

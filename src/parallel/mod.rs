@@ -65,6 +65,8 @@ pub trait Comm {
     /// no upper one) nothing is sent or received there. Buffers pair by length: what rank r
     /// sends up has the length rank r + 1 receives from below.
     fn exchange(&self, to_lower: &[f64], to_upper: &[f64], from_lower: &mut [f64], from_upper: &mut [f64]);
+    /// Rank 0's `x` on every rank.
+    fn broadcast(&self, x: &mut [f64]);
     /// Ends every rank of the job with `message` (a rank that errs must not leave the others
     /// waiting in a collective).
     fn abort(&self, message: &str) -> !;
@@ -88,6 +90,7 @@ impl Comm for Single {
     }
     fn sum(&self, _x: &mut [f64]) {}
     fn exchange(&self, _: &[f64], _: &[f64], _: &mut [f64], _: &mut [f64]) {}
+    fn broadcast(&self, _x: &mut [f64]) {}
     fn abort(&self, message: &str) -> ! {
         eprintln!("error: {message}");
         std::process::exit(1)

@@ -68,6 +68,13 @@ impl Comm for World {
         });
     }
 
+    fn broadcast(&self, x: &mut [f64]) {
+        if self.comm.rank() == 0 {
+            self.count(1, x.len());
+        }
+        self.comm.process_at_rank(0).broadcast_into(x);
+    }
+
     fn traffic(&self) -> (u64, u64) {
         self.sent.get()
     }
