@@ -93,10 +93,15 @@ fn the_circulation_on_rank_0_couples_to_parts_on_every_rank() {
 
 #[test]
 fn too_many_ranks_for_the_grid_is_a_clear_error() {
-    let out = mpirun(3).args(slabs("4,4,2")).output().unwrap();
+    let out = mpirun(3).args(slabs("4,4,2")).args(["--markers", "0"]).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(err.contains("2 planes along z cannot give each of 3 ranks") && err.contains("at most 2 ranks"), "{err}");
+    // the marker check's own minimum is refused before anything runs
+    let out = mpirun(3).args(slabs("4,4,2")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("the marker check needs at least 8 cells per axis"), "{err}");
     // the slabs of the marker check need GHOSTS + 1 = 4 planes each
     let out = mpirun(3).args(slabs("8,8,10")).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);

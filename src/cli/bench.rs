@@ -100,11 +100,28 @@ pub fn main(args: Args) -> Result<()> {
 fn run_slabs(a: SlabsArgs) -> Result<()> {
     let n: Vec<usize> = a.grid.split(',').map(|v| v.trim().parse::<usize>()).collect::<std::result::Result<_, _>>().map_err(|_| Error::Usage(format!("--grid {}: three cell counts nx,ny,nz expected, e.g. 24,20,32", a.grid)))?;
     let n: [usize; 3] = n.try_into().map_err(|_| Error::Usage(format!("--grid {}: three cell counts nx,ny,nz expected, e.g. 24,20,32", a.grid)))?;
-    if n.contains(&0) || n.iter().product::<usize>() > 1 << 28 {
-        return Err(Error::Usage(format!("--grid {}: each count ≥ 1 and at most 2^28 cells in all", a.grid)));
+    // every rank also holds the whole solution (its hash), and the marker check whole-grid
+    // fields of its own: bounded so that neither can exhaust a node's memory
+    if n.contains(&0) || n.iter().product::<usize>() > 1 << 26 {
+        return Err(Error::Usage(format!("--grid {}: each count ≥ 1 and at most 2^26 = 67,108,864 cells in all", a.grid)));
+    }
+    if a.markers > 0 && (a.markers > 1_000_000 || n.iter().product::<usize>() > 1 << 22) {
+        return Err(Error::Usage(format!("--markers {} with --grid {}: the marker check takes at most 1,000,000 markers on at most 2^22 = 4,194,304 cells (every rank computes it whole); --markers 0 skips it", a.markers, a.grid)));
     }
     if !(a.tol.is_finite() && a.tol > 0.0 && a.tol < 1.0) {
         return Err(Error::Usage(format!("--tol {}: a relative residual in (0, 1)", a.tol)));
+    }
+    if a.markers > 0 && n.iter().any(|&c| c < 8) {
+        return Err(Error::Usage(format!("--grid {} with --markers {}: the marker check needs at least 8 cells per axis (markers stay 3 cells inside the box); --markers 0 skips it", a.grid, a.markers)));
+    }
+    let scheme = match a.scheme.as_str() {
+        "explicit" => crate::coupling::scheme::Scheme::Explicit,
+        "implicit" => crate::coupling::scheme::Scheme::Implicit(Default::default()),
+        other => return Err(Error::Usage(format!("--scheme {other}: explicit or implicit"))),
+    };
+    if let Some(path) = &a.circulation {
+        // refused here, before any rank computes anything: a file that is not a model
+        crate::coupling::load_model_file(path)?;
     }
     #[cfg(feature = "mpi")]
     let world = crate::parallel::mpi::World::init().ok_or_else(|| Error::Usage("MPI was initialised already in this process".into()))?;
@@ -121,11 +138,6 @@ fn run_slabs(a: SlabsArgs) -> Result<()> {
         }
     }
     if let Some(path) = &a.circulation {
-        let scheme = match a.scheme.as_str() {
-            "explicit" => crate::coupling::scheme::Scheme::Explicit,
-            "implicit" => crate::coupling::scheme::Scheme::Implicit(Default::default()),
-            other => return Err(Error::Usage(format!("--scheme {other}: explicit or implicit"))),
-        };
         let load = || crate::coupling::load_model_file(path);
         let got = crate::coupling::ranks::check(&world, &load, 6, scheme, 8000, 100_000).unwrap_or_else(|e| crate::parallel::Comm::abort(&world, &e.to_string()));
         if let Some((diff, p)) = got {
@@ -166,28 +178,25 @@ fn slabs_on(world: &dyn crate::parallel::Comm, n: [usize; 3], tol: f64) -> Resul
 fn report_solve(world: &dyn crate::parallel::Comm, n: [usize; 3], name: &str, x: &crate::parallel::SlabField, u: &crate::parallel::SlabField, rep: crate::parallel::poisson::CgReport, secs: f64, (msgs, bytes): (u64, u64), planes: std::ops::Range<usize>) {
     let p = n[0] * n[1];
     let mut all = vec![0.0; p * n[2]];
-    all[planes.start * p..planes.end * p].copy_from_slice(x.owned());
-    world.sum(&mut all);
-    // the largest error and traffic over ranks, through sums of one-hot vectors (exact)
+    crate::parallel::gather_into(world, x.owned(), planes.start * p, &mut all);
+    // the largest error and traffic over ranks
     let size = world.size();
-    let mut per = vec![0.0; 3 * size];
-    per[world.rank()] = x.owned().iter().zip(u.owned()).fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
-    per[size + world.rank()] = msgs as f64;
-    per[2 * size + world.rank()] = bytes as f64;
-    world.sum(&mut per);
-    let max = |s: &[f64]| s.iter().cloned().fold(0.0, f64::max);
+    let err = x.owned().iter().zip(u.owned()).fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+    let mut per = Vec::new();
+    crate::parallel::gather_rows(world, &[err, msgs as f64, bytes as f64], &mut per);
+    let max = |c: usize| per.iter().skip(c).step_by(3).cloned().fold(0.0, f64::max);
     let hash = all.iter().fold(crate::persist::FNV_OFFSET, |h, v| crate::persist::fnv1a(h, &v.to_bits().to_le_bytes()));
     if world.rank() == 0 {
         let it = rep.iterations.max(1) as f64;
         println!(
             "ranks {size} {name} grid {}x{}x{} iterations {} relative_residual {:.17e} max_error {:.3e} solution_fnv {hash:016x}",
-            n[0], n[1], n[2], rep.iterations, rep.relative_residual, max(&per[..size])
+            n[0], n[1], n[2], rep.iterations, rep.relative_residual, max(0)
         );
         println!(
             "  {:.3} ms per iteration; per rank per iteration at most {:.1} messages, {:.0} bytes sent",
             1e3 * secs / it,
-            max(&per[size..2 * size]) / it,
-            max(&per[2 * size..]) / it
+            max(1) / it,
+            max(2) / it
         );
     }
 }

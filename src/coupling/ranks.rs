@@ -31,6 +31,8 @@ pub struct Leader<'c, D: Domain> {
     part: D,
     ports: Vec<PortInfo>,
     command: Vec<f64>,
+    /// This rank's flows and failure flag, and the ranks' rows of them (reused every step).
+    mine: Vec<f64>,
     gathered: Vec<f64>,
     next_id: u64,
 }
@@ -45,7 +47,7 @@ impl<'c, D: Domain> Leader<'c, D> {
     pub fn new(comm: &'c dyn Comm, part: D) -> Leader<'c, D> {
         let ports = part.ports().to_vec();
         let n = ports.len();
-        Leader { comm, part, ports, command: vec![0.0; 4 + n], gathered: Vec::new(), next_id: 0 }
+        Leader { comm, part, ports, command: vec![0.0; 4 + n], mine: vec![0.0; n + 1], gathered: Vec::new(), next_id: 0 }
     }
 
     pub fn part(&self) -> &D {
@@ -72,15 +74,13 @@ impl<'c, D: Domain> Leader<'c, D> {
 
 /// Each rank's flows and failure flag placed in its row of a size × (ports + 1) table of zeros,
 /// summed over ranks; returns the rows' flows added in rank order, or the first failed rank.
-fn gather_flows(comm: &dyn Comm, mine: &[f64], failed: bool, table: &mut Vec<f64>, flows: &mut [f64]) -> Result<(), usize> {
-    let w = mine.len() + 1;
-    table.clear();
-    table.resize(comm.size() * w, 0.0);
-    let row = comm.rank() * w;
-    table[row..row + mine.len()].copy_from_slice(mine);
-    table[row + mine.len()] = if failed { 1.0 } else { 0.0 };
-    comm.sum(table);
-    if let Some(r) = (0..comm.size()).find(|r| table[r * w + mine.len()] != 0.0) {
+/// `mine` carries this rank's flows and one more entry, set here to the failure flag.
+fn gather_flows(comm: &dyn Comm, mine: &mut [f64], failed: bool, table: &mut Vec<f64>, flows: &mut [f64]) -> Result<(), usize> {
+    let w = mine.len();
+    mine[w - 1] = if failed { 1.0 } else { 0.0 };
+    crate::parallel::gather_rows(comm, mine, table);
+    let mine = &mine[..w - 1];
+    if let Some(r) = (0..comm.size()).find(|r| table[r * w + w - 1] != 0.0) {
         return Err(r);
     }
     flows.fill(0.0);
@@ -103,9 +103,9 @@ impl<D: Domain> Domain for Leader<'_, D> {
 
     fn step(&mut self, t_ns: i64, dt_ns: i64, pressures: &[f64], flows: &mut [f64]) -> Result<D::Report, D::Fail> {
         self.send(STEP, t_ns as f64, dt_ns as f64, pressures);
-        let mut mine = vec![0.0; flows.len()];
-        let result = self.part.step(t_ns, dt_ns, pressures, &mut mine);
-        match gather_flows(self.comm, &mine, result.is_err(), &mut self.gathered, flows) {
+        let n = flows.len();
+        let result = self.part.step(t_ns, dt_ns, pressures, &mut self.mine[..n]);
+        match gather_flows(self.comm, &mut self.mine, result.is_err(), &mut self.gathered, flows) {
             Ok(()) => result,
             Err(0) => result,
             Err(r) => Err(Error::Coupling(format!("rank {r} of {} failed its step at t = {:.6} s", self.comm.size(), t_ns as f64 * 1e-9)).into()),
@@ -138,15 +138,15 @@ pub fn follow<D: Domain>(comm: &dyn Comm, part: &mut D) -> Result<(), Error> {
     let n = part.ports().len();
     let mut command = vec![0.0; 4 + n];
     let mut table = Vec::new();
-    let mut mine = vec![0.0; n];
+    let mut mine = vec![0.0; n + 1];
     let mut flows = vec![0.0; n];
     let mut saved: HashMap<u64, D::State> = HashMap::new();
     loop {
         comm.broadcast(&mut command);
         match command[0] {
             STEP => {
-                let ok = part.step(command[1] as i64, command[2] as i64, &command[4..4 + n], &mut mine).is_ok();
-                let _ = gather_flows(comm, &mine, !ok, &mut table, &mut flows);
+                let ok = part.step(command[1] as i64, command[2] as i64, &command[4..4 + n], &mut mine[..n]).is_ok();
+                let _ = gather_flows(comm, &mut mine, !ok, &mut table, &mut flows);
             }
             SAVE => {
                 let id = command[1] as u64;

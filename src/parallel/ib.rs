@@ -20,7 +20,7 @@
 //! part, one reassociation of the one-process sum (round-off only). Every rank's slab must have
 //! at least g + 1 planes, so that ghosts come from the next rank only.
 
-use super::{Comm, ParallelError, Slabs};
+use super::{Comm, GhostBuffers, ParallelError, Slabs};
 use crate::grid::{Grid, Loc};
 use std::ops::Range;
 
@@ -135,38 +135,42 @@ fn check_len(sg: &SlabGrid, a: usize, f: &[f64]) -> Result<Layout, ParallelError
     Ok(me)
 }
 
+/// Sends `send` planes (down, up) of `f` and receives `recv` planes (down, up) into `buf`'s
+/// receive buffers: the one exchange of [`fill_ghosts`] and [`add_ghosts`].
+fn swap_planes(comm: &dyn Comm, f: &[f64], me: &Layout, p: usize, send: [Range<usize>; 2], recv: [&Range<usize>; 2], buf: &mut GhostBuffers) {
+    let [send_dn, send_up] = send;
+    copy_planes(f, me, send_dn, p, &mut buf.to_lower);
+    copy_planes(f, me, send_up, p, &mut buf.to_upper);
+    buf.from_lower.resize(recv[0].len() * p, 0.0);
+    buf.from_upper.resize(recv[1].len() * p, 0.0);
+    comm.exchange(&buf.to_lower, &buf.to_upper, &mut buf.from_lower, &mut buf.from_upper);
+}
+
 /// Copies the owners' values of component `a` into this rank's ghost planes (module doc).
-pub fn fill_ghosts(comm: &dyn Comm, sg: &SlabGrid, a: usize, f: &mut [f64]) -> Result<(), ParallelError> {
+/// `buf` is reused scratch.
+pub fn fill_ghosts(comm: &dyn Comm, sg: &SlabGrid, a: usize, f: &mut [f64], buf: &mut GhostBuffers) -> Result<(), ParallelError> {
     let me = check_len(sg, a, f)?;
     let p = sg.plane_len(a);
     let [send_dn, recv_dn, send_up, recv_up] = neighbour_planes(sg, a);
-    let (mut dn, mut up) = (Vec::new(), Vec::new());
-    copy_planes(f, &me, send_dn, p, &mut dn);
-    copy_planes(f, &me, send_up, p, &mut up);
-    let (mut from_dn, mut from_up) = (vec![0.0; recv_dn.len() * p], vec![0.0; recv_up.len() * p]);
-    comm.exchange(&dn, &up, &mut from_dn, &mut from_up);
-    if !recv_dn.is_empty() {
-        f[(recv_dn.start - me.lo) * p..(recv_dn.end - me.lo) * p].copy_from_slice(&from_dn);
-    }
-    if !recv_up.is_empty() {
-        f[(recv_up.start - me.lo) * p..(recv_up.end - me.lo) * p].copy_from_slice(&from_up);
+    swap_planes(comm, f, &me, p, [send_dn, send_up], [&recv_dn, &recv_up], buf);
+    for (planes, got) in [(recv_dn, &buf.from_lower), (recv_up, &buf.from_upper)] {
+        if !planes.is_empty() {
+            f[(planes.start - me.lo) * p..(planes.end - me.lo) * p].copy_from_slice(got);
+        }
     }
     Ok(())
 }
 
 /// Sends what was spread into this rank's ghost planes of component `a` to their owners and
-/// adds what the neighbours spread into this rank's planes; the ghosts are then zero.
-pub fn add_ghosts(comm: &dyn Comm, sg: &SlabGrid, a: usize, f: &mut [f64]) -> Result<(), ParallelError> {
+/// adds what the neighbours spread into this rank's planes; the ghosts are then zero. `buf` is
+/// reused scratch.
+pub fn add_ghosts(comm: &dyn Comm, sg: &SlabGrid, a: usize, f: &mut [f64], buf: &mut GhostBuffers) -> Result<(), ParallelError> {
     let me = check_len(sg, a, f)?;
     let p = sg.plane_len(a);
     // reversed: what was received in the fill is sent, and the other way round
     let [mine_dn, ghost_dn, mine_up, ghost_up] = neighbour_planes(sg, a);
-    let (mut dn, mut up) = (Vec::new(), Vec::new());
-    copy_planes(f, &me, ghost_dn.clone(), p, &mut dn);
-    copy_planes(f, &me, ghost_up.clone(), p, &mut up);
-    let (mut from_dn, mut from_up) = (vec![0.0; mine_dn.len() * p], vec![0.0; mine_up.len() * p]);
-    comm.exchange(&dn, &up, &mut from_dn, &mut from_up);
-    for (planes, got) in [(mine_dn, &from_dn), (mine_up, &from_up)] {
+    swap_planes(comm, f, &me, p, [ghost_dn, ghost_up], [&mine_dn, &mine_up], buf);
+    for (planes, got) in [(mine_dn, &buf.from_lower), (mine_up, &buf.from_upper)] {
         if !planes.is_empty() {
             for (v, g) in f[(planes.start - me.lo) * p..(planes.end - me.lo) * p].iter_mut().zip(got.iter()) {
                 *v += g;
@@ -214,10 +218,8 @@ pub fn migrate(comm: &dyn Comm, sg: &SlabGrid, m: &mut Markers) -> Result<usize,
         }
     }
     // every rank learns whether any marker moved too far before anyone waits on an exchange
-    let mut flag = vec![0.0; 2 * sg.slabs.size];
-    flag[2 * r] = far[0];
-    flag[2 * r + 1] = far[1];
-    comm.sum(&mut flag);
+    let mut flag = Vec::new();
+    super::gather_rows(comm, &far, &mut flag);
     if let Some(q) = (0..sg.slabs.size).find(|&q| flag[2 * q] != 0.0) {
         return Err(ParallelError::Decomposition(format!(
             "marker {} on rank {q} moved past a neighbouring slab in one step (more than {} planes); valid: at most one slab per step (a smaller Δt)",
@@ -274,6 +276,9 @@ pub struct Check {
 /// whole grid (keep the grid small).
 pub fn check(comm: &dyn Comm, n: [usize; 3], m: usize) -> Result<Check, ParallelError> {
     use crate::ib::interp::{interpolate, spread, Stencils};
+    if n.iter().any(|&c| c < 8) {
+        return Err(ParallelError::Decomposition(format!("the marker check needs at least 8 cells per axis (markers stay 3 cells inside the box); the grid is {}×{}×{}", n[0], n[1], n[2])));
+    }
     let h = 1.0 / n[2] as f64;
     let global = Grid::new(n, h, [0.0, 0.0, 0.0]);
     let sg = SlabGrid::new(global, comm.size(), comm.rank())?;
@@ -310,6 +315,7 @@ pub fn check(comm: &dyn Comm, n: [usize; 3], m: usize) -> Result<Check, Parallel
         }
     }
     let local = sg.local;
+    let mut bufs = GhostBuffers::default();
     let mut u_loc: Vec<Vec<f64>> = (0..3).map(|a| vec![f64::NAN; local.len(Loc::Face(a))]).collect();
     for a in 0..3 {
         let (own, at) = sg.owned(a);
@@ -318,7 +324,7 @@ pub fn check(comm: &dyn Comm, n: [usize; 3], m: usize) -> Result<Check, Parallel
         for (q, v) in u_loc[a][at * p..(at + own.len()) * p].iter_mut().enumerate() {
             *v = u_glob[a][own.start * p + q];
         }
-        fill_ghosts(comm, &sg, a, &mut u_loc[a])?;
+        fill_ghosts(comm, &sg, a, &mut u_loc[a], &mut bufs)?;
     }
     let mut st_loc = Stencils::new();
     st_loc.update_slab(&global, &local, sg.lo, &mine.x).map_err(bad)?;
@@ -338,12 +344,11 @@ pub fn check(comm: &dyn Comm, n: [usize; 3], m: usize) -> Result<Check, Parallel
     let (mut diff, mut scale) = (0.0f64, 0.0f64);
     let mut tot = [0.0; 6];
     for a in 0..3 {
-        add_ghosts(comm, &sg, a, &mut f_loc[a])?;
+        add_ghosts(comm, &sg, a, &mut f_loc[a], &mut bufs)?;
         let (own, at) = sg.owned(a);
         let p = sg.plane_len(a);
         let mut full = vec![0.0; global.len(Loc::Face(a))];
-        full[own.start * p..own.end * p].copy_from_slice(&f_loc[a][at * p..(at + own.len()) * p]);
-        comm.sum(&mut full);
+        super::gather_into(comm, &f_loc[a][at * p..(at + own.len()) * p], own.start * p, &mut full);
         for (i, (v, r)) in full.iter().zip(&f_ref[a]).enumerate() {
             diff = diff.max((v - r).abs());
             scale = scale.max(r.abs());
@@ -384,10 +389,8 @@ pub fn check(comm: &dyn Comm, n: [usize; 3], m: usize) -> Result<Check, Parallel
         }
     }
     comm.sum(&mut owned);
-    let mut counts = vec![0.0; 2 * comm.size()];
-    counts[2 * comm.rank()] = sent as f64;
-    counts[2 * comm.rank() + 1] = wrong;
-    comm.sum(&mut counts);
+    let mut counts = Vec::new();
+    super::gather_rows(comm, &[sent as f64, wrong], &mut counts);
     let misplaced = owned.iter().filter(|&&c| c != 1.0).count() + counts.iter().skip(1).step_by(2).sum::<f64>() as usize;
     Ok(Check {
         markers: m,

@@ -110,12 +110,10 @@ impl Slabs {
         if size == 0 {
             return Err(ParallelError::Decomposition("0 ranks; valid: at least 1".into()));
         }
-        if nz < size * min_planes.max(1) {
-            return Err(ParallelError::Decomposition(format!(
-                "{nz} planes along z cannot give each of {size} ranks {} plane(s); valid: at most {} ranks for this grid",
-                min_planes.max(1),
-                nz / min_planes.max(1)
-            )));
+        let min = min_planes.max(1);
+        if nz < size * min {
+            let valid = if nz >= min { format!("at most {} ranks for this grid", nz / min) } else { format!("a grid of at least {min} planes along z") };
+            return Err(ParallelError::Decomposition(format!("{nz} planes along z cannot give each of {size} ranks {min} plane(s); valid: {valid}")));
         }
         Ok(Slabs { nz, size })
     }
@@ -233,6 +231,23 @@ pub fn plane_sum(comm: &dyn Comm, field: &SlabField, nz: usize, partial: &mut Ve
     partial.iter().sum()
 }
 
+/// Every rank's `mine`, placed at `offset` in `out` (zero elsewhere) and summed over ranks:
+/// where the ranks' pieces do not overlap every entry has one non-zero contribution, so every
+/// rank gets the pieces exactly (a gather in place of MPI's, through the one reduction [`Comm`]
+/// has).
+pub fn gather_into(comm: &dyn Comm, mine: &[f64], offset: usize, out: &mut [f64]) {
+    out.fill(0.0);
+    out[offset..offset + mine.len()].copy_from_slice(mine);
+    comm.sum(out);
+}
+
+/// Every rank's `row` (the same length on every rank), as rank-ordered rows of `out`
+/// (`out[r·w..(r+1)·w]` is rank r's, w = row.len()), exactly ([`gather_into`]).
+pub fn gather_rows(comm: &dyn Comm, row: &[f64], out: &mut Vec<f64>) {
+    out.resize(comm.size() * row.len(), 0.0);
+    gather_into(comm, row, comm.rank() * row.len(), out);
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -253,6 +268,8 @@ mod tests {
         let e = Slabs::new(6, 4, 2).unwrap_err().to_string();
         assert!(e.contains("6 planes") && e.contains("at most 3 ranks"), "{e}");
         assert!(Slabs::new(6, 0, 1).unwrap_err().to_string().contains("0 ranks"));
+        let e = Slabs::new(2, 1, 4).unwrap_err().to_string();
+        assert!(e.contains("2 planes") && e.contains("at least 4 planes along z"), "{e}");
     }
 
     #[test]

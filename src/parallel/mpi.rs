@@ -14,6 +14,8 @@ const DOWN: i32 = 2;
 pub struct World {
     comm: SimpleCommunicator,
     sent: std::cell::Cell<(u64, u64)>,
+    /// The send buffer of the reductions (MPI reduces from one buffer into another).
+    scratch: std::cell::RefCell<Vec<f64>>,
     // Dropped last: finalises MPI.
     _universe: mpi::environment::Universe,
 }
@@ -22,7 +24,7 @@ impl World {
     /// Initialises MPI; `None` when it was initialised already in this process.
     pub fn init() -> Option<World> {
         let universe = mpi::initialize()?;
-        Some(World { comm: universe.world(), sent: Default::default(), _universe: universe })
+        Some(World { comm: universe.world(), sent: Default::default(), scratch: Default::default(), _universe: universe })
     }
 }
 
@@ -44,7 +46,9 @@ impl Comm for World {
 
     fn sum(&self, x: &mut [f64]) {
         self.count(1, x.len());
-        let send = x.to_vec();
+        let mut send = self.scratch.borrow_mut();
+        send.clear();
+        send.extend_from_slice(x);
         self.comm.all_reduce_into(&send[..], x, SystemOperation::sum());
     }
 

@@ -55,6 +55,9 @@ pub struct Multigrid {
     /// Gathered levels (whole grid on every rank), the first one coarser than the last
     /// distributed level; empty when the coarsest level is distributed.
     gathered: Vec<Level>,
+    /// This rank's slab of the first gathered level (its restriction and the parents of its
+    /// planes); unused when nothing is gathered.
+    part: Level,
     bufs: GhostBuffers,
 }
 
@@ -85,7 +88,13 @@ impl Multigrid {
                 gathered.push(Level::new(g, 0..g.n[2]));
             }
         }
-        Ok(Multigrid { slabs, gathered, bufs: GhostBuffers::default() })
+        // the last distributed level's planes, one level coarser
+        let last = slabs.last().map_or(0..0, |l| l.x.k0..l.x.k1);
+        let part = match gathered.first() {
+            Some(g) => Level::new(g.grid, coarser(&last)),
+            None => Level::new(grid, 0..0),
+        };
+        Ok(Multigrid { slabs, gathered, part, bufs: GhostBuffers::default() })
     }
 
     /// (distributed levels, gathered levels, coarsest dims).
@@ -99,7 +108,7 @@ impl Multigrid {
     pub fn apply(&mut self, comm: &dyn Comm, r: &SlabField, z: &mut SlabField) {
         let fine = &mut self.slabs[0];
         fine.b.owned_mut().copy_from_slice(r.owned());
-        vcycle(comm, &mut self.slabs, &mut self.gathered, &mut self.bufs);
+        vcycle(comm, &mut self.slabs, &mut self.gathered, &mut self.part, &mut self.bufs);
         z.owned_mut().copy_from_slice(self.slabs[0].x.owned());
     }
 }
@@ -215,7 +224,7 @@ fn prolong(coarse: &Level, fine: &mut Level) {
     }
 }
 
-fn vcycle(comm: &dyn Comm, slabs: &mut [Level], gathered: &mut [Level], bufs: &mut GhostBuffers) {
+fn vcycle(comm: &dyn Comm, slabs: &mut [Level], gathered: &mut [Level], part: &mut Level, bufs: &mut GhostBuffers) {
     let (lv, rest) = slabs.split_first_mut().expect("a level");
     lv.x.data.fill(0.0);
     if rest.is_empty() && gathered.is_empty() {
@@ -231,27 +240,25 @@ fn vcycle(comm: &dyn Comm, slabs: &mut [Level], gathered: &mut [Level], bufs: &m
     residual(comm, lv, bufs);
     if let Some(next) = rest.first_mut() {
         restrict(lv, next);
-        vcycle(comm, rest, gathered, bufs);
+        vcycle(comm, rest, gathered, part, bufs);
         rest[0].x.fill_ghosts(comm, bufs);
         prolong(&rest[0], lv);
     } else {
         // gather: every rank places its coarse planes in zeros, the sum is the whole level
+        restrict(lv, part);
+        let p = part.b.plane_len();
         let next = &mut gathered[0];
-        let mut part = Level::new(next.grid, coarser(&(lv.x.k0..lv.x.k1)));
-        restrict(lv, &mut part);
-        let p = next.b.plane_len();
-        next.b.data.fill(0.0);
-        let k0 = part.b.k0;
-        next.b.data[(1 + k0) * p..(1 + k0 + part.b.k1 - k0) * p].copy_from_slice(part.b.owned());
-        comm.sum(&mut next.b.data);
-        vcycle(&Single, gathered, &mut [], bufs);
+        super::gather_into(comm, part.b.owned(), (1 + part.b.k0) * p, &mut next.b.data);
+        // the gathered levels are cycled alike on every rank (`part` is not reached there:
+        // nothing below them is gathered)
+        vcycle(&Single, gathered, &mut [], part, bufs);
         // the parents of this rank's planes, ghost plane included
         let g = &gathered[0];
         for k in part.x.k0.saturating_sub(1)..(part.x.k1 + 1).min(g.grid.n[2]) {
             let (src, dst) = (g.x.at(0, 0, k), part.x.at(0, 0, k));
             part.x.data[dst..dst + p].copy_from_slice(&g.x.data[src..src + p]);
         }
-        prolong(&part, lv);
+        prolong(part, lv);
     }
     lv.x.fill_ghosts(comm, bufs);
     for _ in 0..SWEEPS {

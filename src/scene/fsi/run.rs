@@ -28,6 +28,21 @@ pub(super) struct Excursions {
     fibres: Vec<(usize, std::ops::Range<usize>)>,
 }
 
+/// The smallest L/R of `links` at `x`, the link (index into `links`) and how many are below
+/// [`COLLAPSED`].
+fn shortest_of(links: &[crate::structure::Link], x: &[[f64; 3]]) -> (f64, usize, usize) {
+    let (mut m, mut at, mut n) = (f64::INFINITY, 0, 0);
+    for (k, l) in links.iter().enumerate() {
+        let (pa, pb) = (x[l.a as usize], x[l.b as usize]);
+        let e = ((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) + (pa[2] - pb[2]).powi(2)).sqrt() / l.rest_length;
+        if e < m {
+            (m, at) = (e, k);
+        }
+        n += usize::from(e < COLLAPSED);
+    }
+    (m, at, n)
+}
+
 /// Fibres shorter than this fraction of their rest length count as collapsed (a leaflet's
 /// rows lying on each other; docs/study.md).
 pub const COLLAPSED: f64 = 0.3;
@@ -64,23 +79,10 @@ impl Excursions {
     /// Per structure with fibres: the smallest L/R of its links now, the link (index within the
     /// structure) and how many are below [`COLLAPSED`].
     pub(super) fn shortest(&self, model: &crate::structure::ForceModel, x: &[[f64; 3]]) -> Vec<(usize, f64, usize, usize)> {
-        let links = model.links();
-        self.fibres
-            .iter()
-            .map(|(s, r)| {
-                let (mut m, mut at, mut n) = (f64::INFINITY, 0, 0);
-                for (k, l) in links[r.clone()].iter().enumerate() {
-                    let (pa, pb) = (x[l.a as usize], x[l.b as usize]);
-                    let len = ((pa[0] - pb[0]).powi(2) + (pa[1] - pb[1]).powi(2) + (pa[2] - pb[2]).powi(2)).sqrt();
-                    let e = len / l.rest_length;
-                    if e < m {
-                        (m, at) = (e, k);
-                    }
-                    n += usize::from(e < COLLAPSED);
-                }
-                (*s, m, at, n)
-            })
-            .collect()
+        self.fibres.iter().map(|(s, r)| {
+            let (m, at, n) = shortest_of(&model.links()[r.clone()], x);
+            (*s, m, at, n)
+        }).collect()
     }
 
     /// Appends the current largest excursion per structure (cm) to `now`, updating the running
@@ -100,7 +102,7 @@ impl Excursions {
             }
             now.push(e);
         }
-        now.extend(self.shortest(model, x).into_iter().map(|(_, m, _, _)| m));
+        now.extend(self.fibres.iter().map(|(_, r)| shortest_of(&model.links()[r.clone()], x).0));
     }
 
     pub(super) fn summary(&self, model: &crate::structure::ForceModel, worst: &[(f64, usize)]) -> Vec<(String, f64, usize)> {
