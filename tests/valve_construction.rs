@@ -339,6 +339,12 @@ fn bad_parameters_are_clear_errors() {
     assert!(build(&s).unwrap_err().to_string().contains("layers"));
     let e = ValveBuilder::new(Variant::Tricuspid).dx(-0.1).build().unwrap_err().to_string();
     assert!(e.contains("dx"), "{e}");
+    for b in [-1.0, f64::NAN, f64::INFINITY] {
+        let mut s = ValveSpec::new(Variant::Tricuspid, 48);
+        s.bending = b;
+        let e = build(&s).unwrap_err().to_string();
+        assert!(e.contains("bending") && e.contains("≥ 0 dyn/cm"), "{e}");
+    }
     // strict spec files: an unknown key is rejected, and the error lists the valid keys
     let e = toml::from_str::<ValveSpec>("variant = \"fused_lc_rc\"\nnn = 48\n").unwrap_err().to_string();
     assert!(e.contains("nn") && e.contains("load_pressure"), "{e}");
